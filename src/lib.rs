@@ -1,0 +1,1 @@
+//! granflow: discrete-element simulation of dense granular chute flows.
