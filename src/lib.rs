@@ -1,1 +1,19 @@
-//! granflow: discrete-element simulation of dense granular chute flows.
+//! granflow: discrete-element simulation of dense granular flows of spheres and rigid clumps
+//! (dumbbells) down a rough, periodic inclined plane, after Mandal & Khakhar.
+//!
+//! Data flows one way: [`config`] → [`chute`]/[`state`] → [`solver`] → stream → consumers → files.
+//! Units: length d, mass m, time √(d/g), force mg.
+
+pub mod body;
+pub mod checkpoint;
+pub mod chute;
+pub mod config;
+pub mod contact;
+pub mod integrate;
+pub mod lammps_data;
+pub mod neighbor;
+pub mod rng;
+pub mod shape;
+pub mod solver;
+pub mod state;
+pub mod vec3;

@@ -1,0 +1,387 @@
+//! The chute: box, base and starting state.
+//!
+//! The base is a frozen slice, `chute.base_thickness` thick, of a random packing of near-spherical
+//! dumbbells (λ = `chute.base_lambda`), poured onto the flat plate under gravity normal to it,
+//! settled, cut at a height away from the plate's layering and shifted to 0 ≤ y < thickness. It is
+//! fixed by its parameters and `chute.base_seed`, and cached under `chute.base_cache`.
+//! Bases and whole states can also come from a LAMMPS data file.
+
+use crate::body::Species;
+use crate::config::{Arrangement, BaseKind, Config, InitMode, ShapeKind, SpeciesConfig};
+use crate::lammps_data::{DataError, DataFile};
+use crate::rng::Rng;
+use crate::shape::{ClumpTemplate, ShapeError};
+use crate::solver::{Solver, SolverError};
+use crate::state::{SimBox, System};
+use crate::vec3::{self, V3};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ChuteError {
+    #[error(transparent)]
+    Shape(#[from] ShapeError),
+    #[error(transparent)]
+    Data(#[from] DataError),
+    #[error(transparent)]
+    Solver(#[from] SolverError),
+    #[error("{0}")]
+    Invalid(String),
+    #[error("base cache {path}: {msg}")]
+    Cache { path: String, msg: String },
+}
+
+/// Height below which the pour is cut away from the base slice [d].
+const BASE_CUT: f64 = 4.0;
+
+/// One frozen base body: centre and orientation.
+pub type BaseBody = (V3, [f64; 4]);
+
+/// The species of the configuration plus the frozen base species (last).
+pub fn species_of(cfg: &Config, base_diameter: f64) -> Result<Vec<Species>, ChuteError> {
+    let mut species = Vec::new();
+    for s in &cfg.species {
+        species.push(Species::from_config(s)?);
+    }
+    let ch = &cfg.chute;
+    let base = match ch.base {
+        BaseKind::Lammps => {
+            Species::from_template("base", ClumpTemplate::sphere(base_diameter), 6.0 / std::f64::consts::PI, true, base_diameter)?
+        }
+        _ => Species::from_template(
+            "base",
+            ClumpTemplate::dumbbell(ch.base_diameter, ch.base_lambda),
+            6.0 / std::f64::consts::PI,
+            true,
+            crate::shape::geometric_diameter(ch.base_diameter, ch.base_lambda),
+        )?,
+    };
+    species.push(base);
+    Ok(species)
+}
+
+/// Build the starting system of a configuration (base + mobile bodies).
+pub fn build_system(cfg: &Config) -> Result<System, ChuteError> {
+    let sim_box = SimBox {
+        lx: cfg.chute.lx,
+        lz: cfg.chute.lz,
+    };
+    let data = if cfg.init.mode == InitMode::Lammps || cfg.chute.base == BaseKind::Lammps {
+        Some(DataFile::read(Path::new(&cfg.init.data_file))?)
+    } else {
+        None
+    };
+    if let Some(d) = &data {
+        let (lx, lz) = (d.hi[0] - d.lo[0], d.hi[2] - d.lo[2]);
+        if (lx - sim_box.lx).abs() > 1e-9 || (lz - sim_box.lz).abs() > 1e-9 {
+            return Err(ChuteError::Invalid(format!(
+                "chute.lx, chute.lz = {}, {} but {} has a {lx} x {lz} box",
+                sim_box.lx, sim_box.lz, cfg.init.data_file
+            )));
+        }
+    }
+    let base_d = data
+        .as_ref()
+        .and_then(|d| d.atoms.iter().find(|a| a.kind == 1).map(|a| a.diameter))
+        .unwrap_or(1.0);
+    let species = species_of(cfg, base_d)?;
+    let base_sp = (species.len() - 1) as u16;
+    let mut sys = System::new(species, sim_box);
+    // base
+    match cfg.chute.base {
+        BaseKind::Flat => {}
+        BaseKind::Bumpy => {
+            for (x, q) in bumpy_base(cfg)? {
+                sys.add_body(base_sp, x, q, [0.0; 3], [0.0; 3]);
+            }
+        }
+        BaseKind::Lammps => {
+            let d = data.as_ref().expect("data file read");
+            for a in d.atoms.iter().filter(|a| a.kind == 1) {
+                let x = wrap_xz(a.x, &sim_box);
+                sys.add_body(base_sp, x, [1.0, 0.0, 0.0, 0.0], [0.0; 3], [0.0; 3]);
+            }
+        }
+    }
+    // mobile bodies
+    match cfg.init.mode {
+        InitMode::Lattice => place_lattice(cfg, &mut sys)?,
+        InitMode::Lammps => {
+            let d = data.as_ref().expect("data file read");
+            place_from_data(cfg, d, &mut sys)?
+        }
+    }
+    Ok(sys)
+}
+
+fn wrap_xz(x: V3, b: &SimBox) -> V3 {
+    [x[0].rem_euclid(b.lx), x[1], x[2].rem_euclid(b.lz)]
+}
+
+/// Highest point of the base (top of its spheres), or 0 for a flat plate [d].
+pub fn base_top(sys: &System) -> f64 {
+    let mut top: f64 = 0.0;
+    for k in 0..sys.n_spheres() {
+        if sys.spheres.frozen[k] {
+            top = top.max(sys.spheres.x[k][1] + sys.spheres.radius[k]);
+        }
+    }
+    top
+}
+
+/// Place the configured bodies on a simple-cubic lattice above the base, with random
+/// orientations and velocities uniform in [−a, a]³.
+pub fn place_lattice(cfg: &Config, sys: &mut System) -> Result<(), ChuteError> {
+    let n_mobile = cfg.species.len();
+    let counts: Vec<usize> = cfg.species.iter().map(|s| s.count).collect();
+    let total: usize = counts.iter().sum();
+    let bound = (0..n_mobile)
+        .map(|k| 2.0 * sys.species[k].bounding_radius())
+        .fold(0.0, f64::max);
+    let a = cfg.init.spacing * bound;
+    let nx = (sys.sim_box.lx / a).floor() as usize;
+    let nz = (sys.sim_box.lz / a).floor() as usize;
+    if nx == 0 || nz == 0 {
+        return Err(ChuteError::Invalid(format!(
+            "chute.lx x chute.lz = {} x {} cannot hold a lattice site of spacing {a:.3} (init.spacing x body size)",
+            sys.sim_box.lx, sys.sim_box.lz
+        )));
+    }
+    let per_layer = nx * nz;
+    let layers = total.div_ceil(per_layer);
+    let y0 = base_top(sys) + 0.5 * a + 0.05;
+    let top = y0 + (layers.max(1) - 1) as f64 * a;
+    if top > cfg.init.max_height {
+        return Err(ChuteError::Invalid(format!(
+            "more bodies than fit: {total} bodies need {layers} lattice layers up to y = {top:.2}, above init.max_height = {} (allowed: at most {} bodies)",
+            cfg.init.max_height,
+            per_layer * (((cfg.init.max_height - y0) / a).floor().max(-1.0) + 1.0) as usize
+        )));
+    }
+    let mut rng = Rng::new(cfg.run.seed);
+    let labels = arrange(&counts, per_layer, cfg.init.arrangement, &mut rng);
+    let amp = cfg.init.velocity_amplitude;
+    let (dx, dz) = (sys.sim_box.lx / nx as f64, sys.sim_box.lz / nz as f64);
+    for (site, &sp) in labels.iter().enumerate() {
+        let layer = site / per_layer;
+        let r = site % per_layer;
+        let (iz, ix) = (r / nx, r % nx);
+        let x = [(ix as f64 + 0.5) * dx, y0 + layer as f64 * a, (iz as f64 + 0.5) * dz];
+        let q = if sys.species[sp].spherical {
+            [1.0, 0.0, 0.0, 0.0]
+        } else {
+            rng.unit_quaternion()
+        };
+        let v = [rng.range(-amp, amp), rng.range(-amp, amp), rng.range(-amp, amp)];
+        sys.add_body(sp as u16, x, q, v, [0.0; 3]);
+    }
+    Ok(())
+}
+
+/// Species label of each lattice site, bottom layer first.
+pub fn arrange(counts: &[usize], per_layer: usize, how: Arrangement, rng: &mut Rng) -> Vec<usize> {
+    let mut labels = Vec::new();
+    match how {
+        Arrangement::Graded => {
+            for (s, &c) in counts.iter().enumerate() {
+                labels.extend(std::iter::repeat_n(s, c));
+            }
+        }
+        Arrangement::Random => {
+            for (s, &c) in counts.iter().enumerate() {
+                labels.extend(std::iter::repeat_n(s, c));
+            }
+            rng.shuffle(&mut labels);
+        }
+        Arrangement::AlternatingLayers => {
+            let mut left = counts.to_vec();
+            let mut s = 0usize;
+            let total: usize = counts.iter().sum();
+            while labels.len() < total {
+                // the next species with bodies left, in turn, fills one whole layer
+                let mut room = per_layer;
+                while room > 0 && labels.len() < total {
+                    while left[s] == 0 {
+                        s = (s + 1) % counts.len();
+                    }
+                    let take = room.min(left[s]);
+                    labels.extend(std::iter::repeat_n(s, take));
+                    left[s] -= take;
+                    room -= take;
+                }
+                s = (s + 1) % counts.len();
+            }
+        }
+    }
+    labels
+}
+
+/// Mobile bodies from a LAMMPS data file: every atom of type ≠ 1 is a sphere of species 0, or,
+/// with `init.pair_bodies`, consecutive ids form one dumbbell of species 0.
+fn place_from_data(cfg: &Config, d: &DataFile, sys: &mut System) -> Result<(), ChuteError> {
+    let moving: Vec<_> = d.atoms.iter().filter(|a| a.kind != 1).collect();
+    let s0: &SpeciesConfig = &cfg.species[0];
+    if cfg.init.pair_bodies {
+        if s0.shape != ShapeKind::Dumbbell {
+            return Err(ChuteError::Invalid(
+                "init.pair_bodies needs species[0].shape = \"dumbbell\"".into(),
+            ));
+        }
+        if moving.len() % 2 != 0 {
+            return Err(ChuteError::Invalid(format!(
+                "{}: {} moving atoms cannot form pairs",
+                cfg.init.data_file,
+                moving.len()
+            )));
+        }
+        let l_expect = (s0.lambda - 1.0) * s0.diameter;
+        for pair in moving.chunks(2) {
+            let (a, b) = (pair[0], pair[1]);
+            let mut sep = vec3::sub(b.x, a.x);
+            let shift = sys.sim_box.min_image_shift(sep);
+            sep = vec3::sub(sep, shift);
+            let l = vec3::norm(sep);
+            if (l - l_expect).abs() > 1e-3 * s0.diameter.max(1.0) {
+                return Err(ChuteError::Invalid(format!(
+                    "atoms {} and {} are {l:.5} apart; species[0] (lambda = {}) needs {l_expect:.5}",
+                    a.id, b.id, s0.lambda
+                )));
+            }
+            let axis = vec3::scale(sep, 1.0 / l);
+            let c = vec3::add(a.x, vec3::scale(sep, 0.5));
+            let q = template_axis_quaternion(&sys.species[0], axis);
+            let v = vec3::scale(vec3::add(a.v, b.v), 0.5);
+            // ω ⟂ axis from the relative velocity of the two centres; spin about the axis is lost
+            let dv = vec3::sub(b.v, a.v);
+            let omega = vec3::scale(vec3::cross(sep, dv), 1.0 / (l * l));
+            sys.add_body(0, wrap_xz(c, &sys.sim_box), q, v, omega);
+        }
+    } else {
+        for a in moving {
+            if (a.diameter - s0.diameter).abs() > 1e-9 {
+                return Err(ChuteError::Invalid(format!(
+                    "atom {} has diameter {} but species[0].diameter = {}",
+                    a.id, a.diameter, s0.diameter
+                )));
+            }
+            sys.add_body(0, wrap_xz(a.x, &sys.sim_box), [1.0, 0.0, 0.0, 0.0], a.v, a.omega);
+        }
+    }
+    Ok(())
+}
+
+/// The orientation that puts a dumbbell species' axis (the line through its two components) along
+/// `axis`.
+fn template_axis_quaternion(s: &Species, axis: V3) -> [f64; 4] {
+    let d = vec3::sub(s.offsets[1], s.offsets[0]);
+    let body_axis = vec3::scale(d, 1.0 / vec3::norm(d));
+    vec3::q_from_to(body_axis, axis)
+}
+
+/// FNV-1a, a stable hash for cache keys.
+pub fn fnv1a(text: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in text.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// The cache file of the bumpy base of `cfg`.
+pub fn base_cache_path(cfg: &Config) -> PathBuf {
+    let ch = &cfg.chute;
+    let c = &cfg.contact;
+    let key = format!(
+        "granflow-base-v1 lx={} lz={} thick={} lambda={} d={} seed={} kn={} kt={} mu={} e={} dt={}",
+        ch.lx, ch.lz, ch.base_thickness, ch.base_lambda, ch.base_diameter, ch.base_seed, c.kn,
+        c.kt_over_kn, c.friction, c.restitution, cfg.run.dt
+    );
+    Path::new(&ch.base_cache).join(format!("base-{:016x}.json", fnv1a(&key)))
+}
+
+/// The bumpy base of `cfg`, from the cache or poured now.
+pub fn bumpy_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
+    let path = base_cache_path(cfg);
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        let rows: Vec<[f64; 7]> = serde_json::from_str(&text).map_err(|e| ChuteError::Cache {
+            path: path.display().to_string(),
+            msg: format!("unreadable ({e}); delete it to pour a new base"),
+        })?;
+        return Ok(rows
+            .into_iter()
+            .map(|r| ([r[0], r[1], r[2]], [r[3], r[4], r[5], r[6]]))
+            .collect());
+    }
+    let base = pour_base(cfg)?;
+    let rows: Vec<[f64; 7]> = base
+        .iter()
+        .map(|(x, q)| [x[0], x[1], x[2], q[0], q[1], q[2], q[3]])
+        .collect();
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| ChuteError::Cache {
+            path: dir.display().to_string(),
+            msg: e.to_string(),
+        })?;
+    }
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_string(&rows).expect("serialise base"))
+        .and_then(|_| std::fs::rename(&tmp, &path))
+        .map_err(|e| ChuteError::Cache {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        })?;
+    Ok(base)
+}
+
+/// Pour near-spherical dumbbells onto the flat plate (gravity normal to it), let them settle,
+/// keep the bodies whose centres lie in [BASE_CUT, BASE_CUT + thickness) and shift them down.
+pub fn pour_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
+    let ch = &cfg.chute;
+    let template = ClumpTemplate::dumbbell(ch.base_diameter, ch.base_lambda);
+    let vol = template.mass_properties(1.0)?.volume;
+    let height = BASE_CUT + ch.base_thickness + 1.5 * ch.base_diameter;
+    let n = (0.60 * ch.lx * ch.lz * height / vol).ceil() as usize;
+    let mut pcfg = cfg.clone();
+    pcfg.species = vec![SpeciesConfig {
+        name: "base-pour".into(),
+        shape: ShapeKind::Dumbbell,
+        diameter: ch.base_diameter,
+        lambda: ch.base_lambda,
+        components: vec![],
+        count: n,
+        density: 6.0 / std::f64::consts::PI,
+    }];
+    pcfg.chute.base = BaseKind::Flat;
+    pcfg.chute.wall = true;
+    pcfg.chute.angle_deg = 0.0;
+    pcfg.init.mode = InitMode::Lattice;
+    pcfg.init.arrangement = Arrangement::Random;
+    pcfg.init.max_height = 1e6;
+    pcfg.run.seed = ch.base_seed;
+    let sys = build_system(&pcfg)?;
+    let mut solver = Solver::new(pcfg, sys)?;
+    // fall and settle: at least 8 time units, then until the kinetic energy per body < 1e-6
+    let dt = solver.dt;
+    let chunk = (1.0 / dt).round() as u64;
+    let mut t_units = 0;
+    loop {
+        for _ in 0..chunk {
+            solver.step()?;
+        }
+        t_units += 1;
+        let ke = solver.sys().kinetic_energy() / n as f64;
+        if (t_units >= 8 && ke < 1e-6) || t_units >= 40 {
+            break;
+        }
+    }
+    let sys = solver.sys();
+    let mut out: Vec<(u32, BaseBody)> = Vec::new();
+    for b in 0..sys.n_bodies() {
+        let x = sys.bodies.x[b];
+        if x[1] >= BASE_CUT && x[1] < BASE_CUT + ch.base_thickness {
+            out.push((sys.bodies.id[b], ([x[0], x[1] - BASE_CUT, x[2]], sys.bodies.q[b])));
+        }
+    }
+    out.sort_by_key(|o| o.0);
+    Ok(out.into_iter().map(|o| o.1).collect())
+}

@@ -1,0 +1,510 @@
+//! The run configuration: a TOML file whose every field has a unit, a default from the paper and an
+//! allowed range. Unknown fields are refused; [`Config::validate`] checks every range and names the
+//! field in its message before anything runs.
+//!
+//! Units throughout: length d (unit-sphere diameter), mass m (unit-sphere mass), time √(d/g),
+//! force mg.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// A configuration error: which field, what it holds, what is allowed.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config field `{field}` = {value} is out of range: allowed {allowed}")]
+    Range {
+        field: String,
+        value: String,
+        allowed: String,
+    },
+    #[error("config: {0}")]
+    Parse(String),
+    #[error("config file {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("config: {0}")]
+    Invalid(String),
+}
+
+fn range_err(field: &str, value: impl std::fmt::Display, allowed: &str) -> ConfigError {
+    ConfigError::Range {
+        field: field.to_string(),
+        value: value.to_string(),
+        allowed: allowed.to_string(),
+    }
+}
+
+/// How the normal damping coefficient of a contact is chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DampingMode {
+    /// γ_n computed for every pair of body masses so that every pair has restitution `e`
+    /// (physics.md §1.2: γ_n = 2√(k_n/m_eff)(−ln e)/√(π² + ln² e)).
+    Restitution,
+    /// One fixed γ_n for every pair (Silbert's 50, or 51.4275 as in the LAMMPS decks);
+    /// the restitution then depends on m_eff.
+    FixedGamma,
+}
+
+/// `[contact]`: the L3 linear spring-dashpot + tangential history + Coulomb law.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContactConfig {
+    /// Normal stiffness k_n [mg/d]. Default 2e5.
+    pub kn: f64,
+    /// Tangential stiffness as a fraction of k_n. Default 2/7.
+    pub kt_over_kn: f64,
+    /// Coulomb friction coefficient μ_p. Default 0.5.
+    pub friction: f64,
+    /// Normal coefficient of restitution e, used when `damping = "restitution"`. Default 0.88.
+    pub restitution: f64,
+    /// "restitution" (default) or "fixed_gamma".
+    pub damping: DampingMode,
+    /// γ_n [√(g/d)] used when `damping = "fixed_gamma"`. Default 50 (Silbert).
+    pub gamma_n: f64,
+    /// Tangential damping γ_t [√(g/d)]. 0 in L3.
+    pub gamma_t: f64,
+}
+
+impl Default for ContactConfig {
+    fn default() -> Self {
+        ContactConfig {
+            kn: 2.0e5,
+            kt_over_kn: 2.0 / 7.0,
+            friction: 0.5,
+            restitution: 0.88,
+            damping: DampingMode::Restitution,
+            gamma_n: 50.0,
+            gamma_t: 0.0,
+        }
+    }
+}
+
+/// The shape of a species.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShapeKind {
+    Sphere,
+    Dumbbell,
+    Clump,
+}
+
+/// `[[species]]`: one kind of body and how many of it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeciesConfig {
+    /// A name used in outputs.
+    pub name: String,
+    /// "sphere", "dumbbell" or "clump".
+    #[serde(default = "default_shape")]
+    pub shape: ShapeKind,
+    /// Component sphere diameter [d]. Default 1.
+    #[serde(default = "one")]
+    pub diameter: f64,
+    /// Dumbbell aspect ratio λ = (length)/d ≥ 1; centres (λ−1)d apart. Default 1.
+    #[serde(default = "one")]
+    pub lambda: f64,
+    /// For `shape = "clump"`: component spheres as [x, y, z, diameter] in the template frame [d].
+    #[serde(default)]
+    pub components: Vec<[f64; 4]>,
+    /// Number of bodies.
+    #[serde(default)]
+    pub count: usize,
+    /// Material density ρ_p [m/d³]. Default 6/π (unit sphere of unit mass).
+    #[serde(default = "default_density")]
+    pub density: f64,
+}
+
+fn default_shape() -> ShapeKind {
+    ShapeKind::Sphere
+}
+fn one() -> f64 {
+    1.0
+}
+fn default_density() -> f64 {
+    6.0 / std::f64::consts::PI
+}
+
+/// What the chute's bottom is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BaseKind {
+    /// A frozen slice of a poured random packing of near-spherical dumbbells, on a flat plate.
+    Bumpy,
+    /// Only the flat frictional plate at y = 0.
+    Flat,
+    /// The frozen bodies (type 1) of `init.data_file` (a LAMMPS data file).
+    Lammps,
+}
+
+/// `[chute]`: box, inclination and base.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ChuteConfig {
+    /// Inclination β [degrees]; gravity is g(sin β, −cos β, 0).
+    pub angle_deg: f64,
+    /// Gravitational acceleration g [g]. Default 1.
+    pub gravity: f64,
+    /// Periodic length along the flow, x [d]. Default 20.
+    pub lx: f64,
+    /// Periodic length along the vorticity, z [d]. Default 20.
+    pub lz: f64,
+    /// "bumpy" (default), "flat" or "lammps".
+    pub base: BaseKind,
+    /// Thickness of the frozen slice [d]. Default 1.2.
+    pub base_thickness: f64,
+    /// Aspect ratio of the base's near-spherical dumbbells. Default 1.0005.
+    pub base_lambda: f64,
+    /// Component diameter of the base bodies [d]. Default 1.
+    pub base_diameter: f64,
+    /// Seed of the base pour.
+    pub base_seed: u64,
+    /// Directory where generated bases are cached.
+    pub base_cache: String,
+    /// A mobile body whose centre rises above this height [d] is an error. Default 500.
+    pub escape_height: f64,
+    /// Whether the flat plate at y = 0 exerts contact forces (the same law). Default true.
+    pub wall: bool,
+}
+
+impl Default for ChuteConfig {
+    fn default() -> Self {
+        ChuteConfig {
+            angle_deg: 24.0,
+            gravity: 1.0,
+            lx: 20.0,
+            lz: 20.0,
+            base: BaseKind::Bumpy,
+            base_thickness: 1.2,
+            base_lambda: 1.0005,
+            base_diameter: 1.0,
+            base_seed: 2001,
+            base_cache: "runs/cache".to_string(),
+            escape_height: 500.0,
+            wall: true,
+        }
+    }
+}
+
+/// How the species are arranged on the starting lattice.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Arrangement {
+    /// Species shuffled at random over the lattice sites.
+    Random,
+    /// Alternating horizontal layers of the species (homogeneous protocol).
+    AlternatingLayers,
+    /// The species in turn from the bottom up (normally graded protocol).
+    Graded,
+}
+
+/// How the starting state is made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitMode {
+    /// Bodies on a simple-cubic lattice above the base with random velocities.
+    Lattice,
+    /// Read bodies from a LAMMPS data file (atom_style sphere).
+    Lammps,
+}
+
+/// `[init]`: the starting state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InitConfig {
+    /// "lattice" (default) or "lammps".
+    pub mode: InitMode,
+    /// "random", "alternating_layers" or "graded".
+    pub arrangement: Arrangement,
+    /// Lattice spacing as a multiple of the largest body's bounding diameter. Default 1.05.
+    pub spacing: f64,
+    /// Highest lattice site [d]; more bodies than fit below it is an error. Default 400.
+    pub max_height: f64,
+    /// Initial velocities uniform in [−a, a]³ [√(gd)]. Default 0.5.
+    pub velocity_amplitude: f64,
+    /// LAMMPS data file for `mode = "lammps"` or `chute.base = "lammps"`.
+    pub data_file: String,
+    /// In the data file, consecutive ids of moving atoms form dumbbells (pairs). Default false.
+    pub pair_bodies: bool,
+}
+
+impl Default for InitConfig {
+    fn default() -> Self {
+        InitConfig {
+            mode: InitMode::Lattice,
+            arrangement: Arrangement::Random,
+            spacing: 1.05,
+            max_height: 400.0,
+            velocity_amplitude: 0.5,
+            data_file: String::new(),
+            pair_bodies: false,
+        }
+    }
+}
+
+/// `[run]`: time stepping and outputs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Time step [√(d/g)]. Default 1e-4.
+    pub dt: f64,
+    /// Simulated duration [√(d/g)]. Default 5.
+    pub duration: f64,
+    /// Seed of every random choice of the run (lattice, velocities, orientations).
+    pub seed: u64,
+    /// Publish a frame every this many steps. Default 100.
+    pub sample_every: u64,
+    /// Write a checkpoint every this many steps (0: only at the end). Default 100000.
+    pub checkpoint_every: u64,
+    /// Thermo line (energy.csv) every this many steps. Default 1000.
+    pub thermo_every: u64,
+    /// Stop when a contact overlap exceeds this fraction of the smaller diameter. Default 0.1.
+    pub max_overlap: f64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            dt: 1.0e-4,
+            duration: 5.0,
+            seed: 1,
+            sample_every: 100,
+            checkpoint_every: 100_000,
+            thermo_every: 1000,
+            max_overlap: 0.1,
+        }
+    }
+}
+
+/// `[neighbor]`: Verlet lists.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NeighborConfig {
+    /// Verlet skin [d]; the list is rebuilt when a sphere has moved more than skin/2. Default 0.2.
+    pub skin: f64,
+    /// Re-sort bodies by cell every this many list rebuilds (0: never). Default 10.
+    pub sort_every: u64,
+}
+
+impl Default for NeighborConfig {
+    fn default() -> Self {
+        NeighborConfig {
+            skin: 0.2,
+            sort_every: 10,
+        }
+    }
+}
+
+/// The whole run configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    #[serde(default)]
+    pub run: RunConfig,
+    #[serde(default)]
+    pub contact: ContactConfig,
+    #[serde(default)]
+    pub chute: ChuteConfig,
+    #[serde(default)]
+    pub neighbor: NeighborConfig,
+    #[serde(default)]
+    pub init: InitConfig,
+    #[serde(default = "default_species")]
+    pub species: Vec<SpeciesConfig>,
+}
+
+fn default_species() -> Vec<SpeciesConfig> {
+    vec![SpeciesConfig {
+        name: "sphere".into(),
+        shape: ShapeKind::Sphere,
+        diameter: 1.0,
+        lambda: 1.0,
+        components: vec![],
+        count: 800,
+        density: default_density(),
+    }]
+}
+
+impl Default for Config {
+    /// The built-in default: a small monodisperse sphere chute (10 × 10 base, 800 spheres)
+    /// at β = 24° for 5 time units.
+    fn default() -> Self {
+        Config {
+            run: RunConfig::default(),
+            contact: ContactConfig::default(),
+            chute: ChuteConfig {
+                lx: 10.0,
+                lz: 10.0,
+                ..ChuteConfig::default()
+            },
+            neighbor: NeighborConfig::default(),
+            init: InitConfig::default(),
+            species: default_species(),
+        }
+    }
+}
+
+impl Config {
+    /// Parse TOML text; unknown fields are errors that name the field.
+    pub fn from_toml(text: &str) -> Result<Config, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        Ok(cfg)
+    }
+
+    /// Read and parse a file.
+    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            path: path.display().to_string(),
+            source: e,
+        })?;
+        Config::from_toml(&text)
+    }
+
+    /// The TOML text of this configuration (every field written out).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serialises")
+    }
+
+    /// Number of simulation steps: round(duration / dt).
+    pub fn steps(&self) -> u64 {
+        (self.run.duration / self.run.dt).round() as u64
+    }
+
+    /// Check every field's range. The message names the field and the allowed range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let r = &self.run;
+        pos("run.dt", r.dt)?;
+        if !(r.duration.is_finite() && r.duration >= 0.0) {
+            return Err(range_err("run.duration", r.duration, "[0, inf)"));
+        }
+        if r.sample_every == 0 {
+            return Err(range_err("run.sample_every", 0, "integers >= 1"));
+        }
+        if r.thermo_every == 0 {
+            return Err(range_err("run.thermo_every", 0, "integers >= 1"));
+        }
+        if !(r.max_overlap > 0.0 && r.max_overlap <= 1.0) {
+            return Err(range_err("run.max_overlap", r.max_overlap, "(0, 1]"));
+        }
+        let c = &self.contact;
+        pos("contact.kn", c.kn)?;
+        if !(c.kt_over_kn.is_finite() && c.kt_over_kn >= 0.0) {
+            return Err(range_err("contact.kt_over_kn", c.kt_over_kn, "[0, inf)"));
+        }
+        if !(c.friction.is_finite() && c.friction >= 0.0) {
+            return Err(range_err("contact.friction", c.friction, "[0, inf)"));
+        }
+        if !(c.restitution > 0.0 && c.restitution <= 1.0) {
+            return Err(range_err("contact.restitution", c.restitution, "(0, 1]"));
+        }
+        if !(c.gamma_n.is_finite() && c.gamma_n >= 0.0) {
+            return Err(range_err("contact.gamma_n", c.gamma_n, "[0, inf)"));
+        }
+        if !(c.gamma_t.is_finite() && c.gamma_t >= 0.0) {
+            return Err(range_err("contact.gamma_t", c.gamma_t, "[0, inf)"));
+        }
+        let ch = &self.chute;
+        if !(ch.angle_deg.is_finite() && ch.angle_deg > -90.0 && ch.angle_deg < 90.0) {
+            return Err(range_err("chute.angle_deg", ch.angle_deg, "(-90, 90)"));
+        }
+        if !(ch.gravity.is_finite() && ch.gravity >= 0.0) {
+            return Err(range_err("chute.gravity", ch.gravity, "[0, inf)"));
+        }
+        pos("chute.base_thickness", ch.base_thickness)?;
+        if !(ch.base_lambda.is_finite() && ch.base_lambda >= 1.0 && ch.base_lambda < 3.0) {
+            return Err(range_err("chute.base_lambda", ch.base_lambda, "[1, 3)"));
+        }
+        pos("chute.base_diameter", ch.base_diameter)?;
+        pos("chute.escape_height", ch.escape_height)?;
+        pos("neighbor.skin", self.neighbor.skin)?;
+        let i = &self.init;
+        if !(i.spacing.is_finite() && i.spacing >= 1.0) {
+            return Err(range_err("init.spacing", i.spacing, "[1, inf)"));
+        }
+        pos("init.max_height", i.max_height)?;
+        if !(i.velocity_amplitude.is_finite() && i.velocity_amplitude >= 0.0) {
+            return Err(range_err(
+                "init.velocity_amplitude",
+                i.velocity_amplitude,
+                "[0, inf)",
+            ));
+        }
+        let needs_file = i.mode == InitMode::Lammps || ch.base == BaseKind::Lammps;
+        if needs_file && i.data_file.is_empty() {
+            return Err(ConfigError::Invalid(
+                "init.data_file must name a LAMMPS data file when init.mode or chute.base is \"lammps\""
+                    .into(),
+            ));
+        }
+        if self.species.is_empty() {
+            return Err(ConfigError::Invalid(
+                "at least one [[species]] is required".into(),
+            ));
+        }
+        if self.species.len() > 255 {
+            return Err(range_err("species", self.species.len(), "1 to 255 species"));
+        }
+        let mut max_extent: f64 = ch.base_diameter * ch.base_lambda;
+        for (k, s) in self.species.iter().enumerate() {
+            let f = |name: &str| format!("species[{k}].{name}");
+            if !(s.diameter.is_finite() && s.diameter > 0.0) {
+                return Err(range_err(&f("diameter"), s.diameter, "(0, inf)"));
+            }
+            if !(s.lambda.is_finite() && s.lambda >= 1.0 && s.lambda <= 3.0) {
+                return Err(range_err(&f("lambda"), s.lambda, "[1, 3]"));
+            }
+            if !(s.density.is_finite() && s.density > 0.0) {
+                return Err(range_err(&f("density"), s.density, "(0, inf)"));
+            }
+            if s.shape == ShapeKind::Clump && s.components.is_empty() {
+                return Err(ConfigError::Invalid(format!(
+                    "{} must list at least one [x, y, z, diameter] for shape = \"clump\"",
+                    f("components")
+                )));
+            }
+            for (j, c) in s.components.iter().enumerate() {
+                if !(c[3].is_finite() && c[3] > 0.0) {
+                    return Err(range_err(&format!("species[{k}].components[{j}][3] (diameter)"), c[3], "(0, inf)"));
+                }
+                if !c.iter().all(|v| v.is_finite()) {
+                    return Err(ConfigError::Invalid(format!(
+                        "species[{k}].components[{j}] has a non-finite value"
+                    )));
+                }
+            }
+            let template = crate::body::template_of(s);
+            template.validate().map_err(|e| {
+                ConfigError::Invalid(format!("species[{k}] (`{}`): {e}", s.name))
+            })?;
+            max_extent = max_extent.max(2.0 * template.max_extent());
+        }
+        // The box must hold a body and keep periodic images unique: L >= 3 (largest pair cutoff).
+        let cutoff = max_extent + self.neighbor.skin;
+        let min_l = 3.0 * cutoff;
+        for (name, l) in [("chute.lx", ch.lx), ("chute.lz", ch.lz)] {
+            if !(l.is_finite() && l >= min_l) {
+                return Err(range_err(
+                    name,
+                    l,
+                    &format!("[{min_l:.3}, inf) (3 x the largest body size + skin)"),
+                ));
+            }
+        }
+        if i.mode == InitMode::Lattice && self.species.iter().all(|s| s.count == 0) {
+            return Err(ConfigError::Invalid(
+                "no bodies: every [[species]] has count = 0".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn pos(field: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(range_err(field, v, "(0, inf)"))
+    }
+}

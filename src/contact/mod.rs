@@ -1,0 +1,8 @@
+//! Contact mechanics: the pure L3 force law ([`law`]) and the one owner of tangential history
+//! ([`history`]).
+
+pub mod history;
+pub mod law;
+
+pub use history::ContactHistory;
+pub use law::{DampingTable, LawParams};

@@ -1,0 +1,112 @@
+//! Time integration: velocity Verlet for translation; for non-spherical bodies the symplectic,
+//! norm-preserving splitting of the free rotor of Dullweber, Leimkuhler & McLachlan (1997) — the
+//! scheme LAMMPS calls NO_SQUISH (Miller et al. 2002) — with the space-frame angular momentum L as
+//! the state.
+//!
+//! One step of length h:
+//! ```text
+//! v += h/2 F/m;   L += h/2 τ                       (half kick)
+//! x += h v;       q ← free rotation of q by L over h (five body-axis sub-rotations
+//!                    x(h/2) y(h/2) z(h) y(h/2) x(h/2); each is q ← q ⊗ (cos φ/2, sin φ/2 e_k)
+//!                    with φ = (h_k) L_k/I_k in the body frame, and L_body rotated by −φ)
+//! forces at the new positions
+//! v += h/2 F/m;   L += h/2 τ;   ω = R I⁻¹ Rᵀ L
+//! ```
+//! Spheres (one centred component, isotropic I) carry no orientation: ω = L/I.
+
+use crate::state::{angular_velocity, System};
+use crate::vec3::{self, V3};
+use rayon::prelude::*;
+
+/// Rotate the body-frame angular momentum `lb` and orientation `q` about body axis `k` for a
+/// time `h`.
+#[inline(always)]
+fn sub_rotation(q: &mut [f64; 4], lb: &mut V3, inertia: &V3, k: usize, h: f64) {
+    let phi = h * lb[k] / inertia[k];
+    let (s, c) = (0.5 * phi).sin_cos();
+    let mut e = [c, 0.0, 0.0, 0.0];
+    e[k + 1] = s;
+    *q = vec3::qmul(*q, e);
+    let (a, b) = ((k + 1) % 3, (k + 2) % 3);
+    let (sp, cp) = phi.sin_cos();
+    let (la, lbb) = (lb[a], lb[b]);
+    lb[a] = cp * la + sp * lbb;
+    lb[b] = -sp * la + cp * lbb;
+}
+
+/// Free rotation of orientation `q` under constant space-frame angular momentum `l` for time `h`.
+#[inline]
+pub fn free_rotation(q: [f64; 4], l: V3, inertia: &V3, h: f64) -> [f64; 4] {
+    let r = vec3::qmat(q);
+    let mut lb = vec3::mat_t_vec(&r, l);
+    let mut q = q;
+    sub_rotation(&mut q, &mut lb, inertia, 0, 0.5 * h);
+    sub_rotation(&mut q, &mut lb, inertia, 1, 0.5 * h);
+    sub_rotation(&mut q, &mut lb, inertia, 2, h);
+    sub_rotation(&mut q, &mut lb, inertia, 1, 0.5 * h);
+    sub_rotation(&mut q, &mut lb, inertia, 0, 0.5 * h);
+    vec3::qnormalize(q)
+}
+
+/// First half of the step: half kick, drift and rotation of every mobile body.
+pub fn initial_integrate(sys: &mut System, dt: f64) {
+    let species = &sys.species;
+    let b = &mut sys.bodies;
+    (
+        &mut b.x,
+        &mut b.v,
+        &mut b.q,
+        &mut b.l,
+        &mut b.omega,
+        &b.f,
+        &b.t,
+        &b.species,
+    )
+        .into_par_iter()
+        .with_min_len(1024)
+        .for_each(|(x, v, q, l, om, f, t, &s)| {
+            let s = &species[s as usize];
+            if s.frozen {
+                return;
+            }
+            let hm = 0.5 * dt / s.mass;
+            for k in 0..3 {
+                v[k] += hm * f[k];
+                x[k] += dt * v[k];
+                l[k] += 0.5 * dt * t[k];
+            }
+            if !s.spherical {
+                *q = free_rotation(*q, *l, &s.inertia, dt);
+            }
+            *om = angular_velocity(s, *q, *l);
+        });
+}
+
+/// Second half of the step: half kick with the new forces, then ω from L.
+pub fn final_integrate(sys: &mut System, dt: f64) {
+    let species = &sys.species;
+    let b = &mut sys.bodies;
+    (
+        &mut b.v,
+        &mut b.l,
+        &mut b.omega,
+        &b.q,
+        &b.f,
+        &b.t,
+        &b.species,
+    )
+        .into_par_iter()
+        .with_min_len(1024)
+        .for_each(|(v, l, om, q, f, t, &s)| {
+            let s = &species[s as usize];
+            if s.frozen {
+                return;
+            }
+            let hm = 0.5 * dt / s.mass;
+            for k in 0..3 {
+                v[k] += hm * f[k];
+                l[k] += 0.5 * dt * t[k];
+            }
+            *om = angular_velocity(s, *q, *l);
+        });
+}

@@ -1,0 +1,282 @@
+//! Neighbour search over component spheres: a cell grid for the build, then a half Verlet list
+//! with skin, rebuilt when any sphere has moved more than skin/2 since the last build.
+//!
+//! Periodic images in x and z are one mechanism: every pair carries the image shift of its second
+//! sphere (x_i − x_j − shift is the minimum-image separation), fixed between rebuilds. Ghost
+//! spheres of a future domain decomposition would enter the same table as (index, shift) entries.
+//!
+//! The list is stored by rows: the pairs of sphere i are `row_start[i]..row_start[i+1]`, with j > i.
+//! A transposed index (`trans_start`, `trans_pair`) lists, for each sphere, the pairs in which it
+//! is the second partner, in increasing pair order, so forces can be gathered per sphere without
+//! locks and in a fixed order.
+
+use crate::state::{SimBox, Spheres};
+use crate::vec3::{self, V3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// The half Verlet list.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct NeighborList {
+    pub pair_i: Vec<u32>,
+    pub pair_j: Vec<u32>,
+    /// Image shift of j: the separation is x_i − x_j − shift [d].
+    pub shift: Vec<V3>,
+    pub row_start: Vec<u32>,
+    pub trans_start: Vec<u32>,
+    pub trans_pair: Vec<u32>,
+    /// Sphere positions at the last build.
+    pub x_build: Vec<V3>,
+    /// Verlet skin [d].
+    pub skin: f64,
+    /// Number of builds so far.
+    pub builds: u64,
+}
+
+impl NeighborList {
+    pub fn new(skin: f64) -> Self {
+        NeighborList {
+            skin,
+            ..Default::default()
+        }
+    }
+
+    pub fn n_pairs(&self) -> usize {
+        self.pair_i.len()
+    }
+
+    /// The largest squared displacement of any sphere since the last build, and the first sphere
+    /// (lowest index) whose position is not finite, if any.
+    pub fn max_displacement2(&self, x: &[V3]) -> (f64, Option<usize>) {
+        x.par_iter()
+            .zip(self.x_build.par_iter())
+            .enumerate()
+            .with_min_len(2048)
+            .map(|(i, (a, b))| {
+                let d2 = vec3::norm2(vec3::sub(*a, *b));
+                if d2.is_finite() {
+                    (d2, None)
+                } else {
+                    (0.0, Some(i))
+                }
+            })
+            .reduce(
+                || (0.0, None),
+                |a, b| {
+                    let bad = match (a.1, b.1) {
+                        (Some(x), Some(y)) => Some(x.min(y)),
+                        (x, None) => x,
+                        (None, y) => y,
+                    };
+                    (a.0.max(b.0), bad)
+                },
+            )
+    }
+
+    /// Whether a sphere has moved more than half the skin.
+    pub fn needs_rebuild(&self, d2max: f64) -> bool {
+        self.x_build.is_empty() || d2max > 0.25 * self.skin * self.skin
+    }
+
+    /// Build the list from scratch. Pairs of the same body and pairs of two frozen spheres are
+    /// excluded; a pair is listed when r < R_i + R_j + skin.
+    pub fn build(&mut self, sp: &Spheres, sim_box: &SimBox) {
+        let n = sp.x.len();
+        let skin = self.skin;
+        let rmax = sp.radius.iter().cloned().fold(0.0, f64::max);
+        let cutoff = 2.0 * rmax + skin;
+        let grid = CellGrid::new(&sp.x, sim_box, cutoff);
+        let (cell_start, cell_items, cell_of) = grid.bin(&sp.x);
+
+        const CHUNK: usize = 256;
+        let chunks: Vec<(Vec<u32>, Vec<u32>, Vec<V3>)> = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|c| {
+                let lo = c * CHUNK;
+                let hi = ((c + 1) * CHUNK).min(n);
+                let mut counts = Vec::with_capacity(hi - lo);
+                let mut js = Vec::with_capacity((hi - lo) * 8);
+                let mut shifts = Vec::with_capacity((hi - lo) * 8);
+                for i in lo..hi {
+                    let before = js.len();
+                    let xi = sp.x[i];
+                    let ri = sp.radius[i];
+                    let bi = sp.body[i];
+                    let fi = sp.frozen[i];
+                    let (cx, cy, cz) = cell_of[i];
+                    for dy in -1i64..=1 {
+                        let y = cy as i64 + dy;
+                        if y < 0 || y >= grid.ny as i64 {
+                            continue;
+                        }
+                        for dz in -1i64..=1 {
+                            let z = (cz as i64 + dz).rem_euclid(grid.nz as i64) as usize;
+                            for dx in -1i64..=1 {
+                                let x = (cx as i64 + dx).rem_euclid(grid.nx as i64) as usize;
+                                let cell = grid.index(x, y as usize, z);
+                                for &j in &cell_items
+                                    [cell_start[cell] as usize..cell_start[cell + 1] as usize]
+                                {
+                                    let j = j as usize;
+                                    if j <= i || sp.body[j] == bi || (fi && sp.frozen[j]) {
+                                        continue;
+                                    }
+                                    let d = vec3::sub(xi, sp.x[j]);
+                                    let s = sim_box.min_image_shift(d);
+                                    let d = vec3::sub(d, s);
+                                    let rc = ri + sp.radius[j] + skin;
+                                    if vec3::norm2(d) < rc * rc {
+                                        js.push(j as u32);
+                                        shifts.push(s);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    counts.push((js.len() - before) as u32);
+                }
+                (counts, js, shifts)
+            })
+            .collect();
+
+        let total: usize = chunks.iter().map(|c| c.1.len()).sum();
+        let mut pair_i = Vec::with_capacity(total);
+        let mut pair_j = Vec::with_capacity(total);
+        let mut shift = Vec::with_capacity(total);
+        let mut row_start = Vec::with_capacity(n + 1);
+        row_start.push(0u32);
+        let mut i = 0u32;
+        for (counts, js, shifts) in chunks {
+            for c in counts {
+                for _ in 0..c {
+                    pair_i.push(i);
+                }
+                row_start.push(row_start.last().unwrap() + c);
+                i += 1;
+            }
+            pair_j.extend_from_slice(&js);
+            shift.extend_from_slice(&shifts);
+        }
+        // transpose: pairs in which each sphere is the second partner, in pair order
+        let mut trans_start = vec![0u32; n + 1];
+        for &j in &pair_j {
+            trans_start[j as usize + 1] += 1;
+        }
+        for k in 0..n {
+            trans_start[k + 1] += trans_start[k];
+        }
+        let mut fill = trans_start.clone();
+        let mut trans_pair = vec![0u32; total];
+        for (k, &j) in pair_j.iter().enumerate() {
+            trans_pair[fill[j as usize] as usize] = k as u32;
+            fill[j as usize] += 1;
+        }
+        self.pair_i = pair_i;
+        self.pair_j = pair_j;
+        self.shift = shift;
+        self.row_start = row_start;
+        self.trans_start = trans_start;
+        self.trans_pair = trans_pair;
+        self.x_build = sp.x.clone();
+        self.builds += 1;
+    }
+
+    /// The pair index of (i, j), i < j, if listed.
+    pub fn find(&self, i: usize, j: usize) -> Option<usize> {
+        let (lo, hi) = (
+            self.row_start[i] as usize,
+            self.row_start[i + 1] as usize,
+        );
+        (lo..hi).find(|&k| self.pair_j[k] as usize == j)
+    }
+}
+
+/// A cell grid over the box: periodic in x and z, bounded in y by the spheres' extent.
+pub struct CellGrid {
+    pub nx: usize,
+    pub ny: usize,
+    pub nz: usize,
+    wx: f64,
+    wy: f64,
+    wz: f64,
+    y0: f64,
+    lx: f64,
+    lz: f64,
+}
+
+impl CellGrid {
+    /// Cells at least `cutoff` wide; at least 3 per periodic direction.
+    pub fn new(x: &[V3], sim_box: &SimBox, cutoff: f64) -> CellGrid {
+        let (mut ylo, mut yhi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for p in x {
+            ylo = ylo.min(p[1]);
+            yhi = yhi.max(p[1]);
+        }
+        if !ylo.is_finite() {
+            ylo = 0.0;
+            yhi = 0.0;
+        }
+        let nx = ((sim_box.lx / cutoff).floor() as usize).max(3);
+        let nz = ((sim_box.lz / cutoff).floor() as usize).max(3);
+        let ny = (((yhi - ylo) / cutoff).floor() as usize + 1).max(1);
+        CellGrid {
+            nx,
+            ny,
+            nz,
+            wx: sim_box.lx / nx as f64,
+            wy: cutoff,
+            wz: sim_box.lz / nz as f64,
+            y0: ylo,
+            lx: sim_box.lx,
+            lz: sim_box.lz,
+        }
+    }
+
+    #[inline]
+    pub fn index(&self, x: usize, y: usize, z: usize) -> usize {
+        (y * self.nz + z) * self.nx + x
+    }
+
+    pub fn n_cells(&self) -> usize {
+        self.nx * self.ny * self.nz
+    }
+
+    /// The (x, y, z) cell of a position.
+    #[inline]
+    pub fn cell_of(&self, p: V3) -> (usize, usize, usize) {
+        let xw = p[0].rem_euclid(self.lx);
+        let zw = p[2].rem_euclid(self.lz);
+        let cx = ((xw / self.wx) as usize).min(self.nx - 1);
+        let cz = ((zw / self.wz) as usize).min(self.nz - 1);
+        let cy = (((p[1] - self.y0) / self.wy).max(0.0) as usize).min(self.ny - 1);
+        (cx, cy, cz)
+    }
+
+    /// Counting sort of the spheres into cells: (cell_start, items, cell of each sphere).
+    #[allow(clippy::type_complexity)]
+    pub fn bin(&self, x: &[V3]) -> (Vec<u32>, Vec<u32>, Vec<(u32, u32, u32)>) {
+        let cells: Vec<(u32, u32, u32)> = x
+            .iter()
+            .map(|&p| {
+                let (a, b, c) = self.cell_of(p);
+                (a as u32, b as u32, c as u32)
+            })
+            .collect();
+        let nc = self.n_cells();
+        let mut start = vec![0u32; nc + 1];
+        for &(a, b, c) in &cells {
+            start[self.index(a as usize, b as usize, c as usize) + 1] += 1;
+        }
+        for k in 0..nc {
+            start[k + 1] += start[k];
+        }
+        let mut fill = start.clone();
+        let mut items = vec![0u32; x.len()];
+        for (i, &(a, b, c)) in cells.iter().enumerate() {
+            let cell = self.index(a as usize, b as usize, c as usize);
+            items[fill[cell] as usize] = i as u32;
+            fill[cell] += 1;
+        }
+        (start, items, cells)
+    }
+}

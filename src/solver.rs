@@ -1,0 +1,516 @@
+//! One time step in the paper's order, with per-stage timers:
+//! half kick + drift + rotation → sphere positions → (neighbour rebuild) → contact forces →
+//! gravity + reduction onto bodies → half kick.
+//!
+//! Forces are computed without locks and in a fixed order, whatever the thread count:
+//! pass A evaluates every listed pair independently (force and spring of pair k written to slot k);
+//! pass B gathers, for each sphere, its own row, then the pairs where it is the second partner (in
+//! pair order), then the plate; pass C sums the spheres of each body. So 1 and N threads give the
+//! same bits.
+
+use crate::body::Species;
+use crate::config::Config;
+use crate::contact::law::{l3_pair, DampingTable, LawParams};
+use crate::contact::ContactHistory;
+use crate::integrate;
+use crate::neighbor::NeighborList;
+use crate::state::System;
+use crate::vec3::{self, V3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Why a run stopped early.
+#[derive(Debug, thiserror::Error)]
+pub enum SolverError {
+    #[error("blow-up at step {step}: body {body} has a non-finite position")]
+    NonFinite { step: u64, body: u32 },
+    #[error("blow-up at step {step}: overlap {overlap:.4} between bodies {body_a} and {body_b} exceeds run.max_overlap = {limit} of the smaller diameter")]
+    Overlap {
+        step: u64,
+        body_a: u32,
+        body_b: u32,
+        overlap: f64,
+        limit: f64,
+    },
+    #[error("body {body} escaped at step {step}: y = {y:.3} is {where_}")]
+    Escaped {
+        step: u64,
+        body: u32,
+        y: f64,
+        where_: String,
+    },
+    #[error("time step run.dt = {dt} is too large for the contact time t_c = {tc:.3e}: allowed dt <= t_c/10 = {max:.3e}")]
+    TimeStep { dt: f64, tc: f64, max: f64 },
+}
+
+/// Wall-clock seconds spent in each stage.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct StageTimers {
+    pub neighbor: f64,
+    pub contacts: f64,
+    pub integrate: f64,
+    pub other: f64,
+}
+
+/// Everything the solver carries from step to step (what a checkpoint holds).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SolverState {
+    pub step: u64,
+    pub sys: System,
+    pub nlist: NeighborList,
+    pub history: ContactHistory,
+    /// Sphere index of each sphere id.
+    pub index_of_id: Vec<u32>,
+    /// Force the flow exerted on the base and plate during the last step [mg].
+    pub base_force: V3,
+}
+
+/// The time stepper.
+pub struct Solver {
+    pub cfg: Config,
+    pub st: SolverState,
+    pub law: LawParams,
+    pub damping: DampingTable,
+    pub gravity: V3,
+    pub dt: f64,
+    pub timers: StageTimers,
+    /// Per-pair force on the first sphere, from the last force evaluation [mg].
+    pub pair_force: Vec<V3>,
+    /// Per-pair n × F_t (torque on i is −R_i of it) [mg].
+    pub pair_w: Vec<V3>,
+    /// Per-sphere force from the plate [mg].
+    pub wall_force: Vec<V3>,
+    wall_on: bool,
+    escape_height: f64,
+}
+
+impl Solver {
+    /// A solver for a prepared system; builds the neighbour list and the forces at t = 0.
+    pub fn new(cfg: Config, sys: System) -> Result<Solver, SolverError> {
+        let n_spheres = sys.n_spheres();
+        let index_of_id: Vec<u32> = {
+            let mut v = vec![0u32; n_spheres];
+            for (k, &id) in sys.spheres.id.iter().enumerate() {
+                v[id as usize] = k as u32;
+            }
+            v
+        };
+        let st = SolverState {
+            step: 0,
+            sys,
+            nlist: NeighborList::new(cfg.neighbor.skin),
+            history: ContactHistory::default(),
+            index_of_id,
+            base_force: [0.0; 3],
+        };
+        let mut s = Solver::from_state(cfg, st)?;
+        s.rebuild();
+        s.compute_forces(false)?;
+        Ok(s)
+    }
+
+    /// A solver continuing exactly from a saved state (forces and lists included).
+    pub fn from_state(cfg: Config, st: SolverState) -> Result<Solver, SolverError> {
+        let law = LawParams::from_config(&cfg.contact);
+        let damping = DampingTable::new(&st.sys.species, &cfg.contact);
+        let dt = cfg.run.dt;
+        let tc = damping.min_contact_time;
+        if dt > tc / 10.0 {
+            return Err(SolverError::TimeStep {
+                dt,
+                tc,
+                max: tc / 10.0,
+            });
+        }
+        let b = cfg.chute.angle_deg.to_radians();
+        let g = cfg.chute.gravity;
+        let gravity = [g * b.sin(), -g * b.cos(), 0.0];
+        let np = st.nlist.n_pairs();
+        let ns = st.sys.n_spheres();
+        Ok(Solver {
+            wall_on: cfg.chute.wall,
+            escape_height: cfg.chute.escape_height,
+            cfg,
+            st,
+            law,
+            damping,
+            gravity,
+            dt,
+            timers: StageTimers::default(),
+            pair_force: vec![[0.0; 3]; np],
+            pair_w: vec![[0.0; 3]; np],
+            wall_force: vec![[0.0; 3]; ns],
+        })
+    }
+
+    pub fn sys(&self) -> &System {
+        &self.st.sys
+    }
+
+    pub fn step_count(&self) -> u64 {
+        self.st.step
+    }
+
+    /// Simulation time t = step · dt [√(d/g)].
+    pub fn time(&self) -> f64 {
+        self.st.step as f64 * self.dt
+    }
+
+    /// Rebuild the neighbour list: wrap bodies into the box, re-sort by cell every
+    /// `neighbor.sort_every` builds, and carry the contact springs over by sphere id.
+    pub fn rebuild(&mut self) {
+        let st = &mut self.st;
+        st.sys.wrap();
+        let sort_every = self.cfg.neighbor.sort_every;
+        let old_index = st.index_of_id.clone();
+        if sort_every > 0 && st.nlist.builds % sort_every == 0 {
+            sort_bodies_by_cell(&mut st.sys, self.cfg.neighbor.skin);
+            for (k, &id) in st.sys.spheres.id.iter().enumerate() {
+                st.index_of_id[id as usize] = k as u32;
+            }
+        }
+        st.sys.update_spheres();
+        let old_list = std::mem::take(&mut st.nlist);
+        let mut new_list = NeighborList::new(old_list.skin);
+        new_list.builds = old_list.builds;
+        new_list.build(&st.sys.spheres, &st.sys.sim_box);
+        st.history = st
+            .history
+            .transfer(&old_list, &old_index, &new_list, &st.sys.spheres.id);
+        st.nlist = new_list;
+        let np = st.nlist.n_pairs();
+        self.pair_force.resize(np, [0.0; 3]);
+        self.pair_w.resize(np, [0.0; 3]);
+        self.wall_force.resize(st.sys.n_spheres(), [0.0; 3]);
+    }
+
+    /// Advance one step.
+    pub fn step(&mut self) -> Result<(), SolverError> {
+        let t0 = Instant::now();
+        integrate::initial_integrate(&mut self.st.sys, self.dt);
+        self.st.sys.update_spheres();
+        let t1 = Instant::now();
+        self.timers.integrate += (t1 - t0).as_secs_f64();
+        let (d2, bad) = self.st.nlist.max_displacement2(&self.st.sys.spheres.x);
+        if let Some(s) = bad {
+            return Err(SolverError::NonFinite {
+                step: self.st.step + 1,
+                body: self.body_id_of_sphere(s),
+            });
+        }
+        let t2 = Instant::now();
+        self.timers.other += (t2 - t1).as_secs_f64();
+        if self.st.nlist.needs_rebuild(d2) {
+            self.rebuild();
+            self.check_escape(self.st.step + 1)?;
+        }
+        let t3 = Instant::now();
+        self.timers.neighbor += (t3 - t2).as_secs_f64();
+        self.st.step += 1;
+        self.compute_forces(true)?;
+        let t4 = Instant::now();
+        self.timers.contacts += (t4 - t3).as_secs_f64();
+        integrate::final_integrate(&mut self.st.sys, self.dt);
+        self.timers.integrate += t4.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    fn body_id_of_sphere(&self, s: usize) -> u32 {
+        self.st.sys.bodies.id[self.st.sys.spheres.body[s] as usize]
+    }
+
+    /// A mobile body below the plate by more than its size, or above `chute.escape_height`.
+    pub fn check_escape(&self, step: u64) -> Result<(), SolverError> {
+        let sys = &self.st.sys;
+        for b in 0..sys.n_bodies() {
+            let s = &sys.species[sys.bodies.species[b] as usize];
+            if s.frozen {
+                continue;
+            }
+            let y = sys.bodies.x[b][1];
+            let lo = -2.0 * s.bounding_radius() - 1.0;
+            if y < lo || y > self.escape_height || !y.is_finite() {
+                return Err(SolverError::Escaped {
+                    step,
+                    body: sys.bodies.id[b],
+                    y,
+                    where_: if y > self.escape_height {
+                        format!("above chute.escape_height = {}", self.escape_height)
+                    } else {
+                        "below the base plate".into()
+                    },
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Contact forces and torques on every sphere, then totals with gravity on every body.
+    pub fn compute_forces(&mut self, update_history: bool) -> Result<(), SolverError> {
+        let dt = self.dt;
+        let law = self.law;
+        let damping = &self.damping;
+        let ns = damping.n_species;
+        let st = &mut self.st;
+        let sp = &st.sys.spheres;
+        let nl = &st.nlist;
+
+        // pass A: every pair on its own
+        let max_ratio = (
+            &mut self.pair_force,
+            &mut self.pair_w,
+            &mut st.history.shear,
+            &nl.pair_i,
+            &nl.pair_j,
+            &nl.shift,
+        )
+            .into_par_iter()
+            .with_min_len(1024)
+            .map(|(f, w, shear, &i, &j, s)| {
+                let (i, j) = (i as usize, j as usize);
+                let del = vec3::sub(vec3::sub(sp.x[i], sp.x[j]), *s);
+                let rsq = vec3::norm2(del);
+                let (ri, rj) = (sp.radius[i], sp.radius[j]);
+                let radsum = ri + rj;
+                if rsq >= radsum * radsum {
+                    *f = [0.0; 3];
+                    *w = [0.0; 3];
+                    *shear = [0.0; 3];
+                    return 0.0;
+                }
+                let pidx = sp.species[i] as usize * ns + sp.species[j] as usize;
+                let vr = vec3::sub(sp.v[i], sp.v[j]);
+                let wsum = vec3::add(vec3::scale(sp.omega[i], ri), vec3::scale(sp.omega[j], rj));
+                let (ff, ww, overlap) = l3_pair(
+                    &law,
+                    damping.cn[pidx],
+                    damping.ct[pidx],
+                    del,
+                    rsq,
+                    radsum,
+                    vr,
+                    wsum,
+                    shear,
+                    dt,
+                    update_history,
+                );
+                *f = ff;
+                *w = ww;
+                overlap / (2.0 * ri.min(rj))
+            })
+            .reduce(|| 0.0, f64::max);
+
+        let limit = self.cfg.run.max_overlap;
+        if max_ratio > limit {
+            let k = (0..nl.n_pairs())
+                .find(|&k| {
+                    let (i, j) = (nl.pair_i[k] as usize, nl.pair_j[k] as usize);
+                    let d = vec3::norm(vec3::sub(vec3::sub(sp.x[i], sp.x[j]), nl.shift[k]));
+                    let (ri, rj) = (sp.radius[i], sp.radius[j]);
+                    (ri + rj - d) / (2.0 * ri.min(rj)) > limit
+                })
+                .unwrap_or(0);
+            let (i, j) = (nl.pair_i[k] as usize, nl.pair_j[k] as usize);
+            return Err(SolverError::Overlap {
+                step: st.step,
+                body_a: st.sys.bodies.id[sp.body[i] as usize],
+                body_b: st.sys.bodies.id[sp.body[j] as usize],
+                overlap: max_ratio,
+                limit,
+            });
+        }
+
+        // pass B: gather per sphere in a fixed order (own row, transposed pairs, plate)
+        let pf = &self.pair_force;
+        let pw = &self.pair_w;
+        let wall_on = self.wall_on;
+        let sps = &mut st.sys.spheres;
+        (
+            &mut sps.f,
+            &mut sps.t,
+            &mut sps.wall_shear,
+            &mut self.wall_force,
+            &sps.x,
+            &sps.v,
+            &sps.omega,
+            &sps.radius,
+            &sps.species,
+            &sps.frozen,
+        )
+            .into_par_iter()
+            .enumerate()
+            .with_min_len(1024)
+            .for_each(
+                |(p, (f, t, wshear, wf, x, v, om, &r, &spc, &frozen))| {
+                    let mut fs = [0.0; 3];
+                    let mut ws = [0.0; 3];
+                    for k in nl.row_start[p] as usize..nl.row_start[p + 1] as usize {
+                        fs = vec3::add(fs, pf[k]);
+                        ws = vec3::add(ws, pw[k]);
+                    }
+                    let mut fj = [0.0; 3];
+                    let mut wj = [0.0; 3];
+                    for &k in &nl.trans_pair
+                        [nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize]
+                    {
+                        let k = k as usize;
+                        fj = vec3::add(fj, pf[k]);
+                        wj = vec3::add(wj, pw[k]);
+                    }
+                    fs = vec3::sub(fs, fj);
+                    ws = vec3::add(ws, wj);
+                    *wf = [0.0; 3];
+                    if wall_on && !frozen && x[1] < r {
+                        if x[1] > 0.0 {
+                            let del = [0.0, x[1], 0.0];
+                            let wsum = vec3::scale(*om, r);
+                            let (ff, ww, _) = l3_pair(
+                                &law,
+                                damping.cn_wall[spc as usize],
+                                damping.ct_wall[spc as usize],
+                                del,
+                                x[1] * x[1],
+                                r,
+                                *v,
+                                wsum,
+                                wshear,
+                                dt,
+                                update_history,
+                            );
+                            *wf = ff;
+                            fs = vec3::add(fs, ff);
+                            ws = vec3::add(ws, ww);
+                        } else {
+                            *wshear = [0.0; 3];
+                        }
+                    } else {
+                        *wshear = [0.0; 3];
+                    }
+                    *f = fs;
+                    // torque about the sphere centre: −R (n × F_t) summed
+                    *t = vec3::scale(ws, -r);
+                },
+            );
+
+        // base force: the frozen spheres' contact forces and the plate's reaction, in index order
+        let mut base = [0.0; 3];
+        for p in 0..sps.f.len() {
+            if sps.frozen[p] {
+                base = vec3::add(base, sps.f[p]);
+            } else if wall_on {
+                base = vec3::sub(base, self.wall_force[p]);
+            }
+        }
+        st.base_force = base;
+
+        // pass C: bodies
+        let species: &[Species] = &st.sys.species;
+        let g = self.gravity;
+        let sps = &st.sys.spheres;
+        let b = &mut st.sys.bodies;
+        (&mut b.f, &mut b.t, &b.x, &b.species, &b.first_sphere)
+            .into_par_iter()
+            .with_min_len(1024)
+            .for_each(|(f, t, x, &s, &first)| {
+                let s = &species[s as usize];
+                if s.frozen {
+                    return;
+                }
+                let first = first as usize;
+                if s.spherical {
+                    *f = vec3::add(sps.f[first], vec3::scale(g, s.mass));
+                    *t = sps.t[first];
+                    return;
+                }
+                let mut ft = vec3::scale(g, s.mass);
+                let mut tt = [0.0; 3];
+                for k in first..first + s.radii.len() {
+                    ft = vec3::add(ft, sps.f[k]);
+                    let arm = vec3::sub(sps.x[k], *x);
+                    tt = vec3::add(tt, vec3::add(sps.t[k], vec3::cross(arm, sps.f[k])));
+                }
+                *f = ft;
+                *t = tt;
+            });
+        Ok(())
+    }
+
+    /// Each mobile body's share ½ Σ F_ij ⊗ x_ij of the contact virial (row-major 3×3, mg·d), with
+    /// x_ij the centroid separation (minimum image), from the last force evaluation.
+    pub fn body_contact_stress(&self) -> Vec<[f64; 9]> {
+        let sys = &self.st.sys;
+        let nl = &self.st.nlist;
+        let sp = &sys.spheres;
+        let per_sphere: Vec<[f64; 9]> = (0..sys.n_spheres())
+            .into_par_iter()
+            .with_min_len(1024)
+            .map(|p| {
+                let mut s = [0.0; 9];
+                let bp = sp.body[p] as usize;
+                let mut add = |f: V3, xij: V3| {
+                    for a in 0..3 {
+                        for c in 0..3 {
+                            s[3 * a + c] += 0.5 * f[a] * xij[c];
+                        }
+                    }
+                };
+                for k in nl.row_start[p] as usize..nl.row_start[p + 1] as usize {
+                    let f = self.pair_force[k];
+                    if f == [0.0; 3] {
+                        continue;
+                    }
+                    let bj = sp.body[nl.pair_j[k] as usize] as usize;
+                    let xij = vec3::sub(vec3::sub(sys.bodies.x[bp], sys.bodies.x[bj]), nl.shift[k]);
+                    add(f, xij);
+                }
+                for &k in &nl.trans_pair[nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize] {
+                    let k = k as usize;
+                    let f = self.pair_force[k];
+                    if f == [0.0; 3] {
+                        continue;
+                    }
+                    let bi = sp.body[nl.pair_i[k] as usize] as usize;
+                    // force on p is −f; branch x_p − x_i = −(x_i − x_p − shift) ...
+                    let xji = vec3::sub(vec3::sub(sys.bodies.x[bi], sys.bodies.x[bp]), nl.shift[k]);
+                    add(f, xji); // (−f) ⊗ (−x) = f ⊗ x
+                }
+                s
+            })
+            .collect();
+        (0..sys.n_bodies())
+            .map(|b| {
+                let mut s = [0.0; 9];
+                for k in sys.sphere_range(b) {
+                    for c in 0..9 {
+                        s[c] += per_sphere[k][c];
+                    }
+                }
+                s
+            })
+            .collect()
+    }
+
+    /// Sphere-steps and body-steps of the mobile system per step.
+    pub fn counts(&self) -> (usize, usize) {
+        let sys = &self.st.sys;
+        let mobile_spheres = sys.spheres.frozen.iter().filter(|f| !**f).count();
+        (sys.n_mobile(), mobile_spheres)
+    }
+}
+
+/// Reorder bodies by the cell of their centre (y-major, then z, then x; ties by id) for memory
+/// locality of the neighbour list.
+pub fn sort_bodies_by_cell(sys: &mut System, skin: f64) {
+    let rmax = sys.spheres.radius.iter().cloned().fold(0.0, f64::max);
+    let grid = crate::neighbor::CellGrid::new(&sys.bodies.x, &sys.sim_box, 2.0 * rmax + skin);
+    let mut keys: Vec<(usize, u32, usize)> = (0..sys.n_bodies())
+        .map(|b| {
+            let (cx, cy, cz) = grid.cell_of(sys.bodies.x[b]);
+            (grid.index(cx, cy, cz), sys.bodies.id[b], b)
+        })
+        .collect();
+    keys.sort_unstable();
+    let order: Vec<usize> = keys.into_iter().map(|k| k.2).collect();
+    sys.permute_bodies(&order);
+}

@@ -1,0 +1,315 @@
+//! Bodies and their component spheres as structure-of-arrays.
+//!
+//! A body has a centre of mass `x`, velocity `v`, orientation quaternion `q` (body → space,
+//! (w, x, y, z)), space-frame angular momentum `l` (the integrated rotational state) and angular
+//! velocity `omega` (derived). Its component spheres are contiguous in the sphere arrays, starting at
+//! `first_sphere[b]`. Ids are stable across sorting and restarts; indices are not.
+
+use crate::body::Species;
+use crate::vec3::{self, V3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// The periodic box: periodic in x and z, open in y (the base at y ≈ 0, a free surface above).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+pub struct SimBox {
+    /// Periodic length along x (flow) [d].
+    pub lx: f64,
+    /// Periodic length along z (vorticity) [d].
+    pub lz: f64,
+}
+
+impl SimBox {
+    /// The shift (multiple of the box lengths) that brings `d = x_i − x_j` to its minimum image.
+    #[inline]
+    pub fn min_image_shift(&self, d: V3) -> V3 {
+        [
+            self.lx * (d[0] / self.lx).round(),
+            0.0,
+            self.lz * (d[2] / self.lz).round(),
+        ]
+    }
+}
+
+/// Rigid bodies, one entry per body in every array.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Bodies {
+    pub id: Vec<u32>,
+    pub species: Vec<u16>,
+    /// Centre of mass, wrapped into the box at each neighbour rebuild [d].
+    pub x: Vec<V3>,
+    pub v: Vec<V3>,
+    /// Orientation, unit quaternion (w, x, y, z), body → space.
+    pub q: Vec<[f64; 4]>,
+    /// Space-frame angular momentum [m d √(gd)].
+    pub l: Vec<V3>,
+    /// Space-frame angular velocity [√(g/d)].
+    pub omega: Vec<V3>,
+    /// Total force (contacts + gravity) [mg].
+    pub f: Vec<V3>,
+    /// Total torque about the centre of mass [mg d].
+    pub t: Vec<V3>,
+    /// Periodic image counts: unwrapped x = x + image · (lx, 0, lz).
+    pub image: Vec<[i32; 3]>,
+    pub first_sphere: Vec<u32>,
+}
+
+/// Component spheres, one entry per sphere.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Spheres {
+    pub id: Vec<u32>,
+    pub body: Vec<u32>,
+    /// The body's species (for the damping table and masses).
+    pub species: Vec<u16>,
+    /// Index of the component within the species template.
+    pub comp: Vec<u16>,
+    pub radius: Vec<f64>,
+    pub frozen: Vec<bool>,
+    pub x: Vec<V3>,
+    pub v: Vec<V3>,
+    pub omega: Vec<V3>,
+    /// Contact force on the sphere [mg].
+    pub f: Vec<V3>,
+    /// Contact torque about the sphere centre [mg d].
+    pub t: Vec<V3>,
+    /// Tangential spring of the sphere–plate contact (history, keyed by the sphere) [d].
+    pub wall_shear: Vec<V3>,
+}
+
+/// All particle data of a simulation.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct System {
+    pub species: Vec<Species>,
+    pub bodies: Bodies,
+    pub spheres: Spheres,
+    pub sim_box: SimBox,
+}
+
+impl System {
+    pub fn new(species: Vec<Species>, sim_box: SimBox) -> System {
+        System {
+            species,
+            bodies: Bodies::default(),
+            spheres: Spheres::default(),
+            sim_box,
+        }
+    }
+
+    pub fn n_bodies(&self) -> usize {
+        self.bodies.id.len()
+    }
+
+    pub fn n_spheres(&self) -> usize {
+        self.spheres.id.len()
+    }
+
+    /// Number of bodies that move (not frozen).
+    pub fn n_mobile(&self) -> usize {
+        self.bodies
+            .species
+            .iter()
+            .filter(|&&s| !self.species[s as usize].frozen)
+            .count()
+    }
+
+    /// Append a body of species `sp` at centre `x` with orientation `q`, velocity `v`, angular
+    /// velocity `omega` (space frame). Ids are assigned in order of addition.
+    pub fn add_body(&mut self, sp: u16, x: V3, q: [f64; 4], v: V3, omega: V3) {
+        let s = &self.species[sp as usize];
+        let b = self.bodies.id.len() as u32;
+        let first = self.spheres.id.len() as u32;
+        self.bodies.id.push(b);
+        self.bodies.species.push(sp);
+        self.bodies.x.push(x);
+        self.bodies.v.push(if s.frozen { [0.0; 3] } else { v });
+        let q = vec3::qnormalize(q);
+        self.bodies.q.push(q);
+        let om = if s.frozen { [0.0; 3] } else { omega };
+        self.bodies.l.push(angular_momentum(s, q, om));
+        self.bodies.omega.push(om);
+        self.bodies.f.push([0.0; 3]);
+        self.bodies.t.push([0.0; 3]);
+        self.bodies.image.push([0; 3]);
+        self.bodies.first_sphere.push(first);
+        for (c, &r) in s.radii.iter().enumerate() {
+            self.spheres.id.push(self.spheres.id.len() as u32);
+            self.spheres.body.push(b);
+            self.spheres.species.push(sp);
+            self.spheres.comp.push(c as u16);
+            self.spheres.radius.push(r);
+            self.spheres.frozen.push(s.frozen);
+            self.spheres.x.push(x);
+            self.spheres.v.push([0.0; 3]);
+            self.spheres.omega.push([0.0; 3]);
+            self.spheres.f.push([0.0; 3]);
+            self.spheres.t.push([0.0; 3]);
+            self.spheres.wall_shear.push([0.0; 3]);
+        }
+        self.update_spheres_of(b as usize);
+    }
+
+    /// Number of spheres of body b.
+    #[inline]
+    pub fn sphere_range(&self, b: usize) -> std::ops::Range<usize> {
+        let first = self.bodies.first_sphere[b] as usize;
+        let n = self.species[self.bodies.species[b] as usize].radii.len();
+        first..first + n
+    }
+
+    fn update_spheres_of(&mut self, b: usize) {
+        let s = &self.species[self.bodies.species[b] as usize];
+        let r = vec3::qmat(self.bodies.q[b]);
+        for (k, si) in self.sphere_range(b).enumerate() {
+            let arm = vec3::mat_vec(&r, s.offsets[k]);
+            self.spheres.x[si] = vec3::add(self.bodies.x[b], arm);
+            self.spheres.v[si] = vec3::add(self.bodies.v[b], vec3::cross(self.bodies.omega[b], arm));
+            self.spheres.omega[si] = self.bodies.omega[b];
+        }
+    }
+
+    /// Positions, velocities and angular velocities of every sphere from its body:
+    /// x_s = x_b + R b_s, v_s = v_b + ω × (R b_s), ω_s = ω_b. Frozen spheres are left alone.
+    pub fn update_spheres(&mut self) {
+        let species = &self.species;
+        let bodies = &self.bodies;
+        let sp = &mut self.spheres;
+        (&mut sp.x, &mut sp.v, &mut sp.omega, &sp.body, &sp.comp, &sp.frozen)
+            .into_par_iter()
+            .with_min_len(1024)
+            .for_each(|(x, v, om, &b, &c, &frozen)| {
+                if frozen {
+                    return;
+                }
+                let b = b as usize;
+                let s = &species[bodies.species[b] as usize];
+                if s.spherical {
+                    *x = bodies.x[b];
+                    *v = bodies.v[b];
+                } else {
+                    let arm = vec3::mat_vec(&vec3::qmat(bodies.q[b]), s.offsets[c as usize]);
+                    *x = vec3::add(bodies.x[b], arm);
+                    *v = vec3::add(bodies.v[b], vec3::cross(bodies.omega[b], arm));
+                }
+                *om = bodies.omega[b];
+            });
+    }
+
+    /// Unwrapped centre of body b [d].
+    pub fn unwrapped(&self, b: usize) -> V3 {
+        let im = self.bodies.image[b];
+        let x = self.bodies.x[b];
+        [
+            x[0] + im[0] as f64 * self.sim_box.lx,
+            x[1],
+            x[2] + im[2] as f64 * self.sim_box.lz,
+        ]
+    }
+
+    /// Translational + rotational kinetic energy of the mobile bodies [mgd]; summed in index order.
+    pub fn kinetic_energy(&self) -> f64 {
+        let mut ke = 0.0;
+        for b in 0..self.n_bodies() {
+            let s = &self.species[self.bodies.species[b] as usize];
+            if s.frozen {
+                continue;
+            }
+            ke += 0.5 * s.mass * vec3::norm2(self.bodies.v[b])
+                + 0.5 * vec3::dot(self.bodies.l[b], self.bodies.omega[b]);
+        }
+        ke
+    }
+
+    /// Wrap every body centre into [0, lx) × R × [0, lz), updating image counts.
+    pub fn wrap(&mut self) {
+        let (lx, lz) = (self.sim_box.lx, self.sim_box.lz);
+        for (x, im) in self.bodies.x.iter_mut().zip(self.bodies.image.iter_mut()) {
+            let kx = (x[0] / lx).floor();
+            let kz = (x[2] / lz).floor();
+            if kx != 0.0 {
+                x[0] -= kx * lx;
+                im[0] += kx as i32;
+                if x[0] >= lx {
+                    x[0] -= lx;
+                    im[0] += 1;
+                }
+            }
+            if kz != 0.0 {
+                x[2] -= kz * lz;
+                im[2] += kz as i32;
+                if x[2] >= lz {
+                    x[2] -= lz;
+                    im[2] += 1;
+                }
+            }
+        }
+    }
+
+    /// Reorder bodies (and their spheres) by `order` (new position → old body index).
+    pub fn permute_bodies(&mut self, order: &[usize]) {
+        fn take<T: Clone>(v: &[T], idx: &[usize]) -> Vec<T> {
+            idx.iter().map(|&i| v[i].clone()).collect()
+        }
+        let b = &self.bodies;
+        let mut sphere_order = Vec::with_capacity(self.n_spheres());
+        let mut first = Vec::with_capacity(order.len());
+        for &ob in order {
+            first.push(sphere_order.len() as u32);
+            let r = self.sphere_range(ob);
+            sphere_order.extend(r);
+        }
+        let nb = Bodies {
+            id: take(&b.id, order),
+            species: take(&b.species, order),
+            x: take(&b.x, order),
+            v: take(&b.v, order),
+            q: take(&b.q, order),
+            l: take(&b.l, order),
+            omega: take(&b.omega, order),
+            f: take(&b.f, order),
+            t: take(&b.t, order),
+            image: take(&b.image, order),
+            first_sphere: first,
+        };
+        let s = &self.spheres;
+        let so = &sphere_order;
+        let mut body_of_new = vec![0u32; order.len()];
+        // new body index of each old body index
+        for (new, &old) in order.iter().enumerate() {
+            body_of_new[old] = new as u32;
+        }
+        let ns = Spheres {
+            id: take(&s.id, so),
+            body: so.iter().map(|&i| body_of_new[s.body[i] as usize]).collect(),
+            species: take(&s.species, so),
+            comp: take(&s.comp, so),
+            radius: take(&s.radius, so),
+            frozen: take(&s.frozen, so),
+            x: take(&s.x, so),
+            v: take(&s.v, so),
+            omega: take(&s.omega, so),
+            f: take(&s.f, so),
+            t: take(&s.t, so),
+            wall_shear: take(&s.wall_shear, so),
+        };
+        self.bodies = nb;
+        self.spheres = ns;
+    }
+}
+
+/// L = R I_b Rᵀ ω for a body of species s and orientation q.
+pub fn angular_momentum(s: &Species, q: [f64; 4], omega: V3) -> V3 {
+    let r = vec3::qmat(q);
+    let wb = vec3::mat_t_vec(&r, omega);
+    vec3::mat_vec(&r, [s.inertia[0] * wb[0], s.inertia[1] * wb[1], s.inertia[2] * wb[2]])
+}
+
+/// ω = R I_b⁻¹ Rᵀ L.
+#[inline]
+pub fn angular_velocity(s: &Species, q: [f64; 4], l: V3) -> V3 {
+    if s.spherical {
+        return vec3::scale(l, 1.0 / s.inertia[0]);
+    }
+    let r = vec3::qmat(q);
+    let lb = vec3::mat_t_vec(&r, l);
+    vec3::mat_vec(&r, [lb[0] / s.inertia[0], lb[1] / s.inertia[1], lb[2] / s.inertia[2]])
+}

@@ -1,0 +1,72 @@
+#![allow(dead_code)]
+//! Small systems built by hand for the physics tests.
+
+use granflow::body::Species;
+use granflow::config::{BaseKind, Config, ShapeKind, SpeciesConfig};
+use granflow::shape::ClumpTemplate;
+use granflow::solver::Solver;
+use granflow::state::{SimBox, System};
+
+pub fn sphere_species(name: &str, d: f64) -> SpeciesConfig {
+    SpeciesConfig {
+        name: name.into(),
+        shape: ShapeKind::Sphere,
+        diameter: d,
+        lambda: 1.0,
+        components: vec![],
+        count: 0,
+        density: 6.0 / std::f64::consts::PI,
+    }
+}
+
+pub fn dumbbell_species(name: &str, d: f64, lambda: f64) -> SpeciesConfig {
+    SpeciesConfig {
+        shape: ShapeKind::Dumbbell,
+        lambda,
+        ..sphere_species(name, d)
+    }
+}
+
+/// A config with no base, no gravity and no plate, in a `l` × `l` box.
+pub fn empty_config(species: Vec<SpeciesConfig>, l: f64) -> Config {
+    let mut cfg = Config::default();
+    cfg.species = species;
+    cfg.chute.base = BaseKind::Flat;
+    cfg.chute.wall = false;
+    cfg.chute.gravity = 0.0;
+    cfg.chute.lx = l;
+    cfg.chute.lz = l;
+    cfg
+}
+
+/// The species of `cfg`, plus a frozen unit sphere species (last).
+pub fn system_with_frozen(cfg: &Config, frozen_d: f64) -> System {
+    let mut sp: Vec<Species> = cfg
+        .species
+        .iter()
+        .map(|s| Species::from_config(s).unwrap())
+        .collect();
+    sp.push(
+        Species::from_template(
+            "frozen",
+            ClumpTemplate::sphere(frozen_d),
+            6.0 / std::f64::consts::PI,
+            true,
+            frozen_d,
+        )
+        .unwrap(),
+    );
+    System::new(
+        sp,
+        SimBox {
+            lx: cfg.chute.lx,
+            lz: cfg.chute.lz,
+        },
+    )
+}
+
+pub fn run(solver: &mut Solver, steps: u64) {
+    for _ in 0..steps {
+        solver.step().unwrap();
+    }
+}
