@@ -120,9 +120,9 @@ fn wrap_xz(x: V3, b: &SimBox) -> V3 {
 /// Highest point of the base (top of its spheres), or 0 for a flat plate [d].
 pub fn base_top(sys: &System) -> f64 {
     let mut top: f64 = 0.0;
-    for k in 0..sys.n_spheres() {
-        if sys.spheres.frozen[k] {
-            top = top.max(sys.spheres.x[k][1] + sys.spheres.radius[k]);
+    for k in &sys.spheres.kin {
+        if k.frozen != 0 {
+            top = top.max(k.x[1] + k.r);
         }
     }
     top

@@ -4,6 +4,8 @@
 //! Data flows one way: [`config`] → [`chute`]/[`state`] → [`solver`] → stream → consumers → files.
 //! Units: length d, mass m, time √(d/g), force mg.
 
+pub mod analysis;
+pub mod bench;
 pub mod body;
 pub mod checkpoint;
 pub mod chute;
@@ -13,6 +15,7 @@ pub mod integrate;
 pub mod lammps_data;
 pub mod neighbor;
 pub mod rng;
+pub mod run;
 pub mod shape;
 pub mod solver;
 pub mod state;

@@ -1,1 +1,188 @@
-fn main() {}
+//! The granflow command line.
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use granflow::config::Config;
+use granflow::run::{self, RunOptions};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+#[derive(Parser)]
+#[command(name = "granflow", version, about = "Discrete-element simulation of dense granular chute flows of spheres and dumbbells")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run a simulation (with no arguments: a small sphere chute at 24 degrees for 5 time units).
+    Run {
+        /// The run's TOML configuration (see README for every field).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Output directory (default: the next free runs/run-NNNN).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Continue the run in this directory from its checkpoint.
+        #[arg(long, conflicts_with_all = ["config", "out"])]
+        resume: Option<PathBuf>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Time a fixed deck and print one JSON line of throughput and per-stage seconds.
+    Bench {
+        /// spheres, dumbbells or ev2.
+        #[arg(long, default_value = "spheres")]
+        deck: String,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        #[arg(long, default_value_t = 10_000)]
+        steps: u64,
+        #[arg(long, default_value_t = 1_000)]
+        warmup: u64,
+        /// Directory of the peers' LAMMPS data files (default: shared/reference/lammps/data found upwards).
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Where the poured ev2 deck is cached.
+        #[arg(long, default_value = "runs/cache")]
+        cache: PathBuf,
+    },
+    /// Print mass properties of the paper's dumbbells next to the paper's table.
+    Shapes,
+    /// Check a configuration file and print the resolved configuration.
+    Check {
+        config: PathBuf,
+    },
+}
+
+fn set_threads(n: Option<usize>) -> Result<()> {
+    if let Some(n) = n {
+        if n == 0 {
+            bail!("--threads must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("setting up the thread pool")?;
+    }
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Run {
+            config,
+            threads,
+            out,
+            resume,
+            quiet,
+        } => {
+            set_threads(threads)?;
+            let cfg = match &config {
+                Some(p) => Some(Config::from_file(p)?),
+                None => None,
+            };
+            if let Some(c) = &cfg {
+                c.validate()?;
+            }
+            let (out, is_resume) = match resume {
+                Some(d) => (d, true),
+                None => (out.unwrap_or_else(|| run::default_out_dir(std::path::Path::new("runs"))), false),
+            };
+            run::prepare_out(&out, is_resume)?;
+            let interrupt = Arc::new(AtomicBool::new(false));
+            {
+                let flag = interrupt.clone();
+                ctrlc::set_handler(move || {
+                    if flag.swap(true, Ordering::SeqCst) {
+                        eprintln!("second interrupt: exiting without finishing");
+                        std::process::exit(130);
+                    }
+                    eprintln!("interrupt: finishing outputs and writing a checkpoint (Ctrl-C again to abort)");
+                })
+                .context("installing the Ctrl-C handler")?;
+            }
+            let opts = RunOptions {
+                out: out.clone(),
+                resume: is_resume,
+                progress: !quiet,
+                stop_after: None,
+                interrupt: Some(interrupt),
+            };
+            if !is_resume && cfg.is_none() {
+                eprintln!("granflow: no --config given; running the built-in default (800 unit spheres on a 10 x 10 bumpy base at 24 degrees, 5 time units)");
+            }
+            let mut solver = run::make_solver(cfg, &opts)?;
+            let (nb, ns) = solver.counts();
+            eprintln!(
+                "granflow: {} mobile bodies ({} spheres), {} base bodies, box {} x {}, beta = {} deg, dt = {}, {} steps to t = {}",
+                nb,
+                ns,
+                solver.sys().n_bodies() - nb,
+                solver.cfg.chute.lx,
+                solver.cfg.chute.lz,
+                solver.cfg.chute.angle_deg,
+                solver.dt,
+                solver.cfg.steps(),
+                solver.cfg.run.duration
+            );
+            eprintln!("granflow: {}", solver.damping.description);
+            eprintln!("granflow: writing to {}", out.display());
+            let summary = run::run_solver(&mut solver, &opts, &mut run::NoObserver)?;
+            for l in &summary.lines {
+                println!("{l}");
+            }
+            println!(
+                "{} steps in {:.1} s: {:.2} M body-steps/s, {:.2} M sphere-steps/s (neighbour {:.1} s, contacts {:.1} s, integration {:.1} s){}",
+                summary.steps_done,
+                summary.wall_s,
+                summary.body_steps_per_s / 1e6,
+                summary.sphere_steps_per_s / 1e6,
+                summary.timers.neighbor,
+                summary.timers.contacts,
+                summary.timers.integrate,
+                if summary.interrupted { "; interrupted, resume with --resume" } else { "" }
+            );
+            println!("outputs in {}", out.display());
+        }
+        Cmd::Bench {
+            deck,
+            threads,
+            steps,
+            warmup,
+            data,
+            cache,
+        } => {
+            set_threads(Some(threads))?;
+            let data = granflow::bench::find_data_dir(data.as_deref()).context(
+                "cannot find the peers' data directory shared/reference/lammps/data; pass --data DIR",
+            )?;
+            let mut solver = granflow::bench::deck_solver(&deck, &data, &cache)?;
+            let r = granflow::bench::bench(&deck, &mut solver, warmup, steps)?;
+            eprintln!(
+                "{}: {:.2} M body-steps/s, {:.2} M sphere-steps/s on {} thread(s)",
+                deck,
+                r.body_steps_per_s / 1e6,
+                r.sphere_steps_per_s / 1e6,
+                threads
+            );
+            println!("{}", serde_json::to_string(&r)?);
+        }
+        Cmd::Shapes => {
+            print!("{}", granflow::shape::shapes_report());
+        }
+        Cmd::Check { config } => {
+            let cfg = Config::from_file(&config)?;
+            cfg.validate()?;
+            print!("{}", cfg.to_toml());
+        }
+    }
+    Ok(())
+}

@@ -10,7 +10,7 @@
 //! is the second partner, in increasing pair order, so forces can be gathered per sphere without
 //! locks and in a fixed order.
 
-use crate::state::{SimBox, Spheres};
+use crate::state::{Kin, SimBox, Spheres};
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -47,13 +47,13 @@ impl NeighborList {
 
     /// The largest squared displacement of any sphere since the last build, and the first sphere
     /// (lowest index) whose position is not finite, if any.
-    pub fn max_displacement2(&self, x: &[V3]) -> (f64, Option<usize>) {
-        x.par_iter()
+    pub fn max_displacement2(&self, kin: &[Kin]) -> (f64, Option<usize>) {
+        kin.par_iter()
             .zip(self.x_build.par_iter())
             .enumerate()
             .with_min_len(2048)
             .map(|(i, (a, b))| {
-                let d2 = vec3::norm2(vec3::sub(*a, *b));
+                let d2 = vec3::norm2(vec3::sub(a.x, *b));
                 if d2.is_finite() {
                     (d2, None)
                 } else {
@@ -81,12 +81,13 @@ impl NeighborList {
     /// Build the list from scratch. Pairs of the same body and pairs of two frozen spheres are
     /// excluded; a pair is listed when r < R_i + R_j + skin.
     pub fn build(&mut self, sp: &Spheres, sim_box: &SimBox) {
-        let n = sp.x.len();
+        let n = sp.kin.len();
         let skin = self.skin;
-        let rmax = sp.radius.iter().cloned().fold(0.0, f64::max);
+        let rmax = sp.kin.iter().map(|k| k.r).fold(0.0, f64::max);
         let cutoff = 2.0 * rmax + skin;
-        let grid = CellGrid::new(&sp.x, sim_box, cutoff);
-        let (cell_start, cell_items, cell_of) = grid.bin(&sp.x);
+        let xs: Vec<V3> = sp.kin.iter().map(|k| k.x).collect();
+        let grid = CellGrid::new(&xs, sim_box, cutoff);
+        let (cell_start, cell_items, cell_of) = grid.bin(&xs);
 
         const CHUNK: usize = 256;
         let chunks: Vec<(Vec<u32>, Vec<u32>, Vec<V3>)> = (0..n.div_ceil(CHUNK))
@@ -99,10 +100,9 @@ impl NeighborList {
                 let mut shifts = Vec::with_capacity((hi - lo) * 8);
                 for i in lo..hi {
                     let before = js.len();
-                    let xi = sp.x[i];
-                    let ri = sp.radius[i];
+                    let ki = &sp.kin[i];
+                    let (xi, ri, fi) = (ki.x, ki.r, ki.frozen != 0);
                     let bi = sp.body[i];
-                    let fi = sp.frozen[i];
                     let (cx, cy, cz) = cell_of[i];
                     for dy in -1i64..=1 {
                         let y = cy as i64 + dy;
@@ -118,13 +118,14 @@ impl NeighborList {
                                     [cell_start[cell] as usize..cell_start[cell + 1] as usize]
                                 {
                                     let j = j as usize;
-                                    if j <= i || sp.body[j] == bi || (fi && sp.frozen[j]) {
+                                    let kj = &sp.kin[j];
+                                    if j <= i || sp.body[j] == bi || (fi && kj.frozen != 0) {
                                         continue;
                                     }
-                                    let d = vec3::sub(xi, sp.x[j]);
+                                    let d = vec3::sub(xi, kj.x);
                                     let s = sim_box.min_image_shift(d);
                                     let d = vec3::sub(d, s);
-                                    let rc = ri + sp.radius[j] + skin;
+                                    let rc = ri + kj.r + skin;
                                     if vec3::norm2(d) < rc * rc {
                                         js.push(j as u32);
                                         shifts.push(s);
@@ -177,7 +178,7 @@ impl NeighborList {
         self.row_start = row_start;
         self.trans_start = trans_start;
         self.trans_pair = trans_pair;
-        self.x_build = sp.x.clone();
+        self.x_build = xs;
         self.builds += 1;
     }
 

@@ -79,8 +79,14 @@ pub struct Solver {
     pub pair_force: Vec<V3>,
     /// Per-pair n × F_t (torque on i is −R_i of it) [mg].
     pub pair_w: Vec<V3>,
+    /// Whether pair k touched in the last force evaluation.
+    pub pair_touch: Vec<bool>,
     /// Per-sphere force from the plate [mg].
     pub wall_force: Vec<V3>,
+    /// Keep per-pair forces in the next step even on one thread (for stresses and contact records).
+    pub keep_pair_forces: bool,
+    /// Whether `pair_force`/`pair_w`/`pair_touch` hold the last evaluation.
+    pub pair_forces_valid: bool,
     wall_on: bool,
     escape_height: f64,
 }
@@ -140,6 +146,9 @@ impl Solver {
             timers: StageTimers::default(),
             pair_force: vec![[0.0; 3]; np],
             pair_w: vec![[0.0; 3]; np],
+            pair_touch: vec![false; np],
+            keep_pair_forces: false,
+            pair_forces_valid: false,
             wall_force: vec![[0.0; 3]; ns],
         })
     }
@@ -182,6 +191,7 @@ impl Solver {
         let np = st.nlist.n_pairs();
         self.pair_force.resize(np, [0.0; 3]);
         self.pair_w.resize(np, [0.0; 3]);
+        self.pair_touch.resize(np, false);
         self.wall_force.resize(st.sys.n_spheres(), [0.0; 3]);
     }
 
@@ -192,7 +202,7 @@ impl Solver {
         self.st.sys.update_spheres();
         let t1 = Instant::now();
         self.timers.integrate += (t1 - t0).as_secs_f64();
-        let (d2, bad) = self.st.nlist.max_displacement2(&self.st.sys.spheres.x);
+        let (d2, bad) = self.st.nlist.max_displacement2(&self.st.sys.spheres.kin);
         if let Some(s) = bad {
             return Err(SolverError::NonFinite {
                 step: self.st.step + 1,
@@ -247,41 +257,147 @@ impl Solver {
     }
 
     /// Contact forces and torques on every sphere, then totals with gravity on every body.
+    ///
+    /// With one thread the pairs are visited once, in list order, and their forces scattered to
+    /// both spheres at once. With more threads pass A evaluates the pairs in parallel into
+    /// per-pair slots and pass B gathers them per sphere, visiting the pairs of each sphere in
+    /// exactly the order of the serial scatter (first those where it is the second partner, by
+    /// pair index, then its own row, then the plate), so both paths give the same bits.
     pub fn compute_forces(&mut self, update_history: bool) -> Result<(), SolverError> {
+        let serial = rayon::current_num_threads() == 1;
+        let store = !serial || self.keep_pair_forces;
+        self.keep_pair_forces = false;
+        self.pair_forces_valid = store;
+        let max_ratio = if serial {
+            self.forces_serial(update_history, store)
+        } else {
+            self.forces_parallel(update_history)
+        };
+        let limit = self.cfg.run.max_overlap;
+        if max_ratio > limit {
+            return Err(self.overlap_error(max_ratio, limit));
+        }
+        self.wall_forces(update_history);
+        self.base_and_bodies();
+        Ok(())
+    }
+
+    fn overlap_error(&self, max_ratio: f64, limit: f64) -> SolverError {
+        let st = &self.st;
+        let sp = &st.sys.spheres;
+        let nl = &st.nlist;
+        let k = (0..nl.n_pairs())
+            .find(|&k| {
+                let (ki, kj) = (&sp.kin[nl.pair_i[k] as usize], &sp.kin[nl.pair_j[k] as usize]);
+                let d = vec3::norm(vec3::sub(vec3::sub(ki.x, kj.x), nl.shift[k]));
+                (ki.r + kj.r - d) / (2.0 * ki.r.min(kj.r)) > limit
+            })
+            .unwrap_or(0);
+        let (i, j) = (nl.pair_i[k] as usize, nl.pair_j[k] as usize);
+        SolverError::Overlap {
+            step: st.step,
+            body_a: st.sys.bodies.id[sp.body[i] as usize],
+            body_b: st.sys.bodies.id[sp.body[j] as usize],
+            overlap: max_ratio,
+            limit,
+        }
+    }
+
+    /// One pass over the list, scattering each pair's force to both spheres.
+    fn forces_serial(&mut self, update: bool, store: bool) -> f64 {
         let dt = self.dt;
         let law = self.law;
         let damping = &self.damping;
         let ns = damping.n_species;
         let st = &mut self.st;
-        let sp = &st.sys.spheres;
         let nl = &st.nlist;
+        let sp = &mut st.sys.spheres;
+        let kin = &sp.kin;
+        let f = &mut sp.f;
+        let t = &mut sp.t;
+        f.fill([0.0; 3]);
+        t.fill([0.0; 3]);
+        let shear = &mut st.history.shear;
+        let mut max_ratio: f64 = 0.0;
+        for i in 0..kin.len() {
+            let ki = kin[i];
+            for k in nl.row_start[i] as usize..nl.row_start[i + 1] as usize {
+                let j = nl.pair_j[k] as usize;
+                let kj = &kin[j];
+                let del = vec3::sub(vec3::sub(ki.x, kj.x), nl.shift[k]);
+                let rsq = vec3::norm2(del);
+                let radsum = ki.r + kj.r;
+                if rsq >= radsum * radsum {
+                    shear[k] = [0.0; 3];
+                    if store {
+                        self.pair_touch[k] = false;
+                    }
+                    continue;
+                }
+                let pidx = ki.sp as usize * ns + kj.sp as usize;
+                let vr = vec3::sub(ki.v, kj.v);
+                let wsum = vec3::add(vec3::scale(ki.w, ki.r), vec3::scale(kj.w, kj.r));
+                let (ff, ww, overlap) = l3_pair(
+                    &law,
+                    damping.cn[pidx],
+                    damping.ct[pidx],
+                    del,
+                    rsq,
+                    radsum,
+                    vr,
+                    wsum,
+                    &mut shear[k],
+                    dt,
+                    update,
+                );
+                f[i] = vec3::add(f[i], ff);
+                f[j] = vec3::sub(f[j], ff);
+                t[i] = vec3::sub(t[i], vec3::scale(ww, ki.r));
+                t[j] = vec3::sub(t[j], vec3::scale(ww, kj.r));
+                if store {
+                    self.pair_touch[k] = true;
+                    self.pair_force[k] = ff;
+                    self.pair_w[k] = ww;
+                }
+                max_ratio = max_ratio.max(overlap / (2.0 * ki.r.min(kj.r)));
+            }
+        }
+        max_ratio
+    }
 
-        // pass A: every pair on its own
+    /// Pass A (pairs in parallel into slots) and pass B (gather per sphere in serial order).
+    fn forces_parallel(&mut self, update: bool) -> f64 {
+        let dt = self.dt;
+        let law = self.law;
+        let damping = &self.damping;
+        let ns = damping.n_species;
+        let st = &mut self.st;
+        let nl = &st.nlist;
+        let kin = &st.sys.spheres.kin;
         let max_ratio = (
             &mut self.pair_force,
             &mut self.pair_w,
+            &mut self.pair_touch,
             &mut st.history.shear,
             &nl.pair_i,
             &nl.pair_j,
             &nl.shift,
         )
             .into_par_iter()
-            .with_min_len(1024)
-            .map(|(f, w, shear, &i, &j, s)| {
-                let (i, j) = (i as usize, j as usize);
-                let del = vec3::sub(vec3::sub(sp.x[i], sp.x[j]), *s);
+            .with_min_len(2048)
+            .map(|(f, w, touch, shear, &i, &j, s)| {
+                let (ki, kj) = (&kin[i as usize], &kin[j as usize]);
+                let del = vec3::sub(vec3::sub(ki.x, kj.x), *s);
                 let rsq = vec3::norm2(del);
-                let (ri, rj) = (sp.radius[i], sp.radius[j]);
-                let radsum = ri + rj;
+                let radsum = ki.r + kj.r;
                 if rsq >= radsum * radsum {
-                    *f = [0.0; 3];
-                    *w = [0.0; 3];
+                    *touch = false;
                     *shear = [0.0; 3];
                     return 0.0;
                 }
-                let pidx = sp.species[i] as usize * ns + sp.species[j] as usize;
-                let vr = vec3::sub(sp.v[i], sp.v[j]);
-                let wsum = vec3::add(vec3::scale(sp.omega[i], ri), vec3::scale(sp.omega[j], rj));
+                let pidx = ki.sp as usize * ns + kj.sp as usize;
+                let vr = vec3::sub(ki.v, kj.v);
+                let wsum = vec3::add(vec3::scale(ki.w, ki.r), vec3::scale(kj.w, kj.r));
                 let (ff, ww, overlap) = l3_pair(
                     &law,
                     damping.cn[pidx],
@@ -293,125 +409,108 @@ impl Solver {
                     wsum,
                     shear,
                     dt,
-                    update_history,
+                    update,
                 );
+                *touch = true;
                 *f = ff;
                 *w = ww;
-                overlap / (2.0 * ri.min(rj))
+                overlap / (2.0 * ki.r.min(kj.r))
             })
             .reduce(|| 0.0, f64::max);
-
-        let limit = self.cfg.run.max_overlap;
-        if max_ratio > limit {
-            let k = (0..nl.n_pairs())
-                .find(|&k| {
-                    let (i, j) = (nl.pair_i[k] as usize, nl.pair_j[k] as usize);
-                    let d = vec3::norm(vec3::sub(vec3::sub(sp.x[i], sp.x[j]), nl.shift[k]));
-                    let (ri, rj) = (sp.radius[i], sp.radius[j]);
-                    (ri + rj - d) / (2.0 * ri.min(rj)) > limit
-                })
-                .unwrap_or(0);
-            let (i, j) = (nl.pair_i[k] as usize, nl.pair_j[k] as usize);
-            return Err(SolverError::Overlap {
-                step: st.step,
-                body_a: st.sys.bodies.id[sp.body[i] as usize],
-                body_b: st.sys.bodies.id[sp.body[j] as usize],
-                overlap: max_ratio,
-                limit,
-            });
-        }
-
-        // pass B: gather per sphere in a fixed order (own row, transposed pairs, plate)
         let pf = &self.pair_force;
         let pw = &self.pair_w;
-        let wall_on = self.wall_on;
-        let sps = &mut st.sys.spheres;
-        (
-            &mut sps.f,
-            &mut sps.t,
-            &mut sps.wall_shear,
-            &mut self.wall_force,
-            &sps.x,
-            &sps.v,
-            &sps.omega,
-            &sps.radius,
-            &sps.species,
-            &sps.frozen,
-        )
+        let pt = &self.pair_touch;
+        let sp = &mut st.sys.spheres;
+        let kin = &sp.kin;
+        (&mut sp.f, &mut sp.t)
             .into_par_iter()
             .enumerate()
-            .with_min_len(1024)
-            .for_each(
-                |(p, (f, t, wshear, wf, x, v, om, &r, &spc, &frozen))| {
-                    let mut fs = [0.0; 3];
-                    let mut ws = [0.0; 3];
-                    for k in nl.row_start[p] as usize..nl.row_start[p + 1] as usize {
+            .with_min_len(2048)
+            .for_each(|(p, (f, t))| {
+                let r = kin[p].r;
+                let mut fs = [0.0; 3];
+                let mut ts = [0.0; 3];
+                for &k in &nl.trans_pair[nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize] {
+                    let k = k as usize;
+                    if pt[k] {
+                        fs = vec3::sub(fs, pf[k]);
+                        ts = vec3::sub(ts, vec3::scale(pw[k], r));
+                    }
+                }
+                for k in nl.row_start[p] as usize..nl.row_start[p + 1] as usize {
+                    if pt[k] {
                         fs = vec3::add(fs, pf[k]);
-                        ws = vec3::add(ws, pw[k]);
+                        ts = vec3::sub(ts, vec3::scale(pw[k], r));
                     }
-                    let mut fj = [0.0; 3];
-                    let mut wj = [0.0; 3];
-                    for &k in &nl.trans_pair
-                        [nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize]
-                    {
-                        let k = k as usize;
-                        fj = vec3::add(fj, pf[k]);
-                        wj = vec3::add(wj, pw[k]);
-                    }
-                    fs = vec3::sub(fs, fj);
-                    ws = vec3::add(ws, wj);
-                    *wf = [0.0; 3];
-                    if wall_on && !frozen && x[1] < r {
-                        if x[1] > 0.0 {
-                            let del = [0.0, x[1], 0.0];
-                            let wsum = vec3::scale(*om, r);
-                            let (ff, ww, _) = l3_pair(
-                                &law,
-                                damping.cn_wall[spc as usize],
-                                damping.ct_wall[spc as usize],
-                                del,
-                                x[1] * x[1],
-                                r,
-                                *v,
-                                wsum,
-                                wshear,
-                                dt,
-                                update_history,
-                            );
-                            *wf = ff;
-                            fs = vec3::add(fs, ff);
-                            ws = vec3::add(ws, ww);
-                        } else {
-                            *wshear = [0.0; 3];
-                        }
-                    } else {
-                        *wshear = [0.0; 3];
-                    }
-                    *f = fs;
-                    // torque about the sphere centre: −R (n × F_t) summed
-                    *t = vec3::scale(ws, -r);
-                },
-            );
+                }
+                *f = fs;
+                *t = ts;
+            });
+        max_ratio
+    }
 
-        // base force: the frozen spheres' contact forces and the plate's reaction, in index order
+    /// The flat plate at y = 0 (same law, m_eff = body mass), added last to each sphere.
+    fn wall_forces(&mut self, update: bool) {
+        let sp = &mut self.st.sys.spheres;
+        if !self.wall_on {
+            return;
+        }
+        let dt = self.dt;
+        let law = self.law;
+        let damping = &self.damping;
+        (&mut sp.f, &mut sp.t, &mut sp.wall_shear, &mut self.wall_force, &sp.kin)
+            .into_par_iter()
+            .with_min_len(4096)
+            .for_each(|(f, t, wshear, wf, k)| {
+                if k.frozen != 0 || k.x[1] >= k.r {
+                    *wshear = [0.0; 3];
+                    *wf = [0.0; 3];
+                    return;
+                }
+                if k.x[1] <= 0.0 {
+                    // centre below the plate: no defined normal; the escape check reports it
+                    *wshear = [0.0; 3];
+                    *wf = [0.0; 3];
+                    return;
+                }
+                let (ff, ww, _) = l3_pair(
+                    &law,
+                    damping.cn_wall[k.sp as usize],
+                    damping.ct_wall[k.sp as usize],
+                    [0.0, k.x[1], 0.0],
+                    k.x[1] * k.x[1],
+                    k.r,
+                    k.v,
+                    vec3::scale(k.w, k.r),
+                    wshear,
+                    dt,
+                    update,
+                );
+                *wf = ff;
+                *f = vec3::add(*f, ff);
+                *t = vec3::sub(*t, vec3::scale(ww, k.r));
+            });
+    }
+
+    /// The force on the base (index order) and pass C: sphere forces summed onto bodies, plus gravity.
+    fn base_and_bodies(&mut self) {
+        let st = &mut self.st;
+        let sps = &st.sys.spheres;
         let mut base = [0.0; 3];
         for p in 0..sps.f.len() {
-            if sps.frozen[p] {
+            if sps.kin[p].frozen != 0 {
                 base = vec3::add(base, sps.f[p]);
-            } else if wall_on {
+            } else if self.wall_on {
                 base = vec3::sub(base, self.wall_force[p]);
             }
         }
         st.base_force = base;
-
-        // pass C: bodies
         let species: &[Species] = &st.sys.species;
         let g = self.gravity;
-        let sps = &st.sys.spheres;
         let b = &mut st.sys.bodies;
         (&mut b.f, &mut b.t, &b.x, &b.species, &b.first_sphere)
             .into_par_iter()
-            .with_min_len(1024)
+            .with_min_len(2048)
             .for_each(|(f, t, x, &s, &first)| {
                 let s = &species[s as usize];
                 if s.frozen {
@@ -427,17 +526,17 @@ impl Solver {
                 let mut tt = [0.0; 3];
                 for k in first..first + s.radii.len() {
                     ft = vec3::add(ft, sps.f[k]);
-                    let arm = vec3::sub(sps.x[k], *x);
+                    let arm = vec3::sub(sps.kin[k].x, *x);
                     tt = vec3::add(tt, vec3::add(sps.t[k], vec3::cross(arm, sps.f[k])));
                 }
                 *f = ft;
                 *t = tt;
             });
-        Ok(())
     }
 
     /// Each mobile body's share ½ Σ F_ij ⊗ x_ij of the contact virial (row-major 3×3, mg·d), with
-    /// x_ij the centroid separation (minimum image), from the last force evaluation.
+    /// x_ij the centroid separation (minimum image), from the last force evaluation (call
+    /// [`Solver::request_pair_forces`] before the step on one thread).
     pub fn body_contact_stress(&self) -> Vec<[f64; 9]> {
         let sys = &self.st.sys;
         let nl = &self.st.nlist;
@@ -456,20 +555,20 @@ impl Solver {
                     }
                 };
                 for k in nl.row_start[p] as usize..nl.row_start[p + 1] as usize {
-                    let f = self.pair_force[k];
-                    if f == [0.0; 3] {
+                    if !self.pair_touch[k] {
                         continue;
                     }
+                    let f = self.pair_force[k];
                     let bj = sp.body[nl.pair_j[k] as usize] as usize;
                     let xij = vec3::sub(vec3::sub(sys.bodies.x[bp], sys.bodies.x[bj]), nl.shift[k]);
                     add(f, xij);
                 }
                 for &k in &nl.trans_pair[nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize] {
                     let k = k as usize;
-                    let f = self.pair_force[k];
-                    if f == [0.0; 3] {
+                    if !self.pair_touch[k] {
                         continue;
                     }
+                    let f = self.pair_force[k];
                     let bi = sp.body[nl.pair_i[k] as usize] as usize;
                     // force on p is −f; branch x_p − x_i = −(x_i − x_p − shift) ...
                     let xji = vec3::sub(vec3::sub(sys.bodies.x[bi], sys.bodies.x[bp]), nl.shift[k]);
@@ -491,10 +590,15 @@ impl Solver {
             .collect()
     }
 
+    /// Keep the per-pair forces of the next step (needed for stresses on one thread).
+    pub fn request_pair_forces(&mut self) {
+        self.keep_pair_forces = true;
+    }
+
     /// Sphere-steps and body-steps of the mobile system per step.
     pub fn counts(&self) -> (usize, usize) {
         let sys = &self.st.sys;
-        let mobile_spheres = sys.spheres.frozen.iter().filter(|f| !**f).count();
+        let mobile_spheres = sys.spheres.kin.iter().filter(|k| k.frozen == 0).count();
         (sys.n_mobile(), mobile_spheres)
     }
 }
@@ -502,7 +606,7 @@ impl Solver {
 /// Reorder bodies by the cell of their centre (y-major, then z, then x; ties by id) for memory
 /// locality of the neighbour list.
 pub fn sort_bodies_by_cell(sys: &mut System, skin: f64) {
-    let rmax = sys.spheres.radius.iter().cloned().fold(0.0, f64::max);
+    let rmax = sys.spheres.kin.iter().map(|k| k.r).fold(0.0, f64::max);
     let grid = crate::neighbor::CellGrid::new(&sys.bodies.x, &sys.sim_box, 2.0 * rmax + skin);
     let mut keys: Vec<(usize, u32, usize)> = (0..sys.n_bodies())
         .map(|b| {

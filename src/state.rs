@@ -54,26 +54,46 @@ pub struct Bodies {
     pub first_sphere: Vec<u32>,
 }
 
+/// The per-sphere data the contact loop reads, packed together for locality.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Kin {
+    /// Centre [d].
+    pub x: V3,
+    /// Velocity of the centre [√(gd)].
+    pub v: V3,
+    /// Angular velocity (the body's) [√(g/d)].
+    pub w: V3,
+    /// Radius [d].
+    pub r: f64,
+    /// The body's species (for the damping table and masses).
+    pub sp: u32,
+    /// Non-zero for spheres of frozen bodies.
+    pub frozen: u32,
+}
+
 /// Component spheres, one entry per sphere.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Spheres {
     pub id: Vec<u32>,
     pub body: Vec<u32>,
-    /// The body's species (for the damping table and masses).
-    pub species: Vec<u16>,
     /// Index of the component within the species template.
     pub comp: Vec<u16>,
-    pub radius: Vec<f64>,
-    pub frozen: Vec<bool>,
-    pub x: Vec<V3>,
-    pub v: Vec<V3>,
-    pub omega: Vec<V3>,
+    pub kin: Vec<Kin>,
     /// Contact force on the sphere [mg].
     pub f: Vec<V3>,
     /// Contact torque about the sphere centre [mg d].
     pub t: Vec<V3>,
     /// Tangential spring of the sphere–plate contact (history, keyed by the sphere) [d].
     pub wall_shear: Vec<V3>,
+}
+
+impl Spheres {
+    /// Whether sphere k belongs to a frozen body.
+    #[inline]
+    pub fn frozen(&self, k: usize) -> bool {
+        self.kin[k].frozen != 0
+    }
 }
 
 /// All particle data of a simulation.
@@ -134,13 +154,15 @@ impl System {
         for (c, &r) in s.radii.iter().enumerate() {
             self.spheres.id.push(self.spheres.id.len() as u32);
             self.spheres.body.push(b);
-            self.spheres.species.push(sp);
             self.spheres.comp.push(c as u16);
-            self.spheres.radius.push(r);
-            self.spheres.frozen.push(s.frozen);
-            self.spheres.x.push(x);
-            self.spheres.v.push([0.0; 3]);
-            self.spheres.omega.push([0.0; 3]);
+            self.spheres.kin.push(Kin {
+                x,
+                v: [0.0; 3],
+                w: [0.0; 3],
+                r,
+                sp: sp as u32,
+                frozen: s.frozen as u32,
+            });
             self.spheres.f.push([0.0; 3]);
             self.spheres.t.push([0.0; 3]);
             self.spheres.wall_shear.push([0.0; 3]);
@@ -161,9 +183,10 @@ impl System {
         let r = vec3::qmat(self.bodies.q[b]);
         for (k, si) in self.sphere_range(b).enumerate() {
             let arm = vec3::mat_vec(&r, s.offsets[k]);
-            self.spheres.x[si] = vec3::add(self.bodies.x[b], arm);
-            self.spheres.v[si] = vec3::add(self.bodies.v[b], vec3::cross(self.bodies.omega[b], arm));
-            self.spheres.omega[si] = self.bodies.omega[b];
+            let k = &mut self.spheres.kin[si];
+            k.x = vec3::add(self.bodies.x[b], arm);
+            k.v = vec3::add(self.bodies.v[b], vec3::cross(self.bodies.omega[b], arm));
+            k.w = self.bodies.omega[b];
         }
     }
 
@@ -173,24 +196,24 @@ impl System {
         let species = &self.species;
         let bodies = &self.bodies;
         let sp = &mut self.spheres;
-        (&mut sp.x, &mut sp.v, &mut sp.omega, &sp.body, &sp.comp, &sp.frozen)
+        (&mut sp.kin, &sp.body, &sp.comp)
             .into_par_iter()
-            .with_min_len(1024)
-            .for_each(|(x, v, om, &b, &c, &frozen)| {
-                if frozen {
+            .with_min_len(2048)
+            .for_each(|(k, &b, &c)| {
+                if k.frozen != 0 {
                     return;
                 }
                 let b = b as usize;
-                let s = &species[bodies.species[b] as usize];
+                let s = &species[k.sp as usize];
                 if s.spherical {
-                    *x = bodies.x[b];
-                    *v = bodies.v[b];
+                    k.x = bodies.x[b];
+                    k.v = bodies.v[b];
                 } else {
                     let arm = vec3::mat_vec(&vec3::qmat(bodies.q[b]), s.offsets[c as usize]);
-                    *x = vec3::add(bodies.x[b], arm);
-                    *v = vec3::add(bodies.v[b], vec3::cross(bodies.omega[b], arm));
+                    k.x = vec3::add(bodies.x[b], arm);
+                    k.v = vec3::add(bodies.v[b], vec3::cross(bodies.omega[b], arm));
                 }
-                *om = bodies.omega[b];
+                k.w = bodies.omega[b];
             });
     }
 
@@ -280,13 +303,8 @@ impl System {
         let ns = Spheres {
             id: take(&s.id, so),
             body: so.iter().map(|&i| body_of_new[s.body[i] as usize]).collect(),
-            species: take(&s.species, so),
             comp: take(&s.comp, so),
-            radius: take(&s.radius, so),
-            frozen: take(&s.frozen, so),
-            x: take(&s.x, so),
-            v: take(&s.v, so),
-            omega: take(&s.omega, so),
+            kin: take(&s.kin, so),
             f: take(&s.f, so),
             t: take(&s.t, so),
             wall_shear: take(&s.wall_shear, so),

@@ -1,0 +1,182 @@
+//! Benchmark decks: the very states LAMMPS was timed in (`../shared/reference/lammps/data/`), with
+//! the peers' fixed γ_n, and a poured mixture (`ev2`), built once and cached.
+
+use crate::checkpoint;
+use crate::config::{BaseKind, Config, DampingMode, InitMode, ShapeKind, SpeciesConfig};
+use crate::run::RunError;
+use crate::solver::Solver;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The decks `granflow bench` knows.
+pub const DECKS: &[&str] = &["spheres", "dumbbells", "ev2"];
+
+/// Result of one benchmark (printed as one JSON line).
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchResult {
+    pub deck: String,
+    pub threads: usize,
+    pub bodies: usize,
+    pub spheres: usize,
+    pub steps: u64,
+    pub warmup: u64,
+    pub wall_s: f64,
+    pub body_steps_per_s: f64,
+    pub sphere_steps_per_s: f64,
+    pub neighbor_s: f64,
+    pub contacts_s: f64,
+    pub integrate_s: f64,
+    pub other_s: f64,
+    pub neighbor_builds: u64,
+    pub damping: String,
+}
+
+fn sphere(name: &str, d: f64, count: usize) -> SpeciesConfig {
+    SpeciesConfig {
+        name: name.into(),
+        shape: ShapeKind::Sphere,
+        diameter: d,
+        lambda: 1.0,
+        components: vec![],
+        count,
+        density: 6.0 / std::f64::consts::PI,
+    }
+}
+
+/// Find the peers' data directory: `--data`, `$GRANFLOW_LAMMPS_DATA`, or `shared/reference/lammps/data`
+/// in the current directory or one of its ancestors (also as a sibling `shared/`).
+pub fn find_data_dir(explicit: Option<&Path>) -> Option<PathBuf> {
+    if let Some(p) = explicit {
+        return Some(p.to_path_buf());
+    }
+    if let Ok(p) = std::env::var("GRANFLOW_LAMMPS_DATA") {
+        return Some(PathBuf::from(p));
+    }
+    let mut dir = std::env::current_dir().ok()?;
+    loop {
+        for cand in ["shared/reference/lammps/data", "../shared/reference/lammps/data"] {
+            let p = dir.join(cand);
+            if p.join("base.data").exists() {
+                return Some(p);
+            }
+        }
+        if !dir.pop() {
+            return None;
+        }
+    }
+}
+
+/// The configuration of a deck (the peers' contact parameters: fixed γ_n = 51.4275, skin 0.2).
+pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
+    let mut cfg = Config::default();
+    cfg.chute.lx = 20.0;
+    cfg.chute.lz = 20.0;
+    cfg.chute.angle_deg = 24.0;
+    cfg.contact.damping = DampingMode::FixedGamma;
+    cfg.contact.gamma_n = 51.4275;
+    cfg.neighbor.skin = 0.2;
+    cfg.run.checkpoint_every = 0;
+    match deck {
+        "spheres" => {
+            cfg.species = vec![sphere("sphere", 1.0, 0)];
+            cfg.chute.base = BaseKind::Lammps;
+            cfg.chute.wall = false;
+            cfg.init.mode = InitMode::Lammps;
+            cfg.init.data_file = data.join("spheres_poured.data").display().to_string();
+        }
+        "dumbbells" => {
+            cfg.species = vec![SpeciesConfig {
+                shape: ShapeKind::Dumbbell,
+                lambda: 1.4,
+                ..sphere("dumbbell", 1.0, 0)
+            }];
+            cfg.chute.base = BaseKind::Lammps;
+            cfg.chute.wall = false;
+            cfg.init.mode = InitMode::Lammps;
+            cfg.init.pair_bodies = true;
+            cfg.init.data_file = data.join("dumbbells_poured.data").display().to_string();
+        }
+        "ev2" => {
+            let d = crate::shape::equal_volume_diameter(1.4);
+            cfg.species = vec![
+                sphere("A", 1.0, 5880),
+                SpeciesConfig {
+                    shape: ShapeKind::Dumbbell,
+                    lambda: 1.4,
+                    ..sphere("B", d, 5880)
+                },
+            ];
+            cfg.chute.base = BaseKind::Lammps;
+            cfg.chute.wall = false;
+            cfg.init.mode = InitMode::Lattice;
+            cfg.init.data_file = data.join("base.data").display().to_string();
+            cfg.init.spacing = 1.25; // a loose packing, as the peers' decks start from
+        }
+        other => {
+            return Err(RunError::Output {
+                path: other.into(),
+                msg: format!("unknown deck; known decks: {}", DECKS.join(", ")),
+            })
+        }
+    }
+    Ok(cfg)
+}
+
+/// The starting solver of a deck; `ev2` is poured for 20 time units once and cached in `cache`.
+pub fn deck_solver(deck: &str, data: &Path, cache: &Path) -> Result<Solver, RunError> {
+    let cfg = deck_config(deck, data)?;
+    cfg.validate()?;
+    if deck == "ev2" {
+        let dir = cache.join("bench-ev2");
+        if dir.join("state.bin").exists() {
+            let (c, st) = checkpoint::load(&dir)?;
+            return Ok(Solver::from_state(c, st)?);
+        }
+        eprintln!("bench: pouring the ev2 deck for 20 time units (once; cached in {})", dir.display());
+        let sys = crate::chute::build_system(&cfg)?;
+        let mut s = Solver::new(cfg.clone(), sys)?;
+        let steps = (20.0 / cfg.run.dt).round() as u64;
+        for _ in 0..steps {
+            s.step()?;
+        }
+        s.st.step = 0;
+        checkpoint::save(&dir, &cfg, &s.st)?;
+        return Ok(s);
+    }
+    let sys = crate::chute::build_system(&cfg)?;
+    Ok(Solver::new(cfg, sys)?)
+}
+
+/// Run `warmup` untimed then `steps` timed steps on the current rayon pool.
+pub fn bench(deck: &str, solver: &mut Solver, warmup: u64, steps: u64) -> Result<BenchResult, RunError> {
+    for _ in 0..warmup {
+        solver.step()?;
+    }
+    solver.timers = Default::default();
+    let builds0 = solver.st.nlist.builds;
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        solver.step()?;
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    let (bodies, spheres) = solver.counts();
+    let tm = solver.timers;
+    Ok(BenchResult {
+        deck: deck.into(),
+        threads: rayon::current_num_threads(),
+        bodies,
+        spheres,
+        steps,
+        warmup,
+        wall_s: wall,
+        body_steps_per_s: bodies as f64 * steps as f64 / wall,
+        sphere_steps_per_s: spheres as f64 * steps as f64 / wall,
+        neighbor_s: tm.neighbor,
+        contacts_s: tm.contacts,
+        integrate_s: tm.integrate,
+        other_s: (wall - tm.neighbor - tm.contacts - tm.integrate).max(0.0),
+        neighbor_builds: solver.st.nlist.builds - builds0,
+        damping: solver.damping.description.clone(),
+    })
+}

@@ -1,0 +1,260 @@
+//! Driving a run: output directory, start or resume, the step loop with thermo output, periodic
+//! checkpoints and a clean stop on Ctrl-C or error (a checkpoint is always written on the way out).
+
+use crate::checkpoint::{self, CheckpointError};
+use crate::chute::{self, ChuteError};
+use crate::config::{Config, ConfigError};
+use crate::solver::{Solver, SolverError, StageTimers};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Chute(#[from] ChuteError),
+    #[error(transparent)]
+    Solver(#[from] SolverError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("output directory {path}: {msg}")]
+    Output { path: String, msg: String },
+    #[error("{0}")]
+    Stream(String),
+}
+
+/// A hook called after every step with the solver (read-only); used to publish frames.
+pub trait StepObserver {
+    /// Called once before the first step (also on resume).
+    fn start(&mut self, _solver: &Solver) -> Result<(), RunError> {
+        Ok(())
+    }
+    /// Called after each step.
+    fn after_step(&mut self, solver: &Solver) -> Result<(), RunError>;
+    /// Called once at the end, also after an error or interrupt; returns summary lines.
+    fn finish(&mut self, _solver: &Solver) -> Result<Vec<String>, RunError> {
+        Ok(vec![])
+    }
+}
+
+/// How a run is driven.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Output directory; it must not exist or be empty (unless resuming into it).
+    pub out: PathBuf,
+    /// Continue from the checkpoint in this run directory.
+    pub resume: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+    /// Stop after this many steps of this invocation (tests; simulates an interruption).
+    pub stop_after: Option<u64>,
+    /// Set to true (e.g. by Ctrl-C) to stop at the next step.
+    pub interrupt: Option<Arc<AtomicBool>>,
+}
+
+/// What a run did.
+#[derive(Clone, Debug)]
+pub struct RunSummary {
+    pub steps_done: u64,
+    pub final_step: u64,
+    pub wall_s: f64,
+    pub timers: StageTimers,
+    pub interrupted: bool,
+    pub body_steps_per_s: f64,
+    pub sphere_steps_per_s: f64,
+    pub lines: Vec<String>,
+}
+
+/// The next free `runs/run-NNNN` directory.
+pub fn default_out_dir(root: &Path) -> PathBuf {
+    for k in 1.. {
+        let p = root.join(format!("run-{k:04}"));
+        if !p.exists() {
+            return p;
+        }
+    }
+    unreachable!()
+}
+
+fn out_err(p: &Path, msg: impl std::fmt::Display) -> RunError {
+    RunError::Output {
+        path: p.display().to_string(),
+        msg: msg.to_string(),
+    }
+}
+
+/// Create (or, when resuming, open) the output directory; refuses to overwrite anything.
+pub fn prepare_out(out: &Path, resume: bool) -> Result<(), RunError> {
+    if resume {
+        if !out.join("checkpoint").join("state.bin").exists() {
+            return Err(out_err(out, "no checkpoint/state.bin to resume from"));
+        }
+        return Ok(());
+    }
+    if out.exists() {
+        let non_empty = std::fs::read_dir(out)
+            .map_err(|e| out_err(out, e))?
+            .next()
+            .is_some();
+        if non_empty {
+            return Err(out_err(
+                out,
+                "exists and is not empty; choose another --out (nothing was overwritten)",
+            ));
+        }
+    }
+    std::fs::create_dir_all(out).map_err(|e| out_err(out, e))
+}
+
+/// Build the solver of a new run, or load it from the run directory's checkpoint.
+pub fn make_solver(cfg: Option<Config>, opts: &RunOptions) -> Result<Solver, RunError> {
+    if opts.resume {
+        let (cfg, state) = checkpoint::load(&opts.out.join("checkpoint"))?;
+        cfg.validate()?;
+        return Ok(Solver::from_state(cfg, state)?);
+    }
+    let cfg = cfg.unwrap_or_default();
+    cfg.validate()?;
+    let sys = chute::build_system(&cfg)?;
+    Ok(Solver::new(cfg, sys)?)
+}
+
+/// Run to the configured duration. Thermo lines go to `energy.csv`; checkpoints to
+/// `checkpoint/`. The solver is returned with the summary so callers can inspect the final state.
+pub fn run_solver(
+    solver: &mut Solver,
+    opts: &RunOptions,
+    observer: &mut dyn StepObserver,
+) -> Result<RunSummary, RunError> {
+    let out = &opts.out;
+    let cfg = solver.cfg.clone();
+    std::fs::write(out.join("config.toml"), cfg.to_toml()).map_err(|e| out_err(out, e))?;
+    let total = cfg.steps();
+    let start_step = solver.step_count();
+    let thermo_path = out.join("energy.csv");
+    let new_file = !thermo_path.exists();
+    let mut thermo = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&thermo_path)
+        .map_err(|e| out_err(&thermo_path, e))?;
+    if new_file {
+        writeln!(
+            thermo,
+            "# step, time [sqrt(d/g)], kinetic_energy [mgd], base_force_x [mg], base_force_y [mg], base_force_z [mg], neighbor_builds"
+        )
+        .map_err(|e| out_err(&thermo_path, e))?;
+    }
+    let (n_bodies, n_spheres) = solver.counts();
+    let bar = if opts.progress {
+        let b = indicatif::ProgressBar::new(total);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} steps  {per_sec}  ETA {eta}  {msg}",
+            )
+            .expect("template"),
+        );
+        b.set_position(start_step);
+        Some(b)
+    } else {
+        None
+    };
+    let t0 = Instant::now();
+    let mut interrupted = false;
+    let mut result: Result<(), RunError> = observer.start(solver);
+    let mut last_bar = Instant::now();
+    let mut last_bar_step = start_step;
+    if result.is_ok() {
+        while solver.step_count() < total {
+            if let Some(flag) = &opts.interrupt {
+                if flag.load(Ordering::Relaxed) {
+                    interrupted = true;
+                    break;
+                }
+            }
+            if let Some(n) = opts.stop_after {
+                if solver.step_count() - start_step >= n {
+                    interrupted = true;
+                    break;
+                }
+            }
+            if let Err(e) = solver.step() {
+                result = Err(e.into());
+                break;
+            }
+            let step = solver.step_count();
+            if step % cfg.run.thermo_every == 0 {
+                let f = solver.st.base_force;
+                let _ = writeln!(
+                    thermo,
+                    "{step},{:.6},{:.9e},{:.9e},{:.9e},{:.9e},{}",
+                    solver.time(),
+                    solver.sys().kinetic_energy(),
+                    f[0],
+                    f[1],
+                    f[2],
+                    solver.st.nlist.builds
+                );
+            }
+            if let Err(e) = observer.after_step(solver) {
+                result = Err(e);
+                break;
+            }
+            if cfg.run.checkpoint_every > 0 && step % cfg.run.checkpoint_every == 0 {
+                if let Err(e) = checkpoint::save(&out.join("checkpoint"), &cfg, &solver.st) {
+                    result = Err(e.into());
+                    break;
+                }
+            }
+            if let Some(b) = &bar {
+                if last_bar.elapsed().as_secs_f64() > 0.25 {
+                    let dt = last_bar.elapsed().as_secs_f64();
+                    let rate = (step - last_bar_step) as f64 / dt;
+                    b.set_position(step);
+                    b.set_message(format!(
+                        "{:.2} M body-steps/s  KE {:.4e}",
+                        rate * n_bodies as f64 / 1e6,
+                        solver.sys().kinetic_energy()
+                    ));
+                    last_bar = Instant::now();
+                    last_bar_step = step;
+                }
+            }
+        }
+    }
+    if let Some(b) = &bar {
+        b.set_position(solver.step_count());
+        b.finish();
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    // Always leave a restartable checkpoint and finalised outputs.
+    let ck = checkpoint::save(&out.join("checkpoint"), &cfg, &solver.st);
+    let fin = observer.finish(solver);
+    thermo.flush().map_err(|e| out_err(&thermo_path, e))?;
+    result?;
+    ck?;
+    let lines = fin?;
+    let steps_done = solver.step_count() - start_step;
+    Ok(RunSummary {
+        steps_done,
+        final_step: solver.step_count(),
+        wall_s: wall,
+        timers: solver.timers,
+        interrupted,
+        body_steps_per_s: steps_done as f64 * n_bodies as f64 / wall.max(1e-12),
+        sphere_steps_per_s: steps_done as f64 * n_spheres as f64 / wall.max(1e-12),
+        lines,
+    })
+}
+
+/// An observer that does nothing.
+pub struct NoObserver;
+impl StepObserver for NoObserver {
+    fn after_step(&mut self, _solver: &Solver) -> Result<(), RunError> {
+        Ok(())
+    }
+}

@@ -1,0 +1,89 @@
+//! The same config and seed give the same bits with 1 and 2 threads, and across a restart.
+
+mod common;
+use common::*;
+use granflow::run::{make_solver, run_solver, NoObserver, RunOptions};
+use granflow::solver::Solver;
+
+fn mixed_chute() -> granflow::config::Config {
+    let mut a = sphere_species("s", 1.0);
+    a.count = 150;
+    let mut b = dumbbell_species("d", 0.86, 1.4);
+    b.count = 100;
+    let mut cfg = empty_config(vec![a, b], 7.0);
+    cfg.chute.gravity = 1.0;
+    cfg.chute.angle_deg = 24.0;
+    cfg.chute.wall = true;
+    cfg.neighbor.sort_every = 2;
+    cfg.run.duration = 6.0;
+    cfg.run.checkpoint_every = 0;
+    cfg
+}
+
+fn state_bytes(s: &Solver) -> Vec<u8> {
+    bincode::serialize(&s.st).unwrap()
+}
+
+fn run_with_threads(n: usize, steps: u64) -> Vec<u8> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+    pool.install(|| {
+        let cfg = mixed_chute();
+        let sys = granflow::chute::build_system(&cfg).unwrap();
+        let mut s = Solver::new(cfg, sys).unwrap();
+        run(&mut s, steps);
+        assert!(s.st.nlist.builds > 3, "the test must cross neighbour rebuilds and sorts");
+        state_bytes(&s)
+    })
+}
+
+#[test]
+fn one_and_two_threads_give_identical_bits() {
+    let a = run_with_threads(1, 15000);
+    let b = run_with_threads(2, 15000);
+    assert!(a == b, "trajectories differ between 1 and 2 threads");
+}
+
+#[test]
+fn restart_continues_bit_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let straight = dir.path().join("straight");
+    let split = dir.path().join("split");
+    let mut cfg = mixed_chute();
+    cfg.chute.angle_deg = 5.0; // a settling pile: many lasting contacts at the stop
+    // the uninterrupted run
+    let opts = RunOptions {
+        out: straight.clone(),
+        ..Default::default()
+    };
+    granflow::run::prepare_out(&opts.out, false).unwrap();
+    let mut s1 = make_solver(Some(cfg.clone()), &opts).unwrap();
+    run_solver(&mut s1, &opts, &mut NoObserver).unwrap();
+    // stopped after 50021 steps (mid-contact: many contacts are open), then resumed
+    let opts = RunOptions {
+        out: split.clone(),
+        stop_after: Some(50021),
+        ..Default::default()
+    };
+    granflow::run::prepare_out(&opts.out, false).unwrap();
+    let mut s2 = make_solver(Some(cfg.clone()), &opts).unwrap();
+    let sum = run_solver(&mut s2, &opts, &mut NoObserver).unwrap();
+    assert!(sum.interrupted);
+    let open = s2.st.history.shear.iter().filter(|s| **s != [0.0; 3]).count()
+        + s2.st.sys.spheres.wall_shear.iter().filter(|s| **s != [0.0; 3]).count();
+    assert!(open > 10, "the stop must fall in the middle of contacts ({open} open)");
+    drop(s2);
+    let opts = RunOptions {
+        out: split.clone(),
+        resume: true,
+        ..Default::default()
+    };
+    let mut s3 = make_solver(None, &opts).unwrap();
+    assert_eq!(s3.step_count(), 50021);
+    run_solver(&mut s3, &opts, &mut NoObserver).unwrap();
+    assert_eq!(s1.step_count(), s3.step_count());
+    assert!(state_bytes(&s1) == state_bytes(&s3), "resumed run differs");
+    // and the thermo log continues where it stopped
+    let a = std::fs::read_to_string(straight.join("energy.csv")).unwrap();
+    let b = std::fs::read_to_string(split.join("energy.csv")).unwrap();
+    assert_eq!(a, b);
+}
