@@ -29,6 +29,9 @@ pub struct BenchResult {
     pub integrate_s: f64,
     pub other_s: f64,
     pub neighbor_builds: u64,
+    /// Listed pairs and touching pairs at the end.
+    pub pairs: usize,
+    pub contacts: usize,
     pub damping: String,
 }
 
@@ -55,7 +58,10 @@ pub fn find_data_dir(explicit: Option<&Path>) -> Option<PathBuf> {
     }
     let mut dir = std::env::current_dir().ok()?;
     loop {
-        for cand in ["shared/reference/lammps/data", "../shared/reference/lammps/data"] {
+        for cand in [
+            "shared/reference/lammps/data",
+            "../shared/reference/lammps/data",
+        ] {
             let p = dir.join(cand);
             if p.join("base.data").exists() {
                 return Some(p);
@@ -124,16 +130,32 @@ pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
 }
 
 /// The starting solver of a deck; `ev2` is poured for 20 time units once and cached in `cache`.
-pub fn deck_solver(deck: &str, data: &Path, cache: &Path) -> Result<Solver, RunError> {
-    let cfg = deck_config(deck, data)?;
+pub fn deck_solver(
+    deck: &str,
+    data: &Path,
+    cache: &Path,
+    skin: Option<f64>,
+) -> Result<Solver, RunError> {
+    let mut cfg = deck_config(deck, data)?;
+    if let Some(s) = skin {
+        cfg.neighbor.skin = s;
+    }
     cfg.validate()?;
     if deck == "ev2" {
         let dir = cache.join("bench-ev2");
         if dir.join("state.bin").exists() {
-            let (c, st) = checkpoint::load(&dir)?;
+            let (mut c, mut st) = checkpoint::load(&dir)?;
+            if let Some(s) = skin {
+                c.neighbor.skin = s;
+                st.nlist.skin = s;
+                st.nlist.x_build.clear(); // rebuild with the new skin at the first step
+            }
             return Ok(Solver::from_state(c, st)?);
         }
-        eprintln!("bench: pouring the ev2 deck for 20 time units (once; cached in {})", dir.display());
+        eprintln!(
+            "bench: pouring the ev2 deck for 20 time units (once; cached in {})",
+            dir.display()
+        );
         let sys = crate::chute::build_system(&cfg)?;
         let mut s = Solver::new(cfg.clone(), sys)?;
         let steps = (20.0 / cfg.run.dt).round() as u64;
@@ -149,7 +171,12 @@ pub fn deck_solver(deck: &str, data: &Path, cache: &Path) -> Result<Solver, RunE
 }
 
 /// Run `warmup` untimed then `steps` timed steps on the current rayon pool.
-pub fn bench(deck: &str, solver: &mut Solver, warmup: u64, steps: u64) -> Result<BenchResult, RunError> {
+pub fn bench(
+    deck: &str,
+    solver: &mut Solver,
+    warmup: u64,
+    steps: u64,
+) -> Result<BenchResult, RunError> {
     for _ in 0..warmup {
         solver.step()?;
     }
@@ -161,6 +188,13 @@ pub fn bench(deck: &str, solver: &mut Solver, warmup: u64, steps: u64) -> Result
     }
     let wall = t0.elapsed().as_secs_f64();
     let (bodies, spheres) = solver.counts();
+    let contacts = solver
+        .st
+        .history
+        .shear
+        .iter()
+        .filter(|s| **s != [0.0; 3])
+        .count();
     let tm = solver.timers;
     Ok(BenchResult {
         deck: deck.into(),
@@ -177,6 +211,8 @@ pub fn bench(deck: &str, solver: &mut Solver, warmup: u64, steps: u64) -> Result
         integrate_s: tm.integrate,
         other_s: (wall - tm.neighbor - tm.contacts - tm.integrate).max(0.0),
         neighbor_builds: solver.st.nlist.builds - builds0,
+        pairs: solver.st.nlist.n_pairs(),
+        contacts,
         damping: solver.damping.description.clone(),
     })
 }

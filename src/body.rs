@@ -19,6 +19,8 @@ pub struct Species {
     pub volume: f64,
     /// Principal moments of inertia about the centre of mass [m d²].
     pub inertia: V3,
+    /// 1/inertia, per principal axis [1/(m d²)].
+    pub inv_inertia: V3,
     /// Component sphere centres in the body (principal) frame relative to the centre of mass [d].
     pub offsets: Vec<V3>,
     /// Component sphere radii [d].
@@ -59,7 +61,11 @@ impl Species {
         d_g: f64,
     ) -> Result<Species, ShapeError> {
         let mp = template.mass_properties(density)?;
-        let radii: Vec<f64> = template.components.iter().map(|c| 0.5 * c.diameter).collect();
+        let radii: Vec<f64> = template
+            .components
+            .iter()
+            .map(|c| 0.5 * c.diameter)
+            .collect();
         let spherical = radii.len() == 1;
         let offsets = if spherical {
             vec![[0.0; 3]]
@@ -78,6 +84,7 @@ impl Species {
             mass: mp.mass,
             volume: mp.volume,
             inertia,
+            inv_inertia: [1.0 / inertia[0], 1.0 / inertia[1], 1.0 / inertia[2]],
             offsets,
             radii,
             spherical,

@@ -31,7 +31,7 @@ pub enum ChuteError {
 }
 
 /// Height below which the pour is cut away from the base slice [d].
-const BASE_CUT: f64 = 4.0;
+const BASE_CUT: f64 = 3.0;
 
 /// One frozen base body: centre and orientation.
 pub type BaseBody = (V3, [f64; 4]);
@@ -44,9 +44,13 @@ pub fn species_of(cfg: &Config, base_diameter: f64) -> Result<Vec<Species>, Chut
     }
     let ch = &cfg.chute;
     let base = match ch.base {
-        BaseKind::Lammps => {
-            Species::from_template("base", ClumpTemplate::sphere(base_diameter), 6.0 / std::f64::consts::PI, true, base_diameter)?
-        }
+        BaseKind::Lammps => Species::from_template(
+            "base",
+            ClumpTemplate::sphere(base_diameter),
+            6.0 / std::f64::consts::PI,
+            true,
+            base_diameter,
+        )?,
         _ => Species::from_template(
             "base",
             ClumpTemplate::dumbbell(ch.base_diameter, ch.base_lambda),
@@ -120,9 +124,9 @@ fn wrap_xz(x: V3, b: &SimBox) -> V3 {
 /// Highest point of the base (top of its spheres), or 0 for a flat plate [d].
 pub fn base_top(sys: &System) -> f64 {
     let mut top: f64 = 0.0;
-    for k in &sys.spheres.kin {
+    for (p, k) in sys.spheres.pos.iter().zip(&sys.spheres.kin) {
         if k.frozen != 0 {
-            top = top.max(k.x[1] + k.r);
+            top = top.max(p.x[1] + p.r);
         }
     }
     top
@@ -165,13 +169,21 @@ pub fn place_lattice(cfg: &Config, sys: &mut System) -> Result<(), ChuteError> {
         let layer = site / per_layer;
         let r = site % per_layer;
         let (iz, ix) = (r / nx, r % nx);
-        let x = [(ix as f64 + 0.5) * dx, y0 + layer as f64 * a, (iz as f64 + 0.5) * dz];
+        let x = [
+            (ix as f64 + 0.5) * dx,
+            y0 + layer as f64 * a,
+            (iz as f64 + 0.5) * dz,
+        ];
         let q = if sys.species[sp].spherical {
             [1.0, 0.0, 0.0, 0.0]
         } else {
             rng.unit_quaternion()
         };
-        let v = [rng.range(-amp, amp), rng.range(-amp, amp), rng.range(-amp, amp)];
+        let v = [
+            rng.range(-amp, amp),
+            rng.range(-amp, amp),
+            rng.range(-amp, amp),
+        ];
         sys.add_body(sp as u16, x, q, v, [0.0; 3]);
     }
     Ok(())
@@ -263,7 +275,13 @@ fn place_from_data(cfg: &Config, d: &DataFile, sys: &mut System) -> Result<(), C
                     a.id, a.diameter, s0.diameter
                 )));
             }
-            sys.add_body(0, wrap_xz(a.x, &sys.sim_box), [1.0, 0.0, 0.0, 0.0], a.v, a.omega);
+            sys.add_body(
+                0,
+                wrap_xz(a.x, &sys.sim_box),
+                [1.0, 0.0, 0.0, 0.0],
+                a.v,
+                a.omega,
+            );
         }
     }
     Ok(())
@@ -291,7 +309,8 @@ pub fn fnv1a(text: &str) -> u64 {
 pub fn base_cache_path(cfg: &Config) -> PathBuf {
     let ch = &cfg.chute;
     let c = &cfg.contact;
-    let key = format!(
+    let key =
+        format!(
         "granflow-base-v1 lx={} lz={} thick={} lambda={} d={} seed={} kn={} kt={} mu={} e={} dt={}",
         ch.lx, ch.lz, ch.base_thickness, ch.base_lambda, ch.base_diameter, ch.base_seed, c.kn,
         c.kt_over_kn, c.friction, c.restitution, cfg.run.dt
@@ -312,6 +331,13 @@ pub fn bumpy_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
             .map(|r| ([r[0], r[1], r[2]], [r[3], r[4], r[5], r[6]]))
             .collect());
     }
+    eprintln!(
+        "granflow: pouring the bumpy base ({} x {}, seed {}) once; cached as {}",
+        cfg.chute.lx,
+        cfg.chute.lz,
+        cfg.chute.base_seed,
+        path.display()
+    );
     let base = pour_base(cfg)?;
     let rows: Vec<[f64; 7]> = base
         .iter()
@@ -360,7 +386,8 @@ pub fn pour_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
     pcfg.run.seed = ch.base_seed;
     let sys = build_system(&pcfg)?;
     let mut solver = Solver::new(pcfg, sys)?;
-    // fall and settle: at least 8 time units, then until the kinetic energy per body < 1e-6
+    // fall and settle: at least 6 time units, then until the kinetic energy per body < 1e-4
+    // (at most 15)
     let dt = solver.dt;
     let chunk = (1.0 / dt).round() as u64;
     let mut t_units = 0;
@@ -370,7 +397,7 @@ pub fn pour_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
         }
         t_units += 1;
         let ke = solver.sys().kinetic_energy() / n as f64;
-        if (t_units >= 8 && ke < 1e-6) || t_units >= 40 {
+        if (t_units >= 6 && ke < 1e-4) || t_units >= 15 {
             break;
         }
     }
@@ -379,7 +406,10 @@ pub fn pour_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
     for b in 0..sys.n_bodies() {
         let x = sys.bodies.x[b];
         if x[1] >= BASE_CUT && x[1] < BASE_CUT + ch.base_thickness {
-            out.push((sys.bodies.id[b], ([x[0], x[1] - BASE_CUT, x[2]], sys.bodies.q[b])));
+            out.push((
+                sys.bodies.id[b],
+                ([x[0], x[1] - BASE_CUT, x[2]], sys.bodies.q[b]),
+            ));
         }
     }
     out.sort_by_key(|o| o.0);

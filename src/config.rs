@@ -297,6 +297,31 @@ impl Default for NeighborConfig {
     }
 }
 
+/// `[record]`: the MCAP trajectory recorder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordConfig {
+    /// Record `trajectory.mcap` in the run directory. Default true.
+    pub enabled: bool,
+    /// Flush (close a chunk) every this many frames, so a killed run loses at most that many. Default 20.
+    pub flush_every: u64,
+    /// Write a Foxglove scene every this many frames. Default 10.
+    pub viz_every: u64,
+    /// zstd level 1..=19. Default 3.
+    pub zstd_level: u32,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        RecordConfig {
+            enabled: true,
+            flush_every: 20,
+            viz_every: 10,
+            zstd_level: 3,
+        }
+    }
+}
+
 /// The whole run configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -311,6 +336,8 @@ pub struct Config {
     pub neighbor: NeighborConfig,
     #[serde(default)]
     pub init: InitConfig,
+    #[serde(default)]
+    pub record: RecordConfig,
     #[serde(default = "default_species")]
     pub species: Vec<SpeciesConfig>,
 }
@@ -341,6 +368,7 @@ impl Default for Config {
             },
             neighbor: NeighborConfig::default(),
             init: InitConfig::default(),
+            record: RecordConfig::default(),
             species: default_species(),
         }
     }
@@ -384,6 +412,16 @@ impl Config {
         }
         if r.thermo_every == 0 {
             return Err(range_err("run.thermo_every", 0, "integers >= 1"));
+        }
+        let rec = &self.record;
+        if rec.flush_every == 0 {
+            return Err(range_err("record.flush_every", 0, "integers >= 1"));
+        }
+        if rec.viz_every == 0 {
+            return Err(range_err("record.viz_every", 0, "integers >= 1"));
+        }
+        if !(1..=19).contains(&rec.zstd_level) {
+            return Err(range_err("record.zstd_level", rec.zstd_level, "1 to 19"));
         }
         if !(r.max_overlap > 0.0 && r.max_overlap <= 1.0) {
             return Err(range_err("run.max_overlap", r.max_overlap, "(0, 1]"));
@@ -466,7 +504,11 @@ impl Config {
             }
             for (j, c) in s.components.iter().enumerate() {
                 if !(c[3].is_finite() && c[3] > 0.0) {
-                    return Err(range_err(&format!("species[{k}].components[{j}][3] (diameter)"), c[3], "(0, inf)"));
+                    return Err(range_err(
+                        &format!("species[{k}].components[{j}][3] (diameter)"),
+                        c[3],
+                        "(0, inf)",
+                    ));
                 }
                 if !c.iter().all(|v| v.is_finite()) {
                     return Err(ConfigError::Invalid(format!(
@@ -475,9 +517,9 @@ impl Config {
                 }
             }
             let template = crate::body::template_of(s);
-            template.validate().map_err(|e| {
-                ConfigError::Invalid(format!("species[{k}] (`{}`): {e}", s.name))
-            })?;
+            template
+                .validate()
+                .map_err(|e| ConfigError::Invalid(format!("species[{k}] (`{}`): {e}", s.name)))?;
             max_extent = max_extent.max(2.0 * template.max_extent());
         }
         // The box must hold a body and keep periodic images unique: L >= 3 (largest pair cutoff).

@@ -82,24 +82,46 @@ pub fn initial_integrate(sys: &mut System, dt: f64) {
         });
 }
 
-/// Second half of the step: half kick with the new forces, then ω from L.
-pub fn final_integrate(sys: &mut System, dt: f64) {
+/// Totals on every mobile body — Σ sphere forces + m g, and Σ (sphere torque + arm × sphere force)
+/// about the centre of mass — then (when `kick`) the second half kick and ω from L.
+pub fn final_integrate(sys: &mut System, dt: f64, gravity: V3, kick: bool) {
     let species = &sys.species;
+    let sps = &sys.spheres;
     let b = &mut sys.bodies;
     (
         &mut b.v,
         &mut b.l,
         &mut b.omega,
+        &mut b.f,
+        &mut b.t,
+        &b.x,
         &b.q,
-        &b.f,
-        &b.t,
         &b.species,
+        &b.first_sphere,
     )
         .into_par_iter()
-        .with_min_len(1024)
-        .for_each(|(v, l, om, q, f, t, &s)| {
+        .with_min_len(2048)
+        .for_each(|(v, l, om, f, t, x, q, &s, &first)| {
             let s = &species[s as usize];
             if s.frozen {
+                return;
+            }
+            let first = first as usize;
+            if s.spherical {
+                *f = vec3::add(sps.f[first], vec3::scale(gravity, s.mass));
+                *t = sps.t[first];
+            } else {
+                let mut ft = vec3::scale(gravity, s.mass);
+                let mut tt = [0.0; 3];
+                for k in first..first + s.radii.len() {
+                    ft = vec3::add(ft, sps.f[k]);
+                    let arm = vec3::sub(sps.pos[k].x, *x);
+                    tt = vec3::add(tt, vec3::add(sps.t[k], vec3::cross(arm, sps.f[k])));
+                }
+                *f = ft;
+                *t = tt;
+            }
+            if !kick {
                 return;
             }
             let hm = 0.5 * dt / s.mass;

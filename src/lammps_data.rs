@@ -121,7 +121,10 @@ impl DataFile {
                 }
                 Sec::Atoms => {
                     if tok.len() < 7 {
-                        return Err(err(ln, "an atom line needs id type diameter density x y z".into()));
+                        return Err(err(
+                            ln,
+                            "an atom line needs id type diameter density x y z".into(),
+                        ));
                     }
                     let mut x = [num(4)?, num(5)?, num(6)?];
                     if tok.len() >= 10 {
@@ -154,7 +157,10 @@ impl DataFile {
         atoms.sort_by_key(|a| a.id);
         if let Some(n) = n_atoms {
             if n != atoms.len() {
-                return Err(err(0, format!("header says {n} atoms, found {}", atoms.len())));
+                return Err(err(
+                    0,
+                    format!("header says {n} atoms, found {}", atoms.len()),
+                ));
             }
         }
         for (id, w) in vel {

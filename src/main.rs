@@ -9,7 +9,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 #[derive(Parser)]
-#[command(name = "granflow", version, about = "Discrete-element simulation of dense granular chute flows of spheres and dumbbells")]
+#[command(
+    name = "granflow",
+    version,
+    about = "Discrete-element simulation of dense granular chute flows of spheres and dumbbells"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -49,42 +53,63 @@ enum Cmd {
         /// Directory of the peers' LAMMPS data files (default: shared/reference/lammps/data found upwards).
         #[arg(long)]
         data: Option<PathBuf>,
+        /// Verlet skin [d] (default: the peers' 0.2).
+        #[arg(long)]
+        skin: Option<f64>,
         /// Where the poured ev2 deck is cached.
         #[arg(long, default_value = "runs/cache")]
         cache: PathBuf,
     },
     /// Print mass properties of the paper's dumbbells next to the paper's table.
     Shapes,
-    /// Check a configuration file and print the resolved configuration.
-    Check {
-        config: PathBuf,
+    /// Feed a recording through the analysis consumers again (offline), writing into --out.
+    Replay {
+        recording: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// A TOML file whose [analysis] section replaces the recorded run's.
+        #[arg(long)]
+        analysis: Option<PathBuf>,
     },
+    /// Describe a recording: duration, frames, bodies, species, topics, sizes, completeness.
+    Info { recording: PathBuf },
+    /// Check a configuration file and print the resolved configuration.
+    Check { config: PathBuf },
 }
 
-fn set_threads(n: Option<usize>) -> Result<()> {
+/// Run `f` on a pool of `n` threads (default: all cores). The caller's work runs on a pool
+/// thread, so with one thread every parallel loop runs inline, without hand-offs.
+fn with_threads<T: Send>(n: Option<usize>, f: impl FnOnce() -> Result<T> + Send) -> Result<T> {
+    let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(n) = n {
         if n == 0 {
             bail!("--threads must be at least 1");
         }
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build_global()
-            .context("setting up the thread pool")?;
+        b = b.num_threads(n);
     }
-    Ok(())
+    let pool = b.build().context("setting up the thread pool")?;
+    pool.install(f)
 }
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
+    let threads = match &cli.cmd {
+        Cmd::Run { threads, .. } => *threads,
+        Cmd::Bench { threads, .. } => Some(*threads),
+        _ => None,
+    };
+    with_threads(threads, move || command(cli))
+}
+
+fn command(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Run {
             config,
-            threads,
             out,
             resume,
             quiet,
+            ..
         } => {
-            set_threads(threads)?;
             let cfg = match &config {
                 Some(p) => Some(Config::from_file(p)?),
                 None => None,
@@ -94,7 +119,10 @@ fn main() -> Result<()> {
             }
             let (out, is_resume) = match resume {
                 Some(d) => (d, true),
-                None => (out.unwrap_or_else(|| run::default_out_dir(std::path::Path::new("runs"))), false),
+                None => (
+                    out.unwrap_or_else(|| run::default_out_dir(std::path::Path::new("runs"))),
+                    false,
+                ),
             };
             run::prepare_out(&out, is_resume)?;
             let interrupt = Arc::new(AtomicBool::new(false));
@@ -135,7 +163,18 @@ fn main() -> Result<()> {
             );
             eprintln!("granflow: {}", solver.damping.description);
             eprintln!("granflow: writing to {}", out.display());
-            let summary = run::run_solver(&mut solver, &opts, &mut run::NoObserver)?;
+            if solver.cfg.record.enabled {
+                eprintln!(
+                    "granflow: recording to {} (about {:.1} MB)",
+                    granflow::publish::recording_path(&out, solver.step_count()).display(),
+                    granflow::publish::recording_estimate(&solver) as f64 / 1e6
+                );
+            }
+            let consumers =
+                granflow::publish::run_consumers(&solver.cfg, &out, solver.step_count());
+            let mut publisher =
+                granflow::publish::FramePublisher::new(consumers, solver.cfg.run.sample_every);
+            let summary = run::run_solver(&mut solver, &opts, &mut publisher)?;
             for l in &summary.lines {
                 println!("{l}");
             }
@@ -159,12 +198,12 @@ fn main() -> Result<()> {
             warmup,
             data,
             cache,
+            skin,
         } => {
-            set_threads(Some(threads))?;
             let data = granflow::bench::find_data_dir(data.as_deref()).context(
                 "cannot find the peers' data directory shared/reference/lammps/data; pass --data DIR",
             )?;
-            let mut solver = granflow::bench::deck_solver(&deck, &data, &cache)?;
+            let mut solver = granflow::bench::deck_solver(&deck, &data, &cache, skin)?;
             let r = granflow::bench::bench(&deck, &mut solver, warmup, steps)?;
             eprintln!(
                 "{}: {:.2} M body-steps/s, {:.2} M sphere-steps/s on {} thread(s)",
@@ -174,6 +213,32 @@ fn main() -> Result<()> {
                 threads
             );
             println!("{}", serde_json::to_string(&r)?);
+        }
+        Cmd::Replay {
+            recording,
+            out,
+            analysis,
+        } => {
+            run::prepare_out(&out, false)?;
+            let rec = granflow::record::open(&recording)?;
+            let mut cfg = Config::from_toml(&rec.header().config_toml)
+                .context("the recording's embedded configuration")?;
+            if let Some(p) = analysis {
+                let other = Config::from_file(&p)?;
+                cfg = Config { ..cfg };
+                let _ = other; // the [analysis] section is taken from here once analyses exist
+            }
+            drop(rec);
+            let consumers = granflow::publish::replay_consumers(&cfg, &out);
+            let report = granflow::record::replay(&recording, consumers)?;
+            for w in &report.warnings {
+                eprintln!("warning: {w}");
+            }
+            println!("{}", report.hub);
+        }
+        Cmd::Info { recording } => {
+            let info = granflow::record::info(&recording)?;
+            print!("{info}");
         }
         Cmd::Shapes => {
             print!("{}", granflow::shape::shapes_report());

@@ -10,7 +10,7 @@
 //! is the second partner, in increasing pair order, so forces can be gathered per sphere without
 //! locks and in a fixed order.
 
-use crate::state::{Kin, SimBox, Spheres};
+use crate::state::{SimBox, Spheres};
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -20,8 +20,10 @@ use serde::{Deserialize, Serialize};
 pub struct NeighborList {
     pub pair_i: Vec<u32>,
     pub pair_j: Vec<u32>,
-    /// Image shift of j: the separation is x_i − x_j − shift [d].
-    pub shift: Vec<V3>,
+    /// Image code of j (index into `shift_table`): the separation is x_i − x_j − shift [d].
+    pub image: Vec<u8>,
+    /// The nine image shifts (kx, 0, kz)·(lx, lz) for kx, kz ∈ {−1, 0, 1}; code = 3(kx+1) + kz+1.
+    pub shift_table: [V3; 9],
     pub row_start: Vec<u32>,
     pub trans_start: Vec<u32>,
     pub trans_pair: Vec<u32>,
@@ -45,34 +47,6 @@ impl NeighborList {
         self.pair_i.len()
     }
 
-    /// The largest squared displacement of any sphere since the last build, and the first sphere
-    /// (lowest index) whose position is not finite, if any.
-    pub fn max_displacement2(&self, kin: &[Kin]) -> (f64, Option<usize>) {
-        kin.par_iter()
-            .zip(self.x_build.par_iter())
-            .enumerate()
-            .with_min_len(2048)
-            .map(|(i, (a, b))| {
-                let d2 = vec3::norm2(vec3::sub(a.x, *b));
-                if d2.is_finite() {
-                    (d2, None)
-                } else {
-                    (0.0, Some(i))
-                }
-            })
-            .reduce(
-                || (0.0, None),
-                |a, b| {
-                    let bad = match (a.1, b.1) {
-                        (Some(x), Some(y)) => Some(x.min(y)),
-                        (x, None) => x,
-                        (None, y) => y,
-                    };
-                    (a.0.max(b.0), bad)
-                },
-            )
-    }
-
     /// Whether a sphere has moved more than half the skin.
     pub fn needs_rebuild(&self, d2max: f64) -> bool {
         self.x_build.is_empty() || d2max > 0.25 * self.skin * self.skin
@@ -81,16 +55,16 @@ impl NeighborList {
     /// Build the list from scratch. Pairs of the same body and pairs of two frozen spheres are
     /// excluded; a pair is listed when r < R_i + R_j + skin.
     pub fn build(&mut self, sp: &Spheres, sim_box: &SimBox) {
-        let n = sp.kin.len();
+        let n = sp.pos.len();
         let skin = self.skin;
-        let rmax = sp.kin.iter().map(|k| k.r).fold(0.0, f64::max);
+        let rmax = sp.pos.iter().map(|k| k.r).fold(0.0, f64::max);
         let cutoff = 2.0 * rmax + skin;
-        let xs: Vec<V3> = sp.kin.iter().map(|k| k.x).collect();
+        let xs: Vec<V3> = sp.pos.iter().map(|k| k.x).collect();
         let grid = CellGrid::new(&xs, sim_box, cutoff);
         let (cell_start, cell_items, cell_of) = grid.bin(&xs);
 
         const CHUNK: usize = 256;
-        let chunks: Vec<(Vec<u32>, Vec<u32>, Vec<V3>)> = (0..n.div_ceil(CHUNK))
+        let chunks: Vec<(Vec<u32>, Vec<u32>, Vec<u8>)> = (0..n.div_ceil(CHUNK))
             .into_par_iter()
             .map(|c| {
                 let lo = c * CHUNK;
@@ -100,8 +74,8 @@ impl NeighborList {
                 let mut shifts = Vec::with_capacity((hi - lo) * 8);
                 for i in lo..hi {
                     let before = js.len();
-                    let ki = &sp.kin[i];
-                    let (xi, ri, fi) = (ki.x, ki.r, ki.frozen != 0);
+                    let ki = &sp.pos[i];
+                    let (xi, ri, fi) = (ki.x, ki.r, sp.kin[i].frozen != 0);
                     let bi = sp.body[i];
                     let (cx, cy, cz) = cell_of[i];
                     for dy in -1i64..=1 {
@@ -118,17 +92,18 @@ impl NeighborList {
                                     [cell_start[cell] as usize..cell_start[cell + 1] as usize]
                                 {
                                     let j = j as usize;
-                                    let kj = &sp.kin[j];
-                                    if j <= i || sp.body[j] == bi || (fi && kj.frozen != 0) {
+                                    let kj = &sp.pos[j];
+                                    if j <= i || sp.body[j] == bi || (fi && sp.kin[j].frozen != 0) {
                                         continue;
                                     }
                                     let d = vec3::sub(xi, kj.x);
-                                    let s = sim_box.min_image_shift(d);
-                                    let d = vec3::sub(d, s);
+                                    let kx = (d[0] / sim_box.lx).round();
+                                    let kz = (d[2] / sim_box.lz).round();
+                                    let d = [d[0] - kx * sim_box.lx, d[1], d[2] - kz * sim_box.lz];
                                     let rc = ri + kj.r + skin;
                                     if vec3::norm2(d) < rc * rc {
                                         js.push(j as u32);
-                                        shifts.push(s);
+                                        shifts.push((3.0 * (kx + 1.0) + kz + 1.0) as u8);
                                     }
                                 }
                             }
@@ -143,7 +118,7 @@ impl NeighborList {
         let total: usize = chunks.iter().map(|c| c.1.len()).sum();
         let mut pair_i = Vec::with_capacity(total);
         let mut pair_j = Vec::with_capacity(total);
-        let mut shift = Vec::with_capacity(total);
+        let mut image = Vec::with_capacity(total);
         let mut row_start = Vec::with_capacity(n + 1);
         row_start.push(0u32);
         let mut i = 0u32;
@@ -156,7 +131,7 @@ impl NeighborList {
                 i += 1;
             }
             pair_j.extend_from_slice(&js);
-            shift.extend_from_slice(&shifts);
+            image.extend_from_slice(&shifts);
         }
         // transpose: pairs in which each sphere is the second partner, in pair order
         let mut trans_start = vec![0u32; n + 1];
@@ -174,7 +149,16 @@ impl NeighborList {
         }
         self.pair_i = pair_i;
         self.pair_j = pair_j;
-        self.shift = shift;
+        self.image = image;
+        for kx in 0..3 {
+            for kz in 0..3 {
+                self.shift_table[3 * kx + kz] = [
+                    (kx as f64 - 1.0) * sim_box.lx,
+                    0.0,
+                    (kz as f64 - 1.0) * sim_box.lz,
+                ];
+            }
+        }
         self.row_start = row_start;
         self.trans_start = trans_start;
         self.trans_pair = trans_pair;
@@ -182,12 +166,15 @@ impl NeighborList {
         self.builds += 1;
     }
 
+    /// The image shift of pair k [d].
+    #[inline(always)]
+    pub fn shift(&self, k: usize) -> V3 {
+        self.shift_table[self.image[k] as usize]
+    }
+
     /// The pair index of (i, j), i < j, if listed.
     pub fn find(&self, i: usize, j: usize) -> Option<usize> {
-        let (lo, hi) = (
-            self.row_start[i] as usize,
-            self.row_start[i + 1] as usize,
-        );
+        let (lo, hi) = (self.row_start[i] as usize, self.row_start[i + 1] as usize);
         (lo..hi).find(|&k| self.pair_j[k] as usize == j)
     }
 }

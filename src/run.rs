@@ -33,6 +33,8 @@ pub trait StepObserver {
     fn start(&mut self, _solver: &Solver) -> Result<(), RunError> {
         Ok(())
     }
+    /// Called before each step (may ask the solver to keep per-pair forces).
+    fn before_step(&mut self, _solver: &mut Solver) {}
     /// Called after each step.
     fn after_step(&mut self, solver: &Solver) -> Result<(), RunError>;
     /// Called once at the end, also after an error or interrupt; returns summary lines.
@@ -182,6 +184,7 @@ pub fn run_solver(
                     break;
                 }
             }
+            observer.before_step(solver);
             if let Err(e) = solver.step() {
                 result = Err(e.into());
                 break;

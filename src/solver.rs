@@ -8,7 +8,6 @@
 //! pair order), then the plate; pass C sums the spheres of each body. So 1 and N threads give the
 //! same bits.
 
-use crate::body::Species;
 use crate::config::Config;
 use crate::contact::law::{l3_pair, DampingTable, LawParams};
 use crate::contact::ContactHistory;
@@ -87,6 +86,8 @@ pub struct Solver {
     pub keep_pair_forces: bool,
     /// Whether `pair_force`/`pair_w`/`pair_touch` hold the last evaluation.
     pub pair_forces_valid: bool,
+    /// Indices of the frozen spheres (base force), refreshed at each rebuild.
+    frozen_spheres: Vec<u32>,
     wall_on: bool,
     escape_height: f64,
 }
@@ -112,7 +113,9 @@ impl Solver {
         };
         let mut s = Solver::from_state(cfg, st)?;
         s.rebuild();
+        s.keep_pair_forces = true;
         s.compute_forces(false)?;
+        integrate::final_integrate(&mut s.st.sys, s.dt, s.gravity, false);
         Ok(s)
     }
 
@@ -134,6 +137,7 @@ impl Solver {
         let gravity = [g * b.sin(), -g * b.cos(), 0.0];
         let np = st.nlist.n_pairs();
         let ns = st.sys.n_spheres();
+        let frozen = frozen_list(&st.sys);
         Ok(Solver {
             wall_on: cfg.chute.wall,
             escape_height: cfg.chute.escape_height,
@@ -149,6 +153,7 @@ impl Solver {
             pair_touch: vec![false; np],
             keep_pair_forces: false,
             pair_forces_valid: false,
+            frozen_spheres: frozen,
             wall_force: vec![[0.0; 3]; ns],
         })
     }
@@ -179,7 +184,7 @@ impl Solver {
                 st.index_of_id[id as usize] = k as u32;
             }
         }
-        st.sys.update_spheres();
+        st.sys.update_spheres(None);
         let old_list = std::mem::take(&mut st.nlist);
         let mut new_list = NeighborList::new(old_list.skin);
         new_list.builds = old_list.builds;
@@ -193,16 +198,16 @@ impl Solver {
         self.pair_w.resize(np, [0.0; 3]);
         self.pair_touch.resize(np, false);
         self.wall_force.resize(st.sys.n_spheres(), [0.0; 3]);
+        self.frozen_spheres = frozen_list(&st.sys);
     }
 
     /// Advance one step.
     pub fn step(&mut self) -> Result<(), SolverError> {
         let t0 = Instant::now();
         integrate::initial_integrate(&mut self.st.sys, self.dt);
-        self.st.sys.update_spheres();
+        let (d2, bad) = self.st.sys.update_spheres(Some(&self.st.nlist.x_build));
         let t1 = Instant::now();
         self.timers.integrate += (t1 - t0).as_secs_f64();
-        let (d2, bad) = self.st.nlist.max_displacement2(&self.st.sys.spheres.kin);
         if let Some(s) = bad {
             return Err(SolverError::NonFinite {
                 step: self.st.step + 1,
@@ -221,7 +226,7 @@ impl Solver {
         self.compute_forces(true)?;
         let t4 = Instant::now();
         self.timers.contacts += (t4 - t3).as_secs_f64();
-        integrate::final_integrate(&mut self.st.sys, self.dt);
+        integrate::final_integrate(&mut self.st.sys, self.dt, self.gravity, true);
         self.timers.integrate += t4.elapsed().as_secs_f64();
         Ok(())
     }
@@ -278,7 +283,7 @@ impl Solver {
             return Err(self.overlap_error(max_ratio, limit));
         }
         self.wall_forces(update_history);
-        self.base_and_bodies();
+        self.base_force();
         Ok(())
     }
 
@@ -288,8 +293,11 @@ impl Solver {
         let nl = &st.nlist;
         let k = (0..nl.n_pairs())
             .find(|&k| {
-                let (ki, kj) = (&sp.kin[nl.pair_i[k] as usize], &sp.kin[nl.pair_j[k] as usize]);
-                let d = vec3::norm(vec3::sub(vec3::sub(ki.x, kj.x), nl.shift[k]));
+                let (ki, kj) = (
+                    &sp.pos[nl.pair_i[k] as usize],
+                    &sp.pos[nl.pair_j[k] as usize],
+                );
+                let d = vec3::norm(vec3::sub(vec3::sub(ki.x, kj.x), nl.shift(k)));
                 (ki.r + kj.r - d) / (2.0 * ki.r.min(kj.r)) > limit
             })
             .unwrap_or(0);
@@ -312,31 +320,33 @@ impl Solver {
         let st = &mut self.st;
         let nl = &st.nlist;
         let sp = &mut st.sys.spheres;
+        let pos = &sp.pos;
         let kin = &sp.kin;
         let f = &mut sp.f;
         let t = &mut sp.t;
-        f.fill([0.0; 3]);
-        t.fill([0.0; 3]);
         let shear = &mut st.history.shear;
         let mut max_ratio: f64 = 0.0;
-        for i in 0..kin.len() {
-            let ki = kin[i];
+        for i in 0..pos.len() {
+            let ki = pos[i];
             for k in nl.row_start[i] as usize..nl.row_start[i + 1] as usize {
                 let j = nl.pair_j[k] as usize;
-                let kj = &kin[j];
-                let del = vec3::sub(vec3::sub(ki.x, kj.x), nl.shift[k]);
+                let kj = &pos[j];
+                let del = vec3::sub(vec3::sub(ki.x, kj.x), nl.shift(k));
                 let rsq = vec3::norm2(del);
                 let radsum = ki.r + kj.r;
                 if rsq >= radsum * radsum {
-                    shear[k] = [0.0; 3];
+                    if shear[k] != [0.0; 3] {
+                        shear[k] = [0.0; 3];
+                    }
                     if store {
                         self.pair_touch[k] = false;
                     }
                     continue;
                 }
-                let pidx = ki.sp as usize * ns + kj.sp as usize;
-                let vr = vec3::sub(ki.v, kj.v);
-                let wsum = vec3::add(vec3::scale(ki.w, ki.r), vec3::scale(kj.w, kj.r));
+                let (vi, vj) = (&kin[i], &kin[j]);
+                let pidx = vi.sp as usize * ns + vj.sp as usize;
+                let vr = vec3::sub(vi.v, vj.v);
+                let wsum = vec3::add(vec3::scale(vi.w, ki.r), vec3::scale(vj.w, kj.r));
                 let (ff, ww, overlap) = l3_pair(
                     &law,
                     damping.cn[pidx],
@@ -373,6 +383,7 @@ impl Solver {
         let ns = damping.n_species;
         let st = &mut self.st;
         let nl = &st.nlist;
+        let pos = &st.sys.spheres.pos;
         let kin = &st.sys.spheres.kin;
         let max_ratio = (
             &mut self.pair_force,
@@ -381,13 +392,13 @@ impl Solver {
             &mut st.history.shear,
             &nl.pair_i,
             &nl.pair_j,
-            &nl.shift,
+            &nl.image,
         )
             .into_par_iter()
             .with_min_len(2048)
             .map(|(f, w, touch, shear, &i, &j, s)| {
-                let (ki, kj) = (&kin[i as usize], &kin[j as usize]);
-                let del = vec3::sub(vec3::sub(ki.x, kj.x), *s);
+                let (ki, kj) = (&pos[i as usize], &pos[j as usize]);
+                let del = vec3::sub(vec3::sub(ki.x, kj.x), nl.shift_table[*s as usize]);
                 let rsq = vec3::norm2(del);
                 let radsum = ki.r + kj.r;
                 if rsq >= radsum * radsum {
@@ -395,9 +406,10 @@ impl Solver {
                     *shear = [0.0; 3];
                     return 0.0;
                 }
-                let pidx = ki.sp as usize * ns + kj.sp as usize;
-                let vr = vec3::sub(ki.v, kj.v);
-                let wsum = vec3::add(vec3::scale(ki.w, ki.r), vec3::scale(kj.w, kj.r));
+                let (vi, vj) = (&kin[i as usize], &kin[j as usize]);
+                let pidx = vi.sp as usize * ns + vj.sp as usize;
+                let vr = vec3::sub(vi.v, vj.v);
+                let wsum = vec3::add(vec3::scale(vi.w, ki.r), vec3::scale(vj.w, kj.r));
                 let (ff, ww, overlap) = l3_pair(
                     &law,
                     damping.cn[pidx],
@@ -421,16 +433,17 @@ impl Solver {
         let pw = &self.pair_w;
         let pt = &self.pair_touch;
         let sp = &mut st.sys.spheres;
-        let kin = &sp.kin;
+        let pos = &sp.pos;
         (&mut sp.f, &mut sp.t)
             .into_par_iter()
             .enumerate()
             .with_min_len(2048)
             .for_each(|(p, (f, t))| {
-                let r = kin[p].r;
+                let r = pos[p].r;
                 let mut fs = [0.0; 3];
                 let mut ts = [0.0; 3];
-                for &k in &nl.trans_pair[nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize] {
+                for &k in &nl.trans_pair[nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize]
+                {
                     let k = k as usize;
                     if pt[k] {
                         fs = vec3::sub(fs, pf[k]);
@@ -458,16 +471,23 @@ impl Solver {
         let dt = self.dt;
         let law = self.law;
         let damping = &self.damping;
-        (&mut sp.f, &mut sp.t, &mut sp.wall_shear, &mut self.wall_force, &sp.kin)
+        (
+            &mut sp.f,
+            &mut sp.t,
+            &mut sp.wall_shear,
+            &mut self.wall_force,
+            &sp.pos,
+            &sp.kin,
+        )
             .into_par_iter()
             .with_min_len(4096)
-            .for_each(|(f, t, wshear, wf, k)| {
-                if k.frozen != 0 || k.x[1] >= k.r {
+            .for_each(|(f, t, wshear, wf, p, k)| {
+                if k.frozen != 0 || p.x[1] >= p.r {
                     *wshear = [0.0; 3];
                     *wf = [0.0; 3];
                     return;
                 }
-                if k.x[1] <= 0.0 {
+                if p.x[1] <= 0.0 {
                     // centre below the plate: no defined normal; the escape check reports it
                     *wshear = [0.0; 3];
                     *wf = [0.0; 3];
@@ -477,61 +497,35 @@ impl Solver {
                     &law,
                     damping.cn_wall[k.sp as usize],
                     damping.ct_wall[k.sp as usize],
-                    [0.0, k.x[1], 0.0],
-                    k.x[1] * k.x[1],
-                    k.r,
+                    [0.0, p.x[1], 0.0],
+                    p.x[1] * p.x[1],
+                    p.r,
                     k.v,
-                    vec3::scale(k.w, k.r),
+                    vec3::scale(k.w, p.r),
                     wshear,
                     dt,
                     update,
                 );
                 *wf = ff;
                 *f = vec3::add(*f, ff);
-                *t = vec3::sub(*t, vec3::scale(ww, k.r));
+                *t = vec3::sub(*t, vec3::scale(ww, p.r));
             });
     }
 
-    /// The force on the base (index order) and pass C: sphere forces summed onto bodies, plus gravity.
-    fn base_and_bodies(&mut self) {
-        let st = &mut self.st;
-        let sps = &st.sys.spheres;
+    /// The force the flow exerts on the base: the frozen spheres' contact forces, then the plate's
+    /// reaction, each in index order.
+    fn base_force(&mut self) {
+        let sps = &self.st.sys.spheres;
         let mut base = [0.0; 3];
-        for p in 0..sps.f.len() {
-            if sps.kin[p].frozen != 0 {
-                base = vec3::add(base, sps.f[p]);
-            } else if self.wall_on {
-                base = vec3::sub(base, self.wall_force[p]);
+        for &p in &self.frozen_spheres {
+            base = vec3::add(base, sps.f[p as usize]);
+        }
+        if self.wall_on {
+            for wf in &self.wall_force {
+                base = vec3::sub(base, *wf);
             }
         }
-        st.base_force = base;
-        let species: &[Species] = &st.sys.species;
-        let g = self.gravity;
-        let b = &mut st.sys.bodies;
-        (&mut b.f, &mut b.t, &b.x, &b.species, &b.first_sphere)
-            .into_par_iter()
-            .with_min_len(2048)
-            .for_each(|(f, t, x, &s, &first)| {
-                let s = &species[s as usize];
-                if s.frozen {
-                    return;
-                }
-                let first = first as usize;
-                if s.spherical {
-                    *f = vec3::add(sps.f[first], vec3::scale(g, s.mass));
-                    *t = sps.t[first];
-                    return;
-                }
-                let mut ft = vec3::scale(g, s.mass);
-                let mut tt = [0.0; 3];
-                for k in first..first + s.radii.len() {
-                    ft = vec3::add(ft, sps.f[k]);
-                    let arm = vec3::sub(sps.kin[k].x, *x);
-                    tt = vec3::add(tt, vec3::add(sps.t[k], vec3::cross(arm, sps.f[k])));
-                }
-                *f = ft;
-                *t = tt;
-            });
+        self.st.base_force = base;
     }
 
     /// Each mobile body's share ½ Σ F_ij ⊗ x_ij of the contact virial (row-major 3×3, mg·d), with
@@ -560,10 +554,11 @@ impl Solver {
                     }
                     let f = self.pair_force[k];
                     let bj = sp.body[nl.pair_j[k] as usize] as usize;
-                    let xij = vec3::sub(vec3::sub(sys.bodies.x[bp], sys.bodies.x[bj]), nl.shift[k]);
+                    let xij = vec3::sub(vec3::sub(sys.bodies.x[bp], sys.bodies.x[bj]), nl.shift(k));
                     add(f, xij);
                 }
-                for &k in &nl.trans_pair[nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize] {
+                for &k in &nl.trans_pair[nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize]
+                {
                     let k = k as usize;
                     if !self.pair_touch[k] {
                         continue;
@@ -571,7 +566,7 @@ impl Solver {
                     let f = self.pair_force[k];
                     let bi = sp.body[nl.pair_i[k] as usize] as usize;
                     // force on p is −f; branch x_p − x_i = −(x_i − x_p − shift) ...
-                    let xji = vec3::sub(vec3::sub(sys.bodies.x[bi], sys.bodies.x[bp]), nl.shift[k]);
+                    let xji = vec3::sub(vec3::sub(sys.bodies.x[bi], sys.bodies.x[bp]), nl.shift(k));
                     add(f, xji); // (−f) ⊗ (−x) = f ⊗ x
                 }
                 s
@@ -603,10 +598,16 @@ impl Solver {
     }
 }
 
+fn frozen_list(sys: &System) -> Vec<u32> {
+    (0..sys.n_spheres() as u32)
+        .filter(|&k| sys.spheres.frozen(k as usize))
+        .collect()
+}
+
 /// Reorder bodies by the cell of their centre (y-major, then z, then x; ties by id) for memory
 /// locality of the neighbour list.
 pub fn sort_bodies_by_cell(sys: &mut System, skin: f64) {
-    let rmax = sys.spheres.kin.iter().map(|k| k.r).fold(0.0, f64::max);
+    let rmax = sys.spheres.pos.iter().map(|k| k.r).fold(0.0, f64::max);
     let grid = crate::neighbor::CellGrid::new(&sys.bodies.x, &sys.sim_box, 2.0 * rmax + skin);
     let mut keys: Vec<(usize, u32, usize)> = (0..sys.n_bodies())
         .map(|b| {

@@ -54,18 +54,24 @@ pub struct Bodies {
     pub first_sphere: Vec<u32>,
 }
 
-/// The per-sphere data the contact loop reads, packed together for locality.
+/// Sphere centre and radius, packed for the pair-distance test of the contact loop.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pos {
+    /// Centre [d].
+    pub x: V3,
+    /// Radius [d].
+    pub r: f64,
+}
+
+/// The rest of what the contact loop reads, for touching pairs only.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Kin {
-    /// Centre [d].
-    pub x: V3,
     /// Velocity of the centre [√(gd)].
     pub v: V3,
     /// Angular velocity (the body's) [√(g/d)].
     pub w: V3,
-    /// Radius [d].
-    pub r: f64,
     /// The body's species (for the damping table and masses).
     pub sp: u32,
     /// Non-zero for spheres of frozen bodies.
@@ -79,6 +85,7 @@ pub struct Spheres {
     pub body: Vec<u32>,
     /// Index of the component within the species template.
     pub comp: Vec<u16>,
+    pub pos: Vec<Pos>,
     pub kin: Vec<Kin>,
     /// Contact force on the sphere [mg].
     pub f: Vec<V3>,
@@ -155,11 +162,10 @@ impl System {
             self.spheres.id.push(self.spheres.id.len() as u32);
             self.spheres.body.push(b);
             self.spheres.comp.push(c as u16);
+            self.spheres.pos.push(Pos { x, r });
             self.spheres.kin.push(Kin {
-                x,
                 v: [0.0; 3],
                 w: [0.0; 3],
-                r,
                 sp: sp as u32,
                 frozen: s.frozen as u32,
             });
@@ -183,38 +189,71 @@ impl System {
         let r = vec3::qmat(self.bodies.q[b]);
         for (k, si) in self.sphere_range(b).enumerate() {
             let arm = vec3::mat_vec(&r, s.offsets[k]);
+            self.spheres.pos[si].x = vec3::add(self.bodies.x[b], arm);
             let k = &mut self.spheres.kin[si];
-            k.x = vec3::add(self.bodies.x[b], arm);
             k.v = vec3::add(self.bodies.v[b], vec3::cross(self.bodies.omega[b], arm));
             k.w = self.bodies.omega[b];
         }
     }
 
     /// Positions, velocities and angular velocities of every sphere from its body:
-    /// x_s = x_b + R b_s, v_s = v_b + ω × (R b_s), ω_s = ω_b. Frozen spheres are left alone.
-    pub fn update_spheres(&mut self) {
+    /// x_s = x_b + R b_s, v_s = v_b + ω × (R b_s), ω_s = ω_b (frozen spheres are left alone), and
+    /// the sphere force and torque accumulators cleared. Returns the largest squared displacement
+    /// since `x_build` (when given) and the first sphere with a non-finite position.
+    pub fn update_spheres(&mut self, x_build: Option<&[V3]>) -> (f64, Option<usize>) {
         let species = &self.species;
         let bodies = &self.bodies;
         let sp = &mut self.spheres;
-        (&mut sp.kin, &sp.body, &sp.comp)
+        (
+            &mut sp.pos,
+            &mut sp.kin,
+            &mut sp.f,
+            &mut sp.t,
+            &sp.body,
+            &sp.comp,
+        )
             .into_par_iter()
+            .enumerate()
             .with_min_len(2048)
-            .for_each(|(k, &b, &c)| {
-                if k.frozen != 0 {
-                    return;
+            .map(|(i, (p, k, f, t, &b, &c))| {
+                *f = [0.0; 3];
+                *t = [0.0; 3];
+                if k.frozen == 0 {
+                    let b = b as usize;
+                    let s = &species[k.sp as usize];
+                    if s.spherical {
+                        p.x = bodies.x[b];
+                        k.v = bodies.v[b];
+                    } else {
+                        let arm = vec3::mat_vec(&vec3::qmat(bodies.q[b]), s.offsets[c as usize]);
+                        p.x = vec3::add(bodies.x[b], arm);
+                        k.v = vec3::add(bodies.v[b], vec3::cross(bodies.omega[b], arm));
+                    }
+                    k.w = bodies.omega[b];
                 }
-                let b = b as usize;
-                let s = &species[k.sp as usize];
-                if s.spherical {
-                    k.x = bodies.x[b];
-                    k.v = bodies.v[b];
-                } else {
-                    let arm = vec3::mat_vec(&vec3::qmat(bodies.q[b]), s.offsets[c as usize]);
-                    k.x = vec3::add(bodies.x[b], arm);
-                    k.v = vec3::add(bodies.v[b], vec3::cross(bodies.omega[b], arm));
+                match x_build {
+                    Some(xb) => {
+                        let d2 = vec3::norm2(vec3::sub(p.x, xb[i]));
+                        if d2.is_finite() {
+                            (d2, None)
+                        } else {
+                            (0.0, Some(i))
+                        }
+                    }
+                    None => (0.0, None),
                 }
-                k.w = bodies.omega[b];
-            });
+            })
+            .reduce(
+                || (0.0, None),
+                |a, b| {
+                    let bad = match (a.1, b.1) {
+                        (Some(x), Some(y)) => Some(x.min(y)),
+                        (x, None) => x,
+                        (None, y) => y,
+                    };
+                    (a.0.max(b.0), bad)
+                },
+            )
     }
 
     /// Unwrapped centre of body b [d].
@@ -302,8 +341,12 @@ impl System {
         }
         let ns = Spheres {
             id: take(&s.id, so),
-            body: so.iter().map(|&i| body_of_new[s.body[i] as usize]).collect(),
+            body: so
+                .iter()
+                .map(|&i| body_of_new[s.body[i] as usize])
+                .collect(),
             comp: take(&s.comp, so),
+            pos: take(&s.pos, so),
             kin: take(&s.kin, so),
             f: take(&s.f, so),
             t: take(&s.t, so),
@@ -318,16 +361,24 @@ impl System {
 pub fn angular_momentum(s: &Species, q: [f64; 4], omega: V3) -> V3 {
     let r = vec3::qmat(q);
     let wb = vec3::mat_t_vec(&r, omega);
-    vec3::mat_vec(&r, [s.inertia[0] * wb[0], s.inertia[1] * wb[1], s.inertia[2] * wb[2]])
+    vec3::mat_vec(
+        &r,
+        [
+            s.inertia[0] * wb[0],
+            s.inertia[1] * wb[1],
+            s.inertia[2] * wb[2],
+        ],
+    )
 }
 
 /// ω = R I_b⁻¹ Rᵀ L.
 #[inline]
 pub fn angular_velocity(s: &Species, q: [f64; 4], l: V3) -> V3 {
+    let ii = &s.inv_inertia;
     if s.spherical {
-        return vec3::scale(l, 1.0 / s.inertia[0]);
+        return vec3::scale(l, ii[0]);
     }
     let r = vec3::qmat(q);
     let lb = vec3::mat_t_vec(&r, l);
-    vec3::mat_vec(&r, [lb[0] / s.inertia[0], lb[1] / s.inertia[1], lb[2] / s.inertia[2]])
+    vec3::mat_vec(&r, [lb[0] * ii[0], lb[1] * ii[1], lb[2] * ii[2]])
 }

@@ -118,7 +118,10 @@ mod tests {
     fn rotation_matches_quaternion_sandwich() {
         let q = qnormalize([0.3, -0.2, 0.9, 0.1]);
         let v = [0.4, -1.1, 2.0];
-        let qv = qmul(qmul(q, [0.0, v[0], v[1], v[2]]), [q[0], -q[1], -q[2], -q[3]]);
+        let qv = qmul(
+            qmul(q, [0.0, v[0], v[1], v[2]]),
+            [q[0], -q[1], -q[2], -q[3]],
+        );
         let r = mat_vec(&qmat(q), v);
         for k in 0..3 {
             assert!((qv[k + 1] - r[k]).abs() < 1e-12);

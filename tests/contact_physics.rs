@@ -20,17 +20,41 @@ fn collide(d1: f64, d2: f64, frozen_second: bool, mode: DampingMode) -> (f64, f6
     let frozen_sp = (sys.species.len() - 1) as u16;
     let gap = 0.001;
     let r = 0.5 * (d1 + d2);
-    let (v1, v2) = if frozen_second { (1.0, 0.0) } else { (1.0, -1.0) };
-    sys.add_body(0, [5.0, 10.0, 5.0], [1.0, 0.0, 0.0, 0.0], [v1, 0.0, 0.0], [0.0; 3]);
+    let (v1, v2) = if frozen_second {
+        (1.0, 0.0)
+    } else {
+        (1.0, -1.0)
+    };
+    sys.add_body(
+        0,
+        [5.0, 10.0, 5.0],
+        [1.0, 0.0, 0.0, 0.0],
+        [v1, 0.0, 0.0],
+        [0.0; 3],
+    );
     let second = if frozen_second { frozen_sp } else { 1 };
-    sys.add_body(second, [5.0 + r + gap, 10.0, 5.0], [1.0, 0.0, 0.0, 0.0], [v2, 0.0, 0.0], [0.0; 3]);
+    sys.add_body(
+        second,
+        [5.0 + r + gap, 10.0, 5.0],
+        [1.0, 0.0, 0.0, 0.0],
+        [v2, 0.0, 0.0],
+        [0.0; 3],
+    );
     let m1 = sys.species[0].mass;
     let m2 = sys.species[second as usize].mass;
-    let m_eff = if frozen_second { m1 } else { m1 * m2 / (m1 + m2) };
+    let m_eff = if frozen_second {
+        m1
+    } else {
+        m1 * m2 / (m1 + m2)
+    };
     let mut s = Solver::new(cfg.clone(), sys).unwrap();
     let sep = |s: &Solver| {
         let x = &s.sys().bodies.x;
-        let (ia, ib) = if s.sys().bodies.id[0] == 0 { (0, 1) } else { (1, 0) };
+        let (ia, ib) = if s.sys().bodies.id[0] == 0 {
+            (0, 1)
+        } else {
+            (1, 0)
+        };
         x[ib][0] - x[ia][0] - r
     };
     let vrel = |s: &Solver| {
@@ -80,7 +104,10 @@ fn binary_collision_unequal_masses_both_damping_modes() {
     let (e, tc, m) = collide(1.0, 1.5, false, DampingMode::FixedGamma);
     let e_a = restitution_for_gamma(2e5, m, 50.0);
     assert!((e - e_a).abs() < 1e-3, "e = {e} vs {e_a}");
-    assert!((e_a - 0.88).abs() > 0.01, "fixed gamma must change e with mass");
+    assert!(
+        (e_a - 0.88).abs() > 0.01,
+        "fixed gamma must change e with mass"
+    );
     let tc_a = contact_time(2e5, m, 50.0);
     assert!((tc - tc_a).abs() / tc_a < 1e-3, "tc {tc} vs {tc_a}");
 }
@@ -106,7 +133,13 @@ fn sliding_sphere_on_flat_wall_rolls_at_five_sevenths() {
     let mut sys = system_with_frozen(&cfg, 1.0);
     let v0 = 1.0;
     let y = 0.5 - 1.0 / 2e5;
-    sys.add_body(0, [5.0, y, 5.0], [1.0, 0.0, 0.0, 0.0], [v0, 0.0, 0.0], [0.0; 3]);
+    sys.add_body(
+        0,
+        [5.0, y, 5.0],
+        [1.0, 0.0, 0.0, 0.0],
+        [v0, 0.0, 0.0],
+        [0.0; 3],
+    );
     let mut s = Solver::new(cfg, sys).unwrap();
     // sliding phase lasts (2/7) v0 / (mu g) = 0.571
     run(&mut s, 15_000);
@@ -121,7 +154,13 @@ fn sliding_sphere_on_flat_wall_rolls_at_five_sevenths() {
     cfg2.chute.gravity = 1.0;
     cfg2.chute.angle_deg = 0.0;
     let mut sys = system_with_frozen(&cfg2, 1.0);
-    sys.add_body(0, [5.0, y, 5.0], [1.0, 0.0, 0.0, 0.0], [v0, 0.0, 0.0], [0.0; 3]);
+    sys.add_body(
+        0,
+        [5.0, y, 5.0],
+        [1.0, 0.0, 0.0, 0.0],
+        [v0, 0.0, 0.0],
+        [0.0; 3],
+    );
     let mut s = Solver::new(cfg2, sys).unwrap();
     run(&mut s, 2000);
     let v = s.sys().bodies.v[0][0];

@@ -25,13 +25,19 @@ fn state_bytes(s: &Solver) -> Vec<u8> {
 }
 
 fn run_with_threads(n: usize, steps: u64) -> Vec<u8> {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap();
     pool.install(|| {
         let cfg = mixed_chute();
         let sys = granflow::chute::build_system(&cfg).unwrap();
         let mut s = Solver::new(cfg, sys).unwrap();
         run(&mut s, steps);
-        assert!(s.st.nlist.builds > 3, "the test must cross neighbour rebuilds and sorts");
+        assert!(
+            s.st.nlist.builds > 3,
+            "the test must cross neighbour rebuilds and sorts"
+        );
         state_bytes(&s)
     })
 }
@@ -50,7 +56,7 @@ fn restart_continues_bit_identically() {
     let split = dir.path().join("split");
     let mut cfg = mixed_chute();
     cfg.chute.angle_deg = 5.0; // a settling pile: many lasting contacts at the stop
-    // the uninterrupted run
+                               // the uninterrupted run
     let opts = RunOptions {
         out: straight.clone(),
         ..Default::default()
@@ -68,9 +74,24 @@ fn restart_continues_bit_identically() {
     let mut s2 = make_solver(Some(cfg.clone()), &opts).unwrap();
     let sum = run_solver(&mut s2, &opts, &mut NoObserver).unwrap();
     assert!(sum.interrupted);
-    let open = s2.st.history.shear.iter().filter(|s| **s != [0.0; 3]).count()
-        + s2.st.sys.spheres.wall_shear.iter().filter(|s| **s != [0.0; 3]).count();
-    assert!(open > 10, "the stop must fall in the middle of contacts ({open} open)");
+    let open = s2
+        .st
+        .history
+        .shear
+        .iter()
+        .filter(|s| **s != [0.0; 3])
+        .count()
+        + s2.st
+            .sys
+            .spheres
+            .wall_shear
+            .iter()
+            .filter(|s| **s != [0.0; 3])
+            .count();
+    assert!(
+        open > 10,
+        "the stop must fall in the middle of contacts ({open} open)"
+    );
     drop(s2);
     let opts = RunOptions {
         out: split.clone(),

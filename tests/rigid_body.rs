@@ -49,7 +49,13 @@ fn dumbbell_resting_on_frozen_spheres_does_not_rotate() {
         }
     }
     let dy = (1.0f64 - 0.3 * 0.3 - 0.5 * 0.5).sqrt();
-    sys.add_body(0, [4.0, 0.5 + dy - 1e-5, 4.5], [1.0, 0.0, 0.0, 0.0], [0.0; 3], [0.0; 3]);
+    sys.add_body(
+        0,
+        [4.0, 0.5 + dy - 1e-5, 4.5],
+        [1.0, 0.0, 0.0, 0.0],
+        [0.0; 3],
+        [0.0; 3],
+    );
     let mut s = Solver::new(cfg, sys).unwrap();
     run(&mut s, 30_000);
     let b = &s.sys().bodies;
@@ -63,7 +69,10 @@ fn dumbbell_resting_on_frozen_spheres_does_not_rotate() {
     let sp = &s.sys().species[0];
     let body_axis = vec3::sub(sp.offsets[1], sp.offsets[0]);
     let world_axis = vec3::mat_vec(&r, vec3::scale(body_axis, 1.0 / vec3::norm(body_axis)));
-    assert!(world_axis[1].abs() < 1e-4, "tilted: {world_axis:?} {axis:?}");
+    assert!(
+        world_axis[1].abs() < 1e-4,
+        "tilted: {world_axis:?} {axis:?}"
+    );
 }
 
 #[test]

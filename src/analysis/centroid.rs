@@ -1,0 +1,643 @@
+//! Species centroids `y_G(t)`, the paper's centroid-rise fit and the steady-state detector:
+//! [`CentroidConsumer`] and [`SteadyState`].
+//!
+//! - `y_G` of a mobile species at a frame is the **number** mean of the centre heights `y` of all
+//!   its bodies in the frame (not mass-weighted; all bodies, whatever their height).
+//! - At `finish`, with `y′ = (y_G − y_min)/δ` and `t′ = (t − t₀)/√(δ/g)` (`t₀` the first frame's
+//!   time, `g = |gravity|`), each species' series is fitted with
+//!   `y′(t′) = y′_G0 + (y′_Gf − y′_G0)(1 − exp(−t′/τ_c))` ([`fit::fit_centroid`]); the
+//!   segregation index is `ξ_s = (y_Gf − y_G0)/δ = y′_Gf − y′_G0`.
+//! - δ is the configured `centroid.delta` if given, otherwise the layer thickness of this
+//!   consumer's own φ profile over the **last** of `n_sets` equal sets of all frames.
+//! - [`SteadyState`] is fed every frame with (t, kinetic energy, y_G of the first mobile species)
+//!   and reports when both have been flat within their relative tolerances over the window.
+//!
+//! Outputs: `centroids.csv`, `centroids.json`, `centroids.svg`.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::common::{self, layer_thickness, Column, RunInfo, SlabAccumulator};
+use super::fit::{self, CentroidFit};
+use super::settings::{AnalysisConfig, SteadyConfig};
+use crate::plot::{self, Series};
+use crate::proto;
+use crate::stream::{Consumer, ConsumerError, Message};
+
+// ---------------------------------------------------------------------------------------------
+// Steady-state detector
+// ---------------------------------------------------------------------------------------------
+
+/// Steady-state detector on two signals (the paper's test: total kinetic energy and the centroid
+/// of one species constant in time).
+///
+/// Over a sliding window of length `window` (time), each signal `q` gets a straight-line fit
+/// `q ≈ a + b t`; its **relative drift** is `|b|·window/|mean(q)|`. The flow is declared steady
+/// at the first sample where (1) the samples seen so far span at least one window, (2) the
+/// window holds at least `min_samples` samples, and (3) the KE drift ≤ `tol_ke` and the y_G drift
+/// ≤ `tol_yg`. Once steady it stays steady (latched); [`SteadyState::steady_since`] is the start
+/// of that first flat window and [`SteadyState::detected_at`] its end. Non-finite samples make a
+/// window non-flat.
+#[derive(Debug, Clone)]
+pub struct SteadyState {
+    window: f64,
+    tol_ke: f64,
+    tol_yg: f64,
+    min_samples: usize,
+    samples: VecDeque<(f64, f64, f64)>,
+    t_first: Option<f64>,
+    pushes: u64,
+    steady_since: Option<f64>,
+    detected_at: Option<f64>,
+    last_drift: (f64, f64),
+}
+
+/// What the detector found (JSON).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SteadyReport {
+    /// Window length [√(d/g)].
+    pub window: f64,
+    /// KE relative-drift tolerance.
+    pub tol_ke: f64,
+    /// y_G relative-drift tolerance.
+    pub tol_yg: f64,
+    /// Fewest samples per window.
+    pub min_samples: usize,
+    /// Whether steady state was reached.
+    pub steady: bool,
+    /// Start of the first flat window [√(d/g)].
+    pub steady_since: Option<f64>,
+    /// Time at which steadiness was detected (end of that window) [√(d/g)].
+    pub detected_at: Option<f64>,
+    /// Relative KE drift of the last tested window (NaN/null if none).
+    pub last_drift_ke: Option<f64>,
+    /// Relative y_G drift of the last tested window.
+    pub last_drift_yg: Option<f64>,
+    /// Samples pushed.
+    pub samples: u64,
+    /// Which signals were used.
+    pub signals: String,
+}
+
+fn rel_drift(t: &[f64], q: &[f64], window: f64) -> f64 {
+    let n = t.len() as f64;
+    if t.is_empty() || q.iter().any(|v| !v.is_finite()) {
+        return f64::INFINITY;
+    }
+    let tm = t.iter().sum::<f64>() / n;
+    let qm = q.iter().sum::<f64>() / n;
+    let mut sxx = 0.0;
+    let mut sxy = 0.0;
+    for (&a, &b) in t.iter().zip(q) {
+        sxx += (a - tm) * (a - tm);
+        sxy += (a - tm) * (b - qm);
+    }
+    if sxx <= 0.0 {
+        return f64::INFINITY;
+    }
+    let drift = (sxy / sxx).abs() * window;
+    if qm == 0.0 {
+        if drift == 0.0 {
+            0.0
+        } else {
+            f64::INFINITY
+        }
+    } else {
+        drift / qm.abs()
+    }
+}
+
+impl SteadyState {
+    /// A detector with window length `window` [√(d/g)], relative tolerances and the fewest samples
+    /// per window (at least 3).
+    pub fn new(window: f64, tol_ke: f64, tol_yg: f64, min_samples: usize) -> Self {
+        Self {
+            window,
+            tol_ke,
+            tol_yg,
+            min_samples: min_samples.max(3),
+            samples: VecDeque::new(),
+            t_first: None,
+            pushes: 0,
+            steady_since: None,
+            detected_at: None,
+            last_drift: (f64::NAN, f64::NAN),
+        }
+    }
+
+    /// A detector from the `[steady]` settings.
+    pub fn from_config(c: &SteadyConfig) -> Self {
+        Self::new(c.window, c.tol_ke, c.tol_yg, c.min_samples)
+    }
+
+    /// Adds a sample (time, kinetic energy, y_G); returns [`is_steady`](Self::is_steady).
+    pub fn push(&mut self, t: f64, ke: f64, yg: f64) -> bool {
+        self.pushes += 1;
+        if self.steady_since.is_some() {
+            return true;
+        }
+        let t0 = *self.t_first.get_or_insert(t);
+        self.samples.push_back((t, ke, yg));
+        let eps = 1e-9 * self.window;
+        while let Some(&(ta, _, _)) = self.samples.front() {
+            if t - ta > self.window + eps {
+                self.samples.pop_front();
+            } else {
+                break;
+            }
+        }
+        if t - t0 < self.window - eps || self.samples.len() < self.min_samples {
+            return false;
+        }
+        let ts: Vec<f64> = self.samples.iter().map(|s| s.0).collect();
+        let ks: Vec<f64> = self.samples.iter().map(|s| s.1).collect();
+        let ys: Vec<f64> = self.samples.iter().map(|s| s.2).collect();
+        let dk = rel_drift(&ts, &ks, self.window);
+        let dy = rel_drift(&ts, &ys, self.window);
+        self.last_drift = (dk, dy);
+        if dk <= self.tol_ke && dy <= self.tol_yg {
+            self.steady_since = Some(ts[0]);
+            self.detected_at = Some(t);
+            self.samples.clear();
+            return true;
+        }
+        false
+    }
+
+    /// Whether the flow has been declared steady.
+    pub fn is_steady(&self) -> bool {
+        self.steady_since.is_some()
+    }
+
+    /// Start of the first flat window (the time from which the flow is steady).
+    pub fn steady_since(&self) -> Option<f64> {
+        self.steady_since
+    }
+
+    /// Time at which steadiness was detected.
+    pub fn detected_at(&self) -> Option<f64> {
+        self.detected_at
+    }
+
+    /// A serialisable report.
+    pub fn report(&self) -> SteadyReport {
+        let fin = |v: f64| if v.is_finite() { Some(v) } else { None };
+        SteadyReport {
+            window: self.window,
+            tol_ke: self.tol_ke,
+            tol_yg: self.tol_yg,
+            min_samples: self.min_samples,
+            steady: self.is_steady(),
+            steady_since: self.steady_since,
+            detected_at: self.detected_at,
+            last_drift_ke: fin(self.last_drift.0),
+            last_drift_yg: fin(self.last_drift.1),
+            samples: self.pushes,
+            signals: "total kinetic energy and y_G of the first mobile species".into(),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The consumer
+// ---------------------------------------------------------------------------------------------
+
+/// Centroid results of one species (JSON).
+#[derive(Debug, Clone, Serialize)]
+pub struct SpeciesCentroid {
+    /// Species letter.
+    pub letter: String,
+    /// Species name.
+    pub name: String,
+    /// y_G at the first frame [d].
+    pub y_g_first: Option<f64>,
+    /// y_G at the last frame [d].
+    pub y_g_last: Option<f64>,
+    /// The fit in normalised units (y′, t′), if it succeeded.
+    pub fit: Option<CentroidFit>,
+    /// τ_c in time units, τ_c·√(δ/g) [√(d/g)].
+    pub tau_c_time: Option<f64>,
+    /// Segregation index ξ_s = (y_Gf − y_G0)/δ from the fit.
+    pub xi_s: Option<f64>,
+    /// Why the fit failed.
+    pub error: Option<String>,
+}
+
+/// `centroids.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct CentroidReport {
+    /// Run label.
+    pub label: String,
+    /// How y_G is averaged.
+    pub averaging: String,
+    /// Origin of heights [d].
+    pub y_min: f64,
+    /// δ used [d].
+    pub delta: Option<f64>,
+    /// Where δ came from.
+    pub delta_source: String,
+    /// t₀, the time of the first frame [√(d/g)].
+    pub time_origin: Option<f64>,
+    /// √(δ/g), the unit of t′ [√(d/g)].
+    pub time_unit: Option<f64>,
+    /// Number of frames.
+    pub frames: usize,
+    /// Per species.
+    pub species: Vec<SpeciesCentroid>,
+    /// The steady-state detector.
+    pub steady: SteadyReport,
+    /// Notes.
+    pub notes: Vec<String>,
+}
+
+struct State {
+    info: RunInfo,
+    acc: SlabAccumulator,
+    time: Vec<f64>,
+    ke: Vec<f64>,
+    yg: Vec<Vec<f64>>,
+    steady: SteadyState,
+}
+
+/// The centroid consumer (name "centroids"); see the [module documentation](self).
+pub struct CentroidConsumer {
+    cfg: AnalysisConfig,
+    out_dir: PathBuf,
+    state: Option<State>,
+}
+
+impl CentroidConsumer {
+    /// A consumer writing into `out_dir`.
+    pub fn new(cfg: AnalysisConfig, out_dir: &Path) -> Self {
+        Self {
+            cfg,
+            out_dir: out_dir.to_path_buf(),
+            state: None,
+        }
+    }
+
+    /// The detector's current state (None before `start`).
+    pub fn steady(&self) -> Option<&SteadyState> {
+        self.state.as_ref().map(|s| &s.steady)
+    }
+
+    /// The report and the CSV columns from what was received so far.
+    pub fn result(&self) -> Option<(CentroidReport, Vec<Column>)> {
+        let st = self.state.as_ref()?;
+        let cfg = &self.cfg;
+        let ns = st.info.n_species();
+        let y_min = cfg.slabs.y_min;
+        let mut notes = Vec::new();
+        let (delta, source) = match cfg.centroid.delta {
+            Some(d) => (Some(d), "config centroid.delta".to_string()),
+            None => {
+                let sets = st.acc.sets(cfg.averaging.n_sets);
+                let n = st.acc.n_slabs(&sets);
+                let d = sets.last().and_then(|b| {
+                    let p = st.acc.derive(b, &st.info, n);
+                    layer_thickness(
+                        &p.y_mid,
+                        &p.phi,
+                        y_min,
+                        cfg.averaging.dense_lo,
+                        cfg.averaging.dense_hi,
+                    )
+                    .map(|x| x.0)
+                });
+                (
+                    d,
+                    format!(
+                        "phi profile of the last of {} equal sets of all frames",
+                        cfg.averaging.n_sets
+                    ),
+                )
+            }
+        };
+        let t0 = st.time.first().copied();
+        let unit = delta.map(|d| (d / st.info.g).sqrt());
+        let species: Vec<SpeciesCentroid> = (0..ns)
+            .map(|s| {
+                let sp = &st.info.species[s];
+                let ys = &st.yg[s];
+                let mut out = SpeciesCentroid {
+                    letter: sp.letter.clone(),
+                    name: sp.name.clone(),
+                    y_g_first: ys.first().copied().filter(|v| v.is_finite()),
+                    y_g_last: ys.last().copied().filter(|v| v.is_finite()),
+                    fit: None,
+                    tau_c_time: None,
+                    xi_s: None,
+                    error: None,
+                };
+                let (Some(d), Some(t0), Some(u)) = (delta, t0, unit) else {
+                    out.error = Some("no layer thickness δ (or no frames)".into());
+                    return out;
+                };
+                let mut tp = Vec::new();
+                let mut yp = Vec::new();
+                for (&t, &y) in st.time.iter().zip(ys) {
+                    if y.is_finite() {
+                        tp.push((t - t0) / u);
+                        yp.push((y - y_min) / d);
+                    }
+                }
+                match fit::fit_centroid(&tp, &yp) {
+                    Ok(f) => {
+                        out.tau_c_time = Some(f.tau_c * u);
+                        out.xi_s = Some(f.xi_s);
+                        out.fit = Some(f);
+                    }
+                    Err(e) => out.error = Some(format!("centroid fit failed: {e}")),
+                }
+                out
+            })
+            .collect();
+        if st.time.is_empty() {
+            notes.push("no frames received: outputs are empty".to_string());
+        }
+        let report = CentroidReport {
+            label: cfg.label.clone(),
+            averaging: "number mean of the centre heights y of all bodies of the species".into(),
+            y_min,
+            delta,
+            delta_source: source,
+            time_origin: t0,
+            time_unit: unit,
+            frames: st.time.len(),
+            species,
+            steady: st.steady.report(),
+            notes,
+        };
+        let mut cols = vec![
+            Column::new("t", "sqrt(d/g)", st.time.clone()),
+            Column::new(
+                "t_prime",
+                "-",
+                match (t0, unit) {
+                    (Some(t0), Some(u)) => st.time.iter().map(|t| (t - t0) / u).collect(),
+                    _ => vec![f64::NAN; st.time.len()],
+                },
+            ),
+            Column::new("kinetic_energy", "mgd", st.ke.clone()),
+        ];
+        for s in 0..ns {
+            let l = &st.info.species[s].letter;
+            cols.push(Column::new(&format!("yG_{l}"), "d", st.yg[s].clone()));
+            cols.push(Column::new(
+                &format!("yG_{l}_prime"),
+                "-",
+                match delta {
+                    Some(d) => st.yg[s].iter().map(|y| (y - y_min) / d).collect(),
+                    None => vec![f64::NAN; st.time.len()],
+                },
+            ));
+        }
+        Some((report, cols))
+    }
+}
+
+impl Consumer for CentroidConsumer {
+    fn name(&self) -> &str {
+        "centroids"
+    }
+
+    fn start(&mut self, header: &proto::RunHeader) -> Result<(), ConsumerError> {
+        self.cfg
+            .validate()
+            .map_err(|e| ConsumerError::Invalid(e.to_string()))?;
+        let info = RunInfo::from_header(header, self.cfg.slabs.d_mix)?;
+        let acc = SlabAccumulator::new(
+            &info,
+            self.cfg.slabs.bin_dy,
+            self.cfg.slabs.y_min,
+            self.cfg.slabs.volume_fraction,
+            f64::NEG_INFINITY,
+            self.cfg.averaging.n_sets,
+        );
+        let ns = info.n_species();
+        self.state = Some(State {
+            info,
+            acc,
+            time: Vec::new(),
+            ke: Vec::new(),
+            yg: vec![Vec::new(); ns],
+            steady: SteadyState::from_config(&self.cfg.steady),
+        });
+        Ok(())
+    }
+
+    fn message(&mut self, msg: &Message) -> Result<(), ConsumerError> {
+        let st = self
+            .state
+            .as_mut()
+            .ok_or_else(|| ConsumerError::Invalid("centroids: message before start".into()))?;
+        let Message::Frame(f) = msg else {
+            return Ok(());
+        };
+        st.acc.add_frame(f, &st.info)?;
+        let ns = st.info.n_species();
+        let mut sum = vec![0.0; ns];
+        let mut cnt = vec![0u64; ns];
+        for k in 0..f.len() {
+            let s = st.info.species_index(f.species[k])?;
+            sum[s] += f.position[3 * k + 1];
+            cnt[s] += 1;
+        }
+        st.time.push(f.time);
+        st.ke.push(f.kinetic_energy);
+        for s in 0..ns {
+            st.yg[s].push(if cnt[s] > 0 {
+                sum[s] / cnt[s] as f64
+            } else {
+                f64::NAN
+            });
+        }
+        let y0 = st.yg[0].last().copied().unwrap_or(f64::NAN);
+        st.steady.push(f.time, f.kinetic_energy, y0);
+        Ok(())
+    }
+
+    fn finish(&mut self) -> Result<String, ConsumerError> {
+        let Some((report, cols)) = self.result() else {
+            return Ok("centroids: never started, nothing written".into());
+        };
+        let dir = &self.out_dir;
+        common::write_csv(&dir.join("centroids.csv"), &cols)?;
+        common::write_json(&dir.join("centroids.json"), &report)?;
+        let mut series = Vec::new();
+        if let (Some(d), Some(t0), Some(u)) = (report.delta, report.time_origin, report.time_unit) {
+            let st = self.state.as_ref().expect("started");
+            let tmax = st.time.last().map_or(0.0, |t| (t - t0) / u);
+            for (s, sc) in report.species.iter().enumerate() {
+                let pts: Vec<(f64, f64)> = st
+                    .time
+                    .iter()
+                    .zip(&st.yg[s])
+                    .map(|(t, y)| ((t - t0) / u, (y - report.y_min) / d))
+                    .collect();
+                series.push(Series::points(format!("{} ({})", sc.letter, sc.name), pts));
+                if let Some(f) = &sc.fit {
+                    let line: Vec<(f64, f64)> = (0..=200)
+                        .map(|k| {
+                            let t = tmax * k as f64 / 200.0;
+                            (t, fit::centroid_model(t, f.y0, f.yf, f.tau_c))
+                        })
+                        .collect();
+                    series.push(Series::line(
+                        format!("fit {}: tau_c = {:.3}", sc.letter, f.tau_c),
+                        line,
+                    ));
+                }
+            }
+        }
+        plot::line_plot(
+            &dir.join("centroids.svg"),
+            "Centroid rise",
+            "t / sqrt(delta/g) [-]",
+            "(y_G - y_min) / delta [-]",
+            &series,
+        )
+        .map_err(|e| common::other("centroids.svg", e))?;
+        let fits: Vec<String> = report
+            .species
+            .iter()
+            .map(|s| match &s.fit {
+                Some(f) => format!("{}: tau_c = {:.4}, xi_s = {:.4}", s.letter, f.tau_c, f.xi_s),
+                None => format!("{}: no fit", s.letter),
+            })
+            .collect();
+        Ok(format!(
+            "centroids: {} frames, delta = {:?}, {}; steady = {} -> {}",
+            report.frames,
+            report.delta,
+            fits.join(", "),
+            report.steady.steady,
+            dir.display()
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::testutil::{self as tu, Body};
+
+    #[test]
+    fn centroid_fit_recovers_tau_c() {
+        let delta = 20.0;
+        let (y0, yf, tau) = (0.25, 0.62, 4.0);
+        let u = delta.sqrt();
+        let mut rng = tu::Rng(8);
+        let n = 40u32;
+        let frames: Vec<proto::Frame> = (0..1000u64)
+            .map(|s| {
+                let t = s as f64 * tu::FRAME_DT;
+                let yb = delta * (fit::centroid_model(t / u, y0, yf, tau) + 0.002 * rng.normal());
+                let ya = delta * 0.5;
+                let bodies: Vec<Body> = (0..2 * n)
+                    .map(|i| {
+                        let sp = i % 2;
+                        // Zero-mean offsets per species.
+                        let off = ((i / 2) as f64 - (n as f64 - 1.0) / 2.0) * 0.1;
+                        let y = if sp == 1 { yb } else { ya } + off;
+                        Body::at(i, sp, [1.0, y, 1.0])
+                    })
+                    .collect();
+                tu::frame(s, &bodies, 10.0 + rng.normal())
+            })
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = AnalysisConfig::default();
+        cfg.centroid.delta = Some(delta);
+        let mut c = CentroidConsumer::new(cfg, dir.path());
+        let h = tu::header(24.0);
+        tu::feed(&mut c, &h, &tu::messages(frames));
+        let (rep, _) = c.result().unwrap();
+        let b = &rep.species[1];
+        let f = b.fit.as_ref().unwrap();
+        assert!((f.tau_c / tau - 1.0).abs() < 0.05, "{f:?}");
+        assert!((f.xi_s - (yf - y0)).abs() < 0.01, "{f:?}");
+        assert!((b.tau_c_time.unwrap() / (tau * u) - 1.0).abs() < 0.05);
+        assert_eq!(rep.delta, Some(delta));
+        let csv = std::fs::read_to_string(dir.path().join("centroids.csv")).unwrap();
+        assert!(csv.starts_with("t [sqrt(d/g)],t_prime [-],kinetic_energy [mgd],yG_A [d]"));
+        assert_eq!(csv.lines().count(), 1001);
+        tu::assert_svg(&dir.path().join("centroids.svg"));
+        let js: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.path().join("centroids.json")).unwrap())
+                .unwrap();
+        assert!(js["steady"]["steady"].is_boolean());
+        assert!((js["species"][1]["fit"]["tau_c"].as_f64().unwrap() / tau - 1.0).abs() < 0.05);
+    }
+
+    #[test]
+    fn own_delta_from_last_set_and_determinism() {
+        // A static uniform lattice from 0 to 16: δ = 16 from the φ profile.
+        let bodies: Vec<Body> = (0..32 * 25)
+            .map(|i| {
+                let layer = i / 25;
+                let j = i % 25;
+                let p = [
+                    (j % 5) as f64 * 2.0 + 1.0,
+                    0.25 + 0.5 * layer as f64,
+                    (j / 5) as f64 * 2.0 + 1.0,
+                ];
+                Body::at(i as u32, (i % 2) as u32, p)
+            })
+            .collect();
+        let frames: Vec<proto::Frame> = (0..20).map(|s| tu::frame(s, &bodies, 1.0)).collect();
+        let mut outs = Vec::new();
+        for _ in 0..2 {
+            let dir = tempfile::tempdir().unwrap();
+            let mut c = CentroidConsumer::new(AnalysisConfig::default(), dir.path());
+            tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames.clone()));
+            let (rep, _) = c.result().unwrap();
+            assert!((rep.delta.unwrap() - 16.0).abs() < 1e-9, "{:?}", rep.delta);
+            assert!(rep.delta_source.contains("last"));
+            outs.push((tu::dir_bytes(dir.path()), dir));
+        }
+        assert_eq!(outs[0].0.len(), 3);
+        assert_eq!(outs[0].0, outs[1].0);
+    }
+
+    #[test]
+    fn steady_state_detector() {
+        let mut s = SteadyState::new(20.0, 0.02, 0.01, 10);
+        let mut rng = tu::Rng(1);
+        let mut at40 = None;
+        for k in 0..2000 {
+            let t = k as f64 * 0.1;
+            let ke = 100.0 * (1.0 - (-t / 10.0).exp()) * (1.0 + 0.01 * rng.normal());
+            let yg = 10.0 + 2.0 * (1.0 - (-t / 10.0).exp());
+            s.push(t, ke, yg);
+            if k == 400 {
+                at40 = Some(s.is_steady());
+            }
+        }
+        assert_eq!(at40, Some(false));
+        assert!(s.is_steady());
+        let since = s.steady_since().unwrap();
+        let det = s.detected_at().unwrap();
+        assert!((det - since - 20.0).abs() < 0.11, "{since} {det}");
+        assert!(since > 20.0 && since < 70.0, "{since}");
+        // A ramp never becomes steady; NaN signals never do.
+        let mut r = SteadyState::new(10.0, 0.01, 0.01, 10);
+        let mut q = SteadyState::new(10.0, 0.01, 0.01, 10);
+        for k in 0..1000 {
+            let t = k as f64 * 0.1;
+            r.push(t, 1.0 + t, 5.0);
+            q.push(t, 1.0, f64::NAN);
+        }
+        assert!(!r.is_steady() && !q.is_steady());
+        assert!(r.report().last_drift_ke.unwrap() > 0.01);
+        // Constant signals: steady as soon as a window is covered.
+        let mut c = SteadyState::new(5.0, 0.01, 0.01, 10);
+        for k in 0..100 {
+            c.push(k as f64 * 0.1, 2.0, 3.0);
+        }
+        assert_eq!(c.detected_at(), Some(5.0));
+        assert_eq!(c.steady_since(), Some(0.0));
+    }
+}

@@ -1,0 +1,1403 @@
+//! Shared machinery of the stream consumers: the run description taken from the header
+//! ([`RunInfo`], [`SpeciesInfo`]), the slab accumulator with mergeable frame blocks
+//! ([`SlabAccumulator`]), the per-set slab fields ([`SlabProfile`]), the layer thickness δ,
+//! set statistics and the CSV / JSON writers.
+//!
+//! Conventions used by every consumer:
+//! - slab `k` is `[y_min + k·dy, y_min + (k+1)·dy)`; bodies (centres) below `y_min` are ignored;
+//!   the slab count grows with the highest body seen;
+//! - the averaged frames (time ≥ `t_start`) are kept as a list of equal blocks of consecutive
+//!   frames, merged pairwise when there are too many (`64 × n_sets`), so that the window can be
+//!   split into `n_sets` consecutive sets of equal length (to within one block, ≤ 1/32 of a set)
+//!   without knowing its end in advance; the frame count of each set is reported;
+//! - every sum runs over bodies in frame order and over blocks in time order, so results are
+//!   bit-for-bit deterministic;
+//! - stresses are compression-positive; `P = tr σ/3`.
+//!
+//! Units: length d, mass m, time √(d/g), velocity √(gd), stress mg/d².
+
+use std::fs;
+use std::io::Write as _;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::settings::{AnalysisConfig, DMixChoice, PhiMode};
+use crate::proto;
+use crate::stream::ConsumerError;
+
+// ---------------------------------------------------------------------------------------------
+// NaN-tolerant serde for f64 (JSON has no NaN: written as null, read back as NaN)
+// ---------------------------------------------------------------------------------------------
+
+/// `#[serde(with = "nan_null")]`: non-finite `f64` ↔ JSON `null`.
+pub mod nan_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    /// Writes non-finite values as `null`.
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    /// Reads `null` as NaN.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+}
+
+/// A mean and its standard error (NaN when undefined; `null` in JSON).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Stat {
+    /// Mean over sets.
+    #[serde(with = "nan_null")]
+    pub mean: f64,
+    /// Standard error of the mean over sets, `sd/√n` (NaN with fewer than 2 sets).
+    #[serde(with = "nan_null")]
+    pub err: f64,
+}
+
+impl Stat {
+    /// The undefined statistic.
+    pub const NAN: Stat = Stat {
+        mean: f64::NAN,
+        err: f64::NAN,
+    };
+
+    /// Mean ± standard error of the finite values of `v` (in order).
+    pub fn of(v: &[f64]) -> Stat {
+        let (m, e) = mean_err(v);
+        Stat { mean: m, err: e }
+    }
+}
+
+/// Mean and standard error `sd/√n` of the finite values (NaN mean if none, NaN error if < 2).
+pub fn mean_err(v: &[f64]) -> (f64, f64) {
+    let mut n = 0usize;
+    let mut s = 0.0;
+    for &x in v {
+        if x.is_finite() {
+            n += 1;
+            s += x;
+        }
+    }
+    if n == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let m = s / n as f64;
+    if n < 2 {
+        return (m, f64::NAN);
+    }
+    let mut ss = 0.0;
+    for &x in v {
+        if x.is_finite() {
+            ss += (x - m) * (x - m);
+        }
+    }
+    let sd = (ss / (n - 1) as f64).sqrt();
+    (m, sd / (n as f64).sqrt())
+}
+
+/// Column-wise mean and standard error over sets: `sets[i][k]` is the value of slab `k` in set
+/// `i` (shorter sets count as missing values).
+pub fn mean_err_columns(sets: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
+    let n = sets.iter().map(|s| s.len()).max().unwrap_or(0);
+    let mut m = Vec::with_capacity(n);
+    let mut e = Vec::with_capacity(n);
+    for k in 0..n {
+        let col: Vec<f64> = sets
+            .iter()
+            .map(|s| s.get(k).copied().unwrap_or(f64::NAN))
+            .collect();
+        let (a, b) = mean_err(&col);
+        m.push(a);
+        e.push(b);
+    }
+    (m, e)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Run description
+// ---------------------------------------------------------------------------------------------
+
+/// One mobile species as the analysis uses it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SpeciesInfo {
+    /// Letter used in column names: "A" for the mobile species of lowest id, then "B", ...
+    pub letter: String,
+    /// Species id in the header.
+    pub id: u32,
+    /// Species name in the header.
+    pub name: String,
+    /// Body mass [m].
+    pub mass: f64,
+    /// Body volume [d³].
+    pub volume: f64,
+    /// Material density mass/volume [m/d³].
+    pub density: f64,
+    /// Mean component-sphere diameter [d].
+    pub d_component: f64,
+    /// Geometric diameter d_g of the species table [d] (volume-equivalent if the table has 0).
+    pub d_geometric: f64,
+    /// Volume-equivalent diameter (6V/π)^{1/3} [d].
+    pub d_volume: f64,
+    /// The diameter used in d_mix (per the `d_mix` choice) [d].
+    pub d_mix: f64,
+    /// Aspect ratio λ = 1 + (centre distance)/d for one sphere or two equal spheres; `None` for
+    /// other clumps.
+    pub aspect_ratio: Option<f64>,
+    /// Number of component spheres.
+    pub n_components: usize,
+}
+
+/// What the consumers need from the [`proto::RunHeader`].
+#[derive(Debug, Clone)]
+pub struct RunInfo {
+    /// Mobile species, sorted by id.
+    pub species: Vec<SpeciesInfo>,
+    /// Component spheres of each mobile species: (body-frame offset [d], diameter [d]).
+    pub components: Vec<Vec<([f64; 3], f64)>>,
+    /// `(species id, index into species)`, sorted by id.
+    index: Vec<(u32, usize)>,
+    /// Box length along x [d].
+    pub lx: f64,
+    /// Box length along z [d].
+    pub lz: f64,
+    /// Gravity vector [g].
+    pub gravity: [f64; 3],
+    /// |gravity| [g].
+    pub g: f64,
+    /// Inclination β [degrees], if known.
+    pub angle_deg: Option<f64>,
+    /// Where the angle came from ("config_toml chute.angle_deg", "gravity vector" or "unknown").
+    pub angle_source: String,
+    /// Time between frames, dt × sample_every [√(d/g)].
+    pub frame_interval: f64,
+    /// `(id, y)` of every frozen base body, sorted by id.
+    pub base_y: Vec<(u32, f64)>,
+    /// Frozen species ids (sorted).
+    pub frozen_species: Vec<u32>,
+}
+
+fn letter(k: usize) -> String {
+    if k < 26 {
+        ((b'A' + k as u8) as char).to_string()
+    } else {
+        format!("S{k}")
+    }
+}
+
+fn invalid(msg: impl Into<String>) -> ConsumerError {
+    ConsumerError::Invalid(msg.into())
+}
+
+impl RunInfo {
+    /// Reads the species table, box, gravity and angle from the header.
+    pub fn from_header(h: &proto::RunHeader, d_mix: DMixChoice) -> Result<RunInfo, ConsumerError> {
+        h.validate()?;
+        let bx = h
+            .r#box
+            .as_ref()
+            .ok_or_else(|| invalid("run header has no box"))?;
+        if !(bx.lx.is_finite() && bx.lx > 0.0 && bx.lz.is_finite() && bx.lz > 0.0) {
+            return Err(invalid(format!(
+                "box lx = {}, lz = {} must be positive",
+                bx.lx, bx.lz
+            )));
+        }
+        let mut mobile: Vec<&proto::Species> = h.species.iter().filter(|s| !s.frozen).collect();
+        mobile.sort_by_key(|s| s.id);
+        if mobile.is_empty() {
+            return Err(invalid("run header lists no mobile species"));
+        }
+        let mut species = Vec::new();
+        let mut components = Vec::new();
+        let mut index = Vec::new();
+        for (k, s) in mobile.iter().enumerate() {
+            if !(s.mass.is_finite() && s.mass > 0.0 && s.volume.is_finite() && s.volume > 0.0) {
+                return Err(invalid(format!(
+                    "species {} ('{}'): mass {} and volume {} must be positive",
+                    s.id, s.name, s.mass, s.volume
+                )));
+            }
+            let comps: Vec<([f64; 3], f64)> = s
+                .components
+                .iter()
+                .map(|c| ([c.offset[0], c.offset[1], c.offset[2]], c.diameter))
+                .collect();
+            let d_volume = (6.0 * s.volume / std::f64::consts::PI).cbrt();
+            let d_component = if comps.is_empty() {
+                d_volume
+            } else {
+                comps.iter().map(|c| c.1).sum::<f64>() / comps.len() as f64
+            };
+            let d_geometric = if s.geometric_diameter > 0.0 {
+                s.geometric_diameter
+            } else {
+                d_volume
+            };
+            let aspect_ratio = match comps.len() {
+                0 | 1 => Some(1.0),
+                2 if (comps[0].1 - comps[1].1).abs() <= 1e-9 * comps[0].1 => {
+                    let a = comps[0].0;
+                    let b = comps[1].0;
+                    let l = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
+                        .sqrt();
+                    Some(1.0 + l / comps[0].1)
+                }
+                _ => None,
+            };
+            let d_mix_value = match d_mix {
+                DMixChoice::Component => d_component,
+                DMixChoice::Geometric => d_geometric,
+                DMixChoice::Volume => d_volume,
+            };
+            species.push(SpeciesInfo {
+                letter: letter(k),
+                id: s.id,
+                name: s.name.clone(),
+                mass: s.mass,
+                volume: s.volume,
+                density: s.mass / s.volume,
+                d_component,
+                d_geometric,
+                d_volume,
+                d_mix: d_mix_value,
+                aspect_ratio,
+                n_components: comps.len().max(1),
+            });
+            components.push(if comps.is_empty() {
+                vec![([0.0; 3], d_volume)]
+            } else {
+                comps
+            });
+            index.push((s.id, k));
+        }
+        let gravity = if h.gravity.len() == 3 {
+            [h.gravity[0], h.gravity[1], h.gravity[2]]
+        } else {
+            [0.0, -1.0, 0.0]
+        };
+        let g = (gravity[0].powi(2) + gravity[1].powi(2) + gravity[2].powi(2)).sqrt();
+        let g = if g > 0.0 && g.is_finite() { g } else { 1.0 };
+        let from_toml = toml::from_str::<toml::Table>(&h.config_toml)
+            .ok()
+            .and_then(|t| {
+                let ch = t.get("chute")?.as_table()?;
+                let v = ch.get("angle_deg")?;
+                v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
+            });
+        let (angle_deg, angle_source) = if let Some(a) = from_toml {
+            (Some(a), "config_toml chute.angle_deg".to_string())
+        } else if h.gravity.len() == 3 {
+            (
+                Some(gravity[0].atan2(-gravity[1]).to_degrees()),
+                "gravity vector".to_string(),
+            )
+        } else {
+            (None, "unknown".to_string())
+        };
+        let mut base_y = Vec::new();
+        if let Some(b) = &h.base {
+            for (k, &id) in b.id.iter().enumerate() {
+                base_y.push((id, b.position[3 * k + 1]));
+            }
+        }
+        base_y.sort_by_key(|p| p.0);
+        let mut frozen_species: Vec<u32> =
+            h.species.iter().filter(|s| s.frozen).map(|s| s.id).collect();
+        frozen_species.sort_unstable();
+        Ok(RunInfo {
+            species,
+            components,
+            index,
+            lx: bx.lx,
+            lz: bx.lz,
+            gravity,
+            g,
+            angle_deg,
+            angle_source,
+            frame_interval: h.dt * h.sample_every.max(1) as f64,
+            base_y,
+            frozen_species,
+        })
+    }
+
+    /// Number of mobile species.
+    pub fn n_species(&self) -> usize {
+        self.species.len()
+    }
+
+    /// Index (into `species`) of the mobile species `id`.
+    pub fn species_index(&self, id: u32) -> Result<usize, ConsumerError> {
+        match self.index.binary_search_by_key(&id, |p| p.0) {
+            Ok(k) => Ok(self.index[k].1),
+            Err(_) => Err(invalid(format!(
+                "frame body of species {id}, which is not a mobile species of the header"
+            ))),
+        }
+    }
+
+    /// y of a frozen base body, if `id` is one.
+    pub fn base_y_of(&self, id: u32) -> Option<f64> {
+        self.base_y
+            .binary_search_by_key(&id, |p| p.0)
+            .ok()
+            .map(|k| self.base_y[k].1)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Geometry helpers
+// ---------------------------------------------------------------------------------------------
+
+/// Rotates `v` by the unit quaternion `q = [x, y, z, w]`.
+pub fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+    let u = [q[0], q[1], q[2]];
+    let w = q[3];
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let t = cross(u, v);
+    let t = [2.0 * t[0], 2.0 * t[1], 2.0 * t[2]];
+    let ut = cross(u, t);
+    [
+        v[0] + w * t[0] + ut[0],
+        v[1] + w * t[1] + ut[1],
+        v[2] + w * t[2] + ut[2],
+    ]
+}
+
+/// Volume of the part of a sphere (centre height `yc`, radius `r`) below the plane `y = h`
+/// (closed-form cap volume `π a²(3r − a)/3`, `a` the cap height).
+pub fn sphere_volume_below(yc: f64, r: f64, h: f64) -> f64 {
+    let a = (h - (yc - r)).clamp(0.0, 2.0 * r);
+    std::f64::consts::PI * a * a * (3.0 * r - a) / 3.0
+}
+
+/// Calls `f(k, v)` with the volume `v` of the sphere (centre `yc`, radius `r`) inside slab `k`
+/// (`[y0 + k dy, y0 + (k+1) dy)`) for every slab `k ≥ 0` it meets.
+pub fn sphere_slab_volumes(yc: f64, r: f64, y0: f64, dy: f64, mut f: impl FnMut(usize, f64)) {
+    if !(yc.is_finite() && r > 0.0) {
+        return;
+    }
+    let k_lo = ((yc - r - y0) / dy).floor().max(0.0);
+    let k_hi = ((yc + r - y0) / dy).floor();
+    if k_hi < 0.0 {
+        return;
+    }
+    let (k_lo, k_hi) = (k_lo as usize, k_hi as usize);
+    let mut below = sphere_volume_below(yc, r, y0 + k_lo as f64 * dy);
+    for k in k_lo..=k_hi {
+        let top = sphere_volume_below(yc, r, y0 + (k + 1) as f64 * dy);
+        let v = top - below;
+        if v > 0.0 {
+            f(k, v);
+        }
+        below = top;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Mergeable blocks of frames
+// ---------------------------------------------------------------------------------------------
+
+/// A run of consecutive frames with summed data.
+#[derive(Debug, Clone, Default)]
+pub struct Block {
+    /// Number of frames.
+    pub frames: u64,
+    /// Time of the first frame (NaN if none).
+    pub t_first: f64,
+    /// Time of the last frame (NaN if none).
+    pub t_last: f64,
+    /// Summed data; layout defined by the owner; shorter vectors are zero-padded.
+    pub sums: Vec<f64>,
+}
+
+impl Block {
+    fn empty() -> Block {
+        Block {
+            frames: 0,
+            t_first: f64::NAN,
+            t_last: f64::NAN,
+            sums: Vec::new(),
+        }
+    }
+
+    fn absorb(&mut self, other: &Block) {
+        if other.sums.len() > self.sums.len() {
+            self.sums.resize(other.sums.len(), 0.0);
+        }
+        for (a, b) in self.sums.iter_mut().zip(&other.sums) {
+            *a += b;
+        }
+        if other.frames > 0 {
+            if self.frames == 0 {
+                self.t_first = other.t_first;
+            }
+            self.t_last = other.t_last;
+        }
+        self.frames += other.frames;
+    }
+}
+
+/// Consecutive blocks of `block_frames` frames (the last one possibly partial), merged pairwise
+/// when there would be more than `max_blocks`.
+#[derive(Debug, Clone)]
+pub struct BlockSeries {
+    max_blocks: usize,
+    block_frames: u64,
+    blocks: Vec<Block>,
+}
+
+impl BlockSeries {
+    /// At most `max_blocks` (rounded up to an even number ≥ 2) blocks.
+    pub fn new(max_blocks: usize) -> Self {
+        let m = max_blocks.max(2);
+        Self {
+            max_blocks: m + (m % 2),
+            block_frames: 1,
+            blocks: Vec::new(),
+        }
+    }
+
+    /// Registers a frame at time `t` and returns the sums it must be added to.
+    pub fn begin_frame(&mut self, t: f64) -> &mut Vec<f64> {
+        let need_new = match self.blocks.last() {
+            None => true,
+            Some(b) => b.frames >= self.block_frames,
+        };
+        if need_new {
+            if self.blocks.len() == self.max_blocks {
+                let old = std::mem::take(&mut self.blocks);
+                let mut it = old.into_iter();
+                while let Some(mut a) = it.next() {
+                    if let Some(b) = it.next() {
+                        a.absorb(&b);
+                    }
+                    self.blocks.push(a);
+                }
+                self.block_frames *= 2;
+            }
+            self.blocks.push(Block::empty());
+        }
+        let b = self.blocks.last_mut().expect("a block exists");
+        if b.frames == 0 {
+            b.t_first = t;
+        }
+        b.t_last = t;
+        b.frames += 1;
+        &mut b.sums
+    }
+
+    /// The sums of the current block, for data between frames (creates an empty block if none).
+    pub fn current(&mut self) -> &mut Vec<f64> {
+        if self.blocks.is_empty() {
+            self.blocks.push(Block::empty());
+        }
+        &mut self.blocks.last_mut().expect("a block exists").sums
+    }
+
+    /// Total number of frames.
+    pub fn frames(&self) -> u64 {
+        self.blocks.iter().map(|b| b.frames).sum()
+    }
+
+    /// The blocks merged into `n` consecutive sets of (nearly) equal frame counts: block `j`
+    /// goes to set `⌊(s_j + f_j/2)·n/N⌋`, with `s_j` its first frame index, `f_j` its frames and
+    /// `N` the total. Sets without frames are dropped.
+    pub fn sets(&self, n: usize) -> Vec<Block> {
+        let total = self.frames();
+        let n = n.max(1);
+        let mut out: Vec<Block> = (0..n).map(|_| Block::empty()).collect();
+        if total == 0 {
+            return Vec::new();
+        }
+        let mut start = 0u64;
+        for b in &self.blocks {
+            let mid2 = 2 * start + b.frames; // 2 × (start + frames/2)
+            let k = ((mid2 as u128 * n as u128) / (2 * total as u128)) as usize;
+            out[k.min(n - 1)].absorb(b);
+            start += b.frames;
+        }
+        out.retain(|b| b.frames > 0);
+        out
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The slab accumulator
+// ---------------------------------------------------------------------------------------------
+
+/// Global entries at the start of a block's sums: number of contact records, number of frames
+/// that carried per-body contact stresses.
+const GLOBALS: usize = 2;
+const G_RECORDS: usize = 0;
+const G_STRESS_FRAMES: usize = 1;
+/// Per species per slab: N, volume, Σv (3), Σc⊗c (xx, yy, zz, xy, xz, yz), Σω_z, Σ|ω_z|.
+const QS: usize = 13;
+const Q_N: usize = 0;
+const Q_VOL: usize = 1;
+const Q_V: usize = 2;
+const Q_CC: usize = 5;
+const Q_WZ: usize = 11;
+const Q_AWZ: usize = 12;
+/// Per slab after the species: per-body contact shares (9), contact-record virial (9).
+const QC: usize = 18;
+
+/// How the contact stress of a slab was obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ContactStressSource {
+    /// No contact data in the frames and no contact records: σ_c is zero (streaming only).
+    None,
+    /// Per-body assignment: each body's share ½Σ F⊗x_ij goes wholly to the slab of its centre.
+    PerBody,
+    /// Method of planes from `ContactRecord`s: each contact's F⊗x_ij is spread along its branch
+    /// vector over the slabs it crosses, in proportion to the branch length inside each slab.
+    ContactRecords,
+}
+
+impl ContactStressSource {
+    /// A sentence for the outputs.
+    pub fn describe(&self) -> &'static str {
+        match self {
+            ContactStressSource::None => "no contact data: contact stress not included",
+            ContactStressSource::PerBody => {
+                "per-body assignment: each body's share 1/2 sum_j F_ij (x) x_ij of the contact virial \
+                 goes to the slab of its centre (the frame carries only per-body shares; the \
+                 method-of-planes rule would spread each contact along its branch vector)"
+            }
+            ContactStressSource::ContactRecords => {
+                "method of planes from contact records: each contact's F_ij (x) x_ij is spread along \
+                 its branch vector over the slabs it crosses, in proportion to the length inside \
+                 each slab"
+            }
+        }
+    }
+}
+
+/// Accumulates per-slab, per-species sums of the frames with time ≥ `t_start`.
+#[derive(Debug, Clone)]
+pub struct SlabAccumulator {
+    /// Slab height [d].
+    pub dy: f64,
+    /// Lower edge of slab 0 [d].
+    pub y_min: f64,
+    /// Volume attribution rule.
+    pub mode: PhiMode,
+    /// Frames before this time are ignored (only their positions are remembered for contacts).
+    pub t_start: f64,
+    ns: usize,
+    blocks: BlockSeries,
+    /// y by body id (NaN if unknown): mobile bodies from the latest frame, frozen from the header.
+    y_by_id: Vec<f64>,
+    frozen_by_id: Vec<bool>,
+    /// Contacts of records that could not be placed (unknown body position).
+    pub skipped_contacts: u64,
+    /// Bodies seen below `y_min` (not counted), summed over frames.
+    pub bodies_below: u64,
+}
+
+/// Largest body id for which positions are remembered (contacts of higher ids are skipped).
+const MAX_TRACKED_ID: u32 = 50_000_000;
+
+impl SlabAccumulator {
+    /// A new accumulator for the species of `info`.
+    pub fn new(info: &RunInfo, dy: f64, y_min: f64, mode: PhiMode, t_start: f64, n_sets: usize) -> Self {
+        let mut acc = Self {
+            dy,
+            y_min,
+            mode,
+            t_start,
+            ns: info.n_species(),
+            blocks: BlockSeries::new(64 * n_sets.max(1)),
+            y_by_id: Vec::new(),
+            frozen_by_id: Vec::new(),
+            skipped_contacts: 0,
+            bodies_below: 0,
+        };
+        for &(id, y) in &info.base_y {
+            acc.remember(id, y, true);
+        }
+        acc
+    }
+
+    /// An accumulator configured from the `[slabs]` and `[averaging]` settings.
+    pub fn from_config(info: &RunInfo, cfg: &AnalysisConfig) -> Self {
+        Self::new(
+            info,
+            cfg.slabs.bin_dy,
+            cfg.slabs.y_min,
+            cfg.slabs.volume_fraction,
+            cfg.averaging.t_start,
+            cfg.averaging.n_sets,
+        )
+    }
+
+    fn remember(&mut self, id: u32, y: f64, frozen: bool) {
+        if id > MAX_TRACKED_ID {
+            return;
+        }
+        let i = id as usize;
+        if self.y_by_id.len() <= i {
+            self.y_by_id.resize(i + 1, f64::NAN);
+            self.frozen_by_id.resize(i + 1, false);
+        }
+        if frozen || !self.frozen_by_id[i] {
+            self.y_by_id[i] = y;
+            self.frozen_by_id[i] = frozen;
+        }
+    }
+
+    fn y_of(&self, id: u32) -> Option<(f64, bool)> {
+        let i = id as usize;
+        match self.y_by_id.get(i) {
+            Some(&y) if y.is_finite() => Some((y, self.frozen_by_id[i])),
+            _ => None,
+        }
+    }
+
+    /// Number of species.
+    pub fn n_species(&self) -> usize {
+        self.ns
+    }
+
+    fn stride(&self) -> usize {
+        self.ns * QS + QC
+    }
+
+    /// Slab of height `y`, or `None` below `y_min` (or non-finite).
+    pub fn slab_of(&self, y: f64) -> Option<usize> {
+        if !y.is_finite() {
+            return None;
+        }
+        let k = ((y - self.y_min) / self.dy).floor();
+        if k >= 0.0 && k < 1e8 {
+            Some(k as usize)
+        } else {
+            None
+        }
+    }
+
+    /// Number of frames accumulated.
+    pub fn frames(&self) -> u64 {
+        self.blocks.frames()
+    }
+
+    /// Adds one frame.
+    pub fn add_frame(&mut self, f: &proto::Frame, info: &RunInfo) -> Result<(), ConsumerError> {
+        f.validate()?;
+        for k in 0..f.len() {
+            self.remember(f.id[k], f.position[3 * k + 1], false);
+        }
+        if f.time < self.t_start {
+            return Ok(());
+        }
+        let stride = self.stride();
+        let ns = self.ns;
+        let (dy, y_min, mode) = (self.dy, self.y_min, self.mode);
+        let has_stress = !f.contact_stress.is_empty();
+        // Species and slab of every body first (so that errors leave no partial frame).
+        let mut sp = Vec::with_capacity(f.len());
+        for k in 0..f.len() {
+            sp.push(info.species_index(f.species[k])?);
+        }
+        let mut below = 0u64;
+        let slabs: Vec<Option<usize>> = (0..f.len())
+            .map(|k| self.slab_of(f.position[3 * k + 1]))
+            .collect();
+        let sums = self.blocks.begin_frame(f.time);
+        let ensure = |sums: &mut Vec<f64>, k: usize| {
+            let need = GLOBALS + (k + 1) * stride;
+            if sums.len() < need {
+                sums.resize(need, 0.0);
+            }
+        };
+        ensure(sums, 0);
+        if has_stress {
+            sums[G_STRESS_FRAMES] += 1.0;
+        }
+        for k in 0..f.len() {
+            let s = sp[k];
+            let y = f.position[3 * k + 1];
+            let Some(j) = slabs[k] else {
+                below += 1;
+                continue;
+            };
+            ensure(sums, j);
+            let o = GLOBALS + j * stride + s * QS;
+            let v = &f.velocity[3 * k..3 * k + 3];
+            let wz = f.angular_velocity[3 * k + 2];
+            sums[o + Q_N] += 1.0;
+            sums[o + Q_V] += v[0];
+            sums[o + Q_V + 1] += v[1];
+            sums[o + Q_V + 2] += v[2];
+            sums[o + Q_CC] += v[0] * v[0];
+            sums[o + Q_CC + 1] += v[1] * v[1];
+            sums[o + Q_CC + 2] += v[2] * v[2];
+            sums[o + Q_CC + 3] += v[0] * v[1];
+            sums[o + Q_CC + 4] += v[0] * v[2];
+            sums[o + Q_CC + 5] += v[1] * v[2];
+            sums[o + Q_WZ] += wz;
+            sums[o + Q_AWZ] += wz.abs();
+            let vol = info.species[s].volume;
+            match mode {
+                PhiMode::Centre => sums[o + Q_VOL] += vol,
+                PhiMode::Exact => {
+                    let q = f.orientation_of(k);
+                    let comps = &info.components[s];
+                    let total: f64 = comps
+                        .iter()
+                        .map(|c| std::f64::consts::PI * c.1 * c.1 * c.1 / 6.0)
+                        .sum();
+                    for &(off, d) in comps {
+                        let yc = y + rotate(q, off)[1];
+                        sphere_slab_volumes(yc, 0.5 * d, y_min, dy, |kk, cv| {
+                            ensure(sums, kk);
+                            sums[GLOBALS + kk * stride + s * QS + Q_VOL] += vol * cv / total;
+                        });
+                    }
+                }
+            }
+            if has_stress {
+                let c = GLOBALS + j * stride + ns * QS;
+                for a in 0..9 {
+                    sums[c + a] += f.contact_stress[9 * k + a];
+                }
+            }
+        }
+        self.bodies_below += below;
+        Ok(())
+    }
+
+    /// Adds one contact record (positions from the latest frame and the header's base).
+    pub fn add_contacts(&mut self, c: &proto::ContactRecord) -> Result<(), ConsumerError> {
+        c.validate()?;
+        if c.time < self.t_start {
+            return Ok(());
+        }
+        let stride = self.stride();
+        let ns = self.ns;
+        let (dy, y_min) = (self.dy, self.y_min);
+        // Endpoints first (immutable borrow), then the sums.
+        let mut segs: Vec<(f64, f64, usize)> = Vec::with_capacity(c.len());
+        let mut skipped = 0u64;
+        for k in 0..c.len() {
+            let b = [c.branch[3 * k], c.branch[3 * k + 1], c.branch[3 * k + 2]];
+            let yi = match (self.y_of(c.body_i[k]), self.y_of(c.body_j[k])) {
+                (Some((yi, true)), _) => yi,
+                (_, Some((yj, true))) => yj + b[1],
+                (Some((yi, false)), _) => yi,
+                (None, Some((yj, false))) => yj + b[1],
+                (None, None) => {
+                    skipped += 1;
+                    continue;
+                }
+            };
+            segs.push((yi - b[1], yi, k));
+        }
+        self.skipped_contacts += skipped;
+        let sums = self.blocks.current();
+        if sums.len() < GLOBALS {
+            sums.resize(GLOBALS, 0.0);
+        }
+        sums[G_RECORDS] += 1.0;
+        for (ya, yb, k) in segs {
+            let f = [c.force[3 * k], c.force[3 * k + 1], c.force[3 * k + 2]];
+            let b = [c.branch[3 * k], c.branch[3 * k + 1], c.branch[3 * k + 2]];
+            let mut w = [0.0; 9];
+            for a in 0..3 {
+                for e in 0..3 {
+                    w[3 * a + e] = f[a] * b[e];
+                }
+            }
+            let (lo, hi) = if ya <= yb { (ya, yb) } else { (yb, ya) };
+            let len = hi - lo;
+            let mut add = |sums: &mut Vec<f64>, kk: usize, frac: f64| {
+                let need = GLOBALS + (kk + 1) * stride;
+                if sums.len() < need {
+                    sums.resize(need, 0.0);
+                }
+                let o = GLOBALS + kk * stride + ns * QS + 9;
+                for a in 0..9 {
+                    sums[o + a] += frac * w[a];
+                }
+            };
+            if len <= 1e-12 * dy {
+                let ym = 0.5 * (lo + hi);
+                let k = ((ym - y_min) / dy).floor();
+                if k >= 0.0 && k.is_finite() {
+                    add(sums, k as usize, 1.0);
+                }
+                continue;
+            }
+            let k0 = ((lo - y_min) / dy).floor().max(0.0);
+            let k1 = ((hi - y_min) / dy).floor();
+            if k1 < 0.0 || !k1.is_finite() {
+                continue;
+            }
+            for kk in k0 as usize..=k1 as usize {
+                let a = (y_min + kk as f64 * dy).max(lo);
+                let b = (y_min + (kk + 1) as f64 * dy).min(hi);
+                if b > a {
+                    add(sums, kk, (b - a) / len);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The accumulated frames merged into `n_sets` consecutive sets (empty sets dropped).
+    pub fn sets(&self, n_sets: usize) -> Vec<Block> {
+        self.blocks.sets(n_sets)
+    }
+
+    /// Number of slabs that any of `sets` touches.
+    pub fn n_slabs(&self, sets: &[Block]) -> usize {
+        let stride = self.stride();
+        sets.iter()
+            .map(|b| b.sums.len().saturating_sub(GLOBALS).div_ceil(stride))
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Slab fields of one set, over `nslabs` slabs.
+    pub fn derive(&self, set: &Block, info: &RunInfo, nslabs: usize) -> SlabProfile {
+        let stride = self.stride();
+        let ns = self.ns;
+        let at = |i: usize| set.sums.get(i).copied().unwrap_or(0.0);
+        let nf = set.frames.max(1) as f64;
+        let vslab = info.lx * info.lz * self.dy;
+        let n_records = at(G_RECORDS);
+        let n_stress = at(G_STRESS_FRAMES);
+        let source = if n_records > 0.0 {
+            ContactStressSource::ContactRecords
+        } else if n_stress > 0.0 {
+            ContactStressSource::PerBody
+        } else {
+            ContactStressSource::None
+        };
+        let mut p = SlabProfile::empty(ns, nslabs, set, source);
+        for k in 0..nslabs {
+            p.y_mid[k] = self.y_min + (k as f64 + 0.5) * self.dy;
+            let base = GLOBALS + k * stride;
+            let mut phi = 0.0;
+            let mut mass = 0.0;
+            let mut mom = [0.0; 3];
+            let mut rho_phi = 0.0;
+            let mut d_phi = 0.0;
+            let mut ss = [0.0; 9];
+            for s in 0..ns {
+                let o = base + s * QS;
+                let n = at(o + Q_N);
+                let sp = &mut p.species[s];
+                let m_s = info.species[s].mass;
+                sp.n[k] = n / nf;
+                sp.phi[k] = at(o + Q_VOL) / (nf * vslab);
+                phi += sp.phi[k];
+                rho_phi += sp.phi[k] * info.species[s].density;
+                d_phi += sp.phi[k] * info.species[s].d_mix;
+                if n > 0.0 {
+                    let v = [at(o + Q_V) / n, at(o + Q_V + 1) / n, at(o + Q_V + 2) / n];
+                    sp.v[k] = v;
+                    sp.omega_z[k] = at(o + Q_WZ) / n;
+                    sp.abs_omega_z[k] = at(o + Q_AWZ) / n;
+                    let cc = |i: usize| at(o + Q_CC + i) / n;
+                    // (m N/V)[⟨cc⟩ − vv], N/V per frame.
+                    let pref = m_s * n / (nf * vslab);
+                    let sym = [
+                        cc(0) - v[0] * v[0],
+                        cc(3) - v[0] * v[1],
+                        cc(4) - v[0] * v[2],
+                        cc(3) - v[0] * v[1],
+                        cc(1) - v[1] * v[1],
+                        cc(5) - v[1] * v[2],
+                        cc(4) - v[0] * v[2],
+                        cc(5) - v[1] * v[2],
+                        cc(2) - v[2] * v[2],
+                    ];
+                    for a in 0..9 {
+                        sp.sigma_s[k][a] = pref * sym[a];
+                        ss[a] += pref * sym[a];
+                    }
+                    mass += m_s * n;
+                    for a in 0..3 {
+                        mom[a] += m_s * at(o + Q_V + a);
+                    }
+                }
+            }
+            let c = base + ns * QS;
+            let mut sc = [0.0; 9];
+            match source {
+                ContactStressSource::ContactRecords => {
+                    for a in 0..9 {
+                        sc[a] = at(c + 9 + a) / (n_records * vslab);
+                    }
+                }
+                ContactStressSource::PerBody => {
+                    for a in 0..9 {
+                        sc[a] = at(c + a) / (n_stress * vslab);
+                    }
+                }
+                ContactStressSource::None => {}
+            }
+            p.phi[k] = phi;
+            if mass > 0.0 {
+                p.v[k] = [mom[0] / mass, mom[1] / mass, mom[2] / mass];
+            }
+            if phi > 0.0 {
+                p.rho_p[k] = rho_phi / phi;
+                p.d_mix[k] = d_phi / phi;
+                for s in 0..ns {
+                    p.species[s].conc[k] = p.species[s].phi[k] / phi;
+                }
+            }
+            let mut st = [0.0; 9];
+            for a in 0..9 {
+                st[a] = ss[a] + sc[a];
+            }
+            p.sigma_s[k] = ss;
+            p.sigma_c[k] = sc;
+            p.sigma[k] = st;
+            let pr = (st[0] + st[4] + st[8]) / 3.0;
+            p.pressure[k] = pr;
+            p.tau_xy[k] = st[1];
+        }
+        // Shear rate: centred differences of the slab v_x profile (one-sided at the ends or next
+        // to an empty slab).
+        let vx: Vec<f64> = p.v.iter().map(|v| v[0]).collect();
+        p.gamma_dot = derivative(&vx, self.dy);
+        for k in 0..nslabs {
+            let pr = p.pressure[k];
+            if p.phi[k] > 0.0 && pr > 0.0 {
+                p.mu[k] = p.tau_xy[k].abs() / pr;
+                p.inertial[k] = p.gamma_dot[k].abs() * p.d_mix[k] / (pr / p.rho_p[k]).sqrt();
+            }
+        }
+        p
+    }
+}
+
+/// Centred differences `(f[k+1] − f[k−1])/(2h)`; one-sided `(f[k+1] − f[k])/h` or
+/// `(f[k] − f[k−1])/h` where a neighbour is missing (NaN) or at the ends; NaN if both are.
+pub fn derivative(f: &[f64], h: f64) -> Vec<f64> {
+    let n = f.len();
+    (0..n)
+        .map(|k| {
+            let c = f[k];
+            let l = if k > 0 { f[k - 1] } else { f64::NAN };
+            let r = if k + 1 < n { f[k + 1] } else { f64::NAN };
+            if l.is_finite() && r.is_finite() {
+                (r - l) / (2.0 * h)
+            } else if r.is_finite() && c.is_finite() {
+                (r - c) / h
+            } else if l.is_finite() && c.is_finite() {
+                (c - l) / h
+            } else {
+                f64::NAN
+            }
+        })
+        .collect()
+}
+
+/// Fields of one species in the slabs of one set.
+#[derive(Debug, Clone)]
+pub struct SpeciesProfile {
+    /// Bodies per frame.
+    pub n: Vec<f64>,
+    /// Volume fraction φ_s.
+    pub phi: Vec<f64>,
+    /// Concentration φ_s/φ (NaN where φ = 0).
+    pub conc: Vec<f64>,
+    /// Number-mean velocity [√(gd)] (NaN where empty).
+    pub v: Vec<[f64; 3]>,
+    /// Number-mean ω_z [√(g/d)].
+    pub omega_z: Vec<f64>,
+    /// Number-mean |ω_z| [√(g/d)].
+    pub abs_omega_z: Vec<f64>,
+    /// Streaming stress (m N/V)[⟨cc⟩ − vv], row-major [mg/d²] (zero where empty).
+    pub sigma_s: Vec<[f64; 9]>,
+}
+
+/// Slab fields of one set of frames.
+#[derive(Debug, Clone)]
+pub struct SlabProfile {
+    /// Frames in the set.
+    pub frames: u64,
+    /// First frame time.
+    pub t_first: f64,
+    /// Last frame time.
+    pub t_last: f64,
+    /// How σ_c was obtained.
+    pub contact_source: ContactStressSource,
+    /// Slab centres [d].
+    pub y_mid: Vec<f64>,
+    /// Per species.
+    pub species: Vec<SpeciesProfile>,
+    /// Total φ.
+    pub phi: Vec<f64>,
+    /// Mass-weighted mean velocity of all bodies (NaN where empty) [√(gd)].
+    pub v: Vec<[f64; 3]>,
+    /// Volume-averaged density Σφ_s ρ_s/φ [m/d³].
+    pub rho_p: Vec<f64>,
+    /// d_mix = Σφ_s d_s/φ [d].
+    pub d_mix: Vec<f64>,
+    /// Streaming stress (sum over species) [mg/d²].
+    pub sigma_s: Vec<[f64; 9]>,
+    /// Contact stress [mg/d²].
+    pub sigma_c: Vec<[f64; 9]>,
+    /// Total stress [mg/d²].
+    pub sigma: Vec<[f64; 9]>,
+    /// P = tr σ/3 [mg/d²].
+    pub pressure: Vec<f64>,
+    /// τ_xy = σ_xy [mg/d²].
+    pub tau_xy: Vec<f64>,
+    /// γ̇ = dv_x/dy [√(g/d)].
+    pub gamma_dot: Vec<f64>,
+    /// μ = |τ_xy|/P.
+    pub mu: Vec<f64>,
+    /// I = |γ̇| d_mix/√(P/ρ_p).
+    pub inertial: Vec<f64>,
+}
+
+impl SlabProfile {
+    fn empty(ns: usize, n: usize, set: &Block, source: ContactStressSource) -> Self {
+        let nan = vec![f64::NAN; n];
+        let nan3 = vec![[f64::NAN; 3]; n];
+        SlabProfile {
+            frames: set.frames,
+            t_first: set.t_first,
+            t_last: set.t_last,
+            contact_source: source,
+            y_mid: vec![0.0; n],
+            species: (0..ns)
+                .map(|_| SpeciesProfile {
+                    n: vec![0.0; n],
+                    phi: vec![0.0; n],
+                    conc: nan.clone(),
+                    v: nan3.clone(),
+                    omega_z: nan.clone(),
+                    abs_omega_z: nan.clone(),
+                    sigma_s: vec![[0.0; 9]; n],
+                })
+                .collect(),
+            phi: vec![0.0; n],
+            v: nan3,
+            rho_p: nan.clone(),
+            d_mix: nan.clone(),
+            sigma_s: vec![[0.0; 9]; n],
+            sigma_c: vec![[0.0; 9]; n],
+            sigma: vec![[0.0; 9]; n],
+            pressure: vec![0.0; n],
+            tau_xy: vec![0.0; n],
+            gamma_dot: nan.clone(),
+            mu: nan.clone(),
+            inertial: nan,
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Layer thickness and depth averages
+// ---------------------------------------------------------------------------------------------
+
+/// Layer thickness δ and the bulk φ: δ is the height above `y_min` where φ falls to 50 % of its
+/// bulk value (scanning down from the top, linear interpolation between slab centres; the top
+/// of the last slab if φ never falls below it), and the bulk φ is the mean φ of the slabs whose
+/// centres lie in `[y_min + lo·δ, y_min + hi·δ]`. Solved by fixed-point iteration from δ₀ taken
+/// with half the largest φ. `None` if φ is zero everywhere.
+pub fn layer_thickness(y_mid: &[f64], phi: &[f64], y_min: f64, lo: f64, hi: f64) -> Option<(f64, f64)> {
+    let n = y_mid.len().min(phi.len());
+    if n == 0 {
+        return None;
+    }
+    let dy = if n > 1 { y_mid[1] - y_mid[0] } else { 2.0 * (y_mid[0] - y_min) };
+    let pmax = phi[..n].iter().copied().filter(|v| v.is_finite()).fold(0.0, f64::max);
+    if pmax <= 0.0 {
+        return None;
+    }
+    let crossing = |th: f64| -> Option<f64> {
+        let k = (0..n).rev().find(|&k| phi[k].is_finite() && phi[k] >= th)?;
+        let y = if k + 1 == n {
+            y_mid[k] + 0.5 * dy
+        } else {
+            let a = phi[k];
+            let b = if phi[k + 1].is_finite() { phi[k + 1] } else { 0.0 };
+            y_mid[k] + (a - th) / (a - b) * (y_mid[k + 1] - y_mid[k])
+        };
+        Some(y - y_min)
+    };
+    let bulk_of = |delta: f64| -> f64 {
+        let (a, b) = (y_min + lo * delta, y_min + hi * delta);
+        let v: Vec<f64> = (0..n)
+            .filter(|&k| y_mid[k] >= a && y_mid[k] <= b && phi[k].is_finite())
+            .map(|k| phi[k])
+            .collect();
+        if v.is_empty() {
+            // Region thinner than a slab: the slab nearest to its middle.
+            let m = 0.5 * (a + b);
+            let k = (0..n)
+                .min_by(|&i, &j| (y_mid[i] - m).abs().total_cmp(&(y_mid[j] - m).abs()))
+                .expect("n > 0");
+            phi[k]
+        } else {
+            v.iter().sum::<f64>() / v.len() as f64
+        }
+    };
+    let mut delta = crossing(0.5 * pmax)?;
+    let mut bulk = bulk_of(delta);
+    for _ in 0..100 {
+        let next = crossing(0.5 * bulk)?;
+        let done = (next - delta).abs() <= 1e-12 * delta.abs().max(1.0);
+        delta = next;
+        bulk = bulk_of(delta);
+        if done {
+            break;
+        }
+    }
+    Some((delta, bulk))
+}
+
+/// Indices of the slabs whose centres lie in the dense region `[y_min + lo·δ, y_min + hi·δ]`.
+pub fn dense_slabs(y_mid: &[f64], y_min: f64, delta: f64, lo: f64, hi: f64) -> Vec<usize> {
+    let (a, b) = (y_min + lo * delta, y_min + hi * delta);
+    (0..y_mid.len())
+        .filter(|&k| y_mid[k] >= a && y_mid[k] <= b)
+        .collect()
+}
+
+/// Mean of the finite `values[k]` over `slabs` (NaN if none).
+pub fn mean_over(values: &[f64], slabs: &[usize]) -> f64 {
+    let v: Vec<f64> = slabs
+        .iter()
+        .filter_map(|&k| values.get(k).copied())
+        .filter(|x| x.is_finite())
+        .collect();
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Writers
+// ---------------------------------------------------------------------------------------------
+
+/// Converts an error into a [`ConsumerError::Other`] with context.
+pub fn other(what: &str, e: impl std::fmt::Display) -> ConsumerError {
+    ConsumerError::Other(format!("{what}: {e}"))
+}
+
+/// A number for CSV: plain decimal in [1e-4, 1e6), otherwise exponent form; shortest text that
+/// reads back to the same f64; "NaN", "inf", "-inf" for non-finite values.
+pub fn fmt_num(v: f64) -> String {
+    if v.is_nan() {
+        "NaN".into()
+    } else if v.is_infinite() {
+        if v > 0.0 { "inf".into() } else { "-inf".into() }
+    } else if v == 0.0 {
+        "0".into()
+    } else if (1e-4..1e6).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
+/// One CSV column: header text (name and unit, e.g. `phi [-]`) and values.
+#[derive(Debug, Clone)]
+pub struct Column {
+    /// Header cell, name with unit in brackets.
+    pub header: String,
+    /// Values, one per row.
+    pub values: Vec<f64>,
+}
+
+impl Column {
+    /// A column `name [unit]`.
+    pub fn new(name: &str, unit: &str, values: Vec<f64>) -> Column {
+        Column {
+            header: format!("{name} [{unit}]"),
+            values,
+        }
+    }
+}
+
+/// Writes a CSV file: one header line `name [unit],...`, then one line per row (rows = the
+/// longest column; missing cells are NaN). Zero rows give a header-only file.
+pub fn write_csv(path: &Path, cols: &[Column]) -> Result<(), ConsumerError> {
+    let mut s = String::new();
+    let head: Vec<String> = cols.iter().map(|c| csv_cell(&c.header)).collect();
+    s.push_str(&head.join(","));
+    s.push('\n');
+    let rows = cols.iter().map(|c| c.values.len()).max().unwrap_or(0);
+    for r in 0..rows {
+        let line: Vec<String> = cols
+            .iter()
+            .map(|c| fmt_num(c.values.get(r).copied().unwrap_or(f64::NAN)))
+            .collect();
+        s.push_str(&line.join(","));
+        s.push('\n');
+    }
+    write_text(path, &s)
+}
+
+/// A CSV cell, quoted if it holds a comma, quote or newline.
+pub fn csv_cell(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// Writes text, creating the parent directory.
+pub fn write_text(path: &Path, text: &str) -> Result<(), ConsumerError> {
+    if let Some(dir) = path.parent() {
+        if !dir.as_os_str().is_empty() {
+            fs::create_dir_all(dir)?;
+        }
+    }
+    let mut f = fs::File::create(path)?;
+    f.write_all(text.as_bytes())?;
+    f.flush()?;
+    Ok(())
+}
+
+/// Writes pretty JSON (plus a final newline).
+pub fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), ConsumerError> {
+    let mut s = serde_json::to_string_pretty(v).map_err(|e| other("JSON encoding", e))?;
+    s.push('\n');
+    write_text(path, &s)
+}
+
+/// Points `(x[k], y[k])` with both finite.
+pub fn finite_points(x: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
+    x.iter()
+        .zip(y)
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .map(|(&a, &b)| (a, b))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_err_basic() {
+        let (m, e) = mean_err(&[1.0, 2.0, 3.0, f64::NAN]);
+        assert_eq!(m, 2.0);
+        assert!((e - 1.0 / 3f64.sqrt()).abs() < 1e-15);
+        assert!(mean_err(&[5.0]).1.is_nan());
+        assert!(mean_err(&[]).0.is_nan());
+    }
+
+    #[test]
+    fn sphere_slabs_sum_to_sphere_volume() {
+        let r = 0.43;
+        let mut tot = 0.0;
+        let mut n = 0;
+        sphere_slab_volumes(3.27, r, 0.0, 0.3, |_, v| {
+            tot += v;
+            n += 1;
+        });
+        let want = 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
+        assert!((tot - want).abs() < 1e-13, "{tot} {want}");
+        assert_eq!(n, 4);
+        // Hemisphere.
+        assert!(
+            (sphere_volume_below(1.0, 0.5, 1.0) - want / 2.0 * (0.5f64 / r).powi(3)).abs() < 1e-14
+        );
+    }
+
+    #[test]
+    fn quaternion_rotation() {
+        // 90° about z: x → y.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let v = rotate([0.0, 0.0, h, h], [1.0, 0.0, 0.0]);
+        assert!((v[0]).abs() < 1e-15 && (v[1] - 1.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn block_series_sets_are_balanced_and_ordered() {
+        let mut b = BlockSeries::new(8);
+        for i in 0..1000 {
+            let s = b.begin_frame(i as f64);
+            if s.is_empty() {
+                s.resize(1, 0.0);
+            }
+            s[0] += i as f64;
+        }
+        assert_eq!(b.frames(), 1000);
+        let sets = b.sets(4);
+        assert_eq!(sets.len(), 4);
+        let total: u64 = sets.iter().map(|s| s.frames).sum();
+        assert_eq!(total, 1000);
+        for s in &sets {
+            assert!((s.frames as i64 - 250).abs() <= 128, "{}", s.frames);
+        }
+        // Sums preserved and sets consecutive.
+        let sum: f64 = sets.iter().map(|s| s.sums[0]).sum();
+        assert_eq!(sum, (0..1000).sum::<i64>() as f64);
+        for w in sets.windows(2) {
+            assert_eq!(w[0].t_last + 1.0, w[1].t_first);
+        }
+        // With the real limit (64 per set) the imbalance is at most 1/32 of a set.
+        let mut b = BlockSeries::new(64 * 4);
+        for i in 0..10_001 {
+            b.begin_frame(i as f64);
+        }
+        for s in b.sets(4) {
+            assert!((s.frames as f64 / 2500.25 - 1.0).abs() < 1.0 / 32.0, "{}", s.frames);
+        }
+    }
+
+    #[test]
+    fn layer_thickness_of_a_step_profile() {
+        let y: Vec<f64> = (0..40).map(|k| k as f64 + 0.5).collect();
+        let phi: Vec<f64> = y.iter().map(|&v| if v < 20.0 { 0.58 } else { 0.0 }).collect();
+        let (d, bulk) = layer_thickness(&y, &phi, 0.0, 0.2, 0.8).unwrap();
+        assert!((d - 20.0).abs() < 1e-12, "{d}");
+        assert!((bulk - 0.58).abs() < 1e-12);
+        // A linear tail: φ = 0.6 up to 10, then falling to 0 at 20 (half at 15).
+        let phi: Vec<f64> = y
+            .iter()
+            .map(|&v| if v < 10.0 { 0.6 } else { (0.6 * (20.0 - v) / 10.0).max(0.0) })
+            .collect();
+        let (d, _) = layer_thickness(&y, &phi, 0.0, 0.2, 0.8).unwrap();
+        // Bulk over [0.2δ, 0.8δ] includes part of the tail: δ slightly above 15.
+        assert!(d > 14.0 && d < 16.5, "{d}");
+        assert!(layer_thickness(&y, &vec![0.0; 40], 0.0, 0.2, 0.8).is_none());
+    }
+
+    #[test]
+    fn derivative_rules() {
+        let f = [0.0, 1.0, 4.0, f64::NAN, 16.0];
+        let d = derivative(&f, 1.0);
+        assert_eq!(d[0], 1.0);
+        assert_eq!(d[1], 2.0);
+        assert_eq!(d[2], 3.0);
+        assert!(d[3].is_nan());
+        assert!(d[4].is_nan());
+    }
+
+    #[test]
+    fn csv_formatting() {
+        assert_eq!(fmt_num(0.25), "0.25");
+        assert_eq!(fmt_num(1e-7), "1e-7");
+        assert_eq!(fmt_num(f64::NAN), "NaN");
+        assert_eq!(fmt_num(0.0), "0");
+        assert_eq!(csv_cell("a,b"), "\"a,b\"");
+    }
+}

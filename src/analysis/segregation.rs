@@ -1,0 +1,237 @@
+//! Segregation theory on a steady profile: the Péclet number of the Gray & Chugunov (2006)
+//! concentration profile fitted to the measured φ_B/φ in the dense region
+//! ([`fit_segregation`], using [`fit::fit_peclet`]).
+//!
+//! - `y* = (y − y_min)/δ`; only slabs whose centres lie in `[dense_lo, dense_hi]` in `y*` are
+//!   fitted (the theory holds in the dense flowing layer);
+//! - the **rising species** is decided from the data: the one whose concentration increases with
+//!   height (sign of a straight-line fit of φ_B/φ against y over the dense slabs);
+//! - `f̄` is that species' layer mean, volume-weighted over the slabs with centres in
+//!   `[y_min, y_min + δ]`: `f̄ = Σ φ_rise / Σ φ`;
+//! - reported: `Pe ± err`, the mid-layer slope of the rising species' concentration per δ and per
+//!   d, the same slope for φ_B/φ (signed), and the centroid `y_G/δ` the fitted Pe implies.
+
+use serde::{Deserialize, Serialize};
+
+use super::common::{nan_null, SpeciesInfo};
+use super::fit;
+
+/// Result of the Péclet fit (written in `profiles.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SegregationSummary {
+    /// Letter of the rising species ("A" or "B").
+    pub rising_letter: String,
+    /// Name of the rising species.
+    pub rising_name: String,
+    /// Slope of φ_B/φ against y over the dense slabs (straight line), used to decide which
+    /// species rises [1/d].
+    #[serde(with = "nan_null")]
+    pub trend_slope_conc_b: f64,
+    /// Layer mean f̄ of the rising species' concentration (volume-weighted over 0 ≤ y* ≤ 1).
+    #[serde(with = "nan_null")]
+    pub fbar: f64,
+    /// Fitted Péclet number Pe = qδ/D.
+    #[serde(with = "nan_null")]
+    pub pe: f64,
+    /// Standard error of Pe.
+    #[serde(with = "nan_null")]
+    pub pe_err: f64,
+    /// d(conc of the rising species)/dy* at y* = ½ of the fitted profile [per δ] (Pe/4 for f̄ = ½).
+    #[serde(with = "nan_null")]
+    pub mid_slope_per_delta: f64,
+    /// Its standard error.
+    #[serde(with = "nan_null")]
+    pub mid_slope_per_delta_err: f64,
+    /// d(φ_B/φ)/dy at mid-layer of the fitted profile [1/d] (signed: positive if B rises).
+    #[serde(with = "nan_null")]
+    pub conc_b_mid_slope: f64,
+    /// Its standard error [1/d].
+    #[serde(with = "nan_null")]
+    pub conc_b_mid_slope_err: f64,
+    /// Centroid y_G/δ of the rising species implied by the fitted Pe.
+    #[serde(with = "nan_null")]
+    pub centroid_rising: f64,
+    /// Sum of squared residuals of the fit.
+    #[serde(with = "nan_null")]
+    pub ssr: f64,
+    /// Number of fitted slabs.
+    pub n_points: usize,
+    /// The fitted y* range `[dense_lo, dense_hi]`.
+    pub y_star_range: [f64; 2],
+    /// Why the fit failed, if it did.
+    pub error: Option<String>,
+}
+
+impl SegregationSummary {
+    fn failed(msg: String, lo: f64, hi: f64) -> Self {
+        SegregationSummary {
+            rising_letter: String::new(),
+            rising_name: String::new(),
+            trend_slope_conc_b: f64::NAN,
+            fbar: f64::NAN,
+            pe: f64::NAN,
+            pe_err: f64::NAN,
+            mid_slope_per_delta: f64::NAN,
+            mid_slope_per_delta_err: f64::NAN,
+            conc_b_mid_slope: f64::NAN,
+            conc_b_mid_slope_err: f64::NAN,
+            centroid_rising: f64::NAN,
+            ssr: f64::NAN,
+            n_points: 0,
+            y_star_range: [lo, hi],
+            error: Some(msg),
+        }
+    }
+
+    /// φ_B/φ of the fitted theory at `y_star` (NaN if the fit failed).
+    pub fn conc_b_model(&self, y_star: f64) -> f64 {
+        if !self.pe.is_finite() {
+            return f64::NAN;
+        }
+        let rise = fit::concentration_large(y_star, self.pe, self.fbar);
+        if self.rising_letter == "B" {
+            rise
+        } else {
+            1.0 - rise
+        }
+    }
+}
+
+/// Fits Pe to the profile of two species: `phi[s][k]` the volume fraction of species `s`
+/// (0 = A, 1 = B) in the slab centred at `y_mid[k]`. See the [module documentation](self).
+pub fn fit_segregation(
+    species: &[SpeciesInfo],
+    y_mid: &[f64],
+    phi: &[Vec<f64>],
+    y_min: f64,
+    delta: f64,
+    lo: f64,
+    hi: f64,
+) -> SegregationSummary {
+    if species.len() != 2 || phi.len() != 2 {
+        return SegregationSummary::failed(
+            format!("needs exactly two mobile species, got {}", species.len()),
+            lo,
+            hi,
+        );
+    }
+    if !(delta.is_finite() && delta > 0.0) {
+        return SegregationSummary::failed(format!("no layer thickness (δ = {delta})"), lo, hi);
+    }
+    let n = y_mid.len();
+    let at = |s: usize, k: usize| phi[s].get(k).copied().unwrap_or(0.0);
+    let conc = |s: usize, k: usize| {
+        let t = at(0, k) + at(1, k);
+        if t > 0.0 {
+            at(s, k) / t
+        } else {
+            f64::NAN
+        }
+    };
+    let ystar = |k: usize| (y_mid[k] - y_min) / delta;
+    let dense: Vec<usize> = (0..n)
+        .filter(|&k| ystar(k) >= lo && ystar(k) <= hi && conc(1, k).is_finite())
+        .collect();
+    let ys: Vec<f64> = dense.iter().map(|&k| y_mid[k]).collect();
+    let cb: Vec<f64> = dense.iter().map(|&k| conc(1, k)).collect();
+    let trend = match fit::linear_fit(&ys, &cb) {
+        Ok(f) => f.slope,
+        Err(e) => {
+            return SegregationSummary::failed(
+                format!("cannot decide the rising species: {e}"),
+                lo,
+                hi,
+            )
+        }
+    };
+    let rise = if trend > 0.0 { 1 } else { 0 };
+    let (mut num, mut den) = (0.0, 0.0);
+    for k in 0..n {
+        let y = ystar(k);
+        if (0.0..=1.0).contains(&y) {
+            num += at(rise, k);
+            den += at(0, k) + at(1, k);
+        }
+    }
+    let fbar = if den > 0.0 { num / den } else { f64::NAN };
+    let yst: Vec<f64> = dense.iter().map(|&k| ystar(k)).collect();
+    let c: Vec<f64> = dense.iter().map(|&k| conc(rise, k)).collect();
+    let mut out = SegregationSummary::failed(String::new(), lo, hi);
+    out.rising_letter = species[rise].letter.clone();
+    out.rising_name = species[rise].name.clone();
+    out.trend_slope_conc_b = trend;
+    out.fbar = fbar;
+    out.n_points = yst.len();
+    match fit::fit_peclet(&yst, &c, fbar, true) {
+        Ok(f) => {
+            let sign = if rise == 1 { 1.0 } else { -1.0 };
+            out.pe = f.pe;
+            out.pe_err = f.pe_err;
+            out.mid_slope_per_delta = f.mid_slope_per_delta;
+            out.mid_slope_per_delta_err = f.mid_slope_err;
+            out.conc_b_mid_slope = sign * f.mid_slope_per_delta / delta;
+            out.conc_b_mid_slope_err = f.mid_slope_err / delta;
+            out.centroid_rising = f.centroid_rising;
+            out.ssr = f.ssr;
+            out.error = None;
+        }
+        Err(e) => out.error = Some(format!("Péclet fit failed: {e}")),
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sp(letter: &str) -> SpeciesInfo {
+        SpeciesInfo {
+            letter: letter.into(),
+            id: 0,
+            name: format!("sp{letter}"),
+            mass: 1.0,
+            volume: 0.5,
+            density: 2.0,
+            d_component: 1.0,
+            d_geometric: 1.0,
+            d_volume: 1.0,
+            d_mix: 1.0,
+            aspect_ratio: Some(1.0),
+            n_components: 1,
+        }
+    }
+
+    #[test]
+    fn recovers_pe_and_the_rising_species() {
+        let delta = 25.0;
+        let y_min = 1.0;
+        let y: Vec<f64> = (0..30).map(|k| y_min + k as f64 + 0.5).collect();
+        for &(pe, b_rises) in &[(4.0, true), (9.0, false), (2.5, true)] {
+            let phi_tot = 0.58;
+            let mut pa = Vec::new();
+            let mut pb = Vec::new();
+            for &yy in &y {
+                let ys = (yy - y_min) / delta;
+                if ys > 1.0 {
+                    pa.push(0.0);
+                    pb.push(0.0);
+                    continue;
+                }
+                let rise = fit::concentration_large(ys, pe, 0.5);
+                let cb = if b_rises { rise } else { 1.0 - rise };
+                pa.push(phi_tot * (1.0 - cb));
+                pb.push(phi_tot * cb);
+            }
+            let s = fit_segregation(&[sp("A"), sp("B")], &y, &[pa, pb], y_min, delta, 0.2, 0.8);
+            assert!(s.error.is_none(), "{s:?}");
+            assert_eq!(s.rising_letter, if b_rises { "B" } else { "A" });
+            assert!((s.pe / pe - 1.0).abs() < 0.02, "{s:?}");
+            assert!((s.fbar - 0.5).abs() < 0.02, "{s:?}");
+            let want_mid = if b_rises { pe / 4.0 } else { -pe / 4.0 } / delta;
+            assert!((s.conc_b_mid_slope / want_mid - 1.0).abs() < 0.05, "{s:?}");
+            assert!((s.conc_b_model(0.5) - 0.5).abs() < 0.05);
+        }
+        let bad = fit_segregation(&[sp("A")], &y, &[vec![0.5; 30]], y_min, delta, 0.2, 0.8);
+        assert!(bad.error.is_some());
+    }
+}

@@ -1,0 +1,243 @@
+//! The solver side of the stream: the run header and the frames built from the solver state, and
+//! the [`FramePublisher`] that sends them to the consumers (recorder, analyses) through a
+//! [`Hub`]. The solver knows nothing of MCAP or plots; consumers never reach back into it.
+
+use crate::config::Config;
+use crate::proto;
+use crate::record::{estimate_size_bytes, Recorder, RecorderOptions};
+use crate::run::{RunError, StepObserver};
+use crate::solver::Solver;
+use crate::stream::{Consumer, Hub, Message};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// (w, x, y, z) → (x, y, z, w), the frame's quaternion order.
+fn xyzw(q: [f64; 4]) -> [f64; 4] {
+    [q[1], q[2], q[3], q[0]]
+}
+
+/// The run header: configuration, species table, box and frozen base.
+pub fn run_header(solver: &Solver) -> proto::RunHeader {
+    let sys = solver.sys();
+    let cfg = &solver.cfg;
+    let species = sys
+        .species
+        .iter()
+        .enumerate()
+        .map(|(k, s)| proto::Species {
+            id: k as u32,
+            name: s.name.clone(),
+            mass: s.mass,
+            volume: s.volume,
+            inertia: s.inertia.to_vec(),
+            components: s
+                .offsets
+                .iter()
+                .zip(&s.radii)
+                .map(|(o, r)| proto::Component {
+                    offset: o.to_vec(),
+                    diameter: 2.0 * r,
+                })
+                .collect(),
+            frozen: s.frozen,
+            geometric_diameter: s.d_g,
+        })
+        .collect();
+    let mut base = proto::FrozenBase::default();
+    let mut order: Vec<usize> = (0..sys.n_bodies()).collect();
+    order.sort_by_key(|&b| sys.bodies.id[b]);
+    for &b in &order {
+        let sp = sys.bodies.species[b];
+        if !sys.species[sp as usize].frozen {
+            continue;
+        }
+        base.id.push(sys.bodies.id[b]);
+        base.species.push(sp as u32);
+        base.position.extend_from_slice(&sys.unwrapped(b));
+        base.orientation.extend_from_slice(&xyzw(sys.bodies.q[b]));
+    }
+    proto::RunHeader {
+        schema_version: proto::SCHEMA_VERSION,
+        granflow_version: env!("CARGO_PKG_VERSION").to_string(),
+        config_toml: cfg.to_toml(),
+        dt: solver.dt,
+        sample_every: cfg.run.sample_every,
+        damping: solver.damping.description.clone(),
+        r#box: Some(proto::SimBox {
+            lx: sys.sim_box.lx,
+            ly: cfg.chute.escape_height,
+            lz: sys.sim_box.lz,
+            periodic_x: true,
+            periodic_z: true,
+        }),
+        gravity: solver.gravity.to_vec(),
+        species,
+        base: Some(base),
+        mobile_count: sys.n_mobile() as u32,
+    }
+}
+
+/// The frame of the current state: mobile bodies in id order, centres unwrapped, each body's
+/// share of the contact virial (needs the pair forces of the last step, see
+/// [`Solver::request_pair_forces`]).
+pub fn frame(solver: &Solver) -> proto::Frame {
+    let sys = solver.sys();
+    let n = sys.n_mobile();
+    let mut order: Vec<usize> = (0..sys.n_bodies())
+        .filter(|&b| !sys.species[sys.bodies.species[b] as usize].frozen)
+        .collect();
+    order.sort_by_key(|&b| sys.bodies.id[b]);
+    let stress = if solver.pair_forces_valid {
+        Some(solver.body_contact_stress())
+    } else {
+        None
+    };
+    let mut f = proto::Frame {
+        step: solver.step_count(),
+        time: solver.time(),
+        id: Vec::with_capacity(n),
+        species: Vec::with_capacity(n),
+        position: Vec::with_capacity(3 * n),
+        orientation: Vec::with_capacity(4 * n),
+        velocity: Vec::with_capacity(3 * n),
+        angular_velocity: Vec::with_capacity(3 * n),
+        contact_stress: Vec::with_capacity(if stress.is_some() { 9 * n } else { 0 }),
+        kinetic_energy: sys.kinetic_energy(),
+        base_force: solver.st.base_force.to_vec(),
+    };
+    let b = &sys.bodies;
+    for &k in &order {
+        f.id.push(b.id[k]);
+        f.species.push(b.species[k] as u32);
+        f.position.extend_from_slice(&sys.unwrapped(k));
+        f.orientation.extend_from_slice(&xyzw(b.q[k]));
+        f.velocity.extend_from_slice(&b.v[k]);
+        f.angular_velocity.extend_from_slice(&b.omega[k]);
+        if let Some(s) = &stress {
+            f.contact_stress.extend_from_slice(&s[k]);
+        }
+    }
+    f
+}
+
+/// The consumers of a run: the recorder (unless `record.enabled = false`) writing
+/// `trajectory.mcap` — or `trajectory-from-<step>.mcap` when a resumed run starts at `step` — into
+/// `out`.
+pub fn run_consumers(cfg: &Config, out: &Path, start_step: u64) -> Vec<Box<dyn Consumer>> {
+    let mut v: Vec<Box<dyn Consumer>> = Vec::new();
+    if cfg.record.enabled {
+        v.push(Box::new(Recorder::new(RecorderOptions {
+            path: recording_path(out, start_step),
+            flush_every: cfg.record.flush_every,
+            viz_every: cfg.record.viz_every,
+            contacts: false,
+            zstd_level: cfg.record.zstd_level,
+        })));
+    }
+    v
+}
+
+/// The consumers of an offline replay (the analyses; no recorder).
+pub fn replay_consumers(_cfg: &Config, _out: &Path) -> Vec<Box<dyn Consumer>> {
+    Vec::new()
+}
+
+/// Where a run's recording goes.
+pub fn recording_path(out: &Path, start_step: u64) -> PathBuf {
+    if start_step == 0 {
+        out.join("trajectory.mcap")
+    } else {
+        out.join(format!("trajectory-from-{start_step}.mcap"))
+    }
+}
+
+/// A rough size of the recording of the rest of a run [bytes].
+pub fn recording_estimate(solver: &Solver) -> u64 {
+    let cfg = &solver.cfg;
+    let sys = solver.sys();
+    let (nb, ns) = solver.counts();
+    let remaining = cfg.steps().saturating_sub(solver.step_count());
+    let frames = remaining / cfg.run.sample_every + 1;
+    let base_spheres = (sys.n_spheres() - ns) as u64;
+    estimate_size_bytes(
+        nb as u64,
+        frames,
+        frames / cfg.record.viz_every + 1,
+        ns as f64 / nb.max(1) as f64,
+        base_spheres,
+        0,
+        0,
+    )
+}
+
+/// Publishes the header and every `run.sample_every`-th frame to a set of consumers.
+pub struct FramePublisher {
+    consumers: Option<Vec<Box<dyn Consumer>>>,
+    hub: Option<Hub>,
+    sample_every: u64,
+    capacity: usize,
+    frames: u64,
+}
+
+impl FramePublisher {
+    pub fn new(consumers: Vec<Box<dyn Consumer>>, sample_every: u64) -> FramePublisher {
+        FramePublisher {
+            consumers: Some(consumers),
+            hub: None,
+            sample_every,
+            capacity: crate::stream::DEFAULT_CAPACITY,
+            frames: 0,
+        }
+    }
+
+    fn publish(&mut self, solver: &Solver) -> Result<(), RunError> {
+        let hub = self.hub.as_mut().expect("started");
+        hub.publish(Message::Frame(Arc::new(frame(solver))))
+            .map_err(|e| RunError::Stream(e.to_string()))?;
+        self.frames += 1;
+        Ok(())
+    }
+}
+
+impl StepObserver for FramePublisher {
+    fn start(&mut self, solver: &Solver) -> Result<(), RunError> {
+        let header = Arc::new(run_header(solver));
+        let consumers = self.consumers.take().unwrap_or_default();
+        let hub = Hub::start(header, consumers, self.capacity)
+            .map_err(|e| RunError::Stream(e.to_string()))?;
+        self.hub = Some(hub);
+        if solver.step_count() == 0 {
+            self.publish(solver)?;
+        }
+        Ok(())
+    }
+
+    fn before_step(&mut self, solver: &mut Solver) {
+        if (solver.step_count() + 1) % self.sample_every == 0 {
+            solver.request_pair_forces();
+        }
+    }
+
+    fn after_step(&mut self, solver: &Solver) -> Result<(), RunError> {
+        if solver.step_count() % self.sample_every == 0 {
+            self.publish(solver)?;
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, _solver: &Solver) -> Result<Vec<String>, RunError> {
+        let Some(hub) = self.hub.take() else {
+            return Ok(vec![]);
+        };
+        let report = hub.finish();
+        let mut lines: Vec<String> = report.consumers.iter().map(|c| c.line()).collect();
+        lines.push(format!(
+            "stream: {} frames published; the solver waited {:.2} s for consumers",
+            report.published_frames, report.publish_wait_s
+        ));
+        report
+            .into_result()
+            .map_err(|e| RunError::Stream(e.to_string()))?;
+        Ok(lines)
+    }
+}
