@@ -132,27 +132,33 @@ pub fn base_top(sys: &System) -> f64 {
     top
 }
 
-/// Place the configured bodies on a simple-cubic lattice above the base, with random
-/// orientations and velocities uniform in [−a, a]³.
-pub fn place_lattice(cfg: &Config, sys: &mut System) -> Result<(), ChuteError> {
-    let n_mobile = cfg.species.len();
-    let counts: Vec<usize> = cfg.species.iter().map(|s| s.count).collect();
-    let total: usize = counts.iter().sum();
-    let bound = (0..n_mobile)
-        .map(|k| 2.0 * sys.species[k].bounding_radius())
+/// The starting lattice: spacing a [d], sites per layer along x and z, height of the first layer.
+pub struct Lattice {
+    pub a: f64,
+    pub nx: usize,
+    pub nz: usize,
+    pub y0: f64,
+}
+
+/// The lattice for `species` (mobile ones first) above a base whose top is at `base_top`, checked
+/// against the box and `init.max_height`.
+pub fn lattice(cfg: &Config, species: &[Species], base_top: f64) -> Result<Lattice, ChuteError> {
+    let total: usize = cfg.species.iter().map(|s| s.count).sum();
+    let bound = (0..cfg.species.len())
+        .map(|k| 2.0 * species[k].bounding_radius())
         .fold(0.0, f64::max);
     let a = cfg.init.spacing * bound;
-    let nx = (sys.sim_box.lx / a).floor() as usize;
-    let nz = (sys.sim_box.lz / a).floor() as usize;
+    let nx = (cfg.chute.lx / a).floor() as usize;
+    let nz = (cfg.chute.lz / a).floor() as usize;
     if nx == 0 || nz == 0 {
         return Err(ChuteError::Invalid(format!(
             "chute.lx x chute.lz = {} x {} cannot hold a lattice site of spacing {a:.3} (init.spacing x body size)",
-            sys.sim_box.lx, sys.sim_box.lz
+            cfg.chute.lx, cfg.chute.lz
         )));
     }
     let per_layer = nx * nz;
     let layers = total.div_ceil(per_layer);
-    let y0 = base_top(sys) + 0.5 * a + 0.05;
+    let y0 = base_top + 0.5 * a + 0.05;
     let top = y0 + (layers.max(1) - 1) as f64 * a;
     if top > cfg.init.max_height {
         return Err(ChuteError::Invalid(format!(
@@ -161,6 +167,23 @@ pub fn place_lattice(cfg: &Config, sys: &mut System) -> Result<(), ChuteError> {
             per_layer * (((cfg.init.max_height - y0) / a).floor().max(-1.0) + 1.0) as usize
         )));
     }
+    Ok(Lattice { a, nx, nz, y0 })
+}
+
+/// An upper bound of the base's top before the base exists [d].
+pub fn base_top_bound(cfg: &Config) -> f64 {
+    match cfg.chute.base {
+        BaseKind::Flat => 0.0,
+        _ => cfg.chute.base_thickness + 0.5 * cfg.chute.base_diameter * cfg.chute.base_lambda,
+    }
+}
+
+/// Place the configured bodies on a simple-cubic lattice above the base, with random
+/// orientations and velocities uniform in [−a, a]³.
+pub fn place_lattice(cfg: &Config, sys: &mut System) -> Result<(), ChuteError> {
+    let counts: Vec<usize> = cfg.species.iter().map(|s| s.count).collect();
+    let Lattice { a, nx, nz, y0 } = lattice(cfg, &sys.species, base_top(sys))?;
+    let per_layer = nx * nz;
     let mut rng = Rng::new(cfg.run.seed);
     let labels = arrange(&counts, per_layer, cfg.init.arrangement, &mut rng);
     let amp = cfg.init.velocity_amplitude;

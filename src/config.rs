@@ -539,6 +539,24 @@ impl Config {
                 "no bodies: every [[species]] has count = 0".into(),
             ));
         }
+        // the time step against the shortest binary contact, and the lattice against the box
+        let species = crate::chute::species_of(self, self.chute.base_diameter)
+            .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        let tc = crate::contact::DampingTable::new(&species, &self.contact).min_contact_time;
+        if r.dt > tc / 10.0 {
+            return Err(range_err(
+                "run.dt",
+                r.dt,
+                &format!(
+                    "(0, {:.3e}] (t_c/10, with the shortest contact time t_c = {tc:.3e})",
+                    tc / 10.0
+                ),
+            ));
+        }
+        if i.mode == InitMode::Lattice {
+            crate::chute::lattice(self, &species, crate::chute::base_top_bound(self))
+                .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        }
         Ok(())
     }
 }

@@ -124,7 +124,7 @@ fn command(cli: Cli) -> Result<()> {
                     false,
                 ),
             };
-            run::prepare_out(&out, is_resume)?;
+            run::check_out(&out, is_resume)?;
             let interrupt = Arc::new(AtomicBool::new(false));
             {
                 let flag = interrupt.clone();
@@ -148,6 +148,7 @@ fn command(cli: Cli) -> Result<()> {
                 eprintln!("granflow: no --config given; running the built-in default (800 unit spheres on a 10 x 10 bumpy base at 24 degrees, 5 time units)");
             }
             let mut solver = run::make_solver(cfg, &opts)?;
+            run::prepare_out(&out, is_resume)?;
             let (nb, ns) = solver.counts();
             eprintln!(
                 "granflow: {} mobile bodies ({} spheres), {} base bodies, box {} x {}, beta = {} deg, dt = {}, {} steps to t = {}",

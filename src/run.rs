@@ -89,6 +89,30 @@ fn out_err(p: &Path, msg: impl std::fmt::Display) -> RunError {
     }
 }
 
+/// Check that the output directory can be used (absent or empty; when resuming, it holds a
+/// checkpoint), without creating anything.
+pub fn check_out(out: &Path, resume: bool) -> Result<(), RunError> {
+    if resume {
+        if !out.join("checkpoint").join("state.bin").exists() {
+            return Err(out_err(out, "no checkpoint/state.bin to resume from"));
+        }
+        return Ok(());
+    }
+    if out.exists() {
+        let non_empty = std::fs::read_dir(out)
+            .map_err(|e| out_err(out, e))?
+            .next()
+            .is_some();
+        if non_empty {
+            return Err(out_err(
+                out,
+                "exists and is not empty; choose another --out (nothing was overwritten)",
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Create (or, when resuming, open) the output directory; refuses to overwrite anything.
 pub fn prepare_out(out: &Path, resume: bool) -> Result<(), RunError> {
     if resume {

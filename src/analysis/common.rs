@@ -822,7 +822,7 @@ impl SlabAccumulator {
             }
             let (lo, hi) = if ya <= yb { (ya, yb) } else { (yb, ya) };
             let len = hi - lo;
-            let mut add = |sums: &mut Vec<f64>, kk: usize, frac: f64| {
+            let add = |sums: &mut Vec<f64>, kk: usize, frac: f64| {
                 let need = GLOBALS + (kk + 1) * stride;
                 if sums.len() < need {
                     sums.resize(need, 0.0);

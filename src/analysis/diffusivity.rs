@@ -1,0 +1,668 @@
+//! Self-diffusivities in y from the mean-square displacement: [`DiffusivityConsumer`].
+//!
+//! - The unwrapped `y` of every body of the first averaged frame (time ≥ `t_start`) is pushed
+//!   into an [`MsdEstimator`] at every averaged frame (bodies missing from a frame are skipped
+//!   for that frame); groups are the mobile species; a time origin every `origin_every` frames;
+//!   lags up to `⌈max_lag_time/(dt·sample_every)⌉` frames; each body is attributed to the slab of
+//!   its position **at the time origin**.
+//! - `D = ½ × slope` of `MSD(τ)` over the lag window (per species, for the whole layer and per
+//!   slab, [`MsdEstimator::diffusivity`]); the quoted errors are the regression errors, which
+//!   underestimate the statistical uncertainty (the MSD points are correlated).
+//! - The paper's local volume-averaged diffusivity `D(y) = Σ φ_X D_X(y)/Σ φ_X` and its depth
+//!   average over the dense region; per species and for all bodies, also the diffusivity of the
+//!   MSD pooled over the dense slabs (counts-weighted) and the plain mean of `D_X(y)` there.
+//! - With two species, the segregation flux `S = |D d(φ_B/φ)/dy|` at mid-layer, with `D` the
+//!   depth-averaged volume-averaged diffusivity and the slope a straight-line fit of this
+//!   consumer's own φ_B/φ profile over the slabs within `max(0.15 δ, 1.5 bin_dy)` of
+//!   `y_min + δ/2`. δ and φ_B/φ come from this consumer's own φ profile (frames ≥ t_start).
+//!
+//! Outputs: `msd.csv`, `diffusivity.csv`, `diffusivity.json`, `diffusivity.svg`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::common::{self, dense_slabs, layer_thickness, Column, RunInfo, SlabAccumulator};
+use super::fit;
+use super::msd::{MsdEstimator, SlabSpec};
+use super::settings::AnalysisConfig;
+use crate::plot::{self, Series, Style};
+use crate::proto;
+use crate::stream::{Consumer, ConsumerError, Message};
+
+/// A diffusivity with its (regression) error.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DValue {
+    /// D [d·√(gd)] (= d²/√(d/g)); NaN/null if the fit failed.
+    pub d: Option<f64>,
+    /// Its error.
+    pub err: Option<f64>,
+}
+
+impl DValue {
+    fn new(d: f64, e: f64) -> DValue {
+        let f = |v: f64| if v.is_finite() { Some(v) } else { None };
+        DValue { d: f(d), err: f(e) }
+    }
+    fn nan() -> DValue {
+        DValue { d: None, err: None }
+    }
+}
+
+/// Per-species part of `diffusivity.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SpeciesDiffusivity {
+    /// Species letter.
+    pub letter: String,
+    /// Species name.
+    pub name: String,
+    /// D over all bodies of the species (whole layer).
+    pub whole_layer: DValue,
+    /// D of the MSD pooled over the dense-region slabs.
+    pub dense_pooled: DValue,
+    /// Mean of D_X(y) over the dense-region slabs (error: √(Σ err²)/n).
+    pub dense_mean: DValue,
+}
+
+/// `diffusivity.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct DiffusivityReport {
+    /// Run label.
+    pub label: String,
+    /// Lag window of the fits [√(d/g)].
+    pub lag_window: (f64, f64),
+    /// Largest lag [frames].
+    pub max_lag_frames: usize,
+    /// Frames between time origins.
+    pub origin_every: usize,
+    /// Frames pushed.
+    pub frames: u64,
+    /// Bodies tracked (those of the first averaged frame).
+    pub bodies: usize,
+    /// Layer thickness from this consumer's φ profile [d].
+    pub delta: Option<f64>,
+    /// Dense region [d].
+    pub dense_region: Option<[f64; 2]>,
+    /// Per species.
+    pub species: Vec<SpeciesDiffusivity>,
+    /// All bodies pooled over the dense slabs.
+    pub all_dense_pooled: DValue,
+    /// Depth average over the dense region of the volume-averaged D(y) = Σφ_X D_X/Σφ_X (the
+    /// paper's D for S).
+    pub mixture_dense: DValue,
+    /// d(φ_B/φ)/dy at mid-layer [1/d] (two species only).
+    pub conc_b_mid_slope: DValue,
+    /// Segregation flux S = |D d(φ_B/φ)/dy| [√(gd)] (two species only).
+    pub segregation_flux: DValue,
+    /// Definitions.
+    pub notes: Vec<String>,
+}
+
+struct Tracker {
+    ids: Vec<u32>,
+    group: Vec<u32>,
+    est: MsdEstimator,
+    coord: Vec<f64>,
+    missing: u64,
+}
+
+struct State {
+    info: RunInfo,
+    acc: SlabAccumulator,
+    max_lag: usize,
+    tracker: Option<Tracker>,
+}
+
+/// The diffusivity consumer (name "diffusivity"); see the [module documentation](self).
+pub struct DiffusivityConsumer {
+    cfg: AnalysisConfig,
+    out_dir: PathBuf,
+    state: Option<State>,
+}
+
+/// `(lag time, msd, count)` pooled over several `(group, slab)` cells, aligned by lag time.
+fn pooled(est: &MsdEstimator, cells: &[(u32, Option<usize>)]) -> Vec<(f64, f64, u64)> {
+    let mut m: BTreeMap<u64, (f64, f64, u64)> = BTreeMap::new();
+    for &(g, s) in cells {
+        for (t, msd, n) in est.msd(g, s) {
+            let e = m.entry(t.to_bits()).or_insert((t, 0.0, 0));
+            e.1 += msd * n as f64;
+            e.2 += n;
+        }
+    }
+    m.into_values()
+        .map(|(t, s, n)| (t, s / n as f64, n))
+        .collect()
+}
+
+fn fit_d(pts: &[(f64, f64, u64)], w: (f64, f64)) -> DValue {
+    let sel: Vec<&(f64, f64, u64)> = pts.iter().filter(|p| p.0 >= w.0 && p.0 <= w.1).collect();
+    let x: Vec<f64> = sel.iter().map(|p| p.0).collect();
+    let y: Vec<f64> = sel.iter().map(|p| p.1).collect();
+    match fit::linear_fit(&x, &y) {
+        Ok(f) => DValue::new(0.5 * f.slope, 0.5 * f.slope_err),
+        Err(_) => DValue::nan(),
+    }
+}
+
+/// All outputs of [`DiffusivityConsumer::result`].
+pub struct DiffusivityResult {
+    /// `diffusivity.json`.
+    pub report: DiffusivityReport,
+    /// `msd.csv` columns.
+    pub msd: Vec<Column>,
+    /// `diffusivity.csv` columns.
+    pub profile: Vec<Column>,
+}
+
+impl DiffusivityConsumer {
+    /// A consumer writing into `out_dir`.
+    pub fn new(cfg: AnalysisConfig, out_dir: &Path) -> Self {
+        Self {
+            cfg,
+            out_dir: out_dir.to_path_buf(),
+            state: None,
+        }
+    }
+
+    /// The results from what was received so far (None before `start`).
+    pub fn result(&self) -> Option<DiffusivityResult> {
+        let st = self.state.as_ref()?;
+        let cfg = &self.cfg;
+        let info = &st.info;
+        let ns = info.n_species();
+        let w = cfg.msd.lag_window;
+        let (lo, hi) = (cfg.averaging.dense_lo, cfg.averaging.dense_hi);
+        let y_min = cfg.slabs.y_min;
+        let dy = cfg.slabs.bin_dy;
+        // φ profile (one set) for δ, φ_X and φ_B/φ.
+        let sets = st.acc.sets(1);
+        let n_acc = st.acc.n_slabs(&sets);
+        let prof = sets.first().map(|b| st.acc.derive(b, info, n_acc));
+        let (delta, y_mid_phi, phi_s): (Option<f64>, Vec<f64>, Vec<Vec<f64>>) = match &prof {
+            Some(p) => (
+                layer_thickness(&p.y_mid, &p.phi, y_min, lo, hi).map(|x| x.0),
+                p.y_mid.clone(),
+                p.species.iter().map(|s| s.phi.clone()).collect(),
+            ),
+            None => (None, Vec::new(), vec![Vec::new(); ns]),
+        };
+        let phi_at = |s: usize, k: usize| phi_s[s].get(k).copied().unwrap_or(0.0);
+        let mut notes = vec![
+            "D = 1/2 slope of MSD_y(lag) over the lag window; errors are regression errors \
+             (underestimates: MSD points are correlated)"
+                .to_string(),
+            "slab of a body = slab of its position at the time origin".to_string(),
+            "mixture D(y) = sum(phi_X D_X)/sum(phi_X) (the paper's local volume average)"
+                .to_string(),
+            "unit of D: d^2/sqrt(d/g) = d sqrt(gd)".to_string(),
+        ];
+        let mut msd_cols = Vec::new();
+        let mut prof_cols = Vec::new();
+        let mut species_out = Vec::new();
+        let mut all_dense = DValue::nan();
+        let mut mix_dense = DValue::nan();
+        let mut slope = DValue::nan();
+        let mut flux = DValue::nan();
+        let (frames, bodies) = (
+            st.tracker.as_ref().map_or(0, |t| t.est.n_pushes()),
+            st.tracker.as_ref().map_or(0, |t| t.ids.len()),
+        );
+        let dense_region = delta.map(|d| [y_min + lo * d, y_min + hi * d]);
+        if let Some(tr) = &st.tracker {
+            let est = &tr.est;
+            let nslabs = est.slabs().nslabs;
+            // msd.csv
+            let all_cells: Vec<(u32, Option<usize>)> = (0..ns as u32).map(|g| (g, None)).collect();
+            let all = pooled(est, &all_cells);
+            let lags: Vec<f64> = all.iter().map(|p| p.0).collect();
+            msd_cols.push(Column::new("lag", "sqrt(d/g)", lags.clone()));
+            for s in 0..ns {
+                let m = pooled(est, &[(s as u32, None)]);
+                let map: BTreeMap<u64, (f64, u64)> =
+                    m.iter().map(|p| (p.0.to_bits(), (p.1, p.2))).collect();
+                let l = &info.species[s].letter;
+                msd_cols.push(Column::new(
+                    &format!("msd_{l}"),
+                    "d^2",
+                    lags.iter()
+                        .map(|t| map.get(&t.to_bits()).map_or(f64::NAN, |v| v.0))
+                        .collect(),
+                ));
+                msd_cols.push(Column::new(
+                    &format!("n_{l}"),
+                    "-",
+                    lags.iter()
+                        .map(|t| map.get(&t.to_bits()).map_or(0.0, |v| v.1 as f64))
+                        .collect(),
+                ));
+            }
+            msd_cols.push(Column::new(
+                "msd_all",
+                "d^2",
+                all.iter().map(|p| p.1).collect(),
+            ));
+            msd_cols.push(Column::new(
+                "n_all",
+                "-",
+                all.iter().map(|p| p.2 as f64).collect(),
+            ));
+            // D(y) per species.
+            let y_mid: Vec<f64> = (0..nslabs).map(|k| y_min + (k as f64 + 0.5) * dy).collect();
+            let mut d_sl = vec![vec![f64::NAN; nslabs]; ns];
+            let mut e_sl = vec![vec![f64::NAN; nslabs]; ns];
+            let mut n_sl = vec![vec![0.0; nslabs]; ns];
+            for s in 0..ns {
+                for k in 0..nslabs {
+                    if let Ok(d) = est.diffusivity(s as u32, Some(k), w) {
+                        d_sl[s][k] = d.d;
+                        e_sl[s][k] = d.d_err;
+                        n_sl[s][k] = d.samples as f64;
+                    }
+                }
+            }
+            let mut dmix = vec![f64::NAN; nslabs];
+            let mut emix = vec![f64::NAN; nslabs];
+            for k in 0..nslabs {
+                let (mut num, mut den, mut var) = (0.0, 0.0, 0.0);
+                for s in 0..ns {
+                    let p = phi_at(s, k);
+                    if p > 0.0 && d_sl[s][k].is_finite() {
+                        num += p * d_sl[s][k];
+                        den += p;
+                        var += (p * e_sl[s][k]).powi(2);
+                    }
+                }
+                if den > 0.0 {
+                    dmix[k] = num / den;
+                    emix[k] = var.sqrt() / den;
+                }
+            }
+            // Trim trailing slabs without data.
+            let last = (0..nslabs)
+                .rev()
+                .find(|&k| (0..ns).any(|s| d_sl[s][k].is_finite() || n_sl[s][k] > 0.0))
+                .map_or(0, |k| k + 1);
+            prof_cols.push(Column::new("y_mid", "d", y_mid[..last].to_vec()));
+            for s in 0..ns {
+                let l = &info.species[s].letter;
+                prof_cols.push(Column::new(
+                    &format!("phi_{l}"),
+                    "-",
+                    (0..last).map(|k| phi_at(s, k)).collect(),
+                ));
+            }
+            for s in 0..ns {
+                let l = &info.species[s].letter;
+                prof_cols.push(Column::new(&format!("D_{l}"), "d*sqrt(gd)", d_sl[s][..last].to_vec()));
+                prof_cols.push(Column::new(
+                    &format!("D_{l}_err"),
+                    "d*sqrt(gd)",
+                    e_sl[s][..last].to_vec(),
+                ));
+                prof_cols.push(Column::new(
+                    &format!("samples_{l}"),
+                    "-",
+                    n_sl[s][..last].to_vec(),
+                ));
+            }
+            prof_cols.push(Column::new("D_mix", "d*sqrt(gd)", dmix[..last].to_vec()));
+            prof_cols.push(Column::new("D_mix_err", "d*sqrt(gd)", emix[..last].to_vec()));
+            let dense: Vec<usize> = match delta {
+                Some(d) => dense_slabs(&y_mid, y_min, d, lo, hi),
+                None => Vec::new(),
+            };
+            let mean_err_over = |d: &[f64], e: &[f64]| -> DValue {
+                let sel: Vec<usize> = dense.iter().copied().filter(|&k| d[k].is_finite()).collect();
+                if sel.is_empty() {
+                    return DValue::nan();
+                }
+                let n = sel.len() as f64;
+                let m = sel.iter().map(|&k| d[k]).sum::<f64>() / n;
+                let v = sel.iter().map(|&k| e[k].powi(2)).sum::<f64>().sqrt() / n;
+                DValue::new(m, v)
+            };
+            for s in 0..ns {
+                let sp = &info.species[s];
+                let whole = est
+                    .diffusivity(s as u32, None, w)
+                    .map(|d| DValue::new(d.d, d.d_err))
+                    .unwrap_or(DValue::nan());
+                let cells: Vec<(u32, Option<usize>)> =
+                    dense.iter().map(|&k| (s as u32, Some(k))).collect();
+                species_out.push(SpeciesDiffusivity {
+                    letter: sp.letter.clone(),
+                    name: sp.name.clone(),
+                    whole_layer: whole,
+                    dense_pooled: fit_d(&pooled(est, &cells), w),
+                    dense_mean: mean_err_over(&d_sl[s], &e_sl[s]),
+                });
+            }
+            let cells: Vec<(u32, Option<usize>)> = (0..ns as u32)
+                .flat_map(|g| dense.iter().map(move |&k| (g, Some(k))))
+                .collect();
+            all_dense = fit_d(&pooled(est, &cells), w);
+            mix_dense = mean_err_over(&dmix, &emix);
+        } else {
+            notes.push(format!(
+                "no frames at or after t_start = {}: outputs are empty",
+                cfg.averaging.t_start
+            ));
+        }
+        if msd_cols.is_empty() {
+            msd_cols.push(Column::new("lag", "sqrt(d/g)", Vec::new()));
+            for sp in &info.species {
+                msd_cols.push(Column::new(&format!("msd_{}", sp.letter), "d^2", Vec::new()));
+                msd_cols.push(Column::new(&format!("n_{}", sp.letter), "-", Vec::new()));
+            }
+            msd_cols.push(Column::new("msd_all", "d^2", Vec::new()));
+            msd_cols.push(Column::new("n_all", "-", Vec::new()));
+        }
+        if prof_cols.is_empty() {
+            prof_cols.push(Column::new("y_mid", "d", Vec::new()));
+            for sp in &info.species {
+                prof_cols.push(Column::new(&format!("phi_{}", sp.letter), "-", Vec::new()));
+            }
+            for sp in &info.species {
+                let l = &sp.letter;
+                prof_cols.push(Column::new(&format!("D_{l}"), "d*sqrt(gd)", Vec::new()));
+                prof_cols.push(Column::new(&format!("D_{l}_err"), "d*sqrt(gd)", Vec::new()));
+                prof_cols.push(Column::new(&format!("samples_{l}"), "-", Vec::new()));
+            }
+            prof_cols.push(Column::new("D_mix", "d*sqrt(gd)", Vec::new()));
+            prof_cols.push(Column::new("D_mix_err", "d*sqrt(gd)", Vec::new()));
+        }
+        if let Some(tr) = &st.tracker {
+            if tr.missing > 0 {
+                notes.push(format!(
+                    "{} body-frames of bodies absent from the first averaged frame were ignored",
+                    tr.missing
+                ));
+            }
+        }
+        if ns == 2 {
+            if let Some(d) = delta {
+                let mid = y_min + 0.5 * d;
+                let half = (0.15 * d).max(1.5 * dy);
+                let mut xs = Vec::new();
+                let mut cs = Vec::new();
+                for (k, &y) in y_mid_phi.iter().enumerate() {
+                    let t = phi_at(0, k) + phi_at(1, k);
+                    if (y - mid).abs() <= half && t > 0.0 {
+                        xs.push(y);
+                        cs.push(phi_at(1, k) / t);
+                    }
+                }
+                if let Ok(f) = fit::linear_fit(&xs, &cs) {
+                    slope = DValue::new(f.slope, f.slope_err);
+                    if let (Some(dm), Some(de)) = (mix_dense.d, mix_dense.err) {
+                        let s = (dm * f.slope).abs();
+                        let e = ((de * f.slope).powi(2) + (dm * f.slope_err).powi(2)).sqrt();
+                        flux = DValue::new(s, e);
+                    }
+                }
+                notes.push(format!(
+                    "segregation flux: S = |D_mix,dense d(phi_B/phi)/dy|, slope from a straight line \
+                     through the slabs within {half} d of y_min + delta/2"
+                ));
+            }
+        }
+        let report = DiffusivityReport {
+            label: cfg.label.clone(),
+            lag_window: w,
+            max_lag_frames: st.max_lag,
+            origin_every: cfg.msd.origin_every,
+            frames,
+            bodies,
+            delta,
+            dense_region,
+            species: species_out,
+            all_dense_pooled: all_dense,
+            mixture_dense: mix_dense,
+            conc_b_mid_slope: slope,
+            segregation_flux: flux,
+            notes,
+        };
+        Some(DiffusivityResult {
+            report,
+            msd: msd_cols,
+            profile: prof_cols,
+        })
+    }
+}
+
+impl Consumer for DiffusivityConsumer {
+    fn name(&self) -> &str {
+        "diffusivity"
+    }
+
+    fn start(&mut self, header: &proto::RunHeader) -> Result<(), ConsumerError> {
+        self.cfg
+            .validate()
+            .map_err(|e| ConsumerError::Invalid(e.to_string()))?;
+        let info = RunInfo::from_header(header, self.cfg.slabs.d_mix)?;
+        if !(info.frame_interval > 0.0 && info.frame_interval.is_finite()) {
+            return Err(ConsumerError::Invalid(format!(
+                "frame interval dt*sample_every = {} must be positive",
+                info.frame_interval
+            )));
+        }
+        let max_lag = ((self.cfg.msd.max_lag_time / info.frame_interval) - 1e-9)
+            .ceil()
+            .max(1.0) as usize;
+        let acc = SlabAccumulator::new(
+            &info,
+            self.cfg.slabs.bin_dy,
+            self.cfg.slabs.y_min,
+            self.cfg.slabs.volume_fraction,
+            self.cfg.averaging.t_start,
+            1,
+        );
+        self.state = Some(State {
+            info,
+            acc,
+            max_lag,
+            tracker: None,
+        });
+        Ok(())
+    }
+
+    fn message(&mut self, msg: &Message) -> Result<(), ConsumerError> {
+        let st = self
+            .state
+            .as_mut()
+            .ok_or_else(|| ConsumerError::Invalid("diffusivity: message before start".into()))?;
+        let Message::Frame(f) = msg else {
+            return Ok(());
+        };
+        st.acc.add_frame(f, &st.info)?;
+        if f.time < self.cfg.averaging.t_start {
+            return Ok(());
+        }
+        if st.tracker.is_none() {
+            let mut order: Vec<usize> = (0..f.len()).collect();
+            order.sort_by_key(|&k| f.id[k]);
+            let ids: Vec<u32> = order.iter().map(|&k| f.id[k]).collect();
+            let mut group = Vec::with_capacity(ids.len());
+            for &k in &order {
+                group.push(st.info.species_index(f.species[k])? as u32);
+            }
+            let ymax = (0..f.len())
+                .map(|k| f.position[3 * k + 1])
+                .filter(|y| y.is_finite())
+                .fold(self.cfg.slabs.y_min, f64::max);
+            let span = (ymax - self.cfg.slabs.y_min).max(0.0);
+            let nslabs = (1.5 * span / self.cfg.slabs.bin_dy).ceil() as usize + 4;
+            let est = MsdEstimator::new(
+                ids.len(),
+                st.max_lag,
+                self.cfg.msd.origin_every,
+                SlabSpec::new(self.cfg.slabs.y_min, self.cfg.slabs.bin_dy, nslabs),
+            );
+            let n = ids.len();
+            st.tracker = Some(Tracker {
+                ids,
+                group,
+                est,
+                coord: vec![f64::NAN; n],
+                missing: 0,
+            });
+        }
+        let tr = st.tracker.as_mut().expect("tracker set");
+        tr.coord.iter_mut().for_each(|c| *c = f64::NAN);
+        for k in 0..f.len() {
+            match tr.ids.binary_search(&f.id[k]) {
+                Ok(i) => tr.coord[i] = f.position[3 * k + 1],
+                Err(_) => tr.missing += 1,
+            }
+        }
+        tr.est.push(f.time, &tr.coord, &tr.group);
+        Ok(())
+    }
+
+    fn finish(&mut self) -> Result<String, ConsumerError> {
+        let Some(res) = self.result() else {
+            return Ok("diffusivity: never started, nothing written".into());
+        };
+        let dir = &self.out_dir;
+        common::write_csv(&dir.join("msd.csv"), &res.msd)?;
+        common::write_csv(&dir.join("diffusivity.csv"), &res.profile)?;
+        common::write_json(&dir.join("diffusivity.json"), &res.report)?;
+        let col = |name: &str| res.profile.iter().find(|c| c.header.starts_with(&format!("{name} [")));
+        let mut series = Vec::new();
+        if let Some(y) = col("y_mid") {
+            for sp in &res.report.species {
+                if let (Some(d), Some(e)) = (col(&format!("D_{}", sp.letter)), col(&format!("D_{}_err", sp.letter))) {
+                    series.push(
+                        Series::points(
+                            format!("{} ({})", sp.letter, sp.name),
+                            y.values.iter().copied().zip(d.values.iter().copied()).collect(),
+                        )
+                        .with_errors(e.values.clone()),
+                    );
+                }
+            }
+            if let Some(m) = col("D_mix") {
+                series.push(
+                    Series::line(
+                        "mixture (volume average)",
+                        y.values.iter().copied().zip(m.values.iter().copied()).collect(),
+                    )
+                    .with_style(Style::Line),
+                );
+            }
+        }
+        plot::line_plot(
+            &dir.join("diffusivity.svg"),
+            "Self-diffusivity in y",
+            "y [d]",
+            "D [d sqrt(gd)]",
+            &series,
+        )
+        .map_err(|e| common::other("diffusivity.svg", e))?;
+        let r = &res.report;
+        let ds: Vec<String> = r
+            .species
+            .iter()
+            .map(|s| format!("D_{} = {:?}", s.letter, s.whole_layer.d))
+            .collect();
+        Ok(format!(
+            "diffusivity: {} frames, {}; S = {:?} -> {}",
+            r.frames,
+            ds.join(", "),
+            r.segregation_flux.d,
+            dir.display()
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::testutil::{self as tu, Body};
+
+    fn walks(d_a: f64, d_b: f64, n: u32, steps: u64, seed: u64) -> Vec<proto::Frame> {
+        let mut rng = tu::Rng(seed);
+        let mut bodies: Vec<Body> = (0..n)
+            .map(|i| Body::at(i, i % 2, [1.0, 2.0 + 16.0 * rng.uniform(), 1.0]))
+            .collect();
+        let mut frames = Vec::new();
+        for s in 0..steps {
+            frames.push(tu::frame(s, &bodies, 1.0));
+            for b in bodies.iter_mut() {
+                let d = if b.species == 0 { d_a } else { d_b };
+                b.pos[1] += (2.0 * d * tu::FRAME_DT).sqrt() * rng.normal();
+            }
+        }
+        frames
+    }
+
+    fn cfg() -> AnalysisConfig {
+        let mut c = AnalysisConfig::default();
+        c.msd.max_lag_time = 3.0;
+        c.msd.origin_every = 5;
+        c.msd.lag_window = (0.5, 3.0);
+        c
+    }
+
+    #[test]
+    fn random_walks_recover_d_per_species() {
+        let (d_a, d_b) = (0.08, 0.03);
+        let frames = walks(d_a, d_b, 4000, 600, 21);
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = DiffusivityConsumer::new(cfg(), dir.path());
+        tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
+        let r = c.result().unwrap().report;
+        let da = r.species[0].whole_layer.d.unwrap();
+        let db = r.species[1].whole_layer.d.unwrap();
+        assert!((da / d_a - 1.0).abs() < 0.03, "D_A = {da}");
+        assert!((db / d_b - 1.0).abs() < 0.03, "D_B = {db}");
+        // Dense-region values and the mixture are consistent too (looser: fewer samples).
+        let pa = r.species[0].dense_pooled.d.unwrap();
+        assert!((pa / d_a - 1.0).abs() < 0.06, "{pa}");
+        let mix = r.mixture_dense.d.unwrap();
+        assert!(mix > d_b && mix < d_a, "{mix}");
+        // Per-slab D in the middle of the layer.
+        let csv = std::fs::read_to_string(dir.path().join("diffusivity.csv")).unwrap();
+        let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let ia = head.iter().position(|h| *h == "D_A [d*sqrt(gd)]").unwrap();
+        let row: Vec<&str> = csv.lines().nth(10).unwrap().split(',').collect();
+        let d10: f64 = row[ia].parse().unwrap();
+        assert!((d10 / d_a - 1.0).abs() < 0.2, "{d10}");
+        assert!(r.segregation_flux.d.is_some());
+        let msd = std::fs::read_to_string(dir.path().join("msd.csv")).unwrap();
+        assert!(msd.starts_with("lag [sqrt(d/g)],msd_A [d^2],n_A [-],msd_B [d^2]"));
+        assert_eq!(msd.lines().count(), 31);
+        tu::assert_svg(&dir.path().join("diffusivity.svg"));
+    }
+
+    #[test]
+    fn deterministic_and_empty_outputs() {
+        let frames = walks(0.05, 0.02, 200, 100, 3);
+        let mut outs = Vec::new();
+        for _ in 0..2 {
+            let dir = tempfile::tempdir().unwrap();
+            let mut c = DiffusivityConsumer::new(cfg(), dir.path());
+            tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames.clone()));
+            outs.push((tu::dir_bytes(dir.path()), dir));
+        }
+        assert_eq!(outs[0].0.len(), 4);
+        assert_eq!(outs[0].0, outs[1].0);
+        // No frames after t_start: valid empty files.
+        let dir = tempfile::tempdir().unwrap();
+        let mut c2 = cfg();
+        c2.averaging.t_start = 1e6;
+        let mut c = DiffusivityConsumer::new(c2, dir.path());
+        tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
+        let j: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("diffusivity.json")).unwrap(),
+        )
+        .unwrap();
+        assert!(j["species"].as_array().unwrap().is_empty());
+        let msd = std::fs::read_to_string(dir.path().join("msd.csv")).unwrap();
+        assert_eq!(msd.lines().count(), 1);
+        assert!(msd.starts_with("lag [sqrt(d/g)],msd_A [d^2]"));
+        tu::assert_svg(&dir.path().join("diffusivity.svg"));
+    }
+}

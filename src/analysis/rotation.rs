@@ -1,0 +1,330 @@
+//! Angular velocities of the species against the local shear rate: [`RotationConsumer`].
+//!
+//! Sign convention: for flow in +x with v_x increasing with y, the vorticity
+//! `∇×v = (0, 0, −dv_x/dy)` points along −z, so a body rolling with the shear has
+//! `ω_z ≈ −½ γ̇` with `γ̇ = dv_x/dy`. The outputs give `ω_z` as measured (signed), `|ω_z|` (the
+//! mean of the absolute value, the paper's `|ω̄_z|`), `γ̇` and the continuum value `½ dv_x/dy`, and
+//! compare `|ω_z|` with `½|γ̇|` (ratio 1 for bodies following the continuum rotation).
+//!
+//! Per slab and set (frames ≥ `t_start`, `n_sets` equal sets): number means over the bodies of
+//! each species whose centres lie in the slab; `γ̇` from centred differences of the
+//! mass-weighted v_x profile of all bodies. Mean over sets ± standard error.
+//!
+//! Outputs: `rotation.csv`, `rotation.json`, `rotation.svg` (|ω_z| per species and ½|γ̇| against y).
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use super::common::{
+    self, dense_slabs, layer_thickness, mean_err_columns, mean_over, Column, RunInfo,
+    SlabAccumulator, SlabProfile, Stat,
+};
+use super::settings::AnalysisConfig;
+use crate::plot::{self, Series, Style};
+use crate::proto;
+use crate::stream::{Consumer, ConsumerError, Message};
+
+/// The sign convention, as written into the outputs.
+pub const SIGN_CONVENTION: &str = "flow along +x with v_x increasing with y: the vorticity is \
+     -gamma_dot along z, so a body rolling with the shear has omega_z = -gamma_dot/2; omega_z is \
+     reported as measured, abs_omega_z is the mean of |omega_z|, compared with |gamma_dot|/2";
+
+/// Per-species dense-region averages (JSON).
+#[derive(Debug, Clone, Serialize)]
+pub struct SpeciesRotation {
+    /// Species letter.
+    pub letter: String,
+    /// Species name.
+    pub name: String,
+    /// Depth-averaged ω_z [√(g/d)].
+    pub omega_z: Stat,
+    /// Depth-averaged |ω_z| [√(g/d)].
+    pub abs_omega_z: Stat,
+    /// Depth-averaged |ω_z| / depth-averaged ½|γ̇| (per set, then mean ± err).
+    pub ratio_abs_to_half_shear: Stat,
+    /// Depth-averaged ω_z / depth-averaged (−½γ̇).
+    pub ratio_signed_to_minus_half_shear: Stat,
+}
+
+/// `rotation.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct RotationReport {
+    /// Run label.
+    pub label: String,
+    /// The sign convention.
+    pub sign_convention: String,
+    /// Layer thickness of this consumer's φ profile [d].
+    pub delta: Option<f64>,
+    /// Dense region [d].
+    pub dense_region: Option<[f64; 2]>,
+    /// Frames per set.
+    pub frames_per_set: Vec<u64>,
+    /// Depth-averaged γ̇ [√(g/d)].
+    pub gamma_dot: Stat,
+    /// Depth-averaged ½|γ̇| [√(g/d)].
+    pub half_abs_gamma_dot: Stat,
+    /// Per species.
+    pub species: Vec<SpeciesRotation>,
+    /// Notes.
+    pub notes: Vec<String>,
+}
+
+struct State {
+    info: RunInfo,
+    acc: SlabAccumulator,
+}
+
+/// The rotation consumer (name "rotation"); see the [module documentation](self).
+pub struct RotationConsumer {
+    cfg: AnalysisConfig,
+    out_dir: PathBuf,
+    state: Option<State>,
+}
+
+fn per_set_columns(p: &SlabProfile, info: &RunInfo) -> Vec<(String, &'static str, Vec<f64>)> {
+    let mut v = Vec::new();
+    let half_abs: Vec<f64> = p.gamma_dot.iter().map(|g| 0.5 * g.abs()).collect();
+    for (s, sp) in info.species.iter().enumerate() {
+        let l = &sp.letter;
+        v.push((format!("omega_z_{l}"), "sqrt(g/d)", p.species[s].omega_z.clone()));
+        v.push((
+            format!("abs_omega_z_{l}"),
+            "sqrt(g/d)",
+            p.species[s].abs_omega_z.clone(),
+        ));
+        v.push((
+            format!("ratio_{l}"),
+            "-",
+            p.species[s]
+                .abs_omega_z
+                .iter()
+                .zip(&half_abs)
+                .map(|(w, h)| if *h > 0.0 { w / h } else { f64::NAN })
+                .collect(),
+        ));
+    }
+    v.push(("gamma_dot".into(), "sqrt(g/d)", p.gamma_dot.clone()));
+    v.push((
+        "half_gamma_dot".into(),
+        "sqrt(g/d)",
+        p.gamma_dot.iter().map(|g| 0.5 * g).collect(),
+    ));
+    v.push(("half_abs_gamma_dot".into(), "sqrt(g/d)", half_abs));
+    v.push(("phi".into(), "-", p.phi.clone()));
+    v
+}
+
+impl RotationConsumer {
+    /// A consumer writing into `out_dir`.
+    pub fn new(cfg: AnalysisConfig, out_dir: &Path) -> Self {
+        Self {
+            cfg,
+            out_dir: out_dir.to_path_buf(),
+            state: None,
+        }
+    }
+
+    /// The report and CSV columns from what was received so far (None before `start`).
+    pub fn result(&self) -> Option<(RotationReport, Vec<Column>)> {
+        let st = self.state.as_ref()?;
+        let cfg = &self.cfg;
+        let info = &st.info;
+        let y_min = cfg.slabs.y_min;
+        let (lo, hi) = (cfg.averaging.dense_lo, cfg.averaging.dense_hi);
+        let blocks = st.acc.sets(cfg.averaging.n_sets);
+        let n = st.acc.n_slabs(&blocks);
+        let sets: Vec<SlabProfile> = blocks.iter().map(|b| st.acc.derive(b, info, n)).collect();
+        let y_mid: Vec<f64> = (0..n)
+            .map(|k| y_min + (k as f64 + 0.5) * cfg.slabs.bin_dy)
+            .collect();
+        let per: Vec<Vec<(String, &'static str, Vec<f64>)>> =
+            sets.iter().map(|p| per_set_columns(p, info)).collect();
+        let template = per.first().cloned().unwrap_or_else(|| {
+            per_set_columns(&st.acc.derive(&Default::default(), info, 0), info)
+        });
+        let mut cols = vec![Column::new("y_mid", "d", y_mid.clone())];
+        let mut phi_mean = vec![0.0; n];
+        for (ci, (name, unit, _)) in template.iter().enumerate() {
+            let vals: Vec<Vec<f64>> = per.iter().map(|c| c[ci].2.clone()).collect();
+            let (m, e) = mean_err_columns(&vals);
+            if name == "phi" {
+                phi_mean = m.clone();
+                continue;
+            }
+            cols.push(Column::new(name, unit, m));
+            cols.push(Column::new(&format!("{name}_err"), unit, e));
+        }
+        let delta = layer_thickness(&y_mid, &phi_mean, y_min, lo, hi).map(|x| x.0);
+        let dense = delta.map_or(Vec::new(), |d| dense_slabs(&y_mid, y_min, d, lo, hi));
+        let per_set = |f: &dyn Fn(&SlabProfile) -> f64| -> Stat {
+            Stat::of(&sets.iter().map(f).collect::<Vec<f64>>())
+        };
+        let half = |p: &SlabProfile| {
+            let v: Vec<f64> = p.gamma_dot.iter().map(|g| 0.5 * g.abs()).collect();
+            mean_over(&v, &dense)
+        };
+        let species = info
+            .species
+            .iter()
+            .enumerate()
+            .map(|(s, sp)| SpeciesRotation {
+                letter: sp.letter.clone(),
+                name: sp.name.clone(),
+                omega_z: per_set(&|p| mean_over(&p.species[s].omega_z, &dense)),
+                abs_omega_z: per_set(&|p| mean_over(&p.species[s].abs_omega_z, &dense)),
+                ratio_abs_to_half_shear: per_set(&|p| {
+                    mean_over(&p.species[s].abs_omega_z, &dense) / half(p)
+                }),
+                ratio_signed_to_minus_half_shear: per_set(&|p| {
+                    mean_over(&p.species[s].omega_z, &dense) / (-0.5 * mean_over(&p.gamma_dot, &dense))
+                }),
+            })
+            .collect();
+        let mut notes = vec![
+            "omega_z, abs_omega_z: number means over the bodies of the species in the slab; \
+             gamma_dot = dvx/dy of the mass-weighted slab velocity (centred differences)"
+                .to_string(),
+            "errors: standard error over sets".to_string(),
+        ];
+        if sets.is_empty() {
+            notes.push(format!(
+                "no frames at or after t_start = {}: outputs are empty",
+                cfg.averaging.t_start
+            ));
+        }
+        let report = RotationReport {
+            label: cfg.label.clone(),
+            sign_convention: SIGN_CONVENTION.to_string(),
+            delta,
+            dense_region: delta.map(|d| [y_min + lo * d, y_min + hi * d]),
+            frames_per_set: sets.iter().map(|p| p.frames).collect(),
+            gamma_dot: per_set(&|p| mean_over(&p.gamma_dot, &dense)),
+            half_abs_gamma_dot: per_set(&half),
+            species,
+            notes,
+        };
+        Some((report, cols))
+    }
+}
+
+impl Consumer for RotationConsumer {
+    fn name(&self) -> &str {
+        "rotation"
+    }
+
+    fn start(&mut self, header: &proto::RunHeader) -> Result<(), ConsumerError> {
+        self.cfg
+            .validate()
+            .map_err(|e| ConsumerError::Invalid(e.to_string()))?;
+        let info = RunInfo::from_header(header, self.cfg.slabs.d_mix)?;
+        let acc = SlabAccumulator::from_config(&info, &self.cfg);
+        self.state = Some(State { info, acc });
+        Ok(())
+    }
+
+    fn message(&mut self, msg: &Message) -> Result<(), ConsumerError> {
+        let st = self
+            .state
+            .as_mut()
+            .ok_or_else(|| ConsumerError::Invalid("rotation: message before start".into()))?;
+        match msg {
+            Message::Frame(f) => st.acc.add_frame(f, &st.info),
+            Message::Contacts(_) => Ok(()),
+        }
+    }
+
+    fn finish(&mut self) -> Result<String, ConsumerError> {
+        let Some((report, cols)) = self.result() else {
+            return Ok("rotation: never started, nothing written".into());
+        };
+        let dir = &self.out_dir;
+        common::write_csv(&dir.join("rotation.csv"), &cols)?;
+        common::write_json(&dir.join("rotation.json"), &report)?;
+        let col = |name: &str| cols.iter().find(|c| c.header.starts_with(&format!("{name} [")));
+        let mut series = Vec::new();
+        if let Some(y) = col("y_mid") {
+            let pts = |c: &Column| -> Vec<(f64, f64)> {
+                y.values.iter().copied().zip(c.values.iter().copied()).collect()
+            };
+            for sp in &report.species {
+                let l = &sp.letter;
+                if let (Some(w), Some(e)) = (
+                    col(&format!("abs_omega_z_{l}")),
+                    col(&format!("abs_omega_z_{l}_err")),
+                ) {
+                    series.push(
+                        Series::points(format!("|omega_z| {l} ({})", sp.name), pts(w))
+                            .with_errors(e.values.clone()),
+                    );
+                }
+            }
+            if let Some(h) = col("half_abs_gamma_dot") {
+                series.push(Series::line("|gamma_dot|/2", pts(h)).with_style(Style::Line));
+            }
+        }
+        plot::line_plot(
+            &dir.join("rotation.svg"),
+            "Rotation against the continuum value",
+            "y [d]",
+            "angular velocity [sqrt(g/d)]",
+            &series,
+        )
+        .map_err(|e| common::other("rotation.svg", e))?;
+        let r: Vec<String> = report
+            .species
+            .iter()
+            .map(|s| format!("{}: |w_z|/(|gd|/2) = {:.4}", s.letter, s.ratio_abs_to_half_shear.mean))
+            .collect();
+        Ok(format!("rotation: {} -> {}", r.join(", "), dir.display()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::testutil::{self as tu, Body};
+
+    #[test]
+    fn bodies_rolling_with_the_shear() {
+        let a = 0.4;
+        let mut rng = tu::Rng(2);
+        let frames: Vec<proto::Frame> = (0..12)
+            .map(|s| {
+                let bodies: Vec<Body> = (0..3000u32)
+                    .map(|i| {
+                        let y = rng.range(0.0, 20.0);
+                        let mut b = Body::at(i, i % 2, [rng.range(0.0, 10.0), y, rng.range(0.0, 10.0)]);
+                        b.v = [a * y, 0.0, 0.0];
+                        b.w = [0.0, 0.0, -0.5 * a];
+                        b
+                    })
+                    .collect();
+                tu::frame(s, &bodies, 1.0)
+            })
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = RotationConsumer::new(AnalysisConfig::default(), dir.path());
+        tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames.clone()));
+        let (rep, cols) = c.result().unwrap();
+        for sp in &rep.species {
+            assert!((sp.abs_omega_z.mean - 0.5 * a).abs() < 1e-12);
+            assert!((sp.omega_z.mean + 0.5 * a).abs() < 1e-12);
+            // γ̇ is a up to the noise of slab-mean heights.
+            assert!((sp.ratio_abs_to_half_shear.mean - 1.0).abs() < 0.02, "{sp:?}");
+            assert!((sp.ratio_signed_to_minus_half_shear.mean - 1.0).abs() < 0.02);
+        }
+        assert!((rep.half_abs_gamma_dot.mean - 0.5 * a).abs() < 0.01);
+        let w = cols.iter().find(|c| c.header == "abs_omega_z_B [sqrt(g/d)]").unwrap();
+        assert!(w.values.iter().all(|v| (v - 0.5 * a).abs() < 1e-12));
+        assert!(rep.sign_convention.contains("-gamma_dot/2"));
+        tu::assert_svg(&dir.path().join("rotation.svg"));
+        // Determinism.
+        let dir2 = tempfile::tempdir().unwrap();
+        let mut c2 = RotationConsumer::new(AnalysisConfig::default(), dir2.path());
+        tu::feed(&mut c2, &tu::header(24.0), &tu::messages(frames));
+        let a1 = tu::dir_bytes(dir.path());
+        assert_eq!(a1.len(), 3);
+        assert_eq!(a1, tu::dir_bytes(dir2.path()));
+    }
+}
