@@ -526,7 +526,7 @@ mod tests {
 
     #[test]
     fn centroid_fit_recovers_tau_c() {
-        let delta = 20.0;
+        let delta: f64 = 20.0;
         let (y0, yf, tau) = (0.25, 0.62, 4.0);
         let u = delta.sqrt();
         let mut rng = tu::Rng(8);

@@ -988,19 +988,23 @@ impl SlabAccumulator {
 }
 
 /// Centred differences `(f[k+1] − f[k−1])/(2h)`; one-sided `(f[k+1] − f[k])/h` or
-/// `(f[k] − f[k−1])/h` where a neighbour is missing (NaN) or at the ends; NaN if both are.
+/// `(f[k] − f[k−1])/h` where a neighbour is missing (NaN) or at the ends; NaN if both are or
+/// if `f[k]` itself is missing (an empty slab).
 pub fn derivative(f: &[f64], h: f64) -> Vec<f64> {
     let n = f.len();
     (0..n)
         .map(|k| {
             let c = f[k];
+            if !c.is_finite() {
+                return f64::NAN;
+            }
             let l = if k > 0 { f[k - 1] } else { f64::NAN };
             let r = if k + 1 < n { f[k + 1] } else { f64::NAN };
             if l.is_finite() && r.is_finite() {
                 (r - l) / (2.0 * h)
-            } else if r.is_finite() && c.is_finite() {
+            } else if r.is_finite() {
                 (r - c) / h
-            } else if l.is_finite() && c.is_finite() {
+            } else if l.is_finite() {
                 (c - l) / h
             } else {
                 f64::NAN

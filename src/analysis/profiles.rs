@@ -72,7 +72,8 @@ pub struct ProfileSummary {
     pub d_mix_choice: DMixChoice,
     /// How the contact stress was obtained.
     pub contact_stress_method: ContactStressSource,
-    /// Averaging start [√(d/g)].
+    /// Averaging start [√(d/g)] (−∞ is written as null and read back as NaN).
+    #[serde(with = "nan_null")]
     pub t_start: f64,
     /// First averaged frame time [√(d/g)] (NaN/null if none).
     #[serde(with = "nan_null")]
@@ -89,8 +90,8 @@ pub struct ProfileSummary {
     pub delta: Stat,
     /// Bulk φ (mean over the dense region) used for δ.
     pub bulk_phi: Stat,
-    /// The dense region `[y_min + dense_lo·δ, y_min + dense_hi·δ]` [d].
-    pub dense_region: [f64; 2],
+    /// The dense region `[y_min + dense_lo·δ, y_min + dense_hi·δ]` [d] (None without δ).
+    pub dense_region: Option<[f64; 2]>,
     /// Number of slabs in the dense region.
     pub dense_slabs: usize,
     /// Depth-averaged μ = |τ_xy|/P.
@@ -398,7 +399,11 @@ pub fn compute_profiles(
             mean: lt.map(|x| x.1).unwrap_or(f64::NAN),
             err: Stat::of(&bulk_sets).err,
         },
-        dense_region: [y_min + lo * delta, y_min + hi * delta],
+        dense_region: if delta.is_finite() {
+            Some([y_min + lo * delta, y_min + hi * delta])
+        } else {
+            None
+        },
         dense_slabs: dense.len(),
         mu: dstat(&|p| p.mu.clone()),
         phi: dstat(&|p| p.phi.clone()),
@@ -816,7 +821,7 @@ mod tests {
             body_i: (0..n - 1).collect(),
             body_j: (1..n).collect(),
             force: (0..n - 1)
-                .flat_map(|i| [0.3, -(n - 1 - i) as f64, 0.0])
+                .flat_map(|i| [0.3, -((n - 1 - i) as f64), 0.0])
                 .collect(),
             branch: (0..n - 1).flat_map(|_| [0.0, -1.0, 0.0]).collect(),
         };

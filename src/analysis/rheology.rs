@@ -548,7 +548,7 @@ mod tests {
             frames_per_set: vec![1; 4],
             delta: st(26.0),
             bulk_phi: st(phi),
-            dense_region: [5.0, 20.0],
+            dense_region: Some([5.0, 20.0]),
             dense_slabs: 15,
             mu: st(mu),
             phi: st(phi),
@@ -583,7 +583,7 @@ mod tests {
         let mut runs = Vec::new();
         for k in 0..12 {
             let i = 0.02 * 20f64.powf(k as f64 / 11.0);
-            let n = |s: f64| s * rng.normal();
+            let mut n = |s: f64| s * rng.normal();
             runs.push(summary(
                 &format!("sphere {k}"),
                 &[(a.clone(), fit::phi_of_i(&sphere.4, i)), (b.clone(), 0.0)],
