@@ -21,6 +21,8 @@ pub struct Species {
     pub inertia: V3,
     /// 1/inertia, per principal axis [1/(m d²)].
     pub inv_inertia: V3,
+    /// The principal axis of symmetry when the other two moments are equal (dumbbells).
+    pub symmetry_axis: Option<usize>,
     /// Component sphere centres in the body (principal) frame relative to the centre of mass [d].
     pub offsets: Vec<V3>,
     /// Component sphere radii [d].
@@ -85,6 +87,11 @@ impl Species {
             volume: mp.volume,
             inertia,
             inv_inertia: [1.0 / inertia[0], 1.0 / inertia[1], 1.0 / inertia[2]],
+            symmetry_axis: if spherical {
+                None
+            } else {
+                crate::integrate::symmetry_axis(&inertia)
+            },
             offsets,
             radii,
             spherical,

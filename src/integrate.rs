@@ -12,7 +12,9 @@
 //! forces at the new positions
 //! v += h/2 F/m;   L += h/2 τ;   ω = R I⁻¹ Rᵀ L
 //! ```
-//! Spheres (one centred component, isotropic I) carry no orientation: ω = L/I.
+//! Axisymmetric bodies (dumbbells) rotate by the exact solution of the free symmetric top instead
+//! (two rotations, no splitting error). Spheres (one centred component, isotropic I) carry no
+//! orientation: ω = L/I.
 
 use crate::state::{angular_velocity, System};
 use crate::vec3::{self, V3};
@@ -48,6 +50,35 @@ pub fn free_rotation(q: [f64; 4], l: V3, inertia: &V3, h: f64) -> [f64; 4] {
     vec3::qnormalize(q)
 }
 
+/// Exact free rotation of an axisymmetric body (symmetry axis `k`, I_k = I_ax, the other two equal
+/// I⊥) for time `h`: R(h) = Rot(L̂, |L| h/I⊥) · R(0) · Rot_body(e_k, (1/I_ax − 1/I⊥) L_k h), with L_k
+/// the (constant) body component of L along the axis. Exact for any h: no splitting error.
+#[inline]
+pub fn symmetric_top_rotation(q: [f64; 4], l: V3, inertia: &V3, k: usize, h: f64) -> [f64; 4] {
+    let r = vec3::qmat(q);
+    let lk = vec3::dot([r[0][k], r[1][k], r[2][k]], l);
+    let i_perp = inertia[(k + 1) % 3];
+    let ln = vec3::norm(l);
+    let ql = if ln > 0.0 {
+        let (s, c) = (0.5 * ln * h / i_perp).sin_cos();
+        let a = vec3::scale(l, s / ln);
+        [c, a[0], a[1], a[2]]
+    } else {
+        [1.0, 0.0, 0.0, 0.0]
+    };
+    let beta = (1.0 / inertia[k] - 1.0 / i_perp) * lk * h;
+    let (s, c) = (0.5 * beta).sin_cos();
+    let mut qb = [c, 0.0, 0.0, 0.0];
+    qb[k + 1] = s;
+    vec3::qnormalize(vec3::qmul(vec3::qmul(ql, q), qb))
+}
+
+/// The symmetry axis of a body whose other two principal moments are equal, if any.
+pub fn symmetry_axis(inertia: &V3) -> Option<usize> {
+    let eq = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs());
+    (0..3).find(|&k| eq(inertia[(k + 1) % 3], inertia[(k + 2) % 3]))
+}
+
 /// First half of the step: half kick, drift and rotation of every mobile body.
 pub fn initial_integrate(sys: &mut System, dt: f64) {
     let species = &sys.species;
@@ -76,7 +107,10 @@ pub fn initial_integrate(sys: &mut System, dt: f64) {
                 l[k] += 0.5 * dt * t[k];
             }
             if !s.spherical {
-                *q = free_rotation(*q, *l, &s.inertia, dt);
+                *q = match s.symmetry_axis {
+                    Some(k) => symmetric_top_rotation(*q, *l, &s.inertia, k, dt),
+                    None => free_rotation(*q, *l, &s.inertia, dt),
+                };
             }
             *om = angular_velocity(s, *q, *l);
         });

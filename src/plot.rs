@@ -208,17 +208,19 @@ fn draw_panel<DB: DrawingBackend>(
             .filter(|e| e.is_finite())
             .unwrap_or(0.0)
     };
-    let xr = finite_range(
-        p.series
-            .iter()
-            .flat_map(|s| (0..s.points.len()).filter(|&k| finite(s, k)).map(|k| s.points[k].0)),
-    );
+    let xr = finite_range(p.series.iter().flat_map(|s| {
+        (0..s.points.len())
+            .filter(|&k| finite(s, k))
+            .map(|k| s.points[k].0)
+    }));
     let yr = finite_range(p.series.iter().flat_map(|s| {
-        (0..s.points.len()).filter(|&k| finite(s, k)).flat_map(move |k| {
-            let e = err_of(s, k);
-            let y = s.points[k].1;
-            [y - e, y + e]
-        })
+        (0..s.points.len())
+            .filter(|&k| finite(s, k))
+            .flat_map(move |k| {
+                let e = err_of(s, k);
+                let y = s.points[k].1;
+                [y - e, y + e]
+            })
     }));
     let no_data = xr.is_none();
     let (x0, x1) = padded(xr);

@@ -403,7 +403,10 @@ impl Solver {
                 let radsum = ki.r + kj.r;
                 if rsq >= radsum * radsum {
                     *touch = false;
-                    *shear = [0.0; 3];
+                    // as in the serial path: only a non-zero spring is reset (keeps −0.0 bits equal)
+                    if *shear != [0.0; 3] {
+                        *shear = [0.0; 3];
+                    }
                     return 0.0;
                 }
                 let (vi, vj) = (&kin[i as usize], &kin[j as usize]);

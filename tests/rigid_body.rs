@@ -34,6 +34,45 @@ fn torque_free_tumbling_dumbbell_conserves_energy_and_angular_momentum() {
 }
 
 #[test]
+fn torque_free_asymmetric_clump_conserves_energy_and_angular_momentum() {
+    // a bent trimer of unequal spheres: three different principal moments (NO_SQUISH splitting)
+    let mut sp = sphere_species("trimer", 1.0);
+    sp.shape = granflow::config::ShapeKind::Clump;
+    sp.components = vec![
+        [0.0, 0.0, 0.0, 1.0],
+        [0.55, 0.0, 0.0, 0.8],
+        [0.0, 0.5, 0.1, 0.9],
+    ];
+    let cfg = empty_config(vec![sp], 10.0);
+    let mut sys = system_with_frozen(&cfg, 1.0);
+    assert!(sys.species[0].symmetry_axis.is_none());
+    sys.add_body(
+        0,
+        [5.0, 20.0, 5.0],
+        vec3::qnormalize([0.3, 0.5, -0.1, 0.8]),
+        [0.0; 3],
+        [1.1, -0.4, 1.7],
+    );
+    let mut s = Solver::new(cfg, sys).unwrap();
+    let ke0 = s.sys().kinetic_energy();
+    let l0 = s.sys().bodies.l[0];
+    let mut max_e_err: f64 = 0.0;
+    for _ in 0..100 {
+        run(&mut s, 1000);
+        max_e_err = max_e_err.max((s.sys().kinetic_energy() - ke0).abs() / ke0);
+    }
+    let dl = vec3::norm(vec3::sub(s.sys().bodies.l[0], l0)) / vec3::norm(l0);
+    let qn: f64 = s.sys().bodies.q[0]
+        .iter()
+        .map(|c| c * c)
+        .sum::<f64>()
+        .sqrt();
+    assert!(max_e_err < 1e-6, "energy drift {max_e_err}");
+    assert!(dl < 1e-12, "angular momentum drift {dl}");
+    assert!((qn - 1.0).abs() < 1e-12);
+}
+
+#[test]
 fn dumbbell_resting_on_frozen_spheres_does_not_rotate() {
     let mut cfg = empty_config(vec![dumbbell_species("db", 1.0, 1.4)], 10.0);
     cfg.chute.gravity = 1.0;

@@ -14,6 +14,9 @@
 //!
 //! Outputs: `centroids.csv`, `centroids.json`, `centroids.svg`.
 
+// Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
@@ -39,7 +42,8 @@ use crate::stream::{Consumer, ConsumerError, Message};
 /// window holds at least `min_samples` samples, and (3) the KE drift ≤ `tol_ke` and the y_G drift
 /// ≤ `tol_yg`. Once steady it stays steady (latched); [`SteadyState::steady_since`] is the start
 /// of that first flat window and [`SteadyState::detected_at`] its end. Non-finite samples make a
-/// window non-flat.
+/// window non-flat. The test (O(samples in the window)) is made at most once per `window/200`
+/// of time, which bounds the detection delay by that much.
 #[derive(Debug, Clone)]
 pub struct SteadyState {
     window: f64,
@@ -52,6 +56,7 @@ pub struct SteadyState {
     steady_since: Option<f64>,
     detected_at: Option<f64>,
     last_drift: (f64, f64),
+    next_check: f64,
 }
 
 /// What the detector found (JSON).
@@ -81,16 +86,22 @@ pub struct SteadyReport {
     pub signals: String,
 }
 
-fn rel_drift(t: &[f64], q: &[f64], window: f64) -> f64 {
-    let n = t.len() as f64;
-    if t.is_empty() || q.iter().any(|v| !v.is_finite()) {
+/// Relative drift `|slope|·window/|mean|` of signal `q(sample)` over the samples.
+fn rel_drift(
+    samples: &VecDeque<(f64, f64, f64)>,
+    q: impl Fn(&(f64, f64, f64)) -> f64,
+    window: f64,
+) -> f64 {
+    let n = samples.len() as f64;
+    if samples.is_empty() || samples.iter().any(|s| !q(s).is_finite()) {
         return f64::INFINITY;
     }
-    let tm = t.iter().sum::<f64>() / n;
-    let qm = q.iter().sum::<f64>() / n;
+    let tm = samples.iter().map(|s| s.0).sum::<f64>() / n;
+    let qm = samples.iter().map(&q).sum::<f64>() / n;
     let mut sxx = 0.0;
     let mut sxy = 0.0;
-    for (&a, &b) in t.iter().zip(q) {
+    for s in samples {
+        let (a, b) = (s.0, q(s));
         sxx += (a - tm) * (a - tm);
         sxy += (a - tm) * (b - qm);
     }
@@ -124,6 +135,7 @@ impl SteadyState {
             steady_since: None,
             detected_at: None,
             last_drift: (f64::NAN, f64::NAN),
+            next_check: f64::NEG_INFINITY,
         }
     }
 
@@ -148,17 +160,18 @@ impl SteadyState {
                 break;
             }
         }
-        if t - t0 < self.window - eps || self.samples.len() < self.min_samples {
+        if t - t0 < self.window - eps
+            || self.samples.len() < self.min_samples
+            || t < self.next_check
+        {
             return false;
         }
-        let ts: Vec<f64> = self.samples.iter().map(|s| s.0).collect();
-        let ks: Vec<f64> = self.samples.iter().map(|s| s.1).collect();
-        let ys: Vec<f64> = self.samples.iter().map(|s| s.2).collect();
-        let dk = rel_drift(&ts, &ks, self.window);
-        let dy = rel_drift(&ts, &ys, self.window);
+        self.next_check = t + self.window / 200.0;
+        let dk = rel_drift(&self.samples, |s| s.1, self.window);
+        let dy = rel_drift(&self.samples, |s| s.2, self.window);
         self.last_drift = (dk, dy);
         if dk <= self.tol_ke && dy <= self.tol_yg {
-            self.steady_since = Some(ts[0]);
+            self.steady_since = Some(self.samples[0].0);
             self.detected_at = Some(t);
             self.samples.clear();
             return true;
@@ -471,10 +484,13 @@ impl Consumer for CentroidConsumer {
             let st = self.state.as_ref().expect("started");
             let tmax = st.time.last().map_or(0.0, |t| (t - t0) / u);
             for (s, sc) in report.species.iter().enumerate() {
+                // At most ~2000 plotted points per species (every k-th frame).
+                let every = st.time.len().div_ceil(2000).max(1);
                 let pts: Vec<(f64, f64)> = st
                     .time
                     .iter()
                     .zip(&st.yg[s])
+                    .step_by(every)
                     .map(|(t, y)| ((t - t0) / u, (y - report.y_min) / d))
                     .collect();
                 series.push(Series::points(format!("{} ({})", sc.letter, sc.name), pts));
@@ -565,9 +581,10 @@ mod tests {
         assert!(csv.starts_with("t [sqrt(d/g)],t_prime [-],kinetic_energy [mgd],yG_A [d]"));
         assert_eq!(csv.lines().count(), 1001);
         tu::assert_svg(&dir.path().join("centroids.svg"));
-        let js: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.path().join("centroids.json")).unwrap())
-                .unwrap();
+        let js: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("centroids.json")).unwrap(),
+        )
+        .unwrap();
         assert!(js["steady"]["steady"].is_boolean());
         assert!((js["species"][1]["fit"]["tau_c"].as_f64().unwrap() / tau - 1.0).abs() < 0.05);
     }

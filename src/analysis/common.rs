@@ -16,6 +16,9 @@
 //!
 //! Units: length d, mass m, time √(d/g), velocity √(gd), stress mg/d².
 
+// Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 use std::fs;
 use std::io::Write as _;
 use std::path::Path;
@@ -307,8 +310,12 @@ impl RunInfo {
             }
         }
         base_y.sort_by_key(|p| p.0);
-        let mut frozen_species: Vec<u32> =
-            h.species.iter().filter(|s| s.frozen).map(|s| s.id).collect();
+        let mut frozen_species: Vec<u32> = h
+            .species
+            .iter()
+            .filter(|s| s.frozen)
+            .map(|s| s.id)
+            .collect();
         frozen_species.sort_unstable();
         Ok(RunInfo {
             species,
@@ -612,7 +619,14 @@ const MAX_TRACKED_ID: u32 = 50_000_000;
 
 impl SlabAccumulator {
     /// A new accumulator for the species of `info`.
-    pub fn new(info: &RunInfo, dy: f64, y_min: f64, mode: PhiMode, t_start: f64, n_sets: usize) -> Self {
+    pub fn new(
+        info: &RunInfo,
+        dy: f64,
+        y_min: f64,
+        mode: PhiMode,
+        t_start: f64,
+        n_sets: usize,
+    ) -> Self {
         let mut acc = Self {
             dy,
             y_min,
@@ -681,7 +695,7 @@ impl SlabAccumulator {
             return None;
         }
         let k = ((y - self.y_min) / self.dy).floor();
-        if k >= 0.0 && k < 1e8 {
+        if (0.0..1e8).contains(&k) {
             Some(k as usize)
         } else {
             None
@@ -930,8 +944,8 @@ impl SlabAccumulator {
                         ss[a] += pref * sym[a];
                     }
                     mass += m_s * n;
-                    for a in 0..3 {
-                        mom[a] += m_s * at(o + Q_V + a);
+                    for (a, m) in mom.iter_mut().enumerate() {
+                        *m += m_s * at(o + Q_V + a);
                     }
                 }
             }
@@ -939,13 +953,13 @@ impl SlabAccumulator {
             let mut sc = [0.0; 9];
             match source {
                 ContactStressSource::ContactRecords => {
-                    for a in 0..9 {
-                        sc[a] = at(c + 9 + a) / (n_records * vslab);
+                    for (a, x) in sc.iter_mut().enumerate() {
+                        *x = at(c + 9 + a) / (n_records * vslab);
                     }
                 }
                 ContactStressSource::PerBody => {
-                    for a in 0..9 {
-                        sc[a] = at(c + a) / (n_stress * vslab);
+                    for (a, x) in sc.iter_mut().enumerate() {
+                        *x = at(c + a) / (n_stress * vslab);
                     }
                 }
                 ContactStressSource::None => {}
@@ -1119,13 +1133,27 @@ impl SlabProfile {
 /// of the last slab if φ never falls below it), and the bulk φ is the mean φ of the slabs whose
 /// centres lie in `[y_min + lo·δ, y_min + hi·δ]`. Solved by fixed-point iteration from δ₀ taken
 /// with half the largest φ. `None` if φ is zero everywhere.
-pub fn layer_thickness(y_mid: &[f64], phi: &[f64], y_min: f64, lo: f64, hi: f64) -> Option<(f64, f64)> {
+pub fn layer_thickness(
+    y_mid: &[f64],
+    phi: &[f64],
+    y_min: f64,
+    lo: f64,
+    hi: f64,
+) -> Option<(f64, f64)> {
     let n = y_mid.len().min(phi.len());
     if n == 0 {
         return None;
     }
-    let dy = if n > 1 { y_mid[1] - y_mid[0] } else { 2.0 * (y_mid[0] - y_min) };
-    let pmax = phi[..n].iter().copied().filter(|v| v.is_finite()).fold(0.0, f64::max);
+    let dy = if n > 1 {
+        y_mid[1] - y_mid[0]
+    } else {
+        2.0 * (y_mid[0] - y_min)
+    };
+    let pmax = phi[..n]
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .fold(0.0, f64::max);
     if pmax <= 0.0 {
         return None;
     }
@@ -1135,7 +1163,11 @@ pub fn layer_thickness(y_mid: &[f64], phi: &[f64], y_min: f64, lo: f64, hi: f64)
             y_mid[k] + 0.5 * dy
         } else {
             let a = phi[k];
-            let b = if phi[k + 1].is_finite() { phi[k + 1] } else { 0.0 };
+            let b = if phi[k + 1].is_finite() {
+                phi[k + 1]
+            } else {
+                0.0
+            };
             y_mid[k] + (a - th) / (a - b) * (y_mid[k + 1] - y_mid[k])
         };
         Some(y - y_min)
@@ -1208,7 +1240,11 @@ pub fn fmt_num(v: f64) -> String {
     if v.is_nan() {
         "NaN".into()
     } else if v.is_infinite() {
-        if v > 0.0 { "inf".into() } else { "-inf".into() }
+        if v > 0.0 {
+            "inf".into()
+        } else {
+            "-inf".into()
+        }
     } else if v == 0.0 {
         "0".into()
     } else if (1e-4..1e6).contains(&v.abs()) {
@@ -1363,21 +1399,34 @@ mod tests {
             b.begin_frame(i as f64);
         }
         for s in b.sets(4) {
-            assert!((s.frames as f64 / 2500.25 - 1.0).abs() < 1.0 / 32.0, "{}", s.frames);
+            assert!(
+                (s.frames as f64 / 2500.25 - 1.0).abs() < 1.0 / 32.0,
+                "{}",
+                s.frames
+            );
         }
     }
 
     #[test]
     fn layer_thickness_of_a_step_profile() {
         let y: Vec<f64> = (0..40).map(|k| k as f64 + 0.5).collect();
-        let phi: Vec<f64> = y.iter().map(|&v| if v < 20.0 { 0.58 } else { 0.0 }).collect();
+        let phi: Vec<f64> = y
+            .iter()
+            .map(|&v| if v < 20.0 { 0.58 } else { 0.0 })
+            .collect();
         let (d, bulk) = layer_thickness(&y, &phi, 0.0, 0.2, 0.8).unwrap();
         assert!((d - 20.0).abs() < 1e-12, "{d}");
         assert!((bulk - 0.58).abs() < 1e-12);
         // A linear tail: φ = 0.6 up to 10, then falling to 0 at 20 (half at 15).
         let phi: Vec<f64> = y
             .iter()
-            .map(|&v| if v < 10.0 { 0.6 } else { (0.6 * (20.0 - v) / 10.0).max(0.0) })
+            .map(|&v| {
+                if v < 10.0 {
+                    0.6
+                } else {
+                    (0.6 * (20.0 - v) / 10.0).max(0.0)
+                }
+            })
             .collect();
         let (d, _) = layer_thickness(&y, &phi, 0.0, 0.2, 0.8).unwrap();
         // Bulk over [0.2δ, 0.8δ] includes part of the tail: δ slightly above 15.

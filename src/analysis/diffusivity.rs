@@ -1,10 +1,12 @@
 //! Self-diffusivities in y from the mean-square displacement: [`DiffusivityConsumer`].
 //!
 //! - The unwrapped `y` of every body of the first averaged frame (time ≥ `t_start`) is pushed
-//!   into an [`MsdEstimator`] at every averaged frame (bodies missing from a frame are skipped
-//!   for that frame); groups are the mobile species; a time origin every `origin_every` frames;
-//!   lags up to `⌈max_lag_time/(dt·sample_every)⌉` frames; each body is attributed to the slab of
-//!   its position **at the time origin**.
+//!   into an [`MsdEstimator`] every `stride` averaged frames, `stride = max(1,
+//!   round(sample_interval/(dt·sample_every)))` (bodies missing from a frame are skipped for that
+//!   frame); groups are the mobile species; a time origin every `origin_every` samples; lags up
+//!   to `⌈max_lag_time/(stride·dt·sample_every)⌉` samples; each body is attributed to the slab of
+//!   its position **at the time origin** (slabs up to 1.5 × the height of the first sample; a
+//!   body higher than that at an origin counts only in the whole-layer values).
 //! - `D = ½ × slope` of `MSD(τ)` over the lag window (per species, for the whole layer and per
 //!   slab, [`MsdEstimator::diffusivity`]); the quoted errors are the regression errors, which
 //!   underestimate the statistical uncertainty (the MSD points are correlated).
@@ -17,6 +19,9 @@
 //!   `y_min + δ/2`. δ and φ_B/φ come from this consumer's own φ profile (frames ≥ t_start).
 //!
 //! Outputs: `msd.csv`, `diffusivity.csv`, `diffusivity.json`, `diffusivity.svg`.
+
+// Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
+#![allow(rustdoc::broken_intra_doc_links)]
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -72,12 +77,14 @@ pub struct DiffusivityReport {
     pub label: String,
     /// Lag window of the fits [√(d/g)].
     pub lag_window: (f64, f64),
-    /// Largest lag [frames].
-    pub max_lag_frames: usize,
-    /// Frames between time origins.
+    /// Frames between two MSD samples.
+    pub stride: u64,
+    /// Largest lag [samples].
+    pub max_lag_samples: usize,
+    /// Samples between time origins.
     pub origin_every: usize,
-    /// Frames pushed.
-    pub frames: u64,
+    /// Samples pushed.
+    pub samples: u64,
     /// Bodies tracked (those of the first averaged frame).
     pub bodies: usize,
     /// Layer thickness from this consumer's φ profile [d].
@@ -111,6 +118,8 @@ struct State {
     info: RunInfo,
     acc: SlabAccumulator,
     max_lag: usize,
+    stride: u64,
+    averaged: u64,
     tracker: Option<Tracker>,
 }
 
@@ -205,7 +214,7 @@ impl DiffusivityConsumer {
         let mut mix_dense = DValue::nan();
         let mut slope = DValue::nan();
         let mut flux = DValue::nan();
-        let (frames, bodies) = (
+        let (samples, bodies) = (
             st.tracker.as_ref().map_or(0, |t| t.est.n_pushes()),
             st.tracker.as_ref().map_or(0, |t| t.ids.len()),
         );
@@ -295,7 +304,11 @@ impl DiffusivityConsumer {
             }
             for s in 0..ns {
                 let l = &info.species[s].letter;
-                prof_cols.push(Column::new(&format!("D_{l}"), "d*sqrt(gd)", d_sl[s][..last].to_vec()));
+                prof_cols.push(Column::new(
+                    &format!("D_{l}"),
+                    "d*sqrt(gd)",
+                    d_sl[s][..last].to_vec(),
+                ));
                 prof_cols.push(Column::new(
                     &format!("D_{l}_err"),
                     "d*sqrt(gd)",
@@ -308,13 +321,21 @@ impl DiffusivityConsumer {
                 ));
             }
             prof_cols.push(Column::new("D_mix", "d*sqrt(gd)", dmix[..last].to_vec()));
-            prof_cols.push(Column::new("D_mix_err", "d*sqrt(gd)", emix[..last].to_vec()));
+            prof_cols.push(Column::new(
+                "D_mix_err",
+                "d*sqrt(gd)",
+                emix[..last].to_vec(),
+            ));
             let dense: Vec<usize> = match delta {
                 Some(d) => dense_slabs(&y_mid, y_min, d, lo, hi),
                 None => Vec::new(),
             };
             let mean_err_over = |d: &[f64], e: &[f64]| -> DValue {
-                let sel: Vec<usize> = dense.iter().copied().filter(|&k| d[k].is_finite()).collect();
+                let sel: Vec<usize> = dense
+                    .iter()
+                    .copied()
+                    .filter(|&k| d[k].is_finite())
+                    .collect();
                 if sel.is_empty() {
                     return DValue::nan();
                 }
@@ -353,7 +374,11 @@ impl DiffusivityConsumer {
         if msd_cols.is_empty() {
             msd_cols.push(Column::new("lag", "sqrt(d/g)", Vec::new()));
             for sp in &info.species {
-                msd_cols.push(Column::new(&format!("msd_{}", sp.letter), "d^2", Vec::new()));
+                msd_cols.push(Column::new(
+                    &format!("msd_{}", sp.letter),
+                    "d^2",
+                    Vec::new(),
+                ));
                 msd_cols.push(Column::new(&format!("n_{}", sp.letter), "-", Vec::new()));
             }
             msd_cols.push(Column::new("msd_all", "d^2", Vec::new()));
@@ -411,9 +436,10 @@ impl DiffusivityConsumer {
         let report = DiffusivityReport {
             label: cfg.label.clone(),
             lag_window: w,
-            max_lag_frames: st.max_lag,
+            stride: st.stride,
+            max_lag_samples: st.max_lag,
             origin_every: cfg.msd.origin_every,
-            frames,
+            samples,
             bodies,
             delta,
             dense_region,
@@ -448,7 +474,10 @@ impl Consumer for DiffusivityConsumer {
                 info.frame_interval
             )));
         }
-        let max_lag = ((self.cfg.msd.max_lag_time / info.frame_interval) - 1e-9)
+        let stride = (self.cfg.msd.sample_interval / info.frame_interval)
+            .round()
+            .max(1.0) as u64;
+        let max_lag = ((self.cfg.msd.max_lag_time / (stride as f64 * info.frame_interval)) - 1e-9)
             .ceil()
             .max(1.0) as usize;
         let acc = SlabAccumulator::new(
@@ -463,6 +492,8 @@ impl Consumer for DiffusivityConsumer {
             info,
             acc,
             max_lag,
+            stride,
+            averaged: 0,
             tracker: None,
         });
         Ok(())
@@ -478,6 +509,10 @@ impl Consumer for DiffusivityConsumer {
         };
         st.acc.add_frame(f, &st.info)?;
         if f.time < self.cfg.averaging.t_start {
+            return Ok(());
+        }
+        st.averaged += 1;
+        if (st.averaged - 1) % st.stride != 0 {
             return Ok(());
         }
         if st.tracker.is_none() {
@@ -529,15 +564,26 @@ impl Consumer for DiffusivityConsumer {
         common::write_csv(&dir.join("msd.csv"), &res.msd)?;
         common::write_csv(&dir.join("diffusivity.csv"), &res.profile)?;
         common::write_json(&dir.join("diffusivity.json"), &res.report)?;
-        let col = |name: &str| res.profile.iter().find(|c| c.header.starts_with(&format!("{name} [")));
+        let col = |name: &str| {
+            res.profile
+                .iter()
+                .find(|c| c.header.starts_with(&format!("{name} [")))
+        };
         let mut series = Vec::new();
         if let Some(y) = col("y_mid") {
             for sp in &res.report.species {
-                if let (Some(d), Some(e)) = (col(&format!("D_{}", sp.letter)), col(&format!("D_{}_err", sp.letter))) {
+                if let (Some(d), Some(e)) = (
+                    col(&format!("D_{}", sp.letter)),
+                    col(&format!("D_{}_err", sp.letter)),
+                ) {
                     series.push(
                         Series::points(
                             format!("{} ({})", sp.letter, sp.name),
-                            y.values.iter().copied().zip(d.values.iter().copied()).collect(),
+                            y.values
+                                .iter()
+                                .copied()
+                                .zip(d.values.iter().copied())
+                                .collect(),
                         )
                         .with_errors(e.values.clone()),
                     );
@@ -547,7 +593,11 @@ impl Consumer for DiffusivityConsumer {
                 series.push(
                     Series::line(
                         "mixture (volume average)",
-                        y.values.iter().copied().zip(m.values.iter().copied()).collect(),
+                        y.values
+                            .iter()
+                            .copied()
+                            .zip(m.values.iter().copied())
+                            .collect(),
                     )
                     .with_style(Style::Line),
                 );
@@ -568,8 +618,8 @@ impl Consumer for DiffusivityConsumer {
             .map(|s| format!("D_{} = {:?}", s.letter, s.whole_layer.d))
             .collect();
         Ok(format!(
-            "diffusivity: {} frames, {}; S = {:?} -> {}",
-            r.frames,
+            "diffusivity: {} samples, {}; S = {:?} -> {}",
+            r.samples,
             ds.join(", "),
             r.segregation_flux.d,
             dir.display()
@@ -635,6 +685,24 @@ mod tests {
         assert!(msd.starts_with("lag [sqrt(d/g)],msd_A [d^2],n_A [-],msd_B [d^2]"));
         assert_eq!(msd.lines().count(), 31);
         tu::assert_svg(&dir.path().join("diffusivity.svg"));
+    }
+
+    #[test]
+    fn sampling_stride_keeps_the_answer() {
+        let (d_a, d_b) = (0.06, 0.02);
+        let frames = walks(d_a, d_b, 2000, 600, 9);
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = cfg();
+        c.msd.sample_interval = 0.2;
+        c.msd.origin_every = 3;
+        let mut cons = DiffusivityConsumer::new(c, dir.path());
+        tu::feed(&mut cons, &tu::header(24.0), &tu::messages(frames));
+        let r = cons.result().unwrap().report;
+        assert_eq!(r.stride, 2);
+        assert_eq!(r.samples, 300);
+        assert_eq!(r.max_lag_samples, 15);
+        let da = r.species[0].whole_layer.d.unwrap();
+        assert!((da / d_a - 1.0).abs() < 0.05, "{da}");
     }
 
     #[test]

@@ -23,13 +23,16 @@
 //! Outputs (in `finish`): `profiles.csv`, `profiles.json` ([`ProfileSummary`]), `profiles.svg`
 //! (six panels: v_x, φ_B/φ, φ, τ_xy, P, γ̇ against y).
 
+// Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
 use super::common::{
-    self, dense_slabs, layer_thickness, mean_err_columns, mean_over, nan_null,
-    Column, ContactStressSource, RunInfo, SlabAccumulator, SlabProfile, SpeciesInfo, Stat,
+    self, dense_slabs, layer_thickness, mean_err_columns, mean_over, nan_null, Column,
+    ContactStressSource, RunInfo, SlabAccumulator, SlabProfile, SpeciesInfo, Stat,
 };
 use super::segregation::{fit_segregation, SegregationSummary};
 use super::settings::{AnalysisConfig, DMixChoice, PhiMode};
@@ -158,7 +161,11 @@ impl ProfileTable {
         let mut v = vec![Column::new("y_mid", "d", self.y_mid.clone())];
         for c in &self.columns {
             v.push(Column::new(&c.name, c.unit, c.mean.clone()));
-            v.push(Column::new(&format!("{}_err", c.name), c.unit, c.err.clone()));
+            v.push(Column::new(
+                &format!("{}_err", c.name),
+                c.unit,
+                c.err.clone(),
+            ));
         }
         v
     }
@@ -195,7 +202,11 @@ pub fn set_columns(p: &SlabProfile, info: &RunInfo) -> Vec<(String, &'static str
     }
     for s in 0..ns {
         for (i, c) in ["vx", "vy", "vz"].iter().enumerate() {
-            v.push((format!("{c}_{}", l(s)), "sqrt(gd)", comp(&p.species[s].v, i)));
+            v.push((
+                format!("{c}_{}", l(s)),
+                "sqrt(gd)",
+                comp(&p.species[s].v, i),
+            ));
         }
     }
     for s in 0..ns {
@@ -206,7 +217,11 @@ pub fn set_columns(p: &SlabProfile, info: &RunInfo) -> Vec<(String, &'static str
         ));
     }
     for s in 0..ns {
-        v.push((format!("n_{}", l(s)), "bodies/frame", p.species[s].n.clone()));
+        v.push((
+            format!("n_{}", l(s)),
+            "bodies/frame",
+            p.species[s].n.clone(),
+        ));
     }
     v.push(("rho_p".into(), "m/d^3", p.rho_p.clone()));
     v.push(("d_mix".into(), "d", p.d_mix.clone()));
@@ -662,18 +677,31 @@ mod tests {
                 * a
                 * a
                 / 16.0;
-        assert!((sxx.mean[k] / want - 1.0).abs() < 1e-9, "{} {want}", sxx.mean[k]);
+        assert!(
+            (sxx.mean[k] / want - 1.0).abs() < 1e-9,
+            "{} {want}",
+            sxx.mean[k]
+        );
         assert!(dir.path().join("profiles.csv").exists());
         tu::assert_svg(&dir.path().join("profiles.svg"));
         let csv = std::fs::read_to_string(dir.path().join("profiles.csv")).unwrap();
         let head = csv.lines().next().unwrap();
-        assert!(head.starts_with("y_mid [d],phi [-],phi_err [-],phi_A [-]"), "{head}");
+        assert!(
+            head.starts_with("y_mid [d],phi [-],phi_err [-],phi_A [-]"),
+            "{head}"
+        );
         assert!(head.contains("vx [sqrt(gd)]") && head.contains("P [mg/d^2]"));
         assert!(head.contains("gamma_dot_err [sqrt(g/d)]") && head.contains("I_err [-]"));
         assert_eq!(csv.lines().count(), 13);
     }
 
-    fn random_packing(rng: &mut tu::Rng, phi0: f64, height: f64, id0: u32, species: u32) -> Vec<Body> {
+    fn random_packing(
+        rng: &mut tu::Rng,
+        phi0: f64,
+        height: f64,
+        id0: u32,
+        species: u32,
+    ) -> Vec<Body> {
         let vol = if species == 0 {
             PI / 6.0
         } else {
@@ -737,8 +765,16 @@ mod tests {
             for k in 2..20 {
                 let n_slab = 0.3 * tu::LX * tu::LZ / (PI / 6.0) * 40.0;
                 let sig = 0.3 / n_slab.sqrt();
-                assert!((pa.mean[k] - phi_a).abs() < 5.0 * sig, "{mode:?} k {k}: {}", pa.mean[k]);
-                assert!((pb.mean[k] - phi_b).abs() < 5.0 * sig * 1.2, "{mode:?} k {k}: {}", pb.mean[k]);
+                assert!(
+                    (pa.mean[k] - phi_a).abs() < 5.0 * sig,
+                    "{mode:?} k {k}: {}",
+                    pa.mean[k]
+                );
+                assert!(
+                    (pb.mean[k] - phi_b).abs() < 5.0 * sig * 1.2,
+                    "{mode:?} k {k}: {}",
+                    pb.mean[k]
+                );
             }
             // Total volume: Σ φ V_slab × frames = Σ body volumes (every body is above y_min).
             let got: f64 = t
@@ -748,9 +784,16 @@ mod tests {
                 .iter()
                 .map(|p| p * tu::LX * tu::LZ * 1.0 * 40.0)
                 .sum();
-            assert!((got / total_vol - 1.0).abs() < 1e-9, "{mode:?}: {got} vs {total_vol}");
+            assert!(
+                (got / total_vol - 1.0).abs() < 1e-9,
+                "{mode:?}: {got} vs {total_vol}"
+            );
             // δ of a packing from y = 1 to 21 is 21 (measured from y_min = 0).
-            assert!((res.summary.delta.mean - 21.0).abs() < 0.3, "{:?}", res.summary.delta);
+            assert!(
+                (res.summary.delta.mean - 21.0).abs() < 0.3,
+                "{:?}",
+                res.summary.delta
+            );
             assert!((res.summary.phi.mean - 0.55).abs() < 0.01);
             let conc = res.summary.species[1].conc_dense.mean;
             assert!((conc - 0.25 / 0.55).abs() < 0.02);
@@ -763,15 +806,17 @@ mod tests {
     #[test]
     fn overburden_contact_stress_gives_exact_p_and_sigma_yy() {
         // Bodies at rest in slabs 0..10, two per sub-layer; per-body shares chosen so that the
-        // slab sum of W_yy is ρ g cosβ V_slab ∫ φ above (any positive target works), with
-        // W_xy = tanβ W_yy and W_xx = W_zz = W_yy (isotropic normal stresses).
+        // slab sum of W_yy is the binned overburden ρ_p g cosβ V_slab (Σ_{j>k} φ_j + ½ φ_k) dy
+        // (physics.md §5), with W_xy = tanβ W_yy and W_xx = W_zz = W_yy (isotropic normal
+        // stresses).
         let beta = 24f64.to_radians();
         let nsl = 10;
-        let target = |k: usize| 1.2 * (nsl - k) as f64 - 0.6; // mg/d², linear overburden
         let dir = tempfile::tempdir().unwrap();
         let bodies = lattice(nsl, 4, |id, p| Body::at(id, 0, p));
         let per_slab = bodies.len() / nsl;
         let vslab = tu::LX * tu::LZ * 1.0;
+        let phi_slab = per_slab as f64 * (PI / 6.0) / vslab;
+        let target = |k: usize| tu::RHO * beta.cos() * phi_slab * ((nsl - 1 - k) as f64 + 0.5); // mg/d²
         let bodies: Vec<Body> = bodies
             .into_iter()
             .map(|mut b| {
@@ -790,12 +835,16 @@ mod tests {
         let res = run(&AnalysisConfig::default(), frames, dir.path());
         let t = &res.table;
         for k in 0..nsl {
+            assert!((t.get("phi").unwrap().mean[k] - phi_slab).abs() < 1e-15);
             assert!((t.get("sigma_yy").unwrap().mean[k] - target(k)).abs() < 1e-12);
             assert!((t.get("P").unwrap().mean[k] - target(k)).abs() < 1e-12);
             assert!((t.get("mu").unwrap().mean[k] - beta.tan()).abs() < 1e-12);
             assert!(t.get("sigma_s_yy").unwrap().mean[k].abs() < 1e-15);
         }
-        assert_eq!(res.summary.contact_stress_method, ContactStressSource::PerBody);
+        assert_eq!(
+            res.summary.contact_stress_method,
+            ContactStressSource::PerBody
+        );
         assert!((res.summary.mu.mean - beta.tan()).abs() < 1e-12);
         assert_eq!(res.summary.tan_beta, Some(beta.tan()));
         // The JSON reads back into a ProfileSummary.
@@ -850,7 +899,11 @@ mod tests {
                 }
             };
             let want = 0.5 * (fy(k as i64 - 1) + fy(k as i64)) / v;
-            assert!((p.sigma_c[k][4] - want).abs() < 1e-12, "slab {k}: {}", p.sigma_c[k][4]);
+            assert!(
+                (p.sigma_c[k][4] - want).abs() < 1e-12,
+                "slab {k}: {}",
+                p.sigma_c[k][4]
+            );
             // σ_yx = F_y b_x = 0; σ_xy = F_x b_y = −0.3 per contact (half in each slab).
             let nc = (if k > 0 { 1.0 } else { 0.0 }) + (if k + 1 < n as usize { 1.0 } else { 0.0 });
             assert!((p.sigma_c[k][1] + 0.3 * 0.5 * nc / v).abs() < 1e-12);
@@ -880,7 +933,9 @@ mod tests {
         // A consumer that never started writes nothing and does not fail.
         let mut c = ProfilesConsumer::new(cfg, dir.path());
         assert!(c.finish().is_ok());
-        assert!(c.message(&tu::messages(vec![proto::Frame::default()])[0]).is_err());
+        assert!(c
+            .message(&tu::messages(vec![proto::Frame::default()])[0])
+            .is_err());
     }
 
     #[test]

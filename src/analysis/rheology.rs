@@ -16,6 +16,9 @@
 //!
 //! Outputs: `rheology.json`, `rheology.csv`, `mu_I.svg`, `phi_I.svg`.
 
+// Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 use std::path::Path;
 
 use serde::Serialize;
@@ -307,7 +310,9 @@ pub fn collect_rheology(summaries: &[ProfileSummary]) -> RheologyReport {
         .collect();
     let cols = |idx: &[usize]| {
         (
-            idx.iter().map(|&k| points[k].inertial_number).collect::<Vec<f64>>(),
+            idx.iter()
+                .map(|&k| points[k].inertial_number)
+                .collect::<Vec<f64>>(),
             idx.iter().map(|&k| points[k].mu).collect::<Vec<f64>>(),
             idx.iter().map(|&k| points[k].phi).collect::<Vec<f64>>(),
         )
@@ -386,7 +391,9 @@ pub fn collect_rheology(summaries: &[ProfileSummary]) -> RheologyReport {
     ];
     let skipped = points.len() - usable.len();
     if skipped > 0 {
-        notes.push(format!("{skipped} runs without finite positive I, mu, phi were not fitted"));
+        notes.push(format!(
+            "{skipped} runs without finite positive I, mu, phi were not fitted"
+        ));
     }
     RheologyReport {
         points,
@@ -451,7 +458,13 @@ pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerErro
     let grid: Vec<f64> = (1..=100).map(|k| i_max * 1.05 * k as f64 / 100.0).collect();
     for (file, is_mu) in [("mu_I.svg", true), ("phi_I.svg", false)] {
         let mut series = Vec::new();
-        let val = |p: &RheologyPoint| if is_mu { (p.mu, p.mu_err) } else { (p.phi, p.phi_err) };
+        let val = |p: &RheologyPoint| {
+            if is_mu {
+                (p.mu, p.mu_err)
+            } else {
+                (p.phi, p.phi_err)
+            }
+        };
         let mut add_points = |name: String, idx: Vec<&RheologyPoint>| {
             let pts = idx.iter().map(|p| (p.inertial_number, val(p).0)).collect();
             let err = idx.iter().map(|p| val(p).1).collect();
@@ -460,10 +473,14 @@ pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerErro
         for (g, sp) in r.species.iter().enumerate() {
             add_points(
                 sp.name.clone(),
-                r.points.iter().filter(|p| p.pure_group == Some(g)).collect(),
+                r.points
+                    .iter()
+                    .filter(|p| p.pure_group == Some(g))
+                    .collect(),
             );
         }
-        let mixed: Vec<&RheologyPoint> = r.points.iter().filter(|p| p.pure_group.is_none()).collect();
+        let mixed: Vec<&RheologyPoint> =
+            r.points.iter().filter(|p| p.pure_group.is_none()).collect();
         if !mixed.is_empty() {
             add_points("mixtures".into(), mixed);
         }
@@ -474,22 +491,34 @@ pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerErro
             if is_mu {
                 if let Some(f) = &sp.fit.mu {
                     let p = f.params;
-                    series.push(Series::line(format!("fit {}", sp.name), curve(&|x| fit::mu_of_i(&p, x))));
+                    series.push(Series::line(
+                        format!("fit {}", sp.name),
+                        curve(&|x| fit::mu_of_i(&p, x)),
+                    ));
                 }
             } else if let Some(f) = &sp.fit.phi {
                 let p = f.params;
-                series.push(Series::line(format!("fit {}", sp.name), curve(&|x| fit::phi_of_i(&p, x))));
+                series.push(Series::line(
+                    format!("fit {}", sp.name),
+                    curve(&|x| fit::phi_of_i(&p, x)),
+                ));
             }
         }
         if r.species.len() != 1 {
             if is_mu {
                 if let Some(f) = &r.all_runs.mu {
                     let p = f.params;
-                    series.push(Series::line("fit, all runs", curve(&|x| fit::mu_of_i(&p, x))));
+                    series.push(Series::line(
+                        "fit, all runs",
+                        curve(&|x| fit::mu_of_i(&p, x)),
+                    ));
                 }
             } else if let Some(f) = &r.all_runs.phi {
                 let p = f.params;
-                series.push(Series::line("fit, all runs", curve(&|x| fit::phi_of_i(&p, x))));
+                series.push(Series::line(
+                    "fit, all runs",
+                    curve(&|x| fit::phi_of_i(&p, x)),
+                ));
             }
         }
         let (title, ylab) = if is_mu {
@@ -506,10 +535,10 @@ pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerErro
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::analysis::common::ContactStressSource;
     use crate::analysis::common::{SpeciesInfo, Stat};
     use crate::analysis::profiles::SpeciesSummary;
     use crate::analysis::settings::{DMixChoice, PhiMode};
-    use crate::analysis::common::ContactStressSource;
     use crate::analysis::testutil as tu;
 
     fn species(name: &str, d: f64, lambda: f64) -> SpeciesInfo {
@@ -529,8 +558,17 @@ mod tests {
         }
     }
 
-    fn summary(label: &str, sp: &[(SpeciesInfo, f64)], i: f64, mu: f64, phi: f64) -> ProfileSummary {
-        let st = |m: f64| Stat { mean: m, err: 0.002 };
+    fn summary(
+        label: &str,
+        sp: &[(SpeciesInfo, f64)],
+        i: f64,
+        mu: f64,
+        phi: f64,
+    ) -> ProfileSummary {
+        let st = |m: f64| Stat {
+            mean: m,
+            err: 0.002,
+        };
         ProfileSummary {
             label: label.into(),
             angle_deg: Some(24.0),

@@ -12,6 +12,9 @@
 //!
 //! Outputs: `rotation.csv`, `rotation.json`, `rotation.svg` (|ω_z| per species and ½|γ̇| against y).
 
+// Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
@@ -87,7 +90,11 @@ fn per_set_columns(p: &SlabProfile, info: &RunInfo) -> Vec<(String, &'static str
     let half_abs: Vec<f64> = p.gamma_dot.iter().map(|g| 0.5 * g.abs()).collect();
     for (s, sp) in info.species.iter().enumerate() {
         let l = &sp.letter;
-        v.push((format!("omega_z_{l}"), "sqrt(g/d)", p.species[s].omega_z.clone()));
+        v.push((
+            format!("omega_z_{l}"),
+            "sqrt(g/d)",
+            p.species[s].omega_z.clone(),
+        ));
         v.push((
             format!("abs_omega_z_{l}"),
             "sqrt(g/d)",
@@ -140,9 +147,10 @@ impl RotationConsumer {
             .collect();
         let per: Vec<Vec<(String, &'static str, Vec<f64>)>> =
             sets.iter().map(|p| per_set_columns(p, info)).collect();
-        let template = per.first().cloned().unwrap_or_else(|| {
-            per_set_columns(&st.acc.derive(&Default::default(), info, 0), info)
-        });
+        let template = per
+            .first()
+            .cloned()
+            .unwrap_or_else(|| per_set_columns(&st.acc.derive(&Default::default(), info, 0), info));
         let mut cols = vec![Column::new("y_mid", "d", y_mid.clone())];
         let mut phi_mean = vec![0.0; n];
         for (ci, (name, unit, _)) in template.iter().enumerate() {
@@ -177,7 +185,8 @@ impl RotationConsumer {
                     mean_over(&p.species[s].abs_omega_z, &dense) / half(p)
                 }),
                 ratio_signed_to_minus_half_shear: per_set(&|p| {
-                    mean_over(&p.species[s].omega_z, &dense) / (-0.5 * mean_over(&p.gamma_dot, &dense))
+                    mean_over(&p.species[s].omega_z, &dense)
+                        / (-0.5 * mean_over(&p.gamma_dot, &dense))
                 }),
             })
             .collect();
@@ -241,11 +250,18 @@ impl Consumer for RotationConsumer {
         let dir = &self.out_dir;
         common::write_csv(&dir.join("rotation.csv"), &cols)?;
         common::write_json(&dir.join("rotation.json"), &report)?;
-        let col = |name: &str| cols.iter().find(|c| c.header.starts_with(&format!("{name} [")));
+        let col = |name: &str| {
+            cols.iter()
+                .find(|c| c.header.starts_with(&format!("{name} [")))
+        };
         let mut series = Vec::new();
         if let Some(y) = col("y_mid") {
             let pts = |c: &Column| -> Vec<(f64, f64)> {
-                y.values.iter().copied().zip(c.values.iter().copied()).collect()
+                y.values
+                    .iter()
+                    .copied()
+                    .zip(c.values.iter().copied())
+                    .collect()
             };
             for sp in &report.species {
                 let l = &sp.letter;
@@ -274,7 +290,12 @@ impl Consumer for RotationConsumer {
         let r: Vec<String> = report
             .species
             .iter()
-            .map(|s| format!("{}: |w_z|/(|gd|/2) = {:.4}", s.letter, s.ratio_abs_to_half_shear.mean))
+            .map(|s| {
+                format!(
+                    "{}: |w_z|/(|gd|/2) = {:.4}",
+                    s.letter, s.ratio_abs_to_half_shear.mean
+                )
+            })
             .collect();
         Ok(format!("rotation: {} -> {}", r.join(", "), dir.display()))
     }
@@ -294,7 +315,8 @@ mod tests {
                 let bodies: Vec<Body> = (0..3000u32)
                     .map(|i| {
                         let y = rng.range(0.0, 20.0);
-                        let mut b = Body::at(i, i % 2, [rng.range(0.0, 10.0), y, rng.range(0.0, 10.0)]);
+                        let mut b =
+                            Body::at(i, i % 2, [rng.range(0.0, 10.0), y, rng.range(0.0, 10.0)]);
                         b.v = [a * y, 0.0, 0.0];
                         b.w = [0.0, 0.0, -0.5 * a];
                         b
@@ -311,11 +333,17 @@ mod tests {
             assert!((sp.abs_omega_z.mean - 0.5 * a).abs() < 1e-12);
             assert!((sp.omega_z.mean + 0.5 * a).abs() < 1e-12);
             // γ̇ is a up to the noise of slab-mean heights.
-            assert!((sp.ratio_abs_to_half_shear.mean - 1.0).abs() < 0.02, "{sp:?}");
+            assert!(
+                (sp.ratio_abs_to_half_shear.mean - 1.0).abs() < 0.02,
+                "{sp:?}"
+            );
             assert!((sp.ratio_signed_to_minus_half_shear.mean - 1.0).abs() < 0.02);
         }
         assert!((rep.half_abs_gamma_dot.mean - 0.5 * a).abs() < 0.01);
-        let w = cols.iter().find(|c| c.header == "abs_omega_z_B [sqrt(g/d)]").unwrap();
+        let w = cols
+            .iter()
+            .find(|c| c.header == "abs_omega_z_B [sqrt(g/d)]")
+            .unwrap();
         assert!(w.values.iter().all(|v| (v - 0.5 * a).abs() < 1e-12));
         assert!(rep.sign_convention.contains("-gamma_dot/2"));
         tu::assert_svg(&dir.path().join("rotation.svg"));

@@ -6,10 +6,13 @@
 //!   fitted (the theory holds in the dense flowing layer);
 //! - the **rising species** is decided from the data: the one whose concentration increases with
 //!   height (sign of a straight-line fit of φ_B/φ against y over the dense slabs);
-//! - `f̄` is that species' layer mean, volume-weighted over the slabs with centres in
-//!   `[y_min, y_min + δ]`: `f̄ = Σ φ_rise / Σ φ`;
+//! - `f̄` is that species' depth-averaged concentration: the mean of φ_rise/φ over the slabs
+//!   with centres in `[y_min, y_min + δ]` (the theory's constraint `∫₀¹ φ_rise/φ dy* = f̄`);
 //! - reported: `Pe ± err`, the mid-layer slope of the rising species' concentration per δ and per
 //!   d, the same slope for φ_B/φ (signed), and the centroid `y_G/δ` the fitted Pe implies.
+
+// Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
+#![allow(rustdoc::broken_intra_doc_links)]
 
 use serde::{Deserialize, Serialize};
 
@@ -27,7 +30,8 @@ pub struct SegregationSummary {
     /// species rises [1/d].
     #[serde(with = "nan_null")]
     pub trend_slope_conc_b: f64,
-    /// Layer mean f̄ of the rising species' concentration (volume-weighted over 0 ≤ y* ≤ 1).
+    /// Depth-averaged concentration f̄ of the rising species (mean of φ_rise/φ over the slabs
+    /// with 0 ≤ y* ≤ 1).
     #[serde(with = "nan_null")]
     pub fbar: f64,
     /// Fitted Péclet number Pe = qδ/D.
@@ -148,9 +152,10 @@ pub fn fit_segregation(
     let (mut num, mut den) = (0.0, 0.0);
     for k in 0..n {
         let y = ystar(k);
-        if (0.0..=1.0).contains(&y) {
-            num += at(rise, k);
-            den += at(0, k) + at(1, k);
+        let c = conc(rise, k);
+        if (0.0..=1.0).contains(&y) && c.is_finite() {
+            num += c;
+            den += 1.0;
         }
     }
     let fbar = if den > 0.0 { num / den } else { f64::NAN };

@@ -23,6 +23,7 @@
 //! dense_lo = 0.2
 //! dense_hi = 0.8
 //! [msd]
+//! sample_interval = 0.1
 //! max_lag_time = 10.0
 //! origin_every = 10
 //! lag_window = [2.0, 10.0]
@@ -36,6 +37,9 @@
 //! ```
 //!
 //! Units: length d, time √(d/g).
+
+// Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
+#![allow(rustdoc::broken_intra_doc_links)]
 
 use std::path::Path;
 
@@ -175,10 +179,14 @@ impl Default for AveragingConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MsdConfig {
-    /// Largest lag time [√(d/g)]; converted to frames with the header's dt × sample_every
-    /// (rounded up). Default 10.
+    /// Sampling interval of the MSD [√(d/g)]: every `stride`-th averaged frame is used, with
+    /// `stride = max(1, round(sample_interval / (dt × sample_every)))` (the cost of the estimator
+    /// grows with the number of samples per lag window). Default 0.1.
+    pub sample_interval: f64,
+    /// Largest lag time [√(d/g)]; converted to MSD samples (rounded up). Default 10.
     pub max_lag_time: f64,
-    /// A time origin every this many frames [frames]. Default 10.
+    /// A time origin every this many MSD samples [samples]. Default 10 (with the default
+    /// sampling: an origin every 1 √(d/g)).
     pub origin_every: usize,
     /// Lag-time window `[t_min, t_max]` of the straight-line fit, D = ½ slope [√(d/g)].
     /// Default [2, 10].
@@ -188,6 +196,7 @@ pub struct MsdConfig {
 impl Default for MsdConfig {
     fn default() -> Self {
         Self {
+            sample_interval: 0.1,
             max_lag_time: 10.0,
             origin_every: 10,
             lag_window: (2.0, 10.0),
@@ -333,6 +342,7 @@ impl AnalysisConfig {
             ));
         }
         let m = &self.msd;
+        positive("msd.sample_interval", m.sample_interval)?;
         positive("msd.max_lag_time", m.max_lag_time)?;
         if m.origin_every == 0 {
             return Err(range("msd.origin_every", 0, "integers >= 1"));

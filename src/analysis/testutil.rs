@@ -209,7 +209,10 @@ pub fn feed(c: &mut dyn Consumer, h: &proto::RunHeader, msgs: &[Message]) -> Str
 
 /// Frames as messages.
 pub fn messages(frames: Vec<proto::Frame>) -> Vec<Message> {
-    frames.into_iter().map(|f| Message::Frame(Arc::new(f))).collect()
+    frames
+        .into_iter()
+        .map(|f| Message::Frame(Arc::new(f)))
+        .collect()
 }
 
 /// Asserts that `path` is an SVG with text.
