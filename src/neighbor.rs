@@ -166,6 +166,32 @@ impl NeighborList {
         self.builds += 1;
     }
 
+    /// Whether the list is well formed for `n` spheres (rows monotone, partners in range and
+    /// after their row, arrays of matching lengths). A list from a checkpoint is checked with it.
+    pub fn is_consistent(&self, n: usize) -> bool {
+        let np = self.pair_j.len();
+        if self.row_start.is_empty() {
+            return np == 0;
+        }
+        self.row_start.len() == n + 1
+            && self.row_start[0] == 0
+            && self.row_start[n] as usize == np
+            && self.row_start.windows(2).all(|w| w[0] <= w[1])
+            && self.pair_i.len() == np
+            && self.image.len() == np
+            && self.image.iter().all(|&c| c < 9)
+            && (0..np).all(|k| {
+                let (i, j) = (self.pair_i[k] as usize, self.pair_j[k] as usize);
+                i < j
+                    && j < n
+                    && (self.row_start[i] as usize..self.row_start[i + 1] as usize).contains(&k)
+            })
+            && self.trans_start.len() == n + 1
+            && self.trans_pair.len() == np
+            && self.trans_pair.iter().all(|&k| (k as usize) < np)
+            && self.x_build.len() == n
+    }
+
     /// The image shift of pair k [d].
     #[inline(always)]
     pub fn shift(&self, k: usize) -> V3 {

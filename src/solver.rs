@@ -138,6 +138,14 @@ impl Solver {
         let np = st.nlist.n_pairs();
         let ns = st.sys.n_spheres();
         let frozen = frozen_list(&st.sys);
+        let mut st = st;
+        if !st.nlist.is_consistent(st.sys.n_spheres())
+            || st.history.shear.len() != st.nlist.n_pairs()
+        {
+            // a damaged list cannot be trusted: rebuild it at the first step
+            st.nlist = NeighborList::new(cfg.neighbor.skin);
+            st.history = ContactHistory::default();
+        }
         Ok(Solver {
             wall_on: cfg.chute.wall,
             escape_height: cfg.chute.escape_height,
@@ -325,25 +333,39 @@ impl Solver {
         let f = &mut sp.f;
         let t = &mut sp.t;
         let shear = &mut st.history.shear;
+        let n = pos.len();
+        assert!(kin.len() == n && f.len() == n && t.len() == n && nl.row_start.len() == n + 1);
         let mut max_ratio: f64 = 0.0;
-        for i in 0..pos.len() {
+        for i in 0..n {
             let ki = pos[i];
-            for k in nl.row_start[i] as usize..nl.row_start[i + 1] as usize {
-                let j = nl.pair_j[k] as usize;
-                let kj = &pos[j];
-                let del = vec3::sub(vec3::sub(ki.x, kj.x), nl.shift(k));
+            let (lo, hi) = (nl.row_start[i] as usize, nl.row_start[i + 1] as usize);
+            // f[i], t[i] hold the contributions of earlier rows; add this row's in order
+            let mut fi = f[i];
+            let mut ti = t[i];
+            for (k, ((&j, &im), sh)) in (lo..hi).zip(
+                nl.pair_j[lo..hi]
+                    .iter()
+                    .zip(&nl.image[lo..hi])
+                    .zip(shear[lo..hi].iter_mut()),
+            ) {
+                let j = j as usize;
+                // SAFETY: every j < n (checked by `NeighborList::is_consistent` when a list comes
+                // from a checkpoint; true by construction otherwise), and j > i: no alias with row i.
+                let kj = unsafe { pos.get_unchecked(j) };
+                let del = vec3::sub(vec3::sub(ki.x, kj.x), nl.shift_table[im as usize]);
                 let rsq = vec3::norm2(del);
                 let radsum = ki.r + kj.r;
                 if rsq >= radsum * radsum {
-                    if shear[k] != [0.0; 3] {
-                        shear[k] = [0.0; 3];
+                    if *sh != [0.0; 3] {
+                        *sh = [0.0; 3];
                     }
                     if store {
                         self.pair_touch[k] = false;
                     }
                     continue;
                 }
-                let (vi, vj) = (&kin[i], &kin[j]);
+                let vi = &kin[i];
+                let vj = unsafe { kin.get_unchecked(j) };
                 let pidx = vi.sp as usize * ns + vj.sp as usize;
                 let vr = vec3::sub(vi.v, vj.v);
                 let wsum = vec3::add(vec3::scale(vi.w, ki.r), vec3::scale(vj.w, kj.r));
@@ -356,14 +378,18 @@ impl Solver {
                     radsum,
                     vr,
                     wsum,
-                    &mut shear[k],
+                    sh,
                     dt,
                     update,
                 );
-                f[i] = vec3::add(f[i], ff);
-                f[j] = vec3::sub(f[j], ff);
-                t[i] = vec3::sub(t[i], vec3::scale(ww, ki.r));
-                t[j] = vec3::sub(t[j], vec3::scale(ww, kj.r));
+                fi = vec3::add(fi, ff);
+                ti = vec3::sub(ti, vec3::scale(ww, ki.r));
+                unsafe {
+                    let fj = f.get_unchecked_mut(j);
+                    *fj = vec3::sub(*fj, ff);
+                    let tj = t.get_unchecked_mut(j);
+                    *tj = vec3::sub(*tj, vec3::scale(ww, kj.r));
+                }
                 if store {
                     self.pair_touch[k] = true;
                     self.pair_force[k] = ff;
@@ -371,6 +397,8 @@ impl Solver {
                 }
                 max_ratio = max_ratio.max(overlap / (2.0 * ki.r.min(kj.r)));
             }
+            f[i] = fi;
+            t[i] = ti;
         }
         max_ratio
     }

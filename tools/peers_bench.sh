@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Side-by-side throughput of granflow and LAMMPS on the same states, in one sitting.
+# Needs: `apt-get install -y lammps` (OpenMPI comes with it), a release build of granflow, and the
+# peers' reference directory (../shared/reference/lammps by default). Run it alone on the machine.
+# Usage: bash tools/peers_bench.sh [STEPS] [REPEATS] [REFDIR]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+STEPS=${1:-5000}
+REPS=${2:-3}
+REF=${3:-../shared/reference/lammps}
+DATA="$REF/data"
+GF=./target/release/granflow
+MPI="mpirun --allow-run-as-root --bind-to core"
+TMP=$(mktemp -d)
+printf "engine,deck,procs,rep,steps,wall_s,body_steps_per_s\n"
+for rep in $(seq 1 "$REPS"); do
+  for np in 1 2; do
+    for deck in spheres dumbbells; do
+      # LAMMPS: the peers' own deck, started from the timed state, STEPS steps ("Loop time").
+      $MPI -np "$np" lmp -in "$REF/in.chute_$deck" -var mode pour -var init "$DATA/${deck}_poured.data" \
+        -var nrun "$STEPS" -var rout "$TMP/r.restart" -log "$TMP/lmp.log" -screen none
+      loop=$(grep -m1 "^Loop time" "$TMP/lmp.log" | awk '{print $4}')
+      nb=$([ "$deck" = spheres ] && echo 11760 || echo 5880)
+      python3 -c "print('lammps,$deck,$np,$rep,$STEPS,%.3f,%.0f' % ($loop, $nb*$STEPS/$loop))"
+      # granflow: the same state, the same contact parameters, STEPS steps after 200 warm-up steps
+      line=$($GF bench --deck "$deck" --threads "$np" --steps "$STEPS" --warmup 200 --data "$DATA" 2>/dev/null | tail -1)
+      python3 -c "import json,sys; d=json.loads(sys.argv[1]); print('granflow,%s,%d,$rep,%d,%.3f,%.0f' % (d['deck'], d['threads'], d['steps'], d['wall_s'], d['body_steps_per_s']))" "$line"
+    done
+  done
+done
+rm -rf "$TMP"
