@@ -309,6 +309,9 @@ pub struct RecordConfig {
     pub viz_every: u64,
     /// zstd level 1..=19. Default 3.
     pub zstd_level: u32,
+    /// Publish and record a contact record (pair, force, branch vector) with every frame, so
+    /// stresses are spread along branch vectors across slabs (online and in replay). Default false.
+    pub contacts: bool,
 }
 
 impl Default for RecordConfig {
@@ -318,6 +321,7 @@ impl Default for RecordConfig {
             flush_every: 20,
             viz_every: 10,
             zstd_level: 3,
+            contacts: false,
         }
     }
 }
@@ -338,6 +342,9 @@ pub struct Config {
     pub init: InitConfig,
     #[serde(default)]
     pub record: RecordConfig,
+    /// `[analysis]`: the measurement consumers (see `src/analysis/settings.rs`).
+    #[serde(default)]
+    pub analysis: crate::analysis::settings::AnalysisConfig,
     #[serde(default = "default_species")]
     pub species: Vec<SpeciesConfig>,
 }
@@ -369,6 +376,7 @@ impl Default for Config {
             neighbor: NeighborConfig::default(),
             init: InitConfig::default(),
             record: RecordConfig::default(),
+            analysis: Default::default(),
             species: default_species(),
         }
     }
@@ -413,6 +421,9 @@ impl Config {
         if r.thermo_every == 0 {
             return Err(range_err("run.thermo_every", 0, "integers >= 1"));
         }
+        self.analysis
+            .validate()
+            .map_err(|e| ConfigError::Invalid(format!("analysis.{e}")))?;
         let rec = &self.record;
         if rec.flush_every == 0 {
             return Err(range_err("record.flush_every", 0, "integers >= 1"));

@@ -14,6 +14,7 @@ pub mod contact;
 pub mod integrate;
 pub mod lammps_data;
 pub mod neighbor;
+pub mod plot;
 pub mod proto;
 pub mod publish;
 pub mod record;

@@ -174,7 +174,8 @@ fn command(cli: Cli) -> Result<()> {
             let consumers =
                 granflow::publish::run_consumers(&solver.cfg, &out, solver.step_count());
             let mut publisher =
-                granflow::publish::FramePublisher::new(consumers, solver.cfg.run.sample_every);
+                granflow::publish::FramePublisher::new(consumers, solver.cfg.run.sample_every)
+                    .with_contacts(solver.cfg.record.contacts);
             let summary = run::run_solver(&mut solver, &opts, &mut publisher)?;
             for l in &summary.lines {
                 println!("{l}");
@@ -225,9 +226,20 @@ fn command(cli: Cli) -> Result<()> {
             let mut cfg = Config::from_toml(&rec.header().config_toml)
                 .context("the recording's embedded configuration")?;
             if let Some(p) = analysis {
-                let other = Config::from_file(&p)?;
-                cfg = Config { ..cfg };
-                let _ = other; // the [analysis] section is taken from here once analyses exist
+                let text = std::fs::read_to_string(&p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                #[derive(serde::Deserialize)]
+                struct OnlyAnalysis {
+                    #[serde(default)]
+                    analysis: granflow::analysis::settings::AnalysisConfig,
+                }
+                let parsed: OnlyAnalysis =
+                    toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+                parsed
+                    .analysis
+                    .validate()
+                    .map_err(|e| anyhow::anyhow!("{}: analysis.{e}", p.display()))?;
+                cfg.analysis = parsed.analysis;
             }
             drop(rec);
             let consumers = granflow::publish::replay_consumers(&cfg, &out);

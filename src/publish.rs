@@ -130,16 +130,62 @@ pub fn run_consumers(cfg: &Config, out: &Path, start_step: u64) -> Vec<Box<dyn C
             path: recording_path(out, start_step),
             flush_every: cfg.record.flush_every,
             viz_every: cfg.record.viz_every,
-            contacts: false,
+            contacts: cfg.record.contacts,
             zstd_level: cfg.record.zstd_level,
         })));
     }
+    v.extend(analysis_consumers(cfg, out, start_step));
     v
 }
 
-/// The consumers of an offline replay (the analyses; no recorder).
-pub fn replay_consumers(_cfg: &Config, _out: &Path) -> Vec<Box<dyn Consumer>> {
-    Vec::new()
+/// The analysis consumers of `cfg.analysis`, writing into `out/analysis` (or
+/// `out/analysis-from-<step>` for a resumed run).
+pub fn analysis_consumers(cfg: &Config, out: &Path, start_step: u64) -> Vec<Box<dyn Consumer>> {
+    let dir = if start_step == 0 {
+        out.join("analysis")
+    } else {
+        out.join(format!("analysis-from-{start_step}"))
+    };
+    crate::analysis::settings::build_consumers(&cfg.analysis, &dir)
+}
+
+/// The consumers of an offline replay: the analyses of `cfg.analysis` into `out/analysis`.
+pub fn replay_consumers(cfg: &Config, out: &Path) -> Vec<Box<dyn Consumer>> {
+    analysis_consumers(cfg, out, 0)
+}
+
+/// The contacts of the last step: body ids, the force on the first body, and the centroid
+/// separation x_i − x_j (minimum image) [mg, d]. Needs the pair forces of the last step.
+pub fn contact_record(solver: &Solver) -> proto::ContactRecord {
+    let sys = solver.sys();
+    let nl = &solver.st.nlist;
+    let sp = &sys.spheres;
+    let mut rec = proto::ContactRecord {
+        step: solver.step_count(),
+        time: solver.time(),
+        ..Default::default()
+    };
+    if !solver.pair_forces_valid {
+        return rec;
+    }
+    for k in 0..nl.n_pairs() {
+        if !solver.pair_touch[k] {
+            continue;
+        }
+        let (bi, bj) = (
+            sp.body[nl.pair_i[k] as usize] as usize,
+            sp.body[nl.pair_j[k] as usize] as usize,
+        );
+        let branch = crate::vec3::sub(
+            crate::vec3::sub(sys.bodies.x[bi], sys.bodies.x[bj]),
+            nl.shift(k),
+        );
+        rec.body_i.push(sys.bodies.id[bi]);
+        rec.body_j.push(sys.bodies.id[bj]);
+        rec.force.extend_from_slice(&solver.pair_force[k]);
+        rec.branch.extend_from_slice(&branch);
+    }
+    rec
 }
 
 /// Where a run's recording goes.
@@ -177,6 +223,7 @@ pub struct FramePublisher {
     sample_every: u64,
     capacity: usize,
     frames: u64,
+    contacts: bool,
 }
 
 impl FramePublisher {
@@ -187,13 +234,24 @@ impl FramePublisher {
             sample_every,
             capacity: crate::stream::DEFAULT_CAPACITY,
             frames: 0,
+            contacts: false,
         }
+    }
+
+    /// Also publish a [`proto::ContactRecord`] after every frame.
+    pub fn with_contacts(mut self, on: bool) -> FramePublisher {
+        self.contacts = on;
+        self
     }
 
     fn publish(&mut self, solver: &Solver) -> Result<(), RunError> {
         let hub = self.hub.as_mut().expect("started");
         hub.publish(Message::Frame(Arc::new(frame(solver))))
             .map_err(|e| RunError::Stream(e.to_string()))?;
+        if self.contacts {
+            hub.publish(Message::Contacts(Arc::new(contact_record(solver))))
+                .map_err(|e| RunError::Stream(e.to_string()))?;
+        }
         self.frames += 1;
         Ok(())
     }

@@ -36,11 +36,12 @@ use crate::plot::{self, Series, Style};
 use crate::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
-/// A diffusivity with its (regression) error.
+/// A value (diffusivity, slope or flux) with its (regression) error.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct DValue {
-    /// D [d·√(gd)] (= d²/√(d/g)); NaN/null if the fit failed.
-    pub d: Option<f64>,
+    /// The value (for D: d·√(gd) = d²/√(d/g); for the slope: 1/d; for S: √(gd)); null if the
+    /// fit failed.
+    pub value: Option<f64>,
     /// Its error.
     pub err: Option<f64>,
 }
@@ -48,10 +49,16 @@ pub struct DValue {
 impl DValue {
     fn new(d: f64, e: f64) -> DValue {
         let f = |v: f64| if v.is_finite() { Some(v) } else { None };
-        DValue { d: f(d), err: f(e) }
+        DValue {
+            value: f(d),
+            err: f(e),
+        }
     }
     fn nan() -> DValue {
-        DValue { d: None, err: None }
+        DValue {
+            value: None,
+            err: None,
+        }
     }
 }
 
@@ -421,7 +428,7 @@ impl DiffusivityConsumer {
                 }
                 if let Ok(f) = fit::linear_fit(&xs, &cs) {
                     slope = DValue::new(f.slope, f.slope_err);
-                    if let (Some(dm), Some(de)) = (mix_dense.d, mix_dense.err) {
+                    if let (Some(dm), Some(de)) = (mix_dense.value, mix_dense.err) {
                         let s = (dm * f.slope).abs();
                         let e = ((de * f.slope).powi(2) + (dm * f.slope_err).powi(2)).sqrt();
                         flux = DValue::new(s, e);
@@ -615,13 +622,13 @@ impl Consumer for DiffusivityConsumer {
         let ds: Vec<String> = r
             .species
             .iter()
-            .map(|s| format!("D_{} = {:?}", s.letter, s.whole_layer.d))
+            .map(|s| format!("D_{} = {:?}", s.letter, s.whole_layer.value))
             .collect();
         Ok(format!(
             "diffusivity: {} samples, {}; S = {:?} -> {}",
             r.samples,
             ds.join(", "),
-            r.segregation_flux.d,
+            r.segregation_flux.value,
             dir.display()
         ))
     }
@@ -664,14 +671,14 @@ mod tests {
         let mut c = DiffusivityConsumer::new(cfg(), dir.path());
         tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
         let r = c.result().unwrap().report;
-        let da = r.species[0].whole_layer.d.unwrap();
-        let db = r.species[1].whole_layer.d.unwrap();
+        let da = r.species[0].whole_layer.value.unwrap();
+        let db = r.species[1].whole_layer.value.unwrap();
         assert!((da / d_a - 1.0).abs() < 0.03, "D_A = {da}");
         assert!((db / d_b - 1.0).abs() < 0.03, "D_B = {db}");
         // Dense-region values and the mixture are consistent too (looser: fewer samples).
-        let pa = r.species[0].dense_pooled.d.unwrap();
+        let pa = r.species[0].dense_pooled.value.unwrap();
         assert!((pa / d_a - 1.0).abs() < 0.06, "{pa}");
-        let mix = r.mixture_dense.d.unwrap();
+        let mix = r.mixture_dense.value.unwrap();
         assert!(mix > d_b && mix < d_a, "{mix}");
         // Per-slab D in the middle of the layer.
         let csv = std::fs::read_to_string(dir.path().join("diffusivity.csv")).unwrap();
@@ -680,7 +687,7 @@ mod tests {
         let row: Vec<&str> = csv.lines().nth(10).unwrap().split(',').collect();
         let d10: f64 = row[ia].parse().unwrap();
         assert!((d10 / d_a - 1.0).abs() < 0.2, "{d10}");
-        assert!(r.segregation_flux.d.is_some());
+        assert!(r.segregation_flux.value.is_some());
         let msd = std::fs::read_to_string(dir.path().join("msd.csv")).unwrap();
         assert!(msd.starts_with("lag [sqrt(d/g)],msd_A [d^2],n_A [-],msd_B [d^2]"));
         assert_eq!(msd.lines().count(), 31);
@@ -701,7 +708,7 @@ mod tests {
         assert_eq!(r.stride, 2);
         assert_eq!(r.samples, 300);
         assert_eq!(r.max_lag_samples, 15);
-        let da = r.species[0].whole_layer.d.unwrap();
+        let da = r.species[0].whole_layer.value.unwrap();
         assert!((da / d_a - 1.0).abs() < 0.05, "{da}");
     }
 

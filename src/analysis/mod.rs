@@ -1,4 +1,15 @@
-//! Measurements on the frame stream and the estimators behind them.
+//! Measurements on the frame stream (each a [`crate::stream::Consumer`], online or in replay) and
+//! the estimators behind them.
 
+pub mod centroid;
+pub mod common;
+pub mod diffusivity;
 pub mod fit;
 pub mod msd;
+pub mod profiles;
+pub mod rheology;
+pub mod rotation;
+pub mod segregation;
+pub mod settings;
+#[cfg(test)]
+mod testutil;
