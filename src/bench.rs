@@ -183,8 +183,12 @@ pub fn bench(
     solver.timers = Default::default();
     let builds0 = solver.st.nlist.builds;
     let t0 = Instant::now();
-    for _ in 0..steps {
-        solver.step()?;
+    for k in 0..steps {
+        if k + 1 < steps {
+            solver.step_fused()?;
+        } else {
+            solver.step()?;
+        }
     }
     let wall = t0.elapsed().as_secs_f64();
     let (bodies, spheres) = solver.counts();

@@ -166,3 +166,152 @@ pub fn final_integrate(sys: &mut System, dt: f64, gravity: V3, kick: bool) {
             *om = angular_velocity(s, *q, *l);
         });
 }
+
+/// Raw pointers into the body and sphere arrays for [`fused_final_initial`], which writes each
+/// body's entries and its own contiguous range of spheres from one parallel task per body.
+struct Arrays {
+    v: *mut V3,
+    l: *mut V3,
+    omega: *mut V3,
+    f: *mut V3,
+    t: *mut V3,
+    x: *mut V3,
+    q: *mut [f64; 4],
+    pos: *mut crate::state::Pos,
+    kin: *mut crate::state::Kin,
+    sf: *mut V3,
+    st: *mut V3,
+}
+// SAFETY: every task touches only the entries of its own body and of that body's spheres
+// (disjoint ranges: the spheres of body b are first_sphere[b]..first_sphere[b] + n_b).
+unsafe impl Sync for Arrays {}
+unsafe impl Send for Arrays {}
+
+/// [`final_integrate`] of this step followed by [`initial_integrate`] and
+/// [`System::update_spheres`] of the next one, in a single pass over the bodies: the same
+/// floating-point operations in the same order, so the trajectory has the same bits, with half the
+/// memory traffic. Returns what `update_spheres` returns.
+pub fn fused_final_initial(
+    sys: &mut System,
+    dt: f64,
+    gravity: V3,
+    x_build: &[V3],
+) -> (f64, Option<usize>) {
+    let nb = sys.n_bodies();
+    let ns = sys.n_spheres();
+    assert!(x_build.len() == ns && sys.spheres.pos.len() == ns && sys.spheres.kin.len() == ns);
+    assert!(sys.spheres.f.len() == ns && sys.spheres.t.len() == ns);
+    let species = &sys.species;
+    let b = &mut sys.bodies;
+    let s = &mut sys.spheres;
+    let first = &b.first_sphere;
+    let bsp = &b.species;
+    let a = Arrays {
+        v: b.v.as_mut_ptr(),
+        l: b.l.as_mut_ptr(),
+        omega: b.omega.as_mut_ptr(),
+        f: b.f.as_mut_ptr(),
+        t: b.t.as_mut_ptr(),
+        x: b.x.as_mut_ptr(),
+        q: b.q.as_mut_ptr(),
+        pos: s.pos.as_mut_ptr(),
+        kin: s.kin.as_mut_ptr(),
+        sf: s.f.as_mut_ptr(),
+        st: s.t.as_mut_ptr(),
+    };
+    let a = &a;
+    (0..nb)
+        .into_par_iter()
+        .with_min_len(1024)
+        .map(|bi| {
+            let sp = &species[bsp[bi] as usize];
+            let f0 = first[bi] as usize;
+            let n = sp.radii.len();
+            assert!(f0 + n <= ns);
+            // SAFETY: see `Arrays`; indices checked above.
+            unsafe {
+                if !sp.frozen {
+                    let (v, l, om) = (&mut *a.v.add(bi), &mut *a.l.add(bi), &mut *a.omega.add(bi));
+                    let (f, t, x, q) = (
+                        &mut *a.f.add(bi),
+                        &mut *a.t.add(bi),
+                        &mut *a.x.add(bi),
+                        &mut *a.q.add(bi),
+                    );
+                    // final_integrate
+                    if sp.spherical {
+                        *f = vec3::add(*a.sf.add(f0), vec3::scale(gravity, sp.mass));
+                        *t = *a.st.add(f0);
+                    } else {
+                        let mut ft = vec3::scale(gravity, sp.mass);
+                        let mut tt = [0.0; 3];
+                        for k in f0..f0 + n {
+                            let fk = *a.sf.add(k);
+                            ft = vec3::add(ft, fk);
+                            let arm = vec3::sub((*a.pos.add(k)).x, *x);
+                            tt = vec3::add(tt, vec3::add(*a.st.add(k), vec3::cross(arm, fk)));
+                        }
+                        *f = ft;
+                        *t = tt;
+                    }
+                    let hm = 0.5 * dt / sp.mass;
+                    for k in 0..3 {
+                        v[k] += hm * f[k];
+                        l[k] += 0.5 * dt * t[k];
+                    }
+                    // initial_integrate of the next step
+                    for k in 0..3 {
+                        v[k] += hm * f[k];
+                        x[k] += dt * v[k];
+                        l[k] += 0.5 * dt * t[k];
+                    }
+                    if !sp.spherical {
+                        *q = match sp.symmetry_axis {
+                            Some(k) => symmetric_top_rotation(*q, *l, &sp.inertia, k, dt),
+                            None => free_rotation(*q, *l, &sp.inertia, dt),
+                        };
+                    }
+                    *om = angular_velocity(sp, *q, *l);
+                }
+                // update_spheres of the next step
+                let (x, q, v, om) = (*a.x.add(bi), *a.q.add(bi), *a.v.add(bi), *a.omega.add(bi));
+                let mut d2max = 0.0f64;
+                let mut bad = None;
+                for (c, k) in (f0..f0 + n).enumerate() {
+                    *a.sf.add(k) = [0.0; 3];
+                    *a.st.add(k) = [0.0; 3];
+                    let p = &mut *a.pos.add(k);
+                    if !sp.frozen {
+                        let kk = &mut *a.kin.add(k);
+                        if sp.spherical {
+                            p.x = x;
+                            kk.v = v;
+                        } else {
+                            let arm = vec3::mat_vec(&vec3::qmat(q), sp.offsets[c]);
+                            p.x = vec3::add(x, arm);
+                            kk.v = vec3::add(v, vec3::cross(om, arm));
+                        }
+                        kk.w = om;
+                    }
+                    let d2 = vec3::norm2(vec3::sub(p.x, x_build[k]));
+                    if d2.is_finite() {
+                        d2max = d2max.max(d2);
+                    } else if bad.is_none() {
+                        bad = Some(k);
+                    }
+                }
+                (d2max, bad)
+            }
+        })
+        .reduce(
+            || (0.0, None),
+            |a, b| {
+                let bad = match (a.1, b.1) {
+                    (Some(x), Some(y)) => Some(x.min(y)),
+                    (x, None) => x,
+                    (None, y) => y,
+                };
+                (a.0.max(b.0), bad)
+            },
+        )
+}

@@ -88,6 +88,9 @@ pub struct Solver {
     pub pair_forces_valid: bool,
     /// Indices of the frozen spheres (base force), refreshed at each rebuild.
     frozen_spheres: Vec<u32>,
+    /// The next step's first half, done by [`Solver::step_fused`]: (max squared displacement,
+    /// first non-finite sphere).
+    prestep: Option<(f64, Option<usize>)>,
     wall_on: bool,
     escape_height: f64,
 }
@@ -162,6 +165,7 @@ impl Solver {
             keep_pair_forces: false,
             pair_forces_valid: false,
             frozen_spheres: frozen,
+            prestep: None,
             wall_force: vec![[0.0; 3]; ns],
         })
     }
@@ -209,11 +213,33 @@ impl Solver {
         self.frozen_spheres = frozen_list(&st.sys);
     }
 
-    /// Advance one step.
+    /// Advance one step; afterwards the state is synchronised (positions and velocities at the
+    /// same time), as outputs and checkpoints need.
     pub fn step(&mut self) -> Result<(), SolverError> {
+        self.advance(false)
+    }
+
+    /// Advance one step and already begin the next one (its first half kick, drift and sphere
+    /// update) in the same pass over memory. The trajectory is bit-identical to [`Solver::step`];
+    /// the state in between is not synchronised, so no output may read it until a plain `step`.
+    pub fn step_fused(&mut self) -> Result<(), SolverError> {
+        self.advance(true)
+    }
+
+    /// Whether the state is synchronised (no fused half step pending).
+    pub fn is_synced(&self) -> bool {
+        self.prestep.is_none()
+    }
+
+    fn advance(&mut self, fuse: bool) -> Result<(), SolverError> {
         let t0 = Instant::now();
-        integrate::initial_integrate(&mut self.st.sys, self.dt);
-        let (d2, bad) = self.st.sys.update_spheres(Some(&self.st.nlist.x_build));
+        let (d2, bad) = match self.prestep.take() {
+            Some(p) => p,
+            None => {
+                integrate::initial_integrate(&mut self.st.sys, self.dt);
+                self.st.sys.update_spheres(Some(&self.st.nlist.x_build))
+            }
+        };
         let t1 = Instant::now();
         self.timers.integrate += (t1 - t0).as_secs_f64();
         if let Some(s) = bad {
@@ -234,7 +260,16 @@ impl Solver {
         self.compute_forces(true)?;
         let t4 = Instant::now();
         self.timers.contacts += (t4 - t3).as_secs_f64();
-        integrate::final_integrate(&mut self.st.sys, self.dt, self.gravity, true);
+        if fuse {
+            self.prestep = Some(integrate::fused_final_initial(
+                &mut self.st.sys,
+                self.dt,
+                self.gravity,
+                &self.st.nlist.x_build,
+            ));
+        } else {
+            integrate::final_integrate(&mut self.st.sys, self.dt, self.gravity, true);
+        }
         self.timers.integrate += t4.elapsed().as_secs_f64();
         Ok(())
     }

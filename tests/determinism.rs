@@ -108,3 +108,36 @@ fn restart_continues_bit_identically() {
     let b = std::fs::read_to_string(split.join("energy.csv")).unwrap();
     assert_eq!(a, b);
 }
+
+#[test]
+fn fused_steps_give_the_same_bits_as_plain_steps() {
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let (a, b) = pool.install(|| {
+            let mk = || {
+                let cfg = mixed_chute();
+                let sys = granflow::chute::build_system(&cfg).unwrap();
+                Solver::new(cfg, sys).unwrap()
+            };
+            let mut a = mk();
+            let mut b = mk();
+            run(&mut a, 12000);
+            for k in 0..12000 {
+                if k % 1000 == 999 {
+                    b.step().unwrap();
+                    assert!(b.is_synced());
+                } else {
+                    b.step_fused().unwrap();
+                }
+            }
+            (state_bytes(&a), state_bytes(&b))
+        });
+        assert!(
+            a == b,
+            "fused stepping changed the trajectory ({threads} threads)"
+        );
+    }
+}
