@@ -54,6 +54,7 @@ impl NeighborList {
 
     /// Build the list from scratch. Pairs of the same body and pairs of two frozen spheres are
     /// excluded; a pair is listed when r < R_i + R_j + skin.
+    #[allow(clippy::needless_range_loop)] // i indexes several arrays
     pub fn build(&mut self, sp: &Spheres, sim_box: &SimBox) {
         let n = sp.pos.len();
         let skin = self.skin;

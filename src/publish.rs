@@ -271,13 +271,13 @@ impl StepObserver for FramePublisher {
     }
 
     fn before_step(&mut self, solver: &mut Solver) {
-        if (solver.step_count() + 1) % self.sample_every == 0 {
+        if (solver.step_count() + 1).is_multiple_of(self.sample_every) {
             solver.request_pair_forces();
         }
     }
 
     fn after_step(&mut self, solver: &Solver) -> Result<(), RunError> {
-        if solver.step_count() % self.sample_every == 0 {
+        if solver.step_count().is_multiple_of(self.sample_every) {
             self.publish(solver)?;
         }
         Ok(())

@@ -214,7 +214,7 @@ pub fn run_solver(
                 break;
             }
             let step = solver.step_count();
-            if step % cfg.run.thermo_every == 0 {
+            if step.is_multiple_of(cfg.run.thermo_every) {
                 let f = solver.st.base_force;
                 let _ = writeln!(
                     thermo,
@@ -231,7 +231,7 @@ pub fn run_solver(
                 result = Err(e);
                 break;
             }
-            if cfg.run.checkpoint_every > 0 && step % cfg.run.checkpoint_every == 0 {
+            if cfg.run.checkpoint_every > 0 && step.is_multiple_of(cfg.run.checkpoint_every) {
                 if let Err(e) = checkpoint::save(&out.join("checkpoint"), &cfg, &solver.st) {
                     result = Err(e.into());
                     break;

@@ -190,7 +190,7 @@ impl Solver {
         st.sys.wrap();
         let sort_every = self.cfg.neighbor.sort_every;
         let old_index = st.index_of_id.clone();
-        if sort_every > 0 && st.nlist.builds % sort_every == 0 {
+        if sort_every > 0 && st.nlist.builds.is_multiple_of(sort_every) {
             sort_bodies_by_cell(&mut st.sys, self.cfg.neighbor.skin);
             for (k, &id) in st.sys.spheres.id.iter().enumerate() {
                 st.index_of_id[id as usize] = k as u32;

@@ -2,6 +2,8 @@
 //! velocity profile.
 
 use granflow::config::Config;
+use granflow::publish::FramePublisher;
+use granflow::run::StepObserver;
 use granflow::solver::Solver;
 
 #[test]
@@ -15,14 +17,26 @@ fn steady_chute_base_traction_balances_weight() {
         .display()
         .to_string();
     cfg.species[0].count = 640;
+    cfg.analysis.averaging.t_start = 40.0;
+    cfg.analysis.consumers.centroids = false;
+    cfg.analysis.consumers.diffusivity = false;
+    cfg.analysis.consumers.rotation = false;
+    cfg.run.sample_every = 200;
     cfg.validate().unwrap();
+    let dir = tempfile::tempdir().unwrap();
     let sys = granflow::chute::build_system(&cfg).unwrap();
     let mut s = Solver::new(cfg.clone(), sys).unwrap();
+    // the profiles consumer measures mu = |tau_xy|/P online, from the frames
+    let consumers = granflow::publish::analysis_consumers(&cfg, dir.path(), 0);
+    let mut publisher = FramePublisher::new(consumers, cfg.run.sample_every).with_contacts(true);
+    publisher.start(&s).unwrap();
     let beta = cfg.chute.angle_deg.to_radians();
     let steps = |t: f64| (t / cfg.run.dt).round() as u64;
     let (t_settle, t_avg) = (40.0, 40.0);
     for _ in 0..steps(t_settle) {
+        publisher.before_step(&mut s);
         s.step().unwrap();
+        publisher.after_step(&s).unwrap();
     }
     let mass: f64 = {
         let sys = s.sys();
@@ -40,7 +54,9 @@ fn steady_chute_base_traction_balances_weight() {
     let mut ke = Vec::new();
     let area = cfg.chute.lx * cfg.chute.lz;
     for k in 0..steps(t_avg) {
+        publisher.before_step(&mut s);
         s.step().unwrap();
+        publisher.after_step(&s).unwrap();
         fx += s.st.base_force[0];
         fy += s.st.base_force[1];
         n += 1.0;
@@ -98,4 +114,56 @@ fn steady_chute_base_traction_balances_weight() {
     for k in 2..8 {
         assert!(v[k + 1] > v[k], "vx not increasing at y = {k}: {v:?}");
     }
+    // the profiles consumer: depth-averaged mu over the dense region equals tan beta (3 %)
+    publisher.finish(&s).unwrap();
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("analysis").join("profiles.json")).unwrap(),
+    )
+    .unwrap();
+    let mu = summary["mu"]["mean"].as_f64().unwrap();
+    println!(
+        "profiles: mu = {mu:.4} (tan beta {:.4}), phi = {}, I = {}",
+        beta.tan(),
+        summary["phi"]["mean"],
+        summary["inertial_number"]["mean"]
+    );
+    // the exact balance: |sigma_xy| / sigma_yy = tan beta at every depth, so in the dense region
+    let text = std::fs::read_to_string(dir.path().join("analysis").join("profiles.csv")).unwrap();
+    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
+    let head: Vec<String> = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(|h| h.split(" [").next().unwrap().trim().to_string())
+        .collect();
+    let col = |name: &str| head.iter().position(|h| h == name).unwrap();
+    let (cy, cxy, cyy) = (col("y_mid"), col("tau_xy"), col("sigma_yy"));
+    let lo = summary["dense_region"][0].as_f64().unwrap();
+    let hi = summary["dense_region"][1].as_f64().unwrap();
+    let (mut txy, mut syy) = (0.0, 0.0);
+    for l in lines {
+        let v: Vec<f64> = l
+            .split(',')
+            .map(|x| x.trim().parse().unwrap_or(f64::NAN))
+            .collect();
+        if v[cy] >= lo && v[cy] <= hi {
+            txy += v[cxy].abs();
+            syy += v[cyy];
+        }
+    }
+    println!(
+        "dense region {lo:.2}..{hi:.2}: |tau_xy|/sigma_yy = {:.4}",
+        txy / syy
+    );
+    assert!(
+        (txy / syy / beta.tan() - 1.0).abs() < 0.03,
+        "|tau_xy|/sigma_yy {} vs tan beta",
+        txy / syy
+    );
+    // mu = |tau_xy|/P with P = tr(sigma)/3 is larger by the normal-stress differences (~3 %)
+    assert!(
+        (mu / beta.tan() - 1.0).abs() < 0.05,
+        "bulk mu {mu} vs tan beta {}",
+        beta.tan()
+    );
 }

@@ -41,7 +41,7 @@ fn small_run_config() -> Config {
 fn frames_of(msgs: &[Message]) -> Vec<Vec<u8>> {
     msgs.iter()
         .filter_map(|m| m.as_frame())
-        .map(|f| prost::Message::encode_to_vec(f))
+        .map(prost::Message::encode_to_vec)
         .collect()
 }
 

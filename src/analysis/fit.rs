@@ -1152,7 +1152,7 @@ pub fn fit_mu_i(i: &[f64], mu: &[f64]) -> Result<MuIFit, FitError> {
         let i0 = 10f64.powf(-4.0 + k as f64 * 0.1);
         let g: Vec<f64> = i.iter().map(|&x| x / (x + i0)).collect();
         if let Ok(lf) = linear_fit(&g, mu) {
-            if best.map_or(true, |b| lf.ssr < b.3) {
+            if best.is_none_or(|b| lf.ssr < b.3) {
                 best = Some((lf.intercept, lf.intercept + lf.slope, i0, lf.ssr));
             }
         }
@@ -1217,7 +1217,7 @@ pub fn fit_phi_i(i: &[f64], phi: &[f64]) -> Result<PhiIFit, FitError> {
         let e = 0.05 * k as f64;
         let g: Vec<f64> = i.iter().map(|&x| x.powf(e)).collect();
         if let Ok(lf) = linear_fit(&g, phi) {
-            if best.map_or(true, |b| lf.ssr < b.3) {
+            if best.is_none_or(|b| lf.ssr < b.3) {
                 best = Some((lf.intercept, -lf.slope, e, lf.ssr));
             }
         }

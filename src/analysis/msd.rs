@@ -291,7 +291,7 @@ impl MsdEstimator {
                 break;
             }
         }
-        if k % self.origin_every as u64 == 0 {
+        if k.is_multiple_of(self.origin_every as u64) {
             let mut o = self.spare.take().unwrap_or_else(|| Origin {
                 push_index: 0,
                 t: 0.0,

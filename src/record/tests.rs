@@ -446,7 +446,7 @@ fn truncated_file_is_recovered_with_a_warning() {
             assert_eq!(&encoded(a), b);
         }
         let nf = n_frames(&msgs);
-        assert!(nf > 0 && nf % 5 == 0, "cut {cut}: {nf} frames");
+        assert!(nf > 0 && nf.is_multiple_of(5), "cut {cut}: {nf} frames");
         assert_eq!(r.frames, nf as u64);
         if cut == bytes.len() / 2 {
             assert!(nf < 20);

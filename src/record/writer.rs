@@ -312,14 +312,14 @@ impl Open {
         self.frames += 1;
         self.last_frame_step = Some(frame.step);
         if let (Some(scene), Some(ch)) = (&self.scene, self.viz_channel) {
-            if index % opts.viz_every == 0 {
+            if index.is_multiple_of(opts.viz_every) {
                 let update = scene.scene(frame, t)?;
                 self.write(ch, self.viz_seq, t, &update)?;
                 self.viz_seq = self.viz_seq.wrapping_add(1);
                 self.scenes += 1;
             }
         }
-        if opts.flush_every > 0 && self.frames % opts.flush_every == 0 {
+        if opts.flush_every > 0 && self.frames.is_multiple_of(opts.flush_every) {
             self.writer.flush()?;
         }
         Ok(())

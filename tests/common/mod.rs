@@ -29,8 +29,10 @@ pub fn dumbbell_species(name: &str, d: f64, lambda: f64) -> SpeciesConfig {
 
 /// A config with no base, no gravity and no plate, in a `l` × `l` box.
 pub fn empty_config(species: Vec<SpeciesConfig>, l: f64) -> Config {
-    let mut cfg = Config::default();
-    cfg.species = species;
+    let mut cfg = Config {
+        species,
+        ..Default::default()
+    };
     cfg.chute.base = BaseKind::Flat;
     cfg.chute.wall = false;
     cfg.chute.gravity = 0.0;
