@@ -170,25 +170,42 @@ pub fn deck_solver(
     Ok(Solver::new(cfg, sys)?)
 }
 
-/// Run `warmup` untimed then `steps` timed steps on the current rayon pool.
+/// Run `warmup` untimed then `steps` timed steps on the current rayon pool. With an observer
+/// (the frame publisher of a recorded run with analyses), it sees every step it asks to sync on.
 pub fn bench(
     deck: &str,
     solver: &mut Solver,
     warmup: u64,
     steps: u64,
+    mut observer: Option<&mut dyn crate::run::StepObserver>,
 ) -> Result<BenchResult, RunError> {
     for _ in 0..warmup {
         solver.step()?;
     }
+    if let Some(o) = observer.as_deref_mut() {
+        o.start(solver)?;
+    }
+    let sample = solver.cfg.run.sample_every;
     solver.timers = Default::default();
     let builds0 = solver.st.nlist.builds;
     let t0 = Instant::now();
     for k in 0..steps {
-        if k + 1 < steps {
-            solver.step_fused()?;
-        } else {
-            solver.step()?;
+        let next = solver.step_count() + 1;
+        let sync = k + 1 == steps || (observer.is_some() && next % sample == 0);
+        if let Some(o) = observer.as_deref_mut() {
+            o.before_step(solver);
         }
+        if sync {
+            solver.step()?;
+            if let Some(o) = observer.as_deref_mut() {
+                o.after_step(solver)?;
+            }
+        } else {
+            solver.step_fused()?;
+        }
+    }
+    if let Some(o) = observer {
+        o.finish(solver)?;
     }
     let wall = t0.elapsed().as_secs_f64();
     let (bodies, spheres) = solver.counts();

@@ -53,6 +53,10 @@ enum Cmd {
         /// Directory of the peers' LAMMPS data files (default: shared/reference/lammps/data found upwards).
         #[arg(long)]
         data: Option<PathBuf>,
+        /// Also record every 100 steps and run the analyses, into this (new) directory, to
+        /// measure what the stream costs.
+        #[arg(long)]
+        record: Option<PathBuf>,
         /// Verlet skin [d] (default: the peers' 0.2).
         #[arg(long)]
         skin: Option<f64>,
@@ -201,12 +205,22 @@ fn command(cli: Cli) -> Result<()> {
             data,
             cache,
             skin,
+            record,
         } => {
             let data = granflow::bench::find_data_dir(data.as_deref()).context(
                 "cannot find the peers' data directory shared/reference/lammps/data; pass --data DIR",
             )?;
             let mut solver = granflow::bench::deck_solver(&deck, &data, &cache, skin)?;
-            let r = granflow::bench::bench(&deck, &mut solver, warmup, steps)?;
+            let r = match &record {
+                None => granflow::bench::bench(&deck, &mut solver, warmup, steps, None)?,
+                Some(dir) => {
+                    run::prepare_out(dir, false)?;
+                    solver.cfg.run.sample_every = 100;
+                    let consumers = granflow::publish::run_consumers(&solver.cfg, dir, 0);
+                    let mut publisher = granflow::publish::FramePublisher::new(consumers, 100);
+                    granflow::bench::bench(&deck, &mut solver, warmup, steps, Some(&mut publisher))?
+                }
+            };
             eprintln!(
                 "{}: {:.2} M body-steps/s, {:.2} M sphere-steps/s on {} thread(s)",
                 deck,
