@@ -191,7 +191,7 @@ pub fn bench(
     let t0 = Instant::now();
     for k in 0..steps {
         let next = solver.step_count() + 1;
-        let sync = k + 1 == steps || (observer.is_some() && next % sample == 0);
+        let sync = k + 1 == steps || (observer.is_some() && next.is_multiple_of(sample));
         if let Some(o) = observer.as_deref_mut() {
             o.before_step(solver);
         }
