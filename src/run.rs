@@ -115,23 +115,9 @@ pub fn check_out(out: &Path, resume: bool) -> Result<(), RunError> {
 
 /// Create (or, when resuming, open) the output directory; refuses to overwrite anything.
 pub fn prepare_out(out: &Path, resume: bool) -> Result<(), RunError> {
+    check_out(out, resume)?;
     if resume {
-        if !out.join("checkpoint").join("state.bin").exists() {
-            return Err(out_err(out, "no checkpoint/state.bin to resume from"));
-        }
         return Ok(());
-    }
-    if out.exists() {
-        let non_empty = std::fs::read_dir(out)
-            .map_err(|e| out_err(out, e))?
-            .next()
-            .is_some();
-        if non_empty {
-            return Err(out_err(
-                out,
-                "exists and is not empty; choose another --out (nothing was overwritten)",
-            ));
-        }
     }
     std::fs::create_dir_all(out).map_err(|e| out_err(out, e))
 }

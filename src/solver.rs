@@ -9,6 +9,7 @@
 //! same bits.
 
 use crate::config::Config;
+use crate::contact::kernel::{self, Inputs, PairStore};
 use crate::contact::law::{l3_pair, DampingTable, LawParams};
 use crate::contact::ContactHistory;
 use crate::integrate;
@@ -304,23 +305,13 @@ impl Solver {
         Ok(())
     }
 
-    /// Contact forces and torques on every sphere, then totals with gravity on every body.
-    ///
-    /// With one thread the pairs are visited once, in list order, and their forces scattered to
-    /// both spheres at once. With more threads pass A evaluates the pairs in parallel into
-    /// per-pair slots and pass B gathers them per sphere, visiting the pairs of each sphere in
-    /// exactly the order of the serial scatter (first those where it is the second partner, by
-    /// pair index, then its own row, then the plate), so both paths give the same bits.
+    /// Contact forces and torques on every sphere (pairs, then the plate) and the base force.
+    /// The pair loop gives the same bits for any number of threads ([`crate::contact::kernel`]).
     pub fn compute_forces(&mut self, update_history: bool) -> Result<(), SolverError> {
-        let serial = rayon::current_num_threads() == 1;
-        let store = !serial || self.keep_pair_forces;
+        let store = self.keep_pair_forces;
         self.keep_pair_forces = false;
         self.pair_forces_valid = store;
-        let max_ratio = if serial {
-            self.forces_serial(update_history, store)
-        } else {
-            self.forces_parallel(update_history)
-        };
+        let max_ratio = self.forces(update_history, store, rayon::current_num_threads());
         let limit = self.cfg.run.max_overlap;
         if max_ratio > limit {
             return Err(self.overlap_error(max_ratio, limit));
@@ -354,178 +345,36 @@ impl Solver {
         }
     }
 
-    /// One pass over the list, scattering each pair's force to both spheres.
-    fn forces_serial(&mut self, update: bool, store: bool) -> f64 {
-        let dt = self.dt;
-        let law = self.law;
-        let damping = &self.damping;
-        let ns = damping.n_species;
+    /// The sphere–sphere forces ([`crate::contact::kernel`]): one block per thread.
+    fn forces(&mut self, update: bool, store: bool, blocks: usize) -> f64 {
         let st = &mut self.st;
-        let nl = &st.nlist;
         let sp = &mut st.sys.spheres;
-        let pos = &sp.pos;
-        let kin = &sp.kin;
-        let f = &mut sp.f;
-        let t = &mut sp.t;
-        let shear = &mut st.history.shear;
-        let n = pos.len();
-        assert!(kin.len() == n && f.len() == n && t.len() == n && nl.row_start.len() == n + 1);
-        let mut max_ratio: f64 = 0.0;
-        for i in 0..n {
-            let ki = pos[i];
-            let (lo, hi) = (nl.row_start[i] as usize, nl.row_start[i + 1] as usize);
-            // f[i], t[i] hold the contributions of earlier rows; add this row's in order
-            let mut fi = f[i];
-            let mut ti = t[i];
-            for (k, ((&j, &im), sh)) in (lo..hi).zip(
-                nl.pair_j[lo..hi]
-                    .iter()
-                    .zip(&nl.image[lo..hi])
-                    .zip(shear[lo..hi].iter_mut()),
-            ) {
-                let j = j as usize;
-                // SAFETY: every j < n (checked by `NeighborList::is_consistent` when a list comes
-                // from a checkpoint; true by construction otherwise), and j > i: no alias with row i.
-                let kj = unsafe { pos.get_unchecked(j) };
-                let del = vec3::sub(vec3::sub(ki.x, kj.x), nl.shift_table[im as usize]);
-                let rsq = vec3::norm2(del);
-                let radsum = ki.r + kj.r;
-                if rsq >= radsum * radsum {
-                    if *sh != [0.0; 3] {
-                        *sh = [0.0; 3];
-                    }
-                    if store {
-                        self.pair_touch[k] = false;
-                    }
-                    continue;
-                }
-                let vi = &kin[i];
-                let vj = unsafe { kin.get_unchecked(j) };
-                let pidx = vi.sp as usize * ns + vj.sp as usize;
-                let vr = vec3::sub(vi.v, vj.v);
-                let wsum = vec3::add(vec3::scale(vi.w, ki.r), vec3::scale(vj.w, kj.r));
-                let (ff, ww, overlap) = l3_pair(
-                    &law,
-                    damping.cn[pidx],
-                    damping.ct[pidx],
-                    del,
-                    rsq,
-                    radsum,
-                    vr,
-                    wsum,
-                    sh,
-                    dt,
-                    update,
-                );
-                fi = vec3::add(fi, ff);
-                ti = vec3::sub(ti, vec3::scale(ww, ki.r));
-                unsafe {
-                    let fj = f.get_unchecked_mut(j);
-                    *fj = vec3::sub(*fj, ff);
-                    let tj = t.get_unchecked_mut(j);
-                    *tj = vec3::sub(*tj, vec3::scale(ww, kj.r));
-                }
-                if store {
-                    self.pair_touch[k] = true;
-                    self.pair_force[k] = ff;
-                    self.pair_w[k] = ww;
-                }
-                max_ratio = max_ratio.max(overlap / (2.0 * ki.r.min(kj.r)));
-            }
-            f[i] = fi;
-            t[i] = ti;
-        }
-        max_ratio
-    }
-
-    /// Pass A (pairs in parallel into slots) and pass B (gather per sphere in serial order).
-    fn forces_parallel(&mut self, update: bool) -> f64 {
-        let dt = self.dt;
-        let law = self.law;
-        let damping = &self.damping;
-        let ns = damping.n_species;
-        let st = &mut self.st;
-        let nl = &st.nlist;
-        let pos = &st.sys.spheres.pos;
-        let kin = &st.sys.spheres.kin;
-        let max_ratio = (
-            &mut self.pair_force,
-            &mut self.pair_w,
-            &mut self.pair_touch,
-            &mut st.history.shear,
-            &nl.pair_i,
-            &nl.pair_j,
-            &nl.image,
-        )
-            .into_par_iter()
-            .with_min_len(2048)
-            .map(|(f, w, touch, shear, &i, &j, s)| {
-                let (ki, kj) = (&pos[i as usize], &pos[j as usize]);
-                let del = vec3::sub(vec3::sub(ki.x, kj.x), nl.shift_table[*s as usize]);
-                let rsq = vec3::norm2(del);
-                let radsum = ki.r + kj.r;
-                if rsq >= radsum * radsum {
-                    *touch = false;
-                    // as in the serial path: only a non-zero spring is reset (keeps −0.0 bits equal)
-                    if *shear != [0.0; 3] {
-                        *shear = [0.0; 3];
-                    }
-                    return 0.0;
-                }
-                let (vi, vj) = (&kin[i as usize], &kin[j as usize]);
-                let pidx = vi.sp as usize * ns + vj.sp as usize;
-                let vr = vec3::sub(vi.v, vj.v);
-                let wsum = vec3::add(vec3::scale(vi.w, ki.r), vec3::scale(vj.w, kj.r));
-                let (ff, ww, overlap) = l3_pair(
-                    &law,
-                    damping.cn[pidx],
-                    damping.ct[pidx],
-                    del,
-                    rsq,
-                    radsum,
-                    vr,
-                    wsum,
-                    shear,
-                    dt,
-                    update,
-                );
-                *touch = true;
-                *f = ff;
-                *w = ww;
-                overlap / (2.0 * ki.r.min(kj.r))
+        let inp = Inputs {
+            law: self.law,
+            damping: &self.damping,
+            nl: &st.nlist,
+            pos: &sp.pos,
+            kin: &sp.kin,
+            dt: self.dt,
+            update,
+        };
+        let store = if store {
+            Some(PairStore {
+                touch: &mut self.pair_touch,
+                force: &mut self.pair_force,
+                w: &mut self.pair_w,
             })
-            .reduce(|| 0.0, f64::max);
-        let pf = &self.pair_force;
-        let pw = &self.pair_w;
-        let pt = &self.pair_touch;
-        let sp = &mut st.sys.spheres;
-        let pos = &sp.pos;
-        (&mut sp.f, &mut sp.t)
-            .into_par_iter()
-            .enumerate()
-            .with_min_len(2048)
-            .for_each(|(p, (f, t))| {
-                let r = pos[p].r;
-                let mut fs = [0.0; 3];
-                let mut ts = [0.0; 3];
-                for &k in &nl.trans_pair[nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize]
-                {
-                    let k = k as usize;
-                    if pt[k] {
-                        fs = vec3::sub(fs, pf[k]);
-                        ts = vec3::sub(ts, vec3::scale(pw[k], r));
-                    }
-                }
-                for k in nl.row_start[p] as usize..nl.row_start[p + 1] as usize {
-                    if pt[k] {
-                        fs = vec3::add(fs, pf[k]);
-                        ts = vec3::sub(ts, vec3::scale(pw[k], r));
-                    }
-                }
-                *f = fs;
-                *t = ts;
-            });
-        max_ratio
+        } else {
+            None
+        };
+        kernel::accumulate(
+            &inp,
+            &mut sp.f,
+            &mut sp.t,
+            &mut st.history.shear,
+            store,
+            blocks,
+        )
     }
 
     /// The flat plate at y = 0 (same law, m_eff = body mass), added last to each sphere.

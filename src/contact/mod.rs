@@ -2,6 +2,7 @@
 //! ([`history`]).
 
 pub mod history;
+pub mod kernel;
 pub mod law;
 
 pub use history::ContactHistory;
