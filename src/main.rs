@@ -32,6 +32,9 @@ enum Cmd {
         /// Output directory (default: the next free runs/run-NNNN).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Write the recording here instead of DIR/trajectory.mcap (must not exist).
+        #[arg(long)]
+        record: Option<PathBuf>,
         /// Continue the run in this directory from its checkpoint.
         #[arg(long, conflicts_with_all = ["config", "out"])]
         resume: Option<PathBuf>,
@@ -112,8 +115,17 @@ fn command(cli: Cli) -> Result<()> {
             out,
             resume,
             quiet,
+            record,
             ..
         } => {
+            if let Some(r) = &record {
+                if r.exists() {
+                    bail!(
+                        "--record {}: the file exists (nothing was overwritten)",
+                        r.display()
+                    );
+                }
+            }
             let cfg = match &config {
                 Some(p) => Some(Config::from_file(p)?),
                 None => None,
@@ -168,15 +180,22 @@ fn command(cli: Cli) -> Result<()> {
             );
             eprintln!("granflow: {}", solver.damping.description);
             eprintln!("granflow: writing to {}", out.display());
-            if solver.cfg.record.enabled {
+            if solver.cfg.record.enabled || record.is_some() {
+                let path = record.clone().unwrap_or_else(|| {
+                    granflow::publish::recording_path(&out, solver.step_count())
+                });
                 eprintln!(
                     "granflow: recording to {} (about {:.1} MB)",
-                    granflow::publish::recording_path(&out, solver.step_count()).display(),
+                    path.display(),
                     granflow::publish::recording_estimate(&solver) as f64 / 1e6
                 );
             }
-            let consumers =
-                granflow::publish::run_consumers(&solver.cfg, &out, solver.step_count());
+            let consumers = granflow::publish::run_consumers_recording_to(
+                &solver.cfg,
+                &out,
+                solver.step_count(),
+                record.as_deref(),
+            );
             let mut publisher =
                 granflow::publish::FramePublisher::new(consumers, solver.cfg.run.sample_every)
                     .with_contacts(solver.cfg.record.contacts);

@@ -124,10 +124,22 @@ pub fn frame(solver: &Solver) -> proto::Frame {
 /// `trajectory.mcap` — or `trajectory-from-<step>.mcap` when a resumed run starts at `step` — into
 /// `out`.
 pub fn run_consumers(cfg: &Config, out: &Path, start_step: u64) -> Vec<Box<dyn Consumer>> {
+    run_consumers_recording_to(cfg, out, start_step, None)
+}
+
+/// [`run_consumers`], with the recording written to `record` instead of the default name.
+pub fn run_consumers_recording_to(
+    cfg: &Config,
+    out: &Path,
+    start_step: u64,
+    record: Option<&Path>,
+) -> Vec<Box<dyn Consumer>> {
     let mut v: Vec<Box<dyn Consumer>> = Vec::new();
-    if cfg.record.enabled {
+    if cfg.record.enabled || record.is_some() {
         v.push(Box::new(Recorder::new(RecorderOptions {
-            path: recording_path(out, start_step),
+            path: record
+                .map(Path::to_path_buf)
+                .unwrap_or_else(|| recording_path(out, start_step)),
             flush_every: cfg.record.flush_every,
             viz_every: cfg.record.viz_every,
             contacts: cfg.record.contacts,
