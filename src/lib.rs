@@ -24,4 +24,5 @@ pub mod shape;
 pub mod solver;
 pub mod state;
 pub mod stream;
+pub mod study;
 pub mod vec3;

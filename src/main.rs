@@ -24,8 +24,11 @@ enum Cmd {
     /// Run a simulation (with no arguments: a small sphere chute at 24 degrees for 5 time units).
     Run {
         /// The run's TOML configuration (see README for every field).
-        #[arg(long)]
+        #[arg(long, conflicts_with = "preset")]
         config: Option<PathBuf>,
+        /// One of the paper's cases (see `granflow presets`), e.g. EV2.
+        #[arg(long)]
+        preset: Option<String>,
         /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
@@ -66,6 +69,11 @@ enum Cmd {
         /// Where the poured ev2 deck is cached.
         #[arg(long, default_value = "runs/cache")]
         cache: PathBuf,
+    },
+    /// List the paper's cases; with --write DIR, write each as DIR/NAME.toml to copy and edit.
+    Presets {
+        #[arg(long)]
+        write: Option<PathBuf>,
     },
     /// Print mass properties of the paper's dumbbells next to the paper's table.
     Shapes,
@@ -112,6 +120,7 @@ fn command(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Run {
             config,
+            preset,
             out,
             resume,
             quiet,
@@ -126,9 +135,14 @@ fn command(cli: Cli) -> Result<()> {
                     );
                 }
             }
-            let cfg = match &config {
-                Some(p) => Some(Config::from_file(p)?),
-                None => None,
+            let cfg = match (&config, &preset) {
+                (Some(p), _) => Some(Config::from_file(p)?),
+                (None, Some(name)) => Some(
+                    granflow::study::presets::preset(name)
+                        .with_context(|| format!("unknown preset {name}; see `granflow presets`"))?
+                        .config,
+                ),
+                (None, None) => None,
             };
             if let Some(c) = &cfg {
                 c.validate()?;
@@ -285,6 +299,20 @@ fn command(cli: Cli) -> Result<()> {
         Cmd::Info { recording } => {
             let info = granflow::record::info(&recording)?;
             print!("{info}");
+        }
+        Cmd::Presets { write } => {
+            for p in granflow::study::presets::presets() {
+                println!("{}", p.description);
+                if let Some(dir) = &write {
+                    std::fs::create_dir_all(dir)?;
+                    let path = dir.join(format!("{}.toml", p.name));
+                    if path.exists() {
+                        bail!("{} exists (nothing was overwritten)", path.display());
+                    }
+                    std::fs::write(&path, p.config.to_toml())?;
+                }
+            }
+            println!("VV and SS numbers: option 1 of physics.md §6 (the same total solid volume as EV, 6157.5 d^3).");
         }
         Cmd::Shapes => {
             print!("{}", granflow::shape::shapes_report());
