@@ -288,6 +288,10 @@ impl StepObserver for FramePublisher {
         }
     }
 
+    fn needs_sync(&self, step: u64) -> bool {
+        step.is_multiple_of(self.sample_every)
+    }
+
     fn after_step(&mut self, solver: &Solver) -> Result<(), RunError> {
         if solver.step_count().is_multiple_of(self.sample_every) {
             self.publish(solver)?;

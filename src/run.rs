@@ -35,7 +35,12 @@ pub trait StepObserver {
     }
     /// Called before each step (may ask the solver to keep per-pair forces).
     fn before_step(&mut self, _solver: &mut Solver) {}
-    /// Called after each step.
+    /// Whether the state after `step` must be synchronised for this observer (it reads it then).
+    /// The default is every step.
+    fn needs_sync(&self, _step: u64) -> bool {
+        true
+    }
+    /// Called after each synchronised step.
     fn after_step(&mut self, solver: &Solver) -> Result<(), RunError>;
     /// Called once at the end, also after an error or interrupt; returns summary lines.
     fn finish(&mut self, _solver: &Solver) -> Result<Vec<String>, RunError> {
@@ -182,22 +187,44 @@ pub fn run_solver(
     let mut last_bar_step = start_step;
     if result.is_ok() {
         while solver.step_count() < total {
-            if let Some(flag) = &opts.interrupt {
+            if let Some(flag) = opts.interrupt.as_ref().filter(|_| solver.is_synced()) {
                 if flag.load(Ordering::Relaxed) {
                     interrupted = true;
                     break;
                 }
             }
-            if let Some(n) = opts.stop_after {
+            if let Some(n) = opts.stop_after.filter(|_| solver.is_synced()) {
                 if solver.step_count() - start_step >= n {
                     interrupted = true;
                     break;
                 }
             }
             observer.before_step(solver);
-            if let Err(e) = solver.step() {
+            // Outputs read the state only at synchronised steps; between them the solver fuses
+            // each step's second half kick with the next step's first (same bits, less memory
+            // traffic).
+            let next = solver.step_count() + 1;
+            let ck = cfg.run.checkpoint_every;
+            let sync = next >= total
+                || next.is_multiple_of(cfg.run.thermo_every)
+                || (ck > 0 && next.is_multiple_of(ck))
+                || observer.needs_sync(next)
+                || opts.stop_after.is_some_and(|n| next - start_step >= n)
+                || opts
+                    .interrupt
+                    .as_ref()
+                    .is_some_and(|f| f.load(Ordering::Relaxed));
+            let stepped = if sync {
+                solver.step()
+            } else {
+                solver.step_fused()
+            };
+            if let Err(e) = stepped {
                 result = Err(e.into());
                 break;
+            }
+            if !solver.is_synced() {
+                continue;
             }
             let step = solver.step_count();
             if step.is_multiple_of(cfg.run.thermo_every) {
@@ -267,6 +294,9 @@ pub fn run_solver(
 /// An observer that does nothing.
 pub struct NoObserver;
 impl StepObserver for NoObserver {
+    fn needs_sync(&self, _step: u64) -> bool {
+        false
+    }
     fn after_step(&mut self, _solver: &Solver) -> Result<(), RunError> {
         Ok(())
     }
