@@ -2,7 +2,7 @@
 //! the peers' fixed γ_n, and a poured mixture (`ev2`), built once and cached.
 
 use crate::checkpoint;
-use crate::config::{BaseKind, Config, DampingMode, InitMode, ShapeKind, SpeciesConfig};
+use crate::config::{BaseKind, Config, DampingMode, InitMode, SpeciesConfig};
 use crate::run::RunError;
 use crate::solver::Solver;
 use serde::Serialize;
@@ -33,18 +33,6 @@ pub struct BenchResult {
     pub pairs: usize,
     pub contacts: usize,
     pub damping: String,
-}
-
-fn sphere(name: &str, d: f64, count: usize) -> SpeciesConfig {
-    SpeciesConfig {
-        name: name.into(),
-        shape: ShapeKind::Sphere,
-        diameter: d,
-        lambda: 1.0,
-        components: vec![],
-        count,
-        density: 6.0 / std::f64::consts::PI,
-    }
 }
 
 /// Find the peers' data directory: `--data`, `$GRANFLOW_LAMMPS_DATA`, or `shared/reference/lammps/data`
@@ -85,18 +73,14 @@ pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
     cfg.run.checkpoint_every = 0;
     match deck {
         "spheres" => {
-            cfg.species = vec![sphere("sphere", 1.0, 0)];
+            cfg.species = vec![SpeciesConfig::sphere("sphere", 1.0, 0)];
             cfg.chute.base = BaseKind::Lammps;
             cfg.chute.wall = false;
             cfg.init.mode = InitMode::Lammps;
             cfg.init.data_file = data.join("spheres_poured.data").display().to_string();
         }
         "dumbbells" => {
-            cfg.species = vec![SpeciesConfig {
-                shape: ShapeKind::Dumbbell,
-                lambda: 1.4,
-                ..sphere("dumbbell", 1.0, 0)
-            }];
+            cfg.species = vec![SpeciesConfig::dumbbell("dumbbell", 1.0, 1.4, 0)];
             cfg.chute.base = BaseKind::Lammps;
             cfg.chute.wall = false;
             cfg.init.mode = InitMode::Lammps;
@@ -106,12 +90,8 @@ pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
         "ev2" => {
             let d = crate::shape::equal_volume_diameter(1.4);
             cfg.species = vec![
-                sphere("A", 1.0, 5880),
-                SpeciesConfig {
-                    shape: ShapeKind::Dumbbell,
-                    lambda: 1.4,
-                    ..sphere("B", d, 5880)
-                },
+                SpeciesConfig::sphere("A", 1.0, 5880),
+                SpeciesConfig::dumbbell("B", d, 1.4, 5880),
             ];
             cfg.chute.base = BaseKind::Lammps;
             cfg.chute.wall = false;

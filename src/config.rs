@@ -117,6 +117,30 @@ pub struct SpeciesConfig {
     pub density: f64,
 }
 
+impl SpeciesConfig {
+    /// `count` spheres of diameter `d` and density 6/π.
+    pub fn sphere(name: &str, d: f64, count: usize) -> SpeciesConfig {
+        SpeciesConfig {
+            name: name.into(),
+            shape: ShapeKind::Sphere,
+            diameter: d,
+            lambda: 1.0,
+            components: vec![],
+            count,
+            density: default_density(),
+        }
+    }
+
+    /// `count` dumbbells of component diameter `d` and aspect ratio `lambda`, density 6/π.
+    pub fn dumbbell(name: &str, d: f64, lambda: f64, count: usize) -> SpeciesConfig {
+        SpeciesConfig {
+            shape: ShapeKind::Dumbbell,
+            lambda,
+            ..SpeciesConfig::sphere(name, d, count)
+        }
+    }
+}
+
 fn default_shape() -> ShapeKind {
     ShapeKind::Sphere
 }

@@ -303,15 +303,5 @@ pub fn fused_final_initial(
                 (d2max, bad)
             }
         })
-        .reduce(
-            || (0.0, None),
-            |a, b| {
-                let bad = match (a.1, b.1) {
-                    (Some(x), Some(y)) => Some(x.min(y)),
-                    (x, None) => x,
-                    (None, y) => y,
-                };
-                (a.0.max(b.0), bad)
-            },
-        )
+        .reduce(|| (0.0, None), crate::state::merge_displacements)
 }

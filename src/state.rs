@@ -243,17 +243,7 @@ impl System {
                     None => (0.0, None),
                 }
             })
-            .reduce(
-                || (0.0, None),
-                |a, b| {
-                    let bad = match (a.1, b.1) {
-                        (Some(x), Some(y)) => Some(x.min(y)),
-                        (x, None) => x,
-                        (None, y) => y,
-                    };
-                    (a.0.max(b.0), bad)
-                },
-            )
+            .reduce(|| (0.0, None), merge_displacements)
     }
 
     /// Unwrapped centre of body b [d].
@@ -355,6 +345,20 @@ impl System {
         self.bodies = nb;
         self.spheres = ns;
     }
+}
+
+/// Combine two (largest squared displacement, first non-finite sphere) results; exact and
+/// order-independent, so parallel reductions give the same answer for any thread count.
+pub fn merge_displacements(
+    a: (f64, Option<usize>),
+    b: (f64, Option<usize>),
+) -> (f64, Option<usize>) {
+    let bad = match (a.1, b.1) {
+        (Some(x), Some(y)) => Some(x.min(y)),
+        (x, None) => x,
+        (None, y) => y,
+    };
+    (a.0.max(b.0), bad)
 }
 
 /// L = R I_b Rᵀ ω for a body of species s and orientation q.

@@ -1,23 +1,11 @@
 //! The measurement consumers on real runs: online and replayed analyses are identical; a static
 //! column's stresses equal the overburden; a steady chute's μ equals tan β in the bulk.
 
-use granflow::config::{BaseKind, Config, ShapeKind, SpeciesConfig};
+use granflow::config::{BaseKind, Config, SpeciesConfig};
 use granflow::publish::{replay_consumers, run_consumers, FramePublisher};
 use granflow::run::{make_solver, prepare_out, run_solver, RunOptions};
 use std::collections::BTreeMap;
 use std::path::Path;
-
-fn sphere(name: &str, d: f64, count: usize) -> SpeciesConfig {
-    SpeciesConfig {
-        name: name.into(),
-        shape: ShapeKind::Sphere,
-        diameter: d,
-        lambda: 1.0,
-        components: vec![],
-        count,
-        density: 6.0 / std::f64::consts::PI,
-    }
-}
 
 fn run(cfg: &Config, out: &Path) {
     let opts = RunOptions {
@@ -66,7 +54,10 @@ fn online_and_replayed_analyses_write_identical_files() {
     cfg.chute.base = BaseKind::Flat;
     cfg.chute.lx = 6.0;
     cfg.chute.lz = 6.0;
-    cfg.species = vec![sphere("A", 1.0, 80), sphere("B", 1.1, 60)];
+    cfg.species = vec![
+        SpeciesConfig::sphere("A", 1.0, 80),
+        SpeciesConfig::sphere("B", 1.1, 60),
+    ];
     cfg.run.duration = 3.0;
     cfg.run.sample_every = 200;
     cfg.record.contacts = true;
@@ -106,7 +97,7 @@ fn static_column_stresses_equal_the_overburden() {
     cfg.chute.lz = 8.0;
     cfg.chute.angle_deg = 0.0;
     cfg.chute.base_cache = test_cache();
-    cfg.species = vec![sphere("A", 1.0, 500)];
+    cfg.species = vec![SpeciesConfig::sphere("A", 1.0, 500)];
     cfg.run.duration = 14.0;
     cfg.run.sample_every = 200;
     cfg.record.enabled = false;

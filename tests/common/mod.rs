@@ -2,29 +2,17 @@
 //! Small systems built by hand for the physics tests.
 
 use granflow::body::Species;
-use granflow::config::{BaseKind, Config, ShapeKind, SpeciesConfig};
+use granflow::config::{BaseKind, Config, SpeciesConfig};
 use granflow::shape::ClumpTemplate;
 use granflow::solver::Solver;
 use granflow::state::{SimBox, System};
 
 pub fn sphere_species(name: &str, d: f64) -> SpeciesConfig {
-    SpeciesConfig {
-        name: name.into(),
-        shape: ShapeKind::Sphere,
-        diameter: d,
-        lambda: 1.0,
-        components: vec![],
-        count: 0,
-        density: 6.0 / std::f64::consts::PI,
-    }
+    SpeciesConfig::sphere(name, d, 0)
 }
 
 pub fn dumbbell_species(name: &str, d: f64, lambda: f64) -> SpeciesConfig {
-    SpeciesConfig {
-        shape: ShapeKind::Dumbbell,
-        lambda,
-        ..sphere_species(name, d)
-    }
+    SpeciesConfig::dumbbell(name, d, lambda, 0)
 }
 
 /// A config with no base, no gravity and no plate, in a `l` × `l` box.
