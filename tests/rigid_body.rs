@@ -73,6 +73,39 @@ fn torque_free_asymmetric_clump_conserves_energy_and_angular_momentum() {
 }
 
 #[test]
+fn gravity_acts_at_the_centre_of_mass_of_a_clump() {
+    // an asymmetric clump in free fall: no torque, so it must not start to rotate
+    let mut sp = sphere_species("trimer", 1.0);
+    sp.shape = granflow::config::ShapeKind::Clump;
+    sp.components = vec![
+        [0.0, 0.0, 0.0, 1.0],
+        [0.55, 0.0, 0.0, 0.8],
+        [0.0, 0.5, 0.1, 0.9],
+    ];
+    let mut cfg = empty_config(vec![sp, dumbbell_species("db", 1.0, 1.4)], 10.0);
+    cfg.chute.gravity = 1.0;
+    cfg.chute.angle_deg = 24.0;
+    let mut sys = system_with_frozen(&cfg, 1.0);
+    let q0 = vec3::qnormalize([0.3, 0.5, -0.1, 0.8]);
+    sys.add_body(0, [3.0, 200.0, 5.0], q0, [0.0; 3], [0.0; 3]);
+    sys.add_body(1, [7.0, 200.0, 5.0], q0, [0.0; 3], [0.0; 3]);
+    let mut s = Solver::new(cfg, sys).unwrap();
+    run(&mut s, 10_000);
+    for b in 0..2 {
+        assert_eq!(
+            s.sys().bodies.omega[b],
+            [0.0; 3],
+            "body {b} started to rotate"
+        );
+        let dq: f64 = (0..4).map(|k| (s.sys().bodies.q[b][k] - q0[k]).abs()).sum();
+        assert!(dq < 1e-12, "body {b} turned: {dq}");
+        // and it falls at g: v = g t along (sin b, -cos b)
+        let v = s.sys().bodies.v[b];
+        assert!((v[1] + 24f64.to_radians().cos()).abs() < 1e-9, "{v:?}");
+    }
+}
+
+#[test]
 fn dumbbell_resting_on_frozen_spheres_does_not_rotate() {
     let mut cfg = empty_config(vec![dumbbell_species("db", 1.0, 1.4)], 10.0);
     cfg.chute.gravity = 1.0;
