@@ -1,3 +1,5 @@
-//! The paper's study: presets of its cases (more to come: protocols, tuning, sweeps).
+//! The paper's study: presets of its cases, preparation protocols, study cases with their
+//! reports, angle tuning, sweeps and the cross-run collection.
 
 pub mod presets;
+pub mod summary;
