@@ -172,6 +172,7 @@ fn command(cli: Cli) -> Result<()> {
                 resume: is_resume,
                 progress: !quiet,
                 stop_after: None,
+                stop_below_ke: None,
                 interrupt: Some(interrupt),
             };
             if !is_resume && cfg.is_none() {

@@ -61,6 +61,9 @@ pub struct RunOptions {
     pub stop_after: Option<u64>,
     /// Set to true (e.g. by Ctrl-C) to stop at the next step.
     pub interrupt: Option<Arc<AtomicBool>>,
+    /// Stop (as complete) at the first thermo step where the total kinetic energy of the mobile
+    /// bodies is below this [mgd] (the paper's "settle at 0° until KE ~ 1e-5").
+    pub stop_below_ke: Option<f64>,
 }
 
 /// What a run did.
@@ -71,9 +74,37 @@ pub struct RunSummary {
     pub wall_s: f64,
     pub timers: StageTimers,
     pub interrupted: bool,
+    /// The run ended early because the kinetic energy fell below `stop_below_ke`.
+    pub settled: bool,
     pub body_steps_per_s: f64,
     pub sphere_steps_per_s: f64,
     pub lines: Vec<String>,
+}
+
+/// `status.json`, written at the end of every invocation of a run: whether it is complete (a
+/// sweep skips complete runs and resumes the others).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunStatus {
+    /// Step reached.
+    pub final_step: u64,
+    /// Steps of the configured duration.
+    pub total_steps: u64,
+    /// Simulated time reached [√(d/g)].
+    pub time: f64,
+    /// The run reached its end (duration, or the kinetic-energy stop); false if interrupted.
+    pub complete: bool,
+    /// It ended on the kinetic-energy stop.
+    pub settled: bool,
+    /// Total kinetic energy of the mobile bodies at the end [mgd].
+    pub kinetic_energy: f64,
+}
+
+impl RunStatus {
+    /// The status of the run in `dir`, if it has one.
+    pub fn read(dir: &Path) -> Option<RunStatus> {
+        let text = std::fs::read_to_string(dir.join("status.json")).ok()?;
+        serde_json::from_str(&text).ok()
+    }
 }
 
 /// The next free `runs/run-NNNN` directory.
@@ -182,6 +213,7 @@ pub fn run_solver(
     };
     let t0 = Instant::now();
     let mut interrupted = false;
+    let mut settled = false;
     let mut result: Result<(), RunError> = observer.start(solver);
     let mut last_bar = Instant::now();
     let mut last_bar_step = start_step;
@@ -244,6 +276,14 @@ pub fn run_solver(
                 result = Err(e);
                 break;
             }
+            if let Some(ke_max) = opts.stop_below_ke {
+                if step.is_multiple_of(cfg.run.thermo_every)
+                    && solver.sys().kinetic_energy() < ke_max
+                {
+                    settled = true;
+                    break;
+                }
+            }
             if cfg.run.checkpoint_every > 0 && step.is_multiple_of(cfg.run.checkpoint_every) {
                 if let Err(e) = checkpoint::save(&out.join("checkpoint"), &cfg, &solver.st) {
                     result = Err(e.into());
@@ -279,12 +319,27 @@ pub fn run_solver(
     ck?;
     let lines = fin?;
     let steps_done = solver.step_count() - start_step;
+    let status = RunStatus {
+        final_step: solver.step_count(),
+        total_steps: total,
+        time: solver.time(),
+        complete: !interrupted,
+        settled,
+        kinetic_energy: solver.sys().kinetic_energy(),
+    };
+    let status_path = out.join("status.json");
+    std::fs::write(
+        &status_path,
+        serde_json::to_string_pretty(&status).expect("plain struct") + "\n",
+    )
+    .map_err(|e| out_err(&status_path, e))?;
     Ok(RunSummary {
         steps_done,
         final_step: solver.step_count(),
         wall_s: wall,
         timers: solver.timers,
         interrupted,
+        settled,
         body_steps_per_s: steps_done as f64 * n_bodies as f64 / wall.max(1e-12),
         sphere_steps_per_s: steps_done as f64 * n_spheres as f64 / wall.max(1e-12),
         lines,
