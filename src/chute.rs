@@ -221,6 +221,11 @@ pub fn arrange(counts: &[usize], per_layer: usize, how: Arrangement, rng: &mut R
                 labels.extend(std::iter::repeat_n(s, c));
             }
         }
+        Arrangement::GradedReversed => {
+            for (s, &c) in counts.iter().enumerate().rev() {
+                labels.extend(std::iter::repeat_n(s, c));
+            }
+        }
         Arrangement::Random => {
             for (s, &c) in counts.iter().enumerate() {
                 labels.extend(std::iter::repeat_n(s, c));

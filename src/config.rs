@@ -220,8 +220,11 @@ pub enum Arrangement {
     Random,
     /// Alternating horizontal layers of the species (homogeneous protocol).
     AlternatingLayers,
-    /// The species in turn from the bottom up (normally graded protocol).
+    /// The species in turn from the bottom up (normally graded protocol, EV: A below).
     Graded,
+    /// The species in reverse order from the bottom up (graded, the last species below: VV
+    /// and SS put B in the lower half).
+    GradedReversed,
 }
 
 /// How the starting state is made.
@@ -240,7 +243,7 @@ pub enum InitMode {
 pub struct InitConfig {
     /// "lattice" (default) or "lammps".
     pub mode: InitMode,
-    /// "random", "alternating_layers" or "graded".
+    /// "random", "alternating_layers", "graded" or "graded_reversed".
     pub arrangement: Arrangement,
     /// Lattice spacing as a multiple of the largest body's bounding diameter. Default 1.05.
     pub spacing: f64,

@@ -90,6 +90,37 @@ enum Cmd {
     Info { recording: PathBuf },
     /// Check a configuration file and print the resolved configuration.
     Check { config: PathBuf },
+    /// Run one case of the paper end to end (preparation, steady state, segregation dynamics)
+    /// and write its report; the same command again resumes an interrupted study.
+    Study {
+        /// EV1-4, VV1-4 or SS1-4.
+        case: String,
+        /// Box sides and layer depth x SCALE (body numbers x SCALE^3), 0 < SCALE <= 1.
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// Every duration x this (default SCALE^2).
+        #[arg(long)]
+        time_scale: Option<f64>,
+        /// Study directory (default runs/study-CASE[-sSCALE]).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Only one part: "steady" (homogeneous protocol and steady run) or "dynamics" (graded
+        /// start and segregation dynamics).
+        #[arg(long)]
+        only: Option<String>,
+        /// A frame every this many steps.
+        #[arg(long, default_value_t = 1000)]
+        sample_every: u64,
+        /// Seed of the lattices and velocities.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// No progress bars.
+        #[arg(long)]
+        quiet: bool,
+    },
 }
 
 /// Run `f` on a pool of `n` threads (default: all cores). The caller's work runs on a pool
@@ -106,11 +137,28 @@ fn with_threads<T: Send>(n: Option<usize>, f: impl FnOnce() -> Result<T> + Send)
     pool.install(f)
 }
 
+/// A flag set by the first Ctrl-C (the run then finishes its outputs and checkpoints); a second
+/// Ctrl-C exits at once.
+fn interrupt_flag() -> Result<Arc<AtomicBool>> {
+    let interrupt = Arc::new(AtomicBool::new(false));
+    let flag = interrupt.clone();
+    ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            eprintln!("second interrupt: exiting without finishing");
+            std::process::exit(130);
+        }
+        eprintln!("interrupt: finishing outputs and writing a checkpoint (Ctrl-C again to abort)");
+    })
+    .context("installing the Ctrl-C handler")?;
+    Ok(interrupt)
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     let threads = match &cli.cmd {
         Cmd::Run { threads, .. } => *threads,
         Cmd::Bench { threads, .. } => Some(*threads),
+        Cmd::Study { threads, .. } => *threads,
         _ => None,
     };
     with_threads(threads, move || command(cli))
@@ -155,18 +203,7 @@ fn command(cli: Cli) -> Result<()> {
                 ),
             };
             run::check_out(&out, is_resume)?;
-            let interrupt = Arc::new(AtomicBool::new(false));
-            {
-                let flag = interrupt.clone();
-                ctrlc::set_handler(move || {
-                    if flag.swap(true, Ordering::SeqCst) {
-                        eprintln!("second interrupt: exiting without finishing");
-                        std::process::exit(130);
-                    }
-                    eprintln!("interrupt: finishing outputs and writing a checkpoint (Ctrl-C again to abort)");
-                })
-                .context("installing the Ctrl-C handler")?;
-            }
+            let interrupt = interrupt_flag()?;
             let opts = RunOptions {
                 out: out.clone(),
                 resume: is_resume,
@@ -317,6 +354,60 @@ fn command(cli: Cli) -> Result<()> {
         }
         Cmd::Shapes => {
             print!("{}", granflow::shape::shapes_report());
+        }
+        Cmd::Study {
+            case,
+            scale,
+            time_scale,
+            out,
+            only,
+            sample_every,
+            seed,
+            quiet,
+            ..
+        } => {
+            use granflow::study::case::{run_study, Parts, StudyOptions};
+            let out = out.unwrap_or_else(|| {
+                let name = if scale == 1.0 {
+                    format!("study-{}", case.to_ascii_uppercase())
+                } else {
+                    format!("study-{}-s{scale}", case.to_ascii_uppercase())
+                };
+                PathBuf::from("runs").join(name)
+            });
+            let mut opts = StudyOptions::new(&case, &out);
+            opts.scale = scale;
+            opts.time_scale = time_scale;
+            opts.sample_every = sample_every;
+            opts.seed = seed;
+            opts.parts = match only.as_deref() {
+                None => Parts {
+                    steady: true,
+                    dynamics: true,
+                },
+                Some("steady") => Parts {
+                    steady: true,
+                    dynamics: false,
+                },
+                Some("dynamics") => Parts {
+                    steady: false,
+                    dynamics: true,
+                },
+                Some(o) => bail!("--only {o}: allowed \"steady\" or \"dynamics\""),
+            };
+            let ctl = granflow::study::protocol::StageControl {
+                progress: !quiet,
+                interrupt: Some(interrupt_flag()?),
+                stop_after: None,
+            };
+            eprintln!(
+                "granflow: study {} in {}",
+                case.to_ascii_uppercase(),
+                out.display()
+            );
+            let summary = run_study(&opts, &ctl)?;
+            print!("{}", granflow::study::case::summary_markdown(&summary));
+            println!("report in {}", out.join("report").display());
         }
         Cmd::Check { config } => {
             let cfg = Config::from_file(&config)?;

@@ -150,6 +150,19 @@ pub fn run_consumers_recording_to(
     v
 }
 
+/// Only the recorder (if `cfg.record.enabled`), writing the recording of a run that starts at
+/// `start_step` into `out`; the analyses are left to a replay of the recording(s).
+pub fn recorder_consumers(cfg: &Config, out: &Path, start_step: u64) -> Vec<Box<dyn Consumer>> {
+    let mut only = cfg.clone();
+    only.analysis.consumers = crate::analysis::settings::ConsumerSwitches {
+        profiles: false,
+        centroids: false,
+        diffusivity: false,
+        rotation: false,
+    };
+    run_consumers(&only, out, start_step)
+}
+
 /// The analysis consumers of `cfg.analysis`, writing into `out/analysis` (or
 /// `out/analysis-from-<step>` for a resumed run).
 pub fn analysis_consumers(cfg: &Config, out: &Path, start_step: u64) -> Vec<Box<dyn Consumer>> {

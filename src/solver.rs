@@ -115,6 +115,14 @@ impl Solver {
             index_of_id,
             base_force: [0.0; 3],
         };
+        Solver::continue_with(cfg, st)
+    }
+
+    /// A solver for a saved state under a new configuration (a new inclination, new velocities:
+    /// the next stage of a preparation protocol). Unlike [`Solver::from_state`] the neighbour list
+    /// is rebuilt and the forces at the current step are evaluated again under `cfg` (the
+    /// contact springs are kept), so the first half kick already uses the new gravity.
+    pub fn continue_with(cfg: Config, st: SolverState) -> Result<Solver, SolverError> {
         let mut s = Solver::from_state(cfg, st)?;
         s.rebuild();
         s.keep_pair_forces = true;

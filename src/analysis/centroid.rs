@@ -251,7 +251,7 @@ pub struct CentroidReport {
     pub delta: Option<f64>,
     /// Where δ came from.
     pub delta_source: String,
-    /// t₀, the time of the first frame [√(d/g)].
+    /// t₀, the time of the first fitted frame (the first at or after `centroid.fit_from`) [√(d/g)].
     pub time_origin: Option<f64>,
     /// √(δ/g), the unit of t′ [√(d/g)].
     pub time_unit: Option<f64>,
@@ -328,7 +328,11 @@ impl CentroidConsumer {
                 )
             }
         };
-        let t0 = st.time.first().copied();
+        let t0 = st
+            .time
+            .iter()
+            .copied()
+            .find(|&t| t >= cfg.centroid.fit_from);
         let unit = delta.map(|d| (d / st.info.g).sqrt());
         let species: Vec<SpeciesCentroid> = (0..ns)
             .map(|s| {
@@ -351,7 +355,7 @@ impl CentroidConsumer {
                 let mut tp = Vec::new();
                 let mut yp = Vec::new();
                 for (&t, &y) in st.time.iter().zip(ys) {
-                    if y.is_finite() {
+                    if y.is_finite() && t >= t0 {
                         tp.push((t - t0) / u);
                         yp.push((y - y_min) / d);
                     }

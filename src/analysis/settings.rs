@@ -213,6 +213,9 @@ pub struct CentroidConfig {
     /// of all frames.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub delta: Option<f64>,
+    /// The fit uses the frames from this time on, with t′ = 0 there [√(d/g)] (to leave out the
+    /// collapse of a starting lattice). Default 0: every frame.
+    pub fit_from: f64,
 }
 
 /// `[steady]`: the steady-state detector ([`super::centroid::SteadyState`]).
@@ -361,6 +364,7 @@ impl AnalysisConfig {
                 ),
             ));
         }
+        finite("centroid.fit_from", self.centroid.fit_from)?;
         if let Some(d) = self.centroid.delta {
             positive("centroid.delta", d)?;
         }

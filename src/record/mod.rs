@@ -23,7 +23,8 @@ pub mod viz;
 pub mod writer;
 
 pub use reader::{
-    info, open, replay, Info, Recording, Recovered, ReplayReport, SpeciesCount, TopicInfo,
+    info, open, replay, replay_segments, Info, Recording, Recovered, ReplayReport, SpeciesCount,
+    TopicInfo,
 };
 pub use writer::{estimate_size_bytes, Recorder, RecorderOptions};
 

@@ -943,32 +943,67 @@ pub struct ReplayReport {
 
 /// Feeds the recorded header and messages through a [`Hub`] to `consumers`, exactly as online.
 /// Every consumer is finished, also on errors; a read error (corrupt file) is returned after
-/// that, else the first consumer error ([`RecordError::Stream`]).
+/// the consumers have been finished.
 pub fn replay(
     path: impl AsRef<Path>,
     consumers: Vec<Box<dyn Consumer>>,
 ) -> Result<ReplayReport, RecordError> {
-    let mut rec = open(path)?;
+    replay_segments(&[path.as_ref().to_path_buf()], &[], consumers)
+}
+
+/// Replays the recordings of one run that was interrupted and resumed, as one stream: the
+/// header of the first segment, then the messages of each segment `k` up to and including step
+/// `until[k]` (the step the next segment resumed from; the last segment is read to its end).
+/// Messages a killed segment wrote after its last checkpoint, which the next segment
+/// recomputed, are thereby skipped. `until` has one entry fewer than `paths`.
+pub fn replay_segments(
+    paths: &[std::path::PathBuf],
+    until: &[u64],
+    consumers: Vec<Box<dyn Consumer>>,
+) -> Result<ReplayReport, RecordError> {
+    assert!(!paths.is_empty() && until.len() + 1 == paths.len());
+    let mut rec = open(&paths[0])?;
     let mut hub = Hub::start(Arc::new(rec.header().clone()), consumers, DEFAULT_CAPACITY)?;
     let mut read_error = None;
     let (mut frames, mut contacts) = (0, 0);
-    while let Some(m) = rec.next_message() {
-        match m {
-            Ok(msg) => {
-                let is_frame = matches!(msg, Message::Frame(_));
-                if hub.publish(msg).is_err() {
-                    break; // reported by finish
-                }
-                if is_frame {
-                    frames += 1;
-                } else {
-                    contacts += 1;
+    let mut warnings = Vec::new();
+    let mut recovered = None;
+    'segments: for (k, path) in paths.iter().enumerate() {
+        if k > 0 {
+            match open(path) {
+                Ok(r) => rec = r,
+                Err(e) => {
+                    read_error = Some(e);
+                    break;
                 }
             }
-            Err(e) => {
-                read_error = Some(e);
-                break;
+        }
+        let limit = until.get(k).copied().unwrap_or(u64::MAX);
+        while let Some(m) = rec.next_message() {
+            match m {
+                Ok(msg) => {
+                    if msg.step() > limit {
+                        break;
+                    }
+                    let is_frame = matches!(msg, Message::Frame(_));
+                    if hub.publish(msg).is_err() {
+                        break 'segments; // reported by finish
+                    }
+                    if is_frame {
+                        frames += 1;
+                    } else {
+                        contacts += 1;
+                    }
+                }
+                Err(e) => {
+                    read_error = Some(e);
+                    break 'segments;
+                }
             }
+        }
+        warnings.extend(rec.warnings().iter().cloned());
+        if rec.recovered().is_some() {
+            recovered = rec.recovered();
         }
     }
     let report = hub.finish();
@@ -982,8 +1017,8 @@ pub fn replay(
         hub: report,
         frames,
         contacts,
-        warnings: rec.warnings().to_vec(),
-        recovered: rec.recovered(),
+        warnings,
+        recovered,
     })
 }
 

@@ -73,6 +73,13 @@ pub struct PaperExpectation {
     pub rising: String,
     /// The paper's words on the case.
     pub note: String,
+    /// Bulk I expected from the paper's volume-averaged μ(I) parameters at 50/50 (physics.md
+    /// §6, derived, rough).
+    #[serde(default)]
+    pub inertial_number_derived: Option<f64>,
+    /// Bulk φ expected likewise.
+    #[serde(default)]
+    pub phi_derived: Option<f64>,
 }
 
 /// `summary.json` of a study case.

@@ -1,0 +1,643 @@
+//! `granflow study CASE`: one case of the paper end to end.
+//!
+//! 1. the homogeneous protocol ([`protocol::homogeneous`]) ending in the steady run at the
+//!    case's angle, in `DIR/homogeneous/`;
+//! 2. the normally graded start and the segregation dynamics ([`protocol::graded`]), in
+//!    `DIR/graded/`;
+//! 3. the analyses, by replaying each analysed stage's recordings (all segments, if a stage was
+//!    interrupted and resumed): profiles, stresses, rheology, Péclet fit, diffusivity and
+//!    rotation of the steady run (averaged in 4 sets after its run-in), and the centroid fit of
+//!    the graded run with the steady run's δ;
+//! 4. the report `DIR/report/`: `summary.json` ([`StudySummary`]), `summary.md` (the table beside
+//!    the paper's values and trends), and the CSV and SVG files of the analyses.
+//!
+//! `--scale s` multiplies the box sides and the layer depth by `s` (body numbers by s³) and
+//! every duration by the time scale (default s², since segregation is diffusive over the
+//! depth); the report lists what changed. Running the same command again resumes: complete
+//! stages are skipped, an interrupted one continues from its checkpoint.
+
+use super::presets;
+use super::protocol::{self, ProtocolError, ProtocolTimes, StageControl, StageOutcome};
+use super::summary::{PaperExpectation, StudySpecies, StudySummary, Value};
+use crate::analysis::profiles::ProfileSummary;
+use crate::config::{Config, ShapeKind};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Options of one study case.
+#[derive(Clone, Debug)]
+pub struct StudyOptions {
+    /// Case name: EV1–4, VV1–4, SS1–4.
+    pub case: String,
+    /// Geometric scale s (box and depth × s).
+    pub scale: f64,
+    /// Durations × this (default s²).
+    pub time_scale: Option<f64>,
+    /// Study directory.
+    pub out: PathBuf,
+    /// A frame every this many steps. Default 1000 (0.1 time units).
+    pub sample_every: u64,
+    /// Seed of the lattices and velocities.
+    pub seed: u64,
+    /// Durations at full scale.
+    pub times: ProtocolTimes,
+    /// Which parts run.
+    pub parts: Parts,
+    /// Where the bumpy base is cached (default: the preset's, `runs/cache`).
+    pub base_cache: Option<String>,
+}
+
+/// Which parts of a study run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Parts {
+    /// The homogeneous protocol and the steady run.
+    pub steady: bool,
+    /// The graded start and the segregation dynamics.
+    pub dynamics: bool,
+}
+
+impl StudyOptions {
+    /// The full-scale study of `case` into `out`.
+    pub fn new(case: &str, out: &Path) -> StudyOptions {
+        StudyOptions {
+            case: case.to_string(),
+            scale: 1.0,
+            time_scale: None,
+            out: out.to_path_buf(),
+            sample_every: 1000,
+            seed: 1,
+            times: ProtocolTimes::default(),
+            parts: Parts {
+                steady: true,
+                dynamics: true,
+            },
+            base_cache: None,
+        }
+    }
+    /// The time scale in use.
+    pub fn time_factor(&self) -> f64 {
+        self.time_scale.unwrap_or(self.scale * self.scale)
+    }
+}
+
+/// Error of a study.
+#[derive(Debug, thiserror::Error)]
+pub enum StudyError {
+    #[error("unknown case {0}: the cases are EV1-4, VV1-4 and SS1-4 (see `granflow presets`)")]
+    UnknownCase(String),
+    #[error("{field} = {value} is out of range: allowed {allowed}")]
+    Range {
+        field: &'static str,
+        value: String,
+        allowed: &'static str,
+    },
+    #[error("{dir} holds another study ({found}); use another --out (nothing was overwritten)")]
+    Mismatch { dir: String, found: String },
+    #[error(transparent)]
+    Protocol(#[from] ProtocolError),
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    #[error("analysis of {stage}: {msg}")]
+    Analysis { stage: String, msg: String },
+    #[error("{path}: {msg}")]
+    Io { path: String, msg: String },
+}
+
+fn io_err(p: &Path, e: impl std::fmt::Display) -> StudyError {
+    StudyError::Io {
+        path: p.display().to_string(),
+        msg: e.to_string(),
+    }
+}
+
+/// The paper's expectations for a case: the caption angle, the species found near the free
+/// surface, and the derived bulk I and φ of physics.md §6.
+pub fn paper_expectation(case: &str, angle: f64) -> PaperExpectation {
+    const DERIVED: [(&str, f64, f64); 12] = [
+        ("EV1", 0.052, 0.585),
+        ("EV2", 0.049, 0.586),
+        ("EV3", 0.047, 0.586),
+        ("EV4", 0.042, 0.576),
+        ("VV1", 0.040, 0.587),
+        ("VV2", 0.028, 0.590),
+        ("VV3", 0.014, 0.589),
+        ("VV4", 0.016, 0.589),
+        ("SS1", 0.094, 0.580),
+        ("SS2", 0.104, 0.578),
+        ("SS3", 0.107, 0.578),
+        ("SS4", 0.115, 0.577),
+    ];
+    let d = DERIVED.iter().find(|r| r.0.eq_ignore_ascii_case(case));
+    let (rising, note) = match case.get(..2).map(|s| s.to_ascii_uppercase()).as_deref() {
+        Some("EV") => (
+            "A",
+            "EV: the dumbbells (B) settle and the spheres (A) float up; d_g^B < d_g^A",
+        ),
+        Some("VV") => (
+            "B",
+            "VV: the longer dumbbells (B) rise to the free surface; d_g^B > d_g^A",
+        ),
+        _ => (
+            "B",
+            "SS: the larger spheres (B) accumulate near the free surface",
+        ),
+    };
+    PaperExpectation {
+        angle_deg: angle,
+        rising: rising.into(),
+        note: note.into(),
+        inertial_number_derived: d.map(|r| r.1),
+        phi_derived: d.map(|r| r.2),
+    }
+}
+
+/// The case's configuration at scale `s`: the preset with box sides × s and numbers × s³.
+pub fn case_config(opts: &StudyOptions) -> Result<(Config, Vec<String>), StudyError> {
+    let name = opts.case.to_ascii_uppercase();
+    let is_mixture = ["EV", "VV", "SS"].iter().any(|p| name.starts_with(p));
+    let preset = presets::preset(&name)
+        .filter(|_| is_mixture)
+        .ok_or_else(|| StudyError::UnknownCase(opts.case.clone()))?;
+    if !(opts.scale > 0.0 && opts.scale <= 1.0) {
+        return Err(StudyError::Range {
+            field: "--scale",
+            value: opts.scale.to_string(),
+            allowed: "0 < scale <= 1",
+        });
+    }
+    let tf = opts.time_factor();
+    if !(tf > 0.0 && tf.is_finite()) {
+        return Err(StudyError::Range {
+            field: "--time-scale",
+            value: tf.to_string(),
+            allowed: "> 0",
+        });
+    }
+    if opts.sample_every == 0 {
+        return Err(StudyError::Range {
+            field: "--sample-every",
+            value: "0".into(),
+            allowed: ">= 1",
+        });
+    }
+    let mut cfg = preset.config;
+    let s = opts.scale;
+    let mut changes = Vec::new();
+    if s != 1.0 {
+        let (lx, lz) = (cfg.chute.lx, cfg.chute.lz);
+        cfg.chute.lx *= s;
+        cfg.chute.lz *= s;
+        changes.push(format!(
+            "box {lx} x {lz} -> {} x {} (x {s})",
+            cfg.chute.lx, cfg.chute.lz
+        ));
+        for sp in &mut cfg.species {
+            let n = sp.count;
+            sp.count = ((n as f64) * s * s * s).round().max(1.0) as usize;
+            changes.push(format!(
+                "species {}: {n} -> {} bodies (x s^3, layer depth x {s})",
+                sp.name, sp.count
+            ));
+        }
+    }
+    if tf != 1.0 {
+        changes.push(format!(
+            "every duration x {tf:.4} (mix {:.1}, settle at most {:.1}, initial {:.1}, steady run-in {:.1} + averaging {:.1}, dynamics {:.1})",
+            opts.times.mix * tf,
+            opts.times.settle_max * tf,
+            opts.times.initial * tf,
+            opts.times.steady_run_in * tf,
+            opts.times.steady_average * tf,
+            opts.times.dynamics * tf
+        ));
+    }
+    if let Some(c) = &opts.base_cache {
+        cfg.chute.base_cache = c.clone();
+    }
+    cfg.run.seed = opts.seed;
+    cfg.run.sample_every = opts.sample_every;
+    cfg.run.thermo_every = 1000;
+    cfg.record.enabled = true;
+    cfg.record.viz_every = 10;
+    cfg.analysis.label = name.clone();
+    cfg.validate()?;
+    Ok((cfg, changes))
+}
+
+/// The identity of a study directory (`study.toml`), compared on every resume.
+fn identity(opts: &StudyOptions) -> String {
+    format!(
+        "case = \"{}\"\nscale = {}\ntime_scale = {}\nsample_every = {}\nseed = {}\ntimes = \"{:?}\"\n",
+        opts.case.to_ascii_uppercase(),
+        opts.scale,
+        opts.time_factor(),
+        opts.sample_every,
+        opts.seed,
+        opts.times
+    )
+}
+
+/// Replay the recordings of an analysed stage through the analyses of `cfg` into
+/// `stage/analysis/` (replacing an earlier analysis there).
+fn analyse(outcome: &StageOutcome, cfg: &Config) -> Result<PathBuf, StudyError> {
+    let dir = outcome.dir.join("analysis");
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(|e| io_err(&dir, e))?;
+    }
+    let consumers = crate::publish::analysis_consumers(cfg, &outcome.dir, 0);
+    let (paths, from) = &outcome.recordings;
+    crate::record::replay_segments(paths, from, consumers).map_err(|e| StudyError::Analysis {
+        stage: outcome.name.clone(),
+        msg: e.to_string(),
+    })?;
+    Ok(dir)
+}
+
+fn read_json(p: &Path) -> Option<serde_json::Value> {
+    serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
+}
+
+fn jf(v: &serde_json::Value, path: &[&str]) -> Option<f64> {
+    let mut x = v;
+    for k in path {
+        x = x.get(k)?;
+    }
+    x.as_f64()
+}
+
+fn stat(s: &crate::analysis::common::Stat) -> Value {
+    Value::with_err(s.mean, s.err)
+}
+
+/// Run (or resume) the study and write its report; returns the summary.
+pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary, StudyError> {
+    let (cfg, changes) = case_config(opts)?;
+    let out = &opts.out;
+    let id_path = out.join("study.toml");
+    let id = identity(opts);
+    if id_path.exists() {
+        let found = std::fs::read_to_string(&id_path).map_err(|e| io_err(&id_path, e))?;
+        if found != id {
+            return Err(StudyError::Mismatch {
+                dir: out.display().to_string(),
+                found: found.replace('\n', "; "),
+            });
+        }
+    } else {
+        crate::run::check_out(out, false).map_err(|e| io_err(out, e))?;
+        std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
+        std::fs::write(&id_path, &id).map_err(|e| io_err(&id_path, e))?;
+    }
+    let times = opts.times.scaled(opts.time_factor());
+    // the settling threshold is for the paper's 11 760 bodies; keep it per body
+    let n_paper: usize = presets::preset(&opts.case)
+        .map(|p| p.config.species.iter().map(|s| s.count).sum())
+        .unwrap_or(1);
+    let n: usize = cfg.species.iter().map(|s| s.count).sum();
+    let times = ProtocolTimes {
+        settle_ke: times.settle_ke * n as f64 / n_paper as f64,
+        ..times
+    };
+    let angle = cfg.chute.angle_deg;
+    let case = opts.case.to_ascii_uppercase();
+    let mut notes = Vec::new();
+    let mut stages_wall = Vec::new();
+    let mut steady_summary: Option<ProfileSummary> = None;
+    let mut diffusivity: Option<serde_json::Value> = None;
+    let mut centroids: Option<serde_json::Value> = None;
+    let report = out.join("report");
+    std::fs::create_dir_all(&report).map_err(|e| io_err(&report, e))?;
+    let mut copies: Vec<(PathBuf, String)> = Vec::new();
+
+    if opts.parts.steady {
+        let stages = protocol::homogeneous(angle, &times);
+        let done = protocol::run_stages(&cfg, &stages, &out.join("homogeneous"), ctl)?;
+        for o in &done {
+            stages_wall.push((o.name.clone(), o.wall_s, o.status.final_step));
+        }
+        let settle = &done[1];
+        notes.push(format!(
+            "settling at 0°: kinetic energy {:.3e} mgd at t = {:.2} ({}; threshold {:.3e} = 1e-5 x {n}/{n_paper} bodies)",
+            settle.status.kinetic_energy,
+            settle.status.time,
+            if settle.status.settled { "below the threshold" } else { "threshold not reached in the longest settling time" },
+            times.settle_ke
+        ));
+        let last = done.last().expect("stages");
+        let scfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
+        let dir = analyse(last, &scfg)?;
+        let text = std::fs::read_to_string(dir.join("profiles.json"))
+            .map_err(|e| io_err(&dir.join("profiles.json"), e))?;
+        steady_summary = Some(
+            serde_json::from_str(&text).map_err(|e| StudyError::Analysis {
+                stage: last.name.clone(),
+                msg: e.to_string(),
+            })?,
+        );
+        diffusivity = read_json(&dir.join("diffusivity.json"));
+        for f in [
+            "profiles.csv",
+            "profiles.svg",
+            "profiles.json",
+            "diffusivity.csv",
+            "diffusivity.svg",
+            "diffusivity.json",
+            "rotation.csv",
+            "rotation.svg",
+            "rotation.json",
+        ] {
+            copies.push((dir.join(f), format!("steady_{f}")));
+        }
+        copies.push((last.dir.join("energy.csv"), "steady_energy.csv".into()));
+    }
+    if opts.parts.dynamics {
+        let b_below = !case.starts_with("EV");
+        let stages = protocol::graded(angle, b_below, &times);
+        let done = protocol::run_stages(&cfg, &stages, &out.join("graded"), ctl)?;
+        for o in &done {
+            stages_wall.push((o.name.clone(), o.wall_s, o.status.final_step));
+        }
+        let last = done.last().expect("stages");
+        let mut gcfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
+        gcfg.analysis.consumers.diffusivity = false;
+        gcfg.analysis.consumers.rotation = false;
+        // leave the collapse of the starting lattice out of the fit
+        gcfg.analysis.centroid.fit_from = 10.0 * opts.scale;
+        if let Some(d) = steady_summary.as_ref().map(|s| s.delta.mean) {
+            if d.is_finite() && d > 0.0 {
+                gcfg.analysis.centroid.delta = Some(d);
+            }
+        }
+        notes.push(format!(
+            "centroid fit of the graded run from t = {} (the collapse of the starting lattice left out), δ {}",
+            gcfg.analysis.centroid.fit_from,
+            match gcfg.analysis.centroid.delta {
+                Some(d) => format!("= {d:.3} from the steady run"),
+                None => "from the graded run's own φ profile".into(),
+            }
+        ));
+        let dir = analyse(last, &gcfg)?;
+        centroids = read_json(&dir.join("centroids.json"));
+        for f in ["centroids.csv", "centroids.svg", "centroids.json"] {
+            copies.push((dir.join(f), format!("dynamics_{f}")));
+        }
+        copies.push((last.dir.join("energy.csv"), "dynamics_energy.csv".into()));
+    }
+
+    // species table
+    let table = crate::shape::paper_shape_table();
+    let mut species = Vec::new();
+    for (k, s) in cfg.species.iter().enumerate() {
+        let lambda = if s.shape == ShapeKind::Sphere {
+            1.0
+        } else {
+            s.lambda
+        };
+        let r_g_table = if lambda == 1.0 {
+            Some(0.316 * s.diameter)
+        } else {
+            table
+                .iter()
+                .find(|r| {
+                    (r.lambda - lambda).abs() < 1e-6 && (r.diameter - s.diameter).abs() < 0.01
+                })
+                .map(|r| r.table_rg)
+        };
+        let letter = ["A", "B"][k.min(1)].to_string();
+        let mut sp = StudySpecies {
+            letter: letter.clone(),
+            name: s.name.clone(),
+            lambda,
+            diameter: s.diameter,
+            count: s.count,
+            d_g: crate::shape::geometric_diameter(s.diameter, lambda),
+            r_g_table,
+            ..Default::default()
+        };
+        if let Some(c) = &centroids {
+            if let Some(e) = c["species"].get(k) {
+                let delta = jf(c, &["delta"]);
+                sp.y_g0 = jf(e, &["fit", "y0"]).zip(delta).map(|(a, d)| a * d);
+                sp.y_gf = jf(e, &["fit", "yf"]).zip(delta).map(|(a, d)| a * d);
+                sp.tau_c = jf(e, &["fit", "tau_c"]);
+                sp.tau_c_time = jf(e, &["tau_c_time"]);
+                sp.xi_s = jf(e, &["xi_s"]);
+                if let Some(err) = e["error"].as_str() {
+                    notes.push(format!("centroid fit of {}: {err}", s.name));
+                }
+            }
+        }
+        if let Some(d) = &diffusivity {
+            if let Some(e) = d["species"].get(k) {
+                sp.diffusivity = Value {
+                    value: jf(e, &["dense_mean", "value"]),
+                    err: jf(e, &["dense_mean", "err"]),
+                };
+            }
+        }
+        if let Some(p) = &steady_summary {
+            if let Some(e) = p.species.get(k) {
+                sp.concentration = stat(&e.conc_dense);
+            }
+        }
+        species.push(sp);
+    }
+    let dg_ratio = species[1].d_g / species[0].d_g;
+    let rg_ratio = species[1]
+        .r_g_table
+        .zip(species[0].r_g_table)
+        .map(|(b, a)| b / a);
+    // which species rose in the graded run: the larger positive change of y_G
+    let rising_dynamics = if centroids.is_some() {
+        let rise: Vec<Option<f64>> = species.iter().map(|s| s.xi_s).collect();
+        match (rise[0], rise[1]) {
+            (Some(a), Some(b)) if a > b => Some("A".to_string()),
+            (Some(a), Some(b)) if b > a => Some("B".to_string()),
+            _ => None,
+        }
+    } else {
+        None
+    };
+    let mut summary = StudySummary {
+        case: case.clone(),
+        scale: opts.scale,
+        time_scale: opts.time_factor(),
+        changes,
+        angle_deg: angle,
+        box_xz: [cfg.chute.lx, cfg.chute.lz],
+        dg_ratio,
+        rg_ratio,
+        rising_dynamics,
+        paper: paper_expectation(&case, angle),
+        stages: stages_wall,
+        ..Default::default()
+    };
+    if let Some(p) = &steady_summary {
+        summary.delta = stat(&p.delta);
+        summary.mu = stat(&p.mu);
+        summary.phi = stat(&p.phi);
+        summary.inertial_number = stat(&p.inertial_number);
+        if let Some(seg) = &p.segregation {
+            if let Some(e) = &seg.error {
+                notes.push(format!("Péclet fit: {e}"));
+            } else {
+                summary.rising_steady = Some(seg.rising_letter.clone());
+                summary.pe = Value::with_err(seg.pe, seg.pe_err);
+                summary.mid_slope = Value::with_err(seg.conc_b_mid_slope, seg.conc_b_mid_slope_err);
+            }
+        }
+        notes.extend(p.notes.iter().filter(|n| n.contains("warning")).cloned());
+    }
+    if let Some(d) = &diffusivity {
+        summary.segregation_flux = Value {
+            value: jf(d, &["segregation_flux", "value"]),
+            err: jf(d, &["segregation_flux", "err"]),
+        };
+    }
+    summary.species = species;
+    summary.notes = notes;
+    for (src, name) in &copies {
+        if src.exists() {
+            let dst = report.join(name);
+            std::fs::copy(src, &dst).map_err(|e| io_err(&dst, e))?;
+        }
+    }
+    let json = serde_json::to_string_pretty(&summary).expect("plain struct") + "\n";
+    let p = report.join("summary.json");
+    std::fs::write(&p, json).map_err(|e| io_err(&p, e))?;
+    let p = report.join("summary.md");
+    std::fs::write(&p, summary_markdown(&summary)).map_err(|e| io_err(&p, e))?;
+    Ok(summary)
+}
+
+fn fmt_v(v: &Value, digits: usize) -> String {
+    match (v.value, v.err) {
+        (Some(x), Some(e)) => format!("{x:.digits$} ± {e:.digits$}"),
+        (Some(x), None) => format!("{x:.digits$}"),
+        _ => "–".into(),
+    }
+}
+
+fn fmt_o(v: Option<f64>, digits: usize) -> String {
+    v.map(|x| format!("{x:.digits$}"))
+        .unwrap_or_else(|| "–".into())
+}
+
+/// The report's table, beside the paper's values and trends.
+pub fn summary_markdown(s: &StudySummary) -> String {
+    let mut m = String::new();
+    let _ = writeln!(m, "# granflow study {}\n", s.case);
+    let _ = writeln!(
+        m,
+        "Scale {} (time scale {:.4}); box {} x {}; β = {}°.",
+        s.scale, s.time_scale, s.box_xz[0], s.box_xz[1], s.angle_deg
+    );
+    if s.changes.is_empty() {
+        let _ = writeln!(m, "Full scale: the paper's box, numbers and times.");
+    } else {
+        let _ = writeln!(m, "\nWhat the scale changed against the paper's setup:");
+        for c in &s.changes {
+            let _ = writeln!(m, "- {c}");
+        }
+    }
+    let _ = writeln!(m, "\n| species | λ | d | N | d_g | r_g (table) | y_G0 | y_Gf | τ_c [√(δ/g)] | τ_c [√(d/g)] | ξ_s | D (dense) | φ_X/φ (dense) |");
+    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for sp in &s.species {
+        let _ = writeln!(
+            m,
+            "| {} | {} | {:.4} | {} | {:.4} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            if sp.name == sp.letter {
+                sp.letter.clone()
+            } else {
+                format!("{} ({})", sp.letter, sp.name)
+            },
+            sp.lambda,
+            sp.diameter,
+            sp.count,
+            sp.d_g,
+            fmt_o(sp.r_g_table, 3),
+            fmt_o(sp.y_g0, 2),
+            fmt_o(sp.y_gf, 2),
+            fmt_o(sp.tau_c, 2),
+            fmt_o(sp.tau_c_time, 1),
+            fmt_o(sp.xi_s, 4),
+            fmt_v(&sp.diffusivity, 4),
+            fmt_v(&sp.concentration, 3)
+        );
+    }
+    let p = &s.paper;
+    let _ = writeln!(m, "\n| quantity | granflow | paper |");
+    let _ = writeln!(m, "|---|---|---|");
+    let _ = writeln!(
+        m,
+        "| β [deg] | {} | {} (caption) |",
+        s.angle_deg, p.angle_deg
+    );
+    let _ = writeln!(m, "| d_g^B/d_g^A | {:.3} | |", s.dg_ratio);
+    let _ = writeln!(m, "| r_g^B/r_g^A (table) | {} | |", fmt_o(s.rg_ratio, 3));
+    let _ = writeln!(
+        m,
+        "| rising species, graded run | {} | {} ({}) |",
+        s.rising_dynamics.as_deref().unwrap_or("–"),
+        p.rising,
+        p.note
+    );
+    let _ = writeln!(
+        m,
+        "| rising species, steady profile | {} | {} |",
+        s.rising_steady.as_deref().unwrap_or("–"),
+        p.rising
+    );
+    let _ = writeln!(
+        m,
+        "| δ [d] | {} | ≈ 26–27 at full scale (physics.md §6) |",
+        fmt_v(&s.delta, 2)
+    );
+    let _ = writeln!(m, "| Pe | {} | |", fmt_v(&s.pe, 2));
+    let _ = writeln!(
+        m,
+        "| mid-layer d(φ_B/φ)/dy [1/d] | {} | |",
+        fmt_v(&s.mid_slope, 4)
+    );
+    let _ = writeln!(
+        m,
+        "| S = abs(D dφ_B/φ/dy) [√(gd)] | {} | |",
+        fmt_v(&s.segregation_flux, 5)
+    );
+    let _ = writeln!(
+        m,
+        "| μ (dense region) | {} | tan β = {:.4} |",
+        fmt_v(&s.mu, 4),
+        s.angle_deg.to_radians().tan()
+    );
+    let _ = writeln!(
+        m,
+        "| φ (dense region) | {} | {} (derived from the paper's φ(I) parameters) |",
+        fmt_v(&s.phi, 4),
+        fmt_o(p.phi_derived, 3)
+    );
+    let _ = writeln!(
+        m,
+        "| I (dense region) | {} | {} (derived from the paper's μ(I) parameters) |",
+        fmt_v(&s.inertial_number, 4),
+        fmt_o(p.inertial_number_derived, 3)
+    );
+    let _ = writeln!(
+        m,
+        "\nStages (wall seconds of the last invocation, steps):\n"
+    );
+    for (name, w, steps) in &s.stages {
+        let _ = writeln!(m, "- {name}: {w:.0} s, {steps} steps");
+    }
+    if !s.notes.is_empty() {
+        let _ = writeln!(m, "\nNotes:\n");
+        for n in &s.notes {
+            let _ = writeln!(m, "- {n}");
+        }
+    }
+    let _ = writeln!(
+        m,
+        "\nFiles: steady_profiles.svg (the six-panel profile figure), steady_diffusivity.svg (D(y)), steady_rotation.svg (ω_z against γ̇), dynamics_centroids.svg (y_G(t) with its fit), and their CSV/JSON."
+    );
+    m
+}

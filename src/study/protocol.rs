@@ -1,0 +1,414 @@
+//! Preparation protocols of the paper (section II) as sequences of run stages, and the stage
+//! runner that chains them, each stage continuing from the previous one's final state.
+//!
+//! - **Homogeneous** ([`homogeneous`]): a simple-cubic lattice with alternating A/B layers and
+//!   random velocities; flow at β = 32° for 100 time units; β = 0° until the total kinetic
+//!   energy is below 10⁻⁵ mgd; new random translational velocities in [−0.5, 0.5]³ with the
+//!   positions kept; β = 32° for an initial period; then the target angle (the steady run).
+//! - **Normally graded** ([`graded`]): a lattice with A in the lower half and B above (EV), or
+//!   B below (VV and SS), random velocities, then the target angle (the segregation dynamics).
+//!
+//! Every stage is an ordinary run directory `DIR/NN-name/` (config.toml, energy.csv,
+//! trajectory.mcap, checkpoint/, status.json), so each can be inspected, replayed and opened in
+//! Foxglove on its own; the stage's name is the recording's `analysis.label`. A complete stage
+//! is skipped when the protocol is run again; an interrupted one resumes from its checkpoint.
+
+use crate::checkpoint;
+use crate::config::{Arrangement, Config};
+use crate::rng::Rng;
+use crate::run::{self, RunError, RunOptions, RunStatus};
+use crate::solver::Solver;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+/// How a stage starts.
+#[derive(Clone, Debug, PartialEq)]
+pub enum StageStart {
+    /// From a new lattice with this arrangement and random velocities (`init.*`).
+    Lattice(Arrangement),
+    /// From the final state of the previous stage.
+    Previous,
+}
+
+/// One stage of a protocol.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stage {
+    /// Short name, used in the directory name (`NN-name`) and the recording's label.
+    pub name: String,
+    /// What the stage does, in words (progress output).
+    pub description: String,
+    /// How the stage starts.
+    pub start: StageStart,
+    /// Inclination β [deg].
+    pub angle_deg: f64,
+    /// Duration (the longest, with `until_ke_below`) [√(d/g)].
+    pub duration: f64,
+    /// End the stage as soon as the total kinetic energy is below this [mgd].
+    pub until_ke_below: Option<f64>,
+    /// At the start, give every mobile body a new random translational velocity uniform in
+    /// [−a, a]³ [√(gd)], positions and rotations kept.
+    pub new_velocities: Option<f64>,
+    /// Averaging start of this stage's analyses [√(d/g)], if it is analysed.
+    pub analyse_from: Option<f64>,
+}
+
+/// Durations of the protocols [√(d/g)] and the settling threshold [mgd].
+#[derive(Clone, Debug, PartialEq)]
+pub struct ProtocolTimes {
+    /// Flow at 32° from the lattice (paper: 100).
+    pub mix: f64,
+    /// Longest settling at 0° (paper: until KE ~ 1e-5).
+    pub settle_max: f64,
+    /// The settling threshold on the total kinetic energy [mgd] (paper: 1e-5).
+    pub settle_ke: f64,
+    /// The "initial period" at 32° after the new velocities (not given in the paper).
+    pub initial: f64,
+    /// Run-in of the steady run at the target angle before averaging.
+    pub steady_run_in: f64,
+    /// Averaging of the steady run (paper: 4 sets × 250).
+    pub steady_average: f64,
+    /// The graded run at the target angle (segregation dynamics).
+    pub dynamics: f64,
+}
+
+impl Default for ProtocolTimes {
+    /// The paper's values where it gives them; 20 for the initial period, 500 of run-in and
+    /// 2000 for the dynamics (the paper's centroid figures reach steady values well before).
+    fn default() -> Self {
+        ProtocolTimes {
+            mix: 100.0,
+            settle_max: 400.0,
+            settle_ke: 1e-5,
+            initial: 20.0,
+            steady_run_in: 500.0,
+            steady_average: 1000.0,
+            dynamics: 2000.0,
+        }
+    }
+}
+
+impl ProtocolTimes {
+    /// Every duration × `f` (the threshold unchanged).
+    pub fn scaled(&self, f: f64) -> ProtocolTimes {
+        ProtocolTimes {
+            mix: self.mix * f,
+            settle_max: self.settle_max * f,
+            settle_ke: self.settle_ke,
+            initial: self.initial * f,
+            steady_run_in: self.steady_run_in * f,
+            steady_average: self.steady_average * f,
+            dynamics: self.dynamics * f,
+        }
+    }
+}
+
+/// The homogeneous protocol ending in the steady run at `angle_deg` (the last stage, analysed
+/// from `steady_run_in` on).
+pub fn homogeneous(angle_deg: f64, t: &ProtocolTimes) -> Vec<Stage> {
+    vec![
+        Stage {
+            name: "homogeneous-mix".into(),
+            description: format!(
+                "homogeneous start: alternating A/B lattice layers, random velocities, {} time units at 32°",
+                t.mix
+            ),
+            start: StageStart::Lattice(Arrangement::AlternatingLayers),
+            angle_deg: 32.0,
+            duration: t.mix,
+            until_ke_below: None,
+            new_velocities: None,
+            analyse_from: None,
+        },
+        Stage {
+            name: "homogeneous-settle".into(),
+            description: format!(
+                "homogeneous start: 0° until the kinetic energy is below {:e} mgd (at most {} time units)",
+                t.settle_ke, t.settle_max
+            ),
+            start: StageStart::Previous,
+            angle_deg: 0.0,
+            duration: t.settle_max,
+            until_ke_below: Some(t.settle_ke),
+            new_velocities: None,
+            analyse_from: None,
+        },
+        Stage {
+            name: "homogeneous-initial".into(),
+            description: format!(
+                "homogeneous start: new random velocities in [-0.5, 0.5], {} time units at 32°",
+                t.initial
+            ),
+            start: StageStart::Previous,
+            angle_deg: 32.0,
+            duration: t.initial,
+            until_ke_below: None,
+            new_velocities: Some(0.5),
+            analyse_from: None,
+        },
+        Stage {
+            name: "steady".into(),
+            description: format!(
+                "steady state from the homogeneous start: {} time units at {angle_deg}°, averaged from t = {}",
+                t.steady_run_in + t.steady_average,
+                t.steady_run_in
+            ),
+            start: StageStart::Previous,
+            angle_deg,
+            duration: t.steady_run_in + t.steady_average,
+            until_ke_below: None,
+            new_velocities: None,
+            analyse_from: Some(t.steady_run_in),
+        },
+    ]
+}
+
+/// The normally graded start and the segregation-dynamics run at `angle_deg`: A in the lower
+/// half (`b_below = false`, EV) or B in the lower half (`b_below = true`, VV and SS).
+pub fn graded(angle_deg: f64, b_below: bool, t: &ProtocolTimes) -> Vec<Stage> {
+    vec![Stage {
+        name: "graded-dynamics".into(),
+        description: format!(
+            "segregation dynamics: graded lattice ({} in the lower half), random velocities, {} time units at {angle_deg}°",
+            if b_below { "B" } else { "A" },
+            t.dynamics
+        ),
+        start: StageStart::Lattice(if b_below {
+            Arrangement::GradedReversed
+        } else {
+            Arrangement::Graded
+        }),
+        angle_deg,
+        duration: t.dynamics,
+        until_ke_below: None,
+        new_velocities: None,
+        analyse_from: Some(0.0),
+    }]
+}
+
+/// What happened to a stage.
+#[derive(Clone, Debug)]
+pub struct StageOutcome {
+    /// Stage name.
+    pub name: String,
+    /// Its run directory.
+    pub dir: PathBuf,
+    /// Its final status.
+    pub status: RunStatus,
+    /// Wall time of this invocation [s] (0 if the stage was already complete).
+    pub wall_s: f64,
+    /// It was complete before (skipped).
+    pub skipped: bool,
+    /// Recording segments in order, and the step each following segment resumed from.
+    pub recordings: (Vec<PathBuf>, Vec<u64>),
+}
+
+/// How the stages are driven.
+#[derive(Clone, Debug, Default)]
+pub struct StageControl {
+    /// Progress bars.
+    pub progress: bool,
+    /// Ctrl-C flag.
+    pub interrupt: Option<Arc<AtomicBool>>,
+    /// Stop after this many steps of the invocation (tests: an interruption).
+    pub stop_after: Option<u64>,
+}
+
+/// Error of the stage runner.
+#[derive(Debug, thiserror::Error)]
+pub enum ProtocolError {
+    #[error("stage {stage}: {source}")]
+    Run {
+        stage: String,
+        #[source]
+        source: RunError,
+    },
+    #[error(
+        "stage {stage} was interrupted at t = {time:.3}; run the same command again to resume"
+    )]
+    Interrupted { stage: String, time: f64 },
+}
+
+/// The directory of stage `k` (0-based) of a protocol in `dir`.
+pub fn stage_dir(dir: &Path, k: usize, stage: &Stage) -> PathBuf {
+    dir.join(format!("{:02}-{}", k + 1, stage.name))
+}
+
+/// The configuration of a stage: the base with the stage's angle, duration, start and label.
+pub fn stage_config(base: &Config, stage: &Stage) -> Config {
+    let mut cfg = base.clone();
+    cfg.chute.angle_deg = stage.angle_deg;
+    cfg.run.duration = stage.duration;
+    if let StageStart::Lattice(a) = &stage.start {
+        cfg.init.arrangement = *a;
+    }
+    let label = if base.analysis.label.is_empty() {
+        stage.name.clone()
+    } else {
+        format!("{} {}", base.analysis.label, stage.name)
+    };
+    cfg.analysis.label = label;
+    if let Some(t0) = stage.analyse_from {
+        cfg.analysis.averaging.t_start = t0;
+    }
+    cfg
+}
+
+/// The recordings of a run directory in order (`trajectory.mcap`, then
+/// `trajectory-from-<step>.mcap` by step), and the step each later one starts from.
+pub fn recording_segments(dir: &Path) -> (Vec<PathBuf>, Vec<u64>) {
+    let mut from: Vec<u64> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| {
+                let name = e.ok()?.file_name().into_string().ok()?;
+                name.strip_prefix("trajectory-from-")?
+                    .strip_suffix(".mcap")?
+                    .parse()
+                    .ok()
+            })
+            .collect()
+        })
+        .unwrap_or_default();
+    from.sort_unstable();
+    let mut paths = vec![dir.join("trajectory.mcap")];
+    paths.extend(
+        from.iter()
+            .map(|s| dir.join(format!("trajectory-from-{s}.mcap"))),
+    );
+    (paths, from)
+}
+
+/// Give every mobile body of the state a new random velocity uniform in [−a, a]³.
+fn new_velocities(st: &mut crate::solver::SolverState, a: f64, seed: u64) {
+    let mut rng = Rng::new(seed);
+    let sys = &mut st.sys;
+    let mut order: Vec<usize> = (0..sys.n_bodies()).collect();
+    order.sort_by_key(|&b| sys.bodies.id[b]);
+    for b in order {
+        if sys.species[sys.bodies.species[b] as usize].frozen {
+            continue;
+        }
+        sys.bodies.v[b] = [rng.range(-a, a), rng.range(-a, a), rng.range(-a, a)];
+    }
+}
+
+/// Run `stages` in `dir` (created if needed), each continuing from the previous one. Complete
+/// stages are skipped, an interrupted one is resumed from its checkpoint. Every stage records
+/// (if `base.record.enabled`); no analysis runs online (the caller replays the recordings).
+pub fn run_stages(
+    base: &Config,
+    stages: &[Stage],
+    dir: &Path,
+    ctl: &StageControl,
+) -> Result<Vec<StageOutcome>, ProtocolError> {
+    let mut outcomes = Vec::new();
+    let mut prev_dir: Option<PathBuf> = None;
+    for (k, stage) in stages.iter().enumerate() {
+        let sdir = stage_dir(dir, k, stage);
+        let err = |source: RunError| ProtocolError::Run {
+            stage: stage.name.clone(),
+            source,
+        };
+        if let Some(status) = RunStatus::read(&sdir).filter(|s| s.complete) {
+            outcomes.push(StageOutcome {
+                name: stage.name.clone(),
+                recordings: recording_segments(&sdir),
+                dir: sdir.clone(),
+                status,
+                wall_s: 0.0,
+                skipped: true,
+            });
+            prev_dir = Some(sdir);
+            continue;
+        }
+        let resume = sdir.join("checkpoint").join("state.bin").exists();
+        let cfg = stage_config(base, stage);
+        let mut solver = if resume {
+            let (c, st) = checkpoint::load(&sdir.join("checkpoint"))
+                .map_err(|e| err(RunError::Checkpoint(e)))?;
+            Solver::from_state(c, st).map_err(|e| err(e.into()))?
+        } else {
+            std::fs::create_dir_all(&sdir).map_err(|e| {
+                err(RunError::Output {
+                    path: sdir.display().to_string(),
+                    msg: e.to_string(),
+                })
+            })?;
+            match (&stage.start, &prev_dir) {
+                (StageStart::Previous, Some(p)) => {
+                    let (_, mut st) = checkpoint::load(&p.join("checkpoint"))
+                        .map_err(|e| err(RunError::Checkpoint(e)))?;
+                    st.step = 0;
+                    if let Some(a) = stage.new_velocities {
+                        new_velocities(&mut st, a, cfg.run.seed ^ crate::chute::fnv1a(&stage.name));
+                    }
+                    Solver::continue_with(cfg.clone(), st).map_err(|e| err(e.into()))?
+                }
+                _ => {
+                    let opts = RunOptions {
+                        out: sdir.clone(),
+                        ..Default::default()
+                    };
+                    run::make_solver(Some(cfg.clone()), &opts).map_err(err)?
+                }
+            }
+        };
+        if ctl.progress {
+            eprintln!(
+                "granflow: stage {}/{} {}: {}{}",
+                k + 1,
+                stages.len(),
+                stage.name,
+                stage.description,
+                if resume { " (resumed)" } else { "" }
+            );
+        }
+        let opts = RunOptions {
+            out: sdir.clone(),
+            resume,
+            progress: ctl.progress,
+            stop_after: ctl.stop_after,
+            interrupt: ctl.interrupt.clone(),
+            stop_below_ke: stage.until_ke_below,
+        };
+        let consumers = crate::publish::recorder_consumers(&solver.cfg, &sdir, solver.step_count());
+        let mut publisher =
+            crate::publish::FramePublisher::new(consumers, solver.cfg.run.sample_every);
+        let summary = run::run_solver(&mut solver, &opts, &mut publisher).map_err(err)?;
+        let status = RunStatus::read(&sdir).ok_or_else(|| {
+            err(RunError::Output {
+                path: sdir.display().to_string(),
+                msg: "no status.json after the stage".into(),
+            })
+        })?;
+        if summary.interrupted {
+            return Err(ProtocolError::Interrupted {
+                stage: stage.name.clone(),
+                time: status.time,
+            });
+        }
+        if ctl.progress && stage.until_ke_below.is_some() {
+            eprintln!(
+                "granflow: stage {}: kinetic energy {:.3e} mgd at t = {:.2}{}",
+                stage.name,
+                status.kinetic_energy,
+                status.time,
+                if status.settled {
+                    " (below the threshold)"
+                } else {
+                    " (the threshold was not reached within the stage's longest duration)"
+                }
+            );
+        }
+        outcomes.push(StageOutcome {
+            name: stage.name.clone(),
+            recordings: recording_segments(&sdir),
+            dir: sdir.clone(),
+            status,
+            wall_s: summary.wall_s,
+            skipped: false,
+        });
+        prev_dir = Some(sdir);
+    }
+    Ok(outcomes)
+}

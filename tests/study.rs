@@ -1,0 +1,250 @@
+//! The study: preparation protocols produce their stated states, the KE stop, and a whole
+//! (tiny) study case end to end, interrupted and resumed to the same report.
+
+use granflow::config::{Arrangement, BaseKind, Config, SpeciesConfig};
+use granflow::proto;
+use granflow::rng::Rng;
+use granflow::run::{self, NoObserver, RunOptions, RunStatus};
+use granflow::stream::Message;
+use granflow::study::case::{run_study, StudyOptions};
+use granflow::study::protocol::{self, ProtocolTimes, StageControl, StageStart};
+use std::path::Path;
+
+fn test_cache() -> String {
+    std::env::temp_dir()
+        .join("granflow-test-cache")
+        .display()
+        .to_string()
+}
+
+/// The first frame of a stage's recording.
+fn first_frame(stage: &Path) -> proto::Frame {
+    let mut rec = granflow::record::open(stage.join("trajectory.mcap")).unwrap();
+    while let Some(m) = rec.next_message() {
+        if let Message::Frame(f) = m.unwrap() {
+            return (*f).clone();
+        }
+    }
+    panic!("no frame in {}", stage.display());
+}
+
+#[test]
+fn arrangements_alternate_and_grade() {
+    let mut rng = Rng::new(1);
+    // 10 A and 6 B on layers of 4: A A A A | B B B B | A A A A | B B A A
+    let alt = granflow::chute::arrange(&[10, 6], 4, Arrangement::AlternatingLayers, &mut rng);
+    assert_eq!(alt, [0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 0, 1, 1, 0, 0]);
+    let g = granflow::chute::arrange(&[3, 2], 4, Arrangement::Graded, &mut rng);
+    assert_eq!(g, [0, 0, 0, 1, 1]);
+    let r = granflow::chute::arrange(&[3, 2], 4, Arrangement::GradedReversed, &mut rng);
+    assert_eq!(r, [1, 1, 0, 0, 0]);
+}
+
+#[test]
+fn protocols_are_the_papers() {
+    let t = ProtocolTimes::default();
+    let h = protocol::homogeneous(25.7, &t);
+    let angles: Vec<f64> = h.iter().map(|s| s.angle_deg).collect();
+    assert_eq!(angles, [32.0, 0.0, 32.0, 25.7]);
+    assert_eq!(
+        h[0].start,
+        StageStart::Lattice(Arrangement::AlternatingLayers)
+    );
+    assert_eq!(h[0].duration, 100.0);
+    assert_eq!(h[1].until_ke_below, Some(1e-5));
+    assert_eq!(h[2].new_velocities, Some(0.5));
+    assert!(h[..3].iter().all(|s| s.analyse_from.is_none()));
+    assert_eq!(h[3].analyse_from, Some(t.steady_run_in));
+    assert_eq!(h[3].duration, t.steady_run_in + 1000.0);
+    let ev = protocol::graded(25.7, false, &t);
+    assert_eq!(ev[0].start, StageStart::Lattice(Arrangement::Graded));
+    let ss = protocol::graded(24.5, true, &t);
+    assert_eq!(
+        ss[0].start,
+        StageStart::Lattice(Arrangement::GradedReversed)
+    );
+    assert_eq!(ss[0].angle_deg, 24.5);
+    let half = t.scaled(0.5);
+    assert_eq!(half.mix, 50.0);
+    assert_eq!(half.settle_ke, 1e-5);
+}
+
+/// A small pile at 0° stops at the first thermo step with KE below the threshold.
+#[test]
+fn kinetic_energy_stop() {
+    let mut cfg = Config::default();
+    cfg.chute.lx = 6.0;
+    cfg.chute.lz = 6.0;
+    cfg.chute.base = BaseKind::Flat;
+    cfg.chute.angle_deg = 0.0;
+    cfg.species = vec![SpeciesConfig::sphere("A", 1.0, 100)];
+    cfg.run.duration = 30.0;
+    cfg.run.thermo_every = 500;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("settle");
+    let opts = RunOptions {
+        out: out.clone(),
+        stop_below_ke: Some(1e-3),
+        ..Default::default()
+    };
+    run::prepare_out(&out, false).unwrap();
+    let mut solver = run::make_solver(Some(cfg), &opts).unwrap();
+    let sum = run::run_solver(&mut solver, &opts, &mut NoObserver).unwrap();
+    assert!(sum.settled && !sum.interrupted);
+    let st = RunStatus::read(&out).unwrap();
+    assert!(st.complete && st.settled);
+    assert!(st.kinetic_energy < 1e-3);
+    assert!(st.final_step < st.total_steps, "stopped early");
+    let csv = std::fs::read_to_string(out.join("energy.csv")).unwrap();
+    let ke: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(2).unwrap().parse().unwrap())
+        .collect();
+    assert!(ke[ke.len() - 1] < 1e-3);
+    assert!(
+        ke[..ke.len() - 1].iter().all(|&k| k >= 1e-3),
+        "no earlier stop"
+    );
+}
+
+fn tiny(out: &Path) -> StudyOptions {
+    let mut o = StudyOptions::new("SS4", out);
+    o.scale = 0.3;
+    o.time_scale = Some(1.0);
+    o.base_cache = Some(test_cache());
+    o.times = ProtocolTimes {
+        mix: 1.0,
+        settle_max: 1.0,
+        settle_ke: 1e-5,
+        initial: 0.5,
+        steady_run_in: 2.0,
+        steady_average: 4.0,
+        dynamics: 6.0,
+    };
+    o.sample_every = 200;
+    o
+}
+
+#[test]
+fn study_end_to_end_states_and_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("a");
+    let ctl = StageControl::default();
+    let sa = run_study(&tiny(&a), &ctl).unwrap();
+
+    // homogeneous start: alternating layers of A and B on the lattice (B = the large spheres)
+    let f = first_frame(&a.join("homogeneous/01-homogeneous-mix"));
+    let mut layers: Vec<(i64, u32)> = f
+        .species
+        .iter()
+        .enumerate()
+        .map(|(k, &s)| ((f.position[3 * k + 1] * 100.0).round() as i64, s))
+        .collect();
+    layers.sort();
+    layers.dedup();
+    // species of each lattice height: one species per layer, alternating, except the one layer
+    // where the fewer B run out (A fills it up)
+    let mut heights: Vec<(i64, Vec<u32>)> = Vec::new();
+    for (h, s) in layers {
+        match heights.last_mut() {
+            Some((lh, v)) if *lh == h => v.push(s),
+            _ => heights.push((h, vec![s])),
+        }
+    }
+    assert_eq!(heights.iter().filter(|h| h.1.len() > 1).count(), 1);
+    let firsts: Vec<u32> = heights.iter().take(6).map(|h| h.1[0]).collect();
+    assert_eq!(firsts, [0, 1, 0, 1, 0, 1]);
+
+    // settling at 0° (too short here to reach 1e-5 per paper body), then new velocities
+    let settle = RunStatus::read(&a.join("homogeneous/02-homogeneous-settle")).unwrap();
+    let f3 = first_frame(&a.join("homogeneous/03-homogeneous-initial"));
+    assert_eq!(f3.step, 0);
+    assert!(f3.velocity.iter().all(|v| v.abs() <= 0.5));
+    let n = f3.id.len() as f64;
+    let mean_v2 = f3.velocity.iter().map(|v| v * v).sum::<f64>() / (3.0 * n);
+    assert!(
+        (mean_v2 - 1.0 / 12.0).abs() < 0.01,
+        "uniform in [-0.5, 0.5]: {mean_v2}"
+    );
+    assert!(f3.kinetic_energy > 10.0 * settle.kinetic_energy.min(1.0));
+
+    // graded start for SS: B in the lower half
+    let g = first_frame(&a.join("graded/01-graded-dynamics"));
+    let (mut top_b, mut low_a) = (f64::MIN, f64::MAX);
+    for (k, &s) in g.species.iter().enumerate() {
+        let y = g.position[3 * k + 1];
+        if s == 1 {
+            top_b = top_b.max(y);
+        } else {
+            low_a = low_a.min(y);
+        }
+    }
+    // (the layer where B ends is filled up with A)
+    assert!(top_b <= low_a, "B below A: {top_b} vs {low_a}");
+
+    // the report
+    let rep = a.join("report");
+    for f in [
+        "summary.json",
+        "summary.md",
+        "steady_profiles.csv",
+        "steady_profiles.svg",
+        "dynamics_centroids.csv",
+        "dynamics_centroids.svg",
+    ] {
+        assert!(rep.join(f).exists(), "{f}");
+    }
+    assert_eq!(sa.case, "SS4");
+    assert_eq!(sa.species[0].count, 159);
+    assert_eq!(sa.species[1].count, 101);
+    assert!(sa.delta.value.is_some() && sa.mu.value.is_some());
+    assert!((sa.dg_ratio - 1.162).abs() < 1e-12);
+    assert!(sa.changes.iter().any(|c| c.contains("6 x 6")));
+
+    // interrupted every 25 000 steps of a stage (the analysed stages have 60 000), resumed by
+    // running the same study again until it completes
+    let b = dir.path().join("b");
+    let stop = StageControl {
+        stop_after: Some(25_000),
+        ..Default::default()
+    };
+    let mut tries = 0;
+    let sb = loop {
+        tries += 1;
+        match run_study(&tiny(&b), &stop) {
+            Ok(s) => break s,
+            Err(e) => assert!(e.to_string().contains("interrupted"), "{e}"),
+        }
+        assert!(tries < 10);
+    };
+    assert_eq!(tries, 5);
+    for stage in ["homogeneous/04-steady", "graded/01-graded-dynamics"] {
+        for seg in ["trajectory-from-25000.mcap", "trajectory-from-50000.mcap"] {
+            assert!(b.join(stage).join(seg).exists(), "{stage}/{seg}");
+        }
+    }
+    let strip = |mut s: granflow::study::summary::StudySummary| {
+        s.stages.clear();
+        s
+    };
+    assert_eq!(strip(sa), strip(sb));
+    for f in [
+        "steady_profiles.csv",
+        "dynamics_centroids.csv",
+        "steady_diffusivity.csv",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join("report").join(f)).unwrap(),
+            std::fs::read(b.join("report").join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    // the same command on another case's directory is refused
+    let mut other = tiny(&b);
+    other.case = "EV2".into();
+    assert!(run_study(&other, &ctl)
+        .unwrap_err()
+        .to_string()
+        .contains("another study"));
+}
