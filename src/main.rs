@@ -90,6 +90,45 @@ enum Cmd {
     Info { recording: PathBuf },
     /// Check a configuration file and print the resolved configuration.
     Check { config: PathBuf },
+    /// Find the inclination at which short steady runs reach a target bulk response.
+    Tune {
+        /// The base TOML configuration.
+        #[arg(long, conflicts_with = "preset", required_unless_present = "preset")]
+        config: Option<PathBuf>,
+        /// The base preset (see `granflow presets`).
+        #[arg(long)]
+        preset: Option<String>,
+        /// mu, inertial-number or stress-gradient-ratio.
+        #[arg(long)]
+        target: granflow::study::tune::Target,
+        /// The target response [-].
+        #[arg(long)]
+        value: f64,
+        /// The angle bracket [deg].
+        #[arg(long, num_args = 2, value_names = ["LO", "HI"], default_values_t = [20.0, 30.0])]
+        bracket: Vec<f64>,
+        /// Simulated duration of each trial [sqrt(d/g)].
+        #[arg(long, default_value_t = 100.0)]
+        duration: f64,
+        /// Averaging start of each trial [sqrt(d/g)].
+        #[arg(long, default_value_t = 50.0)]
+        average_from: f64,
+        /// Absolute tolerance on the response [-].
+        #[arg(long, default_value_t = 0.005)]
+        tol: f64,
+        /// The most trials.
+        #[arg(long, default_value_t = 8)]
+        max_runs: usize,
+        /// Output directory (default: the next free runs/tune-NNNN; a previous tune resumes).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// No progress bars.
+        #[arg(long)]
+        quiet: bool,
+    },
 }
 
 /// Run `f` on a pool of `n` threads (default: all cores). The caller's work runs on a pool
@@ -109,7 +148,7 @@ fn with_threads<T: Send>(n: Option<usize>, f: impl FnOnce() -> Result<T> + Send)
 fn main() -> Result<()> {
     let cli = Cli::parse();
     let threads = match &cli.cmd {
-        Cmd::Run { threads, .. } => *threads,
+        Cmd::Run { threads, .. } | Cmd::Tune { threads, .. } => *threads,
         Cmd::Bench { threads, .. } => Some(*threads),
         _ => None,
     };
@@ -317,6 +356,49 @@ fn command(cli: Cli) -> Result<()> {
         }
         Cmd::Shapes => {
             print!("{}", granflow::shape::shapes_report());
+        }
+        Cmd::Tune {
+            config,
+            preset,
+            target,
+            value,
+            bracket,
+            duration,
+            average_from,
+            tol,
+            max_runs,
+            out,
+            quiet,
+            ..
+        } => {
+            use granflow::study::tune;
+            let base = tune::base_config(preset.as_deref(), config.as_deref())?;
+            let s = tune::TuneSettings {
+                target,
+                value,
+                bracket: (bracket[0], bracket[1]),
+                duration,
+                average_from,
+                tol,
+                angle_tol: tune::ANGLE_TOL_DEG,
+                max_runs,
+            };
+            let out = out.unwrap_or_else(|| tune::default_out_dir(std::path::Path::new("runs")));
+            eprintln!(
+                "granflow tune: {target} = {value} in [{}, {}] deg, writing to {}",
+                s.bracket.0,
+                s.bracket.1,
+                out.display()
+            );
+            let r = tune::tune(&base, &s, &out, !quiet, &mut |t| println!("{t}"))?;
+            println!(
+                "beta = {:.4} deg: {target} = {:.5} (target {value}), converged {}, {} runs ({})",
+                r.angle_deg,
+                r.value,
+                r.converged,
+                r.runs,
+                r.stop.as_str()
+            );
         }
         Cmd::Check { config } => {
             let cfg = Config::from_file(&config)?;

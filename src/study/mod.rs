@@ -3,3 +3,4 @@
 
 pub mod presets;
 pub mod summary;
+pub mod tune;
