@@ -5,3 +5,4 @@ pub mod case;
 pub mod presets;
 pub mod protocol;
 pub mod summary;
+pub mod tune;
