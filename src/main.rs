@@ -90,6 +90,33 @@ enum Cmd {
     Info { recording: PathBuf },
     /// Check a configuration file and print the resolved configuration.
     Check { config: PathBuf },
+    /// Run the jobs of a sweep file (see README "Sweeps"), restartable.
+    Sweep {
+        file: PathBuf,
+        /// Jobs at once (default: the file's, else cores / threads per run).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Threads of each job (default: the file's, else 1).
+        #[arg(long)]
+        threads_per_run: Option<usize>,
+        /// Sweep directory (default: runs/sweeps/<name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print one shell command per job (for a cluster scheduler) and exit.
+        #[arg(long, conflicts_with = "dry_run")]
+        print: bool,
+        /// List the jobs and their state; run nothing.
+        #[arg(long)]
+        dry_run: bool,
+    },
+    /// Collect study reports and runs of DIRs (and their subdirectories) into a table and figures.
+    Collect {
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Output directory (must be absent or empty).
+        #[arg(long, default_value = "collect")]
+        out: PathBuf,
+    },
 }
 
 /// Run `f` on a pool of `n` threads (default: all cores). The caller's work runs on a pool
@@ -317,6 +344,21 @@ fn command(cli: Cli) -> Result<()> {
         }
         Cmd::Shapes => {
             print!("{}", granflow::shape::shapes_report());
+        }
+        Cmd::Sweep {
+            file,
+            jobs,
+            threads_per_run,
+            out,
+            print,
+            dry_run,
+        } => granflow::study::sweep::run_cli(&file, jobs, threads_per_run, out, print, dry_run)?,
+        Cmd::Collect { dirs, out } => {
+            let r = granflow::study::collect::collect(&dirs, &out)?;
+            for w in &r.warnings {
+                eprintln!("warning: {w}");
+            }
+            println!("{} inputs collected into {}", r.rows.len(), out.display());
         }
         Cmd::Check { config } => {
             let cfg = Config::from_file(&config)?;

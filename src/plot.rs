@@ -34,6 +34,8 @@ pub struct Series {
     pub y_err: Option<Vec<f64>>,
     /// Drawing style.
     pub style: Style,
+    /// Optional text beside each point (points styles only; empty: none).
+    pub labels: Option<Vec<String>>,
 }
 
 impl Series {
@@ -44,6 +46,7 @@ impl Series {
             points,
             y_err: None,
             style: Style::Line,
+            labels: None,
         }
     }
 
@@ -54,12 +57,19 @@ impl Series {
             points,
             y_err: None,
             style: Style::Points,
+            labels: None,
         }
     }
 
     /// The same series with y error bars.
     pub fn with_errors(mut self, err: Vec<f64>) -> Series {
         self.y_err = Some(err);
+        self
+    }
+
+    /// The same series with a text label beside each point (e.g. the case name).
+    pub fn with_labels(mut self, labels: Vec<String>) -> Series {
+        self.labels = Some(labels);
         self
     }
 
@@ -279,6 +289,23 @@ fn draw_panel<DB: DrawingBackend>(
                 ann.label(s.name.as_str())
                     .legend(move |(x, y)| Circle::new((x + 9, y), 3, color.filled()));
                 labelled = true;
+            }
+            if let Some(labels) = &s.labels {
+                let texts: Vec<((f64, f64), String)> = (0..s.points.len())
+                    .filter(|&k| finite(s, k))
+                    .filter_map(|k| {
+                        labels
+                            .get(k)
+                            .filter(|t| !t.is_empty())
+                            .map(|t| (s.points[k], t.clone()))
+                    })
+                    .collect();
+                chart
+                    .draw_series(texts.into_iter().map(|(q, t)| {
+                        EmptyElement::at(q)
+                            + Text::new(t, (5, -12), ("sans-serif", 11).into_font().color(&color))
+                    }))
+                    .map_err(draw_err)?;
             }
         }
         any_legend |= labelled;

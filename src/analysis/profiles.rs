@@ -454,6 +454,7 @@ pub fn write_profiles(res: &ProfilesResult, dir: &Path) -> Result<(), ConsumerEr
                     points: pts,
                     y_err: Some(c.err.clone()),
                     style,
+                    labels: None,
                 }
             }
             None => Series::points(label, Vec::new()),
