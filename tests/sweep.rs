@@ -76,6 +76,22 @@ fn sweep_of_two_tiny_runs_then_collect() {
     let out = granflow(&["sweep", s(&file), "--out", s(&sw)]);
     assert!(out.status.success());
     assert!(String::from_utf8_lossy(&out.stdout).contains("2 skipped"));
+    // An incomplete run (status says not complete, checkpoint present) is resumed.
+    let st_path = sw.join("tiny-b24.0").join("status.json");
+    let mut st = RunStatus::read(&sw.join("tiny-b24.0")).unwrap();
+    st.complete = false;
+    std::fs::write(&st_path, serde_json::to_string(&st).unwrap()).unwrap();
+    let out = granflow(&["sweep", s(&file), "--out", s(&sw)]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("1 done, 1 skipped"));
+    let rec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sw.join("sweep.json")).unwrap()).unwrap();
+    assert_eq!(rec["jobs"][1]["state_before"], "resume");
+    assert!(rec["jobs"][1]["command"]
+        .as_str()
+        .unwrap()
+        .contains(" run --resume "));
+    assert!(RunStatus::read(&sw.join("tiny-b24.0")).unwrap().complete);
     let out = granflow(&["sweep", s(&file), "--out", s(&sw), "--dry-run"]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("complete"));
     // Collect.

@@ -472,8 +472,14 @@ fn fig_label(r: &CollectRow) -> String {
 fn write_figures(rows: &[CollectRow], out: &Path) -> Result<Vec<String>, CollectError> {
     let val = |v: Option<f64>| v.unwrap_or(f64::NAN);
     type Get = fn(&CollectRow) -> (Option<f64>, Option<f64>);
-    // (file, title, y label, series: (name, value and error))
-    let figs: [(&str, &str, &str, Vec<(&str, Get)>); 4] = [
+    /// (file, title, y label, series: (name, value and error)).
+    type Fig = (
+        &'static str,
+        &'static str,
+        &'static str,
+        Vec<(&'static str, Get)>,
+    );
+    let figs: [Fig; 4] = [
         (
             "tau_c.svg",
             "Segregation time tau_c",

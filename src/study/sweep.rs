@@ -30,6 +30,9 @@
 //! checkpoint (killed before its first one) is moved aside to `<job>.stale-<k>/` and started
 //! afresh.
 
+// Units are written in brackets ("[d]"), which rustdoc would read as links.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -66,6 +69,9 @@ pub enum SweepError {
     /// The current executable could not be found.
     #[error("finding the granflow executable: {0}")]
     Exe(String),
+    /// The sweep was interrupted before every job started.
+    #[error("interrupted: {0} jobs were not started (rerun the sweep to continue)")]
+    Interrupted(usize),
     /// Some jobs failed (the others ran).
     #[error("{n} of {total} jobs failed: {list}")]
     Failed {
@@ -791,8 +797,7 @@ pub fn run_sweep(
     }
     write_record(dir, &record)?;
     let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<(usize, Result<(Option<i32>, bool), String>, f64)>> =
-        Mutex::new(Vec::new());
+    let results: Mutex<Vec<(usize, ChildResult, f64)>> = Mutex::new(Vec::new());
     let n_todo = todo.len();
     std::thread::scope(|s| {
         for _ in 0..parallel.min(n_todo) {
@@ -933,10 +938,16 @@ pub fn run_cli(
                 .join("; "),
         });
     }
+    if counts("not started") > 0 {
+        return Err(SweepError::Interrupted(counts("not started")));
+    }
     Ok(())
 }
 
-fn run_child(exe: &Path, args: &[String], log: &Path) -> Result<(Option<i32>, bool), String> {
+/// A child's exit code and success, or why it did not start.
+type ChildResult = Result<(Option<i32>, bool), String>;
+
+fn run_child(exe: &Path, args: &[String], log: &Path) -> ChildResult {
     let f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
