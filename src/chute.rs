@@ -372,7 +372,8 @@ pub fn bumpy_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
             msg: e.to_string(),
         })?;
     }
-    let tmp = path.with_extension("json.tmp");
+    // One temporary file per process: the jobs of a sweep may pour the same base at once.
+    let tmp = path.with_extension(format!("json.tmp-{}", std::process::id()));
     std::fs::write(&tmp, serde_json::to_string(&rows).expect("serialise base"))
         .and_then(|_| std::fs::rename(&tmp, &path))
         .map_err(|e| ChuteError::Cache {

@@ -1,5 +1,6 @@
-//! End to end (release): a sweep of two tiny runs through the built binary, rerun (both
-//! skipped), `--print`, then `granflow collect` on the sweep directory.
+//! End to end (release): a sweep of two tiny runs through the built binary (pouring their base
+//! at the same time), rerun (both skipped), an incomplete run resumed, `--print`, `--dry-run`,
+//! then `granflow collect` on the sweep directory.
 
 use granflow::config::Config;
 use granflow::run::RunStatus;
@@ -30,10 +31,8 @@ fn sweep_of_two_tiny_runs_then_collect() {
     let mut cfg = Config::default();
     cfg.chute.lx = 6.0;
     cfg.chute.lz = 6.0;
-    cfg.chute.base_cache = std::env::temp_dir()
-        .join("granflow-test-cache")
-        .display()
-        .to_string();
+    // A fresh cache: both jobs pour the same base at once.
+    cfg.chute.base_cache = tmp.path().join("cache").display().to_string();
     cfg.species[0].count = 100;
     cfg.record.enabled = false;
     cfg.run.sample_every = 200;
