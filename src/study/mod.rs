@@ -2,6 +2,8 @@
 //! reports, angle tuning, sweeps and the cross-run collection.
 
 pub mod case;
+pub mod collect;
+pub mod sweep;
 pub mod presets;
 pub mod protocol;
 pub mod summary;
