@@ -233,11 +233,24 @@ pub fn arrange(counts: &[usize], per_layer: usize, how: Arrangement, rng: &mut R
             rng.shuffle(&mut labels);
         }
         Arrangement::AlternatingLayers => {
+            // Layer by layer, the species that has placed the smallest fraction of its bodies so
+            // far fills the next layer (ties: the lower index), so with equal numbers the layers
+            // alternate A B A B ..., and with unequal numbers the layers of the fewer species
+            // are spread evenly over the height instead of leaving the rest of the other on
+            // top. A layer whose species runs out is filled up by the next species in turn.
             let mut left = counts.to_vec();
-            let mut s = 0usize;
             let total: usize = counts.iter().sum();
+            let placed_fraction =
+                |s: usize, left: &[usize]| (counts[s] - left[s]) as f64 / counts[s].max(1) as f64;
             while labels.len() < total {
-                // the next species with bodies left, in turn, fills one whole layer
+                let mut s = (0..counts.len())
+                    .filter(|&s| left[s] > 0)
+                    .min_by(|&a, &b| {
+                        placed_fraction(a, &left)
+                            .partial_cmp(&placed_fraction(b, &left))
+                            .expect("finite")
+                    })
+                    .expect("bodies left");
                 let mut room = per_layer;
                 while room > 0 && labels.len() < total {
                     while left[s] == 0 {
@@ -248,7 +261,6 @@ pub fn arrange(counts: &[usize], per_layer: usize, how: Arrangement, rng: &mut R
                     left[s] -= take;
                     room -= take;
                 }
-                s = (s + 1) % counts.len();
             }
         }
     }

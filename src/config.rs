@@ -218,7 +218,8 @@ impl Default for ChuteConfig {
 pub enum Arrangement {
     /// Species shuffled at random over the lattice sites.
     Random,
-    /// Alternating horizontal layers of the species (homogeneous protocol).
+    /// Alternating horizontal layers of the species (homogeneous protocol); with unequal
+    /// numbers the layers of the fewer species are spread evenly over the height.
     AlternatingLayers,
     /// The species in turn from the bottom up (normally graded protocol, EV: A below).
     Graded,

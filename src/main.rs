@@ -101,6 +101,18 @@ enum Cmd {
         /// Every duration x this (default SCALE^2).
         #[arg(long)]
         time_scale: Option<f64>,
+        /// Box side L_x = L_z [d] instead of 20 x SCALE (numbers follow the area).
+        #[arg(long = "box")]
+        box_side: Option<f64>,
+        /// Run-in of the steady run before averaging [sqrt(d/g)] (replaces the scaled 500).
+        #[arg(long)]
+        run_in: Option<f64>,
+        /// Averaging time of the steady run, in 4 sets [sqrt(d/g)] (replaces the scaled 1000).
+        #[arg(long)]
+        average: Option<f64>,
+        /// Duration of the graded run [sqrt(d/g)] (replaces the scaled 2000).
+        #[arg(long)]
+        dynamics: Option<f64>,
         /// Study directory (default runs/study-CASE[-sSCALE]).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -425,6 +437,10 @@ fn command(cli: Cli) -> Result<()> {
             case,
             scale,
             time_scale,
+            box_side,
+            run_in,
+            average,
+            dynamics,
             out,
             only,
             sample_every,
@@ -444,6 +460,10 @@ fn command(cli: Cli) -> Result<()> {
             let mut opts = StudyOptions::new(&case, &out);
             opts.scale = scale;
             opts.time_scale = time_scale;
+            opts.box_side = box_side;
+            opts.steady_run_in = run_in;
+            opts.steady_average = average;
+            opts.dynamics = dynamics;
             opts.sample_every = sample_every;
             opts.seed = seed;
             opts.parts = match only.as_deref() {

@@ -97,6 +97,9 @@ pub struct RunStatus {
     pub settled: bool,
     /// Total kinetic energy of the mobile bodies at the end [mgd].
     pub kinetic_energy: f64,
+    /// Wall time of all invocations of the run so far [s].
+    #[serde(default)]
+    pub wall_s: f64,
 }
 
 impl RunStatus {
@@ -319,7 +322,13 @@ pub fn run_solver(
     ck?;
     let lines = fin?;
     let steps_done = solver.step_count() - start_step;
+    let earlier_wall = if opts.resume {
+        RunStatus::read(out).map_or(0.0, |s| s.wall_s)
+    } else {
+        0.0
+    };
     let status = RunStatus {
+        wall_s: earlier_wall + wall,
         final_step: solver.step_count(),
         total_steps: total,
         time: solver.time(),

@@ -34,6 +34,10 @@ fn arrangements_alternate_and_grade() {
     // 10 A and 6 B on layers of 4: A A A A | B B B B | A A A A | B B A A
     let alt = granflow::chute::arrange(&[10, 6], 4, Arrangement::AlternatingLayers, &mut rng);
     assert_eq!(alt, [0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 0, 1, 1, 0, 0]);
+    // unequal numbers: the B layers spread over the height (12 A, 4 B on layers of 2)
+    let alt = granflow::chute::arrange(&[12, 4], 2, Arrangement::AlternatingLayers, &mut rng);
+    let layers: Vec<usize> = alt.chunks(2).map(|l| l[0]).collect();
+    assert_eq!(layers, [0, 1, 0, 0, 0, 1, 0, 0]);
     let g = granflow::chute::arrange(&[3, 2], 4, Arrangement::Graded, &mut rng);
     assert_eq!(g, [0, 0, 0, 1, 1]);
     let r = granflow::chute::arrange(&[3, 2], 4, Arrangement::GradedReversed, &mut rng);
@@ -153,8 +157,26 @@ fn study_end_to_end_states_and_resume() {
         }
     }
     assert_eq!(heights.iter().filter(|h| h.1.len() > 1).count(), 1);
-    let firsts: Vec<u32> = heights.iter().take(6).map(|h| h.1[0]).collect();
-    assert_eq!(firsts, [0, 1, 0, 1, 0, 1]);
+    let firsts: Vec<u32> = heights.iter().take(4).map(|h| h.1[0]).collect();
+    assert_eq!(firsts, [0, 1, 0, 1]);
+    // and the fewer B are spread over the whole height: mean heights of A and B within a layer
+    let mean_y = |sp: u32| {
+        let ys: Vec<f64> = f
+            .species
+            .iter()
+            .enumerate()
+            .filter(|(_, &s)| s == sp)
+            .map(|(k, _)| f.position[3 * k + 1])
+            .collect();
+        ys.iter().sum::<f64>() / ys.len() as f64
+    };
+    let spacing = (heights[1].0 - heights[0].0) as f64 / 100.0;
+    assert!(
+        (mean_y(0) - mean_y(1)).abs() < spacing,
+        "{} vs {}",
+        mean_y(0),
+        mean_y(1)
+    );
 
     // settling at 0° (too short here to reach 1e-5 per paper body), then new velocities
     let settle = RunStatus::read(&a.join("homogeneous/02-homogeneous-settle")).unwrap();

@@ -228,6 +228,8 @@ pub struct SpeciesCentroid {
     pub y_g_first: Option<f64>,
     /// y_G at the last frame [d].
     pub y_g_last: Option<f64>,
+    /// y_G at the first fitted frame (t = t₀) [d].
+    pub y_g_fit_start: Option<f64>,
     /// The fit in normalised units (y′, t′), if it succeeded.
     pub fit: Option<CentroidFit>,
     /// τ_c in time units, τ_c·√(δ/g) [√(d/g)].
@@ -236,7 +238,12 @@ pub struct SpeciesCentroid {
     pub xi_s: Option<f64>,
     /// Why the fit failed.
     pub error: Option<String>,
+    /// A fit whose τ_c exceeds the fitted time span: the plateau y′_Gf is extrapolated.
+    pub warning: Option<String>,
 }
+
+/// A fit with τ_c above this multiple of the fitted time span is refused: no plateau is seen.
+pub const MAX_TAU_OVER_SPAN: f64 = 3.0;
 
 /// `centroids.json`.
 #[derive(Debug, Clone, Serialize)]
@@ -343,10 +350,18 @@ impl CentroidConsumer {
                     name: sp.name.clone(),
                     y_g_first: ys.first().copied().filter(|v| v.is_finite()),
                     y_g_last: ys.last().copied().filter(|v| v.is_finite()),
+                    y_g_fit_start: t0.and_then(|t0| {
+                        st.time
+                            .iter()
+                            .zip(ys)
+                            .find(|(&t, y)| t >= t0 && y.is_finite())
+                            .map(|(_, &y)| y)
+                    }),
                     fit: None,
                     tau_c_time: None,
                     xi_s: None,
                     error: None,
+                    warning: None,
                 };
                 let (Some(d), Some(t0), Some(u)) = (delta, t0, unit) else {
                     out.error = Some("no layer thickness δ (or no frames)".into());
@@ -360,8 +375,21 @@ impl CentroidConsumer {
                         yp.push((y - y_min) / d);
                     }
                 }
+                let span = tp.last().copied().unwrap_or(0.0);
                 match fit::fit_centroid(&tp, &yp) {
+                    Ok(f) if f.tau_c > MAX_TAU_OVER_SPAN * span => {
+                        out.error = Some(format!(
+                            "no plateau: the fitted tau_c = {:.3e} is more than {MAX_TAU_OVER_SPAN} times the fitted span t' = {span:.1} (the centroid still moves linearly); run longer",
+                            f.tau_c
+                        ));
+                    }
                     Ok(f) => {
+                        if f.tau_c > span {
+                            out.warning = Some(format!(
+                                "tau_c = {:.1} exceeds the fitted span t' = {span:.1}: y'_Gf and xi_s are extrapolated",
+                                f.tau_c
+                            ));
+                        }
                         out.tau_c_time = Some(f.tau_c * u);
                         out.xi_s = Some(f.xi_s);
                         out.fit = Some(f);

@@ -45,6 +45,14 @@ pub struct StudyOptions {
     pub parts: Parts,
     /// Where the bumpy base is cached (default: the preset's, `runs/cache`).
     pub base_cache: Option<String>,
+    /// Box side L_x = L_z [d] instead of 20·s (body numbers follow the area; the depth stays
+    /// × s).
+    pub box_side: Option<f64>,
+    /// Durations [√(d/g)] that replace the scaled ones: steady run-in, steady averaging,
+    /// dynamics.
+    pub steady_run_in: Option<f64>,
+    pub steady_average: Option<f64>,
+    pub dynamics: Option<f64>,
 }
 
 /// Which parts of a study run.
@@ -72,6 +80,21 @@ impl StudyOptions {
                 dynamics: true,
             },
             base_cache: None,
+            box_side: None,
+            steady_run_in: None,
+            steady_average: None,
+            dynamics: None,
+        }
+    }
+
+    /// The durations in use: the full-scale ones × the time scale, then the overrides.
+    pub fn final_times(&self) -> ProtocolTimes {
+        let t = self.times.scaled(self.time_factor());
+        ProtocolTimes {
+            steady_run_in: self.steady_run_in.unwrap_or(t.steady_run_in),
+            steady_average: self.steady_average.unwrap_or(t.steady_average),
+            dynamics: self.dynamics.unwrap_or(t.dynamics),
+            ..t
         }
     }
     /// The time scale in use.
@@ -183,32 +206,51 @@ pub fn case_config(opts: &StudyOptions) -> Result<(Config, Vec<String>), StudyEr
     let mut cfg = preset.config;
     let s = opts.scale;
     let mut changes = Vec::new();
-    if s != 1.0 {
-        let (lx, lz) = (cfg.chute.lx, cfg.chute.lz);
-        cfg.chute.lx *= s;
-        cfg.chute.lz *= s;
-        changes.push(format!(
-            "box {lx} x {lz} -> {} x {} (x {s})",
-            cfg.chute.lx, cfg.chute.lz
-        ));
+    for (field, v) in [
+        ("--box", opts.box_side),
+        ("--run-in", opts.steady_run_in),
+        ("--average", opts.steady_average),
+        ("--dynamics", opts.dynamics),
+    ] {
+        if let Some(v) = v.filter(|v| !(*v > 0.0 && v.is_finite())) {
+            return Err(StudyError::Range {
+                field,
+                value: v.to_string(),
+                allowed: "> 0",
+            });
+        }
+    }
+    let (lx, lz) = (cfg.chute.lx, cfg.chute.lz);
+    let side = opts.box_side.unwrap_or(lx * s);
+    let area = side * side / (lx * lz);
+    if s != 1.0 || opts.box_side.is_some() {
+        cfg.chute.lx = side;
+        cfg.chute.lz = side;
+        changes.push(format!("box {lx} x {lz} -> {side} x {side}"));
         for sp in &mut cfg.species {
             let n = sp.count;
-            sp.count = ((n as f64) * s * s * s).round().max(1.0) as usize;
+            sp.count = ((n as f64) * area * s).round().max(1.0) as usize;
             changes.push(format!(
-                "species {}: {n} -> {} bodies (x s^3, layer depth x {s})",
-                sp.name, sp.count
+                "species {}: {n} -> {} bodies (x {:.4} for the area, x {s} for the layer depth)",
+                sp.name, sp.count, area
             ));
         }
     }
-    if tf != 1.0 {
+    let t = opts.final_times();
+    if t != opts.times {
         changes.push(format!(
-            "every duration x {tf:.4} (mix {:.1}, settle at most {:.1}, initial {:.1}, steady run-in {:.1} + averaging {:.1}, dynamics {:.1})",
-            opts.times.mix * tf,
-            opts.times.settle_max * tf,
-            opts.times.initial * tf,
-            opts.times.steady_run_in * tf,
-            opts.times.steady_average * tf,
-            opts.times.dynamics * tf
+            "durations: mix {:.1}, settle at most {:.1}, initial {:.1}, steady run-in {:.1} + averaging {:.1}, dynamics {:.1} (paper-scale values x {tf:.4}{})",
+            t.mix,
+            t.settle_max,
+            t.initial,
+            t.steady_run_in,
+            t.steady_average,
+            t.dynamics,
+            if opts.steady_run_in.is_some() || opts.steady_average.is_some() || opts.dynamics.is_some() {
+                ", with --run-in/--average/--dynamics as given"
+            } else {
+                ""
+            }
         ));
     }
     if let Some(c) = &opts.base_cache {
@@ -227,13 +269,14 @@ pub fn case_config(opts: &StudyOptions) -> Result<(Config, Vec<String>), StudyEr
 /// The identity of a study directory (`study.toml`), compared on every resume.
 fn identity(opts: &StudyOptions) -> String {
     format!(
-        "case = \"{}\"\nscale = {}\ntime_scale = {}\nsample_every = {}\nseed = {}\ntimes = \"{:?}\"\n",
+        "case = \"{}\"\nscale = {}\nbox = {:?}\ntime_scale = {}\nsample_every = {}\nseed = {}\ntimes = \"{:?}\"\n",
         opts.case.to_ascii_uppercase(),
         opts.scale,
+        opts.box_side,
         opts.time_factor(),
         opts.sample_every,
         opts.seed,
-        opts.times
+        opts.final_times()
     )
 }
 
@@ -288,7 +331,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
         std::fs::write(&id_path, &id).map_err(|e| io_err(&id_path, e))?;
     }
-    let times = opts.times.scaled(opts.time_factor());
+    let times = opts.final_times();
     // the settling threshold is for the paper's 11 760 bodies; keep it per body
     let n_paper: usize = presets::preset(&opts.case)
         .map(|p| p.config.species.iter().map(|s| s.count).sum())
@@ -422,8 +465,12 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
                 sp.tau_c = jf(e, &["fit", "tau_c"]);
                 sp.tau_c_time = jf(e, &["tau_c_time"]);
                 sp.xi_s = jf(e, &["xi_s"]);
-                if let Some(err) = e["error"].as_str() {
-                    notes.push(format!("centroid fit of {}: {err}", s.name));
+                sp.y_g_start = jf(e, &["y_g_fit_start"]);
+                sp.y_g_end = jf(e, &["y_g_last"]);
+                for key in ["error", "warning"] {
+                    if let Some(msg) = e[key].as_str() {
+                        notes.push(format!("centroid fit of {}: {msg}", s.name));
+                    }
                 }
             }
         }
@@ -447,17 +494,19 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         .r_g_table
         .zip(species[0].r_g_table)
         .map(|(b, a)| b / a);
-    // which species rose in the graded run: the larger positive change of y_G
-    let rising_dynamics = if centroids.is_some() {
-        let rise: Vec<Option<f64>> = species.iter().map(|s| s.xi_s).collect();
-        match (rise[0], rise[1]) {
+    // which species rose in the graded run: the larger change of y_G from the start of the fit
+    // to the last frame (from the data, also when a fit found no plateau)
+    let rising_dynamics = centroids.as_ref().and_then(|c| {
+        let change = |k: usize| {
+            let e = c["species"].get(k)?;
+            Some(jf(e, &["y_g_last"])? - jf(e, &["y_g_fit_start"])?)
+        };
+        match (change(0), change(1)) {
             (Some(a), Some(b)) if a > b => Some("A".to_string()),
             (Some(a), Some(b)) if b > a => Some("B".to_string()),
             _ => None,
         }
-    } else {
-        None
-    };
+    });
     let mut summary = StudySummary {
         case: case.clone(),
         scale: opts.scale,
@@ -540,7 +589,7 @@ pub fn summary_markdown(s: &StudySummary) -> String {
             let _ = writeln!(m, "- {c}");
         }
     }
-    let _ = writeln!(m, "\n| species | λ | d | N | d_g | r_g (table) | y_G0 | y_Gf | τ_c [√(δ/g)] | τ_c [√(d/g)] | ξ_s | D (dense) | φ_X/φ (dense) |");
+    let _ = writeln!(m, "\n| species | λ | d | N | d_g | r_g (table) | y_G: fit start → end | y_Gf (fit) | τ_c [√(δ/g)] | τ_c [√(d/g)] | ξ_s | D (dense) | φ_X/φ (dense) |");
     let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for sp in &s.species {
         let _ = writeln!(
@@ -556,7 +605,7 @@ pub fn summary_markdown(s: &StudySummary) -> String {
             sp.count,
             sp.d_g,
             fmt_o(sp.r_g_table, 3),
-            fmt_o(sp.y_g0, 2),
+            format!("{} → {}", fmt_o(sp.y_g_start, 2), fmt_o(sp.y_g_end, 2)),
             fmt_o(sp.y_gf, 2),
             fmt_o(sp.tau_c, 2),
             fmt_o(sp.tau_c_time, 1),
@@ -622,10 +671,7 @@ pub fn summary_markdown(s: &StudySummary) -> String {
         fmt_v(&s.inertial_number, 4),
         fmt_o(p.inertial_number_derived, 3)
     );
-    let _ = writeln!(
-        m,
-        "\nStages (wall seconds of the last invocation, steps):\n"
-    );
+    let _ = writeln!(m, "\nStages (wall seconds over all invocations, steps):\n");
     for (name, w, steps) in &s.stages {
         let _ = writeln!(m, "- {name}: {w:.0} s, {steps} steps");
     }

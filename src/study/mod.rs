@@ -3,8 +3,8 @@
 
 pub mod case;
 pub mod collect;
-pub mod sweep;
 pub mod presets;
 pub mod protocol;
 pub mod summary;
+pub mod sweep;
 pub mod tune;

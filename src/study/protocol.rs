@@ -195,7 +195,7 @@ pub struct StageOutcome {
     pub dir: PathBuf,
     /// Its final status.
     pub status: RunStatus,
-    /// Wall time of this invocation [s] (0 if the stage was already complete).
+    /// Wall time of the stage over all its invocations [s].
     pub wall_s: f64,
     /// It was complete before (skipped).
     pub skipped: bool,
@@ -314,8 +314,8 @@ pub fn run_stages(
                 name: stage.name.clone(),
                 recordings: recording_segments(&sdir),
                 dir: sdir.clone(),
+                wall_s: status.wall_s,
                 status,
-                wall_s: 0.0,
                 skipped: true,
             });
             prev_dir = Some(sdir);
@@ -404,8 +404,8 @@ pub fn run_stages(
             name: stage.name.clone(),
             recordings: recording_segments(&sdir),
             dir: sdir.clone(),
+            wall_s: status.wall_s.max(summary.wall_s),
             status,
-            wall_s: summary.wall_s,
             skipped: false,
         });
         prev_dir = Some(sdir);

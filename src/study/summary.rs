@@ -50,6 +50,11 @@ pub struct StudySpecies {
     pub r_g_table: Option<f64>,
     /// Centroid height at the start of the graded run, y_G0 [d] (above the plate).
     pub y_g0: Option<f64>,
+    /// Measured centroid height at the start of the fit and at the end of the graded run [d].
+    #[serde(default)]
+    pub y_g_start: Option<f64>,
+    #[serde(default)]
+    pub y_g_end: Option<f64>,
     /// Fitted final centroid height y_Gf [d].
     pub y_gf: Option<f64>,
     /// τ_c in the paper's units t′ = t/√(δ/g) [-].

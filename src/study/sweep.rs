@@ -1078,6 +1078,7 @@ case = "all"
             complete,
             settled: false,
             kinetic_energy: 1.0,
+            wall_s: 0.0,
         };
         std::fs::write(dir.join("status.json"), serde_json::to_string(&st).unwrap()).unwrap();
     }
