@@ -594,7 +594,7 @@ pub fn summary_markdown(s: &StudySummary) -> String {
     for sp in &s.species {
         let _ = writeln!(
             m,
-            "| {} | {} | {:.4} | {} | {:.4} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {:.4} | {} | {:.4} | {} | {} → {} | {} | {} | {} | {} | {} | {} |",
             if sp.name == sp.letter {
                 sp.letter.clone()
             } else {
@@ -605,7 +605,8 @@ pub fn summary_markdown(s: &StudySummary) -> String {
             sp.count,
             sp.d_g,
             fmt_o(sp.r_g_table, 3),
-            format!("{} → {}", fmt_o(sp.y_g_start, 2), fmt_o(sp.y_g_end, 2)),
+            fmt_o(sp.y_g_start, 2),
+            fmt_o(sp.y_g_end, 2),
             fmt_o(sp.y_gf, 2),
             fmt_o(sp.tau_c, 2),
             fmt_o(sp.tau_c_time, 1),
