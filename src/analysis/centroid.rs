@@ -516,8 +516,8 @@ impl Consumer for CentroidConsumer {
             let st = self.state.as_ref().expect("started");
             let tmax = st.time.last().map_or(0.0, |t| (t - t0) / u);
             for (s, sc) in report.species.iter().enumerate() {
-                // At most ~2000 plotted points per species (every k-th frame).
-                let every = st.time.len().div_ceil(2000).max(1);
+                // At most ~400 plotted points per species (every k-th frame; the CSV has all).
+                let every = st.time.len().div_ceil(400).max(1);
                 let pts: Vec<(f64, f64)> = st
                     .time
                     .iter()

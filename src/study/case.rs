@@ -548,7 +548,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     for (src, name) in &copies {
         if src.exists() {
             let dst = report.join(name);
-            std::fs::copy(src, &dst).map_err(|e| io_err(&dst, e))?;
+            copy_thinned(src, &dst, REPORT_MAX_ROWS).map_err(|e| io_err(&dst, e))?;
         }
     }
     let json = serde_json::to_string_pretty(&summary).expect("plain struct") + "\n";
@@ -557,6 +557,38 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     let p = report.join("summary.md");
     std::fs::write(&p, summary_markdown(&summary)).map_err(|e| io_err(&p, e))?;
     Ok(summary)
+}
+
+/// Time series in the report (energy, centroids) keep at most this many rows; the stage
+/// directories keep every row.
+pub const REPORT_MAX_ROWS: usize = 1000;
+
+/// Copy a file; a CSV with more than `max_rows` data rows keeps its header line(s) (the first
+/// line and lines starting with '#') and every k-th row, the first and the last.
+fn copy_thinned(src: &Path, dst: &Path, max_rows: usize) -> std::io::Result<()> {
+    if src.extension().and_then(|e| e.to_str()) != Some("csv") {
+        return std::fs::copy(src, dst).map(|_| ());
+    }
+    let text = std::fs::read_to_string(src)?;
+    let mut lines = text.lines();
+    let mut out: Vec<&str> = lines.next().into_iter().collect();
+    let mut rows = Vec::new();
+    for l in lines {
+        if l.starts_with('#') {
+            out.push(l);
+        } else {
+            rows.push(l);
+        }
+    }
+    let every = rows.len().div_ceil(max_rows.max(1)).max(1);
+    for (k, l) in rows.iter().enumerate() {
+        if k % every == 0 || k + 1 == rows.len() {
+            out.push(l);
+        }
+    }
+    let mut s = out.join("\n");
+    s.push('\n');
+    std::fs::write(dst, s)
 }
 
 fn fmt_v(v: &Value, digits: usize) -> String {
