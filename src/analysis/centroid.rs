@@ -242,6 +242,35 @@ pub struct SpeciesCentroid {
     pub warning: Option<String>,
 }
 
+/// The end of the collapse of a starting lattice (which moves every centroid down regardless of
+/// segregation): the first time t at which the centroid of all bodies `y_all` changes by at most
+/// 0.01 δ over the next Δ = 2√(δ/g) (without δ: 0.01 of its value over Δ = 5). Compaction moves
+/// it by many diameters per Δ, segregation by a small fraction of one.
+fn collapse_end(time: &[f64], y_all: &[f64], delta: Option<f64>, g: f64) -> Option<f64> {
+    let (window, tol) = match delta {
+        Some(d) => (2.0 * (d / g).sqrt(), 0.01 * d),
+        None => (5.0, f64::NAN),
+    };
+    let mut j = 0;
+    for i in 0..time.len() {
+        while j < time.len() && time[j] < time[i] + window {
+            j += 1;
+        }
+        if j == time.len() {
+            return None;
+        }
+        let tol = if tol.is_nan() {
+            0.01 * y_all[i].abs()
+        } else {
+            tol
+        };
+        if (y_all[i] - y_all[j]).abs() <= tol {
+            return Some(time[i]);
+        }
+    }
+    None
+}
+
 /// A fit with τ_c above this multiple of the fitted time span is refused: no plateau is seen.
 pub const MAX_TAU_OVER_SPAN: f64 = 3.0;
 
@@ -278,6 +307,8 @@ struct State {
     time: Vec<f64>,
     ke: Vec<f64>,
     yg: Vec<Vec<f64>>,
+    /// Centroid of all mobile bodies [d].
+    y_all: Vec<f64>,
     steady: SteadyState,
 }
 
@@ -335,11 +366,16 @@ impl CentroidConsumer {
                 )
             }
         };
-        let t0 = st
-            .time
-            .iter()
-            .copied()
-            .find(|&t| t >= cfg.centroid.fit_from);
+        let mut fit_from = cfg.centroid.fit_from;
+        if cfg.centroid.fit_after_collapse {
+            if let Some(t) = collapse_end(&st.time, &st.y_all, delta, st.info.g) {
+                notes.push(format!(
+                    "the starting packing had settled at t = {t:.3} (the centroid of all bodies then moves by at most 0.01 delta over 2 sqrt(delta/g))"
+                ));
+                fit_from = fit_from.max(t);
+            }
+        }
+        let t0 = st.time.iter().copied().find(|&t| t >= fit_from);
         let unit = delta.map(|d| (d / st.info.g).sqrt());
         let species: Vec<SpeciesCentroid> = (0..ns)
             .map(|s| {
@@ -468,6 +504,7 @@ impl Consumer for CentroidConsumer {
             time: Vec::new(),
             ke: Vec::new(),
             yg: vec![Vec::new(); ns],
+            y_all: Vec::new(),
             steady: SteadyState::from_config(&self.cfg.steady),
         });
         Ok(())
@@ -492,6 +529,12 @@ impl Consumer for CentroidConsumer {
         }
         st.time.push(f.time);
         st.ke.push(f.kinetic_energy);
+        let n_all: u64 = cnt.iter().sum();
+        st.y_all.push(if n_all > 0 {
+            sum.iter().sum::<f64>() / n_all as f64
+        } else {
+            f64::NAN
+        });
         for s in 0..ns {
             st.yg[s].push(if cnt[s] > 0 {
                 sum[s] / cnt[s] as f64
@@ -649,6 +692,23 @@ mod tests {
         }
         assert_eq!(outs[0].0.len(), 3);
         assert_eq!(outs[0].0, outs[1].0);
+    }
+
+    #[test]
+    fn collapse_end_is_where_the_packing_has_settled() {
+        // y_all = 10 + 10 exp(-t/2) - 0.001 t (a slow segregation drift): over Δ = 2√10 it
+        // moves by 10 e^(-t/2) (1 - e^(-Δ/2)) + 0.001 Δ, which is 0.01 δ = 0.1 (δ = 10) at
+        // t = 2 ln(10 (1 - e^(-Δ/2)) / (0.1 - 0.001 Δ))
+        let time: Vec<f64> = (0..20000).map(|k| k as f64 * 0.01).collect();
+        let y: Vec<f64> = time
+            .iter()
+            .map(|t| 10.0 + 10.0 * (-t / 2.0).exp() - 0.001 * t)
+            .collect();
+        let w = 2.0 * 10f64.sqrt();
+        let expect = 2.0 * (10.0 * (1.0 - (-w / 2.0).exp()) / (0.1 - 0.001 * w)).ln();
+        let t = collapse_end(&time, &y, Some(10.0), 1.0).unwrap();
+        assert!((t - expect).abs() < 0.02, "{t} vs {expect}");
+        assert_eq!(collapse_end(&time[..3], &y[..3], Some(10.0), 1.0), None);
     }
 
     #[test]

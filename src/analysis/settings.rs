@@ -216,6 +216,10 @@ pub struct CentroidConfig {
     /// The fit uses the frames from this time on, with t′ = 0 there [√(d/g)] (to leave out the
     /// collapse of a starting lattice). Default 0: every frame.
     pub fit_from: f64,
+    /// Also wait until the starting packing has settled: the fit starts no earlier than the
+    /// first frame after which the centroid of all bodies moves by at most 0.01 δ over the next
+    /// 2√(δ/g). Default false.
+    pub fit_after_collapse: bool,
 }
 
 /// `[steady]`: the steady-state detector ([`super::centroid::SteadyState`]).

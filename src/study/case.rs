@@ -406,13 +406,14 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         gcfg.analysis.consumers.rotation = false;
         // leave the collapse of the starting lattice out of the fit
         gcfg.analysis.centroid.fit_from = 10.0 * opts.scale;
+        gcfg.analysis.centroid.fit_after_collapse = true;
         if let Some(d) = steady_summary.as_ref().map(|s| s.delta.mean) {
             if d.is_finite() && d > 0.0 {
                 gcfg.analysis.centroid.delta = Some(d);
             }
         }
         notes.push(format!(
-            "centroid fit of the graded run from t = {} (the collapse of the starting lattice left out), δ {}",
+            "centroid fit of the graded run from t = {} or later, once the starting lattice has collapsed (centroids.json notes when), δ {}",
             gcfg.analysis.centroid.fit_from,
             match gcfg.analysis.centroid.delta {
                 Some(d) => format!("= {d:.3} from the steady run"),
@@ -421,6 +422,11 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         ));
         let dir = analyse(last, &gcfg)?;
         centroids = read_json(&dir.join("centroids.json"));
+        if let Some(t0) = centroids.as_ref().and_then(|c| jf(c, &["time_origin"])) {
+            notes.push(format!(
+                "the centroid fit starts at t = {t0:.2} of the graded run (t' = 0 there)"
+            ));
+        }
         for f in ["centroids.csv", "centroids.svg", "centroids.json"] {
             copies.push((dir.join(f), format!("dynamics_{f}")));
         }
