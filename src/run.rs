@@ -128,6 +128,14 @@ fn out_err(p: &Path, msg: impl std::fmt::Display) -> RunError {
     }
 }
 
+/// Whether `dir` exists and holds anything.
+pub fn dir_is_non_empty(dir: &Path) -> std::io::Result<bool> {
+    if !dir.exists() {
+        return Ok(false);
+    }
+    Ok(std::fs::read_dir(dir)?.next().is_some())
+}
+
 /// Check that the output directory can be used (absent or empty; when resuming, it holds a
 /// checkpoint), without creating anything.
 pub fn check_out(out: &Path, resume: bool) -> Result<(), RunError> {
@@ -137,17 +145,11 @@ pub fn check_out(out: &Path, resume: bool) -> Result<(), RunError> {
         }
         return Ok(());
     }
-    if out.exists() {
-        let non_empty = std::fs::read_dir(out)
-            .map_err(|e| out_err(out, e))?
-            .next()
-            .is_some();
-        if non_empty {
-            return Err(out_err(
-                out,
-                "exists and is not empty; choose another --out (nothing was overwritten)",
-            ));
-        }
+    if dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
+        return Err(out_err(
+            out,
+            "exists and is not empty; choose another --out (nothing was overwritten)",
+        ));
     }
     Ok(())
 }

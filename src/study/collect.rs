@@ -542,14 +542,8 @@ fn write_figures(rows: &[CollectRow], out: &Path) -> Result<Vec<String>, Collect
 /// Collects `dirs` into `out` (see the [module documentation](self)). `out` must be absent or
 /// empty; it is created.
 pub fn collect(dirs: &[PathBuf], out: &Path) -> Result<CollectReport, CollectError> {
-    if out.exists() {
-        let non_empty = std::fs::read_dir(out)
-            .map_err(|e| out_err(out, e))?
-            .next()
-            .is_some();
-        if non_empty {
-            return Err(CollectError::OutExists(out.display().to_string()));
-        }
+    if crate::run::dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
+        return Err(CollectError::OutExists(out.display().to_string()));
     }
     let mut warnings = Vec::new();
     let inputs = find_inputs(dirs, &mut warnings);

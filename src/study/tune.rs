@@ -755,30 +755,24 @@ fn write_outputs(
 /// Checks that `out` can hold this tune: absent, empty, or holding a previous tune of the same
 /// target and value (which is then resumed). Creates it.
 pub fn prepare_tune_out(out: &Path, s: &TuneSettings) -> Result<(), TuneError> {
-    if out.exists() {
-        let non_empty = std::fs::read_dir(out)
-            .map_err(|e| out_err(out, e))?
-            .next()
-            .is_some();
-        if non_empty {
-            match TuneReport::read(out) {
-                None => {
-                    return Err(out_err(
-                        out,
-                        "exists, is not empty and holds no tune.json; choose another --out (nothing was overwritten)",
-                    ))
-                }
-                Some(r) if r.settings.target != s.target || r.settings.value != s.value => {
-                    return Err(out_err(
-                        out,
-                        format!(
-                            "holds a tune of {} = {}; choose another --out (nothing was overwritten)",
-                            r.settings.target, r.settings.value
-                        ),
-                    ))
-                }
-                Some(_) => {}
+    if crate::run::dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
+        match TuneReport::read(out) {
+            None => {
+                return Err(out_err(
+                    out,
+                    "exists, is not empty and holds no tune.json; choose another --out (nothing was overwritten)",
+                ))
             }
+            Some(r) if r.settings.target != s.target || r.settings.value != s.value => {
+                return Err(out_err(
+                    out,
+                    format!(
+                        "holds a tune of {} = {}; choose another --out (nothing was overwritten)",
+                        r.settings.target, r.settings.value
+                    ),
+                ))
+            }
+            Some(_) => {}
         }
     }
     std::fs::create_dir_all(out).map_err(|e| out_err(out, e))
