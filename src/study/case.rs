@@ -535,6 +535,13 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         if let Some(seg) = &p.segregation {
             if let Some(e) = &seg.error {
                 notes.push(format!("Péclet fit: {e}"));
+            } else if seg.conc_b_mid_slope.abs() < 2.0 * seg.conc_b_mid_slope_err {
+                notes.push(format!(
+                    "steady profile: the mid-layer slope d(phi_B/phi)/dy = {:.4} ± {:.4} per d is within two standard errors of 0, so no species is named as rising (the fit's choice: {})",
+                    seg.conc_b_mid_slope, seg.conc_b_mid_slope_err, seg.rising_letter
+                ));
+                summary.pe = Value::with_err(seg.pe, seg.pe_err);
+                summary.mid_slope = Value::with_err(seg.conc_b_mid_slope, seg.conc_b_mid_slope_err);
             } else {
                 summary.rising_steady = Some(seg.rising_letter.clone());
                 summary.pe = Value::with_err(seg.pe, seg.pe_err);
