@@ -1,6 +1,8 @@
 //! The measurement consumers on real runs: online and replayed analyses are identical; a static
 //! column's stresses equal the overburden; a steady chute's μ equals tan β in the bulk.
 
+mod common;
+
 use granflow::config::{BaseKind, Config, SpeciesConfig};
 use granflow::publish::{replay_consumers, run_consumers, FramePublisher};
 use granflow::run::{make_solver, prepare_out, run_solver, RunOptions};
@@ -38,13 +40,6 @@ fn csv(path: &Path) -> BTreeMap<String, Vec<f64>> {
         }
     }
     cols
-}
-
-fn test_cache() -> String {
-    std::env::temp_dir()
-        .join("granflow-test-cache")
-        .display()
-        .to_string()
 }
 
 #[test]
@@ -96,7 +91,7 @@ fn static_column_stresses_equal_the_overburden() {
     cfg.chute.lx = 8.0;
     cfg.chute.lz = 8.0;
     cfg.chute.angle_deg = 0.0;
-    cfg.chute.base_cache = test_cache();
+    cfg.chute.base_cache = common::test_cache();
     cfg.species = vec![SpeciesConfig::sphere("A", 1.0, 500)];
     cfg.run.duration = 14.0;
     cfg.run.sample_every = 200;

@@ -1,6 +1,8 @@
 //! A small steady chute (release mode): base traction against the weight, bulk volume fraction,
 //! velocity profile.
 
+mod common;
+
 use granflow::config::Config;
 use granflow::publish::FramePublisher;
 use granflow::run::StepObserver;
@@ -12,10 +14,7 @@ fn steady_chute_base_traction_balances_weight() {
     cfg.chute.lx = 8.0;
     cfg.chute.lz = 8.0;
     cfg.chute.angle_deg = 24.0;
-    cfg.chute.base_cache = std::env::temp_dir()
-        .join("granflow-test-cache")
-        .display()
-        .to_string();
+    cfg.chute.base_cache = common::test_cache();
     cfg.species[0].count = 640;
     cfg.analysis.averaging.t_start = 40.0;
     cfg.analysis.consumers.centroids = false;

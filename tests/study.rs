@@ -1,6 +1,8 @@
 //! The study: preparation protocols produce their stated states, the KE stop, and a whole
 //! (tiny) study case end to end, interrupted and resumed to the same report.
 
+mod common;
+
 use granflow::config::{Arrangement, BaseKind, Config, SpeciesConfig};
 use granflow::proto;
 use granflow::rng::Rng;
@@ -9,13 +11,6 @@ use granflow::stream::Message;
 use granflow::study::case::{run_study, StudyOptions};
 use granflow::study::protocol::{self, ProtocolTimes, StageControl, StageStart};
 use std::path::Path;
-
-fn test_cache() -> String {
-    std::env::temp_dir()
-        .join("granflow-test-cache")
-        .display()
-        .to_string()
-}
 
 /// The first frame of a stage's recording.
 fn first_frame(stage: &Path) -> proto::Frame {
@@ -116,7 +111,7 @@ fn tiny(out: &Path) -> StudyOptions {
     let mut o = StudyOptions::new("SS4", out);
     o.scale = 0.3;
     o.time_scale = Some(1.0);
-    o.base_cache = Some(test_cache());
+    o.base_cache = Some(common::test_cache());
     o.times = ProtocolTimes {
         mix: 1.0,
         settle_max: 1.0,

@@ -1,6 +1,8 @@
 //! `granflow tune` plumbing on a tiny chute (release mode, one thread): trial directories,
 //! tune.json/tune.csv, and a resumed tune that reuses complete trials and reruns an incomplete one.
 
+mod common;
+
 use granflow::config::Config;
 use granflow::study::tune::{self, StopReason, Target, TuneReport, TuneSettings};
 
@@ -8,10 +10,7 @@ fn small_chute() -> Config {
     let mut cfg = Config::default();
     cfg.chute.lx = 6.0;
     cfg.chute.lz = 6.0;
-    cfg.chute.base_cache = std::env::temp_dir()
-        .join("granflow-test-cache")
-        .display()
-        .to_string();
+    cfg.chute.base_cache = common::test_cache();
     cfg.species[0].count = 150;
     cfg.run.sample_every = 200;
     cfg

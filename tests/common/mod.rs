@@ -7,6 +7,14 @@ use granflow::shape::ClumpTemplate;
 use granflow::solver::Solver;
 use granflow::state::{SimBox, System};
 
+/// Where the tests cache their bumpy bases (shared by all test binaries, per machine).
+pub fn test_cache() -> String {
+    std::env::temp_dir()
+        .join("granflow-test-cache")
+        .display()
+        .to_string()
+}
+
 pub fn sphere_species(name: &str, d: f64) -> SpeciesConfig {
     SpeciesConfig::sphere(name, d, 0)
 }
