@@ -491,6 +491,22 @@ fn command(cli: Cli) -> Result<()> {
                 case.to_ascii_uppercase(),
                 out.display()
             );
+            if let Ok((cfg, _)) = granflow::study::case::case_config(&opts) {
+                let t = opts.final_times();
+                let longest = t.mix
+                    + t.settle_max
+                    + t.initial
+                    + t.steady_run_in
+                    + t.steady_average
+                    + t.dynamics;
+                let n: usize = cfg.species.iter().map(|s| s.count).sum();
+                eprintln!(
+                    "granflow: {n} bodies in a {} x {} box; at most {longest:.0} time units ({:.2e} steps) in all stages",
+                    cfg.chute.lx,
+                    cfg.chute.lz,
+                    longest / cfg.run.dt
+                );
+            }
             let summary = run_study(&opts, &ctl)?;
             print!("{}", granflow::study::case::summary_markdown(&summary));
             println!("report in {}", out.join("report").display());
