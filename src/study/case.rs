@@ -548,7 +548,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
                 summary.mid_slope = Value::with_err(seg.conc_b_mid_slope, seg.conc_b_mid_slope_err);
             }
         }
-        if !(p.inertial_number.mean > 1e-4) {
+        if p.inertial_number.mean.is_finite() && p.inertial_number.mean <= 1e-4 {
             notes.push(format!(
                 "the steady run stopped flowing (depth-averaged I = {:.2e}): the layer is too thin for this angle (below h_stop); its profiles are those of a static pile",
                 p.inertial_number.mean
