@@ -16,6 +16,7 @@
 //! (two rotations, no splitting error). Spheres (one centred component, isotropic I) carry no
 //! orientation: ω = L/I.
 
+use crate::body::Species;
 use crate::state::{angular_velocity, System};
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
@@ -79,6 +80,31 @@ pub fn symmetry_axis(inertia: &V3) -> Option<usize> {
     (0..3).find(|&k| eq(inertia[(k + 1) % 3], inertia[(k + 2) % 3]))
 }
 
+/// Half kick of one body: v += ½ dt F/m, L += ½ dt T (velocity Verlet).
+#[inline(always)]
+fn half_kick(s: &Species, dt: f64, v: &mut V3, l: &mut V3, f: &V3, t: &V3) {
+    let hm = 0.5 * dt / s.mass;
+    for k in 0..3 {
+        v[k] += hm * f[k];
+        l[k] += 0.5 * dt * t[k];
+    }
+}
+
+/// Drift of one body over dt: x += dt v, and the free rotation of q under L (exact symmetric
+/// top for axisymmetric bodies, NO_SQUISH otherwise).
+#[inline(always)]
+fn drift(s: &Species, dt: f64, x: &mut V3, v: &V3, q: &mut [f64; 4], l: &V3) {
+    for k in 0..3 {
+        x[k] += dt * v[k];
+    }
+    if !s.spherical {
+        *q = match s.symmetry_axis {
+            Some(k) => symmetric_top_rotation(*q, *l, &s.inertia, k, dt),
+            None => free_rotation(*q, *l, &s.inertia, dt),
+        };
+    }
+}
+
 /// First half of the step: half kick, drift and rotation of every mobile body.
 pub fn initial_integrate(sys: &mut System, dt: f64) {
     let species = &sys.species;
@@ -100,18 +126,8 @@ pub fn initial_integrate(sys: &mut System, dt: f64) {
             if s.frozen {
                 return;
             }
-            let hm = 0.5 * dt / s.mass;
-            for k in 0..3 {
-                v[k] += hm * f[k];
-                x[k] += dt * v[k];
-                l[k] += 0.5 * dt * t[k];
-            }
-            if !s.spherical {
-                *q = match s.symmetry_axis {
-                    Some(k) => symmetric_top_rotation(*q, *l, &s.inertia, k, dt),
-                    None => free_rotation(*q, *l, &s.inertia, dt),
-                };
-            }
+            half_kick(s, dt, v, l, f, t);
+            drift(s, dt, x, v, q, l);
             *om = angular_velocity(s, *q, *l);
         });
 }
@@ -158,11 +174,7 @@ pub fn final_integrate(sys: &mut System, dt: f64, gravity: V3, kick: bool) {
             if !kick {
                 return;
             }
-            let hm = 0.5 * dt / s.mass;
-            for k in 0..3 {
-                v[k] += hm * f[k];
-                l[k] += 0.5 * dt * t[k];
-            }
+            half_kick(s, dt, v, l, f, t);
             *om = angular_velocity(s, *q, *l);
         });
 }
@@ -254,23 +266,10 @@ pub fn fused_final_initial(
                         *f = ft;
                         *t = tt;
                     }
-                    let hm = 0.5 * dt / sp.mass;
-                    for k in 0..3 {
-                        v[k] += hm * f[k];
-                        l[k] += 0.5 * dt * t[k];
-                    }
+                    half_kick(sp, dt, v, l, f, t);
                     // initial_integrate of the next step
-                    for k in 0..3 {
-                        v[k] += hm * f[k];
-                        x[k] += dt * v[k];
-                        l[k] += 0.5 * dt * t[k];
-                    }
-                    if !sp.spherical {
-                        *q = match sp.symmetry_axis {
-                            Some(k) => symmetric_top_rotation(*q, *l, &sp.inertia, k, dt),
-                            None => free_rotation(*q, *l, &sp.inertia, dt),
-                        };
-                    }
+                    half_kick(sp, dt, v, l, f, t);
+                    drift(sp, dt, x, v, q, l);
                     *om = angular_velocity(sp, *q, *l);
                 }
                 // update_spheres of the next step

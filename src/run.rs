@@ -264,13 +264,16 @@ pub fn run_solver(
                 continue;
             }
             let step = solver.step_count();
+            let mut thermo_ke = None;
             if step.is_multiple_of(cfg.run.thermo_every) {
                 let f = solver.st.base_force;
+                let ke = solver.sys().kinetic_energy();
+                thermo_ke = Some(ke);
                 let _ = writeln!(
                     thermo,
                     "{step},{:.6},{:.9e},{:.9e},{:.9e},{:.9e},{}",
                     solver.time(),
-                    solver.sys().kinetic_energy(),
+                    ke,
                     f[0],
                     f[1],
                     f[2],
@@ -281,10 +284,8 @@ pub fn run_solver(
                 result = Err(e);
                 break;
             }
-            if let Some(ke_max) = opts.stop_below_ke {
-                if step.is_multiple_of(cfg.run.thermo_every)
-                    && solver.sys().kinetic_energy() < ke_max
-                {
+            if let (Some(ke_max), Some(ke)) = (opts.stop_below_ke, thermo_ke) {
+                if ke < ke_max {
                     settled = true;
                     break;
                 }

@@ -396,6 +396,27 @@ pub fn paper_shape_table() -> Vec<PaperShapeRow> {
         .collect()
 }
 
+/// The paper's table r_g of a body of component diameter `d` and aspect ratio `lambda` [d]: a
+/// sphere of diameter d has 0.316 d; a dumbbell must match a table row (λ within 0.026, d within
+/// 0.03).
+pub fn table_rg(d: f64, lambda: Option<f64>) -> Option<f64> {
+    let lambda = lambda?;
+    if (lambda - 1.0).abs() < 0.01 {
+        return Some(0.316 * d);
+    }
+    paper_shape_table()
+        .into_iter()
+        .filter(|r| {
+            r.lambda != 1.0 && (r.lambda - lambda).abs() < 0.026 && (r.diameter - d).abs() < 0.03
+        })
+        .min_by(|a, b| {
+            let ka = (a.lambda - lambda).abs() + (a.diameter - d).abs();
+            let kb = (b.lambda - lambda).abs() + (b.diameter - d).abs();
+            ka.total_cmp(&kb)
+        })
+        .map(|r| r.table_rg)
+}
+
 /// Geometric mean diameter d_g = λ^(1/3) d (paper, section II).
 pub fn geometric_diameter(diameter: f64, lambda: f64) -> f64 {
     lambda.cbrt() * diameter

@@ -33,9 +33,8 @@ fn torque_free_tumbling_dumbbell_conserves_energy_and_angular_momentum() {
     assert!((q1[0] - q[0]).abs() + (q1[1] - q[1]).abs() > 0.1);
 }
 
-#[test]
-fn torque_free_asymmetric_clump_conserves_energy_and_angular_momentum() {
-    // a bent trimer of unequal spheres: three different principal moments (NO_SQUISH splitting)
+/// A bent trimer of unequal spheres: three different principal moments.
+fn trimer_species() -> granflow::config::SpeciesConfig {
     let mut sp = sphere_species("trimer", 1.0);
     sp.shape = granflow::config::ShapeKind::Clump;
     sp.components = vec![
@@ -43,6 +42,13 @@ fn torque_free_asymmetric_clump_conserves_energy_and_angular_momentum() {
         [0.55, 0.0, 0.0, 0.8],
         [0.0, 0.5, 0.1, 0.9],
     ];
+    sp
+}
+
+#[test]
+fn torque_free_asymmetric_clump_conserves_energy_and_angular_momentum() {
+    // a bent trimer of unequal spheres: three different principal moments (NO_SQUISH splitting)
+    let sp = trimer_species();
     let cfg = empty_config(vec![sp], 10.0);
     let mut sys = system_with_frozen(&cfg, 1.0);
     assert!(sys.species[0].symmetry_axis.is_none());
@@ -75,13 +81,7 @@ fn torque_free_asymmetric_clump_conserves_energy_and_angular_momentum() {
 #[test]
 fn gravity_acts_at_the_centre_of_mass_of_a_clump() {
     // an asymmetric clump in free fall: no torque, so it must not start to rotate
-    let mut sp = sphere_species("trimer", 1.0);
-    sp.shape = granflow::config::ShapeKind::Clump;
-    sp.components = vec![
-        [0.0, 0.0, 0.0, 1.0],
-        [0.55, 0.0, 0.0, 0.8],
-        [0.0, 0.5, 0.1, 0.9],
-    ];
+    let sp = trimer_species();
     let mut cfg = empty_config(vec![sp, dumbbell_species("db", 1.0, 1.4)], 10.0);
     cfg.chute.gravity = 1.0;
     cfg.chute.angle_deg = 24.0;

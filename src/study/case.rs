@@ -434,7 +434,6 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     }
 
     // species table
-    let table = crate::shape::paper_shape_table();
     let mut species = Vec::new();
     for (k, s) in cfg.species.iter().enumerate() {
         let lambda = if s.shape == ShapeKind::Sphere {
@@ -442,16 +441,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         } else {
             s.lambda
         };
-        let r_g_table = if lambda == 1.0 {
-            Some(0.316 * s.diameter)
-        } else {
-            table
-                .iter()
-                .find(|r| {
-                    (r.lambda - lambda).abs() < 1e-6 && (r.diameter - s.diameter).abs() < 0.01
-                })
-                .map(|r| r.table_rg)
-        };
+        let r_g_table = crate::shape::table_rg(s.diameter, Some(lambda));
         let letter = ["A", "B"][k.min(1)].to_string();
         let mut sp = StudySpecies {
             letter: letter.clone(),

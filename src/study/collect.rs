@@ -198,27 +198,6 @@ fn stat(s: &Stat) -> Value {
     Value::with_err(s.mean, s.err)
 }
 
-/// The paper's table r_g of a body of component diameter `d` and aspect ratio `lambda` [d]: a
-/// sphere of diameter d has 0.316 d; a dumbbell must match a table row (λ within 0.026, d within
-/// 0.03).
-pub fn table_rg(d: f64, lambda: Option<f64>) -> Option<f64> {
-    let lambda = lambda?;
-    if (lambda - 1.0).abs() < 0.01 {
-        return Some(0.316 * d);
-    }
-    crate::shape::paper_shape_table()
-        .into_iter()
-        .filter(|r| {
-            r.lambda != 1.0 && (r.lambda - lambda).abs() < 0.026 && (r.diameter - d).abs() < 0.03
-        })
-        .min_by(|a, b| {
-            let ka = (a.lambda - lambda).abs() + (a.diameter - d).abs();
-            let kb = (b.lambda - lambda).abs() + (b.diameter - d).abs();
-            ka.total_cmp(&kb)
-        })
-        .map(|r| r.table_rg)
-}
-
 /// Reads `field` of species `k` of a `centroids.json`, from its fit.
 fn centroid_value(c: &serde_json::Value, k: usize, field: &str) -> Option<f64> {
     c.get("species")?.get(k)?.get("fit")?.get(field)?.as_f64()
@@ -236,7 +215,9 @@ fn run_row(
         .then(|| sp[1].species.d_geometric / sp[0].species.d_geometric)
         .and_then(opt);
     let rg_ratio = if two {
-        let rg = |s: &SpeciesSummary| table_rg(s.species.d_component, s.species.aspect_ratio);
+        let rg = |s: &SpeciesSummary| {
+            crate::shape::table_rg(s.species.d_component, s.species.aspect_ratio)
+        };
         rg(&sp[0]).zip(rg(&sp[1])).map(|(a, b)| b / a)
     } else {
         None
@@ -689,7 +670,7 @@ mod tests {
             diameter: d,
             count: 10,
             d_g: lambda.cbrt() * d,
-            r_g_table: table_rg(d, Some(lambda)),
+            r_g_table: crate::shape::table_rg(d, Some(lambda)),
             tau_c: Some(1.5),
             xi_s: Some(-0.1),
             concentration: Value::of(0.5),
@@ -843,10 +824,10 @@ mod tests {
 
     #[test]
     fn table_rg_matches_the_papers_rows() {
-        assert_eq!(table_rg(1.0, Some(1.0)), Some(0.316));
-        assert_eq!(table_rg(0.8608, Some(1.4)), Some(0.284));
-        assert_eq!(table_rg(1.0, Some(1.3)), Some(0.316));
-        assert_eq!(table_rg(1.0, Some(2.5)), None);
-        assert_eq!(table_rg(1.0, None), None);
+        assert_eq!(crate::shape::table_rg(1.0, Some(1.0)), Some(0.316));
+        assert_eq!(crate::shape::table_rg(0.8608, Some(1.4)), Some(0.284));
+        assert_eq!(crate::shape::table_rg(1.0, Some(1.3)), Some(0.316));
+        assert_eq!(crate::shape::table_rg(1.0, Some(2.5)), None);
+        assert_eq!(crate::shape::table_rg(1.0, None), None);
     }
 }
