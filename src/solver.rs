@@ -9,7 +9,7 @@
 //! same bits.
 
 use crate::config::Config;
-use crate::contact::kernel::{self, Inputs, PairStore};
+use crate::contact::kernel::{self, Inputs, Outputs, PairStore};
 use crate::contact::law::{l3_pair, DampingTable, LawParams};
 use crate::contact::ContactHistory;
 use crate::integrate;
@@ -81,8 +81,11 @@ pub struct Solver {
     pub pair_w: Vec<V3>,
     /// Whether pair k touched in the last force evaluation.
     pub pair_touch: Vec<bool>,
-    /// Per-sphere force from the plate [mg].
-    pub wall_force: Vec<V3>,
+    /// The spheres that can reach the plate before the next rebuild (mobile, centre below
+    /// R + skin), ascending; refreshed at each rebuild.
+    wall_list: Vec<u32>,
+    /// Force from the plate on each sphere of `wall_list` [mg].
+    wall_force: Vec<V3>,
     /// Keep per-pair forces in the next step even on one thread (for stresses and contact records).
     pub keep_pair_forces: bool,
     /// Whether `pair_force`/`pair_w`/`pair_touch` hold the last evaluation.
@@ -148,8 +151,8 @@ impl Solver {
         let g = cfg.chute.gravity;
         let gravity = [g * b.sin(), -g * b.cos(), 0.0];
         let np = st.nlist.n_pairs();
-        let ns = st.sys.n_spheres();
         let frozen = frozen_list(&st.sys);
+        let wall_list = wall_candidates(&st.sys, cfg.neighbor.skin);
         let mut st = st;
         if !st.nlist.is_consistent(st.sys.n_spheres())
             || st.history.shear.len() != st.nlist.n_pairs()
@@ -175,7 +178,8 @@ impl Solver {
             pair_forces_valid: false,
             frozen_spheres: frozen,
             prestep: None,
-            wall_force: vec![[0.0; 3]; ns],
+            wall_force: vec![[0.0; 3]; wall_list.len()],
+            wall_list,
         })
     }
 
@@ -218,8 +222,9 @@ impl Solver {
         self.pair_force.resize(np, [0.0; 3]);
         self.pair_w.resize(np, [0.0; 3]);
         self.pair_touch.resize(np, false);
-        self.wall_force.resize(st.sys.n_spheres(), [0.0; 3]);
         self.frozen_spheres = frozen_list(&st.sys);
+        self.wall_list = wall_candidates(&st.sys, self.cfg.neighbor.skin);
+        self.wall_force = vec![[0.0; 3]; self.wall_list.len()];
     }
 
     /// Advance one step; afterwards the state is synchronised (positions and velocities at the
@@ -319,44 +324,47 @@ impl Solver {
         let store = self.keep_pair_forces;
         self.keep_pair_forces = false;
         self.pair_forces_valid = store;
-        let max_ratio = self.forces(update_history, store, rayon::current_num_threads());
-        let limit = self.cfg.run.max_overlap;
-        if max_ratio > limit {
-            return Err(self.overlap_error(max_ratio, limit));
+        let excess = self.forces(update_history, store, rayon::current_num_threads());
+        if excess > 0.0 {
+            return Err(self.overlap_error(self.cfg.run.max_overlap));
         }
         self.wall_forces(update_history);
         self.base_force();
         Ok(())
     }
 
-    fn overlap_error(&self, max_ratio: f64, limit: f64) -> SolverError {
+    /// The pair with the largest overlap over its smaller diameter.
+    fn overlap_error(&self, limit: f64) -> SolverError {
         let st = &self.st;
         let sp = &st.sys.spheres;
         let nl = &st.nlist;
-        let k = (0..nl.n_pairs())
-            .find(|&k| {
-                let (ki, kj) = (
-                    &sp.pos[nl.pair_i[k] as usize],
-                    &sp.pos[nl.pair_j[k] as usize],
-                );
-                let d = vec3::norm(vec3::sub(vec3::sub(ki.x, kj.x), nl.shift(k)));
-                (ki.r + kj.r - d) / (2.0 * ki.r.min(kj.r)) > limit
-            })
-            .unwrap_or(0);
+        let ratio = |k: usize| {
+            let (ki, kj) = (
+                &sp.pos[nl.pair_i[k] as usize],
+                &sp.pos[nl.pair_j[k] as usize],
+            );
+            let d = vec3::norm(vec3::sub(vec3::sub(ki.x, kj.x), nl.shift(k)));
+            (ki.r + kj.r - d) / (2.0 * ki.r.min(kj.r))
+        };
+        let (k, overlap) = (0..nl.n_pairs())
+            .map(|k| (k, ratio(k)))
+            .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
         let (i, j) = (nl.pair_i[k] as usize, nl.pair_j[k] as usize);
         SolverError::Overlap {
             step: st.step,
             body_a: st.sys.bodies.id[sp.body[i] as usize],
             body_b: st.sys.bodies.id[sp.body[j] as usize],
-            overlap: max_ratio,
+            overlap,
             limit,
         }
     }
 
-    /// The sphere–sphere forces ([`crate::contact::kernel`]): one block per thread.
+    /// The sphere–sphere forces ([`crate::contact::kernel`]): one block per thread. Returns the
+    /// largest overlap excess over `run.max_overlap` (positive: a blow-up).
     fn forces(&mut self, update: bool, store: bool, blocks: usize) -> f64 {
         let st = &mut self.st;
         let sp = &mut st.sys.spheres;
+        st.history.sync_live();
         let inp = Inputs {
             law: self.law,
             damping: &self.damping,
@@ -365,6 +373,7 @@ impl Solver {
             kin: &sp.kin,
             dt: self.dt,
             update,
+            overlap_limit: self.cfg.run.max_overlap,
         };
         let store = if store {
             Some(PairStore {
@@ -375,64 +384,53 @@ impl Solver {
         } else {
             None
         };
-        kernel::accumulate(
-            &inp,
-            &mut sp.f,
-            &mut sp.t,
-            &mut st.history.shear,
+        let out = Outputs {
+            f: &mut sp.f,
+            t: &mut sp.t,
+            shear: &mut st.history.shear,
+            live: &mut st.history.live,
             store,
-            blocks,
-        )
+        };
+        kernel::accumulate(&inp, out, blocks)
     }
 
-    /// The flat plate at y = 0 (same law, m_eff = body mass), added last to each sphere.
+    /// The flat plate at y = 0 (same law, m_eff = body mass), added last to each sphere of
+    /// `wall_list` (no other sphere can reach the plate before the next rebuild, and their plate
+    /// springs are zero). The spheres are independent; the loop is serial because they are few.
     fn wall_forces(&mut self, update: bool) {
-        let sp = &mut self.st.sys.spheres;
         if !self.wall_on {
             return;
         }
-        let dt = self.dt;
-        let law = self.law;
-        let damping = &self.damping;
-        (
-            &mut sp.f,
-            &mut sp.t,
-            &mut sp.wall_shear,
-            &mut self.wall_force,
-            &sp.pos,
-            &sp.kin,
-        )
-            .into_par_iter()
-            .with_min_len(4096)
-            .for_each(|(f, t, wshear, wf, p, k)| {
-                if k.frozen != 0 || p.x[1] >= p.r {
-                    *wshear = [0.0; 3];
-                    *wf = [0.0; 3];
-                    return;
-                }
-                if p.x[1] <= 0.0 {
-                    // centre below the plate: no defined normal; the escape check reports it
-                    *wshear = [0.0; 3];
-                    *wf = [0.0; 3];
-                    return;
-                }
-                let (ff, ww, _) = l3_pair(
-                    &law,
-                    damping.cn_wall[k.sp as usize],
-                    damping.ct_wall[k.sp as usize],
-                    [0.0, p.x[1], 0.0],
-                    p.x[1] * p.x[1],
-                    p.r,
-                    k.v,
-                    vec3::scale(k.w, p.r),
-                    wshear,
-                    dt,
-                    update,
-                );
-                *wf = ff;
-                *f = vec3::add(*f, ff);
-                *t = vec3::sub(*t, vec3::scale(ww, p.r));
-            });
+        let sp = &mut self.st.sys.spheres;
+        let (dt, law, damping) = (self.dt, self.law, &self.damping);
+        for (&i, wf) in self.wall_list.iter().zip(self.wall_force.iter_mut()) {
+            let i = i as usize;
+            let (p, k) = (&sp.pos[i], &sp.kin[i]);
+            let wshear = &mut sp.wall_shear[i];
+            // y <= 0: the centre is below the plate, no normal is defined; the escape check
+            // reports it
+            if p.x[1] >= p.r || p.x[1] <= 0.0 {
+                *wshear = [0.0; 3];
+                *wf = [0.0; 3];
+                continue;
+            }
+            let (ff, ww, _) = l3_pair(
+                &law,
+                damping.cn_wall[k.sp as usize],
+                damping.ct_wall[k.sp as usize],
+                [0.0, p.x[1], 0.0],
+                p.x[1] * p.x[1],
+                p.r,
+                k.v,
+                vec3::scale(k.w, p.r),
+                wshear,
+                dt,
+                update,
+            );
+            *wf = ff;
+            sp.f[i] = vec3::add(sp.f[i], ff);
+            sp.t[i] = vec3::sub(sp.t[i], vec3::scale(ww, p.r));
+        }
     }
 
     /// The force the flow exerts on the base: the frozen spheres' contact forces, then the plate's
@@ -519,6 +517,18 @@ impl Solver {
         let mobile_spheres = sys.spheres.kin.iter().filter(|k| k.frozen == 0).count();
         (sys.n_mobile(), mobile_spheres)
     }
+}
+
+/// Mobile spheres whose centre is below R + skin: with no sphere moving more than skin/2 from
+/// its position at the last build before the next one, no other sphere can touch the plate.
+fn wall_candidates(sys: &System, skin: f64) -> Vec<u32> {
+    let sp = &sys.spheres;
+    (0..sys.n_spheres() as u32)
+        .filter(|&k| {
+            let (p, kin) = (&sp.pos[k as usize], &sp.kin[k as usize]);
+            kin.frozen == 0 && p.x[1] < p.r + skin
+        })
+        .collect()
 }
 
 fn frozen_list(sys: &System) -> Vec<u32> {

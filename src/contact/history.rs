@@ -15,6 +15,10 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct ContactHistory {
     pub shear: Vec<V3>,
+    /// Non-zero where `shear[k]` may be non-zero (the contact loop's skip list; derived, not
+    /// saved: [`ContactHistory::sync_live`] rebuilds it from the springs).
+    #[serde(skip)]
+    pub live: Vec<u8>,
 }
 
 /// One active contact as seen from outside the solver: the lower sphere id first, and the spring
@@ -59,7 +63,19 @@ impl ContactHistory {
                 }
             })
             .collect();
-        ContactHistory { shear }
+        let mut h = ContactHistory {
+            shear,
+            live: Vec::new(),
+        };
+        h.sync_live();
+        h
+    }
+
+    /// Rebuild `live` from the springs when it does not match them (after a load).
+    pub fn sync_live(&mut self) {
+        if self.live.len() != self.shear.len() {
+            self.live = self.shear.iter().map(|s| (*s != [0.0; 3]) as u8).collect();
+        }
     }
 
     /// Every non-zero spring, keyed by (lower id, higher id), sorted by key.

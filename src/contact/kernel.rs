@@ -5,7 +5,14 @@
 //! and subtracted from sphere j. So every sphere receives first the pairs where it is the second
 //! partner (in pair order), then its own row.
 //!
-//! Blocked (T threads): the spheres are cut into T contiguous index blocks.
+//! Each row is done in chunks of [`CHUNK`] pairs, in two passes: a branch-free distance test that
+//! packs the indices of the touching pairs, then the contact law over those only. So the loop does
+//! not pay a mispredicted branch for every pair, and it reads the springs (`shear`) of touching
+//! pairs only: `live[k]` says whether pair k's spring may be non-zero, and a pair that stops
+//! touching has its spring cleared through it.
+//!
+//! Blocked (T threads): the spheres are cut into T contiguous index blocks with about equal
+//! numbers of pairs.
 //! - Phase 1: each block evaluates the *cross* pairs whose second sphere j is in the block and
 //!   whose first sphere is in an earlier block (walking j's transposed list, in pair order), adding
 //!   only to j, with the spring read but not written.
@@ -21,6 +28,9 @@ use crate::neighbor::NeighborList;
 use crate::state::{Kin, Pos};
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
+
+/// Pairs per chunk of a row in the two-pass loop.
+const CHUNK: usize = 32;
 
 /// Where the per-pair forces go when they are kept (stresses, contact records).
 pub struct PairStore<'a> {
@@ -38,6 +48,21 @@ pub struct Inputs<'a> {
     pub kin: &'a [Kin],
     pub dt: f64,
     pub update: bool,
+    /// Overlaps above this fraction of the smaller diameter are reported (`run.max_overlap`).
+    pub overlap_limit: f64,
+}
+
+/// The mutable per-sphere and per-pair arrays of the loop.
+pub struct Outputs<'a> {
+    /// Force on each sphere [mg] (holds zeros or earlier terms on entry).
+    pub f: &'a mut [V3],
+    /// Torque on each sphere about its centre [mg d].
+    pub t: &'a mut [V3],
+    /// Tangential spring of each pair [d].
+    pub shear: &'a mut [V3],
+    /// Non-zero where the spring of the pair may be non-zero.
+    pub live: &'a mut [u8],
+    pub store: Option<PairStore<'a>>,
 }
 
 #[derive(Clone, Copy)]
@@ -45,6 +70,7 @@ struct Ptrs {
     f: *mut V3,
     t: *mut V3,
     shear: *mut V3,
+    live: *mut u8,
     touch: *mut bool,
     pf: *mut V3,
     pw: *mut V3,
@@ -54,85 +80,127 @@ struct Ptrs {
 unsafe impl Send for Ptrs {}
 unsafe impl Sync for Ptrs {}
 
-/// The force of listed pair k (i < j) if the spheres touch: (force on i, n × F_t, overlap ratio).
-/// `shear` is updated in place.
+/// The force of a touching pair (i, j) of separation `del` = x_i − x_j − shift, |del|² = `rsq`:
+/// (force on i, n × F_t, overlap). `shear` is updated in place.
+///
+/// # Safety
+/// i, j < n (a checked list).
 #[inline(always)]
-fn pair(inp: &Inputs, i: usize, j: usize, im: u8, shear: &mut V3) -> Option<(V3, V3, f64)> {
-    // SAFETY of the callers' unchecked indexing: i, j < n (checked list).
-    let (pi, pj) = unsafe { (inp.pos.get_unchecked(i), inp.pos.get_unchecked(j)) };
-    let del = vec3::sub(vec3::sub(pi.x, pj.x), inp.nl.shift_table[im as usize]);
-    let rsq = vec3::norm2(del);
-    let radsum = pi.r + pj.r;
-    if rsq >= radsum * radsum {
-        return None;
-    }
-    let (vi, vj) = unsafe { (inp.kin.get_unchecked(i), inp.kin.get_unchecked(j)) };
-    let pidx = vi.sp as usize * inp.damping.n_species + vj.sp as usize;
-    let vr = vec3::sub(vi.v, vj.v);
-    let wsum = vec3::add(vec3::scale(vi.w, pi.r), vec3::scale(vj.w, pj.r));
-    let (ff, ww, overlap) = l3_pair(
+unsafe fn touching(
+    inp: &Inputs,
+    ki: &Kin,
+    ri: f64,
+    j: usize,
+    del: V3,
+    rsq: f64,
+    shear: &mut V3,
+) -> (V3, V3, f64) {
+    let rj = inp.pos.get_unchecked(j).r;
+    let kj = inp.kin.get_unchecked(j);
+    let pidx = ki.sp as usize * inp.damping.n_species + kj.sp as usize;
+    let vr = vec3::sub(ki.v, kj.v);
+    let wsum = vec3::add(vec3::scale(ki.w, ri), vec3::scale(kj.w, rj));
+    l3_pair(
         &inp.law,
-        inp.damping.cn[pidx],
-        inp.damping.ct[pidx],
+        *inp.damping.cn.get_unchecked(pidx),
+        *inp.damping.ct.get_unchecked(pidx),
         del,
         rsq,
-        radsum,
+        ri + rj,
         vr,
         wsum,
         shear,
         inp.dt,
         inp.update,
-    );
-    Some((ff, ww, overlap / (2.0 * pi.r.min(pj.r))))
+    )
 }
 
-/// Run the loop over rows `lo..hi`, adding to partners j only when `j < jmax`.
+/// Run the loop over rows `lo..hi`, adding to partners j only when `j < jmax`; returns the largest
+/// overlap excess δ − limit·2 min(R_i, R_j) (negative when every overlap is within the limit).
 ///
 /// # Safety
 /// The pointers must be valid for the list's spheres and pairs, and no other thread may touch the
 /// force slots of spheres in `lo..jmax` or the springs and stores of the pairs of rows `lo..hi`.
 unsafe fn rows(inp: &Inputs, p: Ptrs, lo: usize, hi: usize, jmax: usize) -> f64 {
     let nl = inp.nl;
-    let mut max_ratio: f64 = 0.0;
+    let lim2 = 2.0 * inp.overlap_limit;
+    let mut excess = f64::NEG_INFINITY;
+    let mut hit = [0u32; CHUNK];
     for i in lo..hi {
-        let ri = inp.pos.get_unchecked(i).r;
+        let pi = *inp.pos.get_unchecked(i);
+        let ki = *inp.kin.get_unchecked(i);
         let mut fi = *p.f.add(i);
         let mut ti = *p.t.add(i);
-        for k in nl.row_start[i] as usize..nl.row_start[i + 1] as usize {
-            let j = *nl.pair_j.get_unchecked(k) as usize;
-            let sh = &mut *p.shear.add(k);
-            match pair(inp, i, j, *nl.image.get_unchecked(k), sh) {
-                None => {
-                    if *sh != [0.0; 3] {
-                        *sh = [0.0; 3];
-                    }
-                    if p.store {
-                        *p.touch.add(k) = false;
-                    }
+        let (k0, k1) = (
+            *nl.row_start.get_unchecked(i) as usize,
+            *nl.row_start.get_unchecked(i + 1) as usize,
+        );
+        let mut c0 = k0;
+        while c0 < k1 {
+            let c1 = (c0 + CHUNK).min(k1);
+            // pass 1: distance test, touching pairs packed into `hit`
+            let mut nh = 0usize;
+            for k in c0..c1 {
+                let j = *nl.pair_j.get_unchecked(k) as usize;
+                let pj = inp.pos.get_unchecked(j);
+                let sh = nl
+                    .shift_table
+                    .get_unchecked(*nl.image.get_unchecked(k) as usize);
+                let del = [
+                    pi.x[0] - pj.x[0] - sh[0],
+                    pi.x[1] - pj.x[1] - sh[1],
+                    pi.x[2] - pj.x[2] - sh[2],
+                ];
+                let rsq = vec3::norm2(del);
+                let rs = pi.r + pj.r;
+                let t = rsq < rs * rs;
+                *hit.get_unchecked_mut(nh) = k as u32;
+                nh += t as usize;
+                // one rarely taken branch: the pair stopped touching
+                let live = p.live.add(k);
+                let was = *live;
+                *live = t as u8;
+                if was > t as u8 {
+                    *p.shear.add(k) = [0.0; 3];
                 }
-                Some((ff, ww, ratio)) => {
-                    fi = vec3::add(fi, ff);
-                    ti = vec3::sub(ti, vec3::scale(ww, ri));
-                    if j < jmax {
-                        let rj = inp.pos.get_unchecked(j).r;
-                        let fj = &mut *p.f.add(j);
-                        *fj = vec3::sub(*fj, ff);
-                        let tj = &mut *p.t.add(j);
-                        *tj = vec3::sub(*tj, vec3::scale(ww, rj));
-                    }
-                    if p.store {
-                        *p.touch.add(k) = true;
-                        *p.pf.add(k) = ff;
-                        *p.pw.add(k) = ww;
-                    }
-                    max_ratio = max_ratio.max(ratio);
+                if p.store {
+                    *p.touch.add(k) = t;
                 }
             }
+            // pass 2: the contact law for the touching pairs
+            for h in 0..nh {
+                let k = *hit.get_unchecked(h) as usize;
+                let j = *nl.pair_j.get_unchecked(k) as usize;
+                let pj = inp.pos.get_unchecked(j);
+                let del = vec3::sub(
+                    vec3::sub(pi.x, pj.x),
+                    *nl.shift_table
+                        .get_unchecked(*nl.image.get_unchecked(k) as usize),
+                );
+                let rsq = vec3::norm2(del);
+                let sh = &mut *p.shear.add(k);
+                let (ff, ww, overlap) = touching(inp, &ki, pi.r, j, del, rsq, sh);
+                fi = vec3::add(fi, ff);
+                ti = vec3::sub(ti, vec3::scale(ww, pi.r));
+                let rj = inp.pos.get_unchecked(j).r;
+                if j < jmax {
+                    let fj = &mut *p.f.add(j);
+                    *fj = vec3::sub(*fj, ff);
+                    let tj = &mut *p.t.add(j);
+                    *tj = vec3::sub(*tj, vec3::scale(ww, rj));
+                }
+                if p.store {
+                    *p.pf.add(k) = ff;
+                    *p.pw.add(k) = ww;
+                }
+                excess = excess.max(overlap - lim2 * pi.r.min(rj));
+            }
+            c0 = c1;
         }
         *p.f.add(i) = fi;
         *p.t.add(i) = ti;
     }
-    max_ratio
+    excess
 }
 
 /// Phase 1 for block `lo..hi`: the cross pairs (first sphere before `lo`) of its spheres, in pair
@@ -143,49 +211,77 @@ unsafe fn rows(inp: &Inputs, p: Ptrs, lo: usize, hi: usize, jmax: usize) -> f64 
 unsafe fn cross(inp: &Inputs, p: Ptrs, lo: usize, hi: usize) {
     let nl = inp.nl;
     for j in lo..hi {
-        let rj = inp.pos.get_unchecked(j).r;
+        let pj = *inp.pos.get_unchecked(j);
         let mut fj = *p.f.add(j);
         let mut tj = *p.t.add(j);
-        for &k in &nl.trans_pair[nl.trans_start[j] as usize..nl.trans_start[j + 1] as usize] {
+        let (t0, t1) = (
+            *nl.trans_start.get_unchecked(j) as usize,
+            *nl.trans_start.get_unchecked(j + 1) as usize,
+        );
+        for &k in nl.trans_pair.get_unchecked(t0..t1) {
             let k = k as usize;
             let i = *nl.pair_i.get_unchecked(k) as usize;
             if i >= lo {
                 break; // the rest of j's pairs come from its own block, in pair order
             }
-            let mut sh = *p.shear.add(k);
-            if let Some((ff, ww, _)) = pair(inp, i, j, *nl.image.get_unchecked(k), &mut sh) {
-                fj = vec3::sub(fj, ff);
-                tj = vec3::sub(tj, vec3::scale(ww, rj));
+            let pi = inp.pos.get_unchecked(i);
+            let del = vec3::sub(
+                vec3::sub(pi.x, pj.x),
+                *nl.shift_table
+                    .get_unchecked(*nl.image.get_unchecked(k) as usize),
+            );
+            let rsq = vec3::norm2(del);
+            let rs = pi.r + pj.r;
+            if rsq >= rs * rs {
+                continue;
             }
+            let mut sh = *p.shear.add(k);
+            let ki = inp.kin.get_unchecked(i);
+            let (ff, ww, _) = touching(inp, ki, pi.r, j, del, rsq, &mut sh);
+            fj = vec3::sub(fj, ff);
+            tj = vec3::sub(tj, vec3::scale(ww, pj.r));
         }
         *p.f.add(j) = fj;
         *p.t.add(j) = tj;
     }
 }
 
-/// Add every pair's force and torque to `f` and `t` (which hold zeros, or earlier terms), update
-/// the springs `shear`, keep per-pair forces in `store`; returns the largest overlap over the
-/// smaller diameter. With `blocks` = 1 this is the serial loop.
-pub fn accumulate(
-    inp: &Inputs,
-    f: &mut [V3],
-    t: &mut [V3],
-    shear: &mut [V3],
-    store: Option<PairStore>,
-    blocks: usize,
-) -> f64 {
+/// Block boundaries over `n` spheres with about equal numbers of listed pairs per block.
+fn block_bounds(nl: &NeighborList, n: usize, blocks: usize) -> Vec<usize> {
+    let np = nl.n_pairs();
+    let mut bounds = Vec::with_capacity(blocks + 1);
+    bounds.push(0);
+    for b in 1..blocks {
+        let target = (b * np / blocks) as u32;
+        let i = nl.row_start[..=n].partition_point(|&s| s < target);
+        let prev = *bounds.last().unwrap();
+        bounds.push(i.clamp(prev, n));
+    }
+    bounds.push(n);
+    bounds
+}
+
+/// Add every pair's force and torque to `out.f` and `out.t`, update the springs, keep per-pair
+/// forces in `out.store`; returns the largest overlap excess δ − limit·2 min(R_i, R_j) (positive
+/// when some pair overlaps more than `inp.overlap_limit` of its smaller diameter). With `blocks` = 1
+/// this is the serial loop.
+pub fn accumulate(inp: &Inputs, out: Outputs, blocks: usize) -> f64 {
     let n = inp.pos.len();
     let nl = inp.nl;
-    assert!(inp.kin.len() == n && f.len() == n && t.len() == n);
-    assert!(nl.row_start.len() == n + 1 && shear.len() == nl.n_pairs());
-    assert!(nl.trans_start.len() == n + 1 && nl.pair_i.len() == nl.n_pairs());
-    let (touch, pf, pw, has_store) = match store {
+    let np = nl.n_pairs();
+    assert!(inp.kin.len() == n && out.f.len() == n && out.t.len() == n);
+    assert!(nl.row_start.len() == n + 1 && out.shear.len() == np && out.live.len() == np);
+    assert!(nl.trans_start.len() == n + 1 && nl.pair_i.len() == np && nl.image.len() == np);
+    assert!(inp.damping.cn.len() >= inp.damping.n_species * inp.damping.n_species);
+    assert!(
+        inp.kin
+            .iter()
+            .all(|k| (k.sp as usize) < inp.damping.n_species)
+            || n == 0
+    );
+    let (touch, pf, pw, has_store) = match out.store {
         Some(s) => {
-            assert!(
-                s.touch.len() == nl.n_pairs()
-                    && s.force.len() == nl.n_pairs()
-                    && s.w.len() == nl.n_pairs()
-            );
+            assert!(s.touch.len() == np && s.force.len() == np && s.w.len() == np);
             (
                 s.touch.as_mut_ptr(),
                 s.force.as_mut_ptr(),
@@ -201,9 +297,10 @@ pub fn accumulate(
         ),
     };
     let p = Ptrs {
-        f: f.as_mut_ptr(),
-        t: t.as_mut_ptr(),
-        shear: shear.as_mut_ptr(),
+        f: out.f.as_mut_ptr(),
+        t: out.t.as_mut_ptr(),
+        shear: out.shear.as_mut_ptr(),
+        live: out.live.as_mut_ptr(),
         touch,
         pf,
         pw,
@@ -214,7 +311,7 @@ pub fn accumulate(
         // SAFETY: one thread owns everything.
         return unsafe { rows(inp, p, 0, n, n) };
     }
-    let bounds: Vec<usize> = (0..=blocks).map(|b| b * n / blocks).collect();
+    let bounds = block_bounds(nl, n, blocks);
     // SAFETY: phase 1 block b writes only the force slots of its spheres and reads springs;
     // phase 2 block b writes the force slots of its spheres and the springs/stores of its rows.
     (0..blocks).into_par_iter().for_each(|b| unsafe {
@@ -223,5 +320,5 @@ pub fn accumulate(
     (0..blocks)
         .into_par_iter()
         .map(|b| unsafe { rows(inp, p, bounds[b], bounds[b + 1], bounds[b + 1]) })
-        .reduce(|| 0.0, f64::max)
+        .reduce(|| f64::NEG_INFINITY, f64::max)
 }
