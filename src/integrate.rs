@@ -17,7 +17,7 @@
 //! orientation: ω = L/I.
 
 use crate::body::Species;
-use crate::state::{angular_velocity, System};
+use crate::state::{angular_velocity, Kin, Pos, System};
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
 
@@ -179,25 +179,113 @@ pub fn final_integrate(sys: &mut System, dt: f64, gravity: V3, kick: bool) {
         });
 }
 
-/// Raw pointers into the body and sphere arrays for [`fused_final_initial`], which writes each
-/// body's entries and its own contiguous range of spheres from one parallel task per body.
-struct Arrays {
-    v: *mut V3,
-    l: *mut V3,
-    omega: *mut V3,
-    f: *mut V3,
-    t: *mut V3,
-    x: *mut V3,
-    q: *mut [f64; 4],
-    pos: *mut crate::state::Pos,
-    kin: *mut crate::state::Kin,
-    sf: *mut V3,
-    st: *mut V3,
+/// Raw pointers into the body and sphere arrays for the per-body step [`body_step`]: each call
+/// writes one body's entries and its own contiguous range of spheres. The sphere positions are
+/// read from `src` and written to `dst` (the same array in [`fused_final_initial`]; the next
+/// buffer in the fused contact pass, which still reads the current one).
+pub(crate) struct BodyPtrs {
+    pub v: *mut V3,
+    pub l: *mut V3,
+    pub omega: *mut V3,
+    pub x: *mut V3,
+    pub q: *mut [f64; 4],
+    pub src: *const Pos,
+    pub dst: *mut Pos,
+    pub kin: *mut Kin,
+    pub x_build: *const V3,
 }
 // SAFETY: every task touches only the entries of its own body and of that body's spheres
 // (disjoint ranges: the spheres of body b are first_sphere[b]..first_sphere[b] + n_b).
-unsafe impl Sync for Arrays {}
-unsafe impl Send for Arrays {}
+unsafe impl Sync for BodyPtrs {}
+unsafe impl Send for BodyPtrs {}
+
+/// A pointer shared by the tasks of a pass that write disjoint entries through it.
+#[derive(Clone, Copy)]
+pub(crate) struct Shared<T>(pub *mut T);
+// SAFETY: each user writes only the entries it owns (see the callers).
+unsafe impl<T> Sync for Shared<T> {}
+unsafe impl<T> Send for Shared<T> {}
+
+/// One mobile body's [`final_integrate`] of this step followed by its [`initial_integrate`] and
+/// [`System::update_spheres`] of the next one: totals from its spheres `f0..f0+n` (force + m g,
+/// torque about the centre of mass), two half kicks, the drift and rotation, then its spheres'
+/// new positions (into `dst`) and velocities, their accumulators cleared. Returns the largest
+/// squared displacement of its spheres since the last build and the first non-finite one.
+///
+/// `sf`, `st`: the sphere force and torque accumulators.
+///
+/// # Safety
+/// `bi` and `f0..f0+n` must be in range, and no other thread may touch this body or its spheres.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn body_step(
+    a: &BodyPtrs,
+    sf: *mut V3,
+    st: *mut V3,
+    sp: &Species,
+    bi: usize,
+    f0: usize,
+    dt: f64,
+    gravity: V3,
+) -> (f64, Option<usize>) {
+    let n = sp.radii.len();
+    let (v, l, om) = (&mut *a.v.add(bi), &mut *a.l.add(bi), &mut *a.omega.add(bi));
+    let (x, q) = (&mut *a.x.add(bi), &mut *a.q.add(bi));
+    // final_integrate (the totals stay local: no output reads them before the next
+    // synchronised step recomputes them)
+    let (f, t) = if sp.spherical {
+        (
+            vec3::add(*sf.add(f0), vec3::scale(gravity, sp.mass)),
+            *st.add(f0),
+        )
+    } else {
+        let mut ft = vec3::scale(gravity, sp.mass);
+        let mut tt = [0.0; 3];
+        for k in f0..f0 + n {
+            let fk = *sf.add(k);
+            ft = vec3::add(ft, fk);
+            let arm = vec3::sub((*a.src.add(k)).x, *x);
+            tt = vec3::add(tt, vec3::add(*st.add(k), vec3::cross(arm, fk)));
+        }
+        (ft, tt)
+    };
+    half_kick(sp, dt, v, l, &f, &t);
+    // initial_integrate of the next step
+    half_kick(sp, dt, v, l, &f, &t);
+    drift(sp, dt, x, v, q, l);
+    *om = angular_velocity(sp, *q, *l);
+    // update_spheres of the next step
+    let (x, v, om) = (*x, *v, *om);
+    let mut d2max = 0.0f64;
+    let mut bad = None;
+    let r = if sp.spherical {
+        [[0.0; 3]; 3]
+    } else {
+        vec3::qmat(*q)
+    };
+    for (c, k) in (f0..f0 + n).enumerate() {
+        *sf.add(k) = [0.0; 3];
+        *st.add(k) = [0.0; 3];
+        let p = &mut *a.dst.add(k);
+        let kk = &mut *a.kin.add(k);
+        if sp.spherical {
+            p.x = x;
+            kk.v = v;
+        } else {
+            let arm = vec3::mat_vec(&r, sp.offsets[c]);
+            p.x = vec3::add(x, arm);
+            kk.v = vec3::add(v, vec3::cross(om, arm));
+        }
+        kk.w = om;
+        let d2 = vec3::norm2(vec3::sub(p.x, *a.x_build.add(k)));
+        if d2.is_finite() {
+            d2max = d2max.max(d2);
+        } else if bad.is_none() {
+            bad = Some(k);
+        }
+    }
+    (d2max, bad)
+}
 
 /// [`final_integrate`] of this step followed by [`initial_integrate`] and
 /// [`System::update_spheres`] of the next one, in a single pass over the bodies: the same
@@ -218,20 +306,21 @@ pub fn fused_final_initial(
     let s = &mut sys.spheres;
     let first = &b.first_sphere;
     let bsp = &b.species;
-    let a = Arrays {
+    let pos = s.pos.as_mut_ptr();
+    let a = BodyPtrs {
         v: b.v.as_mut_ptr(),
         l: b.l.as_mut_ptr(),
         omega: b.omega.as_mut_ptr(),
-        f: b.f.as_mut_ptr(),
-        t: b.t.as_mut_ptr(),
         x: b.x.as_mut_ptr(),
         q: b.q.as_mut_ptr(),
-        pos: s.pos.as_mut_ptr(),
+        src: pos,
+        dst: pos,
         kin: s.kin.as_mut_ptr(),
-        sf: s.f.as_mut_ptr(),
-        st: s.t.as_mut_ptr(),
+        x_build: x_build.as_ptr(),
     };
     let a = &a;
+    let (sf, st) = (Shared(s.f.as_mut_ptr()), Shared(s.t.as_mut_ptr()));
+    let (sf, st) = (&sf, &st);
     (0..nb)
         .into_par_iter()
         .with_min_len(1024)
@@ -240,59 +329,17 @@ pub fn fused_final_initial(
             let f0 = first[bi] as usize;
             let n = sp.radii.len();
             assert!(f0 + n <= ns);
-            // SAFETY: see `Arrays`; indices checked above.
+            // SAFETY: see `BodyPtrs`; indices checked above.
             unsafe {
                 if !sp.frozen {
-                    let (v, l, om) = (&mut *a.v.add(bi), &mut *a.l.add(bi), &mut *a.omega.add(bi));
-                    let (f, t, x, q) = (
-                        &mut *a.f.add(bi),
-                        &mut *a.t.add(bi),
-                        &mut *a.x.add(bi),
-                        &mut *a.q.add(bi),
-                    );
-                    // final_integrate
-                    if sp.spherical {
-                        *f = vec3::add(*a.sf.add(f0), vec3::scale(gravity, sp.mass));
-                        *t = *a.st.add(f0);
-                    } else {
-                        let mut ft = vec3::scale(gravity, sp.mass);
-                        let mut tt = [0.0; 3];
-                        for k in f0..f0 + n {
-                            let fk = *a.sf.add(k);
-                            ft = vec3::add(ft, fk);
-                            let arm = vec3::sub((*a.pos.add(k)).x, *x);
-                            tt = vec3::add(tt, vec3::add(*a.st.add(k), vec3::cross(arm, fk)));
-                        }
-                        *f = ft;
-                        *t = tt;
-                    }
-                    half_kick(sp, dt, v, l, f, t);
-                    // initial_integrate of the next step
-                    half_kick(sp, dt, v, l, f, t);
-                    drift(sp, dt, x, v, q, l);
-                    *om = angular_velocity(sp, *q, *l);
+                    return body_step(a, sf.0, st.0, sp, bi, f0, dt, gravity);
                 }
-                // update_spheres of the next step
-                let (x, q, v, om) = (*a.x.add(bi), *a.q.add(bi), *a.v.add(bi), *a.omega.add(bi));
                 let mut d2max = 0.0f64;
                 let mut bad = None;
-                for (c, k) in (f0..f0 + n).enumerate() {
-                    *a.sf.add(k) = [0.0; 3];
-                    *a.st.add(k) = [0.0; 3];
-                    let p = &mut *a.pos.add(k);
-                    if !sp.frozen {
-                        let kk = &mut *a.kin.add(k);
-                        if sp.spherical {
-                            p.x = x;
-                            kk.v = v;
-                        } else {
-                            let arm = vec3::mat_vec(&vec3::qmat(q), sp.offsets[c]);
-                            p.x = vec3::add(x, arm);
-                            kk.v = vec3::add(v, vec3::cross(om, arm));
-                        }
-                        kk.w = om;
-                    }
-                    let d2 = vec3::norm2(vec3::sub(p.x, x_build[k]));
+                for k in f0..f0 + n {
+                    *sf.0.add(k) = [0.0; 3];
+                    *st.0.add(k) = [0.0; 3];
+                    let d2 = vec3::norm2(vec3::sub((*a.src.add(k)).x, x_build[k]));
                     if d2.is_finite() {
                         d2max = d2max.max(d2);
                     } else if bad.is_none() {

@@ -10,9 +10,11 @@
 
 use crate::config::Config;
 use crate::contact::kernel::{self, Inputs, Outputs, PairStore};
-use crate::contact::law::{l3_pair, DampingTable, LawParams};
+use crate::contact::law::{plate_pair, DampingTable, LawParams};
 use crate::contact::ContactHistory;
+use crate::fused::{Plate, StepFinish};
 use crate::integrate;
+use crate::integrate::BodyPtrs;
 use crate::neighbor::NeighborList;
 use crate::state::System;
 use crate::vec3::{self, V3};
@@ -86,6 +88,10 @@ pub struct Solver {
     wall_list: Vec<u32>,
     /// Force from the plate on each sphere of `wall_list` [mg].
     wall_force: Vec<V3>,
+    /// The second buffer of sphere positions and velocities for the fused pass (frozen spheres
+    /// as in the first; refreshed at each rebuild).
+    pos_next: Vec<crate::state::Pos>,
+    kin_next: Vec<crate::state::Kin>,
     /// Keep per-pair forces in the next step even on one thread (for stresses and contact records).
     pub keep_pair_forces: bool,
     /// Whether `pair_force`/`pair_w`/`pair_touch` hold the last evaluation.
@@ -161,7 +167,10 @@ impl Solver {
             st.nlist = NeighborList::new(cfg.neighbor.skin);
             st.history = ContactHistory::default();
         }
+        let (pos_next, kin_next) = (st.sys.spheres.pos.clone(), st.sys.spheres.kin.clone());
         Ok(Solver {
+            pos_next,
+            kin_next,
             wall_on: cfg.chute.wall,
             escape_height: cfg.chute.escape_height,
             cfg,
@@ -225,6 +234,8 @@ impl Solver {
         self.frozen_spheres = frozen_list(&st.sys);
         self.wall_list = wall_candidates(&st.sys, self.cfg.neighbor.skin);
         self.wall_force = vec![[0.0; 3]; self.wall_list.len()];
+        self.pos_next.clone_from(&st.sys.spheres.pos);
+        self.kin_next.clone_from(&st.sys.spheres.kin);
     }
 
     /// Advance one step; afterwards the state is synchronised (positions and velocities at the
@@ -271,6 +282,11 @@ impl Solver {
         let t3 = Instant::now();
         self.timers.neighbor += (t3 - t2).as_secs_f64();
         self.st.step += 1;
+        if fuse && !self.keep_pair_forces {
+            let r = self.fused_pass();
+            self.timers.contacts += t3.elapsed().as_secs_f64();
+            return r;
+        }
         self.compute_forces(true)?;
         let t4 = Instant::now();
         self.timers.contacts += (t4 - t3).as_secs_f64();
@@ -359,6 +375,88 @@ impl Solver {
         }
     }
 
+    /// The fused step ([`crate::fused`]): contact and plate forces, each body's second half kick
+    /// and the next step's first half (kick, drift, sphere update) in one pass; then the base
+    /// force. Bit-identical to `compute_forces` + `fused_final_initial`.
+    fn fused_pass(&mut self) -> Result<(), SolverError> {
+        self.pair_forces_valid = false;
+        let blocks = rayon::current_num_threads();
+        let st = &mut self.st;
+        st.history.sync_live();
+        let ns = st.sys.n_spheres();
+        if self.pos_next.len() != ns || self.kin_next.len() != ns {
+            self.pos_next.clone_from(&st.sys.spheres.pos);
+            self.kin_next.clone_from(&st.sys.spheres.kin);
+        }
+        assert!(st.nlist.x_build.len() == ns);
+        let sys = &mut st.sys;
+        let sp = &mut sys.spheres;
+        let b = &mut sys.bodies;
+        let wall_shear = sp.wall_shear.as_mut_ptr();
+        let fin = StepFinish {
+            species: &sys.species,
+            body: &sp.body,
+            body_species: &b.species,
+            first_sphere: &b.first_sphere,
+            pos: &sp.pos,
+            kin: &sp.kin,
+            ptrs: BodyPtrs {
+                v: b.v.as_mut_ptr(),
+                l: b.l.as_mut_ptr(),
+                omega: b.omega.as_mut_ptr(),
+                x: b.x.as_mut_ptr(),
+                q: b.q.as_mut_ptr(),
+                src: sp.pos.as_ptr(),
+                dst: self.pos_next.as_mut_ptr(),
+                kin: self.kin_next.as_mut_ptr(),
+                x_build: st.nlist.x_build.as_ptr(),
+            },
+            plate: self.wall_on.then(|| Plate {
+                law: self.law,
+                damping: &self.damping,
+                list: &self.wall_list,
+                force: self.wall_force.as_mut_ptr(),
+                shear: wall_shear,
+                update: true,
+            }),
+            dt: self.dt,
+            gravity: self.gravity,
+        };
+        let inp = Inputs {
+            law: self.law,
+            damping: &self.damping,
+            nl: &st.nlist,
+            pos: &sp.pos,
+            kin: &sp.kin,
+            dt: self.dt,
+            update: true,
+            overlap_limit: self.cfg.run.max_overlap,
+        };
+        let out = Outputs {
+            f: &mut sp.f,
+            t: &mut sp.t,
+            shear: &mut st.history.shear,
+            live: &mut st.history.live,
+            store: None,
+        };
+        let (excess, acc) = kernel::accumulate_with(&inp, out, &fin, blocks);
+        drop(fin);
+        if excess > 0.0 {
+            return Err(self.overlap_error(self.cfg.run.max_overlap));
+        }
+        let sp = &mut self.st.sys.spheres;
+        std::mem::swap(&mut sp.pos, &mut self.pos_next);
+        std::mem::swap(&mut sp.kin, &mut self.kin_next);
+        self.base_force();
+        let sp = &mut self.st.sys.spheres;
+        for &k in &self.frozen_spheres {
+            sp.f[k as usize] = [0.0; 3];
+            sp.t[k as usize] = [0.0; 3];
+        }
+        self.prestep = Some((acc.d2, acc.bad));
+        Ok(())
+    }
+
     /// The sphere–sphere forces ([`crate::contact::kernel`]): one block per thread. Returns the
     /// largest overlap excess over `run.max_overlap` (positive: a blow-up).
     fn forces(&mut self, update: bool, store: bool, blocks: usize) -> f64 {
@@ -405,31 +503,22 @@ impl Solver {
         let (dt, law, damping) = (self.dt, self.law, &self.damping);
         for (&i, wf) in self.wall_list.iter().zip(self.wall_force.iter_mut()) {
             let i = i as usize;
-            let (p, k) = (&sp.pos[i], &sp.kin[i]);
-            let wshear = &mut sp.wall_shear[i];
-            // y <= 0: the centre is below the plate, no normal is defined; the escape check
-            // reports it
-            if p.x[1] >= p.r || p.x[1] <= 0.0 {
-                *wshear = [0.0; 3];
-                *wf = [0.0; 3];
-                continue;
-            }
-            let (ff, ww, _) = l3_pair(
+            match plate_pair(
                 &law,
-                damping.cn_wall[k.sp as usize],
-                damping.ct_wall[k.sp as usize],
-                [0.0, p.x[1], 0.0],
-                p.x[1] * p.x[1],
-                p.r,
-                k.v,
-                vec3::scale(k.w, p.r),
-                wshear,
+                damping,
+                &sp.pos[i],
+                &sp.kin[i],
+                &mut sp.wall_shear[i],
                 dt,
                 update,
-            );
-            *wf = ff;
-            sp.f[i] = vec3::add(sp.f[i], ff);
-            sp.t[i] = vec3::sub(sp.t[i], vec3::scale(ww, p.r));
+            ) {
+                Some((ff, ww)) => {
+                    *wf = ff;
+                    sp.f[i] = vec3::add(sp.f[i], ff);
+                    sp.t[i] = vec3::sub(sp.t[i], vec3::scale(ww, sp.pos[i].r));
+                }
+                None => *wf = [0.0; 3],
+            }
         }
     }
 

@@ -65,6 +65,41 @@ pub struct Outputs<'a> {
     pub store: Option<PairStore<'a>>,
 }
 
+/// What happens to a sphere once its force and torque of the step are final: nothing for a plain
+/// force evaluation, or the plate contact and (at the last sphere of a body) the body's time step
+/// for the fused step ([`crate::solver`]). In the serial loop sphere i is final at the end of row
+/// i (no later row names it); in a block, likewise, since its cross pairs came in phase 1.
+pub trait Finish: Sync {
+    /// Per-block accumulator (largest displacement, first bad sphere, ...).
+    type Acc: Send;
+    /// The accumulator of the block that starts at sphere `lo`.
+    fn begin(&self, lo: usize) -> Self::Acc;
+    /// Sphere i is final; `f` and `t` are the loop's force and torque accumulators.
+    ///
+    /// # Safety
+    /// Called once per sphere, from the one thread that owns its block; it may write the slots of
+    /// sphere i, and of i's body and its spheres when i is the body's last sphere (blocks never
+    /// split a body), but must not write positions or velocities the loop still reads.
+    unsafe fn done(&self, i: usize, acc: &mut Self::Acc, f: *mut V3, t: *mut V3);
+    /// Combine two blocks' accumulators (exact and order-independent).
+    fn merge(a: Self::Acc, b: Self::Acc) -> Self::Acc;
+    /// Whether block bounds must fall between bodies.
+    fn body_aligned(&self) -> Option<&[u32]> {
+        None
+    }
+}
+
+/// The plain force evaluation: nothing happens at the end of a row.
+pub struct NoFinish;
+
+impl Finish for NoFinish {
+    type Acc = ();
+    fn begin(&self, _lo: usize) {}
+    #[inline(always)]
+    unsafe fn done(&self, _i: usize, _acc: &mut (), _f: *mut V3, _t: *mut V3) {}
+    fn merge(_a: (), _b: ()) {}
+}
+
 #[derive(Clone, Copy)]
 struct Ptrs {
     f: *mut V3,
@@ -121,8 +156,16 @@ unsafe fn touching(
 /// # Safety
 /// The pointers must be valid for the list's spheres and pairs, and no other thread may touch the
 /// force slots of spheres in `lo..jmax` or the springs and stores of the pairs of rows `lo..hi`.
-unsafe fn rows(inp: &Inputs, p: Ptrs, lo: usize, hi: usize, jmax: usize) -> f64 {
+unsafe fn rows<F: Finish>(
+    inp: &Inputs,
+    p: Ptrs,
+    fin: &F,
+    lo: usize,
+    hi: usize,
+    jmax: usize,
+) -> (f64, F::Acc) {
     let nl = inp.nl;
+    let mut acc = fin.begin(lo);
     let lim2 = 2.0 * inp.overlap_limit;
     let mut excess = f64::NEG_INFINITY;
     let mut hit = [0u32; CHUNK];
@@ -199,8 +242,9 @@ unsafe fn rows(inp: &Inputs, p: Ptrs, lo: usize, hi: usize, jmax: usize) -> f64 
         }
         *p.f.add(i) = fi;
         *p.t.add(i) = ti;
+        fin.done(i, &mut acc, p.f, p.t);
     }
-    excess
+    (excess, acc)
 }
 
 /// Phase 1 for block `lo..hi`: the cross pairs (first sphere before `lo`) of its spheres, in pair
@@ -246,14 +290,20 @@ unsafe fn cross(inp: &Inputs, p: Ptrs, lo: usize, hi: usize) {
     }
 }
 
-/// Block boundaries over `n` spheres with about equal numbers of listed pairs per block.
-fn block_bounds(nl: &NeighborList, n: usize, blocks: usize) -> Vec<usize> {
+/// Block boundaries over `n` spheres with about equal numbers of listed pairs per block; with
+/// `body` (the body of each sphere), moved forward so that no body is split.
+fn block_bounds(nl: &NeighborList, n: usize, blocks: usize, body: Option<&[u32]>) -> Vec<usize> {
     let np = nl.n_pairs();
     let mut bounds = Vec::with_capacity(blocks + 1);
     bounds.push(0);
     for b in 1..blocks {
         let target = (b * np / blocks) as u32;
-        let i = nl.row_start[..=n].partition_point(|&s| s < target);
+        let mut i = nl.row_start[..=n].partition_point(|&s| s < target).min(n);
+        if let Some(body) = body {
+            while i > 0 && i < n && body[i] == body[i - 1] {
+                i += 1;
+            }
+        }
         let prev = *bounds.last().unwrap();
         bounds.push(i.clamp(prev, n));
     }
@@ -266,6 +316,17 @@ fn block_bounds(nl: &NeighborList, n: usize, blocks: usize) -> Vec<usize> {
 /// when some pair overlaps more than `inp.overlap_limit` of its smaller diameter). With `blocks` = 1
 /// this is the serial loop.
 pub fn accumulate(inp: &Inputs, out: Outputs, blocks: usize) -> f64 {
+    accumulate_with(inp, out, &NoFinish, blocks).0
+}
+
+/// [`accumulate`], handing every sphere to `fin` once its force is final; returns the overlap
+/// excess and the merged accumulators of the blocks.
+pub fn accumulate_with<F: Finish>(
+    inp: &Inputs,
+    out: Outputs,
+    fin: &F,
+    blocks: usize,
+) -> (f64, F::Acc) {
     let n = inp.pos.len();
     let nl = inp.nl;
     let np = nl.n_pairs();
@@ -309,16 +370,20 @@ pub fn accumulate(inp: &Inputs, out: Outputs, blocks: usize) -> f64 {
     let blocks = blocks.clamp(1, n.max(1));
     if blocks == 1 {
         // SAFETY: one thread owns everything.
-        return unsafe { rows(inp, p, 0, n, n) };
+        return unsafe { rows(inp, p, fin, 0, n, n) };
     }
-    let bounds = block_bounds(nl, n, blocks);
+    let bounds = block_bounds(nl, n, blocks, fin.body_aligned());
     // SAFETY: phase 1 block b writes only the force slots of its spheres and reads springs;
-    // phase 2 block b writes the force slots of its spheres and the springs/stores of its rows.
+    // phase 2 block b writes the force slots of its spheres and the springs/stores of its rows,
+    // and `fin` writes only what its contract allows.
     (0..blocks).into_par_iter().for_each(|b| unsafe {
         cross(inp, p, bounds[b], bounds[b + 1]);
     });
-    (0..blocks)
+    let parts: Vec<(f64, F::Acc)> = (0..blocks)
         .into_par_iter()
-        .map(|b| unsafe { rows(inp, p, bounds[b], bounds[b + 1], bounds[b + 1]) })
-        .reduce(|| f64::NEG_INFINITY, f64::max)
+        .map(|b| unsafe { rows(inp, p, fin, bounds[b], bounds[b + 1], bounds[b + 1]) })
+        .collect();
+    let mut it = parts.into_iter();
+    let first = it.next().expect("at least one block");
+    it.fold(first, |a, b| (a.0.max(b.0), F::merge(a.1, b.1)))
 }

@@ -200,6 +200,40 @@ pub fn l3_pair(
     (f, vec3::cross(n, ft), overlap)
 }
 
+/// The sphere–plate contact of a sphere at `p` with velocities `k` against the plate y = 0 (same
+/// law, m_eff = the body's mass): Some((force, n × F_t)) when it touches, the plate spring `shear`
+/// updated; None (spring cleared) when it does not, or when its centre is at or below the plate
+/// (no normal is defined; the escape check reports it).
+#[inline]
+pub fn plate_pair(
+    law: &LawParams,
+    damping: &DampingTable,
+    p: &crate::state::Pos,
+    k: &crate::state::Kin,
+    shear: &mut V3,
+    dt: f64,
+    update: bool,
+) -> Option<(V3, V3)> {
+    if p.x[1] >= p.r || p.x[1] <= 0.0 {
+        *shear = [0.0; 3];
+        return None;
+    }
+    let (f, w, _) = l3_pair(
+        law,
+        damping.cn_wall[k.sp as usize],
+        damping.ct_wall[k.sp as usize],
+        [0.0, p.x[1], 0.0],
+        p.x[1] * p.x[1],
+        p.r,
+        k.v,
+        vec3::scale(k.w, p.r),
+        shear,
+        dt,
+        update,
+    );
+    Some((f, w))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,0 +1,133 @@
+//! The fused step: contact forces, plate contacts and every body's time step in one pass over
+//! memory.
+//!
+//! In the contact loop a sphere's force is final at the end of its own row (no later row names
+//! it, [`crate::contact::kernel`]). So at that moment its plate contact is added, and when it is
+//! the last sphere of its body, the body's second half kick of this step and the first half kick,
+//! drift and sphere update of the next ([`crate::integrate::body_step`]) are done there, while
+//! its data is still in cache. The new sphere positions and velocities go to a second buffer,
+//! because later rows (and, with threads, the other blocks) still read the current ones; the
+//! buffers are swapped after the pass.
+//!
+//! Every sphere and body sees exactly the operations of the separate passes (contacts, then the
+//! plate, then [`crate::integrate::fused_final_initial`]) in the same order, so the trajectory has
+//! the same bits as the unfused step, for any number of threads.
+
+use crate::body::Species;
+use crate::contact::kernel::Finish;
+use crate::contact::law::{plate_pair, DampingTable, LawParams};
+use crate::integrate::{body_step, BodyPtrs};
+use crate::state::{merge_displacements, Kin, Pos};
+use crate::vec3::{self, V3};
+
+/// The plate contacts of the spheres near the plate.
+pub(crate) struct Plate<'a> {
+    pub law: LawParams,
+    pub damping: &'a DampingTable,
+    /// Candidate spheres, ascending.
+    pub list: &'a [u32],
+    /// Force from the plate on each candidate [mg].
+    pub force: *mut V3,
+    /// Plate springs, per sphere.
+    pub shear: *mut V3,
+    pub update: bool,
+}
+
+/// What [`crate::contact::kernel::accumulate_with`] does with each final sphere in a fused step.
+pub(crate) struct StepFinish<'a> {
+    pub species: &'a [Species],
+    /// Body of each sphere.
+    pub body: &'a [u32],
+    pub body_species: &'a [u16],
+    pub first_sphere: &'a [u32],
+    /// Current sphere positions and velocities (read).
+    pub pos: &'a [Pos],
+    pub kin: &'a [Kin],
+    pub ptrs: BodyPtrs,
+    pub plate: Option<Plate<'a>>,
+    pub dt: f64,
+    pub gravity: V3,
+}
+
+// SAFETY: the raw pointers are written only as the `Finish` contract allows (the slots of the
+// final sphere, of its body and of that body's spheres, owned by one block).
+unsafe impl Sync for StepFinish<'_> {}
+
+/// Per-block accumulator: largest squared displacement since the last build, first non-finite
+/// sphere, and the block's position in the plate list.
+pub(crate) struct Acc {
+    pub d2: f64,
+    pub bad: Option<usize>,
+    plate_at: usize,
+}
+
+impl Finish for StepFinish<'_> {
+    type Acc = Acc;
+
+    fn begin(&self, lo: usize) -> Acc {
+        let plate_at = self
+            .plate
+            .as_ref()
+            .map_or(0, |p| p.list.partition_point(|&w| (w as usize) < lo));
+        Acc {
+            d2: 0.0,
+            bad: None,
+            plate_at,
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn done(&self, i: usize, acc: &mut Acc, sf: *mut V3, st: *mut V3) {
+        if let Some(pl) = &self.plate {
+            if acc.plate_at < pl.list.len() && pl.list[acc.plate_at] as usize == i {
+                let wf = &mut *pl.force.add(acc.plate_at);
+                let (p, k) = (&self.pos[i], &self.kin[i]);
+                match plate_pair(
+                    &pl.law,
+                    pl.damping,
+                    p,
+                    k,
+                    &mut *pl.shear.add(i),
+                    self.dt,
+                    pl.update,
+                ) {
+                    Some((ff, ww)) => {
+                        *wf = ff;
+                        let f = &mut *sf.add(i);
+                        *f = vec3::add(*f, ff);
+                        let t = &mut *st.add(i);
+                        *t = vec3::sub(*t, vec3::scale(ww, p.r));
+                    }
+                    None => *wf = [0.0; 3],
+                }
+                acc.plate_at += 1;
+            }
+        }
+        let b = *self.body.get_unchecked(i);
+        if i + 1 < self.body.len() && *self.body.get_unchecked(i + 1) == b {
+            return; // not the body's last sphere
+        }
+        let b = b as usize;
+        let sp = &self.species[self.body_species[b] as usize];
+        if sp.frozen {
+            return; // its forces stay for the base force; cleared after the pass
+        }
+        let f0 = self.first_sphere[b] as usize;
+        debug_assert!(f0 + sp.radii.len() == i + 1);
+        let (d2, bad) = body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
+        (acc.d2, acc.bad) = merge_displacements((acc.d2, acc.bad), (d2, bad));
+    }
+
+    fn merge(a: Acc, b: Acc) -> Acc {
+        let (d2, bad) = merge_displacements((a.d2, a.bad), (b.d2, b.bad));
+        Acc {
+            d2,
+            bad,
+            plate_at: 0,
+        }
+    }
+
+    fn body_aligned(&self) -> Option<&[u32]> {
+        Some(self.body)
+    }
+}
