@@ -339,7 +339,7 @@ pub fn fused_final_initial(
                 for k in f0..f0 + n {
                     *sf.0.add(k) = [0.0; 3];
                     *st.0.add(k) = [0.0; 3];
-                    let d2 = vec3::norm2(vec3::sub((*a.src.add(k)).x, x_build[k]));
+                    let d2 = vec3::norm2(vec3::sub((*a.src.add(k)).x, *a.x_build.add(k)));
                     if d2.is_finite() {
                         d2max = d2max.max(d2);
                     } else if bad.is_none() {

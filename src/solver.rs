@@ -440,7 +440,6 @@ impl Solver {
             store: None,
         };
         let (excess, acc) = kernel::accumulate_with(&inp, out, &fin, blocks);
-        drop(fin);
         if excess > 0.0 {
             return Err(self.overlap_error(self.cfg.run.max_overlap));
         }
