@@ -17,7 +17,7 @@
 //! orientation: ω = L/I.
 
 use crate::body::Species;
-use crate::state::{angular_velocity, Kin, Pos, System};
+use crate::state::{angular_velocity, angular_velocity_r, Kin, Pos, System};
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
 
@@ -253,16 +253,22 @@ pub(crate) unsafe fn body_step(
     // initial_integrate of the next step
     half_kick(sp, dt, v, l, &f, &t);
     drift(sp, dt, x, v, q, l);
-    *om = angular_velocity(sp, *q, *l);
-    // update_spheres of the next step
-    let (x, v, om) = (*x, *v, *om);
-    let mut d2max = 0.0f64;
-    let mut bad = None;
+    // one rotation matrix for ω and the sphere arms (the values angular_velocity and
+    // update_spheres compute)
     let r = if sp.spherical {
         [[0.0; 3]; 3]
     } else {
         vec3::qmat(*q)
     };
+    *om = if sp.spherical {
+        angular_velocity(sp, *q, *l)
+    } else {
+        angular_velocity_r(sp, &r, *l)
+    };
+    // update_spheres of the next step
+    let (x, v, om) = (*x, *v, *om);
+    let mut d2max = 0.0f64;
+    let mut bad = None;
     for (c, k) in (f0..f0 + n).enumerate() {
         *sf.add(k) = [0.0; 3];
         *st.add(k) = [0.0; 3];

@@ -378,11 +378,24 @@ pub fn angular_momentum(s: &Species, q: [f64; 4], omega: V3) -> V3 {
 /// ω = R I_b⁻¹ Rᵀ L.
 #[inline]
 pub fn angular_velocity(s: &Species, q: [f64; 4], l: V3) -> V3 {
-    let ii = &s.inv_inertia;
     if s.spherical {
-        return vec3::scale(l, ii[0]);
+        return vec3::scale(l, s.inv_inertia[0]);
     }
-    let r = vec3::qmat(q);
-    let lb = vec3::mat_t_vec(&r, l);
-    vec3::mat_vec(&r, [lb[0] * ii[0], lb[1] * ii[1], lb[2] * ii[2]])
+    angular_velocity_r(s, &vec3::qmat(q), l)
+}
+
+/// ω = R I_b⁻¹ Rᵀ L for a non-spherical body with rotation matrix `r` = R(q). For an
+/// axisymmetric body (axis a = R e_k, moments I_ax and I⊥) this is
+/// ω = L/I⊥ + (1/I_ax − 1/I⊥)(L·a) a.
+#[inline(always)]
+pub fn angular_velocity_r(s: &Species, r: &[[f64; 3]; 3], l: V3) -> V3 {
+    let ii = &s.inv_inertia;
+    if let Some(k) = s.symmetry_axis {
+        let a = [r[0][k], r[1][k], r[2][k]];
+        let ip = ii[(k + 1) % 3];
+        let c = (ii[k] - ip) * vec3::dot(l, a);
+        return vec3::add(vec3::scale(l, ip), vec3::scale(a, c));
+    }
+    let lb = vec3::mat_t_vec(r, l);
+    vec3::mat_vec(r, [lb[0] * ii[0], lb[1] * ii[1], lb[2] * ii[2]])
 }

@@ -91,8 +91,8 @@ pub fn mat_t_vec(m: &[[f64; 3]; 3], v: V3) -> V3 {
 /// Normalised copy of q.
 #[inline(always)]
 pub fn qnormalize(q: Quat) -> Quat {
-    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+    let inv = 1.0 / (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    [q[0] * inv, q[1] * inv, q[2] * inv, q[3] * inv]
 }
 
 /// The unit quaternion that rotates unit vector `a` onto unit vector `b` (shortest arc).
