@@ -26,4 +26,5 @@ pub mod solver;
 pub mod state;
 pub mod stream;
 pub mod study;
+pub mod team;
 pub mod vec3;

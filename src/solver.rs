@@ -17,6 +17,7 @@ use crate::integrate;
 use crate::integrate::BodyPtrs;
 use crate::neighbor::NeighborList;
 use crate::state::System;
+use crate::team::Team;
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -92,6 +93,8 @@ pub struct Solver {
     /// as in the first; refreshed at each rebuild).
     pos_next: Vec<crate::state::Pos>,
     kin_next: Vec<crate::state::Kin>,
+    /// The worker team of the fused pass, one member per thread of the current rayon pool.
+    team: Option<Team>,
     /// Keep per-pair forces in the next step even on one thread (for stresses and contact records).
     pub keep_pair_forces: bool,
     /// Whether `pair_force`/`pair_w`/`pair_touch` hold the last evaluation.
@@ -171,6 +174,7 @@ impl Solver {
         Ok(Solver {
             pos_next,
             kin_next,
+            team: None,
             wall_on: cfg.chute.wall,
             escape_height: cfg.chute.escape_height,
             cfg,
@@ -381,6 +385,9 @@ impl Solver {
     fn fused_pass(&mut self) -> Result<(), SolverError> {
         self.pair_forces_valid = false;
         let blocks = rayon::current_num_threads();
+        if blocks > 1 && self.team.as_ref().map(Team::size) != Some(blocks) {
+            self.team = Some(Team::new(blocks));
+        }
         let st = &mut self.st;
         st.history.sync_live();
         let ns = st.sys.n_spheres();
@@ -439,7 +446,8 @@ impl Solver {
             live: &mut st.history.live,
             store: None,
         };
-        let (excess, acc) = kernel::accumulate_with(&inp, out, &fin, blocks);
+        let team = if blocks > 1 { self.team.as_ref() } else { None };
+        let (excess, acc) = kernel::accumulate_with(&inp, out, &fin, blocks, team);
         if excess > 0.0 {
             return Err(self.overlap_error(self.cfg.run.max_overlap));
         }

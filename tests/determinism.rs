@@ -141,3 +141,31 @@ fn fused_steps_give_the_same_bits_as_plain_steps() {
         );
     }
 }
+
+/// The fused pass runs on a worker team of one member per thread: 1, 2 and 3 members (three
+/// blocks, whose bounds must not split a dumbbell) give the same bits.
+#[test]
+fn fused_steps_agree_for_one_two_and_three_threads() {
+    let states: Vec<Vec<u8>> = [1, 2, 3]
+        .iter()
+        .map(|&threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let cfg = mixed_chute();
+                let sys = granflow::chute::build_system(&cfg).unwrap();
+                let mut s = Solver::new(cfg, sys).unwrap();
+                for _ in 0..8000 {
+                    s.step_fused().unwrap();
+                }
+                s.step().unwrap();
+                assert!(s.st.nlist.builds > 3);
+                state_bytes(&s)
+            })
+        })
+        .collect();
+    assert!(states[0] == states[1], "1 and 2 threads differ");
+    assert!(states[0] == states[2], "1 and 3 threads differ");
+}

@@ -26,8 +26,10 @@
 use crate::contact::law::{l3_pair, DampingTable, LawParams};
 use crate::neighbor::NeighborList;
 use crate::state::{Kin, Pos};
+use crate::team::Team;
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
+use std::sync::Mutex;
 
 /// Pairs per chunk of a row in the two-pass loop.
 const CHUNK: usize = 32;
@@ -316,16 +318,18 @@ fn block_bounds(nl: &NeighborList, n: usize, blocks: usize, body: Option<&[u32]>
 /// when some pair overlaps more than `inp.overlap_limit` of its smaller diameter). With `blocks` = 1
 /// this is the serial loop.
 pub fn accumulate(inp: &Inputs, out: Outputs, blocks: usize) -> f64 {
-    accumulate_with(inp, out, &NoFinish, blocks).0
+    accumulate_with(inp, out, &NoFinish, blocks, None).0
 }
 
 /// [`accumulate`], handing every sphere to `fin` once its force is final; returns the overlap
-/// excess and the merged accumulators of the blocks.
+/// excess and the merged accumulators of the blocks. With a `team` of `blocks` members, member b
+/// runs block b (both phases, with a barrier between them) instead of the rayon pool.
 pub fn accumulate_with<F: Finish>(
     inp: &Inputs,
     out: Outputs,
     fin: &F,
     blocks: usize,
+    team: Option<&Team>,
 ) -> (f64, F::Acc) {
     let n = inp.pos.len();
     let nl = inp.nl;
@@ -376,13 +380,31 @@ pub fn accumulate_with<F: Finish>(
     // SAFETY: phase 1 block b writes only the force slots of its spheres and reads springs;
     // phase 2 block b writes the force slots of its spheres and the springs/stores of its rows,
     // and `fin` writes only what its contract allows.
-    (0..blocks).into_par_iter().for_each(|b| unsafe {
-        cross(inp, p, bounds[b], bounds[b + 1]);
-    });
-    let parts: Vec<(f64, F::Acc)> = (0..blocks)
-        .into_par_iter()
-        .map(|b| unsafe { rows(inp, p, fin, bounds[b], bounds[b + 1], bounds[b + 1]) })
-        .collect();
+    let parts: Vec<(f64, F::Acc)> = match team {
+        Some(team) if team.size() == blocks => {
+            let slots: Vec<Mutex<Option<(f64, F::Acc)>>> =
+                (0..blocks).map(|_| Mutex::new(None)).collect();
+            team.run(&|b| {
+                unsafe { cross(inp, p, bounds[b], bounds[b + 1]) };
+                team.barrier();
+                let r = unsafe { rows(inp, p, fin, bounds[b], bounds[b + 1], bounds[b + 1]) };
+                *slots[b].lock().unwrap() = Some(r);
+            });
+            slots
+                .into_iter()
+                .map(|m| m.into_inner().unwrap().expect("every block ran"))
+                .collect()
+        }
+        _ => {
+            (0..blocks).into_par_iter().for_each(|b| unsafe {
+                cross(inp, p, bounds[b], bounds[b + 1]);
+            });
+            (0..blocks)
+                .into_par_iter()
+                .map(|b| unsafe { rows(inp, p, fin, bounds[b], bounds[b + 1], bounds[b + 1]) })
+                .collect()
+        }
+    };
     let mut it = parts.into_iter();
     let first = it.next().expect("at least one block");
     it.fold(first, |a, b| (a.0.max(b.0), F::merge(a.1, b.1)))

@@ -1,0 +1,231 @@
+//! A fixed team of worker threads for the passes that run at every time step.
+//!
+//! A rayon pool puts idle threads to sleep, and waking them costs tens of microseconds: at a few
+//! hundred microseconds per step that is a large share of the step. The team's helpers instead
+//! wait for the next job by spinning for a short while, then yielding, then parking, so a job that
+//! follows the previous one closely starts at once. Member i always runs part i of a job, so the
+//! same core finds the same block of particles in its cache at every step.
+//!
+//! [`Team::run`] hands `f(i)` to member i (member 0 is the caller) and returns when all are done;
+//! inside a job, [`Team::barrier`] holds every member until all have reached it (all members run
+//! concurrently, so a spinning barrier is safe).
+
+use std::cell::UnsafeCell;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Spins before a waiting thread starts to yield, and how long it yields before it parks.
+const SPINS: u32 = 2000;
+const YIELD_FOR: Duration = Duration::from_micros(2000);
+
+type Job = *const (dyn Fn(usize) + Sync);
+
+struct Inner {
+    size: usize,
+    /// Incremented for every job (and once more to stop).
+    epoch: AtomicU64,
+    /// Helpers still running the current job.
+    pending: AtomicUsize,
+    /// The current job; written by the caller before `epoch` is released.
+    job: UnsafeCell<Option<Job>>,
+    quit: AtomicBool,
+    panicked: AtomicBool,
+    /// Barrier: arrivals, and the generation that releases them.
+    arrived: AtomicUsize,
+    generation: AtomicU64,
+}
+
+// SAFETY: `job` is written only by the caller of `run` while no helper reads it (before the
+// epoch is released, after every helper has finished), and read by helpers between the two.
+unsafe impl Sync for Inner {}
+unsafe impl Send for Inner {}
+
+/// A team of `size` members: the calling thread and `size − 1` helper threads.
+pub struct Team {
+    inner: Arc<Inner>,
+    helpers: Vec<JoinHandle<()>>,
+}
+
+impl std::fmt::Debug for Team {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Team({})", self.inner.size)
+    }
+}
+
+/// Wait until `cond` holds: spin, then yield, then park in short naps.
+#[inline]
+fn wait_until(cond: impl Fn() -> bool) {
+    for _ in 0..SPINS {
+        if cond() {
+            return;
+        }
+        std::hint::spin_loop();
+    }
+    let t0 = Instant::now();
+    while !cond() {
+        if t0.elapsed() < YIELD_FOR {
+            std::thread::yield_now();
+        } else {
+            std::thread::park_timeout(Duration::from_micros(200));
+        }
+    }
+}
+
+impl Team {
+    /// A team of `size` members (at least 1).
+    pub fn new(size: usize) -> Team {
+        let size = size.max(1);
+        let inner = Arc::new(Inner {
+            size,
+            epoch: AtomicU64::new(0),
+            pending: AtomicUsize::new(0),
+            job: UnsafeCell::new(None),
+            quit: AtomicBool::new(false),
+            panicked: AtomicBool::new(false),
+            arrived: AtomicUsize::new(0),
+            generation: AtomicU64::new(0),
+        });
+        let helpers = (1..size)
+            .map(|index| {
+                let inner = Arc::clone(&inner);
+                std::thread::Builder::new()
+                    .name(format!("granflow-team-{index}"))
+                    .spawn(move || helper(&inner, index))
+                    .expect("spawning a team thread")
+            })
+            .collect();
+        Team { inner, helpers }
+    }
+
+    /// The number of members.
+    pub fn size(&self) -> usize {
+        self.inner.size
+    }
+
+    /// Run `f(i)` on member i for every i in 0..size (member 0 is the caller); return when all
+    /// are done. A panic in a helper is raised again here.
+    pub fn run<F: Fn(usize) + Sync>(&self, f: &F) {
+        let inner = &*self.inner;
+        if inner.size == 1 {
+            f(0);
+            return;
+        }
+        let job: &(dyn Fn(usize) + Sync) = f;
+        // SAFETY: the pointer is cleared before `run` returns, and `run` returns only after
+        // every helper has finished with it, so it never outlives `f`.
+        let job: Job = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), Job>(job) };
+        unsafe { *inner.job.get() = Some(job) };
+        inner.pending.store(inner.size - 1, Ordering::Relaxed);
+        inner.epoch.fetch_add(1, Ordering::Release);
+        for h in &self.helpers {
+            h.thread().unpark();
+        }
+        let mine = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(0)));
+        wait_until(|| inner.pending.load(Ordering::Acquire) == 0);
+        unsafe { *inner.job.get() = None };
+        if let Err(e) = mine {
+            std::panic::resume_unwind(e);
+        }
+        if inner.panicked.swap(false, Ordering::AcqRel) {
+            panic!("a team thread panicked");
+        }
+    }
+
+    /// Hold the calling member until every member of the running job has called `barrier`.
+    /// Call it from inside a job only, the same number of times on every member.
+    pub fn barrier(&self) {
+        let inner = &*self.inner;
+        if inner.size == 1 {
+            return;
+        }
+        let gen = inner.generation.load(Ordering::Acquire);
+        if inner.arrived.fetch_add(1, Ordering::AcqRel) + 1 == inner.size {
+            inner.arrived.store(0, Ordering::Relaxed);
+            inner.generation.fetch_add(1, Ordering::Release);
+        } else {
+            wait_until(|| inner.generation.load(Ordering::Acquire) != gen);
+        }
+    }
+}
+
+fn helper(inner: &Inner, index: usize) {
+    let mut seen = 0u64;
+    loop {
+        wait_until(|| inner.epoch.load(Ordering::Acquire) != seen);
+        seen = inner.epoch.load(Ordering::Acquire);
+        if inner.quit.load(Ordering::Acquire) {
+            return;
+        }
+        // SAFETY: the caller wrote the job before releasing the epoch and keeps it alive until
+        // `pending` reaches zero.
+        if let Some(job) = unsafe { *inner.job.get() } {
+            let r =
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe { (*job)(index) }));
+            if r.is_err() {
+                inner.panicked.store(true, Ordering::Release);
+            }
+        }
+        inner.pending.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+impl Drop for Team {
+    fn drop(&mut self) {
+        self.inner.quit.store(true, Ordering::Release);
+        self.inner.epoch.fetch_add(1, Ordering::Release);
+        for h in self.helpers.drain(..) {
+            h.thread().unpark();
+            let _ = h.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+
+    #[test]
+    fn every_member_runs_its_part_and_the_barrier_orders_phases() {
+        let team = Team::new(3);
+        for round in 0..200u64 {
+            let first: Vec<AtomicU64> = (0..3).map(|_| AtomicU64::new(0)).collect();
+            let seen = Mutex::new(Vec::new());
+            team.run(&|i| {
+                first[i].store(round + 1, Ordering::Release);
+                team.barrier();
+                // after the barrier every member sees every other member's first phase
+                let all: Vec<u64> = first.iter().map(|a| a.load(Ordering::Acquire)).collect();
+                seen.lock().unwrap().push((i, all));
+            });
+            let mut s = seen.into_inner().unwrap();
+            s.sort();
+            assert_eq!(s.len(), 3);
+            for (k, (i, all)) in s.iter().enumerate() {
+                assert_eq!(*i, k);
+                assert!(all.iter().all(|&v| v == round + 1));
+            }
+        }
+    }
+
+    #[test]
+    fn a_panic_in_a_helper_reaches_the_caller() {
+        let team = Team::new(2);
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            team.run(&|i| {
+                if i == 1 {
+                    panic!("boom");
+                }
+            })
+        }));
+        assert!(r.is_err());
+        // the team still works afterwards
+        let n = AtomicUsize::new(0);
+        team.run(&|_| {
+            n.fetch_add(1, Ordering::Relaxed);
+        });
+        assert_eq!(n.load(Ordering::Relaxed), 2);
+    }
+}
