@@ -382,8 +382,8 @@ pub fn accumulate_with<F: Finish>(
     // and `fin` writes only what its contract allows.
     let parts: Vec<(f64, F::Acc)> = match team {
         Some(team) if team.size() == blocks => {
-            let slots: Vec<Mutex<Option<(f64, F::Acc)>>> =
-                (0..blocks).map(|_| Mutex::new(None)).collect();
+            type Slot<A> = Mutex<Option<(f64, A)>>;
+            let slots: Vec<Slot<F::Acc>> = (0..blocks).map(|_| Mutex::new(None)).collect();
             team.run(&|b| {
                 unsafe { cross(inp, p, bounds[b], bounds[b + 1]) };
                 team.barrier();
