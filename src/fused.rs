@@ -9,14 +9,18 @@
 //! because later rows (and, with threads, the other blocks) still read the current ones; the
 //! buffers are swapped after the pass.
 //!
+//! A spherical body's state lives in its sphere's arrays during fused steps (its own `x`, `v` and
+//! `omega` are copied back before a plain step or a rebuild: `Solver::sync_bodies`), which
+//! saves a stream of body data per step.
+//!
 //! Every sphere and body sees exactly the operations of the separate passes (contacts, then the
 //! plate, then [`crate::integrate::fused_final_initial`]) in the same order, so the trajectory has
 //! the same bits as the unfused step, for any number of threads.
 
 use crate::body::Species;
-use crate::contact::kernel::Finish;
+use crate::contact::kernel::{Finish, View};
 use crate::contact::law::{plate_pair, DampingTable, LawParams};
-use crate::integrate::{body_step, BodyPtrs};
+use crate::integrate::{body_step, sphere_step, BodyPtrs};
 use crate::state::{merge_displacements, Kin, Pos};
 use crate::vec3::{self, V3};
 
@@ -40,9 +44,10 @@ pub(crate) struct StepFinish<'a> {
     pub body: &'a [u32],
     pub body_species: &'a [u16],
     pub first_sphere: &'a [u32],
-    /// Current sphere positions and velocities (read).
-    pub pos: &'a [Pos],
-    pub kin: &'a [Kin],
+    /// Current sphere positions and velocities (read; written in place by the serial pass only
+    /// for spheres the loop is done with).
+    pub pos: View<Pos>,
+    pub kin: View<Kin>,
     pub ptrs: BodyPtrs,
     pub plate: Option<Plate<'a>>,
     pub dt: f64,
@@ -81,7 +86,7 @@ impl Finish for StepFinish<'_> {
         if let Some(pl) = &self.plate {
             if acc.plate_at < pl.list.len() && pl.list[acc.plate_at] as usize == i {
                 let wf = &mut *pl.force.add(acc.plate_at);
-                let (p, k) = (&self.pos[i], &self.kin[i]);
+                let (p, k) = (self.pos.get_unchecked(i), self.kin.get_unchecked(i));
                 match plate_pair(
                     &pl.law,
                     pl.damping,
@@ -114,7 +119,11 @@ impl Finish for StepFinish<'_> {
         }
         let f0 = self.first_sphere[b] as usize;
         debug_assert!(f0 + sp.radii.len() == i + 1);
-        let (d2, bad) = body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
+        let (d2, bad) = if sp.spherical {
+            sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
+        } else {
+            body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
+        };
         (acc.d2, acc.bad) = merge_displacements((acc.d2, acc.bad), (d2, bad));
     }
 

@@ -192,6 +192,9 @@ pub(crate) struct BodyPtrs {
     pub src: *const Pos,
     pub dst: *mut Pos,
     pub kin: *mut Kin,
+    /// Current sphere velocities (read by [`sphere_step`]; the same array as `kin` when the
+    /// update is in place).
+    pub kin_src: *const Kin,
     pub x_build: *const V3,
 }
 // SAFETY: every task touches only the entries of its own body and of that body's spheres
@@ -293,6 +296,50 @@ pub(crate) unsafe fn body_step(
     (d2max, bad)
 }
 
+/// [`body_step`] for a spherical body (sphere k), reading its position and velocity from the
+/// sphere arrays and writing them only there: the body's own `x`, `v` and `omega` are left
+/// behind (equal, bit for bit, to the sphere's until then; [`crate::solver`] copies them back
+/// before anything reads them). Only the angular momentum L is kept in the body arrays.
+///
+/// # Safety
+/// As [`body_step`].
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn sphere_step(
+    a: &BodyPtrs,
+    sf: *mut V3,
+    st: *mut V3,
+    sp: &Species,
+    bi: usize,
+    k: usize,
+    dt: f64,
+    gravity: V3,
+) -> (f64, Option<usize>) {
+    let mut x = (*a.src.add(k)).x;
+    let mut v = (*a.kin_src.add(k)).v;
+    let l = &mut *a.l.add(bi);
+    let f = vec3::add(*sf.add(k), vec3::scale(gravity, sp.mass));
+    let t = *st.add(k);
+    half_kick(sp, dt, &mut v, l, &f, &t);
+    half_kick(sp, dt, &mut v, l, &f, &t);
+    for c in 0..3 {
+        x[c] += dt * v[c];
+    }
+    let om = vec3::scale(*l, sp.inv_inertia[0]); // angular_velocity of a sphere
+    *sf.add(k) = [0.0; 3];
+    *st.add(k) = [0.0; 3];
+    (*a.dst.add(k)).x = x;
+    let kk = &mut *a.kin.add(k);
+    kk.v = v;
+    kk.w = om;
+    let d2 = vec3::norm2(vec3::sub(x, *a.x_build.add(k)));
+    if d2.is_finite() {
+        (d2, None)
+    } else {
+        (0.0, Some(k))
+    }
+}
+
 /// [`final_integrate`] of this step followed by [`initial_integrate`] and
 /// [`System::update_spheres`] of the next one, in a single pass over the bodies: the same
 /// floating-point operations in the same order, so the trajectory has the same bits, with half the
@@ -322,6 +369,7 @@ pub fn fused_final_initial(
         src: pos,
         dst: pos,
         kin: s.kin.as_mut_ptr(),
+        kin_src: s.kin.as_ptr(),
         x_build: x_build.as_ptr(),
     };
     let a = &a;

@@ -318,6 +318,7 @@ pub fn run_solver(
     }
     let wall = t0.elapsed().as_secs_f64();
     // Always leave a restartable checkpoint and finalised outputs.
+    solver.sync_bodies();
     let ck = checkpoint::save(&out.join("checkpoint"), &cfg, &solver.st);
     let fin = observer.finish(solver);
     thermo.flush().map_err(|e| out_err(&thermo_path, e))?;

@@ -9,7 +9,7 @@
 //! same bits.
 
 use crate::config::Config;
-use crate::contact::kernel::{self, Inputs, Outputs, PairStore};
+use crate::contact::kernel::{self, Inputs, Outputs, PairStore, View};
 use crate::contact::law::{plate_pair, DampingTable, LawParams};
 use crate::contact::ContactHistory;
 use crate::fused::{Plate, StepFinish};
@@ -95,6 +95,8 @@ pub struct Solver {
     kin_next: Vec<crate::state::Kin>,
     /// The worker team of the fused pass, one member per thread of the current rayon pool.
     team: Option<Team>,
+    /// Whether spherical bodies' `x`, `v`, `omega` lag their spheres' (after fused passes).
+    bodies_stale: bool,
     /// Keep per-pair forces in the next step even on one thread (for stresses and contact records).
     pub keep_pair_forces: bool,
     /// Whether `pair_force`/`pair_w`/`pair_touch` hold the last evaluation.
@@ -175,6 +177,7 @@ impl Solver {
             pos_next,
             kin_next,
             team: None,
+            bodies_stale: false,
             wall_on: cfg.chute.wall,
             escape_height: cfg.chute.escape_height,
             cfg,
@@ -277,16 +280,21 @@ impl Solver {
                 body: self.body_id_of_sphere(s),
             });
         }
+        let fused = fuse && !self.keep_pair_forces;
+        let rebuild = self.st.nlist.needs_rebuild(d2);
+        if !fused || rebuild {
+            self.sync_bodies();
+        }
         let t2 = Instant::now();
         self.timers.other += (t2 - t1).as_secs_f64();
-        if self.st.nlist.needs_rebuild(d2) {
+        if rebuild {
             self.rebuild();
             self.check_escape(self.st.step + 1)?;
         }
         let t3 = Instant::now();
         self.timers.neighbor += (t3 - t2).as_secs_f64();
         self.st.step += 1;
-        if fuse && !self.keep_pair_forces {
+        if fused {
             let r = self.fused_pass();
             self.timers.contacts += t3.elapsed().as_secs_f64();
             return r;
@@ -400,22 +408,33 @@ impl Solver {
         let sp = &mut sys.spheres;
         let b = &mut sys.bodies;
         let wall_shear = sp.wall_shear.as_mut_ptr();
+        // One block updates in place (a sphere's row is its last reader); several blocks read
+        // each other's boundary spheres, so the new state goes to the second buffer.
+        let in_place = blocks == 1;
+        let (pos, kin) = (sp.pos.as_mut_ptr(), sp.kin.as_mut_ptr());
+        let (dst, kin_dst) = if in_place {
+            (pos, kin)
+        } else {
+            (self.pos_next.as_mut_ptr(), self.kin_next.as_mut_ptr())
+        };
+        let (pos_view, kin_view) = (View::from_raw(pos, ns), View::from_raw(kin, ns));
         let fin = StepFinish {
             species: &sys.species,
             body: &sp.body,
             body_species: &b.species,
             first_sphere: &b.first_sphere,
-            pos: &sp.pos,
-            kin: &sp.kin,
+            pos: pos_view,
+            kin: kin_view,
             ptrs: BodyPtrs {
                 v: b.v.as_mut_ptr(),
                 l: b.l.as_mut_ptr(),
                 omega: b.omega.as_mut_ptr(),
                 x: b.x.as_mut_ptr(),
                 q: b.q.as_mut_ptr(),
-                src: sp.pos.as_ptr(),
-                dst: self.pos_next.as_mut_ptr(),
-                kin: self.kin_next.as_mut_ptr(),
+                src: pos,
+                dst,
+                kin: kin_dst,
+                kin_src: kin,
                 x_build: st.nlist.x_build.as_ptr(),
             },
             plate: self.wall_on.then(|| Plate {
@@ -433,8 +452,8 @@ impl Solver {
             law: self.law,
             damping: &self.damping,
             nl: &st.nlist,
-            pos: &sp.pos,
-            kin: &sp.kin,
+            pos: pos_view,
+            kin: kin_view,
             dt: self.dt,
             update: true,
             overlap_limit: self.cfg.run.max_overlap,
@@ -447,13 +466,16 @@ impl Solver {
             store: None,
         };
         let team = if blocks > 1 { self.team.as_ref() } else { None };
+        self.bodies_stale = true;
         let (excess, acc) = kernel::accumulate_with(&inp, out, &fin, blocks, team);
         if excess > 0.0 {
             return Err(self.overlap_error(self.cfg.run.max_overlap));
         }
-        let sp = &mut self.st.sys.spheres;
-        std::mem::swap(&mut sp.pos, &mut self.pos_next);
-        std::mem::swap(&mut sp.kin, &mut self.kin_next);
+        if !in_place {
+            let sp = &mut self.st.sys.spheres;
+            std::mem::swap(&mut sp.pos, &mut self.pos_next);
+            std::mem::swap(&mut sp.kin, &mut self.kin_next);
+        }
         self.base_force();
         let sp = &mut self.st.sys.spheres;
         for &k in &self.frozen_spheres {
@@ -462,6 +484,38 @@ impl Solver {
         }
         self.prestep = Some((acc.d2, acc.bad));
         Ok(())
+    }
+
+    /// Copy the state of spherical bodies back from their spheres after fused passes (exact
+    /// copies: the sphere holds the body's position, velocity and angular velocity). Plain steps
+    /// and rebuilds do it themselves; call it before reading the bodies after a failed fused step.
+    pub fn sync_bodies(&mut self) {
+        if !self.bodies_stale {
+            return;
+        }
+        self.bodies_stale = false;
+        let sys = &mut self.st.sys;
+        let species = &sys.species;
+        let sp = &sys.spheres;
+        let b = &mut sys.bodies;
+        (
+            &mut b.x,
+            &mut b.v,
+            &mut b.omega,
+            &b.species,
+            &b.first_sphere,
+        )
+            .into_par_iter()
+            .with_min_len(4096)
+            .for_each(|(x, v, om, &s, &f0)| {
+                let s = &species[s as usize];
+                if s.spherical && !s.frozen {
+                    let k = f0 as usize;
+                    *x = sp.pos[k].x;
+                    *v = sp.kin[k].v;
+                    *om = sp.kin[k].w;
+                }
+            });
     }
 
     /// The sphere–sphere forces ([`crate::contact::kernel`]): one block per thread. Returns the
@@ -474,8 +528,8 @@ impl Solver {
             law: self.law,
             damping: &self.damping,
             nl: &st.nlist,
-            pos: &sp.pos,
-            kin: &sp.kin,
+            pos: View::new(&sp.pos),
+            kin: View::new(&sp.kin),
             dt: self.dt,
             update,
             overlap_limit: self.cfg.run.max_overlap,

@@ -41,13 +41,61 @@ pub struct PairStore<'a> {
     pub w: &'a mut [V3],
 }
 
+/// A read-only view of a particle array, by raw pointer: in the fused step the body updates
+/// write, in place, entries that the loop has finished reading ([`crate::fused`]), so no shared
+/// reference may claim the whole array unchanged.
+pub struct View<T> {
+    ptr: *const T,
+    len: usize,
+}
+
+impl<T> Clone for View<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for View<T> {}
+// SAFETY: a view only reads; its users see to it that no entry is read while it is written.
+unsafe impl<T> Send for View<T> {}
+unsafe impl<T> Sync for View<T> {}
+
+impl<T> View<T> {
+    /// A view of a slice (valid while the slice's storage is).
+    pub fn new(s: &[T]) -> View<T> {
+        View {
+            ptr: s.as_ptr(),
+            len: s.len(),
+        }
+    }
+
+    /// A view of `len` entries at `ptr`.
+    pub fn from_raw(ptr: *const T, len: usize) -> View<T> {
+        View { ptr, len }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// # Safety
+    /// i < len, and entry i is not being written.
+    #[inline(always)]
+    pub unsafe fn get_unchecked(&self, i: usize) -> &T {
+        &*self.ptr.add(i)
+    }
+}
+
 /// Inputs of the loop.
 pub struct Inputs<'a> {
     pub law: LawParams,
     pub damping: &'a DampingTable,
     pub nl: &'a NeighborList,
-    pub pos: &'a [Pos],
-    pub kin: &'a [Kin],
+    pub pos: View<Pos>,
+    pub kin: View<Kin>,
     pub dt: f64,
     pub update: bool,
     /// Overlaps above this fraction of the smaller diameter are reported (`run.max_overlap`).
@@ -338,11 +386,9 @@ pub fn accumulate_with<F: Finish>(
     assert!(nl.row_start.len() == n + 1 && out.shear.len() == np && out.live.len() == np);
     assert!(nl.trans_start.len() == n + 1 && nl.pair_i.len() == np && nl.image.len() == np);
     assert!(inp.damping.cn.len() >= inp.damping.n_species * inp.damping.n_species);
+    // SAFETY: nothing writes the velocities before the loop starts.
     assert!(
-        inp.kin
-            .iter()
-            .all(|k| (k.sp as usize) < inp.damping.n_species)
-            || n == 0
+        (0..n).all(|i| unsafe { (inp.kin.get_unchecked(i).sp as usize) < inp.damping.n_species })
     );
     let (touch, pf, pw, has_store) = match out.store {
         Some(s) => {
