@@ -25,9 +25,14 @@ pub struct BenchResult {
     pub body_steps_per_s: f64,
     pub sphere_steps_per_s: f64,
     pub neighbor_s: f64,
+    /// The contact pass; in fused steps it includes the plate contacts and every body's time
+    /// step (one pass over memory).
     pub contacts_s: f64,
+    /// The separate integration passes of synchronised (unfused) steps.
     pub integrate_s: f64,
     pub other_s: f64,
+    /// What the stage timers cover.
+    pub stages: String,
     pub neighbor_builds: u64,
     /// Listed pairs and touching pairs at the end.
     pub pairs: usize,
@@ -215,5 +220,8 @@ pub fn bench(
         pairs: solver.st.nlist.n_pairs(),
         contacts,
         damping: solver.damping.description.clone(),
+        stages: "fused steps: contacts_s includes the plate contacts and the body updates; \
+                 integrate_s counts the synchronised steps only"
+            .into(),
     })
 }
