@@ -163,6 +163,7 @@ impl Solver {
         let gravity = [g * b.sin(), -g * b.cos(), 0.0];
         let np = st.nlist.n_pairs();
         let frozen = frozen_list(&st.sys);
+        assert_species_in_table(&st.sys, &damping);
         let wall_list = wall_candidates(&st.sys, cfg.neighbor.skin);
         let mut st = st;
         if !st.nlist.is_consistent(st.sys.n_spheres())
@@ -239,6 +240,7 @@ impl Solver {
         self.pair_w.resize(np, [0.0; 3]);
         self.pair_touch.resize(np, false);
         self.frozen_spheres = frozen_list(&st.sys);
+        assert_species_in_table(&st.sys, &self.damping);
         self.wall_list = wall_candidates(&st.sys, self.cfg.neighbor.skin);
         self.wall_force = vec![[0.0; 3]; self.wall_list.len()];
         self.pos_next.clone_from(&st.sys.spheres.pos);
@@ -667,6 +669,17 @@ impl Solver {
         let mobile_spheres = sys.spheres.kin.iter().filter(|k| k.frozen == 0).count();
         (sys.n_mobile(), mobile_spheres)
     }
+}
+
+/// Every sphere's species indexes the damping table (the contact loop relies on it).
+fn assert_species_in_table(sys: &System, damping: &DampingTable) {
+    assert!(
+        sys.spheres
+            .kin
+            .iter()
+            .all(|k| (k.sp as usize) < damping.n_species),
+        "a sphere's species is outside the damping table"
+    );
 }
 
 /// Mobile spheres whose centre is below R + skin: with no sphere moving more than skin/2 from

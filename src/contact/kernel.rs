@@ -386,8 +386,10 @@ pub fn accumulate_with<F: Finish>(
     assert!(nl.row_start.len() == n + 1 && out.shear.len() == np && out.live.len() == np);
     assert!(nl.trans_start.len() == n + 1 && nl.pair_i.len() == np && nl.image.len() == np);
     assert!(inp.damping.cn.len() >= inp.damping.n_species * inp.damping.n_species);
+    // The species of every sphere indexes the damping table: the solver checks it when it
+    // takes a state and at every rebuild (a scan of all spheres here would cost a pass per step).
     // SAFETY: nothing writes the velocities before the loop starts.
-    assert!(
+    debug_assert!(
         (0..n).all(|i| unsafe { (inp.kin.get_unchecked(i).sp as usize) < inp.damping.n_species })
     );
     let (touch, pf, pw, has_store) = match out.store {
