@@ -216,6 +216,7 @@ impl Solver {
     /// Rebuild the neighbour list: wrap bodies into the box, re-sort by cell every
     /// `neighbor.sort_every` builds, and carry the contact springs over by sphere id.
     pub fn rebuild(&mut self) {
+        self.sync_bodies();
         let st = &mut self.st;
         st.sys.wrap();
         let sort_every = self.cfg.neighbor.sort_every;

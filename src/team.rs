@@ -31,7 +31,10 @@ struct Inner {
     /// The current job; written by the caller before `epoch` is released.
     job: UnsafeCell<Option<Job>>,
     quit: AtomicBool,
+    /// A member of the running job panicked (members waiting at a barrier then panic too).
     panicked: AtomicBool,
+    /// A job is running (`run` is not reentrant and not for concurrent callers).
+    running: AtomicBool,
     /// Barrier: arrivals, and the generation that releases them.
     arrived: AtomicUsize,
     generation: AtomicU64,
@@ -84,6 +87,7 @@ impl Team {
             job: UnsafeCell::new(None),
             quit: AtomicBool::new(false),
             panicked: AtomicBool::new(false),
+            running: AtomicBool::new(false),
             arrived: AtomicUsize::new(0),
             generation: AtomicU64::new(0),
         });
@@ -105,13 +109,18 @@ impl Team {
     }
 
     /// Run `f(i)` on member i for every i in 0..size (member 0 is the caller); return when all
-    /// are done. A panic in a helper is raised again here.
+    /// are done. A panic in any member is raised again here (members waiting at a barrier give
+    /// up). Calling `run` while a job runs (from inside a job, or from two threads) panics.
     pub fn run<F: Fn(usize) + Sync>(&self, f: &F) {
         let inner = &*self.inner;
         if inner.size == 1 {
             f(0);
             return;
         }
+        assert!(
+            !inner.running.swap(true, Ordering::AcqRel),
+            "Team::run called while a job is running"
+        );
         let job: &(dyn Fn(usize) + Sync) = f;
         // SAFETY: the pointer is cleared before `run` returns, and `run` returns only after
         // every helper has finished with it, so it never outlives `f`.
@@ -123,12 +132,21 @@ impl Team {
             h.thread().unpark();
         }
         let mine = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(0)));
+        if mine.is_err() {
+            inner.panicked.store(true, Ordering::Release);
+        }
         wait_until(|| inner.pending.load(Ordering::Acquire) == 0);
         unsafe { *inner.job.get() = None };
+        let panicked = inner.panicked.swap(false, Ordering::AcqRel);
+        if panicked {
+            // a barrier may have been left half full
+            inner.arrived.store(0, Ordering::Release);
+        }
+        inner.running.store(false, Ordering::Release);
         if let Err(e) = mine {
             std::panic::resume_unwind(e);
         }
-        if inner.panicked.swap(false, Ordering::AcqRel) {
+        if panicked {
             panic!("a team thread panicked");
         }
     }
@@ -145,7 +163,13 @@ impl Team {
             inner.arrived.store(0, Ordering::Relaxed);
             inner.generation.fetch_add(1, Ordering::Release);
         } else {
-            wait_until(|| inner.generation.load(Ordering::Acquire) != gen);
+            wait_until(|| {
+                inner.generation.load(Ordering::Acquire) != gen
+                    || inner.panicked.load(Ordering::Acquire)
+            });
+            if inner.generation.load(Ordering::Acquire) == gen {
+                panic!("another team member panicked before the barrier");
+            }
         }
     }
 }
@@ -208,6 +232,29 @@ mod tests {
                 assert!(all.iter().all(|&v| v == round + 1));
             }
         }
+    }
+
+    #[test]
+    fn a_panic_before_a_barrier_does_not_hang_the_others() {
+        let team = Team::new(3);
+        for who in 0..3 {
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                team.run(&|i| {
+                    if i == who {
+                        panic!("boom");
+                    }
+                    team.barrier();
+                })
+            }));
+            assert!(r.is_err(), "member {who}");
+        }
+        // and the barrier works again afterwards
+        let n = AtomicUsize::new(0);
+        team.run(&|_| {
+            team.barrier();
+            n.fetch_add(1, Ordering::Relaxed);
+        });
+        assert_eq!(n.load(Ordering::Relaxed), 3);
     }
 
     #[test]

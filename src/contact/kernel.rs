@@ -326,7 +326,8 @@ unsafe fn cross(inp: &Inputs, p: Ptrs, lo: usize, hi: usize) {
             );
             let rsq = vec3::norm2(del);
             let rs = pi.r + pj.r;
-            if rsq >= rs * rs {
+            let touch = rsq < rs * rs; // the test of `rows` (a NaN distance does not touch)
+            if !touch {
                 continue;
             }
             let mut sh = *p.shear.add(k);
