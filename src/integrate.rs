@@ -17,7 +17,9 @@
 //! orientation: ω = L/I.
 
 use crate::body::Species;
-use crate::state::{angular_velocity, angular_velocity_r, Kin, Pos, System};
+use crate::state::{
+    angular_velocity, angular_velocity_r, displacement, merge_displacements, Kin, Pos, System,
+};
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
 
@@ -270,8 +272,7 @@ pub(crate) unsafe fn body_step(
     };
     // update_spheres of the next step
     let (x, v, om) = (*x, *v, *om);
-    let mut d2max = 0.0f64;
-    let mut bad = None;
+    let mut moved = (0.0, None);
     for (c, k) in (f0..f0 + n).enumerate() {
         *sf.add(k) = [0.0; 3];
         *st.add(k) = [0.0; 3];
@@ -287,13 +288,9 @@ pub(crate) unsafe fn body_step(
         }
         kk.w = om;
         let d2 = vec3::norm2(vec3::sub(p.x, *a.x_build.add(k)));
-        if d2.is_finite() {
-            d2max = d2max.max(d2);
-        } else if bad.is_none() {
-            bad = Some(k);
-        }
+        moved = merge_displacements(moved, displacement(d2, k));
     }
-    (d2max, bad)
+    moved
 }
 
 /// [`body_step`] for a spherical body (sphere k), reading its position and velocity from the
@@ -332,12 +329,7 @@ pub(crate) unsafe fn sphere_step(
     let kk = &mut *a.kin.add(k);
     kk.v = v;
     kk.w = om;
-    let d2 = vec3::norm2(vec3::sub(x, *a.x_build.add(k)));
-    if d2.is_finite() {
-        (d2, None)
-    } else {
-        (0.0, Some(k))
-    }
+    displacement(vec3::norm2(vec3::sub(x, *a.x_build.add(k))), k)
 }
 
 /// [`final_integrate`] of this step followed by [`initial_integrate`] and
@@ -388,20 +380,15 @@ pub fn fused_final_initial(
                 if !sp.frozen {
                     return body_step(a, sf.0, st.0, sp, bi, f0, dt, gravity);
                 }
-                let mut d2max = 0.0f64;
-                let mut bad = None;
+                let mut moved = (0.0, None);
                 for k in f0..f0 + n {
                     *sf.0.add(k) = [0.0; 3];
                     *st.0.add(k) = [0.0; 3];
                     let d2 = vec3::norm2(vec3::sub((*a.src.add(k)).x, *a.x_build.add(k)));
-                    if d2.is_finite() {
-                        d2max = d2max.max(d2);
-                    } else if bad.is_none() {
-                        bad = Some(k);
-                    }
+                    moved = merge_displacements(moved, displacement(d2, k));
                 }
-                (d2max, bad)
+                moved
             }
         })
-        .reduce(|| (0.0, None), crate::state::merge_displacements)
+        .reduce(|| (0.0, None), merge_displacements)
 }

@@ -420,7 +420,8 @@ impl Solver {
         } else {
             (self.pos_next.as_mut_ptr(), self.kin_next.as_mut_ptr())
         };
-        let (pos_view, kin_view) = (View::from_raw(pos, ns), View::from_raw(kin, ns));
+        // SAFETY: both arrays hold `ns` entries and outlive the pass.
+        let (pos_view, kin_view) = unsafe { (View::from_raw(pos, ns), View::from_raw(kin, ns)) };
         let fin = StepFinish {
             species: &sys.species,
             body: &sp.body,
@@ -672,7 +673,8 @@ impl Solver {
     }
 }
 
-/// Every sphere's species indexes the damping table (the contact loop relies on it).
+/// Every sphere's species is one of the damping table's (checked when a state is taken and at
+/// each rebuild, rather than at every step of the contact loop).
 fn assert_species_in_table(sys: &System, damping: &DampingTable) {
     assert!(
         sys.spheres

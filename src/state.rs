@@ -232,14 +232,7 @@ impl System {
                     k.w = bodies.omega[b];
                 }
                 match x_build {
-                    Some(xb) => {
-                        let d2 = vec3::norm2(vec3::sub(p.x, xb[i]));
-                        if d2.is_finite() {
-                            (d2, None)
-                        } else {
-                            (0.0, Some(i))
-                        }
-                    }
+                    Some(xb) => displacement(vec3::norm2(vec3::sub(p.x, xb[i])), i),
                     None => (0.0, None),
                 }
             })
@@ -347,8 +340,20 @@ impl System {
     }
 }
 
+/// The (squared displacement, non-finite sphere) result of sphere k moved by d2 [d²]: (d2, None),
+/// or (0, Some(k)) when d2 is not finite.
+#[inline(always)]
+pub fn displacement(d2: f64, k: usize) -> (f64, Option<usize>) {
+    if d2.is_finite() {
+        (d2, None)
+    } else {
+        (0.0, Some(k))
+    }
+}
+
 /// Combine two (largest squared displacement, first non-finite sphere) results; exact and
 /// order-independent, so parallel reductions give the same answer for any thread count.
+#[inline]
 pub fn merge_displacements(
     a: (f64, Option<usize>),
     b: (f64, Option<usize>),

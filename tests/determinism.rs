@@ -24,15 +24,25 @@ fn state_bytes(s: &Solver) -> Vec<u8> {
     bincode::serialize(&s.st).unwrap()
 }
 
-fn run_with_threads(n: usize, steps: u64) -> Vec<u8> {
-    let pool = rayon::ThreadPoolBuilder::new()
+/// The mixed chute's solver at t = 0.
+fn mixed_solver() -> Solver {
+    let cfg = mixed_chute();
+    let sys = granflow::chute::build_system(&cfg).unwrap();
+    Solver::new(cfg, sys).unwrap()
+}
+
+/// `f` on a rayon pool of `n` threads.
+fn with_threads<R: Send>(n: usize, f: impl FnOnce() -> R + Send) -> R {
+    rayon::ThreadPoolBuilder::new()
         .num_threads(n)
         .build()
-        .unwrap();
-    pool.install(|| {
-        let cfg = mixed_chute();
-        let sys = granflow::chute::build_system(&cfg).unwrap();
-        let mut s = Solver::new(cfg, sys).unwrap();
+        .unwrap()
+        .install(f)
+}
+
+fn run_with_threads(n: usize, steps: u64) -> Vec<u8> {
+    with_threads(n, || {
+        let mut s = mixed_solver();
         run(&mut s, steps);
         assert!(
             s.st.nlist.builds > 3,
@@ -112,18 +122,9 @@ fn restart_continues_bit_identically() {
 #[test]
 fn fused_steps_give_the_same_bits_as_plain_steps() {
     for threads in [1, 2] {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        let (a, b) = pool.install(|| {
-            let mk = || {
-                let cfg = mixed_chute();
-                let sys = granflow::chute::build_system(&cfg).unwrap();
-                Solver::new(cfg, sys).unwrap()
-            };
-            let mut a = mk();
-            let mut b = mk();
+        let (a, b) = with_threads(threads, || {
+            let mut a = mixed_solver();
+            let mut b = mixed_solver();
             run(&mut a, 12000);
             for k in 0..12000 {
                 if k % 1000 == 999 {
@@ -149,14 +150,8 @@ fn fused_steps_agree_for_one_two_and_three_threads() {
     let states: Vec<Vec<u8>> = [1, 2, 3]
         .iter()
         .map(|&threads| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| {
-                let cfg = mixed_chute();
-                let sys = granflow::chute::build_system(&cfg).unwrap();
-                let mut s = Solver::new(cfg, sys).unwrap();
+            with_threads(threads, || {
+                let mut s = mixed_solver();
                 for _ in 0..8000 {
                     s.step_fused().unwrap();
                 }

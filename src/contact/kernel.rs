@@ -69,7 +69,10 @@ impl<T> View<T> {
     }
 
     /// A view of `len` entries at `ptr`.
-    pub fn from_raw(ptr: *const T, len: usize) -> View<T> {
+    ///
+    /// # Safety
+    /// `ptr` must point to `len` initialised entries that stay allocated while the view is used.
+    pub unsafe fn from_raw(ptr: *const T, len: usize) -> View<T> {
         View { ptr, len }
     }
 
@@ -187,8 +190,8 @@ unsafe fn touching(
     let wsum = vec3::add(vec3::scale(ki.w, ri), vec3::scale(kj.w, rj));
     l3_pair(
         &inp.law,
-        *inp.damping.cn.get_unchecked(pidx),
-        *inp.damping.ct.get_unchecked(pidx),
+        inp.damping.cn[pidx],
+        inp.damping.ct[pidx],
         del,
         rsq,
         ri + rj,
@@ -260,7 +263,8 @@ unsafe fn rows<F: Finish>(
                     *p.touch.add(k) = t;
                 }
             }
-            // pass 2: the contact law for the touching pairs
+            // pass 2: the contact law for the touching pairs (the separation is computed again:
+            // keeping it from pass 1 measured slower)
             for h in 0..nh {
                 let k = *hit.get_unchecked(h) as usize;
                 let j = *nl.pair_j.get_unchecked(k) as usize;
@@ -387,12 +391,6 @@ pub fn accumulate_with<F: Finish>(
     assert!(nl.row_start.len() == n + 1 && out.shear.len() == np && out.live.len() == np);
     assert!(nl.trans_start.len() == n + 1 && nl.pair_i.len() == np && nl.image.len() == np);
     assert!(inp.damping.cn.len() >= inp.damping.n_species * inp.damping.n_species);
-    // The species of every sphere indexes the damping table: the solver checks it when it
-    // takes a state and at every rebuild (a scan of all spheres here would cost a pass per step).
-    // SAFETY: nothing writes the velocities before the loop starts.
-    debug_assert!(
-        (0..n).all(|i| unsafe { (inp.kin.get_unchecked(i).sp as usize) < inp.damping.n_species })
-    );
     let (touch, pf, pw, has_store) = match out.store {
         Some(s) => {
             assert!(s.touch.len() == np && s.force.len() == np && s.w.len() == np);
