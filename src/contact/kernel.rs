@@ -5,8 +5,9 @@
 //! and subtracted from sphere j. So every sphere receives first the pairs where it is the second
 //! partner (in pair order), then its own row.
 //!
-//! Each row is done in chunks of [`CHUNK`] pairs, in two passes: a branch-free distance test that
-//! packs the indices of the touching pairs, then the contact law over those only. So the loop does
+//! The pairs are done in batches of [`BATCH`] consecutive pairs (across rows), in two passes: a
+//! branch-free distance test that packs the indices of the touching pairs, then the contact law
+//! over those only. So the loop does
 //! not pay a mispredicted branch for every pair, and it reads the springs (`shear`) of touching
 //! pairs only: `live[k]` says whether pair k's spring may be non-zero, and a pair that stops
 //! touching has its spring cleared through it.
@@ -31,8 +32,8 @@ use crate::vec3::{self, V3};
 use rayon::prelude::*;
 use std::sync::Mutex;
 
-/// Pairs per chunk of a row in the two-pass loop.
-const CHUNK: usize = 32;
+/// Pairs per batch of the two-pass loop.
+const BATCH: usize = 128;
 
 /// Where the per-pair forces go when they are kept (stresses, contact records).
 pub struct PairStore<'a> {
@@ -206,6 +207,13 @@ unsafe fn touching(
 /// Run the loop over rows `lo..hi`, adding to partners j only when `j < jmax`; returns the largest
 /// overlap excess δ − limit·2 min(R_i, R_j) (negative when every overlap is within the limit).
 ///
+/// The pairs of the rows are taken in batches of at most [`BATCH`] consecutive pairs, across row
+/// boundaries (a row has only a few pairs, and a loop per row paid two mispredicted loop exits per
+/// sphere): a distance pass packs the touching pairs of the batch, the law runs over them in pair
+/// order, adding straight into the force slots, and then every sphere whose row ended in the
+/// batch is handed to `fin`. Each sphere still receives its terms in pair order, so the bits are
+/// those of a loop row by row.
+///
 /// # Safety
 /// The pointers must be valid for the list's spheres and pairs, and no other thread may touch the
 /// force slots of spheres in `lo..jmax` or the springs and stores of the pairs of rows `lo..hi`.
@@ -221,83 +229,89 @@ unsafe fn rows<F: Finish>(
     let mut acc = fin.begin(lo);
     let lim2 = 2.0 * inp.overlap_limit;
     let mut excess = f64::NEG_INFINITY;
-    let mut hit = [0u32; CHUNK];
-    for i in lo..hi {
-        let pi = *inp.pos.get_unchecked(i);
-        let ki = *inp.kin.get_unchecked(i);
-        let mut fi = *p.f.add(i);
-        let mut ti = *p.t.add(i);
-        let (k0, k1) = (
-            *nl.row_start.get_unchecked(i) as usize,
-            *nl.row_start.get_unchecked(i + 1) as usize,
-        );
-        let mut c0 = k0;
-        while c0 < k1 {
-            let c1 = (c0 + CHUNK).min(k1);
-            // pass 1: distance test, touching pairs packed into `hit`
-            let mut nh = 0usize;
-            for k in c0..c1 {
-                let j = *nl.pair_j.get_unchecked(k) as usize;
-                let pj = inp.pos.get_unchecked(j);
-                let sh = nl
-                    .shift_table
-                    .get_unchecked(*nl.image.get_unchecked(k) as usize);
-                let del = [
-                    pi.x[0] - pj.x[0] - sh[0],
-                    pi.x[1] - pj.x[1] - sh[1],
-                    pi.x[2] - pj.x[2] - sh[2],
-                ];
-                let rsq = vec3::norm2(del);
-                let rs = pi.r + pj.r;
-                let t = rsq < rs * rs;
-                *hit.get_unchecked_mut(nh) = k as u32;
-                nh += t as usize;
-                // one rarely taken branch: the pair stopped touching
-                let live = p.live.add(k);
-                let was = *live;
-                *live = t as u8;
-                if was > t as u8 {
-                    *p.shear.add(k) = [0.0; 3];
-                }
-                if p.store {
-                    *p.touch.add(k) = t;
-                }
+    let mut hit = [0u32; BATCH];
+    let rs = |i: usize| *nl.row_start.get_unchecked(i) as usize;
+    let (k_lo, k_hi) = (rs(lo), rs(hi));
+    let mut next = lo; // the next sphere to hand to `fin`
+    let mut c0 = k_lo;
+    loop {
+        let c1 = (c0 + BATCH).min(k_hi);
+        // pass 1: distance test, touching pairs packed into `hit`
+        let mut nh = 0usize;
+        for k in c0..c1 {
+            let i = *nl.pair_i.get_unchecked(k) as usize;
+            let j = *nl.pair_j.get_unchecked(k) as usize;
+            let pi = inp.pos.get_unchecked(i);
+            let pj = inp.pos.get_unchecked(j);
+            let sh = nl
+                .shift_table
+                .get_unchecked(*nl.image.get_unchecked(k) as usize);
+            let del = [
+                pi.x[0] - pj.x[0] - sh[0],
+                pi.x[1] - pj.x[1] - sh[1],
+                pi.x[2] - pj.x[2] - sh[2],
+            ];
+            let rsq = vec3::norm2(del);
+            let rs = pi.r + pj.r;
+            let t = rsq < rs * rs;
+            *hit.get_unchecked_mut(nh) = k as u32;
+            nh += t as usize;
+            // one rarely taken branch: the pair stopped touching
+            let live = p.live.add(k);
+            let was = *live;
+            *live = t as u8;
+            if was > t as u8 {
+                *p.shear.add(k) = [0.0; 3];
             }
-            // pass 2: the contact law for the touching pairs (the separation is computed again:
-            // keeping it from pass 1 measured slower)
-            for h in 0..nh {
-                let k = *hit.get_unchecked(h) as usize;
-                let j = *nl.pair_j.get_unchecked(k) as usize;
-                let pj = inp.pos.get_unchecked(j);
-                let del = vec3::sub(
-                    vec3::sub(pi.x, pj.x),
-                    *nl.shift_table
-                        .get_unchecked(*nl.image.get_unchecked(k) as usize),
-                );
-                let rsq = vec3::norm2(del);
-                let sh = &mut *p.shear.add(k);
-                let (ff, ww, overlap) = touching(inp, &ki, pi.r, j, del, rsq, sh);
-                fi = vec3::add(fi, ff);
-                ti = vec3::sub(ti, vec3::scale(ww, pi.r));
-                let rj = inp.pos.get_unchecked(j).r;
-                if j < jmax {
-                    let fj = &mut *p.f.add(j);
-                    *fj = vec3::sub(*fj, ff);
-                    let tj = &mut *p.t.add(j);
-                    *tj = vec3::sub(*tj, vec3::scale(ww, rj));
-                }
-                if p.store {
-                    *p.pf.add(k) = ff;
-                    *p.pw.add(k) = ww;
-                }
-                excess = excess.max(overlap - lim2 * pi.r.min(rj));
+            if p.store {
+                *p.touch.add(k) = t;
             }
-            c0 = c1;
         }
-        *p.f.add(i) = fi;
-        *p.t.add(i) = ti;
-        fin.done(i, &mut acc, p.f, p.t);
+        // pass 2: the contact law for the touching pairs, in pair order (the separation is
+        // computed again: keeping it from pass 1 measured slower)
+        for h in 0..nh {
+            let k = *hit.get_unchecked(h) as usize;
+            let i = *nl.pair_i.get_unchecked(k) as usize;
+            let j = *nl.pair_j.get_unchecked(k) as usize;
+            let pi = inp.pos.get_unchecked(i);
+            let pj = inp.pos.get_unchecked(j);
+            let del = vec3::sub(
+                vec3::sub(pi.x, pj.x),
+                *nl.shift_table
+                    .get_unchecked(*nl.image.get_unchecked(k) as usize),
+            );
+            let rsq = vec3::norm2(del);
+            let sh = &mut *p.shear.add(k);
+            let ki = inp.kin.get_unchecked(i);
+            let (ff, ww, overlap) = touching(inp, ki, pi.r, j, del, rsq, sh);
+            let fi = &mut *p.f.add(i);
+            *fi = vec3::add(*fi, ff);
+            let ti = &mut *p.t.add(i);
+            *ti = vec3::sub(*ti, vec3::scale(ww, pi.r));
+            let rj = pj.r;
+            if j < jmax {
+                let fj = &mut *p.f.add(j);
+                *fj = vec3::sub(*fj, ff);
+                let tj = &mut *p.t.add(j);
+                *tj = vec3::sub(*tj, vec3::scale(ww, rj));
+            }
+            if p.store {
+                *p.pf.add(k) = ff;
+                *p.pw.add(k) = ww;
+            }
+            excess = excess.max(overlap - lim2 * pi.r.min(rj));
+        }
+        // every sphere whose row ended in this batch is final (no later pair names it)
+        while next < hi && rs(next + 1) <= c1 {
+            fin.done(next, &mut acc, p.f, p.t);
+            next += 1;
+        }
+        if c1 == k_hi {
+            break;
+        }
+        c0 = c1;
     }
+    debug_assert!(next == hi);
     (excess, acc)
 }
 
