@@ -24,6 +24,7 @@
 //! twice from the same inputs (identical bits). Springs are read in phase 1 and written only in
 //! phase 2, after a barrier; force slots of a block are written only by that block.
 
+use crate::contact::lanes::{self, Isa, LaneBuf, LANES};
 use crate::contact::law::{l3_pair, DampingTable, LawParams};
 use crate::neighbor::NeighborList;
 use crate::state::{Kin, Pos};
@@ -230,6 +231,8 @@ unsafe fn rows<F: Finish>(
     let lim2 = 2.0 * inp.overlap_limit;
     let mut excess = f64::NEG_INFINITY;
     let mut hit = [0u32; BATCH];
+    let isa = Isa::detect();
+    let mut buf = LaneBuf::new_boxed();
     let rs = |i: usize| *nl.row_start.get_unchecked(i) as usize;
     let (k_lo, k_hi) = (rs(lo), rs(hi));
     let mut next = lo; // the next sphere to hand to `fin`
@@ -267,39 +270,102 @@ unsafe fn rows<F: Finish>(
                 *p.touch.add(k) = t;
             }
         }
-        // pass 2: the contact law for the touching pairs, in pair order (the separation is
-        // computed again: keeping it from pass 1 measured slower)
-        for h in 0..nh {
-            let k = *hit.get_unchecked(h) as usize;
-            let i = *nl.pair_i.get_unchecked(k) as usize;
-            let j = *nl.pair_j.get_unchecked(k) as usize;
-            let pi = inp.pos.get_unchecked(i);
-            let pj = inp.pos.get_unchecked(j);
-            let del = vec3::sub(
-                vec3::sub(pi.x, pj.x),
-                *nl.shift_table
-                    .get_unchecked(*nl.image.get_unchecked(k) as usize),
-            );
-            let rsq = vec3::norm2(del);
-            let sh = &mut *p.shear.add(k);
-            let ki = inp.kin.get_unchecked(i);
-            let (ff, ww, overlap) = touching(inp, ki, pi.r, j, del, rsq, sh);
-            let fi = &mut *p.f.add(i);
-            *fi = vec3::add(*fi, ff);
-            let ti = &mut *p.t.add(i);
-            *ti = vec3::sub(*ti, vec3::scale(ww, pi.r));
-            let rj = pj.r;
-            if j < jmax {
-                let fj = &mut *p.f.add(j);
-                *fj = vec3::sub(*fj, ff);
-                let tj = &mut *p.t.add(j);
-                *tj = vec3::sub(*tj, vec3::scale(ww, rj));
+        // pass 2: the contact law for the touching pairs, in lanes: gather, law, then add in
+        // pair order (the separation is computed again: keeping it from pass 1 measured slower)
+        let mut h0 = 0;
+        while h0 < nh {
+            let m = (nh - h0).min(LANES);
+            for l in 0..m {
+                let k = *hit.get_unchecked(h0 + l) as usize;
+                let i = *nl.pair_i.get_unchecked(k) as usize;
+                let j = *nl.pair_j.get_unchecked(k) as usize;
+                let pi = inp.pos.get_unchecked(i);
+                let pj = inp.pos.get_unchecked(j);
+                let del = vec3::sub(
+                    vec3::sub(pi.x, pj.x),
+                    *nl.shift_table
+                        .get_unchecked(*nl.image.get_unchecked(k) as usize),
+                );
+                let ki = inp.kin.get_unchecked(i);
+                let kj = inp.kin.get_unchecked(j);
+                let pidx = ki.sp as usize * inp.damping.n_species + kj.sp as usize;
+                let s = *p.shear.add(k);
+                let b = &mut *buf;
+                *b.dx.get_unchecked_mut(l) = del[0];
+                *b.dy.get_unchecked_mut(l) = del[1];
+                *b.dz.get_unchecked_mut(l) = del[2];
+                *b.ri.get_unchecked_mut(l) = pi.r;
+                *b.rj.get_unchecked_mut(l) = pj.r;
+                *b.vix.get_unchecked_mut(l) = ki.v[0];
+                *b.viy.get_unchecked_mut(l) = ki.v[1];
+                *b.viz.get_unchecked_mut(l) = ki.v[2];
+                *b.vjx.get_unchecked_mut(l) = kj.v[0];
+                *b.vjy.get_unchecked_mut(l) = kj.v[1];
+                *b.vjz.get_unchecked_mut(l) = kj.v[2];
+                *b.wix.get_unchecked_mut(l) = ki.w[0];
+                *b.wiy.get_unchecked_mut(l) = ki.w[1];
+                *b.wiz.get_unchecked_mut(l) = ki.w[2];
+                *b.wjx.get_unchecked_mut(l) = kj.w[0];
+                *b.wjy.get_unchecked_mut(l) = kj.w[1];
+                *b.wjz.get_unchecked_mut(l) = kj.w[2];
+                *b.cn.get_unchecked_mut(l) = inp.damping.cn[pidx];
+                *b.ct.get_unchecked_mut(l) = inp.damping.ct[pidx];
+                *b.sx.get_unchecked_mut(l) = s[0];
+                *b.sy.get_unchecked_mut(l) = s[1];
+                *b.sz.get_unchecked_mut(l) = s[2];
             }
-            if p.store {
-                *p.pf.add(k) = ff;
-                *p.pw.add(k) = ww;
+            lanes::law(isa, &inp.law, &mut buf, m, inp.dt, inp.update);
+            let b = &*buf;
+            for l in 0..m {
+                let k = *hit.get_unchecked(h0 + l) as usize;
+                let i = *nl.pair_i.get_unchecked(k) as usize;
+                let j = *nl.pair_j.get_unchecked(k) as usize;
+                *p.shear.add(k) = [
+                    *b.sx.get_unchecked(l),
+                    *b.sy.get_unchecked(l),
+                    *b.sz.get_unchecked(l),
+                ];
+                let ff = [
+                    *b.fx.get_unchecked(l),
+                    *b.fy.get_unchecked(l),
+                    *b.fz.get_unchecked(l),
+                ];
+                let fi = &mut *p.f.add(i);
+                *fi = vec3::add(*fi, ff);
+                let ti = &mut *p.t.add(i);
+                *ti = vec3::sub(
+                    *ti,
+                    [
+                        *b.tix.get_unchecked(l),
+                        *b.tiy.get_unchecked(l),
+                        *b.tiz.get_unchecked(l),
+                    ],
+                );
+                if j < jmax {
+                    let fj = &mut *p.f.add(j);
+                    *fj = vec3::sub(*fj, ff);
+                    let tj = &mut *p.t.add(j);
+                    *tj = vec3::sub(
+                        *tj,
+                        [
+                            *b.tjx.get_unchecked(l),
+                            *b.tjy.get_unchecked(l),
+                            *b.tjz.get_unchecked(l),
+                        ],
+                    );
+                }
+                if p.store {
+                    *p.pf.add(k) = ff;
+                    *p.pw.add(k) = [
+                        *b.wx.get_unchecked(l),
+                        *b.wy.get_unchecked(l),
+                        *b.wz.get_unchecked(l),
+                    ];
+                }
+                let (ri, rj) = (*b.ri.get_unchecked(l), *b.rj.get_unchecked(l));
+                excess = excess.max(*b.overlap.get_unchecked(l) - lim2 * ri.min(rj));
             }
-            excess = excess.max(overlap - lim2 * pi.r.min(rj));
+            h0 += m;
         }
         // every sphere whose row ended in this batch is final (no later pair names it)
         while next < hi && rs(next + 1) <= c1 {

@@ -3,6 +3,7 @@
 
 pub mod history;
 pub mod kernel;
+pub mod lanes;
 pub mod law;
 
 pub use history::ContactHistory;
