@@ -28,12 +28,12 @@ use rayon::prelude::*;
 #[inline(always)]
 fn sub_rotation(q: &mut [f64; 4], lb: &mut V3, inertia: &V3, k: usize, h: f64) {
     let phi = h * lb[k] / inertia[k];
-    let (s, c) = (0.5 * phi).sin_cos();
+    let (s, c) = vec3::sin_cos(0.5 * phi);
     let mut e = [c, 0.0, 0.0, 0.0];
     e[k + 1] = s;
     *q = vec3::qmul(*q, e);
     let (a, b) = ((k + 1) % 3, (k + 2) % 3);
-    let (sp, cp) = phi.sin_cos();
+    let (sp, cp) = vec3::sin_cos(phi);
     let (la, lbb) = (lb[a], lb[b]);
     lb[a] = cp * la + sp * lbb;
     lb[b] = -sp * la + cp * lbb;
@@ -50,30 +50,37 @@ pub fn free_rotation(q: [f64; 4], l: V3, inertia: &V3, h: f64) -> [f64; 4] {
     sub_rotation(&mut q, &mut lb, inertia, 2, h);
     sub_rotation(&mut q, &mut lb, inertia, 1, 0.5 * h);
     sub_rotation(&mut q, &mut lb, inertia, 0, 0.5 * h);
-    vec3::qnormalize(q)
+    vec3::qrenormalize(q)
 }
 
 /// Exact free rotation of an axisymmetric body (symmetry axis `k`, I_k = I_ax, the other two equal
-/// I⊥) for time `h`: R(h) = Rot(L̂, |L| h/I⊥) · R(0) · Rot_body(e_k, (1/I_ax − 1/I⊥) L_k h), with L_k
-/// the (constant) body component of L along the axis. Exact for any h: no splitting error.
-#[inline]
-pub fn symmetric_top_rotation(q: [f64; 4], l: V3, inertia: &V3, k: usize, h: f64) -> [f64; 4] {
-    let r = vec3::qmat(q);
-    let lk = vec3::dot([r[0][k], r[1][k], r[2][k]], l);
-    let i_perp = inertia[(k + 1) % 3];
-    let ln = vec3::norm(l);
-    let ql = if ln > 0.0 {
-        let (s, c) = (0.5 * ln * h / i_perp).sin_cos();
+/// I⊥; `inv_inertia` = 1/I per body axis) for time `h`: R(h) = Rot(L̂, |L| h/I⊥) · R(0) ·
+/// Rot_body(e_k, (1/I_ax − 1/I⊥) L_k h), with L_k the (constant) body component of L along the
+/// axis. Exact for any h: no splitting error.
+#[inline(always)]
+pub fn symmetric_top_rotation(q: [f64; 4], l: V3, inv_inertia: &V3, k: usize, h: f64) -> [f64; 4] {
+    let lk = vec3::dot(vec3::qaxis(q, k), l);
+    let ip = inv_inertia[(k + 1) % 3];
+    // Rot(L̂, θ) with θ = |L| h/I⊥ as the quaternion (cos θ/2, sin(θ/2) L̂): for small angles
+    // sin(θ/2)/|L| = c₀ sinc(θ/2) with c₀ = h/(2I⊥), from |L|² alone (no root, no division)
+    let ln2 = vec3::norm2(l);
+    let c0 = 0.5 * h * ip;
+    let t = c0 * c0 * ln2;
+    let ql = if t < vec3::SMALL_ANGLE_SQ {
+        let (sinc, cos) = vec3::sinc_cos_sq(t);
+        let a = vec3::scale(l, c0 * sinc);
+        [cos, a[0], a[1], a[2]]
+    } else {
+        let ln = ln2.sqrt();
+        let (s, c) = (c0 * ln).sin_cos();
         let a = vec3::scale(l, s / ln);
         [c, a[0], a[1], a[2]]
-    } else {
-        [1.0, 0.0, 0.0, 0.0]
     };
-    let beta = (1.0 / inertia[k] - 1.0 / i_perp) * lk * h;
-    let (s, c) = (0.5 * beta).sin_cos();
+    let beta = (inv_inertia[k] - ip) * lk * h;
+    let (s, c) = vec3::sin_cos(0.5 * beta);
     let mut qb = [c, 0.0, 0.0, 0.0];
     qb[k + 1] = s;
-    vec3::qnormalize(vec3::qmul(vec3::qmul(ql, q), qb))
+    vec3::qrenormalize(vec3::qmul(vec3::qmul(ql, q), qb))
 }
 
 /// The symmetry axis of a body whose other two principal moments are equal, if any.
@@ -101,7 +108,7 @@ fn drift(s: &Species, dt: f64, x: &mut V3, v: &V3, q: &mut [f64; 4], l: &V3) {
     }
     if !s.spherical {
         *q = match s.symmetry_axis {
-            Some(k) => symmetric_top_rotation(*q, *l, &s.inertia, k, dt),
+            Some(k) => symmetric_top_rotation(*q, *l, &s.inv_inertia, k, dt),
             None => free_rotation(*q, *l, &s.inertia, dt),
         };
     }

@@ -72,6 +72,69 @@ pub fn qmat(q: Quat) -> [[f64; 3]; 3] {
     ]
 }
 
+/// Column `k` of R(q): the body axis e_k in the space frame (the entries [`qmat`] computes).
+#[inline(always)]
+pub fn qaxis(q: Quat, k: usize) -> V3 {
+    let [w, x, y, z] = q;
+    match k {
+        0 => [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y + w * z),
+            2.0 * (x * z - w * y),
+        ],
+        1 => [
+            2.0 * (x * y - w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z + w * x),
+        ],
+        _ => [
+            2.0 * (x * z + w * y),
+            2.0 * (y * z - w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
+    }
+}
+
+/// Largest x² for which [`sinc_cos_sq`] applies (|x| < 1/32).
+pub const SMALL_ANGLE_SQ: f64 = 1.0 / 1024.0;
+
+/// (sin x / x, cos x) from t = x² ≤ [`SMALL_ANGLE_SQ`], by their Taylor polynomials to t³ and t⁴:
+/// the first omitted terms are below 2⁻⁶⁴ relative there, so the result is exact to round-off.
+#[inline(always)]
+pub fn sinc_cos_sq(t: f64) -> (f64, f64) {
+    let sinc = 1.0 + t * (-1.0 / 6.0 + t * (1.0 / 120.0 + t * (-1.0 / 5040.0)));
+    let cos = 1.0 + t * (-0.5 + t * (1.0 / 24.0 + t * (-1.0 / 720.0 + t * (1.0 / 40320.0))));
+    (sinc, cos)
+}
+
+/// (sin x, cos x). The rotation angles of one time step are small (|ω| dt ≪ 1): those take
+/// [`sinc_cos_sq`] (plain IEEE arithmetic, so the same bits on every platform), larger ones the
+/// C library.
+#[inline(always)]
+pub fn sin_cos(x: f64) -> (f64, f64) {
+    let t = x * x;
+    if t < SMALL_ANGLE_SQ {
+        let (sinc, cos) = sinc_cos_sq(t);
+        (x * sinc, cos)
+    } else {
+        x.sin_cos()
+    }
+}
+
+/// q / |q| for a q that is unit up to round-off, as after a product of unit quaternions: one
+/// Newton step for 1/√|q|² (exact to O((|q|² − 1)²), far below round-off) instead of a square
+/// root and a division; a q further from unit is divided by its norm.
+#[inline(always)]
+pub fn qrenormalize(q: Quat) -> Quat {
+    let n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+    if (n2 - 1.0).abs() < 1e-9 {
+        let f = 1.5 - 0.5 * n2;
+        [q[0] * f, q[1] * f, q[2] * f, q[3] * f]
+    } else {
+        qnormalize(q)
+    }
+}
+
 /// R v.
 #[inline(always)]
 pub fn mat_vec(m: &[[f64; 3]; 3], v: V3) -> V3 {
@@ -114,6 +177,40 @@ pub fn q_from_to(a: V3, b: V3) -> Quat {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn small_angle_sin_cos_matches_the_library() {
+        for i in 0..=4000 {
+            let x = (i as f64 - 2000.0) / 2000.0 * 0.05;
+            let (s, c) = sin_cos(x);
+            let (s0, c0) = x.sin_cos();
+            assert!(
+                (s - s0).abs() <= 2.0 * f64::EPSILON * s0.abs(),
+                "sin {x}: {s} {s0}"
+            );
+            assert!((c - c0).abs() <= 2.0 * f64::EPSILON, "cos {x}: {c} {c0}");
+        }
+    }
+
+    #[test]
+    fn renormalize_takes_a_near_unit_quaternion_to_unit() {
+        let q = qnormalize([0.3, -0.2, 0.9, 0.1]);
+        let q = [q[0] * (1.0 + 3e-16), q[1], q[2] * (1.0 - 2e-16), q[3]];
+        let r = qrenormalize(q);
+        let n2 = r.iter().map(|x| x * x).sum::<f64>();
+        assert!((n2 - 1.0).abs() <= 2.0 * f64::EPSILON, "{n2}");
+        let far = qrenormalize([2.0, 0.0, 0.0, 0.0]);
+        assert_eq!(far, [1.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn qaxis_is_the_matrix_column() {
+        let q = qnormalize([0.3, -0.2, 0.9, 0.1]);
+        let r = qmat(q);
+        for k in 0..3 {
+            assert_eq!(qaxis(q, k), [r[0][k], r[1][k], r[2][k]]);
+        }
+    }
     #[test]
     fn rotation_matches_quaternion_sandwich() {
         let q = qnormalize([0.3, -0.2, 0.9, 0.1]);

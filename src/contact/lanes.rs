@@ -99,7 +99,11 @@ fn law_body(p: &LawParams, b: &mut LaneBuf, n: usize, dt: f64, update: bool) {
     for l in 0..n {
         let del = [b.dx[l], b.dy[l], b.dz[l]];
         let (ri, rj) = (b.ri[l], b.rj[l]);
-        let vr = [b.vix[l] - b.vjx[l], b.viy[l] - b.vjy[l], b.viz[l] - b.vjz[l]];
+        let vr = [
+            b.vix[l] - b.vjx[l],
+            b.viy[l] - b.vjy[l],
+            b.viz[l] - b.vjz[l],
+        ];
         let wsum = [
             b.wix[l] * ri + b.wjx[l] * rj,
             b.wiy[l] * ri + b.wjy[l] * rj,
@@ -110,7 +114,11 @@ fn law_body(p: &LawParams, b: &mut LaneBuf, n: usize, dt: f64, update: bool) {
         let rinv = 1.0 / r;
         let nv = [del[0] * rinv, del[1] * rinv, del[2] * rinv];
         let vnn = vr[0] * nv[0] + vr[1] * nv[1] + vr[2] * nv[2];
-        let vt = [vr[0] - nv[0] * vnn, vr[1] - nv[1] * vnn, vr[2] - nv[2] * vnn];
+        let vt = [
+            vr[0] - nv[0] * vnn,
+            vr[1] - nv[1] * vnn,
+            vr[2] - nv[2] * vnn,
+        ];
         let wxn = [
             wsum[1] * nv[2] - wsum[2] * nv[1],
             wsum[2] * nv[0] - wsum[0] * nv[2],
@@ -329,8 +337,18 @@ mod tests {
                     );
                     let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                     let got = [
-                        lb.fx[l], lb.fy[l], lb.fz[l], lb.wx[l], lb.wy[l], lb.wz[l], lb.sx[l],
-                        lb.sy[l], lb.sz[l], lb.overlap[l], lb.tix[l], lb.tjz[l],
+                        lb.fx[l],
+                        lb.fy[l],
+                        lb.fz[l],
+                        lb.wx[l],
+                        lb.wy[l],
+                        lb.wz[l],
+                        lb.sx[l],
+                        lb.sy[l],
+                        lb.sz[l],
+                        lb.overlap[l],
+                        lb.tix[l],
+                        lb.tjz[l],
                     ];
                     let want = [
                         f[0],
@@ -349,7 +367,11 @@ mod tests {
                     assert_eq!(bits(&got), bits(&want), "{isa:?} lane {l}");
                     if isa == Isa::Baseline {
                         // at the Coulomb limit after the law: sliding
-                        let nv = [del[0] / rsq.sqrt(), del[1] / rsq.sqrt(), del[2] / rsq.sqrt()];
+                        let nv = [
+                            del[0] / rsq.sqrt(),
+                            del[1] / rsq.sqrt(),
+                            del[2] / rsq.sqrt(),
+                        ];
                         let fnm = f[0] * nv[0] + f[1] * nv[1] + f[2] * nv[2];
                         let ftv = [f[0] - nv[0] * fnm, f[1] - nv[1] * fnm, f[2] - nv[2] * fnm];
                         let ftm = (ftv[0] * ftv[0] + ftv[1] * ftv[1] + ftv[2] * ftv[2]).sqrt();
@@ -361,7 +383,10 @@ mod tests {
                     }
                 }
             }
-            assert!(slid >= 5 && stuck >= 5, "{slid} sliding, {stuck} sticking lanes");
+            assert!(
+                slid >= 5 && stuck >= 5,
+                "{slid} sliding, {stuck} sticking lanes"
+            );
         }
     }
 }
