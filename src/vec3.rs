@@ -204,6 +204,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::needless_range_loop)]
     fn qaxis_is_the_matrix_column() {
         let q = qnormalize([0.3, -0.2, 0.9, 0.1]);
         let r = qmat(q);

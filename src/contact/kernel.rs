@@ -26,6 +26,7 @@
 
 use crate::contact::lanes::{self, Isa, LaneBuf, LANES};
 use crate::contact::law::{l3_pair, DampingTable, LawParams};
+use crate::contact::touch::{self, PairArrays};
 use crate::neighbor::NeighborList;
 use crate::state::{Kin, Pos};
 use crate::team::Team;
@@ -84,6 +85,10 @@ impl<T> View<T> {
 
     pub fn is_empty(&self) -> bool {
         self.len == 0
+    }
+
+    pub fn as_ptr(&self) -> *const T {
+        self.ptr
     }
 
     /// # Safety
@@ -232,6 +237,21 @@ unsafe fn rows<F: Finish>(
     let mut excess = f64::NEG_INFINITY;
     let mut hit = [0u32; BATCH];
     let isa = Isa::detect();
+    let simd = touch::simd_available();
+    let pairs = PairArrays {
+        pair_i: nl.pair_i.as_ptr(),
+        pair_j: nl.pair_j.as_ptr(),
+        image: nl.image.as_ptr(),
+        shift: &nl.shift_table,
+        pos: inp.pos.as_ptr(),
+        live: p.live,
+        shear: p.shear,
+        touch: if p.store {
+            p.touch
+        } else {
+            std::ptr::null_mut()
+        },
+    };
     let mut buf = LaneBuf::new_boxed();
     let rs = |i: usize| *nl.row_start.get_unchecked(i) as usize;
     let (k_lo, k_hi) = (rs(lo), rs(hi));
@@ -240,36 +260,7 @@ unsafe fn rows<F: Finish>(
     loop {
         let c1 = (c0 + BATCH).min(k_hi);
         // pass 1: distance test, touching pairs packed into `hit`
-        let mut nh = 0usize;
-        for k in c0..c1 {
-            let i = *nl.pair_i.get_unchecked(k) as usize;
-            let j = *nl.pair_j.get_unchecked(k) as usize;
-            let pi = inp.pos.get_unchecked(i);
-            let pj = inp.pos.get_unchecked(j);
-            let sh = nl
-                .shift_table
-                .get_unchecked(*nl.image.get_unchecked(k) as usize);
-            let del = [
-                pi.x[0] - pj.x[0] - sh[0],
-                pi.x[1] - pj.x[1] - sh[1],
-                pi.x[2] - pj.x[2] - sh[2],
-            ];
-            let rsq = vec3::norm2(del);
-            let rs = pi.r + pj.r;
-            let t = rsq < rs * rs;
-            *hit.get_unchecked_mut(nh) = k as u32;
-            nh += t as usize;
-            // one rarely taken branch: the pair stopped touching
-            let live = p.live.add(k);
-            let was = *live;
-            *live = t as u8;
-            if was > t as u8 {
-                *p.shear.add(k) = [0.0; 3];
-            }
-            if p.store {
-                *p.touch.add(k) = t;
-            }
-        }
+        let nh = touch::pass(&pairs, c0, c1, &mut hit, simd);
         // pass 2: the contact law for the touching pairs, in lanes: gather, law, then add in
         // pair order (the separation is computed again: keeping it from pass 1 measured slower)
         let mut h0 = 0;
