@@ -95,6 +95,8 @@ pub struct Solver {
     kin_next: Vec<crate::state::Kin>,
     /// The worker team of the fused pass, one member per thread of the current rayon pool.
     team: Option<Team>,
+    /// The block cut of the fused pass for the current list and thread count.
+    plan: Option<kernel::BlockPlan>,
     /// Whether spherical bodies' `x`, `v`, `omega` lag their spheres' (after fused passes).
     bodies_stale: bool,
     /// Keep per-pair forces in the next step even on one thread (for stresses and contact records).
@@ -178,6 +180,7 @@ impl Solver {
             pos_next,
             kin_next,
             team: None,
+            plan: None,
             bodies_stale: false,
             wall_on: cfg.chute.wall,
             escape_height: cfg.chute.escape_height,
@@ -470,8 +473,23 @@ impl Solver {
             store: None,
         };
         let team = if blocks > 1 { self.team.as_ref() } else { None };
+        if blocks > 1
+            && !self
+                .plan
+                .as_ref()
+                .is_some_and(|p| p.fits(&st.nlist, blocks))
+        {
+            self.plan = Some(kernel::BlockPlan::new(
+                &st.nlist,
+                ns,
+                blocks,
+                Some(&sp.body),
+                self.plan.as_ref(),
+            ));
+        }
         self.bodies_stale = true;
-        let (excess, acc) = kernel::accumulate_with(&inp, out, &fin, blocks, team);
+        let (excess, acc) =
+            kernel::accumulate_with(&inp, out, &fin, blocks, team, self.plan.as_ref());
         if excess > 0.0 {
             return Err(self.overlap_error(self.cfg.run.max_overlap));
         }

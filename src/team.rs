@@ -151,6 +151,16 @@ impl Team {
         }
     }
 
+    /// Hold the calling member until `ready()` holds (a condition that other members of the
+    /// running job establish, e.g. by a release store); panics if a member panicked first.
+    pub fn wait_for(&self, ready: impl Fn() -> bool) {
+        let inner = &*self.inner;
+        wait_until(|| ready() || inner.panicked.load(Ordering::Acquire));
+        if !ready() {
+            panic!("another team member panicked before it was ready");
+        }
+    }
+
     /// Hold the calling member until every member of the running job has called `barrier`.
     /// Call it from inside a job only, the same number of times on every member.
     pub fn barrier(&self) {

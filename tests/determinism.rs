@@ -164,3 +164,54 @@ fn fused_steps_agree_for_one_two_and_three_threads() {
     assert!(states[0] == states[1], "1 and 2 threads differ");
     assert!(states[0] == states[2], "1 and 3 threads differ");
 }
+
+/// The block cut of the threaded pass: no body split; before `split` no row names a later
+/// block, and row `split` does; `cross` lists exactly the spheres with a partner in an earlier
+/// block; a plan made after timing a slow first block gives that block fewer pairs.
+#[test]
+fn block_plan_splits_and_cross_lists_match_the_list() {
+    use granflow::contact::kernel::BlockPlan;
+    let mut s = mixed_solver();
+    run(&mut s, 200);
+    s.sync_bodies();
+    let nl = &s.st.nlist;
+    let body = &s.st.sys.spheres.body;
+    let n = body.len();
+    let row = |i: usize| nl.row_start[i] as usize..nl.row_start[i + 1] as usize;
+    for blocks in [2usize, 3] {
+        let plan = BlockPlan::new(nl, n, blocks, Some(body), None);
+        assert_eq!(plan.bounds.len(), blocks + 1);
+        for b in 0..blocks {
+            let (lo, hi) = (plan.bounds[b], plan.bounds[b + 1]);
+            assert!(lo < hi, "empty block {b}: {:?}", plan.bounds);
+            assert!(
+                lo == 0 || body[lo] != body[lo - 1],
+                "block {b} splits a body"
+            );
+            let later = |i: usize| row(i).any(|k| nl.pair_j[k] as usize >= hi);
+            let split = plan.split[b];
+            assert!((lo..split).all(|i| !later(i)));
+            assert!(split == hi || later(split));
+            let cross: Vec<u32> = (lo..hi)
+                .filter(|&j| (0..lo).any(|i| row(i).any(|k| nl.pair_j[k] as usize == j)))
+                .map(|j| j as u32)
+                .collect();
+            assert_eq!(plan.cross[b], cross, "block {b}");
+        }
+        if blocks == 2 {
+            assert!(plan.split[0] < plan.bounds[1], "some pair crosses the cut");
+            // block 0 measured three times slower per pair: it gets fewer pairs
+            let pairs0 = nl.row_start[plan.bounds[1]] as u64;
+            let pairs1 = nl.n_pairs() as u64 - pairs0;
+            plan.add_busy(0, 3 * pairs0 * 100, 100);
+            plan.add_busy(1, pairs1 * 100, 0);
+            let next = BlockPlan::new(nl, n, blocks, Some(body), Some(&plan));
+            assert!(
+                next.bounds[1] < plan.bounds[1],
+                "{:?} -> {:?}",
+                plan.bounds,
+                next.bounds
+            );
+        }
+    }
+}

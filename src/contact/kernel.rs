@@ -32,7 +32,9 @@ use crate::state::{Kin, Pos};
 use crate::team::Team;
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
+use std::time::Instant;
 
 /// Pairs per batch of the two-pass loop.
 const BATCH: usize = 128;
@@ -372,14 +374,16 @@ unsafe fn rows<F: Finish>(
     (excess, acc)
 }
 
-/// Phase 1 for block `lo..hi`: the cross pairs (first sphere before `lo`) of its spheres, in pair
-/// order, added to their second sphere only; springs are read, not written.
+/// Phase 1 for block `lo..hi`: the cross pairs (first sphere before `lo`) of its spheres `js`
+/// (those that have any, ascending), in pair order, added to their second sphere only; springs
+/// are read, not written.
 ///
 /// # Safety
 /// As for [`rows`], for the force slots of `lo..hi`; the springs must not be written concurrently.
-unsafe fn cross(inp: &Inputs, p: Ptrs, lo: usize, hi: usize) {
+unsafe fn cross(inp: &Inputs, p: Ptrs, lo: usize, js: &[u32]) {
     let nl = inp.nl;
-    for j in lo..hi {
+    for &j in js {
+        let j = j as usize;
         let pj = *inp.pos.get_unchecked(j);
         let mut fj = *p.f.add(j);
         let mut tj = *p.t.add(j);
@@ -416,15 +420,20 @@ unsafe fn cross(inp: &Inputs, p: Ptrs, lo: usize, hi: usize) {
     }
 }
 
-/// Block boundaries over `n` spheres with about equal numbers of listed pairs per block; with
-/// `body` (the body of each sphere), moved forward so that no body is split.
-fn block_bounds(nl: &NeighborList, n: usize, blocks: usize, body: Option<&[u32]>) -> Vec<usize> {
-    let np = nl.n_pairs();
+/// Block boundaries over `n` spheres where the rows before boundary b hold about `target(b)`
+/// pairs; with `body` (the body of each sphere), moved forward so that no body is split.
+fn bounds_for(
+    nl: &NeighborList,
+    n: usize,
+    blocks: usize,
+    body: Option<&[u32]>,
+    target: impl Fn(usize) -> f64,
+) -> Vec<usize> {
     let mut bounds = Vec::with_capacity(blocks + 1);
     bounds.push(0);
     for b in 1..blocks {
-        let target = (b * np / blocks) as u32;
-        let mut i = nl.row_start[..=n].partition_point(|&s| s < target).min(n);
+        let t = target(b).clamp(0.0, u32::MAX as f64) as u32;
+        let mut i = nl.row_start[..=n].partition_point(|&s| s < t).min(n);
         if let Some(body) = body {
             while i > 0 && i < n && body[i] == body[i - 1] {
                 i += 1;
@@ -437,12 +446,134 @@ fn block_bounds(nl: &NeighborList, n: usize, blocks: usize, body: Option<&[u32]>
     bounds
 }
 
+/// How the spheres are cut into blocks for one neighbour list.
+///
+/// - `bounds`: the blocks. At first they hold equal numbers of pairs; each new plan then moves
+///   them by the busy times measured with the previous one (the time per pair of each block), so
+///   the blocks take equally long. The cut decides only which thread does what, never the bits.
+/// - `split[b]`: the first row of block b with a pair into a later block. The rows before it
+///   touch no sphere and no spring of another block, so block b does them while the later blocks
+///   evaluate their cross pairs.
+/// - `cross[b]`: the spheres of block b that have cross pairs (a first sphere in an earlier
+///   block), ascending.
+#[derive(Debug, Default)]
+pub struct BlockPlan {
+    pub bounds: Vec<usize>,
+    pub split: Vec<usize>,
+    pub cross: Vec<Vec<u32>>,
+    /// The list build (`NeighborList::builds`) and block count it was made for.
+    pub builds: u64,
+    pub blocks: usize,
+    /// Busy time of each block so far [ns], and the steps timed.
+    busy_ns: Vec<AtomicU64>,
+    steps: AtomicU64,
+}
+
+impl BlockPlan {
+    /// The plan for `blocks` blocks over the list's `n` spheres (`body`: no body split);
+    /// `prev`, the plan used so far, lends its measured speeds.
+    pub fn new(
+        nl: &NeighborList,
+        n: usize,
+        blocks: usize,
+        body: Option<&[u32]>,
+        prev: Option<&BlockPlan>,
+    ) -> BlockPlan {
+        let np = nl.n_pairs() as f64;
+        // cost per pair of each previous block, as a density over the pair index
+        let density: Option<(Vec<f64>, Vec<f64>)> = prev.and_then(|pl| {
+            let steps = pl.steps.load(Ordering::Relaxed);
+            if pl.blocks != blocks || steps < 20 || pl.bounds.len() != blocks + 1 {
+                return None;
+            }
+            let edges: Vec<f64> = pl
+                .bounds
+                .iter()
+                .map(|&i| nl.row_start[i.min(n)] as f64)
+                .collect();
+            let rate: Vec<f64> = (0..blocks)
+                .map(|b| {
+                    let t = pl.busy_ns[b].load(Ordering::Relaxed) as f64;
+                    t / (edges[b + 1] - edges[b]).max(1.0)
+                })
+                .collect();
+            (rate.iter().all(|r| r.is_finite() && *r > 0.0)).then_some((edges, rate))
+        });
+        let bounds = match density {
+            None => bounds_for(nl, n, blocks, body, |b| b as f64 * np / blocks as f64),
+            Some((edges, rate)) => {
+                // cumulative cost at pair index x (piecewise linear over the old blocks),
+                // inverted at equal shares; blended half-way with the old cut against noise
+                let seg = |b: usize| rate[b] * (edges[b + 1] - edges[b]);
+                let total: f64 = (0..blocks).map(seg).sum();
+                bounds_for(nl, n, blocks, body, |b| {
+                    let goal = total * b as f64 / blocks as f64;
+                    let mut acc = 0.0;
+                    let mut x = edges[blocks];
+                    for c in 0..blocks {
+                        if acc + seg(c) >= goal {
+                            x = edges[c] + (goal - acc) / rate[c];
+                            break;
+                        }
+                        acc += seg(c);
+                    }
+                    0.5 * (x + edges[b])
+                })
+            }
+        };
+        let split = (0..blocks)
+            .map(|b| {
+                let (lo, hi) = (bounds[b], bounds[b + 1]);
+                (lo..hi)
+                    .find(|&i| {
+                        let (k0, k1) = (nl.row_start[i] as usize, nl.row_start[i + 1] as usize);
+                        nl.pair_j[k0..k1].iter().any(|&j| j as usize >= hi)
+                    })
+                    .unwrap_or(hi)
+            })
+            .collect();
+        let cross = (0..blocks)
+            .map(|b| {
+                let (lo, hi) = (bounds[b], bounds[b + 1]);
+                (lo..hi)
+                    .filter(|&j| {
+                        let t0 = nl.trans_start[j] as usize;
+                        t0 < nl.trans_start[j + 1] as usize
+                            && (nl.pair_i[nl.trans_pair[t0] as usize] as usize) < lo
+                    })
+                    .map(|j| j as u32)
+                    .collect()
+            })
+            .collect();
+        BlockPlan {
+            bounds,
+            split,
+            cross,
+            builds: nl.builds,
+            blocks,
+            busy_ns: (0..blocks).map(|_| AtomicU64::new(0)).collect(),
+            steps: AtomicU64::new(0),
+        }
+    }
+
+    /// Count `ns` nanoseconds of busy time for block `b`, and `steps` timed steps.
+    pub fn add_busy(&self, b: usize, ns: u64, steps: u64) {
+        self.busy_ns[b].fetch_add(ns, Ordering::Relaxed);
+        self.steps.fetch_add(steps, Ordering::Relaxed);
+    }
+
+    /// Whether it was made for this list and block count.
+    pub fn fits(&self, nl: &NeighborList, blocks: usize) -> bool {
+        self.builds == nl.builds && self.blocks == blocks && !nl.x_build.is_empty()
+    }
+}
+
 /// Add every pair's force and torque to `out.f` and `out.t`, update the springs, keep per-pair
 /// forces in `out.store`; returns the largest overlap excess δ − limit·2 min(R_i, R_j) (positive
 /// when some pair overlaps more than `inp.overlap_limit` of its smaller diameter). With `blocks` = 1
 /// this is the serial loop.
 pub fn accumulate(inp: &Inputs, out: Outputs, blocks: usize) -> f64 {
-    accumulate_with(inp, out, &NoFinish, blocks, None).0
+    accumulate_with(inp, out, &NoFinish, blocks, None, None).0
 }
 
 /// [`accumulate`], handing every sphere to `fin` once its force is final; returns the overlap
@@ -454,6 +585,7 @@ pub fn accumulate_with<F: Finish>(
     fin: &F,
     blocks: usize,
     team: Option<&Team>,
+    plan: Option<&BlockPlan>,
 ) -> (f64, F::Acc) {
     let n = inp.pos.len();
     let nl = inp.nl;
@@ -494,7 +626,20 @@ pub fn accumulate_with<F: Finish>(
         // SAFETY: one thread owns everything.
         return unsafe { rows(inp, p, fin, 0, n, n) };
     }
-    let bounds = block_bounds(nl, n, blocks, fin.body_aligned());
+    let own;
+    let plan = match plan {
+        Some(pl) if pl.blocks == blocks && pl.bounds.len() == blocks + 1 => pl,
+        _ => {
+            own = BlockPlan::new(nl, n, blocks, fin.body_aligned(), None);
+            &own
+        }
+    };
+    let bounds = &plan.bounds;
+    if let Some(body) = fin.body_aligned() {
+        assert!(bounds[1..blocks]
+            .iter()
+            .all(|&i| i == 0 || i >= n || body[i] != body[i - 1]));
+    }
     // SAFETY: phase 1 block b writes only the force slots of its spheres and reads springs;
     // phase 2 block b writes the force slots of its spheres and the springs/stores of its rows,
     // and `fin` writes only what its contract allows.
@@ -502,10 +647,24 @@ pub fn accumulate_with<F: Finish>(
         Some(team) if team.size() == blocks => {
             type Slot<A> = Mutex<Option<(f64, A)>>;
             let slots: Vec<Slot<F::Acc>> = (0..blocks).map(|_| Mutex::new(None)).collect();
+            let crossed: Vec<AtomicBool> = (0..blocks).map(|_| AtomicBool::new(false)).collect();
             team.run(&|b| {
-                unsafe { cross(inp, p, bounds[b], bounds[b + 1]) };
-                team.barrier();
-                let r = unsafe { rows(inp, p, fin, bounds[b], bounds[b + 1], bounds[b + 1]) };
+                let (lo, hi) = (bounds[b], bounds[b + 1]);
+                let split = plan.split[b].clamp(lo, hi);
+                // the cross pairs of this block, then the rows that name no sphere of a later
+                // block (their springs are no other block's cross pairs); the rest once every
+                // later block has read its cross springs
+                let t0 = Instant::now();
+                unsafe { cross(inp, p, lo, &plan.cross[b]) };
+                crossed[b].store(true, Ordering::Release);
+                let a = unsafe { rows(inp, p, fin, lo, split, hi) };
+                let t1 = Instant::now();
+                team.wait_for(|| crossed[b + 1..].iter().all(|c| c.load(Ordering::Acquire)));
+                let t2 = Instant::now();
+                let r = unsafe { rows(inp, p, fin, split, hi, hi) };
+                let busy = (t1 - t0) + t2.elapsed();
+                plan.add_busy(b, busy.as_nanos() as u64, (b == 0) as u64);
+                let r = (a.0.max(r.0), F::merge(a.1, r.1));
                 *slots[b].lock().unwrap() = Some(r);
             });
             slots
@@ -515,7 +674,7 @@ pub fn accumulate_with<F: Finish>(
         }
         _ => {
             (0..blocks).into_par_iter().for_each(|b| unsafe {
-                cross(inp, p, bounds[b], bounds[b + 1]);
+                cross(inp, p, bounds[b], &plan.cross[b]);
             });
             (0..blocks)
                 .into_par_iter()
