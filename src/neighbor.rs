@@ -63,6 +63,8 @@ impl NeighborList {
         let xs: Vec<V3> = sp.pos.iter().map(|k| k.x).collect();
         let grid = CellGrid::new(&xs, sim_box, cutoff);
         let (cell_start, cell_items, cell_of) = grid.bin(&xs);
+        let frozen: Vec<bool> = sp.kin.iter().map(|k| k.frozen != 0).collect();
+        let (hx, hz) = (0.5 * sim_box.lx, 0.5 * sim_box.lz);
 
         const CHUNK: usize = 256;
         let chunks: Vec<(Vec<u32>, Vec<u32>, Vec<u8>)> = (0..n.div_ceil(CHUNK))
@@ -71,12 +73,12 @@ impl NeighborList {
                 let lo = c * CHUNK;
                 let hi = ((c + 1) * CHUNK).min(n);
                 let mut counts = Vec::with_capacity(hi - lo);
-                let mut js = Vec::with_capacity((hi - lo) * 8);
-                let mut shifts = Vec::with_capacity((hi - lo) * 8);
+                let mut js: Vec<u32> = Vec::with_capacity((hi - lo) * 8);
+                let mut shifts: Vec<u8> = Vec::with_capacity((hi - lo) * 8);
                 for i in lo..hi {
                     let before = js.len();
                     let ki = &sp.pos[i];
-                    let (xi, ri, fi) = (ki.x, ki.r, sp.kin[i].frozen != 0);
+                    let (xi, ri, fi) = (ki.x, ki.r, frozen[i]);
                     let bi = sp.body[i];
                     let (cx, cy, cz) = cell_of[i];
                     for dy in -1i64..=1 {
@@ -85,27 +87,48 @@ impl NeighborList {
                             continue;
                         }
                         for dz in -1i64..=1 {
-                            let z = (cz as i64 + dz).rem_euclid(grid.nz as i64) as usize;
+                            let z = wrap_cell(cz as i64 + dz, grid.nz);
                             for dx in -1i64..=1 {
-                                let x = (cx as i64 + dx).rem_euclid(grid.nx as i64) as usize;
+                                let x = wrap_cell(cx as i64 + dx, grid.nx);
                                 let cell = grid.index(x, y as usize, z);
-                                for &j in &cell_items
-                                    [cell_start[cell] as usize..cell_start[cell + 1] as usize]
-                                {
-                                    let j = j as usize;
-                                    let kj = &sp.pos[j];
-                                    if j <= i || sp.body[j] == bi || (fi && sp.kin[j].frozen != 0) {
-                                        continue;
-                                    }
+                                // a cell's items ascend: those up to i are not its partners
+                                let items = &cell_items
+                                    [cell_start[cell] as usize..cell_start[cell + 1] as usize];
+                                // branch-free: every candidate is written, the count
+                                // advances only for a listed pair
+                                js.reserve(items.len());
+                                shifts.reserve(items.len());
+                                let (mut nj, jp, sp_) =
+                                    (js.len(), js.as_mut_ptr(), shifts.as_mut_ptr());
+                                for &j in items {
+                                    let ju = j as usize;
+                                    let kj = &sp.pos[ju];
                                     let d = vec3::sub(xi, kj.x);
-                                    let kx = (d[0] / sim_box.lx).round();
-                                    let kz = (d[2] / sim_box.lz).round();
-                                    let d = [d[0] - kx * sim_box.lx, d[1], d[2] - kz * sim_box.lz];
+                                    // the nearest image (|d| < 3/2 of the box here): the
+                                    // nearest integer to d/L, by comparisons
+                                    let kx = (d[0] > hx) as i32 - (d[0] < -hx) as i32;
+                                    let kz = (d[2] > hz) as i32 - (d[2] < -hz) as i32;
+                                    let d = [
+                                        d[0] - kx as f64 * sim_box.lx,
+                                        d[1],
+                                        d[2] - kz as f64 * sim_box.lz,
+                                    ];
                                     let rc = ri + kj.r + skin;
-                                    if vec3::norm2(d) < rc * rc {
-                                        js.push(j as u32);
-                                        shifts.push((3.0 * (kx + 1.0) + kz + 1.0) as u8);
+                                    let take = (ju > i)
+                                        & (sp.body[ju] != bi)
+                                        & !(fi & frozen[ju])
+                                        & (vec3::norm2(d) < rc * rc);
+                                    // SAFETY: capacity for every item was reserved above
+                                    unsafe {
+                                        *jp.add(nj) = j;
+                                        *sp_.add(nj) = (3 * (kx + 1) + kz + 1) as u8;
                                     }
+                                    nj += take as usize;
+                                }
+                                // SAFETY: entries up to nj were written
+                                unsafe {
+                                    js.set_len(nj);
+                                    shifts.set_len(nj);
                                 }
                             }
                         }
@@ -204,6 +227,19 @@ impl NeighborList {
         let (lo, hi) = (self.row_start[i] as usize, self.row_start[i + 1] as usize);
         (lo..hi).find(|&k| self.pair_j[k] as usize == j)
     }
+}
+
+/// Cell index `c` ∈ [−1, n] wrapped into 0..n (no division).
+#[inline(always)]
+fn wrap_cell(c: i64, n: usize) -> usize {
+    let n = n as i64;
+    (if c < 0 {
+        c + n
+    } else if c >= n {
+        c - n
+    } else {
+        c
+    }) as usize
 }
 
 /// A cell grid over the box: periodic in x and z, bounded in y by the spheres' extent.
