@@ -26,6 +26,9 @@ pub(crate) struct PairArrays<'a> {
 
 /// Whether the AVX-512 pass can run here.
 pub(crate) fn simd_available() -> bool {
+    if crate::contact::lanes::scalar_only() {
+        return false;
+    }
     #[cfg(target_arch = "x86_64")]
     {
         std::arch::is_x86_feature_detected!("avx512f")
