@@ -20,6 +20,7 @@
 use crate::body::Species;
 use crate::contact::kernel::{Finish, View};
 use crate::contact::law::{plate_pair, DampingTable, LawParams};
+use crate::dumbbell_lanes;
 use crate::integrate::{body_step, sphere_step, BodyPtrs};
 use crate::state::{merge_displacements, Kin, Pos};
 use crate::vec3::{self, V3};
@@ -66,23 +67,10 @@ pub(crate) struct Acc {
     plate_at: usize,
 }
 
-impl Finish for StepFinish<'_> {
-    type Acc = Acc;
-
-    fn begin(&self, lo: usize) -> Acc {
-        let plate_at = self
-            .plate
-            .as_ref()
-            .map_or(0, |p| p.list.partition_point(|&w| (w as usize) < lo));
-        Acc {
-            d2: 0.0,
-            bad: None,
-            plate_at,
-        }
-    }
-
+impl<'a> StepFinish<'a> {
+    /// The plate contact of sphere i, if it is a candidate.
     #[inline(always)]
-    unsafe fn done(&self, i: usize, acc: &mut Acc, sf: *mut V3, st: *mut V3) {
+    unsafe fn plate(&self, i: usize, acc: &mut Acc, sf: *mut V3, st: *mut V3) {
         if let Some(pl) = &self.plate {
             if acc.plate_at < pl.list.len() && pl.list[acc.plate_at] as usize == i {
                 let wf = &mut *pl.force.add(acc.plate_at);
@@ -108,23 +96,111 @@ impl Finish for StepFinish<'_> {
                 acc.plate_at += 1;
             }
         }
+    }
+
+    /// (body, first sphere, species) when sphere i is the last of a mobile body.
+    #[inline(always)]
+    unsafe fn last_of_body(&self, i: usize) -> Option<(usize, usize, &'a Species)> {
         let b = *self.body.get_unchecked(i);
         if i + 1 < self.body.len() && *self.body.get_unchecked(i + 1) == b {
-            return; // not the body's last sphere
+            return None; // not the body's last sphere
         }
         let b = b as usize;
         let sp = &self.species[self.body_species[b] as usize];
         if sp.frozen {
-            return; // its forces stay for the base force; cleared after the pass
+            return None; // its forces stay for the base force; cleared after the pass
         }
         let f0 = self.first_sphere[b] as usize;
         debug_assert!(f0 + sp.radii.len() == i + 1);
-        let (d2, bad) = if sp.spherical {
-            sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
-        } else {
-            body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
-        };
-        (acc.d2, acc.bad) = merge_displacements((acc.d2, acc.bad), (d2, bad));
+        Some((b, f0, sp))
+    }
+}
+
+impl Finish for StepFinish<'_> {
+    type Acc = Acc;
+
+    fn begin(&self, lo: usize) -> Acc {
+        let plate_at = self
+            .plate
+            .as_ref()
+            .map_or(0, |p| p.list.partition_point(|&w| (w as usize) < lo));
+        Acc {
+            d2: 0.0,
+            bad: None,
+            plate_at,
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn done(&self, i: usize, acc: &mut Acc, sf: *mut V3, st: *mut V3) {
+        self.plate(i, acc, sf, st);
+        if let Some((b, f0, sp)) = self.last_of_body(i) {
+            let (d2, bad) = if sp.spherical {
+                sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
+            } else {
+                body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
+            };
+            (acc.d2, acc.bad) = merge_displacements((acc.d2, acc.bad), (d2, bad));
+        }
+    }
+
+    /// The plate contacts of the range first (a sphere's comes before its body's step, as in
+    /// `done`), then the body steps; dumbbells go to [`dumbbell_lanes`] sixteen at a time.
+    #[inline(always)]
+    unsafe fn done_range(&self, lo: usize, hi: usize, acc: &mut Acc, sf: *mut V3, st: *mut V3) {
+        for i in lo..hi {
+            self.plate(i, acc, sf, st);
+        }
+        let mut items = [(0usize, 0usize); dumbbell_lanes::LANES];
+        let mut sps: [&Species; dumbbell_lanes::LANES] = [&self.species[0]; dumbbell_lanes::LANES];
+        let (mut n, mut axis) = (0usize, 0usize);
+        let mut moved = (acc.d2, acc.bad);
+        for i in lo..hi {
+            let Some((b, f0, sp)) = self.last_of_body(i) else {
+                continue;
+            };
+            if sp.spherical {
+                let r = sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
+                moved = merge_displacements(moved, r);
+            } else if dumbbell_lanes::fits(sp) {
+                let k = sp.symmetry_axis.unwrap_or(0);
+                if n == dumbbell_lanes::LANES || (n > 0 && k != axis) {
+                    let r = dumbbell_lanes::steps(
+                        &self.ptrs,
+                        sf,
+                        st,
+                        &sps[..n],
+                        &items[..n],
+                        axis,
+                        self.dt,
+                        self.gravity,
+                    );
+                    moved = merge_displacements(moved, r);
+                    n = 0;
+                }
+                axis = k;
+                items[n] = (b, f0);
+                sps[n] = sp;
+                n += 1;
+            } else {
+                let r = body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
+                moved = merge_displacements(moved, r);
+            }
+        }
+        if n > 0 {
+            let r = dumbbell_lanes::steps(
+                &self.ptrs,
+                sf,
+                st,
+                &sps[..n],
+                &items[..n],
+                axis,
+                self.dt,
+                self.gravity,
+            );
+            moved = merge_displacements(moved, r);
+        }
+        (acc.d2, acc.bad) = moved;
     }
 
     fn merge(a: Acc, b: Acc) -> Acc {

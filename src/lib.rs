@@ -11,6 +11,7 @@ pub mod checkpoint;
 pub mod chute;
 pub mod config;
 pub mod contact;
+mod dumbbell_lanes;
 mod fused;
 pub mod integrate;
 pub mod lammps_data;

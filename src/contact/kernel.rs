@@ -143,6 +143,16 @@ pub trait Finish: Sync {
     /// sphere i, and of i's body and its spheres when i is the body's last sphere (blocks never
     /// split a body), but must not write positions or velocities the loop still reads.
     unsafe fn done(&self, i: usize, acc: &mut Self::Acc, f: *mut V3, t: *mut V3);
+    /// Spheres `lo..hi`, in order, are final: by default [`Finish::done`] for each.
+    ///
+    /// # Safety
+    /// As for [`Finish::done`], for each sphere of the range.
+    #[inline(always)]
+    unsafe fn done_range(&self, lo: usize, hi: usize, acc: &mut Self::Acc, f: *mut V3, t: *mut V3) {
+        for i in lo..hi {
+            self.done(i, acc, f, t);
+        }
+    }
     /// Combine two blocks' accumulators (exact and order-independent).
     fn merge(a: Self::Acc, b: Self::Acc) -> Self::Acc;
     /// Whether block bounds must fall between bodies.
@@ -361,10 +371,11 @@ unsafe fn rows<F: Finish>(
             h0 += m;
         }
         // every sphere whose row ended in this batch is final (no later pair names it)
+        let first = next;
         while next < hi && rs(next + 1) <= c1 {
-            fin.done(next, &mut acc, p.f, p.t);
             next += 1;
         }
+        fin.done_range(first, next, &mut acc, p.f, p.t);
         if c1 == k_hi {
             break;
         }

@@ -1,0 +1,545 @@
+//! [`crate::integrate::body_step`] for up to [`LANES`] two-sphere axisymmetric bodies (dumbbells)
+//! at once, in structure-of-arrays lanes the compiler turns into vector instructions.
+//!
+//! One body step is a long chain of dependent operations (kicks, the two rotations of the
+//! symmetric top, renormalisation, the rotation matrix, the new sphere states), so one body at a
+//! time leaves the CPU waiting; eight independent chains side by side do not. Every lane does
+//! the IEEE operations of `body_step` in the same order (no fused multiply-adds; the branches of
+//! the scalar code become selects), so the bits are the same. A lane whose rotation angle is not
+//! small (the scalar code then calls the C library's sine) or whose state is not finite is done by
+//! the scalar `body_step` instead.
+
+#![allow(clippy::needless_range_loop)] // lane loops index several arrays at once
+
+use crate::body::Species;
+use crate::integrate::{body_step, BodyPtrs};
+use crate::state::{displacement, merge_displacements};
+use crate::vec3::{SMALL_ANGLE_SQ, V3};
+
+/// Bodies per call (16: the compiler does not vectorise shorter loops).
+pub(crate) const LANES: usize = 16;
+
+type L = [f64; LANES];
+
+/// `a` when `c`, else `b`, by bit masks.
+#[inline(always)]
+fn select(c: bool, a: f64, b: f64) -> f64 {
+    let m = (c as u64).wrapping_neg();
+    f64::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
+}
+
+#[derive(Default)]
+struct Buf {
+    // per-body constants
+    mass: L,
+    ii: [L; 3],
+    off: [[L; 3]; 2],
+    // inputs
+    f: [[L; 3]; 2],
+    t: [[L; 3]; 2],
+    sx: [[L; 3]; 2],
+    x: [L; 3],
+    v: [L; 3],
+    l: [L; 3],
+    q: [L; 4],
+    xb: [[L; 3]; 2],
+    // outputs (x, v, l, q in place)
+    om: [L; 3],
+    px: [[L; 3]; 2],
+    pv: [[L; 3]; 2],
+    d2: [L; 2],
+    /// The lane needs the scalar step.
+    scalar: [bool; LANES],
+}
+
+/// Sixteen lanes of f64 with the IEEE operations lane by lane (each a fixed loop of 16, which the
+/// compiler turns into vector instructions).
+#[derive(Clone, Copy)]
+struct F(L);
+
+impl F {
+    #[inline(always)]
+    fn map2(a: F, b: F, op: impl Fn(f64, f64) -> f64) -> F {
+        let mut r = [0.0; LANES];
+        for i in 0..LANES {
+            r[i] = op(a.0[i], b.0[i]);
+        }
+        F(r)
+    }
+    #[inline(always)]
+    fn splat(x: f64) -> F {
+        F([x; LANES])
+    }
+    #[inline(always)]
+    fn sqrt(self) -> F {
+        let mut r = self.0;
+        for x in r.iter_mut() {
+            *x = x.sqrt();
+        }
+        F(r)
+    }
+    /// a < b, lane by lane.
+    #[inline(always)]
+    fn lt(a: F, b: F) -> [bool; LANES] {
+        let mut r = [false; LANES];
+        for i in 0..LANES {
+            r[i] = a.0[i] < b.0[i];
+        }
+        r
+    }
+    #[inline(always)]
+    fn select(c: [bool; LANES], a: F, b: F) -> F {
+        let mut r = [0.0; LANES];
+        for i in 0..LANES {
+            r[i] = select(c[i], a.0[i], b.0[i]);
+        }
+        F(r)
+    }
+    #[inline(always)]
+    fn abs(self) -> F {
+        let mut r = self.0;
+        for x in r.iter_mut() {
+            *x = x.abs();
+        }
+        F(r)
+    }
+}
+
+impl std::ops::Add for F {
+    type Output = F;
+    #[inline(always)]
+    fn add(self, o: F) -> F {
+        F::map2(self, o, |a, b| a + b)
+    }
+}
+impl std::ops::Sub for F {
+    type Output = F;
+    #[inline(always)]
+    fn sub(self, o: F) -> F {
+        F::map2(self, o, |a, b| a - b)
+    }
+}
+impl std::ops::Mul for F {
+    type Output = F;
+    #[inline(always)]
+    fn mul(self, o: F) -> F {
+        F::map2(self, o, |a, b| a * b)
+    }
+}
+impl std::ops::Div for F {
+    type Output = F;
+    #[inline(always)]
+    fn div(self, o: F) -> F {
+        F::map2(self, o, |a, b| a / b)
+    }
+}
+
+type F3 = [F; 3];
+type F4 = [F; 4];
+
+#[inline(always)]
+fn add3(a: F3, b: F3) -> F3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+#[inline(always)]
+fn sub3(a: F3, b: F3) -> F3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline(always)]
+fn scale3(a: F3, s: F) -> F3 {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+#[inline(always)]
+fn dot3(a: F3, b: F3) -> F {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline(always)]
+fn cross3(a: F3, b: F3) -> F3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+/// vec3::qmul.
+#[inline(always)]
+fn qmul(p: F4, q: F4) -> F4 {
+    [
+        p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
+        p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
+        p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
+        p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
+    ]
+}
+/// vec3::qmat.
+#[inline(always)]
+fn qmat(q: F4) -> [F3; 3] {
+    let [w, x, y, z] = q;
+    let (one, two) = (F::splat(1.0), F::splat(2.0));
+    [
+        [
+            one - two * (y * y + z * z),
+            two * (x * y - w * z),
+            two * (x * z + w * y),
+        ],
+        [
+            two * (x * y + w * z),
+            one - two * (x * x + z * z),
+            two * (y * z - w * x),
+        ],
+        [
+            two * (x * z - w * y),
+            two * (y * z + w * x),
+            one - two * (x * x + y * y),
+        ],
+    ]
+}
+/// vec3::sinc_cos_sq.
+#[inline(always)]
+fn sinc_cos_sq(t: F) -> (F, F) {
+    let c = F::splat;
+    let sinc = c(1.0) + t * (c(-1.0 / 6.0) + t * (c(1.0 / 120.0) + t * c(-1.0 / 5040.0)));
+    let cos =
+        c(1.0) + t * (c(-0.5) + t * (c(1.0 / 24.0) + t * (c(-1.0 / 720.0) + t * c(1.0 / 40320.0))));
+    (sinc, cos)
+}
+
+/// The arithmetic of `body_step` for two-sphere bodies with symmetry axis `K`, on every lane
+/// (unused lanes hold a resting unit body; their results are dropped).
+#[inline(always)]
+fn step_lanes<const K: usize>(b: &mut Buf, _n: usize, dt: f64, g: V3) {
+    let m = F(b.mass);
+    let ld3 = |a: &[L; 3]| [F(a[0]), F(a[1]), F(a[2])];
+    let x0 = ld3(&b.x);
+    // totals: gravity, then the spheres in order (force, then torque + arm × force)
+    let mut ft = [F::splat(g[0]) * m, F::splat(g[1]) * m, F::splat(g[2]) * m];
+    let mut tt = [F::splat(0.0); 3];
+    for c in 0..2 {
+        let fk = ld3(&b.f[c]);
+        ft = add3(ft, fk);
+        let arm = sub3(ld3(&b.sx[c]), x0);
+        tt = add3(tt, add3(ld3(&b.t[c]), cross3(arm, fk)));
+    }
+    // two half kicks
+    let hm = F::splat(0.5 * dt) / m;
+    let hd = F::splat(0.5 * dt);
+    let (mut v, mut lm) = (ld3(&b.v), ld3(&b.l));
+    for _ in 0..2 {
+        for c in 0..3 {
+            v[c] = v[c] + hm * ft[c];
+            lm[c] = lm[c] + hd * tt[c];
+        }
+    }
+    let dtv = F::splat(dt);
+    let x = [x0[0] + dtv * v[0], x0[1] + dtv * v[1], x0[2] + dtv * v[2]];
+    // symmetric top (integrate::symmetric_top_rotation, small-angle branch)
+    let q = [F(b.q[0]), F(b.q[1]), F(b.q[2]), F(b.q[3])];
+    let ii = ld3(&b.ii);
+    let r0 = qmat(q);
+    let lk = dot3([r0[0][K], r0[1][K], r0[2][K]], lm);
+    let ip = ii[(K + 1) % 3];
+    let ln2 = dot3(lm, lm);
+    let c0 = F::splat(0.5) * dtv * ip;
+    let t = c0 * c0 * ln2;
+    let (sinc, cos) = sinc_cos_sq(t);
+    let a = scale3(lm, c0 * sinc);
+    let ql = [cos, a[0], a[1], a[2]];
+    let beta = (ii[K] - ip) * lk * dtv;
+    let hb = F::splat(0.5) * beta;
+    let tb = hb * hb;
+    let (sincb, cosb) = sinc_cos_sq(tb);
+    let mut qb = [cosb, F::splat(0.0), F::splat(0.0), F::splat(0.0)];
+    qb[K + 1] = hb * sincb;
+    let qn = qmul(qmul(ql, q), qb);
+    // vec3::qrenormalize, both branches
+    let n2 = qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3];
+    let near = F::lt((n2 - F::splat(1.0)).abs(), F::splat(1e-9));
+    let fnear = F::splat(1.5) - F::splat(0.5) * n2;
+    let inv = F::splat(1.0) / n2.sqrt();
+    let qr = [
+        F::select(near, qn[0] * fnear, qn[0] * inv),
+        F::select(near, qn[1] * fnear, qn[1] * inv),
+        F::select(near, qn[2] * fnear, qn[2] * inv),
+        F::select(near, qn[3] * fnear, qn[3] * inv),
+    ];
+    let small = F::lt(t, F::splat(SMALL_ANGLE_SQ));
+    let smallb = F::lt(tb, F::splat(SMALL_ANGLE_SQ));
+    for l in 0..LANES {
+        b.scalar[l] = !(small[l] & smallb[l]);
+    }
+    // ω and the sphere states (body_step after the drift)
+    let r = qmat(qr);
+    let ax = [r[0][K], r[1][K], r[2][K]];
+    let cc = (ii[K] - ip) * dot3(lm, ax);
+    let om = add3(scale3(lm, ip), scale3(ax, cc));
+    for c in 0..2 {
+        let offs = ld3(&b.off[c]);
+        let arm = [dot3(r[0], offs), dot3(r[1], offs), dot3(r[2], offs)];
+        let px = add3(x, arm);
+        let pv = add3(v, cross3(om, arm));
+        let d = sub3(px, ld3(&b.xb[c]));
+        b.d2[c] = dot3(d, d).0;
+        for d in 0..3 {
+            b.px[c][d] = px[d].0;
+            b.pv[c][d] = pv[d].0;
+        }
+    }
+    for d in 0..3 {
+        b.v[d] = v[d].0;
+        b.l[d] = lm[d].0;
+        b.x[d] = x[d].0;
+        b.om[d] = om[d].0;
+    }
+    for d in 0..4 {
+        b.q[d] = qr[d].0;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn step_avx512<const K: usize>(b: &mut Buf, n: usize, dt: f64, g: V3) {
+    step_lanes::<K>(b, n, dt, g)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn step_avx2<const K: usize>(b: &mut Buf, n: usize, dt: f64, g: V3) {
+    step_lanes::<K>(b, n, dt, g)
+}
+
+fn step_baseline<const K: usize>(b: &mut Buf, n: usize, dt: f64, g: V3) {
+    step_lanes::<K>(b, n, dt, g)
+}
+
+fn step_isa<const K: usize>(
+    isa: crate::contact::lanes::Isa,
+    b: &mut Buf,
+    n: usize,
+    dt: f64,
+    g: V3,
+) {
+    use crate::contact::lanes::Isa;
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => {
+            // SAFETY: the CPU has AVX-512F (checked above).
+            unsafe { step_avx512::<K>(b, n, dt, g) }
+        }
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 if std::arch::is_x86_feature_detected!("avx2") => {
+            // SAFETY: the CPU has AVX2 (checked above).
+            unsafe { step_avx2::<K>(b, n, dt, g) }
+        }
+        _ => step_baseline::<K>(b, n, dt, g),
+    }
+}
+
+/// Whether `body_step` of this species can go to [`steps`]: a mobile two-sphere body with a
+/// symmetry axis.
+pub(crate) fn fits(sp: &Species) -> bool {
+    !sp.frozen && !sp.spherical && sp.radii.len() == 2 && sp.symmetry_axis.is_some()
+}
+
+/// `body_step` for the bodies `(body, first sphere)` of `items` (at most [`LANES`]), all of one
+/// symmetry axis `axis` and of species that [`fits`]; returns the merged displacement result.
+///
+/// # Safety
+/// As for `body_step`, for every listed body.
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn steps(
+    a: &BodyPtrs,
+    sf: *mut V3,
+    st: *mut V3,
+    species: &[&Species],
+    items: &[(usize, usize)],
+    axis: usize,
+    dt: f64,
+    gravity: V3,
+) -> (f64, Option<usize>) {
+    let n = items.len().min(LANES);
+    let mut b = Buf {
+        mass: [1.0; LANES],
+        ii: [[1.0; LANES]; 3],
+        ..Buf::default()
+    };
+    b.q[0] = [1.0; LANES];
+    for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {
+        b.mass[l] = sp.mass;
+        for d in 0..3 {
+            b.ii[d][l] = sp.inv_inertia[d];
+        }
+        for c in 0..2 {
+            let k = f0 + c;
+            let (f, t, p, xb) = (*sf.add(k), *st.add(k), (*a.src.add(k)).x, *a.x_build.add(k));
+            for d in 0..3 {
+                b.off[c][d][l] = sp.offsets[c][d];
+                b.f[c][d][l] = f[d];
+                b.t[c][d][l] = t[d];
+                b.sx[c][d][l] = p[d];
+                b.xb[c][d][l] = xb[d];
+            }
+        }
+        let (x, v, lm, q) = (*a.x.add(bi), *a.v.add(bi), *a.l.add(bi), *a.q.add(bi));
+        for d in 0..3 {
+            b.x[d][l] = x[d];
+            b.v[d][l] = v[d];
+            b.l[d][l] = lm[d];
+        }
+        for d in 0..4 {
+            b.q[d][l] = q[d];
+        }
+    }
+    let isa = crate::contact::lanes::Isa::detect();
+    match axis {
+        0 => step_isa::<0>(isa, &mut b, n, dt, gravity),
+        1 => step_isa::<1>(isa, &mut b, n, dt, gravity),
+        _ => step_isa::<2>(isa, &mut b, n, dt, gravity),
+    }
+    let mut moved = (0.0, None);
+    for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {
+        if b.scalar[l] {
+            moved = merge_displacements(moved, body_step(a, sf, st, sp, bi, f0, dt, gravity));
+            continue;
+        }
+        *a.x.add(bi) = [b.x[0][l], b.x[1][l], b.x[2][l]];
+        *a.v.add(bi) = [b.v[0][l], b.v[1][l], b.v[2][l]];
+        *a.l.add(bi) = [b.l[0][l], b.l[1][l], b.l[2][l]];
+        *a.q.add(bi) = [b.q[0][l], b.q[1][l], b.q[2][l], b.q[3][l]];
+        let om = [b.om[0][l], b.om[1][l], b.om[2][l]];
+        *a.omega.add(bi) = om;
+        for c in 0..2 {
+            let k = f0 + c;
+            *sf.add(k) = [0.0; 3];
+            *st.add(k) = [0.0; 3];
+            (*a.dst.add(k)).x = [b.px[c][0][l], b.px[c][1][l], b.px[c][2][l]];
+            let kk = &mut *a.kin.add(k);
+            kk.v = [b.pv[c][0][l], b.pv[c][1][l], b.pv[c][2][l]];
+            kk.w = om;
+            moved = merge_displacements(moved, displacement(b.d2[c][l], k));
+        }
+    }
+    moved
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::shape::ClumpTemplate;
+    use crate::state::{Kin, Pos};
+    use crate::vec3;
+    use std::f64::consts::PI;
+
+    /// Twenty dumbbells of two species, one spinning so fast that its lane falls back to the
+    /// scalar step, one with a NaN force: every result has the bits of `body_step`.
+    #[test]
+    fn lanes_give_the_bits_of_body_step() {
+        let a =
+            Species::from_template("a", ClumpTemplate::dumbbell(1.0, 1.4), 6.0 / PI, false, 1.0)
+                .unwrap();
+        let b =
+            Species::from_template("b", ClumpTemplate::dumbbell(0.8, 1.8), 6.0 / PI, false, 1.0)
+                .unwrap();
+        assert!(fits(&a) && fits(&b) && a.symmetry_axis == b.symmetry_axis);
+        let nb = 20;
+        let mut rng = crate::rng::Rng::new(11);
+        let mut u = |s: f64| s * rng.range(-1.0, 1.0);
+        let sp: Vec<&Species> = (0..nb).map(|k| if k % 3 == 0 { &b } else { &a }).collect();
+        let x: Vec<V3> = (0..nb).map(|_| [u(5.0), u(5.0), u(5.0)]).collect();
+        let v: Vec<V3> = (0..nb).map(|_| [u(2.0), u(2.0), u(2.0)]).collect();
+        let mut l: Vec<V3> = (0..nb).map(|_| [u(1.0), u(1.0), u(1.0)]).collect();
+        l[5] = [3e3, -2e3, 1e3]; // a rotation angle far from small
+        let q: Vec<[f64; 4]> = (0..nb)
+            .map(|_| vec3::qnormalize([u(1.0), u(1.0), u(1.0), u(1.0)]))
+            .collect();
+        let omega = vec![[0.0; 3]; nb];
+        let ns = 2 * nb;
+        let pos: Vec<Pos> = (0..ns)
+            .map(|k| Pos {
+                x: vec3::add(x[k / 2], [u(0.3), u(0.3), u(0.3)]),
+                r: 0.5,
+            })
+            .collect();
+        let kin = vec![Kin::default(); ns];
+        let mut f: Vec<V3> = (0..ns).map(|_| [u(50.0), u(50.0), u(50.0)]).collect();
+        f[13] = [f64::NAN, 0.0, 0.0];
+        let t: Vec<V3> = (0..ns).map(|_| [u(5.0), u(5.0), u(5.0)]).collect();
+        let xb: Vec<V3> = pos
+            .iter()
+            .map(|p| vec3::add(p.x, [0.01, 0.0, -0.02]))
+            .collect();
+        let run = |lanes: bool| {
+            let (mut x, mut v, mut l, mut q, mut om) =
+                (x.clone(), v.clone(), l.clone(), q.clone(), omega.clone());
+            let (mut pos, mut kin, mut f, mut t) = (pos.clone(), kin.clone(), f.clone(), t.clone());
+            let src = pos.clone();
+            let a = BodyPtrs {
+                v: v.as_mut_ptr(),
+                l: l.as_mut_ptr(),
+                omega: om.as_mut_ptr(),
+                x: x.as_mut_ptr(),
+                q: q.as_mut_ptr(),
+                src: src.as_ptr(),
+                dst: pos.as_mut_ptr(),
+                kin: kin.as_mut_ptr(),
+                kin_src: src.as_ptr() as *const Kin,
+                x_build: xb.as_ptr(),
+            };
+            let items: Vec<(usize, usize)> = (0..nb).map(|k| (k, 2 * k)).collect();
+            let g = [0.4, -0.9, 0.0];
+            let moved = unsafe {
+                if lanes {
+                    let m1 = steps(
+                        &a,
+                        f.as_mut_ptr(),
+                        t.as_mut_ptr(),
+                        &sp[..LANES],
+                        &items[..LANES],
+                        sp[0].symmetry_axis.unwrap(),
+                        1e-4,
+                        g,
+                    );
+                    let m2 = steps(
+                        &a,
+                        f.as_mut_ptr(),
+                        t.as_mut_ptr(),
+                        &sp[LANES..],
+                        &items[LANES..],
+                        sp[0].symmetry_axis.unwrap(),
+                        1e-4,
+                        g,
+                    );
+                    merge_displacements(m1, m2)
+                } else {
+                    let mut m = (0.0, None);
+                    for &(bi, f0) in &items {
+                        m = merge_displacements(
+                            m,
+                            body_step(&a, f.as_mut_ptr(), t.as_mut_ptr(), sp[bi], bi, f0, 1e-4, g),
+                        );
+                    }
+                    m
+                }
+            };
+            let bits = |s: &[f64]| s.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            let mut all = Vec::new();
+            for k in 0..nb {
+                all.extend(bits(&x[k]));
+                all.extend(bits(&v[k]));
+                all.extend(bits(&l[k]));
+                all.extend(bits(&q[k]));
+                all.extend(bits(&om[k]));
+            }
+            for k in 0..ns {
+                all.extend(bits(&pos[k].x));
+                all.extend(bits(&kin[k].v));
+                all.extend(bits(&kin[k].w));
+                all.extend(bits(&f[k]));
+                all.extend(bits(&t[k]));
+            }
+            (all, moved.0.to_bits(), moved.1)
+        };
+        let scalar = run(false);
+        assert_eq!(scalar.2, Some(12), "the NaN body is reported");
+        assert_eq!(run(true), scalar);
+    }
+}
