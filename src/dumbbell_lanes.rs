@@ -3,7 +3,7 @@
 //!
 //! One body step is a long chain of dependent operations (kicks, the two rotations of the
 //! symmetric top, renormalisation, the rotation matrix, the new sphere states), so one body at a
-//! time leaves the CPU waiting; eight independent chains side by side do not. Every lane does
+//! time leaves the CPU waiting; sixteen independent chains side by side do not. Every lane does
 //! the IEEE operations of `body_step` in the same order (no fused multiply-adds; the branches of
 //! the scalar code become selects), so the bits are the same. A lane whose rotation angle is not
 //! small (the scalar code then calls the C library's sine) or whose state is not finite is done by
