@@ -219,6 +219,9 @@ impl Solver {
     /// Rebuild the neighbour list: wrap bodies into the box, re-sort by cell every
     /// `neighbor.sort_every` builds, and carry the contact springs over by sphere id.
     pub fn rebuild(&mut self) {
+        if let Some(team) = &self.team {
+            team.rest(); // the rebuild runs on the rayon pool
+        }
         self.sync_bodies();
         let st = &mut self.st;
         st.sys.wrap();

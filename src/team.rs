@@ -35,6 +35,8 @@ struct Inner {
     panicked: AtomicBool,
     /// A job is running (`run` is not reentrant and not for concurrent callers).
     running: AtomicBool,
+    /// Set by [`Team::rest`]: idle helpers park at once instead of spinning and yielding.
+    rest: AtomicBool,
     /// Barrier: arrivals, and the generation that releases them.
     arrived: AtomicUsize,
     generation: AtomicU64,
@@ -88,6 +90,7 @@ impl Team {
             quit: AtomicBool::new(false),
             panicked: AtomicBool::new(false),
             running: AtomicBool::new(false),
+            rest: AtomicBool::new(false),
             arrived: AtomicUsize::new(0),
             generation: AtomicU64::new(0),
         });
@@ -104,6 +107,13 @@ impl Team {
     }
 
     /// The number of members.
+    /// Let the idle helpers sleep until the next job instead of spinning and yielding, so they
+    /// leave the cores to other parallel work (the rayon passes of a neighbour rebuild). The
+    /// next [`Team::run`] wakes them (a few microseconds more for that one job).
+    pub fn rest(&self) {
+        self.inner.rest.store(true, Ordering::Release);
+    }
+
     pub fn size(&self) -> usize {
         self.inner.size
     }
@@ -127,6 +137,7 @@ impl Team {
         let job: Job = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), Job>(job) };
         unsafe { *inner.job.get() = Some(job) };
         inner.pending.store(inner.size - 1, Ordering::Relaxed);
+        inner.rest.store(false, Ordering::Release);
         inner.epoch.fetch_add(1, Ordering::Release);
         for h in &self.helpers {
             h.thread().unpark();
@@ -187,7 +198,13 @@ impl Team {
 fn helper(inner: &Inner, index: usize) {
     let mut seen = 0u64;
     loop {
-        wait_until(|| inner.epoch.load(Ordering::Acquire) != seen);
+        // idle: spin, yield, then park; told to rest (other parallel work comes), park at once
+        wait_until(|| {
+            inner.epoch.load(Ordering::Acquire) != seen || inner.rest.load(Ordering::Acquire)
+        });
+        while inner.epoch.load(Ordering::Acquire) == seen {
+            std::thread::park_timeout(Duration::from_micros(200));
+        }
         seen = inner.epoch.load(Ordering::Acquire);
         if inner.quit.load(Ordering::Acquire) {
             return;
