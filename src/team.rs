@@ -261,6 +261,32 @@ mod tests {
         }
     }
 
+    /// Resting helpers (parked at once) still take the next job, and a member waiting with
+    /// `wait_for` sees what another member published.
+    #[test]
+    fn rested_helpers_wake_for_the_next_job() {
+        use std::sync::atomic::AtomicUsize;
+        let team = Team::new(3);
+        for round in 0..50 {
+            team.rest();
+            if round % 10 == 0 {
+                std::thread::sleep(Duration::from_millis(3)); // let them reach the park
+            }
+            let done = AtomicUsize::new(0);
+            let flag = AtomicBool::new(false);
+            team.run(&|b| {
+                if b == 2 {
+                    flag.store(true, Ordering::Release);
+                }
+                if b == 0 {
+                    team.wait_for(|| flag.load(Ordering::Acquire));
+                }
+                done.fetch_add(1, Ordering::Relaxed);
+            });
+            assert_eq!(done.load(Ordering::Relaxed), 3, "round {round}");
+        }
+    }
+
     #[test]
     fn a_panic_before_a_barrier_does_not_hang_the_others() {
         let team = Team::new(3);
