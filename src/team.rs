@@ -106,7 +106,6 @@ impl Team {
         Team { inner, helpers }
     }
 
-    /// The number of members.
     /// Let the idle helpers sleep until the next job instead of spinning and yielding, so they
     /// leave the cores to other parallel work (the rayon passes of a neighbour rebuild). The
     /// next [`Team::run`] wakes them (a few microseconds more for that one job).
@@ -114,6 +113,7 @@ impl Team {
         self.inner.rest.store(true, Ordering::Release);
     }
 
+    /// The number of members.
     pub fn size(&self) -> usize {
         self.inner.size
     }

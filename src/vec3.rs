@@ -99,7 +99,8 @@ pub fn qaxis(q: Quat, k: usize) -> V3 {
 pub const SMALL_ANGLE_SQ: f64 = 1.0 / 1024.0;
 
 /// (sin x / x, cos x) from t = x² ≤ [`SMALL_ANGLE_SQ`], by their Taylor polynomials to t³ and t⁴:
-/// the first omitted terms are below 2⁻⁶⁴ relative there, so the result is exact to round-off.
+/// the first omitted terms are below 3e-18 relative there (about 0.01 ulp), so the result is exact
+/// to round-off.
 #[inline(always)]
 pub fn sinc_cos_sq(t: f64) -> (f64, f64) {
     let sinc = 1.0 + t * (-1.0 / 6.0 + t * (1.0 / 120.0 + t * (-1.0 / 5040.0)));

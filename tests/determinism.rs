@@ -180,38 +180,42 @@ fn block_plan_splits_and_cross_lists_match_the_list() {
     let row = |i: usize| nl.row_start[i] as usize..nl.row_start[i + 1] as usize;
     for blocks in [2usize, 3] {
         let plan = BlockPlan::new(nl, n, blocks, Some(body), None);
-        assert_eq!(plan.bounds.len(), blocks + 1);
+        assert_eq!(plan.bounds().len(), blocks + 1);
         for b in 0..blocks {
-            let (lo, hi) = (plan.bounds[b], plan.bounds[b + 1]);
-            assert!(lo < hi, "empty block {b}: {:?}", plan.bounds);
+            let (lo, hi) = (plan.bounds()[b], plan.bounds()[b + 1]);
+            assert!(lo < hi, "empty block {b}: {:?}", plan.bounds());
             assert!(
                 lo == 0 || body[lo] != body[lo - 1],
                 "block {b} splits a body"
             );
             let later = |i: usize| row(i).any(|k| nl.pair_j[k] as usize >= hi);
-            let split = plan.split[b];
+            let split = plan.split()[b];
             assert!((lo..split).all(|i| !later(i)));
             assert!(split == hi || later(split));
             let cross: Vec<u32> = (lo..hi)
                 .filter(|&j| (0..lo).any(|i| row(i).any(|k| nl.pair_j[k] as usize == j)))
                 .map(|j| j as u32)
                 .collect();
-            assert_eq!(plan.cross[b], cross, "block {b}");
+            assert_eq!(plan.cross()[b], cross, "block {b}");
         }
         if blocks == 2 {
-            assert!(plan.split[0] < plan.bounds[1], "some pair crosses the cut");
+            assert!(
+                plan.split()[0] < plan.bounds()[1],
+                "some pair crosses the cut"
+            );
             // block 0 measured three times slower per pair: it gets fewer pairs
-            let pairs0 = nl.row_start[plan.bounds[1]] as u64;
+            let pairs0 = nl.row_start[plan.bounds()[1]] as u64;
             let pairs1 = nl.n_pairs() as u64 - pairs0;
             plan.add_busy(0, 3 * pairs0 * 100, 100);
             plan.add_busy(1, pairs1 * 100, 0);
             let next = BlockPlan::new(nl, n, blocks, Some(body), Some(&plan));
             assert!(
-                next.bounds[1] < plan.bounds[1],
+                next.bounds()[1] < plan.bounds()[1],
                 "{:?} -> {:?}",
-                plan.bounds,
-                next.bounds
+                plan.bounds(),
+                next.bounds()
             );
+            assert!(next.fits(nl, 2) && !next.fits(nl, 3));
         }
     }
 }

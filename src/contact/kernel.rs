@@ -21,8 +21,10 @@
 //!   block, and writes every spring of its rows.
 //!
 //! Each sphere thus sees exactly the serial sequence of operations, and a cross pair is evaluated
-//! twice from the same inputs (identical bits). Springs are read in phase 1 and written only in
-//! phase 2, after a barrier; force slots of a block are written only by that block.
+//! twice from the same inputs (identical bits). Springs of cross pairs are read in phase 1 and
+//! written only in phase 2 once every later block has signalled that its phase 1 is done (a
+//! block's rows that name no later block run before that wait, [`BlockPlan`]); force slots of a
+//! block are written only by that block.
 
 use crate::contact::lanes::{self, Isa, LaneBuf, LANES};
 use crate::contact::law::{l3_pair, DampingTable, LawParams};
@@ -467,14 +469,20 @@ fn bounds_for(
 ///   evaluate their cross pairs.
 /// - `cross[b]`: the spheres of block b that have cross pairs (a first sphere in an earlier
 ///   block), ascending.
+///
+/// A plan is only used with the list it was made for ([`BlockPlan::fits`]): its rows decide
+/// which writes may run concurrently.
 #[derive(Debug, Default)]
 pub struct BlockPlan {
-    pub bounds: Vec<usize>,
-    pub split: Vec<usize>,
-    pub cross: Vec<Vec<u32>>,
-    /// The list build (`NeighborList::builds`) and block count it was made for.
-    pub builds: u64,
-    pub blocks: usize,
+    bounds: Vec<usize>,
+    split: Vec<usize>,
+    cross: Vec<Vec<u32>>,
+    /// The list it was made for: build count, spheres, pairs, and where its pairs are stored.
+    builds: u64,
+    n: usize,
+    n_pairs: usize,
+    list_at: usize,
+    blocks: usize,
     /// Busy time of each block so far [ns], and the steps timed.
     busy_ns: Vec<AtomicU64>,
     steps: AtomicU64,
@@ -561,6 +569,9 @@ impl BlockPlan {
             split,
             cross,
             builds: nl.builds,
+            n,
+            n_pairs: nl.n_pairs(),
+            list_at: nl.pair_j.as_ptr() as usize,
             blocks,
             busy_ns: (0..blocks).map(|_| AtomicU64::new(0)).collect(),
             steps: AtomicU64::new(0),
@@ -573,9 +584,29 @@ impl BlockPlan {
         self.steps.fetch_add(steps, Ordering::Relaxed);
     }
 
-    /// Whether it was made for this list and block count.
+    /// Whether it was made for this very list (same build, sizes and storage) and block count.
     pub fn fits(&self, nl: &NeighborList, blocks: usize) -> bool {
-        self.builds == nl.builds && self.blocks == blocks && !nl.x_build.is_empty()
+        self.builds == nl.builds
+            && self.blocks == blocks
+            && self.n == nl.row_start.len().saturating_sub(1)
+            && self.n_pairs == nl.n_pairs()
+            && self.list_at == nl.pair_j.as_ptr() as usize
+            && !nl.x_build.is_empty()
+    }
+
+    /// The block bounds (sphere indices, `blocks + 1` of them).
+    pub fn bounds(&self) -> &[usize] {
+        &self.bounds
+    }
+
+    /// The first row of each block that names a later block.
+    pub fn split(&self) -> &[usize] {
+        &self.split
+    }
+
+    /// The spheres of each block that have cross pairs.
+    pub fn cross(&self) -> &[Vec<u32>] {
+        &self.cross
     }
 }
 
@@ -639,7 +670,7 @@ pub fn accumulate_with<F: Finish>(
     }
     let own;
     let plan = match plan {
-        Some(pl) if pl.blocks == blocks && pl.bounds.len() == blocks + 1 => pl,
+        Some(pl) if pl.fits(nl, blocks) && pl.n == n => pl,
         _ => {
             own = BlockPlan::new(nl, n, blocks, fin.body_aligned(), None);
             &own
