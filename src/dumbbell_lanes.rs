@@ -12,6 +12,7 @@
 #![allow(clippy::needless_range_loop)] // lane loops index several arrays at once
 
 use crate::body::Species;
+use crate::contact::lanes::select;
 use crate::integrate::{body_step, BodyPtrs};
 use crate::state::{displacement, merge_displacements};
 use crate::vec3::{SMALL_ANGLE_SQ, V3};
@@ -20,13 +21,6 @@ use crate::vec3::{SMALL_ANGLE_SQ, V3};
 pub(crate) const LANES: usize = 16;
 
 type L = [f64; LANES];
-
-/// `a` when `c`, else `b`, by bit masks.
-#[inline(always)]
-fn select(c: bool, a: f64, b: f64) -> f64 {
-    let m = (c as u64).wrapping_neg();
-    f64::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
-}
 
 #[derive(Default)]
 struct Buf {
@@ -207,7 +201,7 @@ fn sinc_cos_sq(t: F) -> (F, F) {
 /// The arithmetic of `body_step` for two-sphere bodies with symmetry axis `K`, on every lane
 /// (unused lanes hold a resting unit body; their results are dropped).
 #[inline(always)]
-fn step_lanes<const K: usize>(b: &mut Buf, _n: usize, dt: f64, g: V3) {
+fn step_lanes<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
     let m = F(b.mass);
     let ld3 = |a: &[L; 3]| [F(a[0]), F(a[1]), F(a[2])];
     let x0 = ld3(&b.x);
@@ -297,40 +291,34 @@ fn step_lanes<const K: usize>(b: &mut Buf, _n: usize, dt: f64, g: V3) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn step_avx512<const K: usize>(b: &mut Buf, n: usize, dt: f64, g: V3) {
-    step_lanes::<K>(b, n, dt, g)
+unsafe fn step_avx512<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
+    step_lanes::<K>(b, dt, g)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn step_avx2<const K: usize>(b: &mut Buf, n: usize, dt: f64, g: V3) {
-    step_lanes::<K>(b, n, dt, g)
+unsafe fn step_avx2<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
+    step_lanes::<K>(b, dt, g)
 }
 
-fn step_baseline<const K: usize>(b: &mut Buf, n: usize, dt: f64, g: V3) {
-    step_lanes::<K>(b, n, dt, g)
+fn step_baseline<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
+    step_lanes::<K>(b, dt, g)
 }
 
-fn step_isa<const K: usize>(
-    isa: crate::contact::lanes::Isa,
-    b: &mut Buf,
-    n: usize,
-    dt: f64,
-    g: V3,
-) {
+fn step_isa<const K: usize>(isa: crate::contact::lanes::Isa, b: &mut Buf, dt: f64, g: V3) {
     use crate::contact::lanes::Isa;
     match isa {
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => {
             // SAFETY: the CPU has AVX-512F (checked above).
-            unsafe { step_avx512::<K>(b, n, dt, g) }
+            unsafe { step_avx512::<K>(b, dt, g) }
         }
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 if std::arch::is_x86_feature_detected!("avx2") => {
             // SAFETY: the CPU has AVX2 (checked above).
-            unsafe { step_avx2::<K>(b, n, dt, g) }
+            unsafe { step_avx2::<K>(b, dt, g) }
         }
-        _ => step_baseline::<K>(b, n, dt, g),
+        _ => step_baseline::<K>(b, dt, g),
     }
 }
 
@@ -391,9 +379,9 @@ pub(crate) unsafe fn steps(
     }
     let isa = crate::contact::lanes::Isa::detect();
     match axis {
-        0 => step_isa::<0>(isa, &mut b, n, dt, gravity),
-        1 => step_isa::<1>(isa, &mut b, n, dt, gravity),
-        _ => step_isa::<2>(isa, &mut b, n, dt, gravity),
+        0 => step_isa::<0>(isa, &mut b, dt, gravity),
+        1 => step_isa::<1>(isa, &mut b, dt, gravity),
+        _ => step_isa::<2>(isa, &mut b, dt, gravity),
     }
     let mut moved = (0.0, None);
     for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {

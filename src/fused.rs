@@ -155,6 +155,10 @@ impl Finish for StepFinish<'_> {
         let mut sps: [&Species; dumbbell_lanes::LANES] = [&self.species[0]; dumbbell_lanes::LANES];
         let (mut n, mut axis) = (0usize, 0usize);
         let mut moved = (acc.d2, acc.bad);
+        // SAFETY: as for `done`: the bodies are this block's, each listed once
+        let flush = |sps: &[&Species], items: &[(usize, usize)], axis: usize| unsafe {
+            dumbbell_lanes::steps(&self.ptrs, sf, st, sps, items, axis, self.dt, self.gravity)
+        };
         for i in lo..hi {
             let Some((b, f0, sp)) = self.last_of_body(i) else {
                 continue;
@@ -165,17 +169,7 @@ impl Finish for StepFinish<'_> {
             } else if dumbbell_lanes::fits(sp) {
                 let k = sp.symmetry_axis.unwrap_or(0);
                 if n == dumbbell_lanes::LANES || (n > 0 && k != axis) {
-                    let r = dumbbell_lanes::steps(
-                        &self.ptrs,
-                        sf,
-                        st,
-                        &sps[..n],
-                        &items[..n],
-                        axis,
-                        self.dt,
-                        self.gravity,
-                    );
-                    moved = merge_displacements(moved, r);
+                    moved = merge_displacements(moved, flush(&sps[..n], &items[..n], axis));
                     n = 0;
                 }
                 axis = k;
@@ -188,17 +182,7 @@ impl Finish for StepFinish<'_> {
             }
         }
         if n > 0 {
-            let r = dumbbell_lanes::steps(
-                &self.ptrs,
-                sf,
-                st,
-                &sps[..n],
-                &items[..n],
-                axis,
-                self.dt,
-                self.gravity,
-            );
-            moved = merge_displacements(moved, r);
+            moved = merge_displacements(moved, flush(&sps[..n], &items[..n], axis));
         }
         (acc.d2, acc.bad) = moved;
     }

@@ -83,9 +83,9 @@ impl LaneBuf {
     }
 }
 
-/// `a` when `c`, else `b`, by bit masks (no branch).
+/// `a` when `c`, else `b`, by bit masks (no branch; vectorises as a blend).
 #[inline(always)]
-fn select(c: bool, a: f64, b: f64) -> f64 {
+pub(crate) fn select(c: bool, a: f64, b: f64) -> f64 {
     let m = (c as u64).wrapping_neg();
     f64::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
 }
