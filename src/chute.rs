@@ -337,39 +337,134 @@ fn template_axis_quaternion(s: &Species, axis: V3) -> [f64; 4] {
 
 /// FNV-1a, a stable hash for cache keys.
 pub fn fnv1a(text: &str) -> u64 {
+    fnv1a_bytes(text.as_bytes())
+}
+
+/// Version of the engine's trajectory bits: bump it whenever a change alters trajectories by
+/// design (a contact-law or integrator change), so that no cached base poured by an older engine
+/// is reused.
+pub const ENGINE_BITS_VERSION: u32 = 2;
+
+/// Magic and format version at the head of a base cache file.
+const BASE_MAGIC: &[u8; 8] = b"GFBASE02";
+
+/// The configuration the base pour runs: every input of the pour, and nothing else. The pour runs
+/// exactly this configuration and the cache key hashes it whole, so the key covers every input
+/// by construction (contact law and damping, gravity, time step, skin and sort interval, the
+/// lattice spacing and velocities, the base's parameters and seed).
+pub fn pour_config(cfg: &Config) -> Config {
+    let ch = &cfg.chute;
+    let template_d = ch.base_diameter;
+    let mut p = Config::default();
+    p.run.dt = cfg.run.dt;
+    p.run.max_overlap = cfg.run.max_overlap;
+    p.run.seed = ch.base_seed;
+    p.run.duration = 0.0;
+    p.contact = cfg.contact.clone();
+    p.neighbor = cfg.neighbor.clone();
+    p.chute = ch.clone();
+    p.chute.base = BaseKind::Flat;
+    p.chute.wall = true;
+    p.chute.angle_deg = 0.0;
+    p.chute.base_cache = String::new();
+    p.init.mode = InitMode::Lattice;
+    p.init.arrangement = Arrangement::Random;
+    p.init.max_height = 1e6;
+    p.init.spacing = cfg.init.spacing;
+    p.init.velocity_amplitude = cfg.init.velocity_amplitude;
+    p.record.enabled = false;
+    p.species = vec![SpeciesConfig {
+        name: "base-pour".into(),
+        shape: ShapeKind::Dumbbell,
+        diameter: template_d,
+        lambda: ch.base_lambda,
+        components: vec![],
+        count: 0,
+        density: 6.0 / std::f64::consts::PI,
+    }];
+    p
+}
+
+/// The cache file of the bumpy base of `cfg`: a hash of the whole pour configuration (floats
+/// written exactly, shortest round trip) and the engine's bits version.
+pub fn base_cache_path(cfg: &Config) -> PathBuf {
+    let pour = pour_config(cfg);
+    let key = format!(
+        "granflow-base engine-bits={ENGINE_BITS_VERSION} pour={}",
+        serde_json::to_string(&pour).expect("a config serialises")
+    );
+    Path::new(&cfg.chute.base_cache).join(format!("base-{:016x}.bin", fnv1a(&key)))
+}
+
+/// The cache file's bytes: magic, body count (u64 LE), 7 f64 (centre, quaternion) per body as
+/// their exact bits (LE), and an FNV-1a checksum (u64 LE) of everything before it. Written by
+/// hand: a few lines, exact by construction, and no format crate needed.
+fn encode_base(base: &[BaseBody]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(24 + 56 * base.len());
+    out.extend_from_slice(BASE_MAGIC);
+    out.extend_from_slice(&(base.len() as u64).to_le_bytes());
+    for (x, q) in base {
+        for v in x.iter().chain(q.iter()) {
+            out.extend_from_slice(&v.to_bits().to_le_bytes());
+        }
+    }
+    let sum = fnv1a_bytes(&out);
+    out.extend_from_slice(&sum.to_le_bytes());
+    out
+}
+
+/// Decode [`encode_base`]'s bytes; `None` for anything else (wrong magic, size or checksum).
+fn decode_base(bytes: &[u8]) -> Option<Vec<BaseBody>> {
+    let body = bytes.get(..bytes.len().checked_sub(8)?)?;
+    let sum = u64::from_le_bytes(bytes[body.len()..].try_into().ok()?);
+    if body.get(..8)? != BASE_MAGIC || fnv1a_bytes(body) != sum {
+        return None;
+    }
+    let n = u64::from_le_bytes(body.get(8..16)?.try_into().ok()?) as usize;
+    let rows = body.get(16..)?;
+    if rows.len() != n.checked_mul(56)? {
+        return None;
+    }
+    let f = |k: usize| {
+        f64::from_bits(u64::from_le_bytes(
+            rows[8 * k..8 * k + 8].try_into().unwrap(),
+        ))
+    };
+    Some(
+        (0..n)
+            .map(|b| {
+                let k = 7 * b;
+                (
+                    [f(k), f(k + 1), f(k + 2)],
+                    [f(k + 3), f(k + 4), f(k + 5), f(k + 6)],
+                )
+            })
+            .collect(),
+    )
+}
+
+/// FNV-1a over bytes.
+fn fnv1a_bytes(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in text.bytes() {
+    for &b in bytes {
         h ^= b as u64;
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
     h
 }
 
-/// The cache file of the bumpy base of `cfg`.
-pub fn base_cache_path(cfg: &Config) -> PathBuf {
-    let ch = &cfg.chute;
-    let c = &cfg.contact;
-    let key =
-        format!(
-        "granflow-base-v1 lx={} lz={} thick={} lambda={} d={} seed={} kn={} kt={} mu={} e={} dt={}",
-        ch.lx, ch.lz, ch.base_thickness, ch.base_lambda, ch.base_diameter, ch.base_seed, c.kn,
-        c.kt_over_kn, c.friction, c.restitution, cfg.run.dt
-    );
-    Path::new(&ch.base_cache).join(format!("base-{:016x}.json", fnv1a(&key)))
-}
-
-/// The bumpy base of `cfg`, from the cache or poured now.
+/// The bumpy base of `cfg`, from the cache or poured now. A cache hit gives the very bits a
+/// miss pours; an unreadable or corrupt cache file is poured again and replaced.
 pub fn bumpy_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
     let path = base_cache_path(cfg);
-    if let Ok(text) = std::fs::read_to_string(&path) {
-        let rows: Vec<[f64; 7]> = serde_json::from_str(&text).map_err(|e| ChuteError::Cache {
-            path: path.display().to_string(),
-            msg: format!("unreadable ({e}); delete it to pour a new base"),
-        })?;
-        return Ok(rows
-            .into_iter()
-            .map(|r| ([r[0], r[1], r[2]], [r[3], r[4], r[5], r[6]]))
-            .collect());
+    if let Ok(bytes) = std::fs::read(&path) {
+        if let Some(base) = decode_base(&bytes) {
+            return Ok(base);
+        }
+        eprintln!(
+            "granflow: base cache {} is corrupt; pouring it again",
+            path.display()
+        );
     }
     eprintln!(
         "granflow: pouring the bumpy base ({} x {}, seed {}) once; cached as {}",
@@ -379,10 +474,6 @@ pub fn bumpy_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
         path.display()
     );
     let base = pour_base(cfg)?;
-    let rows: Vec<[f64; 7]> = base
-        .iter()
-        .map(|(x, q)| [x[0], x[1], x[2], q[0], q[1], q[2], q[3]])
-        .collect();
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| ChuteError::Cache {
             path: dir.display().to_string(),
@@ -390,8 +481,8 @@ pub fn bumpy_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
         })?;
     }
     // One temporary file per process: the jobs of a sweep may pour the same base at once.
-    let tmp = path.with_extension(format!("json.tmp-{}", std::process::id()));
-    std::fs::write(&tmp, serde_json::to_string(&rows).expect("serialise base"))
+    let tmp = path.with_extension(format!("bin.tmp-{}", std::process::id()));
+    std::fs::write(&tmp, encode_base(&base))
         .and_then(|_| std::fs::rename(&tmp, &path))
         .map_err(|e| ChuteError::Cache {
             path: path.display().to_string(),
@@ -408,23 +499,8 @@ pub fn pour_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
     let vol = template.mass_properties(1.0)?.volume;
     let height = BASE_CUT + ch.base_thickness + 1.5 * ch.base_diameter;
     let n = (0.60 * ch.lx * ch.lz * height / vol).ceil() as usize;
-    let mut pcfg = cfg.clone();
-    pcfg.species = vec![SpeciesConfig {
-        name: "base-pour".into(),
-        shape: ShapeKind::Dumbbell,
-        diameter: ch.base_diameter,
-        lambda: ch.base_lambda,
-        components: vec![],
-        count: n,
-        density: 6.0 / std::f64::consts::PI,
-    }];
-    pcfg.chute.base = BaseKind::Flat;
-    pcfg.chute.wall = true;
-    pcfg.chute.angle_deg = 0.0;
-    pcfg.init.mode = InitMode::Lattice;
-    pcfg.init.arrangement = Arrangement::Random;
-    pcfg.init.max_height = 1e6;
-    pcfg.run.seed = ch.base_seed;
+    let mut pcfg = pour_config(cfg);
+    pcfg.species[0].count = n;
     let sys = build_system(&pcfg)?;
     let mut solver = Solver::new(pcfg, sys)?;
     // fall and settle: at least 6 time units, then until the kinetic energy per body < 1e-4

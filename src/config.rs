@@ -286,6 +286,10 @@ pub struct RunConfig {
     pub sample_every: u64,
     /// Write a checkpoint every this many steps (0: only at the end). Default 100000.
     pub checkpoint_every: u64,
+    /// Also write a checkpoint once this much wall time [s] has passed since the last one
+    /// (0: never by wall time). Default 600. A new run also checkpoints its first step, so a
+    /// crash or kill at any moment leaves a state to resume from.
+    pub checkpoint_wall_s: f64,
     /// Thermo line (energy.csv) every this many steps. Default 1000.
     pub thermo_every: u64,
     /// Stop when a contact overlap exceeds this fraction of the smaller diameter. Default 0.1.
@@ -300,6 +304,7 @@ impl Default for RunConfig {
             seed: 1,
             sample_every: 100,
             checkpoint_every: 100_000,
+            checkpoint_wall_s: 600.0,
             thermo_every: 1000,
             max_overlap: 0.1,
         }
@@ -423,7 +428,10 @@ impl Config {
             path: path.display().to_string(),
             source: e,
         })?;
-        Config::from_toml(&text)
+        Config::from_toml(&text).map_err(|e| match e {
+            ConfigError::Parse(msg) => ConfigError::Parse(format!("{}: {msg}", path.display())),
+            other => other,
+        })
     }
 
     /// The TOML text of this configuration (every field written out).
@@ -448,6 +456,13 @@ impl Config {
         }
         if r.thermo_every == 0 {
             return Err(range_err("run.thermo_every", 0, "integers >= 1"));
+        }
+        if !(r.checkpoint_wall_s.is_finite() && r.checkpoint_wall_s >= 0.0) {
+            return Err(range_err(
+                "run.checkpoint_wall_s",
+                r.checkpoint_wall_s,
+                "[0, inf) seconds",
+            ));
         }
         self.analysis
             .validate()

@@ -217,13 +217,14 @@ fn with_threads<T: Send>(n: Option<usize>, f: impl FnOnce() -> Result<T> + Send)
 
 /// A flag set by the first Ctrl-C (the run then finishes its outputs and checkpoints); a second
 /// Ctrl-C exits at once.
+/// SIGTERM and SIGHUP (sent by `timeout`, Slurm and closed terminals) act as Ctrl-C.
 fn interrupt_flag() -> Result<Arc<AtomicBool>> {
     let interrupt = Arc::new(AtomicBool::new(false));
     let flag = interrupt.clone();
     ctrlc::set_handler(move || {
         if flag.swap(true, Ordering::SeqCst) {
             eprintln!("second interrupt: exiting without finishing");
-            std::process::exit(130);
+            std::process::exit(exit::INTERRUPTED.into());
         }
         eprintln!("interrupt: finishing outputs and writing a checkpoint (Ctrl-C again to abort)");
     })
@@ -231,7 +232,23 @@ fn interrupt_flag() -> Result<Arc<AtomicBool>> {
     Ok(interrupt)
 }
 
-fn main() -> Result<()> {
+/// Exit codes (README "Exit codes"): 0 done, 1 a failure while running, 2 a usage error (from
+/// clap), 3 bad input (a configuration, recording, checkpoint or run directory refused), 130
+/// interrupted by SIGINT, SIGTERM or SIGHUP after finishing the outputs and writing a checkpoint.
+mod exit {
+    pub const FAILURE: u8 = 1;
+    pub const BAD_INPUT: u8 = 3;
+    pub const INTERRUPTED: u8 = 130;
+}
+
+/// The run stopped on a signal, cleanly (outputs finished, checkpoint written).
+#[derive(Debug, thiserror::Error)]
+#[error("interrupted: the outputs are finished and a checkpoint is written; {resume}")]
+struct Interrupted {
+    resume: String,
+}
+
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let threads = match &cli.cmd {
         Cmd::Run { threads, .. } | Cmd::Tune { threads, .. } => *threads,
@@ -239,7 +256,47 @@ fn main() -> Result<()> {
         Cmd::Study { threads, .. } => *threads,
         _ => None,
     };
-    with_threads(threads, move || command(cli))
+    match with_threads(threads, move || command(cli)) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // The error chain, never a backtrace: these are the user's errors, not the program's
+            // (a panic keeps its backtrace).
+            eprintln!("granflow: error: {e:#}");
+            std::process::ExitCode::from(exit_code(&e))
+        }
+    }
+}
+
+/// The exit code of an error: interrupted, bad input, or another failure.
+fn exit_code(e: &anyhow::Error) -> u8 {
+    use granflow::study::{case::StudyError, protocol::ProtocolError};
+    let interrupted = e.chain().any(|c| {
+        c.is::<Interrupted>()
+            || c.downcast_ref::<StudyError>()
+                .is_some_and(StudyError::is_interrupted)
+            || matches!(
+                c.downcast_ref::<ProtocolError>(),
+                Some(ProtocolError::Interrupted { .. })
+            )
+    });
+    let bad_input = e.chain().any(|c| {
+        c.is::<granflow::config::ConfigError>()
+            || c.is::<granflow::checkpoint::CheckpointError>()
+            || c.is::<granflow::record::RecordError>()
+            || c.downcast_ref::<granflow::run::RunError>()
+                .is_some_and(|r| r.is_bad_input())
+            || c.downcast_ref::<ProtocolError>()
+                .is_some_and(|p| p.is_bad_input())
+            || c.downcast_ref::<StudyError>()
+                .is_some_and(|s| s.is_bad_input())
+    });
+    if interrupted {
+        exit::INTERRUPTED
+    } else if bad_input {
+        exit::BAD_INPUT
+    } else {
+        exit::FAILURE
+    }
 }
 
 fn command(cli: Cli) -> Result<()> {
@@ -342,9 +399,15 @@ fn command(cli: Cli) -> Result<()> {
                 summary.timers.neighbor,
                 summary.timers.contacts,
                 summary.timers.integrate,
-                if summary.interrupted { "; interrupted, resume with --resume" } else { "" }
+                if summary.interrupted { "; interrupted" } else { "" }
             );
             println!("outputs in {}", out.display());
+            if summary.interrupted {
+                return Err(Interrupted {
+                    resume: format!("continue with `granflow run --resume {}`", out.display()),
+                }
+                .into());
+            }
         }
         Cmd::Bench {
             deck,

@@ -136,10 +136,16 @@ pub fn run_consumers_recording_to(
 ) -> Vec<Box<dyn Consumer>> {
     let mut v: Vec<Box<dyn Consumer>> = Vec::new();
     if cfg.record.enabled || record.is_some() {
+        let path = match record {
+            Some(p) => p.to_path_buf(),
+            None => {
+                let p = recording_path(out, start_step);
+                set_aside(&p);
+                p
+            }
+        };
         v.push(Box::new(Recorder::new(RecorderOptions {
-            path: record
-                .map(Path::to_path_buf)
-                .unwrap_or_else(|| recording_path(out, start_step)),
+            path,
             flush_every: cfg.record.flush_every,
             viz_every: cfg.record.viz_every,
             contacts: cfg.record.contacts,
@@ -211,6 +217,25 @@ pub fn contact_record(solver: &Solver) -> proto::ContactRecord {
         rec.branch.extend_from_slice(&branch);
     }
     rec
+}
+
+/// A segment that a killed attempt from the same checkpoint left is kept, renamed to
+/// `<name>.superseded-<k>.mcap` (the resumed run writes the same frames again, bit for bit).
+fn set_aside(path: &Path) {
+    if !path.exists() {
+        return;
+    }
+    let stem = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("trajectory");
+    for k in 1.. {
+        let p = path.with_file_name(format!("{stem}.superseded-{k}.mcap"));
+        if !p.exists() {
+            let _ = std::fs::rename(path, &p);
+            return;
+        }
+    }
 }
 
 /// Where a run's recording goes.

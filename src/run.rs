@@ -23,8 +23,30 @@ pub enum RunError {
     Checkpoint(#[from] CheckpointError),
     #[error("output directory {path}: {msg}")]
     Output { path: String, msg: String },
+    /// The run directory cannot be used as asked (not empty, complete, edited): bad input.
+    #[error("{path}: {msg}")]
+    Refused { path: String, msg: String },
     #[error("{0}")]
     Stream(String),
+}
+
+impl RunError {
+    /// Whether the error is the user's input (a configuration, data file, checkpoint or run
+    /// directory refused), not a failure while running.
+    pub fn is_bad_input(&self) -> bool {
+        match self {
+            RunError::Config(_) | RunError::Checkpoint(_) | RunError::Refused { .. } => true,
+            RunError::Chute(c) => !matches!(c, ChuteError::Solver(_) | ChuteError::Cache { .. }),
+            _ => false,
+        }
+    }
+}
+
+fn refused(p: &Path, msg: impl std::fmt::Display) -> RunError {
+    RunError::Refused {
+        path: p.display().to_string(),
+        msg: msg.to_string(),
+    }
 }
 
 /// A hook called after every step with the solver (read-only); used to publish frames.
@@ -141,12 +163,24 @@ pub fn dir_is_non_empty(dir: &Path) -> std::io::Result<bool> {
 pub fn check_out(out: &Path, resume: bool) -> Result<(), RunError> {
     if resume {
         if !out.join("checkpoint").join("state.bin").exists() {
-            return Err(out_err(out, "no checkpoint/state.bin to resume from"));
+            return Err(refused(out, "no checkpoint/state.bin to resume from"));
+        }
+        if let Some(st) = RunStatus::read(out).filter(|s| s.complete) {
+            return Err(refused(
+                out,
+                format!(
+                    "the run is complete (step {} of {}, t = {}); there is nothing to resume \
+                     (to run longer, start a new run from a config with a longer run.duration)",
+                    st.final_step,
+                    st.total_steps,
+                    fmt_time(st.time)
+                ),
+            ));
         }
         return Ok(());
     }
     if dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
-        return Err(out_err(
+        return Err(refused(
             out,
             "exists and is not empty; choose another --out (nothing was overwritten)",
         ));
@@ -163,11 +197,72 @@ pub fn prepare_out(out: &Path, resume: bool) -> Result<(), RunError> {
     std::fs::create_dir_all(out).map_err(|e| out_err(out, e))
 }
 
+/// A time for people: at most 6 significant digits, no float noise ("7.84", not
+/// "7.840000000000001").
+pub fn fmt_time(t: f64) -> String {
+    let s = format!("{t:.6}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    s.to_string()
+}
+
+/// The run's own `config.toml` must be the configuration of its checkpoint: an edited copy in
+/// either place is refused, with the first differing line.
+fn check_run_config(out: &Path, ck: &Config) -> Result<(), RunError> {
+    let path = out.join("config.toml");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(()); // written again from the checkpoint's config
+    };
+    let run_cfg = Config::from_toml(&text)?;
+    if &run_cfg == ck {
+        return Ok(());
+    }
+    let (a, b) = (run_cfg.to_toml(), ck.to_toml());
+    let diff = a
+        .lines()
+        .zip(b.lines())
+        .find(|(x, y)| x != y)
+        .map(|(x, y)| format!("config.toml has `{x}`, the checkpoint `{y}`"))
+        .unwrap_or_else(|| "they differ".into());
+    Err(refused(
+        &path,
+        format!(
+            "differs from checkpoint/config.toml ({diff}); a run continues only with the \
+             configuration it started with"
+        ),
+    ))
+}
+
+/// Drop the rows of `energy.csv` past `step` (written after the checkpoint a resumed run starts
+/// from, by a run that was killed), so that a resumed run never repeats a row.
+fn truncate_thermo(path: &Path, step: u64) -> Result<(), RunError> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let keep: String = text
+        .split_inclusive('\n')
+        .filter(|l| {
+            l.starts_with('#')
+                || l.split(',')
+                    .next()
+                    .and_then(|v| v.trim().parse::<u64>().ok())
+                    .is_some_and(|s| s <= step && l.ends_with('\n'))
+        })
+        .collect();
+    if keep.len() != text.len() {
+        let tmp = path.with_extension("csv.tmp");
+        std::fs::write(&tmp, keep)
+            .and_then(|_| std::fs::rename(&tmp, path))
+            .map_err(|e| out_err(path, e))?;
+    }
+    Ok(())
+}
+
 /// Build the solver of a new run, or load it from the run directory's checkpoint.
 pub fn make_solver(cfg: Option<Config>, opts: &RunOptions) -> Result<Solver, RunError> {
     if opts.resume {
         let (cfg, state) = checkpoint::load(&opts.out.join("checkpoint"))?;
         cfg.validate()?;
+        check_run_config(&opts.out, &cfg)?;
         return Ok(Solver::from_state(cfg, state)?);
     }
     let cfg = cfg.unwrap_or_default();
@@ -189,6 +284,7 @@ pub fn run_solver(
     let total = cfg.steps();
     let start_step = solver.step_count();
     let thermo_path = out.join("energy.csv");
+    truncate_thermo(&thermo_path, start_step)?;
     let new_file = !thermo_path.exists();
     let mut thermo = std::fs::OpenOptions::new()
         .create(true)
@@ -222,6 +318,13 @@ pub fn run_solver(
     let mut result: Result<(), RunError> = observer.start(solver);
     let mut last_bar = Instant::now();
     let mut last_bar_step = start_step;
+    let ck_dir = out.join("checkpoint");
+    if result.is_ok() && !opts.resume {
+        // a state to resume from, whenever the run is killed
+        result = checkpoint::save(&ck_dir, &cfg, &solver.st).map_err(RunError::from);
+    }
+    let mut last_ck = Instant::now();
+    let wall_ck = cfg.run.checkpoint_wall_s;
     if result.is_ok() {
         while solver.step_count() < total {
             if let Some(flag) = opts.interrupt.as_ref().filter(|_| solver.is_synced()) {
@@ -242,7 +345,9 @@ pub fn run_solver(
             // traffic).
             let next = solver.step_count() + 1;
             let ck = cfg.run.checkpoint_every;
+            let wall_due = wall_ck > 0.0 && last_ck.elapsed().as_secs_f64() >= wall_ck;
             let sync = next >= total
+                || wall_due
                 || next.is_multiple_of(cfg.run.thermo_every)
                 || (ck > 0 && next.is_multiple_of(ck))
                 || observer.needs_sync(next)
@@ -290,11 +395,15 @@ pub fn run_solver(
                     break;
                 }
             }
-            if cfg.run.checkpoint_every > 0 && step.is_multiple_of(cfg.run.checkpoint_every) {
-                if let Err(e) = checkpoint::save(&out.join("checkpoint"), &cfg, &solver.st) {
+            if wall_due
+                || (cfg.run.checkpoint_every > 0 && step.is_multiple_of(cfg.run.checkpoint_every))
+            {
+                solver.sync_bodies();
+                if let Err(e) = checkpoint::save(&ck_dir, &cfg, &solver.st) {
                     result = Err(e.into());
                     break;
                 }
+                last_ck = Instant::now();
             }
             if let Some(b) = &bar {
                 if last_bar.elapsed().as_secs_f64() > 0.25 {
@@ -319,7 +428,7 @@ pub fn run_solver(
     let wall = t0.elapsed().as_secs_f64();
     // Always leave a restartable checkpoint and finalised outputs.
     solver.sync_bodies();
-    let ck = checkpoint::save(&out.join("checkpoint"), &cfg, &solver.st);
+    let ck = checkpoint::save(&ck_dir, &cfg, &solver.st);
     let fin = observer.finish(solver);
     thermo.flush().map_err(|e| out_err(&thermo_path, e))?;
     result?;

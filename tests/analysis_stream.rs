@@ -91,7 +91,7 @@ fn static_column_stresses_equal_the_overburden() {
     cfg.chute.lx = 8.0;
     cfg.chute.lz = 8.0;
     cfg.chute.angle_deg = 0.0;
-    cfg.chute.base_cache = common::test_cache();
+    cfg.chute.base_cache = common::test_cache(dir.path());
     cfg.species = vec![SpeciesConfig::sphere("A", 1.0, 500)];
     cfg.run.duration = 14.0;
     cfg.run.sample_every = 200;

@@ -10,11 +10,12 @@ use granflow::solver::Solver;
 
 #[test]
 fn steady_chute_base_traction_balances_weight() {
+    let dir = tempfile::tempdir().unwrap();
     let mut cfg = Config::default();
     cfg.chute.lx = 8.0;
     cfg.chute.lz = 8.0;
     cfg.chute.angle_deg = 24.0;
-    cfg.chute.base_cache = common::test_cache();
+    cfg.chute.base_cache = common::test_cache(dir.path());
     cfg.species[0].count = 640;
     cfg.analysis.averaging.t_start = 40.0;
     cfg.analysis.consumers.centroids = false;
@@ -22,7 +23,6 @@ fn steady_chute_base_traction_balances_weight() {
     cfg.analysis.consumers.rotation = false;
     cfg.run.sample_every = 200;
     cfg.validate().unwrap();
-    let dir = tempfile::tempdir().unwrap();
     let sys = granflow::chute::build_system(&cfg).unwrap();
     let mut s = Solver::new(cfg.clone(), sys).unwrap();
     // the profiles consumer measures mu = |tau_xy|/P online, from the frames

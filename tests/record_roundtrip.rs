@@ -1,6 +1,8 @@
 //! A real run through the stream: the recording replays to exactly what the consumers saw online,
 //! decodes with an independent (Python) reader, and an interrupted run leaves a complete file.
 
+mod common;
+
 use granflow::config::{BaseKind, Config, ShapeKind, SpeciesConfig};
 use granflow::publish::{run_consumers, FramePublisher};
 use granflow::run::{make_solver, prepare_out, run_solver, RunOptions};
@@ -93,6 +95,9 @@ fn recording_replays_identically_and_decodes_in_python() {
     assert!(info.complete && info.indexed);
     assert_eq!(info.frames, 21);
 
+    if !common::python_has(&["mcap", "mcap_protobuf", "foxglove_schemas_protobuf"]) {
+        return;
+    }
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/check_mcap.py");
     let o = std::process::Command::new("python3")
         .arg(&script)

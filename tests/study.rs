@@ -107,11 +107,12 @@ fn kinetic_energy_stop() {
     );
 }
 
+/// A tiny SS4 study into `out`, with its base cache beside it (`out`/../base-cache).
 fn tiny(out: &Path) -> StudyOptions {
     let mut o = StudyOptions::new("SS4", out);
     o.scale = 0.3;
     o.time_scale = Some(1.0);
-    o.base_cache = Some(common::test_cache());
+    o.base_cache = Some(common::test_cache(out.parent().unwrap()));
     o.times = ProtocolTimes {
         mix: 1.0,
         settle_max: 1.0,

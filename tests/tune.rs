@@ -6,11 +6,11 @@ mod common;
 use granflow::config::Config;
 use granflow::study::tune::{self, StopReason, Target, TuneReport, TuneSettings};
 
-fn small_chute() -> Config {
+fn small_chute(cache: &std::path::Path) -> Config {
     let mut cfg = Config::default();
     cfg.chute.lx = 6.0;
     cfg.chute.lz = 6.0;
-    cfg.chute.base_cache = common::test_cache();
+    cfg.chute.base_cache = common::test_cache(cache);
     cfg.species[0].count = 150;
     cfg.run.sample_every = 200;
     cfg
@@ -23,10 +23,11 @@ fn tune_writes_trials_and_resumes() {
         .build()
         .unwrap();
     pool.install(|| {
-        let base = small_chute();
+        let root = tempfile::tempdir().unwrap();
+        let base = small_chute(root.path());
         let s = TuneSettings {
             target: Target::Mu,
-            value: 0.45,
+            value: 0.5, // μ(22°) = 0.472, μ(28°) = 0.553 on this chute
             bracket: (22.0, 28.0),
             duration: 10.0,
             average_from: 5.0,
@@ -34,7 +35,6 @@ fn tune_writes_trials_and_resumes() {
             angle_tol: tune::ANGLE_TOL_DEG,
             max_runs: 3,
         };
-        let root = tempfile::tempdir().unwrap();
         let out = root.path().join("tune");
         let mut seen = Vec::new();
         let r = tune::tune(&base, &s, &out, false, &mut |t| seen.push(t.clone())).unwrap();

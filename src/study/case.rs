@@ -126,6 +126,28 @@ pub enum StudyError {
     Io { path: String, msg: String },
 }
 
+impl StudyError {
+    /// Whether the study stopped on a signal, cleanly (its stage can be resumed).
+    pub fn is_interrupted(&self) -> bool {
+        matches!(
+            self,
+            StudyError::Protocol(ProtocolError::Interrupted { .. })
+        )
+    }
+    /// Whether the error is the user's input (case, ranges, another study's directory, a
+    /// configuration or checkpoint refused).
+    pub fn is_bad_input(&self) -> bool {
+        match self {
+            StudyError::UnknownCase(_)
+            | StudyError::Range { .. }
+            | StudyError::Mismatch { .. }
+            | StudyError::Config(_) => true,
+            StudyError::Protocol(p) => p.is_bad_input(),
+            _ => false,
+        }
+    }
+}
+
 fn io_err(p: &Path, e: impl std::fmt::Display) -> StudyError {
     StudyError::Io {
         path: p.display().to_string(),

@@ -229,6 +229,13 @@ pub enum ProtocolError {
     Interrupted { stage: String, time: f64 },
 }
 
+impl ProtocolError {
+    /// Whether the error is the user's input (see [`RunError::is_bad_input`]).
+    pub fn is_bad_input(&self) -> bool {
+        matches!(self, ProtocolError::Run { source, .. } if source.is_bad_input())
+    }
+}
+
 /// The directory of stage `k` (0-based) of a protocol in `dir`.
 pub fn stage_dir(dir: &Path, k: usize, stage: &Stage) -> PathBuf {
     dir.join(format!("{:02}-{}", k + 1, stage.name))

@@ -7,12 +7,34 @@ use granflow::shape::ClumpTemplate;
 use granflow::solver::Solver;
 use granflow::state::{SimBox, System};
 
-/// Where the tests cache their bumpy bases (shared by all test binaries, per machine).
-pub fn test_cache() -> String {
-    std::env::temp_dir()
-        .join("granflow-test-cache")
-        .display()
-        .to_string()
+/// The base cache of one test: inside that test's own temporary directory, so that every test
+/// pours its base cold, as on a fresh machine, whatever ran before it.
+pub fn test_cache(dir: &std::path::Path) -> String {
+    dir.join("base-cache").display().to_string()
+}
+
+/// Whether `python3` can import `modules`. Where it cannot, a check that needs them is skipped
+/// with a note, unless `GRANFLOW_REQUIRE_READERS=1` (set by `.ci/run`, which installs them): then
+/// their absence fails the test.
+pub fn python_has(modules: &[&str]) -> bool {
+    let ok = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(format!("import {}", modules.join(", ")))
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    if !ok {
+        let required = std::env::var("GRANFLOW_REQUIRE_READERS").is_ok_and(|v| v == "1");
+        assert!(
+            !required,
+            "GRANFLOW_REQUIRE_READERS=1 but python3 cannot import {modules:?}"
+        );
+        eprintln!(
+            "note: skipping the independent Python check (python3 cannot import {modules:?}; \
+             `pip install mcap mcap-protobuf-support foxglove-schemas-protobuf` to run it)"
+        );
+    }
+    ok
 }
 
 pub fn sphere_species(name: &str, d: f64) -> SpeciesConfig {

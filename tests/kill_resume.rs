@@ -1,0 +1,207 @@
+//! Crash safety of `granflow run` as a user meets it: the process is killed (SIGKILL) at random
+//! moments, or stopped by SIGTERM, and resumed with `--resume` until it completes. The final state
+//! and `energy.csv` equal an uninterrupted run's bit for bit, every replayed frame equals the
+//! uninterrupted run's frame of the same step, and a complete run refuses `--resume`.
+
+mod common;
+
+use granflow::config::Config;
+use granflow::stream::{Collector, Message};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+fn exe() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_granflow"));
+    c.env_remove("RUST_BACKTRACE");
+    c
+}
+
+/// The default bumpy chute, smaller and shorter (80 000 steps, about 1.5 s) so that a trial
+/// takes seconds; checkpoints every 4 000 steps, so kills land between checkpoints.
+fn config(dir: &Path) -> PathBuf {
+    let mut cfg = Config::default();
+    cfg.chute.lx = 6.0;
+    cfg.chute.lz = 6.0;
+    cfg.species[0].count = 200;
+    cfg.run.duration = 8.0;
+    cfg.run.checkpoint_every = 4000;
+    cfg.record.flush_every = 4;
+    cfg.chute.base_cache = common::test_cache(dir);
+    let path = dir.join("chute.toml");
+    std::fs::write(&path, cfg.to_toml()).unwrap();
+    path
+}
+
+fn start(args: &[&str]) -> Child {
+    exe()
+        .args(args)
+        .args(["--threads", "1", "--quiet"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// Every frame of the run's recording segments, as (step, encoded frame), replayed as one stream.
+fn replayed_frames(dir: &Path) -> Vec<(u64, Vec<u8>)> {
+    let (paths, from) = granflow::study::protocol::recording_segments(dir);
+    let (c, data) = Collector::new("replay");
+    granflow::record::replay_segments(&paths, &from, vec![Box::new(c)]).unwrap();
+    let d = data.lock().unwrap();
+    d.messages
+        .iter()
+        .filter_map(|m| match m {
+            Message::Frame(f) => Some((f.step, prost::Message::encode_to_vec(&**f))),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn killed_at_random_moments_and_resumed_gives_the_uninterrupted_bits() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let cfg = cfg.to_str().unwrap();
+    let whole = dir.path().join("whole");
+    let st = exe()
+        .args(["run", "--config", cfg, "--out", whole.to_str().unwrap()])
+        .args(["--threads", "1", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let reference = replayed_frames(&whole);
+    assert_eq!(reference.len(), 801);
+
+    // kill times from a fixed seed: the trials repeat, and land at different moments of a step,
+    // a checkpoint or a flush
+    let mut rng = granflow::rng::Rng::new(7);
+    for trial in 0..3 {
+        let out = dir.path().join(format!("killed-{trial}"));
+        let o = out.to_str().unwrap();
+        let mut child = start(&["run", "--config", cfg, "--out", o]);
+        let mut kills = 0;
+        loop {
+            // wait until a checkpoint exists (the first is written at step 0), then a random delay
+            let t0 = Instant::now();
+            while !out.join("checkpoint/state.bin").exists() && t0.elapsed().as_secs() < 60 {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            std::thread::sleep(Duration::from_millis(rng.range(0.0, 400.0) as u64));
+            let finished = child.try_wait().unwrap().is_some();
+            if finished || kills == 3 {
+                let st = child.wait().unwrap();
+                assert!(
+                    st.success(),
+                    "trial {trial}: the last attempt failed: {st:?}"
+                );
+                break;
+            }
+            child.kill().unwrap(); // SIGKILL
+            child.wait().unwrap();
+            kills += 1;
+            child = start(&["run", "--resume", o]);
+        }
+        eprintln!("trial {trial}: {kills} kills");
+        assert!(kills >= 1, "trial {trial}: the run ended before any kill");
+        let same =
+            |f: &str| std::fs::read(whole.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap();
+        assert!(
+            same("checkpoint/state.bin"),
+            "trial {trial} ({kills} kills): final state differs"
+        );
+        assert!(
+            same("energy.csv"),
+            "trial {trial} ({kills} kills): energy.csv differs (a repeated or lost row)"
+        );
+        // the recording: every replayed frame is the uninterrupted run's frame of that step, in
+        // order, ending with the last
+        let frames = replayed_frames(&out);
+        let mut k = 0;
+        for (step, bytes) in &frames {
+            while reference[k].0 < *step {
+                k += 1;
+            }
+            assert_eq!(
+                reference[k].0, *step,
+                "trial {trial}: step {step} twice or out of order"
+            );
+            assert!(
+                &reference[k].1 == bytes,
+                "trial {trial}: frame at step {step} differs"
+            );
+        }
+        assert_eq!(frames.last().unwrap().0, 80_000);
+        // a complete run refuses --resume, with a clear word, and leaves its files alone
+        let before = std::fs::read(out.join("energy.csv")).unwrap();
+        let r = exe().args(["run", "--resume", o]).output().unwrap();
+        assert_eq!(r.status.code(), Some(3), "bad input");
+        let msg = String::from_utf8_lossy(&r.stderr);
+        assert!(msg.contains("the run is complete"), "{msg}");
+        assert!(!msg.contains("stack backtrace"), "{msg}");
+        assert_eq!(std::fs::read(out.join("energy.csv")).unwrap(), before);
+    }
+}
+
+#[test]
+fn sigterm_finishes_the_recording_and_checkpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let out = dir.path().join("term");
+    let o = out.to_str().unwrap();
+    let mut child = start(&["run", "--config", cfg.to_str().unwrap(), "--out", o]);
+    let t0 = Instant::now();
+    while !out.join("checkpoint/state.bin").exists() && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let st = child.wait().unwrap();
+    assert_eq!(st.code(), Some(130), "interrupted");
+    let info = granflow::record::info(out.join("trajectory.mcap")).unwrap();
+    assert!(info.complete && info.indexed, "the recording is finished");
+    let status = granflow::run::RunStatus::read(&out).unwrap();
+    assert!(!status.complete);
+    let (_, state) = granflow::checkpoint::load(&out.join("checkpoint")).unwrap();
+    assert_eq!(state.step, status.final_step);
+    assert!(state.step > 0 && state.step < 80_000);
+    assert!(exe()
+        .args(["run", "--resume", o, "--threads", "1", "--quiet"])
+        .status()
+        .unwrap()
+        .success());
+}
+
+#[test]
+fn an_edited_run_config_is_refused_on_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let out = dir.path().join("edited");
+    let o = out.to_str().unwrap();
+    let mut child = start(&["run", "--config", cfg.to_str().unwrap(), "--out", o]);
+    let t0 = Instant::now();
+    while !out.join("checkpoint/state.bin").exists() && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let path = out.join("config.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(&path, text.replace("angle_deg = 24.0", "angle_deg = 30.0")).unwrap();
+    let r = exe().args(["run", "--resume", o]).output().unwrap();
+    assert_eq!(r.status.code(), Some(3));
+    let msg = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        msg.contains("differs from checkpoint/config.toml") && msg.contains("angle_deg"),
+        "{msg}"
+    );
+}
