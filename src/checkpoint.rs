@@ -2,16 +2,35 @@
 //! forces of the last evaluation, step count) plus the configuration, so that a resumed run
 //! continues bit-identically.
 //!
-//! A checkpoint directory holds `config.toml` and `state.bin` (bincode). Files are written to a
-//! temporary name and renamed, so a crash while writing leaves the previous checkpoint intact.
+//! A checkpoint directory holds `state.bin` and, for people, `config.toml`. `state.bin` is:
+//!
+//! | bytes | what |
+//! |---|---|
+//! | 8 | magic `GRANFLOW` |
+//! | 4 | format version (u32 LE), [`FORMAT_VERSION`] |
+//! | 4 | engine bits version (u32 LE), [`crate::chute::ENGINE_BITS_VERSION`] |
+//! | 8 | payload length n (u64 LE) |
+//! | n | payload: postcard encoding of the configuration's TOML text and the [`SolverState`] |
+//! | 4 | CRC-32 (u32 LE) of everything before it |
+//!
+//! A checkpoint of another format or engine version, a damaged file (any flipped bit, a
+//! truncation) or a `config.toml` that no longer matches the one inside is refused, with a
+//! message that says which. Files are written to a temporary name, synced and renamed, so a crash
+//! while writing leaves the previous checkpoint intact.
 
 use crate::config::{Config, ConfigError};
 use crate::solver::SolverState;
-use std::io::{BufReader, BufWriter, Write};
+use std::io::Write;
 use std::path::Path;
 
-/// Magic and version at the head of `state.bin`.
-const MAGIC: &[u8; 8] = b"GFCKPT01";
+/// Magic at the head of `state.bin`.
+const MAGIC: &[u8; 8] = b"GRANFLOW";
+
+/// Version of the layout above and of the payload's encoding.
+pub const FORMAT_VERSION: u32 = 2;
+
+/// Header bytes before the payload.
+const HEADER: usize = 24;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -33,48 +52,232 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
     }
 }
 
+fn format_err(path: &Path, msg: impl Into<String>) -> CheckpointError {
+    CheckpointError::Format {
+        path: path.display().to_string(),
+        msg: msg.into(),
+    }
+}
+
+/// The checksummed payload.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Payload {
+    config_toml: String,
+    state: SolverState,
+}
+
+/// The exact bytes of a state (postcard): for bit-identity comparisons.
+pub fn state_bytes(state: &SolverState) -> Vec<u8> {
+    postcard::to_stdvec(state).expect("a state serialises")
+}
+
+/// The bytes of `state.bin` for `cfg` and `state`.
+pub fn encode(cfg: &Config, state: &SolverState) -> Vec<u8> {
+    let payload = Payload {
+        config_toml: cfg.to_toml(),
+        state: state.clone(),
+    };
+    let body = postcard::to_stdvec(&payload).expect("a state serialises");
+    let mut out = Vec::with_capacity(HEADER + body.len() + 4);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&crate::chute::ENGINE_BITS_VERSION.to_le_bytes());
+    out.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    out.extend_from_slice(&body);
+    let crc = crc32fast::hash(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
+}
+
+/// Decode `state.bin`'s bytes (`path` names the file in messages).
+pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), CheckpointError> {
+    let u32_at = |k: usize| u32::from_le_bytes(bytes[k..k + 4].try_into().unwrap());
+    if bytes.len() < HEADER + 4 || &bytes[..8] != MAGIC {
+        return Err(format_err(
+            path,
+            "not a granflow checkpoint (no GRANFLOW magic)",
+        ));
+    }
+    let version = u32_at(8);
+    if version != FORMAT_VERSION {
+        return Err(format_err(
+            path,
+            format!(
+                "checkpoint format version {version}; this granflow reads version \
+                 {FORMAT_VERSION} (resume it with the granflow that wrote it)"
+            ),
+        ));
+    }
+    let n = u64::from_le_bytes(bytes[16..24].try_into().unwrap());
+    let end = usize::try_from(n)
+        .ok()
+        .and_then(|n| n.checked_add(HEADER))
+        .filter(|&e| e.checked_add(4) == Some(bytes.len()));
+    let Some(end) = end else {
+        return Err(format_err(
+            path,
+            format!(
+                "damaged: the header says {n} payload bytes, the file has {} (truncated or \
+                 overwritten)",
+                bytes.len().saturating_sub(HEADER + 4)
+            ),
+        ));
+    };
+    let stored = u32_at(end);
+    if crc32fast::hash(&bytes[..end]) != stored {
+        return Err(format_err(
+            path,
+            "damaged: the CRC-32 checksum does not match (a changed byte or bit); the state \
+             cannot be trusted",
+        ));
+    }
+    let engine = u32_at(12);
+    if engine != crate::chute::ENGINE_BITS_VERSION {
+        return Err(format_err(
+            path,
+            format!(
+                "written by engine bits version {engine}, this granflow is version {}: it would \
+                 not continue the trajectory bit for bit (resume it with the granflow that \
+                 wrote it)",
+                crate::chute::ENGINE_BITS_VERSION
+            ),
+        ));
+    }
+    let p: Payload = postcard::from_bytes(&bytes[HEADER..end])
+        .map_err(|e| format_err(path, format!("undecodable state: {e}")))?;
+    let cfg = Config::from_toml(&p.config_toml)?;
+    Ok((cfg, p.state))
+}
+
 /// Write `state` and `cfg` into `dir` (created if needed).
 pub fn save(dir: &Path, cfg: &Config, state: &SolverState) -> Result<(), CheckpointError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let cpath = dir.join("config.toml");
-    let tmp = dir.join("config.toml.tmp");
-    std::fs::write(&tmp, cfg.to_toml()).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, &cpath).map_err(io(&cpath))?;
     let spath = dir.join("state.bin");
-    let tmp = dir.join("state.bin.tmp");
-    {
-        let f = std::fs::File::create(&tmp).map_err(io(&tmp))?;
-        let mut w = BufWriter::new(f);
-        w.write_all(MAGIC).map_err(io(&tmp))?;
-        bincode::serialize_into(&mut w, state).map_err(|e| CheckpointError::Format {
-            path: tmp.display().to_string(),
-            msg: e.to_string(),
-        })?;
-        let f = w.into_inner().map_err(|e| io(&tmp)(e.into_error()))?;
-        f.sync_all().map_err(io(&tmp))?;
-    }
-    std::fs::rename(&tmp, &spath).map_err(io(&spath))?;
+    write_synced(&dir.join("state.bin.tmp"), &spath, &encode(cfg, state))?;
+    let cpath = dir.join("config.toml");
+    write_synced(
+        &dir.join("config.toml.tmp"),
+        &cpath,
+        cfg.to_toml().as_bytes(),
+    )?;
     Ok(())
 }
 
-/// Read a checkpoint directory.
+/// Write `bytes` to `tmp`, sync it, and rename it to `path`.
+fn write_synced(tmp: &Path, path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let mut f = std::fs::File::create(tmp).map_err(io(tmp))?;
+    f.write_all(bytes).map_err(io(tmp))?;
+    f.sync_all().map_err(io(tmp))?;
+    std::fs::rename(tmp, path).map_err(io(path))
+}
+
+/// Read a checkpoint directory. Its `config.toml` (the copy for people) must still be the
+/// configuration inside `state.bin`.
 pub fn load(dir: &Path) -> Result<(Config, SolverState), CheckpointError> {
-    let cfg = Config::from_file(&dir.join("config.toml"))?;
     let spath = dir.join("state.bin");
-    let f = std::fs::File::open(&spath).map_err(io(&spath))?;
-    let mut r = BufReader::new(f);
-    let mut magic = [0u8; 8];
-    std::io::Read::read_exact(&mut r, &mut magic).map_err(io(&spath))?;
-    if &magic != MAGIC {
-        return Err(CheckpointError::Format {
-            path: spath.display().to_string(),
-            msg: "not a granflow checkpoint (bad magic or version)".into(),
-        });
+    let bytes = std::fs::read(&spath).map_err(io(&spath))?;
+    let (cfg, state) = decode(&spath, &bytes)?;
+    let cpath = dir.join("config.toml");
+    if let Ok(text) = std::fs::read_to_string(&cpath) {
+        if Config::from_toml(&text).ok().as_ref() != Some(&cfg) {
+            return Err(format_err(
+                &cpath,
+                "differs from the configuration inside state.bin (edited?); a checkpoint \
+                 continues only with the configuration it was written with",
+            ));
+        }
     }
-    let state: SolverState =
-        bincode::deserialize_from(&mut r).map_err(|e| CheckpointError::Format {
-            path: spath.display().to_string(),
-            msg: format!("corrupt state: {e}"),
-        })?;
     Ok((cfg, state))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> (Config, SolverState) {
+        let mut cfg = Config::default();
+        cfg.chute.base = crate::config::BaseKind::Flat;
+        cfg.chute.lx = 6.0;
+        cfg.chute.lz = 6.0;
+        cfg.species[0].count = 30;
+        let sys = crate::chute::build_system(&cfg).unwrap();
+        let mut s = crate::solver::Solver::new(cfg.clone(), sys).unwrap();
+        for _ in 0..200 {
+            s.step().unwrap();
+        }
+        (cfg, s.st.clone())
+    }
+
+    #[test]
+    fn round_trip_is_exact() {
+        let (cfg, st) = sample();
+        let bytes = encode(&cfg, &st);
+        let (c2, s2) = decode(Path::new("x"), &bytes).unwrap();
+        assert_eq!(c2, cfg);
+        assert_eq!(state_bytes(&s2), state_bytes(&st));
+    }
+
+    #[test]
+    fn every_flipped_bit_and_truncation_is_refused() {
+        let (cfg, st) = sample();
+        let bytes = encode(&cfg, &st);
+        // every bit of the header, and bits spread over the payload and the checksum
+        let n = bytes.len();
+        let mut places: Vec<usize> = (0..HEADER).collect();
+        places.extend((HEADER..n).step_by(97));
+        places.extend(n - 4..n);
+        for &k in &places {
+            for bit in [0, 3, 7] {
+                let mut b = bytes.clone();
+                b[k] ^= 1 << bit;
+                let e = decode(Path::new("x"), &b).unwrap_err().to_string();
+                assert!(
+                    e.contains("damaged")
+                        || e.contains("magic")
+                        || e.contains("format version")
+                        || e.contains("engine bits version"),
+                    "byte {k} bit {bit}: {e}"
+                );
+            }
+        }
+        for len in [0, 7, HEADER, n / 2, n - 1] {
+            assert!(
+                decode(Path::new("x"), &bytes[..len]).is_err(),
+                "truncated to {len}"
+            );
+        }
+    }
+
+    #[test]
+    fn another_version_or_engine_is_refused_by_name() {
+        let (cfg, st) = sample();
+        let mut b = encode(&cfg, &st);
+        b[8..12].copy_from_slice(&1u32.to_le_bytes());
+        let e = decode(Path::new("x"), &b).unwrap_err().to_string();
+        assert!(e.contains("format version 1"), "{e}");
+        // another engine, with a valid checksum
+        let mut b = encode(&cfg, &st);
+        b[12..16].copy_from_slice(&(crate::chute::ENGINE_BITS_VERSION + 1).to_le_bytes());
+        let end = b.len() - 4;
+        let crc = crc32fast::hash(&b[..end]);
+        b[end..].copy_from_slice(&crc.to_le_bytes());
+        let e = decode(Path::new("x"), &b).unwrap_err().to_string();
+        assert!(e.contains("engine bits version"), "{e}");
+    }
+
+    #[test]
+    fn an_edited_config_copy_is_refused() {
+        let (cfg, st) = sample();
+        let dir = tempfile::tempdir().unwrap();
+        save(dir.path(), &cfg, &st).unwrap();
+        assert!(load(dir.path()).is_ok());
+        let p = dir.path().join("config.toml");
+        let t = std::fs::read_to_string(&p).unwrap();
+        std::fs::write(&p, t.replace("angle_deg = 24.0", "angle_deg = 25.0")).unwrap();
+        let e = load(dir.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("differs from the configuration inside state.bin"),
+            "{e}"
+        );
+    }
 }

@@ -418,7 +418,18 @@ impl Default for Config {
 impl Config {
     /// Parse TOML text; unknown fields are errors that name the field.
     pub fn from_toml(text: &str) -> Result<Config, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        // serde_path_to_error names the field of a bad value (`species[1].count`), which the
+        // TOML error alone shows only as a line of the file.
+        let cfg: Config =
+            serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
+                let path = e.path().to_string();
+                let inner = e.into_inner();
+                if path.is_empty() || path == "." {
+                    ConfigError::Parse(inner.to_string())
+                } else {
+                    ConfigError::Parse(format!("field `{path}`: {inner}"))
+                }
+            })?;
         Ok(cfg)
     }
 
@@ -428,10 +439,18 @@ impl Config {
             path: path.display().to_string(),
             source: e,
         })?;
-        Config::from_toml(&text).map_err(|e| match e {
+        let mut cfg = Config::from_toml(&text).map_err(|e| match e {
             ConfigError::Parse(msg) => ConfigError::Parse(format!("{}: {msg}", path.display())),
             other => other,
-        })
+        })?;
+        // a relative data file is the config file's neighbour, wherever granflow runs from
+        let data = Path::new(&cfg.init.data_file);
+        if !cfg.init.data_file.is_empty() && data.is_relative() {
+            if let Some(dir) = path.parent() {
+                cfg.init.data_file = dir.join(data).display().to_string();
+            }
+        }
+        Ok(cfg)
     }
 
     /// The TOML text of this configuration (every field written out).
@@ -451,6 +470,17 @@ impl Config {
         if !(r.duration.is_finite() && r.duration >= 0.0) {
             return Err(range_err("run.duration", r.duration, "[0, inf)"));
         }
+        if r.duration / r.dt > MAX_STEPS {
+            return Err(range_err(
+                "run.duration",
+                r.duration,
+                &format!(
+                    "[0, {:.3e}] (at most {MAX_STEPS:e} steps of run.dt = {})",
+                    MAX_STEPS * r.dt,
+                    r.dt
+                ),
+            ));
+        }
         if r.sample_every == 0 {
             return Err(range_err("run.sample_every", 0, "integers >= 1"));
         }
@@ -464,9 +494,33 @@ impl Config {
                 "[0, inf) seconds",
             ));
         }
-        self.analysis
-            .validate()
-            .map_err(|e| ConfigError::Invalid(format!("analysis.{e}")))?;
+        self.analysis.validate().map_err(|e| match e {
+            crate::analysis::settings::AnalysisConfigError::Range {
+                field,
+                value,
+                allowed,
+            } => ConfigError::Range {
+                field: format!("analysis.{field}"),
+                value,
+                allowed,
+            },
+            other => ConfigError::Invalid(format!("[analysis]: {other}")),
+        })?;
+        let t0 = self.analysis.averaging.t_start;
+        let averages = self.analysis.consumers.profiles
+            || self.analysis.consumers.rotation
+            || self.analysis.consumers.diffusivity;
+        if averages && r.duration > 0.0 && t0 >= r.duration {
+            return Err(range_err(
+                "analysis.averaging.t_start",
+                t0,
+                &format!(
+                    "below run.duration = {} (nothing would be averaged); or switch the \
+                     averaging consumers off",
+                    r.duration
+                ),
+            ));
+        }
         let rec = &self.record;
         if rec.flush_every == 0 {
             return Err(range_err("record.flush_every", 0, "integers >= 1"));
@@ -501,34 +555,59 @@ impl Config {
         if !(ch.angle_deg.is_finite() && ch.angle_deg > -90.0 && ch.angle_deg < 90.0) {
             return Err(range_err("chute.angle_deg", ch.angle_deg, "(-90, 90)"));
         }
-        if !(ch.gravity.is_finite() && ch.gravity >= 0.0) {
-            return Err(range_err("chute.gravity", ch.gravity, "[0, inf)"));
-        }
-        pos("chute.base_thickness", ch.base_thickness)?;
-        if !(ch.base_lambda.is_finite() && ch.base_lambda >= 1.0 && ch.base_lambda < 3.0) {
-            return Err(range_err("chute.base_lambda", ch.base_lambda, "[1, 3)"));
-        }
-        pos("chute.base_diameter", ch.base_diameter)?;
-        pos("chute.escape_height", ch.escape_height)?;
-        pos("neighbor.skin", self.neighbor.skin)?;
-        let i = &self.init;
-        if !(i.spacing.is_finite() && i.spacing >= 1.0) {
-            return Err(range_err("init.spacing", i.spacing, "[1, inf)"));
-        }
-        pos("init.max_height", i.max_height)?;
-        if !(i.velocity_amplitude.is_finite() && i.velocity_amplitude >= 0.0) {
+        within("chute.gravity", ch.gravity, 0.0, 100.0, "[0, 100] g")?;
+        within(
+            "chute.base_thickness",
+            ch.base_thickness,
+            1e-3,
+            100.0,
+            "[0.001, 100] d",
+        )?;
+        if !(ch.base_lambda.is_finite() && ch.base_lambda >= 1.0 && ch.base_lambda <= 2.0) {
             return Err(range_err(
-                "init.velocity_amplitude",
-                i.velocity_amplitude,
-                "[0, inf)",
+                "chute.base_lambda",
+                ch.base_lambda,
+                "[1, 2] (a dumbbell's spheres touch up to lambda = 2)",
             ));
         }
+        within(
+            "chute.base_diameter",
+            ch.base_diameter,
+            1e-3,
+            1e3,
+            "[0.001, 1000] d",
+        )?;
+        within(
+            "chute.escape_height",
+            ch.escape_height,
+            1e-3,
+            1e6,
+            "(0, 1e6] d",
+        )?;
+        within("neighbor.skin", self.neighbor.skin, 1e-6, 10.0, "(0, 10] d")?;
+        let i = &self.init;
+        within("init.spacing", i.spacing, 1.0, 100.0, "[1, 100]")?;
+        within("init.max_height", i.max_height, 1e-3, 1e6, "(0, 1e6] d")?;
+        within(
+            "init.velocity_amplitude",
+            i.velocity_amplitude,
+            0.0,
+            100.0,
+            "[0, 100] sqrt(gd)",
+        )?;
         let needs_file = i.mode == InitMode::Lammps || ch.base == BaseKind::Lammps;
         if needs_file && i.data_file.is_empty() {
             return Err(ConfigError::Invalid(
                 "init.data_file must name a LAMMPS data file when init.mode or chute.base is \"lammps\""
                     .into(),
             ));
+        }
+        if needs_file && !Path::new(&i.data_file).is_file() {
+            return Err(ConfigError::Invalid(format!(
+                "init.data_file = {:?}: no such file (a relative path is taken from the config \
+                 file's folder)",
+                i.data_file
+            )));
         }
         if self.species.is_empty() {
             return Err(ConfigError::Invalid(
@@ -541,15 +620,34 @@ impl Config {
         let mut max_extent: f64 = ch.base_diameter * ch.base_lambda;
         for (k, s) in self.species.iter().enumerate() {
             let f = |name: &str| format!("species[{k}].{name}");
-            if !(s.diameter.is_finite() && s.diameter > 0.0) {
-                return Err(range_err(&f("diameter"), s.diameter, "(0, inf)"));
+            let name = s.name.trim();
+            if name.is_empty() || name == "base" || name != s.name {
+                return Err(ConfigError::Invalid(format!(
+                    "{} = {:?}: a species needs a name, without spaces around it, other than \
+                     \"base\" (the frozen base's)",
+                    f("name"),
+                    s.name
+                )));
             }
-            if !(s.lambda.is_finite() && s.lambda >= 1.0 && s.lambda <= 3.0) {
-                return Err(range_err(&f("lambda"), s.lambda, "[1, 3]"));
+            if let Some(j) = self.species[..k].iter().position(|o| o.name == s.name) {
+                return Err(ConfigError::Invalid(format!(
+                    "{} = {:?} is also species[{j}].name; names must differ",
+                    f("name"),
+                    s.name
+                )));
             }
-            if !(s.density.is_finite() && s.density > 0.0) {
-                return Err(range_err(&f("density"), s.density, "(0, inf)"));
+            within(&f("diameter"), s.diameter, 1e-3, 1e3, "[0.001, 1000] d")?;
+            if s.count > MAX_BODIES {
+                return Err(range_err(&f("count"), s.count, "0 to 100000000 bodies"));
             }
+            if !(s.lambda.is_finite() && s.lambda >= 1.0 && s.lambda <= 2.0) {
+                return Err(range_err(
+                    &f("lambda"),
+                    s.lambda,
+                    "[1, 2] (a dumbbell's spheres touch up to lambda = 2)",
+                ));
+            }
+            within(&f("density"), s.density, 1e-6, 1e6, "[1e-6, 1e6] m/d^3")?;
             if s.shape == ShapeKind::Clump && s.components.is_empty() {
                 return Err(ConfigError::Invalid(format!(
                     "{} must list at least one [x, y, z, diameter] for shape = \"clump\"",
@@ -564,10 +662,14 @@ impl Config {
                         "(0, inf)",
                     ));
                 }
-                if !c.iter().all(|v| v.is_finite()) {
-                    return Err(ConfigError::Invalid(format!(
-                        "species[{k}].components[{j}] has a non-finite value"
-                    )));
+                for (a, &x) in c[..3].iter().enumerate() {
+                    within(
+                        &format!("species[{k}].components[{j}][{a}]"),
+                        x,
+                        -100.0,
+                        100.0,
+                        "[-100, 100] d",
+                    )?;
                 }
             }
             let template = crate::body::template_of(s);
@@ -580,13 +682,25 @@ impl Config {
         let cutoff = max_extent + self.neighbor.skin;
         let min_l = 3.0 * cutoff;
         for (name, l) in [("chute.lx", ch.lx), ("chute.lz", ch.lz)] {
-            if !(l.is_finite() && l >= min_l) {
+            if !(l.is_finite() && l >= min_l && l <= MAX_SIDE) {
                 return Err(range_err(
                     name,
                     l,
-                    &format!("[{min_l:.3}, inf) (3 x the largest body size + skin)"),
+                    &format!(
+                        "[{min_l:.3}, {MAX_SIDE}] d (at least 3 x the largest body size + skin)"
+                    ),
                 ));
             }
+        }
+        if ch.lx * ch.lz > MAX_AREA {
+            return Err(range_err(
+                "chute.lx",
+                ch.lx,
+                &format!(
+                    "chute.lx x chute.lz at most {MAX_AREA:e} d^2 (here {})",
+                    ch.lx * ch.lz
+                ),
+            ));
         }
         if i.mode == InitMode::Lattice && self.species.iter().all(|s| s.count == 0) {
             return Err(ConfigError::Invalid(
@@ -608,12 +722,44 @@ impl Config {
             ));
         }
         if i.mode == InitMode::Lattice {
-            crate::chute::lattice(self, &species, crate::chute::base_top_bound(self))
+            let lat = crate::chute::lattice(self, &species, crate::chute::base_top_bound(self))
                 .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+            let total: usize = self.species.iter().map(|s| s.count).sum();
+            let layers = total.div_ceil(lat.nx * lat.nz).max(1);
+            let top = lat.y0 + (layers - 1) as f64 * lat.a;
+            if ch.escape_height <= top + lat.a {
+                return Err(range_err(
+                    "chute.escape_height",
+                    ch.escape_height,
+                    &format!(
+                        "above {:.2} (the starting lattice reaches y = {top:.2})",
+                        top + lat.a
+                    ),
+                ));
+            }
         }
         Ok(())
     }
 }
+
+/// The longest box side [d] and the largest box area [d²] (4 × 10⁷ bodies at the paper's depth).
+const MAX_SIDE: f64 = 1e4;
+const MAX_AREA: f64 = 1e6;
+/// The most bodies of one species.
+const MAX_BODIES: usize = 100_000_000;
+
+/// `lo ≤ v ≤ hi` (and finite), else a range error naming `field` with `allowed`.
+fn within(field: &str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(range_err(field, v, allowed))
+    }
+}
+
+/// The most steps a run may have: far beyond any run (10¹² steps at 10⁸ steps/s is three hours of
+/// a thousand cores), and well inside a u64 and an f64's exact integers.
+const MAX_STEPS: f64 = 1e12;
 
 fn pos(field: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {

@@ -17,6 +17,7 @@ pub mod integrate;
 pub mod lammps_data;
 pub mod neighbor;
 pub mod plot;
+pub mod progress;
 pub mod proto;
 pub mod publish;
 pub mod record;

@@ -299,25 +299,11 @@ pub fn run_solver(
         .map_err(|e| out_err(&thermo_path, e))?;
     }
     let (n_bodies, n_spheres) = solver.counts();
-    let bar = if opts.progress {
-        let b = indicatif::ProgressBar::new(total);
-        b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:30} {pos}/{len} steps  {per_sec}  ETA {eta}  {msg}",
-            )
-            .expect("template"),
-        );
-        b.set_position(start_step);
-        Some(b)
-    } else {
-        None
-    };
+    let mut progress = crate::progress::Progress::new(opts.progress, total, start_step, n_bodies);
     let t0 = Instant::now();
     let mut interrupted = false;
     let mut settled = false;
     let mut result: Result<(), RunError> = observer.start(solver);
-    let mut last_bar = Instant::now();
-    let mut last_bar_step = start_step;
     let ck_dir = out.join("checkpoint");
     if result.is_ok() && !opts.resume {
         // a state to resume from, whenever the run is killed
@@ -405,25 +391,13 @@ pub fn run_solver(
                 }
                 last_ck = Instant::now();
             }
-            if let Some(b) = &bar {
-                if last_bar.elapsed().as_secs_f64() > 0.25 {
-                    let dt = last_bar.elapsed().as_secs_f64();
-                    let rate = (step - last_bar_step) as f64 / dt;
-                    b.set_position(step);
-                    b.set_message(format!(
-                        "{:.2} M body-steps/s  KE {:.4e}",
-                        rate * n_bodies as f64 / 1e6,
-                        solver.sys().kinetic_energy()
-                    ));
-                    last_bar = Instant::now();
-                    last_bar_step = step;
-                }
+            if let Some(p) = progress.as_mut() {
+                p.update(step, solver.time(), || solver.sys().kinetic_energy());
             }
         }
     }
-    if let Some(b) = &bar {
-        b.set_position(solver.step_count());
-        b.finish();
+    if let Some(p) = &progress {
+        p.finish(solver.step_count());
     }
     let wall = t0.elapsed().as_secs_f64();
     // Always leave a restartable checkpoint and finalised outputs.

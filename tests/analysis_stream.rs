@@ -1,7 +1,7 @@
 //! The measurement consumers on real runs: online and replayed analyses are identical; a static
 //! column's stresses equal the overburden; a steady chute's μ equals tan β in the bulk.
 
-mod common;
+use crate::common;
 
 use granflow::config::{BaseKind, Config, SpeciesConfig};
 use granflow::publish::{replay_consumers, run_consumers, FramePublisher};

@@ -1,8 +1,6 @@
 //! The default bumpy chute gives the same bits from a cold and a warm base cache, on 1 and on 2
 //! threads: the path every user takes (the first run pours the base, later runs read it).
 
-mod common;
-
 use granflow::config::Config;
 use granflow::publish::{run_consumers, FramePublisher};
 use granflow::run::{make_solver, prepare_out, run_solver, RunOptions};
@@ -43,7 +41,9 @@ fn run_into(cfg: &Config, out: &Path, threads: usize) -> (Vec<Vec<u8>>, Vec<u8>)
             frames.push(prost::Message::encode_to_vec(&*f));
         }
     }
-    let state = std::fs::read(out.join("checkpoint").join("state.bin")).unwrap();
+    // the state alone: the checkpoint file also holds the config, whose cache path differs
+    let (_, st) = granflow::checkpoint::load(&out.join("checkpoint")).unwrap();
+    let state = granflow::checkpoint::state_bytes(&st);
     (frames, state)
 }
 

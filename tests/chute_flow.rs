@@ -1,7 +1,7 @@
 //! A small steady chute (release mode): base traction against the weight, bulk volume fraction,
 //! velocity profile.
 
-mod common;
+use crate::common;
 
 use granflow::config::Config;
 use granflow::publish::FramePublisher;
@@ -18,6 +18,7 @@ fn steady_chute_base_traction_balances_weight() {
     cfg.chute.base_cache = common::test_cache(dir.path());
     cfg.species[0].count = 640;
     cfg.analysis.averaging.t_start = 40.0;
+    cfg.run.duration = 80.0; // stepped by hand below: 40 to settle, 40 averaged
     cfg.analysis.consumers.centroids = false;
     cfg.analysis.consumers.diffusivity = false;
     cfg.analysis.consumers.rotation = false;

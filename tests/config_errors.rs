@@ -2,7 +2,15 @@
 
 use std::process::Command;
 
+/// `granflow run` on a config file (with RUST_BACKTRACE=1, which must not show backtraces for
+/// user errors).
 fn run_with(toml: &str) -> (bool, String, tempfile::TempDir) {
+    let (code, err, dir) = run_code(toml);
+    (code == Some(0), err, dir)
+}
+
+/// [`run_with`], with the exit code.
+fn run_code(toml: &str) -> (Option<i32>, String, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("bad.toml");
     std::fs::write(&cfg, toml).unwrap();
@@ -12,18 +20,24 @@ fn run_with(toml: &str) -> (bool, String, tempfile::TempDir) {
         .arg(&cfg)
         .arg("--out")
         .arg(&out)
+        .env("RUST_BACKTRACE", "1")
         .output()
         .unwrap();
     (
-        o.status.success(),
+        o.status.code(),
         String::from_utf8_lossy(&o.stderr).to_string(),
         dir,
     )
 }
 
 fn refused(toml: &str, expect: &[&str]) {
-    let (ok, err, dir) = run_with(toml);
-    assert!(!ok, "accepted: {toml}");
+    let (code, err, dir) = run_code(toml);
+    assert_eq!(code, Some(3), "bad input exits with 3: {toml}\n{err}");
+    assert!(
+        !err.contains("stack backtrace"),
+        "a backtrace for a user error: {err}"
+    );
+    assert!(err.contains("granflow: error: "), "{err}");
     for e in expect {
         assert!(err.contains(e), "message for {toml:?} lacks {e:?}: {err}");
     }
@@ -48,12 +62,87 @@ fn out_of_range_fields_name_the_field_and_range() {
     );
     refused(
         "[[species]]\nname = \"d\"\nshape = \"dumbbell\"\nlambda = 0.9\ncount = 10\n",
-        &["species[0].lambda", "[1, 3]"],
+        &["species[0].lambda", "[1, 2]"],
     );
     refused("[chute]\nlx = 2.0\n", &["chute.lx", "3 x the largest body"]);
     refused(
         "[init]\nmax_height = 5.0\n[[species]]\nname = \"s\"\ncount = 100000\n",
         &["more bodies than fit", "init.max_height"],
+    );
+}
+
+/// The cases that got through `check` before: each is refused before anything runs, naming the
+/// field and its range.
+#[test]
+fn values_that_used_to_pass_are_refused() {
+    refused("[run]\nduration = 1e300\n", &["run.duration", "steps"]);
+    refused("[run]\ndt = 1e-300\n", &["run.d"]);
+    refused(
+        "[analysis.slabs]\nbin_dy = 1e-9\n",
+        &["analysis.slabs.bin_dy", "[0.01, 100]"],
+    );
+    refused(
+        "[run]\nduration = 5.0\n[analysis.averaging]\nt_start = 10.0\n",
+        &["analysis.averaging.t_start", "below run.duration"],
+    );
+    let two = |a: &str, b: &str| {
+        format!(
+            "[[species]]\nname = \"{a}\"\ncount = 10\n[[species]]\nname = \"{b}\"\ncount = 10\n"
+        )
+    };
+    refused(&two("A", "A"), &["species[1].name", "also species[0].name"]);
+    refused(&two("", "B"), &["species[0].name"]);
+    refused(&two("base", "B"), &["species[0].name", "base"]);
+    refused(
+        "[init]\nmode = \"lammps\"\ndata_file = \"missing.data\"\n",
+        &["init.data_file", "no such file"],
+    );
+    refused(
+        "[chute]\nescape_height = 3.0\n",
+        &["chute.escape_height", "lattice"],
+    );
+    refused(
+        "[[species]]\nname = \"d\"\nshape = \"dumbbell\"\nlambda = 2.5\ncount = 10\n",
+        &["species[0].lambda", "[1, 2]"],
+    );
+    refused(
+        "[chute]\nbase_lambda = 2.5\n",
+        &["chute.base_lambda", "[1, 2]"],
+    );
+    refused(
+        "[[species]]\nname = \"s\"\ncount = -1\n",
+        &["species[0].count"],
+    );
+    // a TOML syntax error names the file
+    let (ok, err, _dir) = run_with("[run\n");
+    assert!(!ok && err.contains("bad.toml"), "{err}");
+}
+
+#[test]
+fn analysis_messages_name_the_field_once() {
+    let (ok, err, _dir) = run_with("[analysis.averaging]\nn_sets = 0\n");
+    assert!(!ok);
+    assert!(
+        err.contains("analysis.averaging.n_sets") && !err.contains("analysis.analysis"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_relative_data_file_is_read_beside_the_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let sub = dir.path().join("deck");
+    std::fs::create_dir_all(&sub).unwrap();
+    std::fs::write(sub.join("x.data"), "").unwrap();
+    std::fs::write(
+        sub.join("c.toml"),
+        "[init]\nmode = \"lammps\"\ndata_file = \"x.data\"\n",
+    )
+    .unwrap();
+    let cfg = granflow::config::Config::from_file(&sub.join("c.toml")).unwrap();
+    assert_eq!(
+        std::path::Path::new(&cfg.init.data_file),
+        sub.join("x.data")
     );
 }
 

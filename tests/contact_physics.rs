@@ -1,7 +1,6 @@
 //! Every term of the contact law against an analytic result.
 
-mod common;
-use common::*;
+use crate::common::*;
 use granflow::config::DampingMode;
 use granflow::contact::law::{contact_time, gamma_for_restitution, restitution_for_gamma};
 use granflow::solver::Solver;

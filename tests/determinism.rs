@@ -1,7 +1,6 @@
 //! The same config and seed give the same bits with 1 and 2 threads, and across a restart.
 
-mod common;
-use common::*;
+use crate::common::*;
 use granflow::run::{make_solver, run_solver, NoObserver, RunOptions};
 use granflow::solver::Solver;
 
@@ -21,7 +20,7 @@ fn mixed_chute() -> granflow::config::Config {
 }
 
 fn state_bytes(s: &Solver) -> Vec<u8> {
-    bincode::serialize(&s.st).unwrap()
+    granflow::checkpoint::state_bytes(&s.st)
 }
 
 /// The mixed chute's solver at t = 0.

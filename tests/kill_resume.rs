@@ -3,7 +3,7 @@
 //! and `energy.csv` equal an uninterrupted run's bit for bit, every replayed frame equals the
 //! uninterrupted run's frame of the same step, and a complete run refuses `--resume`.
 
-mod common;
+use crate::common;
 
 use granflow::config::Config;
 use granflow::stream::{Collector, Message};

@@ -1,7 +1,7 @@
 //! A real run through the stream: the recording replays to exactly what the consumers saw online,
 //! decodes with an independent (Python) reader, and an interrupted run leaves a complete file.
 
-mod common;
+use crate::common;
 
 use granflow::config::{BaseKind, Config, ShapeKind, SpeciesConfig};
 use granflow::publish::{run_consumers, FramePublisher};

@@ -1,7 +1,6 @@
 //! Rigid clumps: torque-free rotation, gravity at the centre of mass, momentum conservation.
 
-mod common;
-use common::*;
+use crate::common::*;
 use granflow::solver::Solver;
 use granflow::vec3;
 

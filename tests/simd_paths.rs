@@ -2,8 +2,7 @@
 //! its scalar fallback give bit-identical trajectories, so a run is the same on a CPU with or
 //! without those instructions. A process of its own: the switch is process-wide.
 
-mod common;
-use common::*;
+use crate::common::*;
 use granflow::contact::lanes::{force_scalar, Isa};
 use granflow::solver::Solver;
 
@@ -37,7 +36,7 @@ fn trajectory(threads: usize) -> Vec<u8> {
             }
             s.step().unwrap();
             assert!(s.st.nlist.builds > 3);
-            bincode::serialize(&s.st).unwrap()
+            granflow::checkpoint::state_bytes(&s.st)
         })
 }
 

@@ -1,7 +1,7 @@
 //! The study: preparation protocols produce their stated states, the KE stop, and a whole
 //! (tiny) study case end to end, interrupted and resumed to the same report.
 
-mod common;
+use crate::common;
 
 use granflow::config::{Arrangement, BaseKind, Config, SpeciesConfig};
 use granflow::proto;

@@ -1,7 +1,7 @@
 //! `granflow tune` plumbing on a tiny chute (release mode, one thread): trial directories,
 //! tune.json/tune.csv, and a resumed tune that reuses complete trials and reruns an incomplete one.
 
-mod common;
+use crate::common;
 
 use granflow::config::Config;
 use granflow::study::tune::{self, StopReason, Target, TuneReport, TuneSettings};

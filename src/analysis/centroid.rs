@@ -549,7 +549,7 @@ impl Consumer for CentroidConsumer {
 
     fn finish(&mut self) -> Result<String, ConsumerError> {
         let Some((report, cols)) = self.result() else {
-            return Ok("centroids: never started, nothing written".into());
+            return Ok("never started, nothing written".into());
         };
         let dir = &self.out_dir;
         common::write_csv(&dir.join("centroids.csv"), &cols)?;
@@ -600,9 +600,9 @@ impl Consumer for CentroidConsumer {
             })
             .collect();
         Ok(format!(
-            "centroids: {} frames, delta = {:?}, {}; steady = {} -> {}",
+            "{} frames, delta = {}, {}; steady = {} -> {}",
             report.frames,
-            report.delta,
+            common::fmt_opt(report.delta, 3),
             fits.join(", "),
             report.steady.steady,
             dir.display()

@@ -1230,6 +1230,23 @@ pub fn mean_over(values: &[f64], slabs: &[usize]) -> f64 {
 // ---------------------------------------------------------------------------------------------
 
 /// Converts an error into a [`ConsumerError::Other`] with context.
+/// An optional number for people: `digits` significant digits, or "none".
+pub fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    match v {
+        Some(x) if x.is_finite() => {
+            let mag = if x == 0.0 {
+                0
+            } else {
+                x.abs().log10().floor() as i64
+            };
+            let decimals = (digits as i64 - 1 - mag).clamp(0, 12) as usize;
+            format!("{x:.decimals$}")
+        }
+        Some(x) => format!("{x}"),
+        None => "none".into(),
+    }
+}
+
 pub fn other(what: &str, e: impl std::fmt::Display) -> ConsumerError {
     ConsumerError::Other(format!("{what}: {e}"))
 }

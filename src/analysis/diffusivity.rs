@@ -565,7 +565,7 @@ impl Consumer for DiffusivityConsumer {
 
     fn finish(&mut self) -> Result<String, ConsumerError> {
         let Some(res) = self.result() else {
-            return Ok("diffusivity: never started, nothing written".into());
+            return Ok("never started, nothing written".into());
         };
         let dir = &self.out_dir;
         common::write_csv(&dir.join("msd.csv"), &res.msd)?;
@@ -622,13 +622,19 @@ impl Consumer for DiffusivityConsumer {
         let ds: Vec<String> = r
             .species
             .iter()
-            .map(|s| format!("D_{} = {:?}", s.letter, s.whole_layer.value))
+            .map(|s| {
+                format!(
+                    "D_{} = {}",
+                    s.letter,
+                    common::fmt_opt(s.whole_layer.value, 5)
+                )
+            })
             .collect();
         Ok(format!(
-            "diffusivity: {} samples, {}; S = {:?} -> {}",
+            "{} samples, {}; S = {} -> {}",
             r.samples,
             ds.join(", "),
-            r.segregation_flux.value,
+            common::fmt_opt(r.segregation_flux.value, 5),
             dir.display()
         ))
     }

@@ -584,12 +584,12 @@ impl Consumer for ProfilesConsumer {
 
     fn finish(&mut self) -> Result<String, ConsumerError> {
         let Some(res) = self.result() else {
-            return Ok("profiles: never started, nothing written".into());
+            return Ok("never started, nothing written".into());
         };
         write_profiles(&res, &self.out_dir)?;
         let s = &res.summary;
         Ok(format!(
-            "profiles: {} sets of {:?} frames, delta = {:.3} d, mu = {:.4}, phi = {:.4}, I = {:.4} \
+            "{} sets of {:?} frames, delta = {:.3} d, mu = {:.4}, phi = {:.4}, I = {:.4} \
              (dense region) -> {}",
             s.n_sets,
             s.frames_per_set,

@@ -245,7 +245,7 @@ impl Consumer for RotationConsumer {
 
     fn finish(&mut self) -> Result<String, ConsumerError> {
         let Some((report, cols)) = self.result() else {
-            return Ok("rotation: never started, nothing written".into());
+            return Ok("never started, nothing written".into());
         };
         let dir = &self.out_dir;
         common::write_csv(&dir.join("rotation.csv"), &cols)?;
@@ -297,7 +297,7 @@ impl Consumer for RotationConsumer {
                 )
             })
             .collect();
-        Ok(format!("rotation: {} -> {}", r.join(", "), dir.display()))
+        Ok(format!("{} -> {}", r.join(", "), dir.display()))
     }
 }
 

@@ -325,7 +325,9 @@ impl AnalysisConfig {
     /// Check every range; the error names the field and the allowed range.
     pub fn validate(&self) -> Result<(), AnalysisConfigError> {
         let s = &self.slabs;
-        positive("slabs.bin_dy", s.bin_dy)?;
+        if !(s.bin_dy.is_finite() && (0.01..=100.0).contains(&s.bin_dy)) {
+            return Err(range("slabs.bin_dy", s.bin_dy, "[0.01, 100] d"));
+        }
         finite("slabs.y_min", s.y_min)?;
         let a = &self.averaging;
         if a.t_start.is_nan() || a.t_start == f64::INFINITY {
@@ -351,6 +353,16 @@ impl AnalysisConfig {
         let m = &self.msd;
         positive("msd.sample_interval", m.sample_interval)?;
         positive("msd.max_lag_time", m.max_lag_time)?;
+        if m.max_lag_time / m.sample_interval > 1e5 {
+            return Err(range(
+                "msd.max_lag_time",
+                m.max_lag_time,
+                &format!(
+                    "at most 1e5 x msd.sample_interval = {} (lags kept in memory)",
+                    1e5 * m.sample_interval
+                ),
+            ));
+        }
         if m.origin_every == 0 {
             return Err(range("msd.origin_every", 0, "integers >= 1"));
         }
@@ -446,7 +458,7 @@ mod tests {
     fn errors_name_the_field() {
         let e = AnalysisConfig::from_toml("[slabs]\nbin_dy = -1.0\n").unwrap_err();
         assert!(e.to_string().contains("slabs.bin_dy"), "{e}");
-        assert!(e.to_string().contains("> 0"), "{e}");
+        assert!(e.to_string().contains("[0.01, 100]"), "{e}");
         let e = AnalysisConfig::from_toml("[averaging]\ndense_lo = 0.9\n").unwrap_err();
         assert!(e.to_string().contains("averaging.dense_hi"), "{e}");
         let e = AnalysisConfig::from_toml("[msd]\nlag_window = [1.0, 50.0]\n").unwrap_err();

@@ -1270,8 +1270,13 @@ impl fmt::Display for Info {
         match (self.steps, self.times) {
             (Some((s0, s1)), Some((t0, t1))) => writeln!(
                 f,
-                "duration:    {:.6} tau (t = {t0} .. {t1}, steps {s0} .. {s1}; {} frames; dt = {}, sample every {} steps)",
-                self.duration, self.frames, self.dt, self.sample_every
+                "duration:    {} tau (t = {} .. {}, steps {s0} .. {s1}; {} frames; dt = {}, sample every {} steps)",
+                crate::run::fmt_time(self.duration),
+                crate::run::fmt_time(t0),
+                crate::run::fmt_time(t1),
+                self.frames,
+                self.dt,
+                self.sample_every
             )?,
             _ => writeln!(f, "duration:    no frames (dt = {})", self.dt)?,
         }
