@@ -342,8 +342,9 @@ pub fn fnv1a(text: &str) -> u64 {
 
 /// Version of the engine's trajectory bits: bump it whenever a change alters trajectories by
 /// design (a contact-law or integrator change), so that no cached base poured by an older engine
-/// is reused.
-pub const ENGINE_BITS_VERSION: u32 = 2;
+/// is reused, and no checkpoint of an older engine is continued. 3: transcendental functions from
+/// the `libm` crate instead of the platform's C library.
+pub const ENGINE_BITS_VERSION: u32 = 3;
 
 /// Magic and format version at the head of a base cache file.
 const BASE_MAGIC: &[u8; 8] = b"GFBASE02";

@@ -72,7 +72,7 @@ pub fn symmetric_top_rotation(q: [f64; 4], l: V3, inv_inertia: &V3, k: usize, h:
         [cos, a[0], a[1], a[2]]
     } else {
         let ln = ln2.sqrt();
-        let (s, c) = (c0 * ln).sin_cos();
+        let (s, c) = libm::sincos(c0 * ln);
         let a = vec3::scale(l, s / ln);
         [c, a[0], a[1], a[2]]
     };

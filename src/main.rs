@@ -79,7 +79,9 @@ enum Cmd {
     Shapes,
     /// Feed a recording through the analysis consumers again (offline), writing into --out.
     Replay {
+        /// The recording (trajectory.mcap) to feed through the analyses.
         recording: PathBuf,
+        /// Output directory; the analyses go to OUT/analysis/ (must be absent or empty).
         #[arg(long)]
         out: PathBuf,
         /// A TOML file whose [analysis] section replaces the recorded run's.
@@ -87,9 +89,15 @@ enum Cmd {
         analysis: Option<PathBuf>,
     },
     /// Describe a recording: duration, frames, bodies, species, topics, sizes, completeness.
-    Info { recording: PathBuf },
+    Info {
+        /// The recording (.mcap) to summarise.
+        recording: PathBuf,
+    },
     /// Check a configuration file and print the resolved configuration.
-    Check { config: PathBuf },
+    Check {
+        /// The TOML configuration file.
+        config: PathBuf,
+    },
     /// Run one case of the paper end to end (preparation, steady state, segregation dynamics)
     /// and write its report; the same command again resumes an interrupted study.
     Study {
@@ -174,6 +182,7 @@ enum Cmd {
     },
     /// Run the jobs of a sweep file (see README "Sweeps"), restartable.
     Sweep {
+        /// The sweep file (TOML with [[run]] and [[study]] tables; see examples/sweeps/).
         file: PathBuf,
         /// Jobs at once (default: the file's, else cores / threads per run).
         #[arg(long)]
@@ -193,6 +202,7 @@ enum Cmd {
     },
     /// Collect study reports and runs of DIRs (and their subdirectories) into a table and figures.
     Collect {
+        /// Study or run directories, searched with their subdirectories.
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
         /// Output directory (must be absent or empty).
@@ -249,6 +259,7 @@ struct Interrupted {
 }
 
 fn main() -> std::process::ExitCode {
+    quiet_on_closed_pipe();
     let cli = Cli::parse();
     let threads = match &cli.cmd {
         Cmd::Run { threads, .. } | Cmd::Tune { threads, .. } => *threads,
@@ -265,6 +276,24 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::from(exit_code(&e))
         }
     }
+}
+
+/// `granflow info a.mcap | head -1`: when the reader of stdout goes away, stop quietly with the
+/// shell's code for SIGPIPE (as `cat` does), instead of a panic about printing.
+fn quiet_on_closed_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.contains("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default(info)
+    }));
 }
 
 /// The exit code of an error: interrupted, bad input, or another failure.

@@ -62,7 +62,7 @@ impl Rng {
     pub fn normal(&mut self) -> f64 {
         let u1 = 1.0 - self.uniform();
         let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+        (-2.0 * libm::log(u1)).sqrt() * libm::cos(2.0 * std::f64::consts::PI * u2)
     }
 
     /// A uniformly distributed random unit quaternion (w, x, y, z) (Shoemake 1992).
@@ -72,7 +72,12 @@ impl Rng {
         let u3 = 2.0 * std::f64::consts::PI * self.uniform();
         let a = (1.0 - u1).sqrt();
         let b = u1.sqrt();
-        [b * u3.cos(), a * u2.sin(), a * u2.cos(), b * u3.sin()]
+        [
+            b * libm::cos(u3),
+            a * libm::sin(u2),
+            a * libm::cos(u2),
+            b * libm::sin(u3),
+        ]
     }
 
     /// Fisher–Yates shuffle.

@@ -742,7 +742,7 @@ fn gauss_legendre() -> &'static [(f64, f64)] {
         };
         (0..n)
             .map(|i| {
-                let mut x = (PI * (i as f64 + 0.75) / (n as f64 + 0.5)).cos();
+                let mut x = libm::cos(PI * (i as f64 + 0.75) / (n as f64 + 0.5));
                 for _ in 0..10 {
                     let (p, dp) = legendre(x);
                     x -= p / dp;
@@ -948,8 +948,8 @@ impl Integrator<'_> {
         let mut acc = [0.0; 10];
         for &(x, w) in gauss_legendre() {
             let phase = 0.5 * PI * (uc + uh * x);
-            let z = mid + half * phase.sin();
-            let jacobian = half * 0.5 * PI * phase.cos() * uh * w;
+            let z = mid + half * libm::sin(phase);
+            let jacobian = half * 0.5 * PI * libm::cos(phase) * uh * w;
             let f = self.slice(z);
             add_into(&mut acc, &f, jacobian);
         }
@@ -1057,8 +1057,8 @@ fn covered_arcs(discs: &[Disc], i: usize, cover: &mut Vec<(f64, f64)>) -> bool {
         let heron = (sum + dist) * (sum - dist) * ((dist + spread) * (dist - spread));
         let h = heron.max(0.0).sqrt() / (2.0 * dist);
         let t = (dist * dist + rho2_diff) / (2.0 * dist);
-        let half = h.atan2(t);
-        let mut start = (dy.atan2(dx) - half).rem_euclid(TAU);
+        let half = libm::atan2(h, t);
+        let mut start = (libm::atan2(dy, dx) - half).rem_euclid(TAU);
         if start >= TAU {
             start -= TAU;
         }
@@ -1130,7 +1130,7 @@ struct TrigIntegrals {
 impl TrigIntegrals {
     fn new(t0: f64, t1: f64) -> Self {
         let anti = |t: f64| {
-            let (s, c) = t.sin_cos();
+            let (s, c) = libm::sincos(t);
             [
                 t,
                 s,

@@ -162,7 +162,7 @@ impl Solver {
         }
         let b = cfg.chute.angle_deg.to_radians();
         let g = cfg.chute.gravity;
-        let gravity = [g * b.sin(), -g * b.cos(), 0.0];
+        let gravity = [g * libm::sin(b), -g * libm::cos(b), 0.0];
         let np = st.nlist.n_pairs();
         let frozen = frozen_list(&st.sys);
         assert_species_in_table(&st.sys, &damping);

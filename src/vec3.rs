@@ -110,7 +110,7 @@ pub fn sinc_cos_sq(t: f64) -> (f64, f64) {
 
 /// (sin x, cos x). The rotation angles of one time step are small (|ω| dt ≪ 1): those take
 /// [`sinc_cos_sq`] (plain IEEE arithmetic, so the same bits on every platform), larger ones the
-/// C library.
+/// `libm` crate (pure Rust: the same bits on every platform too, unlike the C library).
 #[inline(always)]
 pub fn sin_cos(x: f64) -> (f64, f64) {
     let t = x * x;
@@ -118,7 +118,7 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
         let (sinc, cos) = sinc_cos_sq(t);
         (x * sinc, cos)
     } else {
-        x.sin_cos()
+        libm::sincos(x)
     }
 }
 

@@ -163,3 +163,32 @@ fn interrupted_run_leaves_a_complete_recording_and_a_checkpoint() {
     assert_eq!(st.step, 1300);
     assert_eq!(c, cfg);
 }
+
+/// The size printed before a run ("about N MB") is within 40 % of the file that the default run
+/// (bumpy base, 800 spheres, 5 time units) writes. (zstd's ratio depends on the flow: 0.26 for
+/// the first time unit of a collapsing lattice, 0.38 for the whole default run, 0.59 for a
+/// full-depth SS4 flow sampled every 0.5; the estimate assumes 0.5.)
+#[test]
+fn recording_size_estimate_matches_a_real_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let mut cfg = Config::default();
+    cfg.chute.base_cache = common::test_cache(dir.path());
+    let opts = RunOptions {
+        out: out.clone(),
+        ..Default::default()
+    };
+    prepare_out(&out, false).unwrap();
+    let mut solver = make_solver(Some(cfg.clone()), &opts).unwrap();
+    let est = granflow::publish::recording_estimate(&solver) as f64;
+    let mut publisher = FramePublisher::new(run_consumers(&cfg, &out, 0), cfg.run.sample_every);
+    run_solver(&mut solver, &opts, &mut publisher).unwrap();
+    let actual = std::fs::metadata(out.join("trajectory.mcap"))
+        .unwrap()
+        .len() as f64;
+    let ratio = est / actual;
+    assert!(
+        (0.7..1.4).contains(&ratio),
+        "estimate {est} bytes, actual {actual}"
+    );
+}

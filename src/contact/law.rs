@@ -40,13 +40,14 @@ impl LawParams {
 /// The normal damping rate γ_n(e) [√(g/d)] that gives restitution `e` for a pair of effective
 /// mass `m_eff` (physics.md §1.2): γ_n = 2√(k_n/m_eff)(−ln e)/√(π² + ln² e).
 pub fn gamma_for_restitution(kn: f64, m_eff: f64, e: f64) -> f64 {
-    let le = e.ln();
-    2.0 * (kn / m_eff).sqrt() * (-le) / (std::f64::consts::PI.powi(2) + le * le).sqrt()
+    let le = libm::log(e);
+    2.0 * (kn / m_eff).sqrt() * (-le)
+        / (std::f64::consts::PI * std::f64::consts::PI + le * le).sqrt()
 }
 
 /// The restitution of a linear spring-dashpot pair: e = exp(−π γ/√(4k/m − γ²)).
 pub fn restitution_for_gamma(kn: f64, m_eff: f64, gamma: f64) -> f64 {
-    (-std::f64::consts::PI * gamma / (4.0 * kn / m_eff - gamma * gamma).sqrt()).exp()
+    libm::exp(-std::f64::consts::PI * gamma / (4.0 * kn / m_eff - gamma * gamma).sqrt())
 }
 
 /// The duration of a binary contact t_c = π/√(k_n/m_eff − γ_n²/4) [√(d/g)].

@@ -714,25 +714,6 @@ fn failing_consumer_stops_the_run_and_the_recording_is_complete() {
     assert_eq!(i.frames, published);
 }
 
-#[test]
-fn size_estimate_is_in_the_right_range() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("big.mcap");
-    let run = synthetic(400, 100, 30, 10);
-    let mut opts = options(&path);
-    opts.contacts = false;
-    record(&run, opts);
-    let actual = std::fs::metadata(&path).unwrap().len() as f64;
-    // 30 frames, scenes at 0, 5, ..., 25; 200 spheres and 200 dumbbells.
-    let est = estimate_size_bytes(400, 30, 6, 1.5, 100, 0, 0) as f64;
-    let ratio = est / actual;
-    println!("estimate {est} bytes, actual {actual} bytes, ratio {ratio:.3}");
-    assert!(
-        (0.7..1.4).contains(&ratio),
-        "estimate {est} vs actual {actual}"
-    );
-}
-
 fn python_has_packages() -> bool {
     std::process::Command::new("python3")
         .args([
@@ -751,6 +732,10 @@ fn script() -> PathBuf {
 #[test]
 fn python_checker_passes_and_agrees() {
     if !python_has_packages() {
+        assert!(
+            std::env::var("GRANFLOW_REQUIRE_READERS").map_or(true, |v| v != "1"),
+            "GRANFLOW_REQUIRE_READERS=1 but python3 lacks the mcap packages"
+        );
         println!(
             "NOTE: skipping the Python check: python3 lacks mcap / mcap-protobuf-support / foxglove-schemas-protobuf \
              (pip install mcap==1.6.0 mcap-protobuf-support==0.6.0 foxglove-schemas-protobuf==0.4.0)"

@@ -76,10 +76,14 @@ pub fn estimate_size_bytes(
     // Message record (31) + message index entry (16).
     const PER_MESSAGE: f64 = 47.0;
     let fixed = 2.0 * (3.0 * proto::FILE_DESCRIPTOR_SET.len() as f64 + 5_500.0) + 4_000.0;
-    let frames =
-        n_frames as f64 * (n_bodies as f64 * FRAME_BYTES_PER_BODY * 0.75 + 60.0 + PER_MESSAGE);
+    // zstd ratios measured on real recordings: 0.38 for the default run (frames every 0.01 time
+    // units, much alike), 0.59 for a full-depth SS4 run (every 0.5); 0.5 and 0.45 sit between.
+    const FRAME_RATIO: f64 = 0.5;
+    const VIZ_RATIO: f64 = 0.45;
+    let frames = n_frames as f64
+        * (n_bodies as f64 * FRAME_BYTES_PER_BODY * FRAME_RATIO + 60.0 + PER_MESSAGE);
     let spheres = n_bodies as f64 * spheres_per_body + n_base_spheres as f64;
-    let viz = viz_frames as f64 * (spheres * SPHERE_BYTES * 0.5 + 200.0 + PER_MESSAGE);
+    let viz = viz_frames as f64 * (spheres * SPHERE_BYTES * VIZ_RATIO + 200.0 + PER_MESSAGE);
     let contacts = contact_records as f64
         * (contacts_per_record as f64 * CONTACT_BYTES * 0.8 + 30.0 + PER_MESSAGE);
     let payload = frames + viz + contacts;
