@@ -1,5 +1,5 @@
-//! Benchmark decks: the very states LAMMPS was timed in (`../shared/reference/lammps/data/`), with
-//! the peers' fixed γ_n, and a poured mixture (`ev2`), built once and cached.
+//! Benchmark decks: the very states LAMMPS was timed in (`tools/lammps/data/`, built into the
+//! binary), with the peers' fixed γ_n, and a poured mixture (`ev2`), built once and cached.
 
 use crate::checkpoint;
 use crate::config::{BaseKind, Config, DampingMode, InitMode, SpeciesConfig};
@@ -40,30 +40,52 @@ pub struct BenchResult {
     pub damping: String,
 }
 
-/// Find the peers' data directory: `--data`, `$GRANFLOW_LAMMPS_DATA`, or `shared/reference/lammps/data`
-/// in the current directory or one of its ancestors (also as a sibling `shared/`).
-pub fn find_data_dir(explicit: Option<&Path>) -> Option<PathBuf> {
+/// The benchmark states, in the repository as `tools/lammps/data/*.data.zst` and built into the
+/// binary, so that `granflow bench` needs no flag and no checkout: (file name, zstd bytes).
+const BENCH_DATA: [(&str, &[u8]); 4] = [
+    (
+        "base.data",
+        include_bytes!("../tools/lammps/data/base.data.zst"),
+    ),
+    (
+        "base_L10.data",
+        include_bytes!("../tools/lammps/data/base_L10.data.zst"),
+    ),
+    (
+        "spheres_poured.data",
+        include_bytes!("../tools/lammps/data/spheres_poured.data.zst"),
+    ),
+    (
+        "dumbbells_poured.data",
+        include_bytes!("../tools/lammps/data/dumbbells_poured.data.zst"),
+    ),
+];
+
+/// The directory of the benchmark's LAMMPS data files: `explicit` (`--data`), else the built-in
+/// states written once into `cache/bench-data/`.
+pub fn data_dir(explicit: Option<&Path>, cache: &Path) -> Result<PathBuf, RunError> {
     if let Some(p) = explicit {
-        return Some(p.to_path_buf());
+        return Ok(p.to_path_buf());
     }
-    if let Ok(p) = std::env::var("GRANFLOW_LAMMPS_DATA") {
-        return Some(PathBuf::from(p));
-    }
-    let mut dir = std::env::current_dir().ok()?;
-    loop {
-        for cand in [
-            "shared/reference/lammps/data",
-            "../shared/reference/lammps/data",
-        ] {
-            let p = dir.join(cand);
-            if p.join("base.data").exists() {
-                return Some(p);
-            }
+    let dir = cache.join("bench-data");
+    let err = |p: &Path, e: std::io::Error| RunError::Output {
+        path: p.display().to_string(),
+        msg: e.to_string(),
+    };
+    std::fs::create_dir_all(&dir).map_err(|e| err(&dir, e))?;
+    for (name, zst) in BENCH_DATA {
+        let path = dir.join(name);
+        if path.exists() {
+            continue;
         }
-        if !dir.pop() {
-            return None;
-        }
+        let text = zstd::decode_all(zst).map_err(|e| err(&path, e))?;
+        // one temporary name per process: two benches may start at once
+        let tmp = dir.join(format!("{name}.tmp-{}", std::process::id()));
+        std::fs::write(&tmp, text)
+            .and_then(|_| std::fs::rename(&tmp, &path))
+            .map_err(|e| err(&path, e))?;
     }
+    Ok(dir)
 }
 
 /// The configuration of a deck (the peers' contact parameters: fixed γ_n = 51.4275, skin 0.2).

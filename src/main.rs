@@ -56,7 +56,8 @@ enum Cmd {
         steps: u64,
         #[arg(long, default_value_t = 1_000)]
         warmup: u64,
-        /// Directory of the peers' LAMMPS data files (default: shared/reference/lammps/data found upwards).
+        /// Directory of LAMMPS data files to use instead of the built-in states
+        /// (tools/lammps/data/*.data.zst, decompressed once into CACHE/bench-data/).
         #[arg(long)]
         data: Option<PathBuf>,
         /// Also record every 100 steps and run the analyses, into this (new) directory, to
@@ -448,9 +449,7 @@ fn command(cli: Cli) -> Result<()> {
             skin,
             record,
         } => {
-            let data = granflow::bench::find_data_dir(data.as_deref()).context(
-                "cannot find the peers' data directory shared/reference/lammps/data; pass --data DIR",
-            )?;
+            let data = granflow::bench::data_dir(data.as_deref(), &cache)?;
             let mut solver = granflow::bench::deck_solver(&deck, &data, &cache, skin)?;
             let r = match &record {
                 None => granflow::bench::bench(&deck, &mut solver, warmup, steps, None)?,

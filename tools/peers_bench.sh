@@ -1,24 +1,26 @@
 #!/usr/bin/env bash
 # Side-by-side throughput of granflow and LAMMPS on the same states, in one sitting.
-# Needs: `apt-get install -y lammps` (OpenMPI comes with it), a release build of granflow, and the
-# peers' reference directory (../shared/reference/lammps by default). Run it alone on the machine.
-# Usage: bash tools/peers_bench.sh [STEPS] [REPEATS] [REFDIR]
+# Needs: `apt-get install -y lammps zstd` (OpenMPI comes with LAMMPS) and a release build of
+# granflow. The states are the repository's tools/lammps/data/*.data.zst, the LAMMPS deck is
+# tools/lammps/in.bench. Run it alone on the machine.
+# Usage: bash tools/peers_bench.sh [STEPS] [REPEATS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 STEPS=${1:-5000}
 REPS=${2:-3}
-REF=${3:-../shared/reference/lammps}
-DATA="$REF/data"
 GF=./target/release/granflow
 MPI="mpirun --allow-run-as-root --bind-to core"
 TMP=$(mktemp -d)
+DATA="$TMP/data"
+mkdir -p "$DATA"
+for f in tools/lammps/data/*.data.zst; do zstd -q -d -o "$DATA/$(basename "$f" .zst)" "$f"; done
 printf "engine,deck,procs,rep,steps,wall_s,body_steps_per_s\n"
 for rep in $(seq 1 "$REPS"); do
   for np in 1 2; do
     for deck in spheres dumbbells; do
-      # LAMMPS: the peers' own deck, started from the timed state, STEPS steps ("Loop time").
-      $MPI -np "$np" lmp -in "$REF/in.chute_$deck" -var mode pour -var init "$DATA/${deck}_poured.data" \
-        -var nrun "$STEPS" -var rout "$TMP/r.restart" -log "$TMP/lmp.log" -screen none
+      # LAMMPS: granflow's deck, started from the timed state, STEPS steps ("Loop time").
+      $MPI -np "$np" lmp -in tools/lammps/in.bench -var shape "$deck" -var data "$DATA/${deck}_poured.data" \
+        -var nrun "$STEPS" -log "$TMP/lmp.log" -screen none
       loop=$(grep -m1 "^Loop time" "$TMP/lmp.log" | awk '{print $4}')
       nb=$([ "$deck" = spheres ] && echo 11760 || echo 5880)
       python3 -c "print('lammps,$deck,$np,$rep,$STEPS,%.3f,%.0f' % ($loop, $nb*$STEPS/$loop))"

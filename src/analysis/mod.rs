@@ -5,6 +5,7 @@ pub mod centroid;
 pub mod common;
 pub mod diffusivity;
 pub mod fit;
+pub mod flow_state;
 pub mod msd;
 pub mod profiles;
 pub mod rheology;
