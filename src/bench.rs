@@ -150,8 +150,8 @@ pub fn deck_solver(
     cfg.validate()?;
     if deck == "ev2" {
         let dir = cache.join("bench-ev2");
-        if dir.join("state.bin").exists() {
-            let (mut c, mut st) = checkpoint::load(&dir)?;
+        // a cached deck of another checkpoint format or engine version is poured again
+        if let Ok((mut c, mut st)) = checkpoint::load(&dir) {
             if let Some(s) = skin {
                 c.neighbor.skin = s;
                 st.nlist.skin = s;

@@ -447,7 +447,11 @@ impl Config {
         let data = Path::new(&cfg.init.data_file);
         if !cfg.init.data_file.is_empty() && data.is_relative() {
             if let Some(dir) = path.parent() {
-                cfg.init.data_file = dir.join(data).display().to_string();
+                // absolute, so that the configs written from this one (a run's config.toml, a
+                // sweep's job files) name the same file wherever they are read from
+                let joined = dir.join(data);
+                let full = std::path::absolute(&joined).unwrap_or(joined);
+                cfg.init.data_file = full.display().to_string();
             }
         }
         Ok(cfg)
@@ -463,8 +467,19 @@ impl Config {
         (self.run.duration / self.run.dt).round() as u64
     }
 
-    /// Check every field's range. The message names the field and the allowed range.
+    /// Check every field's range, and that a data file it needs exists. The message names the
+    /// field and the allowed range.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.validate_with(true)
+    }
+
+    /// [`Config::validate`] without the data-file check: for a resumed run, which reads its
+    /// state from the checkpoint, not from the data file (which may have moved since).
+    pub fn validate_resumed(&self) -> Result<(), ConfigError> {
+        self.validate_with(false)
+    }
+
+    fn validate_with(&self, files: bool) -> Result<(), ConfigError> {
         let r = &self.run;
         pos("run.dt", r.dt)?;
         if !(r.duration.is_finite() && r.duration >= 0.0) {
@@ -602,7 +617,7 @@ impl Config {
                     .into(),
             ));
         }
-        if needs_file && !Path::new(&i.data_file).is_file() {
+        if files && needs_file && !Path::new(&i.data_file).is_file() {
             return Err(ConfigError::Invalid(format!(
                 "init.data_file = {:?}: no such file (a relative path is taken from the config \
                  file's folder)",

@@ -35,7 +35,9 @@ impl RunError {
     /// directory refused), not a failure while running.
     pub fn is_bad_input(&self) -> bool {
         match self {
-            RunError::Config(_) | RunError::Checkpoint(_) | RunError::Refused { .. } => true,
+            RunError::Config(_) | RunError::Refused { .. } => true,
+            // a checkpoint refused when read; not a failure to write one
+            RunError::Checkpoint(c) => !matches!(c, CheckpointError::Io { .. }),
             RunError::Chute(c) => !matches!(c, ChuteError::Solver(_) | ChuteError::Cache { .. }),
             _ => false,
         }
@@ -232,6 +234,18 @@ fn check_run_config(out: &Path, ck: &Config) -> Result<(), RunError> {
     ))
 }
 
+/// Write `text` to `path` through a temporary file and a rename, unless the file holds it already
+/// (a kill while writing then never leaves a torn config.toml).
+fn write_if_changed(path: &Path, text: &str) -> Result<(), RunError> {
+    if std::fs::read_to_string(path).is_ok_and(|t| t == text) {
+        return Ok(());
+    }
+    let tmp = path.with_extension("toml.tmp");
+    std::fs::write(&tmp, text)
+        .and_then(|_| std::fs::rename(&tmp, path))
+        .map_err(|e| out_err(path, e))
+}
+
 /// Drop the rows of `energy.csv` past `step` (written after the checkpoint a resumed run starts
 /// from, by a run that was killed), so that a resumed run never repeats a row.
 fn truncate_thermo(path: &Path, step: u64) -> Result<(), RunError> {
@@ -261,8 +275,14 @@ fn truncate_thermo(path: &Path, step: u64) -> Result<(), RunError> {
 pub fn make_solver(cfg: Option<Config>, opts: &RunOptions) -> Result<Solver, RunError> {
     if opts.resume {
         let (cfg, state) = checkpoint::load(&opts.out.join("checkpoint"))?;
-        cfg.validate()?;
+        cfg.validate_resumed()?;
         check_run_config(&opts.out, &cfg)?;
+        if state.step == 0 {
+            // killed before its first step's outputs were complete: start again exactly as the
+            // run started (the same frame 0, with its contact stresses, as an uninterrupted run)
+            let sys = chute::build_system(&cfg)?;
+            return Ok(Solver::new(cfg, sys)?);
+        }
         return Ok(Solver::from_state(cfg, state)?);
     }
     let cfg = cfg.unwrap_or_default();
@@ -280,7 +300,7 @@ pub fn run_solver(
 ) -> Result<RunSummary, RunError> {
     let out = &opts.out;
     let cfg = solver.cfg.clone();
-    std::fs::write(out.join("config.toml"), cfg.to_toml()).map_err(|e| out_err(out, e))?;
+    write_if_changed(&out.join("config.toml"), &cfg.to_toml())?;
     let total = cfg.steps();
     let start_step = solver.step_count();
     let thermo_path = out.join("energy.csv");
@@ -311,6 +331,7 @@ pub fn run_solver(
     }
     let mut last_ck = Instant::now();
     let wall_ck = cfg.run.checkpoint_wall_s;
+    let mut step_failed = false;
     if result.is_ok() {
         while solver.step_count() < total {
             if let Some(flag) = opts.interrupt.as_ref().filter(|_| solver.is_synced()) {
@@ -348,6 +369,7 @@ pub fn run_solver(
                 solver.step_fused()
             };
             if let Err(e) = stepped {
+                step_failed = true;
                 result = Err(e.into());
                 break;
             }
@@ -385,6 +407,8 @@ pub fn run_solver(
                 || (cfg.run.checkpoint_every > 0 && step.is_multiple_of(cfg.run.checkpoint_every))
             {
                 solver.sync_bodies();
+                // the rows up to the checkpoint reach the disk before it does
+                let _ = thermo.sync_data();
                 if let Err(e) = checkpoint::save(&ck_dir, &cfg, &solver.st) {
                     result = Err(e.into());
                     break;
@@ -400,9 +424,15 @@ pub fn run_solver(
         p.finish(solver.step_count());
     }
     let wall = t0.elapsed().as_secs_f64();
-    // Always leave a restartable checkpoint and finalised outputs.
+    // Always leave a restartable checkpoint and finalised outputs; after a failed step (a
+    // blow-up, an escaped body) the last good checkpoint stays, not the half-done state.
     solver.sync_bodies();
-    let ck = checkpoint::save(&ck_dir, &cfg, &solver.st);
+    let _ = thermo.sync_data();
+    let ck = if step_failed {
+        Ok(())
+    } else {
+        checkpoint::save(&ck_dir, &cfg, &solver.st)
+    };
     let fin = observer.finish(solver);
     thermo.flush().map_err(|e| out_err(&thermo_path, e))?;
     result?;

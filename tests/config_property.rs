@@ -95,10 +95,18 @@ fn trial_values(integer: bool, rng: &mut Rng) -> Vec<Value> {
 }
 
 /// Whether a refusal names the field (`species[1].lambda`, `run.dt`, `analysis.slabs.bin_dy`),
-/// or, for a limit that joins two fields (a density that makes `run.dt` too long for the contact
-/// time, a diameter too large for `chute.lx`), the other field with the relation.
+/// or, for one of the limits that join two fields, the other field with the relation: the time
+/// step against the contact time (set by stiffness, sizes, densities), the box against the
+/// largest body, the MSD lags against each other, and the lattice against its height.
 fn field_named(msg: &str, path: &str) -> bool {
-    msg.contains(path) || msg.contains("config field `")
+    const JOINT: [&str; 5] = [
+        "`run.dt` = 0.0001 is out of range: allowed (0, ",
+        "(at least 3 x the largest body size + skin)",
+        "`analysis.msd.lag_window[1]`",
+        "`analysis.msd.max_lag_time`",
+        "more bodies than fit",
+    ];
+    msg.contains(path) || JOINT.iter().any(|j| msg.contains(j))
 }
 
 #[test]

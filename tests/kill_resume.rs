@@ -87,10 +87,7 @@ fn killed_at_random_moments_and_resumed_gives_the_uninterrupted_bits() {
         let mut kills = 0;
         loop {
             // wait until a checkpoint exists (the first is written at step 0), then a random delay
-            let t0 = Instant::now();
-            while !out.join("checkpoint/state.bin").exists() && t0.elapsed().as_secs() < 60 {
-                std::thread::sleep(Duration::from_millis(5));
-            }
+            wait_for_checkpoint(&out);
             std::thread::sleep(Duration::from_millis(rng.range(0.0, 400.0) as u64));
             let finished = child.try_wait().unwrap().is_some();
             if finished || kills == 3 {
@@ -104,6 +101,10 @@ fn killed_at_random_moments_and_resumed_gives_the_uninterrupted_bits() {
             child.kill().unwrap(); // SIGKILL
             child.wait().unwrap();
             kills += 1;
+            let done = granflow::run::RunStatus::read(&out).is_some_and(|s| s.complete);
+            if done {
+                break; // it finished between the check and the kill
+            }
             child = start(&["run", "--resume", o]);
         }
         eprintln!("trial {trial}: {kills} kills");
@@ -123,18 +124,26 @@ fn killed_at_random_moments_and_resumed_gives_the_uninterrupted_bits() {
         let frames = replayed_frames(&out);
         let mut k = 0;
         for (step, bytes) in &frames {
-            while reference[k].0 < *step {
+            while k < reference.len() && reference[k].0 < *step {
                 k += 1;
             }
-            assert_eq!(
-                reference[k].0, *step,
+            assert!(
+                k < reference.len() && reference[k].0 == *step,
                 "trial {trial}: step {step} twice or out of order"
             );
             assert!(
                 &reference[k].1 == bytes,
                 "trial {trial}: frame at step {step} differs"
             );
+            k += 1;
         }
+        // frames lost between a segment's last flush and its checkpoint are the only gaps
+        assert!(
+            frames.len() + 60 * kills >= reference.len(),
+            "trial {trial}: {} of {} frames",
+            frames.len(),
+            reference.len()
+        );
         assert_eq!(frames.last().unwrap().0, 80_000);
         // a complete run refuses --resume, with a clear word, and leaves its files alone
         let before = std::fs::read(out.join("energy.csv")).unwrap();
@@ -147,17 +156,39 @@ fn killed_at_random_moments_and_resumed_gives_the_uninterrupted_bits() {
     }
 }
 
+/// Start a new run of [`config`] into `out` and wait until its first checkpoint exists.
+fn start_new_run(dir: &Path, out: &Path) -> Child {
+    let cfg = config(dir);
+    let child = start(&[
+        "run",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    wait_for_checkpoint(out);
+    child
+}
+
+/// Wait (at most a minute) until `out` has a checkpoint.
+fn wait_for_checkpoint(out: &Path) {
+    let t0 = Instant::now();
+    while !out.join("checkpoint/state.bin").exists() {
+        assert!(
+            t0.elapsed().as_secs() < 60,
+            "no checkpoint in {}",
+            out.display()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 #[test]
 fn sigterm_finishes_the_recording_and_checkpoints() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path());
     let out = dir.path().join("term");
     let o = out.to_str().unwrap();
-    let mut child = start(&["run", "--config", cfg.to_str().unwrap(), "--out", o]);
-    let t0 = Instant::now();
-    while !out.join("checkpoint/state.bin").exists() && t0.elapsed().as_secs() < 60 {
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    let mut child = start_new_run(dir.path(), &out);
     std::thread::sleep(Duration::from_millis(300));
     let pid = child.id().to_string();
     assert!(Command::new("kill")
@@ -184,14 +215,9 @@ fn sigterm_finishes_the_recording_and_checkpoints() {
 #[test]
 fn an_edited_run_config_is_refused_on_resume() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path());
     let out = dir.path().join("edited");
     let o = out.to_str().unwrap();
-    let mut child = start(&["run", "--config", cfg.to_str().unwrap(), "--out", o]);
-    let t0 = Instant::now();
-    while !out.join("checkpoint/state.bin").exists() && t0.elapsed().as_secs() < 60 {
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    let mut child = start_new_run(dir.path(), &out);
     child.kill().unwrap();
     child.wait().unwrap();
     let path = out.join("config.toml");
@@ -204,4 +230,38 @@ fn an_edited_run_config_is_refused_on_resume() {
         msg.contains("differs from checkpoint/config.toml") && msg.contains("angle_deg"),
         "{msg}"
     );
+}
+
+/// Killed right after its first checkpoint (step 0), a run resumed from it starts again exactly
+/// as it started: frame 0 carries the same contact stresses as an uninterrupted run's.
+#[test]
+fn killed_at_its_first_checkpoint_resumes_to_the_same_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let whole = dir.path().join("whole");
+    let st = exe()
+        .args(["run", "--config", cfg.to_str().unwrap(), "--out"])
+        .arg(&whole)
+        .args(["--threads", "1", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(st.status.success());
+    let out = dir.path().join("early");
+    let mut child = start_new_run(dir.path(), &out);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let (_, state) = granflow::checkpoint::load(&out.join("checkpoint")).unwrap();
+    assert!(state.step <= 4000, "killed at step {}", state.step);
+    let o = out.to_str().unwrap();
+    let r = exe()
+        .args(["run", "--resume", o, "--threads", "1", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let (a, b) = (replayed_frames(&whole), replayed_frames(&out));
+    assert!(a[0] == b[0], "frame 0 differs");
+    assert_eq!(b.last().unwrap().0, 80_000);
+    let same =
+        |f: &str| std::fs::read(whole.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap();
+    assert!(same("checkpoint/state.bin") && same("energy.csv"));
 }

@@ -91,6 +91,11 @@ pub fn arrest_time(
     n_bodies: usize,
     s: &ArrestSettings,
 ) -> Option<f64> {
+    let n = t
+        .len()
+        .min(ke.len())
+        .min(vx.map_or(usize::MAX, <[f64]>::len));
+    let t = &t[..n];
     let still = |k: usize| {
         ke[k] <= s.ke_per_body * n_bodies as f64 && vx.is_none_or(|v| v[k].abs() <= s.vx)
     };
@@ -252,7 +257,7 @@ fn compare_windows(
             }
         }
         let (change, se) = line_change(&x, &y);
-        if change.abs() > (s.z * se).max(floor) {
+        if !(change.is_finite() && se.is_finite()) || change.abs() > (s.z * se).max(floor) {
             return None;
         }
         out.push(WindowPair {
