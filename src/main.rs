@@ -80,7 +80,9 @@ enum Cmd {
     Shapes,
     /// Feed a recording through the analysis consumers again (offline), writing into --out.
     Replay {
-        /// The recording (trajectory.mcap) to feed through the analyses.
+        /// The recording (trajectory.mcap) to feed through the analyses, or a run directory: then
+        /// every segment of a resumed run (trajectory.mcap, trajectory-from-STEP.mcap, ...) in
+        /// order, as one stream.
         recording: PathBuf,
         /// Output directory; the analyses go to OUT/analysis/ (must be absent or empty).
         #[arg(long)]
@@ -476,7 +478,13 @@ fn command(cli: Cli) -> Result<()> {
             analysis,
         } => {
             run::prepare_out(&out, false)?;
-            let rec = granflow::record::open(&recording)?;
+            // a run directory: all its segments (a resumed run) as one stream
+            let (paths, from) = if recording.is_dir() {
+                granflow::study::protocol::recording_segments(&recording)
+            } else {
+                (vec![recording.clone()], vec![])
+            };
+            let rec = granflow::record::open(&paths[0])?;
             let mut cfg = Config::from_toml(&rec.header().config_toml)
                 .context("the recording's embedded configuration")?;
             if let Some(p) = analysis {
@@ -492,12 +500,19 @@ fn command(cli: Cli) -> Result<()> {
                 parsed
                     .analysis
                     .validate()
-                    .map_err(|e| anyhow::anyhow!("{}: analysis.{e}", p.display()))?;
+                    .map_err(|e| anyhow::anyhow!("{}: [analysis] {e}", p.display()))?;
                 cfg.analysis = parsed.analysis;
             }
             drop(rec);
             let consumers = granflow::publish::replay_consumers(&cfg, &out);
-            let report = granflow::record::replay(&recording, consumers)?;
+            if paths.len() > 1 {
+                eprintln!(
+                    "granflow: replaying {} segments of {}",
+                    paths.len(),
+                    recording.display()
+                );
+            }
+            let report = granflow::record::replay_segments(&paths, &from, consumers)?;
             for w in &report.warnings {
                 eprintln!("warning: {w}");
             }

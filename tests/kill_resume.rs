@@ -145,6 +145,17 @@ fn killed_at_random_moments_and_resumed_gives_the_uninterrupted_bits() {
             reference.len()
         );
         assert_eq!(frames.last().unwrap().0, 80_000);
+        // `granflow replay DIR` reads every segment as one stream, like the study does
+        let re = dir.path().join(format!("replayed-{trial}"));
+        let r = exe()
+            .args(["replay", o, "--out"])
+            .arg(&re)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        let msg = String::from_utf8_lossy(&r.stdout);
+        assert!(msg.contains(&format!("{} frames", frames.len())), "{msg}");
+        assert!(re.join("analysis/profiles.json").exists());
         // a complete run refuses --resume, with a clear word, and leaves its files alone
         let before = std::fs::read(out.join("energy.csv")).unwrap();
         let r = exe().args(["run", "--resume", o]).output().unwrap();
