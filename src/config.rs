@@ -286,7 +286,8 @@ pub struct RunConfig {
     pub sample_every: u64,
     /// Write a checkpoint every this many steps (0: only at the end). Default 100000.
     pub checkpoint_every: u64,
-    /// Also write a checkpoint once this much wall time [s] has passed since the last one
+    /// Also write a checkpoint at the first thermo step once this much wall time [s] has passed
+    /// since the last one
     /// (0: never by wall time). Default 600. A new run also checkpoints its first step, so a
     /// crash or kill at any moment leaves a state to resume from.
     pub checkpoint_wall_s: f64,

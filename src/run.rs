@@ -352,9 +352,7 @@ pub fn run_solver(
             // traffic).
             let next = solver.step_count() + 1;
             let ck = cfg.run.checkpoint_every;
-            let wall_due = wall_ck > 0.0 && last_ck.elapsed().as_secs_f64() >= wall_ck;
             let sync = next >= total
-                || wall_due
                 || next.is_multiple_of(cfg.run.thermo_every)
                 || (ck > 0 && next.is_multiple_of(ck))
                 || observer.needs_sync(next)
@@ -378,7 +376,11 @@ pub fn run_solver(
             }
             let step = solver.step_count();
             let mut thermo_ke = None;
-            if step.is_multiple_of(cfg.run.thermo_every) {
+            let thermo_step = step.is_multiple_of(cfg.run.thermo_every);
+            // the wall clock is read at thermo steps only, not every step
+            let wall_due =
+                thermo_step && wall_ck > 0.0 && last_ck.elapsed().as_secs_f64() >= wall_ck;
+            if thermo_step {
                 let f = solver.st.base_force;
                 let ke = solver.sys().kinetic_energy();
                 thermo_ke = Some(ke);

@@ -62,18 +62,8 @@ fn replayed_frames(dir: &Path) -> Vec<(u64, Vec<u8>)> {
 fn killed_at_random_moments_and_resumed_gives_the_uninterrupted_bits() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config(dir.path());
+    let whole = run_whole(dir.path(), &cfg);
     let cfg = cfg.to_str().unwrap();
-    let whole = dir.path().join("whole");
-    let st = exe()
-        .args(["run", "--config", cfg, "--out", whole.to_str().unwrap()])
-        .args(["--threads", "1", "--quiet"])
-        .output()
-        .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
     let reference = replayed_frames(&whole);
     assert_eq!(reference.len(), 801);
 
@@ -167,6 +157,25 @@ fn killed_at_random_moments_and_resumed_gives_the_uninterrupted_bits() {
     }
 }
 
+/// The uninterrupted run of `cfg`, in `dir`/whole.
+fn run_whole(dir: &Path, cfg: &Path) -> PathBuf {
+    let whole = dir.join("whole");
+    let st = exe()
+        .args(["run", "--config"])
+        .arg(cfg)
+        .arg("--out")
+        .arg(&whole)
+        .args(["--threads", "1", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    whole
+}
+
 /// Start a new run of [`config`] into `out` and wait until its first checkpoint exists.
 fn start_new_run(dir: &Path, out: &Path) -> Child {
     let cfg = config(dir);
@@ -248,15 +257,7 @@ fn an_edited_run_config_is_refused_on_resume() {
 #[test]
 fn killed_at_its_first_checkpoint_resumes_to_the_same_frames() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path());
-    let whole = dir.path().join("whole");
-    let st = exe()
-        .args(["run", "--config", cfg.to_str().unwrap(), "--out"])
-        .arg(&whole)
-        .args(["--threads", "1", "--quiet"])
-        .output()
-        .unwrap();
-    assert!(st.status.success());
+    let whole = run_whole(dir.path(), &config(dir.path()));
     let out = dir.path().join("early");
     let mut child = start_new_run(dir.path(), &out);
     child.kill().unwrap();
@@ -275,4 +276,38 @@ fn killed_at_its_first_checkpoint_resumes_to_the_same_frames() {
     let same =
         |f: &str| std::fs::read(whole.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap();
     assert!(same("checkpoint/state.bin") && same("energy.csv"));
+}
+
+/// With step checkpoints off, wall-time checkpoints alone keep a killed run resumable from past
+/// its start.
+#[test]
+fn wall_time_checkpoints_are_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = config(dir.path());
+    let mut cfg = Config::from_file(&path).unwrap();
+    cfg.run.checkpoint_every = 0;
+    cfg.run.checkpoint_wall_s = 0.2;
+    std::fs::write(&path, cfg.to_toml()).unwrap();
+    let out = dir.path().join("wall");
+    let mut child = start(&[
+        "run",
+        "--config",
+        path.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    wait_for_checkpoint(&out);
+    std::thread::sleep(Duration::from_millis(600));
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run ended before the kill"
+    );
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let (_, state) = granflow::checkpoint::load(&out.join("checkpoint")).unwrap();
+    assert!(
+        state.step > 0 && state.step % 1000 == 0,
+        "last checkpoint at step {}",
+        state.step
+    );
 }
