@@ -2,9 +2,12 @@
 //!
 //! Sign convention: for flow in +x with v_x increasing with y, the vorticity
 //! `∇×v = (0, 0, −dv_x/dy)` points along −z, so a body rolling with the shear has
-//! `ω_z ≈ −½ γ̇` with `γ̇ = dv_x/dy`. The outputs give `ω_z` as measured (signed), `|ω_z|` (the
-//! mean of the absolute value, the paper's `|ω̄_z|`), `γ̇` and the continuum value `½ dv_x/dy`, and
-//! compare `|ω_z|` with `½|γ̇|` (ratio 1 for bodies following the continuum rotation).
+//! `ω_z ≈ −½ γ̇` with `γ̇ = dv_x/dy`. The outputs give the slab mean `ω̄_z` as measured
+//! (signed), `γ̇` and the continuum value `½ dv_x/dy`, and the paper's ratio
+//! `|ω̄_z| / (½|γ̇|)`: the absolute value **of the slab mean** over the continuum rotation (1 for
+//! bodies following it). The mean of the absolute values, `⟨|ω_z|⟩`, is larger wherever bodies
+//! spin both ways (fluctuations); it is kept as its own labelled column (`mean_abs_omega_z`) with
+//! its own ratio, and is not what the paper plots.
 //!
 //! Per slab and set (frames ≥ `t_start`, `n_sets` equal sets): number means over the bodies of
 //! each species whose centres lie in the slab; `γ̇` from centred differences of the
@@ -31,7 +34,9 @@ use crate::stream::{Consumer, ConsumerError, Message};
 /// The sign convention, as written into the outputs.
 pub const SIGN_CONVENTION: &str = "flow along +x with v_x increasing with y: the vorticity is \
      -gamma_dot along z, so a body rolling with the shear has omega_z = -gamma_dot/2; omega_z is \
-     reported as measured, abs_omega_z is the mean of |omega_z|, compared with |gamma_dot|/2";
+     reported as measured (slab mean); ratio = |slab mean of omega_z| / (|gamma_dot|/2), the \
+     paper's ratio; mean_abs_omega_z is the mean of |omega_z| (larger where bodies spin both \
+     ways), with its own ratio_mean_abs";
 
 /// Per-species dense-region averages (JSON).
 #[derive(Debug, Clone, Serialize)]
@@ -40,12 +45,16 @@ pub struct SpeciesRotation {
     pub letter: String,
     /// Species name.
     pub name: String,
-    /// Depth-averaged ω_z [√(g/d)].
+    /// Depth-averaged slab mean ω̄_z [√(g/d)].
     pub omega_z: Stat,
-    /// Depth-averaged |ω_z| [√(g/d)].
-    pub abs_omega_z: Stat,
-    /// Depth-averaged |ω_z| / depth-averaged ½|γ̇| (per set, then mean ± err).
-    pub ratio_abs_to_half_shear: Stat,
+    /// Depth-averaged |ω̄_z|, the absolute value of each slab's mean [√(g/d)].
+    pub abs_mean_omega_z: Stat,
+    /// The paper's ratio: depth-averaged |ω̄_z| / depth-averaged ½|γ̇| (per set, then mean ± err).
+    pub ratio_to_half_shear: Stat,
+    /// Depth-averaged mean of |ω_z| over the bodies [√(g/d)] (not the paper's quantity).
+    pub mean_abs_omega_z: Stat,
+    /// Depth-averaged ⟨|ω_z|⟩ / depth-averaged ½|γ̇|.
+    pub ratio_mean_abs_to_half_shear: Stat,
     /// Depth-averaged ω_z / depth-averaged (−½γ̇).
     pub ratio_signed_to_minus_half_shear: Stat,
 }
@@ -95,20 +104,24 @@ fn per_set_columns(p: &SlabProfile, info: &RunInfo) -> Vec<(String, &'static str
             "sqrt(g/d)",
             p.species[s].omega_z.clone(),
         ));
+        let abs_mean: Vec<f64> = p.species[s].omega_z.iter().map(|w| w.abs()).collect();
+        let ratio = |w: &[f64]| -> Vec<f64> {
+            w.iter()
+                .zip(&half_abs)
+                .map(|(w, h)| if *h > 0.0 { w / h } else { f64::NAN })
+                .collect()
+        };
+        v.push((format!("ratio_{l}"), "-", ratio(&abs_mean)));
+        v.push((format!("abs_mean_omega_z_{l}"), "sqrt(g/d)", abs_mean));
         v.push((
-            format!("abs_omega_z_{l}"),
+            format!("mean_abs_omega_z_{l}"),
             "sqrt(g/d)",
             p.species[s].abs_omega_z.clone(),
         ));
         v.push((
-            format!("ratio_{l}"),
+            format!("ratio_mean_abs_{l}"),
             "-",
-            p.species[s]
-                .abs_omega_z
-                .iter()
-                .zip(&half_abs)
-                .map(|(w, h)| if *h > 0.0 { w / h } else { f64::NAN })
-                .collect(),
+            ratio(&p.species[s].abs_omega_z),
         ));
     }
     v.push(("gamma_dot".into(), "sqrt(g/d)", p.gamma_dot.clone()));
@@ -172,6 +185,10 @@ impl RotationConsumer {
             let v: Vec<f64> = p.gamma_dot.iter().map(|g| 0.5 * g.abs()).collect();
             mean_over(&v, &dense)
         };
+        let abs_mean = |p: &SlabProfile, s: usize| {
+            let v: Vec<f64> = p.species[s].omega_z.iter().map(|w| w.abs()).collect();
+            mean_over(&v, &dense)
+        };
         let species = info
             .species
             .iter()
@@ -180,8 +197,10 @@ impl RotationConsumer {
                 letter: sp.letter.clone(),
                 name: sp.name.clone(),
                 omega_z: per_set(&|p| mean_over(&p.species[s].omega_z, &dense)),
-                abs_omega_z: per_set(&|p| mean_over(&p.species[s].abs_omega_z, &dense)),
-                ratio_abs_to_half_shear: per_set(&|p| {
+                abs_mean_omega_z: per_set(&|p| abs_mean(p, s)),
+                ratio_to_half_shear: per_set(&|p| abs_mean(p, s) / half(p)),
+                mean_abs_omega_z: per_set(&|p| mean_over(&p.species[s].abs_omega_z, &dense)),
+                ratio_mean_abs_to_half_shear: per_set(&|p| {
                     mean_over(&p.species[s].abs_omega_z, &dense) / half(p)
                 }),
                 ratio_signed_to_minus_half_shear: per_set(&|p| {
@@ -191,7 +210,7 @@ impl RotationConsumer {
             })
             .collect();
         let mut notes = vec![
-            "omega_z, abs_omega_z: number means over the bodies of the species in the slab; \
+            "omega_z (the slab mean), mean_abs_omega_z: number means over the bodies of the species in the slab; ratio = |omega_z| / (|gamma_dot|/2) as in the paper's figure; \
              gamma_dot = dvx/dy of the mass-weighted slab velocity (centred differences)"
                 .to_string(),
             "errors: standard error over sets".to_string(),
@@ -266,11 +285,11 @@ impl Consumer for RotationConsumer {
             for sp in &report.species {
                 let l = &sp.letter;
                 if let (Some(w), Some(e)) = (
-                    col(&format!("abs_omega_z_{l}")),
-                    col(&format!("abs_omega_z_{l}_err")),
+                    col(&format!("abs_mean_omega_z_{l}")),
+                    col(&format!("abs_mean_omega_z_{l}_err")),
                 ) {
                     series.push(
-                        Series::points(format!("|omega_z| {l} ({})", sp.name), pts(w))
+                        Series::points(format!("|mean omega_z| {l} ({})", sp.name), pts(w))
                             .with_errors(e.values.clone()),
                     );
                 }
@@ -292,8 +311,8 @@ impl Consumer for RotationConsumer {
             .iter()
             .map(|s| {
                 format!(
-                    "{}: |w_z|/(|gd|/2) = {:.4}",
-                    s.letter, s.ratio_abs_to_half_shear.mean
+                    "{}: |mean w_z|/(|gd|/2) = {:.4}",
+                    s.letter, s.ratio_to_half_shear.mean
                 )
             })
             .collect();
@@ -306,9 +325,12 @@ mod tests {
     use super::*;
     use crate::analysis::testutil::{self as tu, Body};
 
+    /// Bodies roll with the shear on average, ω̄_z = −½γ̇, but each spins by ±c about that mean
+    /// with c > ½γ̇, so half of them spin backwards. The paper's ratio |ω̄_z|/(½γ̇) is 1; the
+    /// mean of |ω_z| is c, and its ratio 2c/γ̇ (the old definition's value) is kept apart.
     #[test]
     fn bodies_rolling_with_the_shear() {
-        let a = 0.4;
+        let (a, c) = (0.4, 0.5);
         let mut rng = tu::Rng(2);
         let frames: Vec<proto::Frame> = (0..12)
             .map(|s| {
@@ -318,7 +340,8 @@ mod tests {
                         let mut b =
                             Body::at(i, i % 2, [rng.range(0.0, 10.0), y, rng.range(0.0, 10.0)]);
                         b.v = [a * y, 0.0, 0.0];
-                        b.w = [0.0, 0.0, -0.5 * a];
+                        let spin = if (i / 2) % 2 == 0 { c } else { -c };
+                        b.w = [0.0, 0.0, -0.5 * a + spin];
                         b
                     })
                     .collect();
@@ -326,25 +349,33 @@ mod tests {
             })
             .collect();
         let dir = tempfile::tempdir().unwrap();
-        let mut c = RotationConsumer::new(AnalysisConfig::default(), dir.path());
-        tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames.clone()));
-        let (rep, cols) = c.result().unwrap();
+        let mut cons = RotationConsumer::new(AnalysisConfig::default(), dir.path());
+        tu::feed(&mut cons, &tu::header(24.0), &tu::messages(frames.clone()));
+        let (rep, cols) = cons.result().unwrap();
         for sp in &rep.species {
-            assert!((sp.abs_omega_z.mean - 0.5 * a).abs() < 1e-12);
-            assert!((sp.omega_z.mean + 0.5 * a).abs() < 1e-12);
+            // Slab means: the ±c spins cancel only on average over a slab's bodies.
+            assert!((sp.omega_z.mean + 0.5 * a).abs() < 0.02, "{sp:?}");
+            assert!((sp.abs_mean_omega_z.mean - 0.5 * a).abs() < 0.02, "{sp:?}");
+            assert!((sp.mean_abs_omega_z.mean - c).abs() < 0.01, "{sp:?}");
             // γ̇ is a up to the noise of slab-mean heights.
+            assert!((sp.ratio_to_half_shear.mean - 1.0).abs() < 0.06, "{sp:?}");
             assert!(
-                (sp.ratio_abs_to_half_shear.mean - 1.0).abs() < 0.02,
+                (sp.ratio_mean_abs_to_half_shear.mean - 2.0 * c / a).abs() < 0.06,
                 "{sp:?}"
             );
-            assert!((sp.ratio_signed_to_minus_half_shear.mean - 1.0).abs() < 0.02);
+            assert!((sp.ratio_signed_to_minus_half_shear.mean - 1.0).abs() < 0.06);
         }
         assert!((rep.half_abs_gamma_dot.mean - 0.5 * a).abs() < 0.01);
         let w = cols
             .iter()
-            .find(|c| c.header == "abs_omega_z_B [sqrt(g/d)]")
+            .find(|c| c.header == "mean_abs_omega_z_B [sqrt(g/d)]")
             .unwrap();
-        assert!(w.values.iter().all(|v| (v - 0.5 * a).abs() < 1e-12));
+        assert!(
+            w.values.iter().all(|v| (v - c).abs() < 0.05),
+            "{:?}",
+            w.values
+        );
+        assert!(cols.iter().any(|c| c.header == "ratio_B [-]"));
         assert!(rep.sign_convention.contains("-gamma_dot/2"));
         tu::assert_svg(&dir.path().join("rotation.svg"));
         // Determinism.
