@@ -3,7 +3,7 @@
 //!
 //! - `y_G` of a mobile species at a frame is the **number** mean of the centre heights `y` of all
 //!   its bodies in the frame (not mass-weighted; all bodies, whatever their height).
-//! - At `finish`, with `y′ = (y_G − y_min)/δ` and `t′ = (t − t₀)/√(δ/g)` (`t₀` the first frame's
+//! - At `finish`, with `y′ = (y_G − y_b)/δ` (y_b the base surface, [`RunInfo::base_surface`]) and `t′ = (t − t₀)/√(δ/g)` (`t₀` the first frame's
 //!   time, `g = |gravity|`), each species' series is fitted with
 //!   `y′(t′) = y′_G0 + (y′_Gf − y′_G0)(1 − exp(−t′/τ_c))` ([`fit::fit_centroid`]); the
 //!   segregation index is `ξ_s = (y_Gf − y_G0)/δ = y′_Gf − y′_G0`.
@@ -281,8 +281,8 @@ pub struct CentroidReport {
     pub label: String,
     /// How y_G is averaged.
     pub averaging: String,
-    /// Origin of heights [d].
-    pub y_min: f64,
+    /// Origin of heights: the base surface y_b, the mean top of the base spheres [d].
+    pub base_surface: f64,
     /// δ used [d].
     pub delta: Option<f64>,
     /// Where δ came from.
@@ -339,7 +339,7 @@ impl CentroidConsumer {
         let st = self.state.as_ref()?;
         let cfg = &self.cfg;
         let ns = st.info.n_species();
-        let y_min = cfg.slabs.y_min;
+        let y_base = st.info.base_surface;
         let mut notes = Vec::new();
         let (delta, source) = match cfg.centroid.delta {
             Some(d) => (Some(d), "config centroid.delta".to_string()),
@@ -351,7 +351,8 @@ impl CentroidConsumer {
                     layer_thickness(
                         &p.y_mid,
                         &p.phi,
-                        y_min,
+                        cfg.slabs.bin_dy,
+                        y_base,
                         cfg.averaging.dense_lo,
                         cfg.averaging.dense_hi,
                     )
@@ -408,7 +409,7 @@ impl CentroidConsumer {
                 for (&t, &y) in st.time.iter().zip(ys) {
                     if y.is_finite() && t >= t0 {
                         tp.push((t - t0) / u);
-                        yp.push((y - y_min) / d);
+                        yp.push((y - y_base) / d);
                     }
                 }
                 let span = tp.last().copied().unwrap_or(0.0);
@@ -441,7 +442,7 @@ impl CentroidConsumer {
         let report = CentroidReport {
             label: cfg.label.clone(),
             averaging: "number mean of the centre heights y of all bodies of the species".into(),
-            y_min,
+            base_surface: y_base,
             delta,
             delta_source: source,
             time_origin: t0,
@@ -470,7 +471,7 @@ impl CentroidConsumer {
                 &format!("yG_{l}_prime"),
                 "-",
                 match delta {
-                    Some(d) => st.yg[s].iter().map(|y| (y - y_min) / d).collect(),
+                    Some(d) => st.yg[s].iter().map(|y| (y - y_base) / d).collect(),
                     None => vec![f64::NAN; st.time.len()],
                 },
             ));
@@ -566,7 +567,7 @@ impl Consumer for CentroidConsumer {
                     .iter()
                     .zip(&st.yg[s])
                     .step_by(every)
-                    .map(|(t, y)| ((t - t0) / u, (y - report.y_min) / d))
+                    .map(|(t, y)| ((t - t0) / u, (y - report.base_surface) / d))
                     .collect();
                 series.push(Series::points(format!("{} ({})", sc.letter, sc.name), pts));
                 if let Some(f) = &sc.fit {
@@ -587,7 +588,7 @@ impl Consumer for CentroidConsumer {
             &dir.join("centroids.svg"),
             "Centroid rise",
             "t / sqrt(delta/g) [-]",
-            "(y_G - y_min) / delta [-]",
+            "(y_G - y_base) / delta [-]",
             &series,
         )
         .map_err(|e| common::other("centroids.svg", e))?;
@@ -686,7 +687,9 @@ mod tests {
             let mut c = CentroidConsumer::new(AnalysisConfig::default(), dir.path());
             tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames.clone()));
             let (rep, _) = c.result().unwrap();
-            assert!((rep.delta.unwrap() - 16.0).abs() < 1e-9, "{:?}", rep.delta);
+            // δ above the base surface y_b = 1 (the test base's sphere tops), not the plate
+            assert_eq!(rep.base_surface, 1.0);
+            assert!((rep.delta.unwrap() - 15.0).abs() < 1e-9, "{:?}", rep.delta);
             assert!(rep.delta_source.contains("last"));
             outs.push((tu::dir_bytes(dir.path()), dir));
         }

@@ -183,6 +183,55 @@ pub struct RunInfo {
     pub base_y: Vec<(u32, f64)>,
     /// Frozen species ids (sorted).
     pub frozen_species: Vec<u32>,
+    /// The base surface y_b [d]: the origin of every height above the base (δ, y*, y_G/δ, the
+    /// dense region). See [`base_surface`].
+    pub base_surface: f64,
+}
+
+/// The base surface y_b [d]: the mean height of the tops of the frozen base's component spheres,
+/// `y_b = (1/N) Σ_c (y_c + d_c/2)` over every component sphere c of every frozen body (its centre
+/// y_c from the body's position and orientation). 0 for a flat plate (no frozen bodies). One
+/// number, computed from the recording's header, so live analyses and replays agree.
+pub fn base_surface(h: &proto::RunHeader) -> f64 {
+    let Some(b) = &h.base else { return 0.0 };
+    let mut sum = 0.0;
+    let mut n = 0usize;
+    for (k, sid) in b.species.iter().enumerate() {
+        let (Some(p), Some(q)) = (
+            b.position.get(3 * k..3 * k + 3),
+            b.orientation.get(4 * k..4 * k + 4),
+        ) else {
+            continue;
+        };
+        // header quaternions are (x, y, z, w); vec3 takes (w, x, y, z)
+        let r = crate::vec3::qmat([q[3], q[0], q[1], q[2]]);
+        let comps = h
+            .species
+            .iter()
+            .find(|s| s.id == *sid)
+            .map(|s| s.components.as_slice())
+            .unwrap_or(&[]);
+        if comps.is_empty() {
+            let d = h
+                .species
+                .iter()
+                .find(|s| s.id == *sid)
+                .map_or(1.0, |s| (6.0 * s.volume / std::f64::consts::PI).cbrt());
+            sum += p[1] + 0.5 * d;
+            n += 1;
+        }
+        for c in comps {
+            let o = [c.offset[0], c.offset[1], c.offset[2]];
+            let y = p[1] + crate::vec3::mat_vec(&r, o)[1];
+            sum += y + 0.5 * c.diameter;
+            n += 1;
+        }
+    }
+    if n == 0 || !sum.is_finite() {
+        0.0
+    } else {
+        sum / n as f64
+    }
 }
 
 fn letter(k: usize) -> String {
@@ -330,6 +379,7 @@ impl RunInfo {
             frame_interval: h.dt * h.sample_every.max(1) as f64,
             base_y,
             frozen_species,
+            base_surface: base_surface(h),
         })
     }
 
@@ -1128,15 +1178,17 @@ impl SlabProfile {
 // Layer thickness and depth averages
 // ---------------------------------------------------------------------------------------------
 
-/// Layer thickness δ and the bulk φ: δ is the height above `y_min` where φ falls to 50 % of its
-/// bulk value (scanning down from the top, linear interpolation between slab centres; the top
-/// of the last slab if φ never falls below it), and the bulk φ is the mean φ of the slabs whose
-/// centres lie in `[y_min + lo·δ, y_min + hi·δ]`. Solved by fixed-point iteration from δ₀ taken
-/// with half the largest φ. `None` if φ is zero everywhere.
+/// Layer thickness δ and the bulk φ: δ is the height above the base surface `y_base` (the
+/// origin of heights, [`RunInfo::base_surface`]) where φ falls to 50 % of its bulk value
+/// (scanning down from the top, linear interpolation between slab centres; the top of the last
+/// slab, of height `dy`, if φ never falls below it), and the bulk φ is the mean φ of the slabs
+/// whose centres lie in `[y_base + lo·δ, y_base + hi·δ]`. Solved by fixed-point iteration from
+/// δ₀ taken with half the largest φ. `None` if φ is zero everywhere.
 pub fn layer_thickness(
     y_mid: &[f64],
     phi: &[f64],
-    y_min: f64,
+    dy: f64,
+    y_base: f64,
     lo: f64,
     hi: f64,
 ) -> Option<(f64, f64)> {
@@ -1144,11 +1196,7 @@ pub fn layer_thickness(
     if n == 0 {
         return None;
     }
-    let dy = if n > 1 {
-        y_mid[1] - y_mid[0]
-    } else {
-        2.0 * (y_mid[0] - y_min)
-    };
+    let y_min = y_base;
     let pmax = phi[..n]
         .iter()
         .copied()
@@ -1203,9 +1251,10 @@ pub fn layer_thickness(
     Some((delta, bulk))
 }
 
-/// Indices of the slabs whose centres lie in the dense region `[y_min + lo·δ, y_min + hi·δ]`.
-pub fn dense_slabs(y_mid: &[f64], y_min: f64, delta: f64, lo: f64, hi: f64) -> Vec<usize> {
-    let (a, b) = (y_min + lo * delta, y_min + hi * delta);
+/// Indices of the slabs whose centres lie in the dense region `[y_base + lo·δ, y_base + hi·δ]`
+/// (heights above the base surface).
+pub fn dense_slabs(y_mid: &[f64], y_base: f64, delta: f64, lo: f64, hi: f64) -> Vec<usize> {
+    let (a, b) = (y_base + lo * delta, y_base + hi * delta);
     (0..y_mid.len())
         .filter(|&k| y_mid[k] >= a && y_mid[k] <= b)
         .collect()
@@ -1351,6 +1400,36 @@ pub fn finite_points(x: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
 mod tests {
     use super::*;
 
+    /// The base surface is the mean top of the base's component spheres, with each component
+    /// placed by its body's orientation; a flat plate (no base bodies) gives 0.
+    #[test]
+    fn base_surface_is_the_mean_top_of_the_base_spheres() {
+        let mut h = crate::analysis::testutil::header(24.0);
+        // the test base: spheres of d = 1 at y = 0.5, so every top is at 1
+        assert_eq!(base_surface(&h), 1.0);
+        // one off-centre component (body x offset 0.3, d = 0.8) on a body turned 90° about z,
+        // so the offset points along +y: its top is y + 0.3 + 0.4
+        let sp = h.species.iter_mut().find(|s| s.frozen).unwrap();
+        sp.components = vec![proto::Component {
+            offset: vec![0.3, 0.0, 0.0],
+            diameter: 0.8,
+        }];
+        let b = h.base.as_mut().unwrap();
+        let (s, c) = (
+            std::f64::consts::FRAC_PI_4.sin(),
+            std::f64::consts::FRAC_PI_4.cos(),
+        );
+        let n = b.id.len();
+        b.orientation = (0..n).flat_map(|_| [0.0, 0.0, s, c]).collect();
+        for k in 0..n {
+            b.position[3 * k + 1] = 0.5 + k as f64;
+        }
+        let mean_y = (0..n).map(|k| 0.5 + k as f64).sum::<f64>() / n as f64;
+        assert!((base_surface(&h) - (mean_y + 0.7)).abs() < 1e-12);
+        h.base = None;
+        assert_eq!(base_surface(&h), 0.0);
+    }
+
     #[test]
     fn mean_err_basic() {
         let (m, e) = mean_err(&[1.0, 2.0, 3.0, f64::NAN]);
@@ -1431,7 +1510,7 @@ mod tests {
             .iter()
             .map(|&v| if v < 20.0 { 0.58 } else { 0.0 })
             .collect();
-        let (d, bulk) = layer_thickness(&y, &phi, 0.0, 0.2, 0.8).unwrap();
+        let (d, bulk) = layer_thickness(&y, &phi, 1.0, 0.0, 0.2, 0.8).unwrap();
         assert!((d - 20.0).abs() < 1e-12, "{d}");
         assert!((bulk - 0.58).abs() < 1e-12);
         // A linear tail: φ = 0.6 up to 10, then falling to 0 at 20 (half at 15).
@@ -1445,10 +1524,10 @@ mod tests {
                 }
             })
             .collect();
-        let (d, _) = layer_thickness(&y, &phi, 0.0, 0.2, 0.8).unwrap();
+        let (d, _) = layer_thickness(&y, &phi, 1.0, 0.0, 0.2, 0.8).unwrap();
         // Bulk over [0.2δ, 0.8δ] includes part of the tail: δ slightly above 15.
         assert!(d > 14.0 && d < 16.5, "{d}");
-        assert!(layer_thickness(&y, &vec![0.0; 40], 0.0, 0.2, 0.8).is_none());
+        assert!(layer_thickness(&y, &vec![0.0; 40], 1.0, 0.0, 0.2, 0.8).is_none());
     }
 
     #[test]

@@ -16,7 +16,7 @@
 //! - With two species, the segregation flux `S = |D d(φ_B/φ)/dy|` at mid-layer, with `D` the
 //!   depth-averaged volume-averaged diffusivity and the slope a straight-line fit of this
 //!   consumer's own φ_B/φ profile over the slabs within `max(0.15 δ, 1.5 bin_dy)` of
-//!   `y_min + δ/2`. δ and φ_B/φ come from this consumer's own φ profile (frames ≥ t_start).
+//!   `y_b + δ/2` (heights above the base surface y_b). δ and φ_B/φ come from this consumer's own φ profile (frames ≥ t_start).
 //!
 //! Outputs: `msd.csv`, `diffusivity.csv`, `diffusivity.json`, `diffusivity.svg`.
 
@@ -191,6 +191,7 @@ impl DiffusivityConsumer {
         let w = cfg.msd.lag_window;
         let (lo, hi) = (cfg.averaging.dense_lo, cfg.averaging.dense_hi);
         let y_min = cfg.slabs.y_min;
+        let y_base = info.base_surface;
         let dy = cfg.slabs.bin_dy;
         // φ profile (one set) for δ, φ_X and φ_B/φ.
         let sets = st.acc.sets(1);
@@ -198,7 +199,7 @@ impl DiffusivityConsumer {
         let prof = sets.first().map(|b| st.acc.derive(b, info, n_acc));
         let (delta, y_mid_phi, phi_s): (Option<f64>, Vec<f64>, Vec<Vec<f64>>) = match &prof {
             Some(p) => (
-                layer_thickness(&p.y_mid, &p.phi, y_min, lo, hi).map(|x| x.0),
+                layer_thickness(&p.y_mid, &p.phi, dy, y_base, lo, hi).map(|x| x.0),
                 p.y_mid.clone(),
                 p.species.iter().map(|s| s.phi.clone()).collect(),
             ),
@@ -225,7 +226,7 @@ impl DiffusivityConsumer {
             st.tracker.as_ref().map_or(0, |t| t.est.n_pushes()),
             st.tracker.as_ref().map_or(0, |t| t.ids.len()),
         );
-        let dense_region = delta.map(|d| [y_min + lo * d, y_min + hi * d]);
+        let dense_region = delta.map(|d| [y_base + lo * d, y_base + hi * d]);
         if let Some(tr) = &st.tracker {
             let est = &tr.est;
             let nslabs = est.slabs().nslabs;
@@ -334,7 +335,7 @@ impl DiffusivityConsumer {
                 emix[..last].to_vec(),
             ));
             let dense: Vec<usize> = match delta {
-                Some(d) => dense_slabs(&y_mid, y_min, d, lo, hi),
+                Some(d) => dense_slabs(&y_mid, y_base, d, lo, hi),
                 None => Vec::new(),
             };
             let mean_err_over = |d: &[f64], e: &[f64]| -> DValue {
@@ -415,7 +416,7 @@ impl DiffusivityConsumer {
         }
         if ns == 2 {
             if let Some(d) = delta {
-                let mid = y_min + 0.5 * d;
+                let mid = y_base + 0.5 * d;
                 let half = (0.15 * d).max(1.5 * dy);
                 let mut xs = Vec::new();
                 let mut cs = Vec::new();
@@ -436,7 +437,7 @@ impl DiffusivityConsumer {
                 }
                 notes.push(format!(
                     "segregation flux: S = |D_mix,dense d(phi_B/phi)/dy|, slope from a straight line \
-                     through the slabs within {half} d of y_min + delta/2"
+                     through the slabs within {half} d of y_base + delta/2"
                 ));
             }
         }

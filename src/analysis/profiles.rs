@@ -65,8 +65,12 @@ pub struct ProfileSummary {
     pub angle_source: String,
     /// tan β (the expected bulk μ), if β is known.
     pub tan_beta: Option<f64>,
-    /// Lower edge of slab 0 and origin of heights [d].
+    /// Lower edge of slab 0 [d] (absolute y, from the flat plate).
     pub y_min: f64,
+    /// The base surface y_b, the origin of heights above the base (δ, y*, the dense region):
+    /// the mean top of the base's component spheres [d], 0 on a flat plate.
+    #[serde(default, with = "nan_null")]
+    pub base_surface: f64,
     /// Slab height [d].
     pub bin_dy: f64,
     /// Volume-fraction mode ("centre" or "exact").
@@ -93,7 +97,7 @@ pub struct ProfileSummary {
     pub delta: Stat,
     /// Bulk φ (mean over the dense region) used for δ.
     pub bulk_phi: Stat,
-    /// The dense region `[y_min + dense_lo·δ, y_min + dense_hi·δ]` [d] (None without δ).
+    /// The dense region `[y_b + dense_lo·δ, y_b + dense_hi·δ]` [d], absolute y (None without δ).
     pub dense_region: Option<[f64; 2]>,
     /// Number of slabs in the dense region.
     pub dense_slabs: usize,
@@ -137,8 +141,10 @@ pub struct TableColumn {
 /// The per-slab table behind `profiles.csv`.
 #[derive(Debug, Clone, Default)]
 pub struct ProfileTable {
-    /// Slab centres [d].
+    /// Slab centres [d] (absolute y, from the flat plate).
     pub y_mid: Vec<f64>,
+    /// The base surface y_b [d]; `y_mid − y_b` is the height above the base.
+    pub base_surface: f64,
     /// Columns, in CSV order.
     pub columns: Vec<TableColumn>,
 }
@@ -156,9 +162,13 @@ impl ProfileTable {
             .unwrap_or_else(|| vec![f64::NAN; self.y_mid.len()])
     }
 
-    /// CSV columns: y_mid, then each quantity followed by its `_err`.
+    /// CSV columns: y_mid, y_above_base, then each quantity followed by its `_err`.
     pub fn csv_columns(&self) -> Vec<Column> {
-        let mut v = vec![Column::new("y_mid", "d", self.y_mid.clone())];
+        let above = self.y_mid.iter().map(|y| y - self.base_surface).collect();
+        let mut v = vec![
+            Column::new("y_mid", "d", self.y_mid.clone()),
+            Column::new("y_above_base", "d", above),
+        ];
         for c in &self.columns {
             v.push(Column::new(&c.name, c.unit, c.mean.clone()));
             v.push(Column::new(
@@ -261,6 +271,8 @@ pub fn compute_profiles(
 ) -> ProfilesResult {
     let a = &cfg.averaging;
     let y_min = cfg.slabs.y_min;
+    let y_base = info.base_surface;
+    let dy = cfg.slabs.bin_dy;
     let blocks = acc.sets(a.n_sets);
     let nslabs = acc.n_slabs(&blocks);
     let sets: Vec<SlabProfile> = blocks.iter().map(|b| acc.derive(b, info, nslabs)).collect();
@@ -268,6 +280,7 @@ pub fn compute_profiles(
         y_mid: (0..nslabs)
             .map(|k| y_min + (k as f64 + 0.5) * cfg.slabs.bin_dy)
             .collect(),
+        base_surface: y_base,
         columns: Vec::new(),
     };
     let per_set: Vec<Vec<(String, &'static str, Vec<f64>)>> =
@@ -293,18 +306,18 @@ pub fn compute_profiles(
     }
     let (lo, hi) = (a.dense_lo, a.dense_hi);
     let phi_mean = table.mean("phi");
-    let lt = layer_thickness(&table.y_mid, &phi_mean, y_min, lo, hi);
+    let lt = layer_thickness(&table.y_mid, &phi_mean, dy, y_base, lo, hi);
     let delta_sets: Vec<f64> = sets
         .iter()
         .map(|p| {
-            layer_thickness(&p.y_mid, &p.phi, y_min, lo, hi)
+            layer_thickness(&p.y_mid, &p.phi, dy, y_base, lo, hi)
                 .map(|x| x.0)
                 .unwrap_or(f64::NAN)
         })
         .collect();
     let delta = lt.map(|x| x.0).unwrap_or(f64::NAN);
     let dense = if delta.is_finite() {
-        dense_slabs(&table.y_mid, y_min, delta, lo, hi)
+        dense_slabs(&table.y_mid, y_base, delta, lo, hi)
     } else {
         Vec::new()
     };
@@ -327,7 +340,7 @@ pub fn compute_profiles(
             &info.species,
             &table.y_mid,
             &phis,
-            y_min,
+            y_base,
             delta,
             lo,
             hi,
@@ -369,8 +382,13 @@ pub fn compute_profiles(
         "errors: standard error over sets (NaN with one set); sets are equal to within one block \
          (at most 1/32 of a set)"
             .to_string(),
-        "delta: height above y_min where phi falls to 50% of the bulk phi (mean over the dense \
-         region), interpolated between slab centres"
+        format!(
+            "heights above the base are measured from the base surface y_b = {y_base:.4} d (the \
+             mean top of the base's component spheres); y_mid is the absolute height, \
+             y_above_base = y_mid - y_b"
+        ),
+        "delta: height above the base surface where phi falls to 50% of the bulk phi (mean \
+         over the dense region), interpolated between slab centres"
             .to_string(),
     ];
     if acc.frames() == 0 {
@@ -397,6 +415,7 @@ pub fn compute_profiles(
         angle_source: info.angle_source.clone(),
         tan_beta: info.angle_deg.map(|b| b.to_radians().tan()),
         y_min,
+        base_surface: y_base,
         bin_dy: cfg.slabs.bin_dy,
         volume_fraction_mode: cfg.slabs.volume_fraction,
         d_mix_choice: cfg.slabs.d_mix,
@@ -415,7 +434,7 @@ pub fn compute_profiles(
             err: Stat::of(&bulk_sets).err,
         },
         dense_region: if delta.is_finite() {
-            Some([y_min + lo * delta, y_min + hi * delta])
+            Some([y_base + lo * delta, y_base + hi * delta])
         } else {
             None
         },
@@ -688,7 +707,7 @@ mod tests {
         let csv = std::fs::read_to_string(dir.path().join("profiles.csv")).unwrap();
         let head = csv.lines().next().unwrap();
         assert!(
-            head.starts_with("y_mid [d],phi [-],phi_err [-],phi_A [-]"),
+            head.starts_with("y_mid [d],y_above_base [d],phi [-],phi_err [-],phi_A [-]"),
             "{head}"
         );
         assert!(head.contains("vx [sqrt(gd)]") && head.contains("P [mg/d^2]"));
@@ -789,9 +808,12 @@ mod tests {
                 (got / total_vol - 1.0).abs() < 1e-9,
                 "{mode:?}: {got} vs {total_vol}"
             );
-            // δ of a packing from y = 1 to 21 is 21 (measured from y_min = 0).
+            // δ of a packing from y = 1 to 21 is 20 above the base surface: the test base's
+            // spheres (d = 1) sit at y = 0.5, so their tops, y_b, are at 1 (from the flat
+            // plate, y = 0, it would be 21).
+            assert_eq!(res.summary.base_surface, 1.0);
             assert!(
-                (res.summary.delta.mean - 21.0).abs() < 0.3,
+                (res.summary.delta.mean - 20.0).abs() < 0.3,
                 "{:?}",
                 res.summary.delta
             );

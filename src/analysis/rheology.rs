@@ -575,6 +575,7 @@ mod tests {
             angle_source: "test".into(),
             tan_beta: Some(24f64.to_radians().tan()),
             y_min: 0.0,
+            base_surface: 0.0,
             bin_dy: 1.0,
             volume_fraction_mode: PhiMode::Centre,
             d_mix_choice: DMixChoice::Geometric,

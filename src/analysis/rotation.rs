@@ -151,6 +151,7 @@ impl RotationConsumer {
         let cfg = &self.cfg;
         let info = &st.info;
         let y_min = cfg.slabs.y_min;
+        let y_base = info.base_surface;
         let (lo, hi) = (cfg.averaging.dense_lo, cfg.averaging.dense_hi);
         let blocks = st.acc.sets(cfg.averaging.n_sets);
         let n = st.acc.n_slabs(&blocks);
@@ -176,8 +177,9 @@ impl RotationConsumer {
             cols.push(Column::new(name, unit, m));
             cols.push(Column::new(&format!("{name}_err"), unit, e));
         }
-        let delta = layer_thickness(&y_mid, &phi_mean, y_min, lo, hi).map(|x| x.0);
-        let dense = delta.map_or(Vec::new(), |d| dense_slabs(&y_mid, y_min, d, lo, hi));
+        let dy = cfg.slabs.bin_dy;
+        let delta = layer_thickness(&y_mid, &phi_mean, dy, y_base, lo, hi).map(|x| x.0);
+        let dense = delta.map_or(Vec::new(), |d| dense_slabs(&y_mid, y_base, d, lo, hi));
         let per_set = |f: &dyn Fn(&SlabProfile) -> f64| -> Stat {
             Stat::of(&sets.iter().map(f).collect::<Vec<f64>>())
         };
@@ -225,7 +227,7 @@ impl RotationConsumer {
             label: cfg.label.clone(),
             sign_convention: SIGN_CONVENTION.to_string(),
             delta,
-            dense_region: delta.map(|d| [y_min + lo * d, y_min + hi * d]),
+            dense_region: delta.map(|d| [y_base + lo * d, y_base + hi * d]),
             frames_per_set: sets.iter().map(|p| p.frames).collect(),
             gamma_dot: per_set(&|p| mean_over(&p.gamma_dot, &dense)),
             half_abs_gamma_dot: per_set(&half),

@@ -2,12 +2,12 @@
 //! concentration profile fitted to the measured φ_B/φ in the dense region
 //! ([`fit_segregation`], using [`fit::fit_peclet`]).
 //!
-//! - `y* = (y − y_min)/δ`; only slabs whose centres lie in `[dense_lo, dense_hi]` in `y*` are
+//! - `y* = (y − y_b)/δ` with y_b the base surface (heights above the base); only slabs whose centres lie in `[dense_lo, dense_hi]` in `y*` are
 //!   fitted (the theory holds in the dense flowing layer);
 //! - the **rising species** is decided from the data: the one whose concentration increases with
 //!   height (sign of a straight-line fit of φ_B/φ against y over the dense slabs);
 //! - `f̄` is that species' depth-averaged concentration: the mean of φ_rise/φ over the slabs
-//!   with centres in `[y_min, y_min + δ]` (the theory's constraint `∫₀¹ φ_rise/φ dy* = f̄`);
+//!   with centres in `[y_b, y_b + δ]` (the theory's constraint `∫₀¹ φ_rise/φ dy* = f̄`);
 //! - reported: `Pe ± err`, the mid-layer slope of the rising species' concentration per δ and per
 //!   d, the same slope for φ_B/φ (signed), and the centroid `y_G/δ` the fitted Pe implies.
 

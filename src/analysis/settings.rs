@@ -128,8 +128,10 @@ pub struct SlabConfig {
     /// Slab height [d]. Slab k is `[y_min + k·bin_dy, y_min + (k+1)·bin_dy)`. Default 1.0
     /// (the paper's bins).
     pub bin_dy: f64,
-    /// Lower edge of slab 0 and origin of heights for δ, y* and y′ [d]. Bodies below it are
-    /// ignored in profiles. Default 0 (the flat plate under the frozen base).
+    /// Lower edge of slab 0 (absolute y) [d]. Bodies below it are ignored in profiles. Default 0
+    /// (the flat plate under the frozen base). Heights *above the base* (δ, y*, y′, the dense
+    /// region) are measured from the base surface y_b, the mean top of the base spheres, which
+    /// every analysis computes from the recording's header.
     pub y_min: f64,
     /// Diameter used in `d_mix`: "component", "geometric" (default, d_g) or "volume".
     pub d_mix: DMixChoice,
@@ -158,9 +160,9 @@ pub struct AveragingConfig {
     /// The averaged frames are split into this many equal consecutive sets; results are the
     /// mean over sets ± the standard error over sets. Default 4 (the paper's).
     pub n_sets: usize,
-    /// Lower bound of the dense region, as a fraction of δ above y_min [-]. Default 0.2.
+    /// Lower bound of the dense region, as a fraction of δ above the base surface y_b (the mean top of the base spheres) [-]. Default 0.2.
     pub dense_lo: f64,
-    /// Upper bound of the dense region, as a fraction of δ above y_min [-]. Default 0.8.
+    /// Upper bound of the dense region, as a fraction of δ above the base surface y_b [-]. Default 0.8.
     pub dense_hi: f64,
 }
 
@@ -208,7 +210,7 @@ impl Default for MsdConfig {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CentroidConfig {
-    /// A provided layer thickness δ [d] for y′ = (y − y_min)/δ and t′ = t/√(δ/g). Default: none,
+    /// A provided layer thickness δ [d] for y′ = (y − y_b)/δ (y_b the base surface) and t′ = t/√(δ/g). Default: none,
     /// δ is then measured from the consumer's own φ profile of the last of `n_sets` equal sets
     /// of all frames.
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -330,6 +330,7 @@ pub fn study_as_profile(label: &str, s: &StudySummary) -> ProfileSummary {
         angle_source: "study summary".into(),
         tan_beta: opt(s.angle_deg.to_radians().tan()),
         y_min: 0.0,
+        base_surface: f64::NAN,
         bin_dy: 0.0,
         volume_fraction_mode: PhiMode::Centre,
         d_mix_choice: DMixChoice::Geometric,
