@@ -611,10 +611,11 @@ const Q_AWZ: usize = 12;
 const QC: usize = 18;
 
 /// How the contact stress of a slab was obtained.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ContactStressSource {
     /// No contact data in the frames and no contact records: σ_c is zero (streaming only).
+    #[default]
     None,
     /// Per-body assignment: each body's share ½Σ F⊗x_ij goes wholly to the slab of its centre.
     PerBody,
@@ -1078,7 +1079,7 @@ pub fn derivative(f: &[f64], h: f64) -> Vec<f64> {
 }
 
 /// Fields of one species in the slabs of one set.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct SpeciesProfile {
     /// Bodies per frame.
     pub n: Vec<f64>,
@@ -1097,7 +1098,7 @@ pub struct SpeciesProfile {
 }
 
 /// Slab fields of one set of frames.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct SlabProfile {
     /// Frames in the set.
     pub frames: u64,

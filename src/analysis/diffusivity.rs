@@ -13,10 +13,11 @@
 //! - The paper's local volume-averaged diffusivity `D(y) = Σ φ_X D_X(y)/Σ φ_X` and its depth
 //!   average over the dense region; per species and for all bodies, also the diffusivity of the
 //!   MSD pooled over the dense slabs (counts-weighted) and the plain mean of `D_X(y)` there.
-//! - With two species, the segregation flux `S = |D d(φ_B/φ)/dy|` at mid-layer, with `D` the
-//!   depth-averaged volume-averaged diffusivity and the slope a straight-line fit of this
-//!   consumer's own φ_B/φ profile over the slabs within `max(0.15 δ, 1.5 bin_dy)` of
-//!   `y_b + δ/2` (heights above the base surface y_b). δ and φ_B/φ come from this consumer's own φ profile (frames ≥ t_start).
+//! - The segregation flux `S = |D d(φ_B/φ)/dy|` is not computed here: it takes the one
+//!   mid-layer slope of the profiles ([`super::mid_slope`]) and `mixture_dense` from here, where
+//!   both are known (the study report and `collect`, [`super::mid_slope::segregation_flux`]).
+//!   δ comes from this consumer's own φ profile (frames ≥ t_start), heights above the base
+//!   surface y_b.
 //!
 //! Outputs: `msd.csv`, `diffusivity.csv`, `diffusivity.json`, `diffusivity.svg`.
 
@@ -105,10 +106,6 @@ pub struct DiffusivityReport {
     /// Depth average over the dense region of the volume-averaged D(y) = Σφ_X D_X/Σφ_X (the
     /// paper's D for S).
     pub mixture_dense: DValue,
-    /// d(φ_B/φ)/dy at mid-layer [1/d] (two species only).
-    pub conc_b_mid_slope: DValue,
-    /// Segregation flux S = |D d(φ_B/φ)/dy| [√(gd)] (two species only).
-    pub segregation_flux: DValue,
     /// Definitions.
     pub notes: Vec<String>,
 }
@@ -193,17 +190,16 @@ impl DiffusivityConsumer {
         let y_min = cfg.slabs.y_min;
         let y_base = info.base_surface;
         let dy = cfg.slabs.bin_dy;
-        // φ profile (one set) for δ, φ_X and φ_B/φ.
+        // φ profile (one set) for δ and φ_X.
         let sets = st.acc.sets(1);
         let n_acc = st.acc.n_slabs(&sets);
         let prof = sets.first().map(|b| st.acc.derive(b, info, n_acc));
-        let (delta, y_mid_phi, phi_s): (Option<f64>, Vec<f64>, Vec<Vec<f64>>) = match &prof {
+        let (delta, phi_s): (Option<f64>, Vec<Vec<f64>>) = match &prof {
             Some(p) => (
                 layer_thickness(&p.y_mid, &p.phi, dy, y_base, lo, hi).map(|x| x.0),
-                p.y_mid.clone(),
                 p.species.iter().map(|s| s.phi.clone()).collect(),
             ),
-            None => (None, Vec::new(), vec![Vec::new(); ns]),
+            None => (None, vec![Vec::new(); ns]),
         };
         let phi_at = |s: usize, k: usize| phi_s[s].get(k).copied().unwrap_or(0.0);
         let mut notes = vec![
@@ -220,8 +216,6 @@ impl DiffusivityConsumer {
         let mut species_out = Vec::new();
         let mut all_dense = DValue::nan();
         let mut mix_dense = DValue::nan();
-        let mut slope = DValue::nan();
-        let mut flux = DValue::nan();
         let (samples, bodies) = (
             st.tracker.as_ref().map_or(0, |t| t.est.n_pushes()),
             st.tracker.as_ref().map_or(0, |t| t.ids.len()),
@@ -414,33 +408,6 @@ impl DiffusivityConsumer {
                 ));
             }
         }
-        if ns == 2 {
-            if let Some(d) = delta {
-                let mid = y_base + 0.5 * d;
-                let half = (0.15 * d).max(1.5 * dy);
-                let mut xs = Vec::new();
-                let mut cs = Vec::new();
-                for (k, &y) in y_mid_phi.iter().enumerate() {
-                    let t = phi_at(0, k) + phi_at(1, k);
-                    if (y - mid).abs() <= half && t > 0.0 {
-                        xs.push(y);
-                        cs.push(phi_at(1, k) / t);
-                    }
-                }
-                if let Ok(f) = fit::linear_fit(&xs, &cs) {
-                    slope = DValue::new(f.slope, f.slope_err);
-                    if let (Some(dm), Some(de)) = (mix_dense.value, mix_dense.err) {
-                        let s = (dm * f.slope).abs();
-                        let e = ((de * f.slope).powi(2) + (dm * f.slope_err).powi(2)).sqrt();
-                        flux = DValue::new(s, e);
-                    }
-                }
-                notes.push(format!(
-                    "segregation flux: S = |D_mix,dense d(phi_B/phi)/dy|, slope from a straight line \
-                     through the slabs within {half} d of y_base + delta/2"
-                ));
-            }
-        }
         let report = DiffusivityReport {
             label: cfg.label.clone(),
             lag_window: w,
@@ -454,8 +421,6 @@ impl DiffusivityConsumer {
             species: species_out,
             all_dense_pooled: all_dense,
             mixture_dense: mix_dense,
-            conc_b_mid_slope: slope,
-            segregation_flux: flux,
             notes,
         };
         Some(DiffusivityResult {
@@ -632,10 +597,9 @@ impl Consumer for DiffusivityConsumer {
             })
             .collect();
         Ok(format!(
-            "{} samples, {}; S = {} -> {}",
+            "{} samples, {} -> {}",
             r.samples,
             ds.join(", "),
-            common::fmt_opt(r.segregation_flux.value, 5),
             dir.display()
         ))
     }
@@ -694,7 +658,7 @@ mod tests {
         let row: Vec<&str> = csv.lines().nth(10).unwrap().split(',').collect();
         let d10: f64 = row[ia].parse().unwrap();
         assert!((d10 / d_a - 1.0).abs() < 0.2, "{d10}");
-        assert!(r.segregation_flux.value.is_some());
+        assert!(r.mixture_dense.value.is_some());
         let msd = std::fs::read_to_string(dir.path().join("msd.csv")).unwrap();
         assert!(msd.starts_with("lag [sqrt(d/g)],msd_A [d^2],n_A [-],msd_B [d^2]"));
         assert_eq!(msd.lines().count(), 31);

@@ -6,6 +6,7 @@ pub mod common;
 pub mod diffusivity;
 pub mod fit;
 pub mod flow_state;
+pub mod mid_slope;
 pub mod msd;
 pub mod profiles;
 pub mod rheology;

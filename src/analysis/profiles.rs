@@ -34,6 +34,7 @@ use super::common::{
     self, dense_slabs, layer_thickness, mean_err_columns, mean_over, nan_null, Column,
     ContactStressSource, RunInfo, SlabAccumulator, SlabProfile, SpeciesInfo, Stat,
 };
+use super::mid_slope::{mid_slope, MidSlope};
 use super::segregation::{fit_segregation, SegregationSummary};
 use super::settings::{AnalysisConfig, DMixChoice, PhiMode};
 use crate::plot::{self, Panel, Series, Style};
@@ -119,6 +120,10 @@ pub struct ProfileSummary {
     pub rho_p: Stat,
     /// Per species.
     pub species: Vec<SpeciesSummary>,
+    /// The one mid-layer slope d(φ_B/φ)/dy [1/d] with its error over sets (two mobile species
+    /// only; see [`super::mid_slope`]).
+    #[serde(default)]
+    pub mid_slope: Option<MidSlope>,
     /// Péclet fit (two mobile species only).
     pub segregation: Option<SegregationSummary>,
     /// Definitions and warnings.
@@ -334,20 +339,20 @@ pub fn compute_profiles(
             vx_dense: dstat(&|p| p.species[s].v.iter().map(|v| v[0]).collect()),
         })
         .collect();
-    let segregation = if info.n_species() == 2 {
+    let mid_slope = (info.n_species() == 2).then(|| mid_slope(&sets, y_base, delta, dy));
+    let segregation = mid_slope.as_ref().map(|m| {
         let phis = vec![table.mean("phi_A"), table.mean("phi_B")];
-        Some(fit_segregation(
+        fit_segregation(
             &info.species,
             &table.y_mid,
             &phis,
             y_base,
             delta,
+            m.value,
             lo,
             hi,
-        ))
-    } else {
-        None
-    };
+        )
+    });
     let source = sets
         .iter()
         .map(|p| p.contact_source)
@@ -448,6 +453,7 @@ pub fn compute_profiles(
         d_mix: dstat(&|p| p.d_mix.clone()),
         rho_p: dstat(&|p| p.rho_p.clone()),
         species,
+        mid_slope,
         segregation,
         notes,
     };

@@ -606,6 +606,7 @@ mod tests {
                     vx_dense: st(1.0),
                 })
                 .collect(),
+            mid_slope: None,
             segregation: None,
             notes: vec![],
         }

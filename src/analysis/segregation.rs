@@ -5,11 +5,11 @@
 //! - `y* = (y − y_b)/δ` with y_b the base surface (heights above the base); only slabs whose centres lie in `[dense_lo, dense_hi]` in `y*` are
 //!   fitted (the theory holds in the dense flowing layer);
 //! - the **rising species** is decided from the data: the one whose concentration increases with
-//!   height (sign of a straight-line fit of φ_B/φ against y over the dense slabs);
+//!   height at mid-depth, the sign of the one mid-layer slope ([`super::mid_slope`]);
 //! - `f̄` is that species' depth-averaged concentration: the mean of φ_rise/φ over the slabs
 //!   with centres in `[y_b, y_b + δ]` (the theory's constraint `∫₀¹ φ_rise/φ dy* = f̄`);
-//! - reported: `Pe ± err`, the mid-layer slope of the rising species' concentration per δ and per
-//!   d, the same slope for φ_B/φ (signed), and the centroid `y_G/δ` the fitted Pe implies.
+//! - reported: `Pe ± err` and the centroid `y_G/δ` the fitted Pe implies. The mid-layer slope
+//!   itself is measured from the profile ([`super::mid_slope`]), not from this fit.
 
 // Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
 #![allow(rustdoc::broken_intra_doc_links)]
@@ -26,10 +26,6 @@ pub struct SegregationSummary {
     pub rising_letter: String,
     /// Name of the rising species.
     pub rising_name: String,
-    /// Slope of φ_B/φ against y over the dense slabs (straight line), used to decide which
-    /// species rises [1/d].
-    #[serde(with = "nan_null")]
-    pub trend_slope_conc_b: f64,
     /// Depth-averaged concentration f̄ of the rising species (mean of φ_rise/φ over the slabs
     /// with 0 ≤ y* ≤ 1).
     #[serde(with = "nan_null")]
@@ -40,18 +36,6 @@ pub struct SegregationSummary {
     /// Standard error of Pe.
     #[serde(with = "nan_null")]
     pub pe_err: f64,
-    /// d(conc of the rising species)/dy* at y* = ½ of the fitted profile [per δ] (Pe/4 for f̄ = ½).
-    #[serde(with = "nan_null")]
-    pub mid_slope_per_delta: f64,
-    /// Its standard error.
-    #[serde(with = "nan_null")]
-    pub mid_slope_per_delta_err: f64,
-    /// d(φ_B/φ)/dy at mid-layer of the fitted profile [1/d] (signed: positive if B rises).
-    #[serde(with = "nan_null")]
-    pub conc_b_mid_slope: f64,
-    /// Its standard error [1/d].
-    #[serde(with = "nan_null")]
-    pub conc_b_mid_slope_err: f64,
     /// Centroid y_G/δ of the rising species implied by the fitted Pe.
     #[serde(with = "nan_null")]
     pub centroid_rising: f64,
@@ -71,14 +55,9 @@ impl SegregationSummary {
         SegregationSummary {
             rising_letter: String::new(),
             rising_name: String::new(),
-            trend_slope_conc_b: f64::NAN,
             fbar: f64::NAN,
             pe: f64::NAN,
             pe_err: f64::NAN,
-            mid_slope_per_delta: f64::NAN,
-            mid_slope_per_delta_err: f64::NAN,
-            conc_b_mid_slope: f64::NAN,
-            conc_b_mid_slope_err: f64::NAN,
             centroid_rising: f64::NAN,
             ssr: f64::NAN,
             n_points: 0,
@@ -102,13 +81,17 @@ impl SegregationSummary {
 }
 
 /// Fits Pe to the profile of two species: `phi[s][k]` the volume fraction of species `s`
-/// (0 = A, 1 = B) in the slab centred at `y_mid[k]`. See the [module documentation](self).
+/// (0 = A, 1 = B) in the slab centred at `y_mid[k]`, heights above the base surface `y_base`;
+/// the rising species is B if the measured mid-layer slope `mid_slope` d(φ_B/φ)/dy [1/d] is
+/// positive, A if negative. See the [module documentation](self).
+#[allow(clippy::too_many_arguments)]
 pub fn fit_segregation(
     species: &[SpeciesInfo],
     y_mid: &[f64],
     phi: &[Vec<f64>],
-    y_min: f64,
+    y_base: f64,
     delta: f64,
+    mid_slope: f64,
     lo: f64,
     hi: f64,
 ) -> SegregationSummary {
@@ -132,23 +115,18 @@ pub fn fit_segregation(
             f64::NAN
         }
     };
-    let ystar = |k: usize| (y_mid[k] - y_min) / delta;
+    let ystar = |k: usize| (y_mid[k] - y_base) / delta;
     let dense: Vec<usize> = (0..n)
         .filter(|&k| ystar(k) >= lo && ystar(k) <= hi && conc(1, k).is_finite())
         .collect();
-    let ys: Vec<f64> = dense.iter().map(|&k| y_mid[k]).collect();
-    let cb: Vec<f64> = dense.iter().map(|&k| conc(1, k)).collect();
-    let trend = match fit::linear_fit(&ys, &cb) {
-        Ok(f) => f.slope,
-        Err(e) => {
-            return SegregationSummary::failed(
-                format!("cannot decide the rising species: {e}"),
-                lo,
-                hi,
-            )
-        }
-    };
-    let rise = if trend > 0.0 { 1 } else { 0 };
+    if !(mid_slope.is_finite() && mid_slope != 0.0) {
+        return SegregationSummary::failed(
+            format!("cannot decide the rising species: no mid-layer slope ({mid_slope})"),
+            lo,
+            hi,
+        );
+    }
+    let rise = if mid_slope > 0.0 { 1 } else { 0 };
     let (mut num, mut den) = (0.0, 0.0);
     for k in 0..n {
         let y = ystar(k);
@@ -164,18 +142,12 @@ pub fn fit_segregation(
     let mut out = SegregationSummary::failed(String::new(), lo, hi);
     out.rising_letter = species[rise].letter.clone();
     out.rising_name = species[rise].name.clone();
-    out.trend_slope_conc_b = trend;
     out.fbar = fbar;
     out.n_points = yst.len();
     match fit::fit_peclet(&yst, &c, fbar, true) {
         Ok(f) => {
-            let sign = if rise == 1 { 1.0 } else { -1.0 };
             out.pe = f.pe;
             out.pe_err = f.pe_err;
-            out.mid_slope_per_delta = f.mid_slope_per_delta;
-            out.mid_slope_per_delta_err = f.mid_slope_err;
-            out.conc_b_mid_slope = sign * f.mid_slope_per_delta / delta;
-            out.conc_b_mid_slope_err = f.mid_slope_err / delta;
             out.centroid_rising = f.centroid_rising;
             out.ssr = f.ssr;
             out.error = None;
@@ -227,16 +199,51 @@ mod tests {
                 pa.push(phi_tot * (1.0 - cb));
                 pb.push(phi_tot * cb);
             }
-            let s = fit_segregation(&[sp("A"), sp("B")], &y, &[pa, pb], y_min, delta, 0.2, 0.8);
+            let conc_b: Vec<f64> = pa.iter().zip(&pb).map(|(a, b)| b / (a + b)).collect();
+            let win = super::super::mid_slope::window(y_min, delta, 1.0);
+            let mid = super::super::mid_slope::slope_in(&y, &conc_b, win).unwrap();
+            // the measured mid-layer slope is Pe/(4δ), signed, to within the profile's curvature
+            // over the window (a straight line through a logistic: −1.5 % at Pe = 4, −7 % at 9)
+            let want_mid = if b_rises { pe / 4.0 } else { -pe / 4.0 } / delta;
+            let tol = if pe <= 4.0 { 0.02 } else { 0.08 };
+            assert!((mid / want_mid - 1.0).abs() < tol, "{mid} vs {want_mid}");
+            let s = fit_segregation(
+                &[sp("A"), sp("B")],
+                &y,
+                &[pa, pb],
+                y_min,
+                delta,
+                mid,
+                0.2,
+                0.8,
+            );
             assert!(s.error.is_none(), "{s:?}");
             assert_eq!(s.rising_letter, if b_rises { "B" } else { "A" });
             assert!((s.pe / pe - 1.0).abs() < 0.02, "{s:?}");
             assert!((s.fbar - 0.5).abs() < 0.02, "{s:?}");
-            let want_mid = if b_rises { pe / 4.0 } else { -pe / 4.0 } / delta;
-            assert!((s.conc_b_mid_slope / want_mid - 1.0).abs() < 0.05, "{s:?}");
             assert!((s.conc_b_model(0.5) - 0.5).abs() < 0.05);
         }
-        let bad = fit_segregation(&[sp("A")], &y, &[vec![0.5; 30]], y_min, delta, 0.2, 0.8);
+        let bad = fit_segregation(
+            &[sp("A")],
+            &y,
+            &[vec![0.5; 30]],
+            y_min,
+            delta,
+            0.01,
+            0.2,
+            0.8,
+        );
         assert!(bad.error.is_some());
+        let flat = fit_segregation(
+            &[sp("A"), sp("B")],
+            &y,
+            &[vec![0.3; 30], vec![0.3; 30]],
+            y_min,
+            delta,
+            f64::NAN,
+            0.2,
+            0.8,
+        );
+        assert!(flat.error.unwrap().contains("rising species"));
     }
 }

@@ -544,20 +544,21 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         summary.mu = stat(&p.mu);
         summary.phi = stat(&p.phi);
         summary.inertial_number = stat(&p.inertial_number);
-        if let Some(seg) = &p.segregation {
-            if let Some(e) = &seg.error {
+        if let Some(m) = &p.mid_slope {
+            summary.mid_slope = Value::with_err(m.value, m.err);
+            let seg = p.segregation.as_ref();
+            if let Some(e) = seg.and_then(|s| s.error.as_ref()) {
                 notes.push(format!("Péclet fit: {e}"));
-            } else if seg.conc_b_mid_slope.abs() < 2.0 * seg.conc_b_mid_slope_err {
-                notes.push(format!(
-                    "steady profile: the mid-layer slope d(phi_B/phi)/dy = {:.4} ± {:.4} per d is within two standard errors of 0, so no species is named as rising (the fit's choice: {})",
-                    seg.conc_b_mid_slope, seg.conc_b_mid_slope_err, seg.rising_letter
-                ));
+            } else if let Some(seg) = seg {
                 summary.pe = Value::with_err(seg.pe, seg.pe_err);
-                summary.mid_slope = Value::with_err(seg.conc_b_mid_slope, seg.conc_b_mid_slope_err);
+            }
+            if m.significant(2.0) {
+                summary.rising_steady = Some(if m.value > 0.0 { "B" } else { "A" }.to_string());
             } else {
-                summary.rising_steady = Some(seg.rising_letter.clone());
-                summary.pe = Value::with_err(seg.pe, seg.pe_err);
-                summary.mid_slope = Value::with_err(seg.conc_b_mid_slope, seg.conc_b_mid_slope_err);
+                notes.push(format!(
+                    "steady profile: the mid-layer slope d(phi_B/phi)/dy = {:.4} ± {:.4} per d is within two standard errors of 0, so no species is named as rising",
+                    m.value, m.err
+                ));
             }
         }
         if p.inertial_number.mean.is_finite() && p.inertial_number.mean <= 1e-4 {
@@ -568,11 +569,16 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         }
         notes.extend(p.notes.iter().filter(|n| n.contains("warning")).cloned());
     }
-    if let Some(d) = &diffusivity {
-        summary.segregation_flux = Value {
-            value: jf(d, &["segregation_flux", "value"]),
-            err: jf(d, &["segregation_flux", "err"]),
-        };
+    if let (Some(d), Some(m)) = (
+        &diffusivity,
+        steady_summary.as_ref().and_then(|p| p.mid_slope.as_ref()),
+    ) {
+        let (v, e) = crate::analysis::mid_slope::segregation_flux(
+            jf(d, &["mixture_dense", "value"]),
+            jf(d, &["mixture_dense", "err"]),
+            m,
+        );
+        summary.segregation_flux = Value { value: v, err: e };
     }
     summary.species = species;
     summary.notes = notes;

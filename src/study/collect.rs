@@ -239,14 +239,13 @@ fn run_row(
     let cen = read_opt("centroids.json", warnings);
     let dif = read_opt("diffusivity.json", warnings);
     let c = |k: usize, f: &str| cen.as_ref().and_then(|c| centroid_value(c, k, f));
-    let s_flux = dif
-        .as_ref()
-        .and_then(|d| d.get("segregation_flux"))
-        .map(|v| Value {
-            value: v.get("value").and_then(|x| x.as_f64()),
-            err: v.get("err").and_then(|x| x.as_f64()),
-        })
-        .unwrap_or_default();
+    let mid = p.mid_slope.clone().unwrap_or_default();
+    let jd = |f: &str| {
+        dif.as_ref()
+            .and_then(|d| d.get("mixture_dense")?.get(f)?.as_f64())
+    };
+    let (sv, se) = crate::analysis::mid_slope::segregation_flux(jd("value"), jd("err"), &mid);
+    let s_flux = Value { value: sv, err: se };
     let seg = p.segregation.as_ref();
     CollectRow {
         label,
@@ -270,9 +269,7 @@ fn run_row(
         pe: seg
             .map(|s| Value::with_err(s.pe, s.pe_err))
             .unwrap_or_default(),
-        mid_slope: seg
-            .map(|s| Value::with_err(s.conc_b_mid_slope, s.conc_b_mid_slope_err))
-            .unwrap_or_default(),
+        mid_slope: Value::with_err(mid.value, mid.err),
         mu: stat(&p.mu),
         phi: stat(&p.phi),
         inertial_number: stat(&p.inertial_number),
@@ -382,6 +379,7 @@ pub fn study_as_profile(label: &str, s: &StudySummary) -> ProfileSummary {
                 }
             })
             .collect(),
+        mid_slope: None,
         segregation: None,
         notes: vec![],
     }
