@@ -76,6 +76,23 @@ pub struct SpeciesDiffusivity {
     pub dense_pooled: DValue,
     /// Mean of D_X(y) over the dense-region slabs (error: √(Σ err²)/n).
     pub dense_mean: DValue,
+    /// The diffusive check: exponent α of MSD ∝ τ^α over the lag window (straight line through
+    /// ln MSD against ln τ of the dense-region pooled MSD). 1 where the motion is diffusive,
+    /// up to 2 where it is still ballistic; None without points.
+    pub msd_exponent: Option<f64>,
+}
+
+/// |α − 1| above this flags a lag window that is not diffusive.
+pub const MAX_EXPONENT_DEVIATION: f64 = 0.2;
+
+/// The exponent α of MSD ∝ τ^α over the window `w`: the slope of ln MSD against ln τ.
+pub fn msd_exponent(pts: &[(f64, f64, u64)], w: (f64, f64)) -> Option<f64> {
+    let (x, y): (Vec<f64>, Vec<f64>) = pts
+        .iter()
+        .filter(|p| p.0 >= w.0 && p.0 <= w.1 && p.0 > 0.0 && p.1 > 0.0)
+        .map(|p| (p.0.ln(), p.1.ln()))
+        .unzip();
+    fit::linear_fit(&x, &y).ok().map(|f| f.slope)
 }
 
 /// `diffusivity.json`.
@@ -354,12 +371,21 @@ impl DiffusivityConsumer {
                     .unwrap_or(DValue::nan());
                 let cells: Vec<(u32, Option<usize>)> =
                     dense.iter().map(|&k| (s as u32, Some(k))).collect();
+                let pts = pooled(est, &cells);
+                let alpha = msd_exponent(&pts, w);
+                if let Some(a) = alpha.filter(|a| (a - 1.0).abs() > MAX_EXPONENT_DEVIATION) {
+                    notes.push(format!(
+                        "warning: species {} is not diffusive in the lag window [{}, {}]: MSD ~ lag^{a:.3} (|alpha - 1| > {MAX_EXPONENT_DEVIATION}); D is not a diffusivity there: lengthen msd.lag_window and msd.max_lag_time",
+                        sp.letter, w.0, w.1
+                    ));
+                }
                 species_out.push(SpeciesDiffusivity {
                     letter: sp.letter.clone(),
                     name: sp.name.clone(),
                     whole_layer: whole,
-                    dense_pooled: fit_d(&pooled(est, &cells), w),
+                    dense_pooled: fit_d(&pts, w),
                     dense_mean: mean_err_over(&d_sl[s], &e_sl[s]),
+                    msd_exponent: alpha,
                 });
             }
             let cells: Vec<(u32, Option<usize>)> = (0..ns as u32)
@@ -663,6 +689,51 @@ mod tests {
         assert!(msd.starts_with("lag [sqrt(d/g)],msd_A [d^2],n_A [-],msd_B [d^2]"));
         assert_eq!(msd.lines().count(), 31);
         tu::assert_svg(&dir.path().join("diffusivity.svg"));
+    }
+
+    /// The diffusive check: random walks give MSD ∝ τ (α ≈ 1, no warning); bodies drifting at
+    /// constant random velocities give MSD ∝ τ² (α ≈ 2), flagged as not diffusive.
+    #[test]
+    fn msd_exponent_tells_diffusive_from_ballistic() {
+        let frames = walks(0.05, 0.05, 2000, 400, 4);
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = DiffusivityConsumer::new(cfg(), dir.path());
+        tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
+        let r = c.result().unwrap().report;
+        for sp in &r.species {
+            let a = sp.msd_exponent.unwrap();
+            assert!((a - 1.0).abs() < 0.05, "{a}");
+        }
+        assert!(
+            !r.notes.iter().any(|n| n.contains("not diffusive")),
+            "{:?}",
+            r.notes
+        );
+        let mut rng = tu::Rng(5);
+        let mut bodies: Vec<Body> = (0..2000u32)
+            .map(|i| Body::at(i, i % 2, [1.0, 6.0 + 8.0 * rng.uniform(), 1.0]))
+            .collect();
+        let v: Vec<f64> = bodies.iter().map(|_| 0.01 * rng.normal()).collect();
+        let mut frames = Vec::new();
+        for s in 0..400 {
+            frames.push(tu::frame(s, &bodies, 1.0));
+            for (b, v) in bodies.iter_mut().zip(&v) {
+                b.pos[1] += v * tu::FRAME_DT;
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = DiffusivityConsumer::new(cfg(), dir.path());
+        tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
+        let r = c.result().unwrap().report;
+        for sp in &r.species {
+            let a = sp.msd_exponent.unwrap();
+            assert!((a - 2.0).abs() < 0.05, "{a}");
+        }
+        assert!(
+            r.notes.iter().any(|n| n.contains("not diffusive")),
+            "{:?}",
+            r.notes
+        );
     }
 
     #[test]
