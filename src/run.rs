@@ -70,6 +70,11 @@ pub trait StepObserver {
     fn finish(&mut self, _solver: &Solver) -> Result<Vec<String>, RunError> {
         Ok(vec![])
     }
+    /// Asked after each synchronised step: `Some(reason)` ends the run there, as complete (a
+    /// flow guard: the flow arrested, or a steady run has averaged long enough).
+    fn stop(&self) -> Option<String> {
+        None
+    }
 }
 
 /// How a run is driven.
@@ -119,6 +124,10 @@ pub struct RunStatus {
     pub complete: bool,
     /// It ended on the kinetic-energy stop.
     pub settled: bool,
+    /// It ended before its duration because an observer asked (the reason, e.g. "arrested at
+    /// t = 12.3").
+    #[serde(default)]
+    pub ended_early: Option<String>,
     /// Total kinetic energy of the mobile bodies at the end [mgd].
     pub kinetic_energy: f64,
     /// Wall time of all invocations of the run so far [s].
@@ -323,6 +332,7 @@ pub fn run_solver(
     let t0 = Instant::now();
     let mut interrupted = false;
     let mut settled = false;
+    let mut ended_early = None;
     let mut result: Result<(), RunError> = observer.start(solver);
     let ck_dir = out.join("checkpoint");
     if result.is_ok() && !opts.resume {
@@ -405,6 +415,10 @@ pub fn run_solver(
                     break;
                 }
             }
+            if let Some(reason) = observer.stop() {
+                ended_early = Some(reason);
+                break;
+            }
             if wall_due
                 || (cfg.run.checkpoint_every > 0 && step.is_multiple_of(cfg.run.checkpoint_every))
             {
@@ -453,6 +467,7 @@ pub fn run_solver(
         time: solver.time(),
         complete: !interrupted,
         settled,
+        ended_early,
         kinetic_energy: solver.sys().kinetic_energy(),
     };
     let status_path = out.join("status.json");

@@ -119,6 +119,8 @@ fn tiny(out: &Path) -> StudyOptions {
         settle_ke: 1e-5,
         initial: 0.5,
         steady_run_in: 2.0,
+        steady_run_in_min: 1.0,
+        steady_window: 0.5,
         steady_average: 4.0,
         dynamics: 6.0,
     };
@@ -219,6 +221,31 @@ fn study_end_to_end_states_and_resume() {
     assert!(sa.delta.value.is_some() && sa.mu.value.is_some());
     assert!((sa.dg_ratio - 1.162).abs() < 1e-12);
     assert!(sa.changes.iter().any(|c| c.contains("6 x 6")));
+    // the flow guards ran in both analysed stages and the steady run was averaged from where
+    // the guard said (steadiness reached, or the last averaging span with a warning)
+    for f in [
+        "steady_flow_state.csv",
+        "steady_flow_state.json",
+        "dynamics_flow_state.csv",
+    ] {
+        assert!(rep.join(f).exists(), "{f}");
+    }
+    let flow = granflow::study::guard::FlowStateReport::read(&a.join("homogeneous/04-steady"))
+        .expect("flow_state.json");
+    let from = flow.average_from.expect("averaging start");
+    let prof: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rep.join("steady_profiles.json")).unwrap())
+            .unwrap();
+    assert_eq!(prof["t_start"].as_f64(), Some(from));
+    match sa.steady_reached_at {
+        Some(t) => assert_eq!(t, from),
+        None => assert!(
+            sa.notes.iter().any(|n| n.contains("not shown steady")),
+            "{:?}",
+            sa.notes
+        ),
+    }
+    assert!(sa.arrested.is_empty(), "{:?}", sa.arrested);
 
     // interrupted every 25 000 steps of a stage (the analysed stages have 60 000), resumed by
     // running the same study again until it completes

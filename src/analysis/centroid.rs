@@ -406,8 +406,9 @@ impl CentroidConsumer {
                 };
                 let mut tp = Vec::new();
                 let mut yp = Vec::new();
+                let t_end = cfg.centroid.fit_until.unwrap_or(f64::INFINITY);
                 for (&t, &y) in st.time.iter().zip(ys) {
-                    if y.is_finite() && t >= t0 {
+                    if y.is_finite() && t >= t0 && t <= t_end {
                         tp.push((t - t0) / u);
                         yp.push((y - y_base) / d);
                     }

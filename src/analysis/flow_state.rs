@@ -136,7 +136,7 @@ impl Default for SteadinessSettings {
 }
 
 /// One signal's two windows at the verdict.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WindowPair {
     pub name: String,
     pub mean_first: f64,
@@ -146,7 +146,7 @@ pub struct WindowPair {
 }
 
 /// When the series became steady, and the windows that showed it.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SteadyVerdict {
     /// Start of the first of the two agreeing windows [√(d/g)]: steady from here.
     pub steady_from: f64,
@@ -205,6 +205,24 @@ pub fn steady_time(series: &Series, s: &SteadinessSettings) -> Option<SteadyVerd
         }
     }
     None
+}
+
+/// The steadiness test for the two windows that end at the latest sample only: what
+/// [`steady_time`] finds when it is called after every new sample, at O(window) cost (a run
+/// checks it as it goes).
+pub fn steady_at_end(series: &Series, s: &SteadinessSettings) -> Option<SteadyVerdict> {
+    let t = &series.t;
+    let (&first_t, &t_end) = (t.first()?, t.last()?);
+    if t_end - first_t < 2.0 * s.window {
+        return None;
+    }
+    let a = t.partition_point(|&x| x < t_end - 2.0 * s.window);
+    let b = t.partition_point(|&x| x < t_end - s.window);
+    compare_windows(series, (a, b, t.len()), s).map(|v| SteadyVerdict {
+        steady_from: t[a],
+        reached_at: t_end,
+        signals: v,
+    })
 }
 
 /// The change over the span of the straight line through the block means `y` at times `x`, and
@@ -286,6 +304,24 @@ mod tests {
             t += dt;
         }
         s
+    }
+
+    /// Checking after every sample with [`steady_at_end`] finds the same first time as
+    /// [`steady_time`] on the whole series.
+    #[test]
+    fn checking_as_it_goes_finds_the_same_time() {
+        let full = synthetic(|t| 3.0 + 2.0 * (-t / 150.0).exp(), 0.2, 0.5, 1500.0, 3);
+        let want = steady_time(&full, &SteadinessSettings::default()).expect("steady");
+        let mut s = Series::new(&["q"]);
+        let mut got = None;
+        for (k, &t) in full.t.iter().enumerate() {
+            s.push(t, &[full.values[0][k]]);
+            if let Some(v) = steady_at_end(&s, &SteadinessSettings::default()) {
+                got = Some(v);
+                break;
+            }
+        }
+        assert_eq!(got, Some(want));
     }
 
     #[test]

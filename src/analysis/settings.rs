@@ -222,6 +222,10 @@ pub struct CentroidConfig {
     /// first frame after which the centroid of all bodies moves by at most 0.01 δ over the next
     /// 2√(δ/g). Default false.
     pub fit_after_collapse: bool,
+    /// The fit uses the frames up to this time only [√(d/g)] (a study sets it where its flow
+    /// guard found the layer arrested: a fit never uses a static pile). Default: none, to the end.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fit_until: Option<f64>,
 }
 
 /// `[steady]`: the steady-state detector ([`super::centroid::SteadyState`]).
@@ -383,6 +387,15 @@ impl AnalysisConfig {
             ));
         }
         finite("centroid.fit_from", self.centroid.fit_from)?;
+        if let Some(t) = self.centroid.fit_until {
+            if !(t.is_finite() && t > self.centroid.fit_from) {
+                return Err(range(
+                    "centroid.fit_until",
+                    t,
+                    &format!("> centroid.fit_from = {}", self.centroid.fit_from),
+                ));
+            }
+        }
         if let Some(d) = self.centroid.delta {
             positive("centroid.delta", d)?;
         }

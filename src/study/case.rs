@@ -373,6 +373,10 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     let report = out.join("report");
     std::fs::create_dir_all(&report).map_err(|e| io_err(&report, e))?;
     let mut copies: Vec<(PathBuf, String)> = Vec::new();
+    let mut arrested: Vec<(String, f64)> = Vec::new();
+    let mut steady_reached_at = None;
+    let mut graded_steady_from = None;
+    let mut rotation: Option<serde_json::Value> = None;
 
     if opts.parts.steady {
         let stages = protocol::homogeneous(angle, &times);
@@ -388,18 +392,46 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
             if settle.status.settled { "below the threshold" } else { "threshold not reached in the longest settling time" },
             times.settle_ke
         ));
+        note_flow_states(&done, &mut arrested, &mut notes);
         let last = done.last().expect("stages");
-        let scfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
-        let dir = analyse(last, &scfg)?;
-        let text = std::fs::read_to_string(dir.join("profiles.json"))
-            .map_err(|e| io_err(&dir.join("profiles.json"), e))?;
-        steady_summary = Some(
-            serde_json::from_str(&text).map_err(|e| StudyError::Analysis {
-                stage: last.name.clone(),
-                msg: e.to_string(),
-            })?,
-        );
-        diffusivity = read_json(&dir.join("diffusivity.json"));
+        let mut scfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
+        let flow = last.flow.clone().unwrap_or_default();
+        if let Some(t) = flow.average_from {
+            scfg.analysis.averaging.t_start = t;
+        }
+        steady_reached_at = flow.steady.as_ref().map(|v| v.reached_at);
+        if let Some(t) = steady_reached_at {
+            notes.push(format!(
+                "the steady run met the steadiness criterion at t = {t:.1} and was averaged from there to t = {:.1} ({})",
+                last.status.time, flow.criterion
+            ));
+        }
+        notes.extend(flow.notes.iter().cloned());
+        if flow.arrested_at.is_some() {
+            notes.push(
+                "the steady run arrested: it is not analysed (its profiles would be those of a static pile)"
+                    .into(),
+            );
+        }
+        let dir = if flow.arrested_at.is_none() {
+            Some(analyse(last, &scfg)?)
+        } else {
+            None
+        };
+        if let Some(dir) = &dir {
+            let text = std::fs::read_to_string(dir.join("profiles.json"))
+                .map_err(|e| io_err(&dir.join("profiles.json"), e))?;
+            steady_summary =
+                Some(
+                    serde_json::from_str(&text).map_err(|e| StudyError::Analysis {
+                        stage: last.name.clone(),
+                        msg: e.to_string(),
+                    })?,
+                );
+            diffusivity = read_json(&dir.join("diffusivity.json"));
+            rotation = read_json(&dir.join("rotation.json"));
+        }
+        let dir = dir.unwrap_or_else(|| last.dir.join("analysis"));
         for f in [
             "profiles.csv",
             "profiles.svg",
@@ -414,6 +446,14 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
             copies.push((dir.join(f), format!("steady_{f}")));
         }
         copies.push((last.dir.join("energy.csv"), "steady_energy.csv".into()));
+        copies.push((
+            last.dir.join("flow_state.csv"),
+            "steady_flow_state.csv".into(),
+        ));
+        copies.push((
+            last.dir.join("flow_state.json"),
+            "steady_flow_state.json".into(),
+        ));
     }
     if opts.parts.dynamics {
         let b_below = !case.starts_with("EV");
@@ -422,10 +462,19 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         for o in &done {
             stages_wall.push((o.name.clone(), o.wall_s, o.status.final_step));
         }
+        note_flow_states(&done, &mut arrested, &mut notes);
         let last = done.last().expect("stages");
         let mut gcfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
         gcfg.analysis.consumers.diffusivity = false;
         gcfg.analysis.consumers.rotation = false;
+        let flow = last.flow.clone().unwrap_or_default();
+        if let Some(t) = flow.arrested_at {
+            gcfg.analysis.centroid.fit_until = Some(t);
+            notes.push(format!(
+                "the graded run arrested at t = {t:.1}: the centroid fit uses the frames before that only"
+            ));
+        }
+        graded_steady_from = flow.steady.as_ref().map(|v| v.steady_from);
         // leave the collapse of the starting lattice out of the fit
         gcfg.analysis.centroid.fit_from = 10.0 * opts.scale;
         gcfg.analysis.centroid.fit_after_collapse = true;
@@ -453,6 +502,14 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
             copies.push((dir.join(f), format!("dynamics_{f}")));
         }
         copies.push((last.dir.join("energy.csv"), "dynamics_energy.csv".into()));
+        copies.push((
+            last.dir.join("flow_state.csv"),
+            "dynamics_flow_state.csv".into(),
+        ));
+        copies.push((
+            last.dir.join("flow_state.json"),
+            "dynamics_flow_state.json".into(),
+        ));
     }
 
     // species table
@@ -505,6 +562,12 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
                 sp.concentration = stat(&e.conc_dense);
             }
         }
+        if let Some(e) = rotation.as_ref().and_then(|r| r["species"].get(k)) {
+            sp.rotation_ratio = Value {
+                value: jf(e, &["ratio_to_half_shear", "mean"]),
+                err: jf(e, &["ratio_to_half_shear", "err"]),
+            };
+        }
         species.push(sp);
     }
     let dg_ratio = species[1].d_g / species[0].d_g;
@@ -537,6 +600,9 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         rising_dynamics,
         paper: paper_expectation(&case, angle),
         stages: stages_wall,
+        steady_reached_at,
+        graded_steady_from,
+        arrested,
         ..Default::default()
     };
     if let Some(p) = &steady_summary {
@@ -594,6 +660,24 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     let p = report.join("summary.md");
     std::fs::write(&p, summary_markdown(&summary)).map_err(|e| io_err(&p, e))?;
     Ok(summary)
+}
+
+/// Adds every stage's arrest to `arrested` and `notes`.
+fn note_flow_states(
+    done: &[protocol::StageOutcome],
+    arrested: &mut Vec<(String, f64)>,
+    notes: &mut Vec<String>,
+) {
+    for o in done {
+        if let Some(t) = o.flow.as_ref().and_then(|f| f.arrested_at) {
+            arrested.push((o.name.clone(), t));
+            notes.push(format!(
+                "warning: stage {} arrested at t = {t:.1} and stopped there ({})",
+                o.name,
+                o.status.ended_early.as_deref().unwrap_or("")
+            ));
+        }
+    }
 }
 
 /// Time series in the report (energy, centroids) keep at most this many rows; the stage
@@ -658,12 +742,15 @@ pub fn summary_markdown(s: &StudySummary) -> String {
             let _ = writeln!(m, "- {c}");
         }
     }
-    let _ = writeln!(m, "\n| species | λ | d | N | d_g | r_g (table) | y_G: fit start → end | y_Gf (fit) | τ_c [√(δ/g)] | τ_c [√(d/g)] | ξ_s | D (dense) | φ_X/φ (dense) |");
-    let _ = writeln!(m, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(m, "\n| species | λ | d | N | d_g | r_g (table) | y_G: fit start → end | y_Gf (fit) | τ_c [√(δ/g)] | τ_c [√(d/g)] | ξ_s | D (dense) | φ_X/φ (dense) | abs(mean ω_z)/(½γ̇) |");
+    let _ = writeln!(
+        m,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
     for sp in &s.species {
         let _ = writeln!(
             m,
-            "| {} | {} | {:.4} | {} | {:.4} | {} | {} → {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {:.4} | {} | {:.4} | {} | {} → {} | {} | {} | {} | {} | {} | {} | {} |",
             if sp.name == sp.letter {
                 sp.letter.clone()
             } else {
@@ -681,7 +768,8 @@ pub fn summary_markdown(s: &StudySummary) -> String {
             fmt_o(sp.tau_c_time, 1),
             fmt_o(sp.xi_s, 4),
             fmt_v(&sp.diffusivity, 4),
-            fmt_v(&sp.concentration, 3)
+            fmt_v(&sp.concentration, 3),
+            fmt_v(&sp.rotation_ratio, 3)
         );
     }
     let p = &s.paper;
@@ -740,6 +828,29 @@ pub fn summary_markdown(s: &StudySummary) -> String {
         "| I (dense region) | {} | {} (derived from the paper's μ(I) parameters) |",
         fmt_v(&s.inertial_number, 4),
         fmt_o(p.inertial_number_derived, 3)
+    );
+    let _ = writeln!(
+        m,
+        "| steady run: steadiness reached at t | {} | |",
+        fmt_o(s.steady_reached_at, 1)
+    );
+    let _ = writeln!(
+        m,
+        "| graded run: steady from t | {} | |",
+        fmt_o(s.graded_steady_from, 1)
+    );
+    let _ = writeln!(
+        m,
+        "| arrested stages | {} | |",
+        if s.arrested.is_empty() {
+            "none".to_string()
+        } else {
+            s.arrested
+                .iter()
+                .map(|(n, t)| format!("{n} at t = {t:.1}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
     );
     let _ = writeln!(m, "\nStages (wall seconds over all invocations, steps):\n");
     for (name, w, steps) in &s.stages {

@@ -88,6 +88,10 @@ pub struct CollectRow {
     pub phi: Value,
     /// Depth-averaged inertial number I [-].
     pub inertial_number: Value,
+    /// The flow arrested (a study's stage, or a run whose kinetic energy collapsed by the
+    /// guard's test, [`crate::analysis::flow_state::arrest_time`]): where, and when. Such a
+    /// row is kept out of the μ(I) and φ(I) fits.
+    pub arrested: Option<String>,
 }
 
 /// `collect.json`.
@@ -273,7 +277,28 @@ fn run_row(
         mu: stat(&p.mu),
         phi: stat(&p.phi),
         inertial_number: stat(&p.inertial_number),
+        arrested: run_arrested(dir).map(|t| format!("the flow arrested at t = {t:.1}")),
     }
+}
+
+/// When the run in `dir` arrested, by the flow guard's test on its `energy.csv` (kinetic
+/// energy per body, no v_x there) with the body count of its `config.toml`; None if it kept
+/// flowing or the files are missing.
+fn run_arrested(dir: &Path) -> Option<f64> {
+    let cfg = crate::config::Config::from_file(&dir.join("config.toml")).ok()?;
+    let n: usize = cfg.species.iter().map(|s| s.count).sum();
+    let text = std::fs::read_to_string(dir.join("energy.csv")).ok()?;
+    let (mut t, mut ke) = (Vec::new(), Vec::new());
+    for l in text.lines().filter(|l| !l.starts_with('#')) {
+        let f: Vec<&str> = l.split(',').collect();
+        if let (Some(a), Some(b)) = (f.get(1), f.get(2)) {
+            if let (Ok(a), Ok(b)) = (a.trim().parse::<f64>(), b.trim().parse::<f64>()) {
+                t.push(a);
+                ke.push(b);
+            }
+        }
+    }
+    crate::analysis::flow_state::arrest_time(&t, &ke, None, n, &Default::default())
 }
 
 fn study_row(dir: &Path, label: String, s: &StudySummary) -> CollectRow {
@@ -303,6 +328,13 @@ fn study_row(dir: &Path, label: String, s: &StudySummary) -> CollectRow {
         mu: s.mu,
         phi: s.phi,
         inertial_number: s.inertial_number,
+        arrested: (!s.arrested.is_empty()).then(|| {
+            s.arrested
+                .iter()
+                .map(|(stage, t)| format!("{stage} arrested at t = {t:.1}"))
+                .collect::<Vec<_>>()
+                .join("; ")
+        }),
     }
 }
 
@@ -396,7 +428,7 @@ fn text_cell(s: &str) -> String {
 /// The header of `collect.csv` (units in brackets).
 pub const CSV_HEADER: &str = "label,kind,case,dir,angle_deg [deg],species,dg_ratio [-],rg_ratio [-],\
 delta [d],delta_err [d],tau_c_A [-],tau_c_B [-],xi_s_A [-],xi_s_B [-],S [sqrt(gd)],S_err [sqrt(gd)],\
-Pe [-],Pe_err [-],mid_slope [1/d],mid_slope_err [1/d],mu [-],mu_err [-],phi [-],phi_err [-],I [-],I_err [-]";
+Pe [-],Pe_err [-],mid_slope [1/d],mid_slope_err [1/d],mu [-],mu_err [-],phi [-],phi_err [-],I [-],I_err [-],arrested";
 
 /// `collect.csv`: [`CSV_HEADER`] then one line per row; missing values are empty cells.
 pub fn csv_text(rows: &[CollectRow]) -> String {
@@ -431,6 +463,7 @@ pub fn csv_text(rows: &[CollectRow]) -> String {
         ] {
             ve(&mut c, v);
         }
+        c.push(text_cell(r.arrested.as_deref().unwrap_or("")));
         s.push_str(&c.join(","));
         s.push('\n');
     }
@@ -567,14 +600,27 @@ pub fn collect(dirs: &[PathBuf], out: &Path) -> Result<CollectReport, CollectErr
     for (i, label) in inputs.iter().zip(labels) {
         match i {
             Input::Study(d, s) => {
-                rows.push(study_row(d, label.clone(), s));
-                profiles.push(study_as_profile(&label, s));
+                let row = study_row(d, label.clone(), s);
+                // an arrested steady run has no rheology point
+                if !s.arrested.iter().any(|(stage, _)| stage == "steady") {
+                    profiles.push(study_as_profile(&label, s));
+                }
+                rows.push(row);
             }
             Input::Run(d, p) => {
-                rows.push(run_row(d, label.clone(), p, &mut warnings));
-                let mut p = p.clone();
-                p.label = label;
-                profiles.push(p);
+                let row = run_row(d, label.clone(), p, &mut warnings);
+                if row.arrested.is_none() {
+                    let mut p = p.clone();
+                    p.label = label;
+                    profiles.push(p);
+                } else {
+                    warnings.push(format!(
+                        "{}: {}; kept out of the mu(I) and phi(I) fits",
+                        d.display(),
+                        row.arrested.as_deref().unwrap_or("")
+                    ));
+                }
+                rows.push(row);
             }
         }
     }

@@ -3,6 +3,7 @@
 
 pub mod case;
 pub mod collect;
+pub mod guard;
 pub mod presets;
 pub mod protocol;
 pub mod summary;

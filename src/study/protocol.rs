@@ -13,6 +13,8 @@
 //! Foxglove on its own; the stage's name is the recording's `analysis.label`. A complete stage
 //! is skipped when the protocol is run again; an interrupted one resumes from its checkpoint.
 
+use super::guard::{FlowStateReport, GuardMode, GuardSettings, Guarded};
+use crate::analysis::flow_state::{ArrestSettings, SteadinessSettings};
 use crate::checkpoint;
 use crate::config::{Arrangement, Config};
 use crate::rng::Rng;
@@ -49,8 +51,12 @@ pub struct Stage {
     /// At the start, give every mobile body a new random translational velocity uniform in
     /// [−a, a]³ [√(gd)], positions and rotations kept.
     pub new_velocities: Option<f64>,
-    /// Averaging start of this stage's analyses [√(d/g)], if it is analysed.
+    /// Averaging start of this stage's analyses [√(d/g)], if it is analysed (a steady stage's
+    /// guard replaces it by the time steadiness was reached).
     pub analyse_from: Option<f64>,
+    /// The flow-state guard of the stage ([`super::guard`]); None at 0°, where the layer is
+    /// meant to stop.
+    pub guard: Option<GuardSettings>,
 }
 
 /// Durations of the protocols [√(d/g)] and the settling threshold [mgd].
@@ -64,8 +70,13 @@ pub struct ProtocolTimes {
     pub settle_ke: f64,
     /// The "initial period" at 32° after the new velocities (not given in the paper).
     pub initial: f64,
-    /// Run-in of the steady run at the target angle before averaging.
+    /// The longest run-in of the steady run at the target angle before averaging; averaging
+    /// starts as soon as the flow is steady (not before `steady_run_in_min`).
     pub steady_run_in: f64,
+    /// The shortest run-in of the steady run.
+    pub steady_run_in_min: f64,
+    /// Window of the steadiness test: two consecutive windows of this length must agree.
+    pub steady_window: f64,
     /// Averaging of the steady run (paper: 4 sets × 250).
     pub steady_average: f64,
     /// The graded run at the target angle (segregation dynamics).
@@ -82,6 +93,8 @@ impl Default for ProtocolTimes {
             settle_ke: 1e-5,
             initial: 20.0,
             steady_run_in: 500.0,
+            steady_run_in_min: 200.0,
+            steady_window: 100.0,
             steady_average: 1000.0,
             dynamics: 2000.0,
         }
@@ -97,6 +110,8 @@ impl ProtocolTimes {
             settle_ke: self.settle_ke,
             initial: self.initial * f,
             steady_run_in: self.steady_run_in * f,
+            steady_run_in_min: self.steady_run_in_min * f,
+            steady_window: self.steady_window * f,
             steady_average: self.steady_average * f,
             dynamics: self.dynamics * f,
         }
@@ -119,6 +134,7 @@ pub fn homogeneous(angle_deg: f64, t: &ProtocolTimes) -> Vec<Stage> {
             until_ke_below: None,
             new_velocities: None,
             analyse_from: None,
+            guard: Some(arrest_guard(t)),
         },
         Stage {
             name: "homogeneous-settle".into(),
@@ -132,6 +148,7 @@ pub fn homogeneous(angle_deg: f64, t: &ProtocolTimes) -> Vec<Stage> {
             until_ke_below: Some(t.settle_ke),
             new_velocities: None,
             analyse_from: None,
+            guard: None,
         },
         Stage {
             name: "homogeneous-initial".into(),
@@ -145,13 +162,13 @@ pub fn homogeneous(angle_deg: f64, t: &ProtocolTimes) -> Vec<Stage> {
             until_ke_below: None,
             new_velocities: Some(0.5),
             analyse_from: None,
+            guard: Some(arrest_guard(t)),
         },
         Stage {
             name: "steady".into(),
             description: format!(
-                "steady state from the homogeneous start: {} time units at {angle_deg}°, averaged from t = {}",
-                t.steady_run_in + t.steady_average,
-                t.steady_run_in
+                "steady state from the homogeneous start at {angle_deg}°: run-in until steady ({} to {} time units), then {} time units averaged",
+                t.steady_run_in_min, t.steady_run_in, t.steady_average
             ),
             start: StageStart::Previous,
             angle_deg,
@@ -159,6 +176,13 @@ pub fn homogeneous(angle_deg: f64, t: &ProtocolTimes) -> Vec<Stage> {
             until_ke_below: None,
             new_velocities: None,
             analyse_from: Some(t.steady_run_in),
+            guard: Some(GuardSettings {
+                mode: GuardMode::RunInUntilSteady {
+                    run_in_min: t.steady_run_in_min,
+                    average: t.steady_average,
+                },
+                ..arrest_guard(t)
+            }),
         },
     ]
 }
@@ -183,7 +207,20 @@ pub fn graded(angle_deg: f64, b_below: bool, t: &ProtocolTimes) -> Vec<Stage> {
         until_ke_below: None,
         new_velocities: None,
         analyse_from: Some(0.0),
+        guard: Some(arrest_guard(t)),
     }]
+}
+
+/// A guard that stops a stage on arrest (and records its steadiness verdict at the end).
+fn arrest_guard(t: &ProtocolTimes) -> GuardSettings {
+    GuardSettings {
+        mode: GuardMode::ArrestOnly,
+        arrest: ArrestSettings::default(),
+        steady: SteadinessSettings {
+            window: t.steady_window,
+            ..Default::default()
+        },
+    }
 }
 
 /// What happened to a stage.
@@ -201,6 +238,8 @@ pub struct StageOutcome {
     pub skipped: bool,
     /// Recording segments in order, and the step each following segment resumed from.
     pub recordings: (Vec<PathBuf>, Vec<u64>),
+    /// The flow guard's findings (`flow_state.json`), for guarded stages.
+    pub flow: Option<FlowStateReport>,
 }
 
 /// How the stages are driven.
@@ -320,6 +359,7 @@ pub fn run_stages(
             outcomes.push(StageOutcome {
                 name: stage.name.clone(),
                 recordings: recording_segments(&sdir),
+                flow: FlowStateReport::read(&sdir),
                 dir: sdir.clone(),
                 wall_s: status.wall_s,
                 status,
@@ -379,9 +419,23 @@ pub fn run_stages(
             stop_below_ke: stage.until_ke_below,
         };
         let consumers = crate::publish::recorder_consumers(&solver.cfg, &sdir, solver.step_count());
-        let mut publisher =
-            crate::publish::FramePublisher::new(consumers, solver.cfg.run.sample_every);
-        let summary = run::run_solver(&mut solver, &opts, &mut publisher).map_err(err)?;
+        let publisher = crate::publish::FramePublisher::new(consumers, solver.cfg.run.sample_every);
+        let summary = match &stage.guard {
+            Some(g) => {
+                let guard =
+                    super::guard::FlowGuard::new(g.clone(), &sdir, solver.cfg.run.sample_every);
+                let mut obs = Guarded {
+                    inner: publisher,
+                    guard,
+                };
+                run::run_solver(&mut solver, &opts, &mut obs)
+            }
+            None => {
+                let mut obs = publisher;
+                run::run_solver(&mut solver, &opts, &mut obs)
+            }
+        }
+        .map_err(err)?;
         let status = RunStatus::read(&sdir).ok_or_else(|| {
             err(RunError::Output {
                 path: sdir.display().to_string(),
@@ -407,9 +461,15 @@ pub fn run_stages(
                 }
             );
         }
+        if ctl.progress {
+            if let Some(why) = &status.ended_early {
+                eprintln!("granflow: stage {} ended early: {why}", stage.name);
+            }
+        }
         outcomes.push(StageOutcome {
             name: stage.name.clone(),
             recordings: recording_segments(&sdir),
+            flow: FlowStateReport::read(&sdir),
             dir: sdir.clone(),
             wall_s: status.wall_s.max(summary.wall_s),
             status,

@@ -67,6 +67,9 @@ pub struct StudySpecies {
     pub diffusivity: Value,
     /// Depth-averaged concentration φ_X/φ over the dense region (steady run).
     pub concentration: Value,
+    /// The paper's rotation ratio |ω̄_z|/(½|γ̇|) over the dense region (steady run).
+    #[serde(default)]
+    pub rotation_ratio: Value,
 }
 
 /// The paper's expectation for the case (figure captions and text).
@@ -128,6 +131,16 @@ pub struct StudySummary {
     pub inertial_number: Value,
     /// The paper's expectation.
     pub paper: PaperExpectation,
+    /// Time at which the steady run met the steadiness criterion, where its averaging began
+    /// [√(d/g)]; None if it was not shown steady (or not run).
+    #[serde(default)]
+    pub steady_reached_at: Option<f64>,
+    /// Time from which the graded run was steady by the same criterion [√(d/g)], if it was.
+    #[serde(default)]
+    pub graded_steady_from: Option<f64>,
+    /// Stages whose flow arrested, with the time of arrest [√(d/g)]. Their parts are in no fit.
+    #[serde(default)]
+    pub arrested: Vec<(String, f64)>,
     /// Wall time of each stage [s], in stage order: (stage, seconds, steps).
     pub stages: Vec<(String, f64, u64)>,
     /// Failed fits, skipped stages, warnings.

@@ -1077,6 +1077,7 @@ case = "all"
             time: 0.001,
             complete,
             settled: false,
+            ended_early: None,
             kinetic_energy: 1.0,
             wall_s: 0.0,
         };

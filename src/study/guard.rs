@@ -1,0 +1,545 @@
+//! Flow-state guards of a study stage, checked as the stage runs ([`Guarded`], a step observer
+//! around the stage's frame publisher):
+//!
+//! - at every frame the guard samples the **kinetic energy**, the mass-weighted **mean v_x**, the
+//!   **flow height δ** (where the frame's φ profile in 1 d slabs falls to half its bulk value,
+//!   above the base surface) and each mobile species' **centroid height y_G**, and appends them to
+//!   `flow_state.csv` in the stage directory (kept on resume, cut back to the checkpoint);
+//! - **arrest** ([`flow_state::arrest_time`]): when KE and mean v_x have collapsed for the hold
+//!   time, the stage stops at once, as complete, with the reason in `status.json` and
+//!   `flow_state.json`; nothing after it is a flow;
+//! - **run-in until steady** (steady stages only): from `run_in_min` on, the two windows ending at
+//!   the latest frame are compared ([`flow_state::steady_at_end`]) for all the signals above. The
+//!   first time they agree, `t_s`, averaging starts; the stage ends at `t_s + average`. If no
+//!   steadiness is found by the longest run-in, the stage runs to its end and averages its last
+//!   `average` time units, and `flow_state.json` says it was not shown steady.
+//!
+//! `flow_state.json` ([`FlowStateReport`]) is what the study reads: when averaging starts, whether
+//! the stage arrested, and the verdict with its windows.
+
+use crate::analysis::common::layer_thickness;
+use crate::analysis::flow_state::{
+    self, ArrestSettings, Series, SteadinessSettings, SteadyVerdict,
+};
+use crate::run::{RunError, StepObserver};
+use crate::solver::Solver;
+use serde::{Deserialize, Serialize};
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+/// What a guard does besides watching for arrest.
+#[derive(Clone, Debug, PartialEq)]
+pub enum GuardMode {
+    /// Stop on arrest only (preparation stages, the graded run).
+    ArrestOnly,
+    /// A steady run: run in until steady (not before `run_in_min`), then average for
+    /// `average`; the stage's duration is the longest run-in plus `average` [√(d/g)].
+    RunInUntilSteady { run_in_min: f64, average: f64 },
+}
+
+/// The guard's settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GuardSettings {
+    pub mode: GuardMode,
+    pub arrest: ArrestSettings,
+    pub steady: SteadinessSettings,
+}
+
+/// `flow_state.json`: the guard's findings for one stage.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FlowStateReport {
+    /// The signals sampled at every frame (columns of `flow_state.csv`).
+    pub signals: Vec<String>,
+    /// Time from which the flow was arrested (the stage stopped then) [√(d/g)].
+    pub arrested_at: Option<f64>,
+    /// The steadiness verdict (steady stages; also recorded for the graded run at its end).
+    pub steady: Option<SteadyVerdict>,
+    /// Averaging starts here (steady stages) [√(d/g)].
+    pub average_from: Option<f64>,
+    /// The stage ends here once steady (steady stages) [√(d/g)].
+    pub end_at: Option<f64>,
+    /// The criterion, in words.
+    pub criterion: String,
+    /// Notes for the report.
+    pub notes: Vec<String>,
+}
+
+impl FlowStateReport {
+    /// The report of the stage in `dir`, if it has one.
+    pub fn read(dir: &Path) -> Option<FlowStateReport> {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("flow_state.json")).ok()?).ok()
+    }
+}
+
+/// The guard's state.
+pub struct FlowGuard {
+    settings: GuardSettings,
+    dir: PathBuf,
+    sample_every: u64,
+    series: Series,
+    csv: Option<std::fs::File>,
+    report: FlowStateReport,
+    y_base: f64,
+    n_mobile: usize,
+    stop: Option<String>,
+}
+
+/// Mobile species indices into `sys.species`, in order.
+fn mobile_species(solver: &Solver) -> Vec<usize> {
+    let sys = solver.sys();
+    (0..sys.species.len())
+        .filter(|&s| !sys.species[s].frozen)
+        .collect()
+}
+
+/// The base surface: the mean top of the frozen spheres (0 without a base) [d], the same
+/// definition as [`crate::analysis::common::base_surface`].
+fn base_surface(solver: &Solver) -> f64 {
+    let sys = solver.sys();
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (p, k) in sys.spheres.pos.iter().zip(&sys.spheres.kin) {
+        if k.frozen != 0 {
+            sum += p.x[1] + p.r;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        0.0
+    } else {
+        sum / n as f64
+    }
+}
+
+/// One frame's signals: KE [mgd], mass-weighted mean v_x [√(gd)], δ [d], y_G per species [d].
+fn sample(solver: &Solver, mobile: &[usize], y_base: f64) -> Vec<f64> {
+    let sys = solver.sys();
+    let b = &sys.bodies;
+    let (mut m_sum, mut mv_sum) = (0.0, 0.0);
+    let mut yg = vec![(0.0, 0usize); mobile.len()];
+    let mut vol: Vec<f64> = Vec::new();
+    for i in 0..b.id.len() {
+        let s = b.species[i] as usize;
+        let sp = &sys.species[s];
+        if sp.frozen {
+            continue;
+        }
+        m_sum += sp.mass;
+        mv_sum += sp.mass * b.v[i][0];
+        if let Some(k) = mobile.iter().position(|&m| m == s) {
+            yg[k].0 += b.x[i][1];
+            yg[k].1 += 1;
+        }
+        let y = b.x[i][1];
+        if (0.0..1e6).contains(&y) {
+            let slab = y as usize;
+            if vol.len() <= slab {
+                vol.resize(slab + 1, 0.0);
+            }
+            vol[slab] += sp.volume;
+        }
+    }
+    let area = sys.sim_box.lx * sys.sim_box.lz;
+    let phi: Vec<f64> = vol.iter().map(|v| v / area).collect();
+    let y_mid: Vec<f64> = (0..phi.len()).map(|k| k as f64 + 0.5).collect();
+    let delta = layer_thickness(&y_mid, &phi, 1.0, y_base, 0.2, 0.8).map_or(f64::NAN, |x| x.0);
+    let mut out = vec![
+        sys.kinetic_energy(),
+        if m_sum > 0.0 { mv_sum / m_sum } else { 0.0 },
+        delta,
+    ];
+    out.extend(
+        yg.iter()
+            .map(|(s, n)| if *n > 0 { s / *n as f64 } else { f64::NAN }),
+    );
+    out
+}
+
+impl FlowGuard {
+    /// A guard for the stage in `dir`, recording a sample every `sample_every` steps.
+    pub fn new(settings: GuardSettings, dir: &Path, sample_every: u64) -> FlowGuard {
+        FlowGuard {
+            settings,
+            dir: dir.to_path_buf(),
+            sample_every: sample_every.max(1),
+            series: Series::new(&[]),
+            csv: None,
+            report: FlowStateReport::default(),
+            y_base: 0.0,
+            n_mobile: 0,
+            stop: None,
+        }
+    }
+
+    fn criterion(&self) -> String {
+        let a = &self.settings.arrest;
+        let s = &self.settings.steady;
+        let mut c = format!(
+            "arrest: kinetic energy below {:e} mgd per body and |mean v_x| below {:e} sqrt(gd) for {} time units",
+            a.ke_per_body, a.vx, a.hold
+        );
+        if let GuardMode::RunInUntilSteady {
+            run_in_min,
+            average,
+        } = self.settings.mode
+        {
+            c.push_str(&format!(
+                "; steady: from t = {run_in_min} on, two consecutive windows of {} time units ({} blocks each) agree for every signal within {} combined standard errors of their block means, and the line through the block means changes by less than {} of its standard errors (or within {} of the mean); averaging {average} time units from the first such time",
+                s.window, s.blocks, s.z, s.z, s.rel_floor
+            ));
+        }
+        c
+    }
+
+    /// Reads back the samples of an interrupted invocation up to `step` (the checkpoint).
+    fn load_csv(&mut self, path: &Path, step: u64) -> std::io::Result<String> {
+        let Ok(text) = std::fs::read_to_string(path) else {
+            return Ok(String::new());
+        };
+        let mut keep = String::new();
+        for line in text.split_inclusive('\n') {
+            if line.starts_with('#') {
+                keep.push_str(line);
+                continue;
+            }
+            let f: Vec<f64> = line
+                .trim()
+                .split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect();
+            let ok = line.ends_with('\n')
+                && f.len() == 2 + self.series.names.len()
+                && f[0].is_finite()
+                && f[0] as u64 <= step;
+            if ok {
+                self.series.push(f[1], &f[2..]);
+                keep.push_str(line);
+            }
+        }
+        Ok(keep)
+    }
+
+    fn start(&mut self, solver: &Solver) -> Result<(), RunError> {
+        let mobile = mobile_species(solver);
+        self.y_base = base_surface(solver);
+        self.n_mobile = solver.counts().0;
+        let mut names = vec!["kinetic_energy", "vx", "delta"]
+            .into_iter()
+            .map(String::from)
+            .collect::<Vec<_>>();
+        for (k, _) in mobile.iter().enumerate() {
+            names.push(format!("yG_{}", ["A", "B"].get(k).copied().unwrap_or("X")));
+        }
+        let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+        self.series = Series::new(&refs);
+        let path = self.dir.join("flow_state.csv");
+        let err = |e: std::io::Error| RunError::Output {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        };
+        let step = solver.step_count();
+        let mut keep = if step > 0 {
+            self.load_csv(&path, step).map_err(err)?
+        } else {
+            String::new()
+        };
+        if keep.is_empty() {
+            keep = format!(
+                "# step, time [sqrt(d/g)], kinetic_energy [mgd], vx [sqrt(gd)], delta [d], {}\n",
+                names[3..]
+                    .iter()
+                    .map(|n| format!("{n} [d]"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        std::fs::write(&path, keep).map_err(err)?;
+        self.csv = Some(
+            std::fs::OpenOptions::new()
+                .append(true)
+                .open(&path)
+                .map_err(err)?,
+        );
+        self.report = FlowStateReport::read(&self.dir)
+            .filter(|r| r.signals == names)
+            .unwrap_or_default();
+        // findings after the checkpoint are forgotten with the samples that made them
+        let t_now = solver.time();
+        if self
+            .report
+            .steady
+            .as_ref()
+            .is_some_and(|v| v.reached_at > t_now)
+        {
+            self.report.steady = None;
+            self.report.average_from = None;
+            self.report.end_at = None;
+        }
+        self.report.arrested_at = None;
+        self.report.signals = names;
+        self.report.criterion = self.criterion();
+        if step == 0 {
+            self.observe(solver)?;
+        }
+        Ok(())
+    }
+
+    fn write_report(&self) -> Result<(), RunError> {
+        let p = self.dir.join("flow_state.json");
+        let tmp = self.dir.join("flow_state.json.tmp");
+        let text = serde_json::to_string_pretty(&self.report).expect("plain struct") + "\n";
+        std::fs::write(&tmp, text)
+            .and_then(|_| std::fs::rename(&tmp, &p))
+            .map_err(|e| RunError::Output {
+                path: p.display().to_string(),
+                msg: e.to_string(),
+            })
+    }
+
+    fn observe(&mut self, solver: &Solver) -> Result<(), RunError> {
+        let t = solver.time();
+        let v = sample(solver, &mobile_species(solver), self.y_base);
+        if let Some(f) = self.csv.as_mut() {
+            // shortest round-trip text: a resumed guard reads back the very same values
+            let row: Vec<String> = v.iter().map(|x| format!("{x:e}")).collect();
+            let _ = writeln!(f, "{},{t:e},{}", solver.step_count(), row.join(","));
+        }
+        if self.check(t, &v) {
+            self.write_report()?;
+        }
+        Ok(())
+    }
+
+    /// Takes one sample (KE, mean v_x, δ, y_G…) at time `t` and applies the tests; true when
+    /// the report changed (an arrest, or steadiness reached). Sets the stop reason.
+    pub fn check(&mut self, t: f64, v: &[f64]) -> bool {
+        self.series.push(t, v);
+        if self.stop.is_some() {
+            return false;
+        }
+        let ke = self.series.signal("kinetic_energy").unwrap_or(&[]);
+        let vx = self.series.signal("vx");
+        if let Some(ta) =
+            flow_state::arrest_time(&self.series.t, ke, vx, self.n_mobile, &self.settings.arrest)
+        {
+            self.report.arrested_at = Some(ta);
+            self.report.notes.push(format!(
+                "the flow arrested at t = {ta:.2} (kinetic energy {:.3e} mgd for {} bodies, mean v_x {:.2e}); the stage stopped at t = {t:.2}",
+                v[0], self.n_mobile, v[1]
+            ));
+            self.stop = Some(format!("arrested at t = {ta:.2}"));
+            return true;
+        }
+        let mut changed = false;
+        if let GuardMode::RunInUntilSteady {
+            run_in_min,
+            average,
+        } = self.settings.mode
+        {
+            if self.report.steady.is_none() && t >= run_in_min {
+                if let Some(verdict) =
+                    flow_state::steady_at_end(&self.series, &self.settings.steady)
+                {
+                    self.report.average_from = Some(verdict.reached_at);
+                    self.report.end_at = Some(verdict.reached_at + average);
+                    self.report.steady = Some(verdict);
+                    changed = true;
+                }
+            }
+            if let Some(end) = self.report.end_at {
+                if t >= end - 1e-9 {
+                    self.stop = Some(format!("steady, averaged to t = {end:.2}"));
+                }
+            }
+        }
+        changed
+    }
+
+    /// The findings so far.
+    pub fn report(&self) -> &FlowStateReport {
+        &self.report
+    }
+
+    /// Why the stage should end now, if it should.
+    pub fn stop_reason(&self) -> Option<&str> {
+        self.stop.as_deref()
+    }
+
+    /// A guard fed by [`FlowGuard::check`] only (tests): `n_mobile` bodies, signals `names`.
+    pub fn detached(settings: GuardSettings, n_mobile: usize, names: &[&str]) -> FlowGuard {
+        let mut g = FlowGuard::new(settings, Path::new("."), 1);
+        g.series = Series::new(names);
+        g.n_mobile = n_mobile;
+        g
+    }
+
+    fn finish(&mut self, solver: &Solver) -> Result<(), RunError> {
+        if let Some(f) = self.csv.as_mut() {
+            let _ = f.sync_data();
+        }
+        if let GuardMode::RunInUntilSteady { average, .. } = self.settings.mode {
+            let complete = solver.step_count() >= solver.cfg.steps() || self.stop.is_some();
+            if complete && self.report.average_from.is_none() && self.report.arrested_at.is_none() {
+                let from = (solver.time() - average).max(0.0);
+                self.report.average_from = Some(from);
+                self.report.notes.push(format!(
+                    "warning: the steadiness criterion was not met by the longest run-in; the last {average} time units (from t = {from:.2}) were averaged, not shown steady"
+                ));
+            }
+        } else if self.report.arrested_at.is_none() {
+            self.report.steady = flow_state::steady_time(&self.series, &self.settings.steady);
+        }
+        self.write_report()
+    }
+}
+
+/// A step observer with a flow guard: the guard samples at the inner observer's frames and may
+/// end the run.
+pub struct Guarded<O: StepObserver> {
+    pub inner: O,
+    pub guard: FlowGuard,
+}
+
+impl<O: StepObserver> StepObserver for Guarded<O> {
+    fn start(&mut self, solver: &Solver) -> Result<(), RunError> {
+        self.inner.start(solver)?;
+        self.guard.start(solver)
+    }
+    fn before_step(&mut self, solver: &mut Solver) {
+        self.inner.before_step(solver);
+    }
+    fn needs_sync(&self, step: u64) -> bool {
+        self.inner.needs_sync(step) || step.is_multiple_of(self.guard.sample_every)
+    }
+    fn after_step(&mut self, solver: &Solver) -> Result<(), RunError> {
+        self.inner.after_step(solver)?;
+        if solver.step_count().is_multiple_of(self.guard.sample_every) {
+            self.guard.observe(solver)?;
+        }
+        Ok(())
+    }
+    fn stop(&self) -> Option<String> {
+        self.guard.stop.clone()
+    }
+    fn finish(&mut self, solver: &Solver) -> Result<Vec<String>, RunError> {
+        let lines = self.inner.finish(solver);
+        self.guard.finish(solver)?;
+        lines
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    const NAMES: [&str; 5] = ["kinetic_energy", "vx", "delta", "yG_A", "yG_B"];
+
+    fn settings(mode: GuardMode) -> GuardSettings {
+        GuardSettings {
+            mode,
+            arrest: ArrestSettings::default(),
+            steady: SteadinessSettings {
+                window: 20.0,
+                ..Default::default()
+            },
+        }
+    }
+
+    /// A flowing layer that relaxes to a steady state: the run-in ends once the windows agree
+    /// (not before `run_in_min`), averaging starts there and the stage stops `average` later.
+    #[test]
+    fn a_relaxing_flow_is_averaged_from_when_it_is_steady() {
+        let mut g = FlowGuard::detached(
+            settings(GuardMode::RunInUntilSteady {
+                run_in_min: 30.0,
+                average: 50.0,
+            }),
+            1000,
+            &NAMES,
+        );
+        let mut rng = Rng::new(3);
+        let mut t: f64 = 0.0;
+        let mut stopped_at = None;
+        while t < 1000.0 {
+            let relax = (-t / 15.0).exp();
+            let n = |a: f64, rng: &mut Rng| a * rng.range(-1.0, 1.0);
+            let v = [
+                3000.0 * (1.0 + relax) + n(30.0, &mut rng),
+                2.0 * (1.0 + relax) + n(0.02, &mut rng),
+                20.0 + n(0.1, &mut rng),
+                8.0 - relax + n(0.05, &mut rng),
+                12.0 + relax + n(0.05, &mut rng),
+            ];
+            g.check(t, &v);
+            if g.stop_reason().is_some() {
+                stopped_at = Some(t);
+                break;
+            }
+            t += 0.5;
+        }
+        let r = g.report();
+        let reached = r.steady.as_ref().expect("steady").reached_at;
+        assert!(reached >= 30.0, "{reached}");
+        // relaxation e^(-t/15) is below the noise after ~100 time units
+        assert!(reached < 200.0, "{reached}");
+        assert_eq!(r.average_from, Some(reached));
+        let stop = stopped_at.expect("stopped");
+        assert!((stop - (reached + 50.0)).abs() <= 0.5, "{stop} {reached}");
+        assert!(r.arrested_at.is_none());
+        assert!(g.stop_reason().unwrap().starts_with("steady"));
+    }
+
+    /// A drift that never ends (a centroid still rising linearly) is never called steady.
+    #[test]
+    fn a_drifting_centroid_is_not_steady() {
+        let mut g = FlowGuard::detached(
+            settings(GuardMode::RunInUntilSteady {
+                run_in_min: 0.0,
+                average: 50.0,
+            }),
+            1000,
+            &NAMES,
+        );
+        let mut rng = Rng::new(4);
+        for k in 0..4000 {
+            let t = k as f64 * 0.5;
+            let v = [
+                3000.0 + 30.0 * rng.range(-1.0, 1.0),
+                2.0 + 0.02 * rng.range(-1.0, 1.0),
+                20.0 + 0.1 * rng.range(-1.0, 1.0),
+                8.0 + 0.002 * t + 0.05 * rng.range(-1.0, 1.0),
+                12.0 - 0.002 * t + 0.05 * rng.range(-1.0, 1.0),
+            ];
+            g.check(t, &v);
+        }
+        assert!(g.report().steady.is_none());
+        assert!(g.stop_reason().is_none());
+    }
+
+    /// A layer whose kinetic energy and mean velocity collapse is stopped as arrested, from the
+    /// time the collapse began, once it has lasted the hold time (5 time units).
+    #[test]
+    fn an_arrest_stops_the_stage() {
+        let mut g = FlowGuard::detached(settings(GuardMode::ArrestOnly), 1000, &NAMES);
+        let mut t: f64 = 0.0;
+        while g.stop_reason().is_none() && t < 100.0 {
+            let (ke, vx) = if t < 40.0 {
+                (100.0 * (-t / 4.0).exp(), 0.5 * (-t / 4.0).exp())
+            } else {
+                (1e-9, 1e-6)
+            };
+            g.check(t, &[ke, vx, 20.0, 8.0, 12.0]);
+            t += 0.5;
+        }
+        let r = g.report();
+        assert_eq!(r.arrested_at, Some(40.0));
+        assert!((t - 45.5).abs() < 1e-9, "{t}");
+        assert!(g.stop_reason().unwrap().starts_with("arrested"));
+        // a slow but steady flow (KE per body 1e-3, v_x 0.05) is not an arrest
+        let mut g = FlowGuard::detached(settings(GuardMode::ArrestOnly), 1000, &NAMES);
+        for k in 0..400 {
+            g.check(k as f64 * 0.5, &[1.0, 0.05, 20.0, 8.0, 12.0]);
+        }
+        assert!(g.stop_reason().is_none());
+    }
+}
