@@ -240,7 +240,35 @@ pub struct SpeciesCentroid {
     pub error: Option<String>,
     /// A fit whose τ_c exceeds the fitted time span: the plateau y′_Gf is extrapolated.
     pub warning: Option<String>,
+    /// y′_G = (y_G − y_b)/δ at the end: mean over the end window ± the standard error of its
+    /// 5 block means (see [`MixedReference`]).
+    pub y_prime_end: Option<[f64; 2]>,
+    /// ξ_s that full mixing alone would give from this start: y′_mix − y′_G(t₀).
+    pub xi_s_mixed: Option<f64>,
+    /// y′_G,end − y′_mix ± its error: how far the species ends above the mixed state.
+    pub above_mixed: Option<[f64; 2]>,
+    /// "rises" / "sinks" if the species ends above / below the mixed reference by more than
+    /// two standard errors, "mixed" otherwise; judged from where it ends up.
+    pub verdict: Option<String>,
 }
+
+/// The fully mixed reference of a graded start: in a layer of uniform composition every
+/// species' centroid is the centroid of all bodies, so `y′_mix` is the number-mean height of all
+/// mobile bodies above the base, over δ, averaged over the end window (the last
+/// [`END_WINDOW_FRACTION`] of the fitted time span, up to any `fit_until`), with the standard
+/// error of 5 block means.
+#[derive(Debug, Clone, Serialize)]
+pub struct MixedReference {
+    /// y′_mix, mean and standard error.
+    pub y_prime: [f64; 2],
+    /// The end window [√(d/g)].
+    pub window: [f64; 2],
+    /// How it is defined.
+    pub method: String,
+}
+
+/// The end window is this fraction of the fitted span.
+pub const END_WINDOW_FRACTION: f64 = 0.1;
 
 /// The end of the collapse of a starting lattice (which moves every centroid down regardless of
 /// segregation): the first time t at which the centroid of all bodies `y_all` changes by at most
@@ -295,6 +323,8 @@ pub struct CentroidReport {
     pub frames: usize,
     /// Per species.
     pub species: Vec<SpeciesCentroid>,
+    /// The fully mixed reference (with δ and frames only).
+    pub mixed_reference: Option<MixedReference>,
     /// The steady-state detector.
     pub steady: SteadyReport,
     /// Notes.
@@ -378,6 +408,24 @@ impl CentroidConsumer {
         }
         let t0 = st.time.iter().copied().find(|&t| t >= fit_from);
         let unit = delta.map(|d| (d / st.info.g).sqrt());
+        let t_stop = cfg.centroid.fit_until.unwrap_or(f64::INFINITY);
+        let t_last = st.time.iter().copied().filter(|&t| t <= t_stop).last();
+        let end_window = t0
+            .zip(t_last)
+            .map(|(a, b)| [b - END_WINDOW_FRACTION * (b - a), b]);
+        let end_mean = |v: &[f64]| -> Option<[f64; 2]> {
+            let (d, w) = (delta?, end_window?);
+            let sel: Vec<f64> = st
+                .time
+                .iter()
+                .zip(v)
+                .filter(|(&t, y)| t >= w[0] && t <= w[1] && y.is_finite())
+                .map(|(_, &y)| (y - y_base) / d)
+                .collect();
+            let (m, e) = crate::analysis::flow_state::block_mean_se(&sel, 5)?;
+            Some([m, e])
+        };
+        let mixed = end_mean(&st.y_all);
         let species: Vec<SpeciesCentroid> = (0..ns)
             .map(|s| {
                 let sp = &st.info.species[s];
@@ -399,7 +447,29 @@ impl CentroidConsumer {
                     xi_s: None,
                     error: None,
                     warning: None,
+                    y_prime_end: end_mean(ys),
+                    xi_s_mixed: None,
+                    above_mixed: None,
+                    verdict: None,
                 };
+                if let (Some(e), Some(m)) = (out.y_prime_end, mixed) {
+                    let diff = e[0] - m[0];
+                    let err = (e[1] * e[1] + m[1] * m[1]).sqrt();
+                    out.above_mixed = Some([diff, err]);
+                    out.verdict = Some(
+                        if diff > 2.0 * err {
+                            "rises"
+                        } else if diff < -2.0 * err {
+                            "sinks"
+                        } else {
+                            "mixed"
+                        }
+                        .into(),
+                    );
+                }
+                if let (Some(m), Some(y0), Some(d)) = (mixed, out.y_g_fit_start, delta) {
+                    out.xi_s_mixed = Some(m[0] - (y0 - y_base) / d);
+                }
                 let (Some(d), Some(t0), Some(u)) = (delta, t0, unit) else {
                     out.error = Some("no layer thickness δ (or no frames)".into());
                     return out;
@@ -450,6 +520,15 @@ impl CentroidConsumer {
             time_unit: unit,
             frames: st.time.len(),
             species,
+            mixed_reference: mixed.zip(end_window).map(|(m, w)| MixedReference {
+                y_prime: m,
+                window: w,
+                method: "number-mean height of all mobile bodies above the base over delta, \
+                         mean over the end window (last 10% of the fitted span) +- standard \
+                         error of 5 block means; a species rises if it ends above it by more \
+                         than 2 combined standard errors"
+                    .into(),
+            }),
             steady: st.steady.report(),
             notes,
         };
@@ -664,6 +743,58 @@ mod tests {
         .unwrap();
         assert!(js["steady"]["steady"].is_boolean());
         assert!((js["species"][1]["fit"]["tau_c"].as_f64().unwrap() / tau - 1.0).abs() < 0.05);
+    }
+
+    /// A graded start (A below, B above) judged against the fully mixed state. When the two
+    /// species just mix, A "rises" from the start, as mixing alone makes it, yet it ends at the
+    /// mixed reference: the verdict is "mixed" and ξ_s equals ξ_s if fully mixed. When A ends
+    /// above the mixed state, it "rises".
+    #[test]
+    fn rising_is_judged_against_the_mixed_state() {
+        let delta: f64 = 20.0;
+        let yb = 1.0; // the test base's surface
+        for (a_end, want_a, want_b) in [(0.5, "mixed", "mixed"), (0.62, "rises", "sinks")] {
+            let mut rng = tu::Rng(11);
+            let n = 200u32;
+            let frames: Vec<proto::Frame> = (0..600u64)
+                .map(|s| {
+                    let t = s as f64 * tu::FRAME_DT;
+                    let w = 1.0 - (-t / 5.0).exp();
+                    // centroids over δ: A from 0.25, B from 0.75, to a_end and 1 - a_end
+                    let ya = 0.25 + (a_end - 0.25) * w;
+                    let yb_ = 0.75 + (1.0 - a_end - 0.75) * w;
+                    let bodies: Vec<Body> = (0..2 * n)
+                        .map(|i| {
+                            let sp = i % 2;
+                            let c = if sp == 0 { ya } else { yb_ };
+                            let y = yb + delta * (c + 0.003 * rng.normal());
+                            Body::at(i, sp, [1.0, y, 1.0])
+                        })
+                        .collect();
+                    tu::frame(s, &bodies, 10.0)
+                })
+                .collect();
+            let dir = tempfile::tempdir().unwrap();
+            let mut cfg = AnalysisConfig::default();
+            cfg.centroid.delta = Some(delta);
+            let mut c = CentroidConsumer::new(cfg, dir.path());
+            tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
+            let (rep, _) = c.result().unwrap();
+            let m = rep.mixed_reference.as_ref().expect("mixed reference");
+            assert!((m.y_prime[0] - 0.5).abs() < 0.002, "{m:?}");
+            let a = &rep.species[0];
+            assert_eq!(a.verdict.as_deref(), Some(want_a), "{a:?}");
+            assert_eq!(rep.species[1].verdict.as_deref(), Some(want_b));
+            // from y′ = 0.25, mixing alone gives ξ_s = 0.25
+            assert!((a.xi_s_mixed.unwrap() - 0.25).abs() < 0.01, "{a:?}");
+            if want_a == "mixed" {
+                // A moved up as far as mixing takes it: its ξ_s is the mixed one
+                assert!(
+                    (a.xi_s.unwrap() - a.xi_s_mixed.unwrap()).abs() < 0.01,
+                    "{a:?}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -172,7 +172,7 @@ fn block_means(v: &[f64], blocks: usize) -> Option<Vec<f64>> {
 }
 
 /// Mean and standard error of `v` from `blocks` equal blocks.
-fn block_mean_se(v: &[f64], blocks: usize) -> Option<(f64, f64)> {
+pub fn block_mean_se(v: &[f64], blocks: usize) -> Option<(f64, f64)> {
     let means = block_means(v, blocks)?;
     let m = means.iter().sum::<f64>() / blocks as f64;
     let var = means.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (blocks - 1) as f64;

@@ -542,6 +542,12 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
                 sp.xi_s = jf(e, &["xi_s"]);
                 sp.y_g_start = jf(e, &["y_g_fit_start"]);
                 sp.y_g_end = jf(e, &["y_g_last"]);
+                sp.xi_s_mixed = jf(e, &["xi_s_mixed"]);
+                sp.above_mixed = Value {
+                    value: e["above_mixed"].get(0).and_then(|v| v.as_f64()),
+                    err: e["above_mixed"].get(1).and_then(|v| v.as_f64()),
+                };
+                sp.verdict = e["verdict"].as_str().map(String::from);
                 for key in ["error", "warning"] {
                     if let Some(msg) = e[key].as_str() {
                         notes.push(format!("centroid fit of {}: {msg}", s.name));
@@ -575,19 +581,13 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         .r_g_table
         .zip(species[0].r_g_table)
         .map(|(b, a)| b / a);
-    // which species rose in the graded run: the larger change of y_G from the start of the fit
-    // to the last frame (from the data, also when a fit found no plateau)
-    let rising_dynamics = centroids.as_ref().and_then(|c| {
-        let change = |k: usize| {
-            let e = c["species"].get(k)?;
-            Some(jf(e, &["y_g_last"])? - jf(e, &["y_g_fit_start"])?)
-        };
-        match (change(0), change(1)) {
-            (Some(a), Some(b)) if a > b => Some("A".to_string()),
-            (Some(a), Some(b)) if b > a => Some("B".to_string()),
-            _ => None,
-        }
-    });
+    // which species rose in the graded run: the one that ends above the fully mixed reference
+    // by more than two standard errors (where it ends up, not the direction it moved)
+    let risers: Vec<&StudySpecies> = species
+        .iter()
+        .filter(|s| s.verdict.as_deref() == Some("rises"))
+        .collect();
+    let rising_dynamics = (risers.len() == 1).then(|| risers[0].letter.clone());
     let mut summary = StudySummary {
         case: case.clone(),
         scale: opts.scale,
@@ -750,7 +750,7 @@ pub fn summary_markdown(s: &StudySummary) -> String {
     for sp in &s.species {
         let _ = writeln!(
             m,
-            "| {} | {} | {:.4} | {} | {:.4} | {} | {} → {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {:.4} | {} | {:.4} | {} | {} → {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             if sp.name == sp.letter {
                 sp.letter.clone()
             } else {
@@ -767,6 +767,9 @@ pub fn summary_markdown(s: &StudySummary) -> String {
             fmt_o(sp.tau_c, 2),
             fmt_o(sp.tau_c_time, 1),
             fmt_o(sp.xi_s, 4),
+            fmt_o(sp.xi_s_mixed, 4),
+            fmt_v(&sp.above_mixed, 4),
+            sp.verdict.as_deref().unwrap_or("–"),
             fmt_v(&sp.diffusivity, 4),
             fmt_v(&sp.concentration, 3),
             fmt_v(&sp.rotation_ratio, 3)
@@ -784,7 +787,7 @@ pub fn summary_markdown(s: &StudySummary) -> String {
     let _ = writeln!(m, "| r_g^B/r_g^A (table) | {} | |", fmt_o(s.rg_ratio, 3));
     let _ = writeln!(
         m,
-        "| rising species, graded run | {} | {} ({}) |",
+        "| rising species, graded run (ends above the fully mixed reference by > 2 SE) | {} | {} ({}) |",
         s.rising_dynamics.as_deref().unwrap_or("–"),
         p.rising,
         p.note

@@ -70,6 +70,15 @@ pub struct StudySpecies {
     /// The paper's rotation ratio |ω̄_z|/(½|γ̇|) over the dense region (steady run).
     #[serde(default)]
     pub rotation_ratio: Value,
+    /// ξ_s that full mixing alone gives from the graded start [-].
+    #[serde(default)]
+    pub xi_s_mixed: Option<f64>,
+    /// y′_G at the end of the graded run minus the fully mixed y′_mix, ± error [-].
+    #[serde(default)]
+    pub above_mixed: Value,
+    /// "rises", "sinks" or "mixed" against the fully mixed reference (graded run).
+    #[serde(default)]
+    pub verdict: Option<String>,
 }
 
 /// The paper's expectation for the case (figure captions and text).
@@ -113,7 +122,8 @@ pub struct StudySummary {
     pub rg_ratio: Option<f64>,
     /// Flowing-layer thickness δ of the steady run [d].
     pub delta: Value,
-    /// Letter of the species whose centroid rose in the graded run (None if not run or flat).
+    /// Letter of the species that ends above the fully mixed reference by more than two
+    /// standard errors in the graded run (None if not run, or if none or both do).
     pub rising_dynamics: Option<String>,
     /// Letter of the species enriched near the surface in the steady run (Péclet fit).
     pub rising_steady: Option<String>,
