@@ -409,7 +409,7 @@ impl CentroidConsumer {
         let t0 = st.time.iter().copied().find(|&t| t >= fit_from);
         let unit = delta.map(|d| (d / st.info.g).sqrt());
         let t_stop = cfg.centroid.fit_until.unwrap_or(f64::INFINITY);
-        let t_last = st.time.iter().copied().filter(|&t| t <= t_stop).last();
+        let t_last = st.time.iter().copied().rev().find(|&t| t <= t_stop);
         let end_window = t0
             .zip(t_last)
             .map(|(a, b)| [b - END_WINDOW_FRACTION * (b - a), b]);
