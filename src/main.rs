@@ -115,13 +115,13 @@ enum Cmd {
         /// Box side L_x = L_z [d] instead of 20 x SCALE (numbers follow the area).
         #[arg(long = "box")]
         box_side: Option<f64>,
-        /// Run-in of the steady run before averaging [sqrt(d/g)] (replaces the scaled 500).
+        /// Longest run-in of the steady run before averaging [sqrt(d/g)] (replaces the scaled 12000); the run-in ends earlier once the flow is steady.
         #[arg(long)]
         run_in: Option<f64>,
         /// Averaging time of the steady run, in 4 sets [sqrt(d/g)] (replaces the scaled 1000).
         #[arg(long)]
         average: Option<f64>,
-        /// Duration of the graded run [sqrt(d/g)] (replaces the scaled 2000).
+        /// Duration of the graded run [sqrt(d/g)] (replaces the scaled 12000).
         #[arg(long)]
         dynamics: Option<f64>,
         /// Study directory (default runs/study-CASE[-sSCALE]).
@@ -143,6 +143,10 @@ enum Cmd {
         /// No progress bars.
         #[arg(long)]
         quiet: bool,
+        /// Run nothing: analyse what the study's stages have recorded so far (an interrupted or
+        /// running stage up to its last complete frame) and write the report.
+        #[arg(long)]
+        report_only: bool,
     },
     /// Find the inclination at which short steady runs reach a target bulk response.
     Tune {
@@ -552,6 +556,7 @@ fn command(cli: Cli) -> Result<()> {
             sample_every,
             seed,
             quiet,
+            report_only,
             ..
         } => {
             use granflow::study::case::{run_study, Parts, StudyOptions};
@@ -572,6 +577,7 @@ fn command(cli: Cli) -> Result<()> {
             opts.dynamics = dynamics;
             opts.sample_every = sample_every;
             opts.seed = seed;
+            opts.report_only = report_only;
             opts.parts = match only.as_deref() {
                 None => Parts {
                     steady: true,

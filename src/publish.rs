@@ -165,6 +165,7 @@ pub fn recorder_consumers(cfg: &Config, out: &Path, start_step: u64) -> Vec<Box<
         centroids: false,
         diffusivity: false,
         rotation: false,
+        flow_state: false,
     };
     run_consumers(&only, out, start_step)
 }
@@ -274,9 +275,21 @@ pub struct FramePublisher {
     capacity: usize,
     frames: u64,
     contacts: bool,
+    header: Option<Arc<proto::RunHeader>>,
+    last: Option<Arc<proto::Frame>>,
 }
 
 impl FramePublisher {
+    /// The run header published at the start (None before it).
+    pub fn header(&self) -> Option<&Arc<proto::RunHeader>> {
+        self.header.as_ref()
+    }
+
+    /// The latest published frame (None before the first).
+    pub fn last_frame(&self) -> Option<&Arc<proto::Frame>> {
+        self.last.as_ref()
+    }
+
     pub fn new(consumers: Vec<Box<dyn Consumer>>, sample_every: u64) -> FramePublisher {
         FramePublisher {
             consumers: Some(consumers),
@@ -285,6 +298,8 @@ impl FramePublisher {
             capacity: crate::stream::DEFAULT_CAPACITY,
             frames: 0,
             contacts: false,
+            header: None,
+            last: None,
         }
     }
 
@@ -296,7 +311,9 @@ impl FramePublisher {
 
     fn publish(&mut self, solver: &Solver) -> Result<(), RunError> {
         let hub = self.hub.as_mut().expect("started");
-        hub.publish(Message::Frame(Arc::new(frame(solver))))
+        let f = Arc::new(frame(solver));
+        self.last = Some(f.clone());
+        hub.publish(Message::Frame(f))
             .map_err(|e| RunError::Stream(e.to_string()))?;
         if self.contacts {
             hub.publish(Message::Contacts(Arc::new(contact_record(solver))))
@@ -310,6 +327,7 @@ impl FramePublisher {
 impl StepObserver for FramePublisher {
     fn start(&mut self, solver: &Solver) -> Result<(), RunError> {
         let header = Arc::new(run_header(solver));
+        self.header = Some(header.clone());
         let consumers = self.consumers.take().unwrap_or_default();
         let hub = Hub::start(header, consumers, self.capacity)
             .map_err(|e| RunError::Stream(e.to_string()))?;

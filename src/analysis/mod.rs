@@ -5,6 +5,7 @@ pub mod centroid;
 pub mod common;
 pub mod diffusivity;
 pub mod fit;
+pub mod flow_series;
 pub mod flow_state;
 pub mod mid_slope;
 pub mod msd;

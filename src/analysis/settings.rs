@@ -108,6 +108,9 @@ pub struct ConsumerSwitches {
     pub diffusivity: bool,
     /// Angular velocities against the shear rate (`rotation.*`). Default true.
     pub rotation: bool,
+    /// The flow-state series (KE, mean v_x, δ, y_G per frame) with the arrest and steadiness
+    /// verdicts (`flow_state.*`). Default true.
+    pub flow_state: bool,
 }
 
 impl Default for ConsumerSwitches {
@@ -117,6 +120,7 @@ impl Default for ConsumerSwitches {
             centroids: true,
             diffusivity: true,
             rotation: true,
+            flow_state: true,
         }
     }
 }
@@ -411,7 +415,7 @@ impl AnalysisConfig {
 }
 
 /// The enabled consumers, each writing its files into `out_dir` (created in `finish` if
-/// missing), in the order profiles, centroids, diffusivity, rotation.
+/// missing), in the order profiles, centroids, diffusivity, rotation, flow_state.
 pub fn build_consumers(cfg: &AnalysisConfig, out_dir: &Path) -> Vec<Box<dyn Consumer>> {
     let mut v: Vec<Box<dyn Consumer>> = Vec::new();
     let c = &cfg.consumers;
@@ -435,6 +439,12 @@ pub fn build_consumers(cfg: &AnalysisConfig, out_dir: &Path) -> Vec<Box<dyn Cons
     }
     if c.rotation {
         v.push(Box::new(super::rotation::RotationConsumer::new(
+            cfg.clone(),
+            out_dir,
+        )));
+    }
+    if c.flow_state {
+        v.push(Box::new(super::flow_series::FlowSeriesConsumer::new(
             cfg.clone(),
             out_dir,
         )));
@@ -494,9 +504,19 @@ mod tests {
             .iter()
             .map(|x| x.name().to_string())
             .collect();
-        assert_eq!(names, ["profiles", "centroids", "diffusivity", "rotation"]);
+        assert_eq!(
+            names,
+            [
+                "profiles",
+                "centroids",
+                "diffusivity",
+                "rotation",
+                "flow_state"
+            ]
+        );
         c.consumers.centroids = false;
         c.consumers.rotation = false;
+        c.consumers.flow_state = false;
         let names: Vec<String> = build_consumers(&c, dir.path())
             .iter()
             .map(|x| x.name().to_string())

@@ -53,6 +53,8 @@ pub struct StudyOptions {
     pub steady_run_in: Option<f64>,
     pub steady_average: Option<f64>,
     pub dynamics: Option<f64>,
+    /// Run nothing: analyse the stages as recorded so far and write the report.
+    pub report_only: bool,
 }
 
 /// Which parts of a study run.
@@ -84,14 +86,18 @@ impl StudyOptions {
             steady_run_in: None,
             steady_average: None,
             dynamics: None,
+            report_only: false,
         }
     }
 
     /// The durations in use: the full-scale ones × the time scale, then the overrides.
     pub fn final_times(&self) -> ProtocolTimes {
         let t = self.times.scaled(self.time_factor());
+        let run_in = self.steady_run_in.unwrap_or(t.steady_run_in);
         ProtocolTimes {
-            steady_run_in: self.steady_run_in.unwrap_or(t.steady_run_in),
+            steady_run_in: run_in,
+            // a shorter longest run-in than the shortest one shortens the shortest too
+            steady_run_in_min: t.steady_run_in_min.min(run_in),
             steady_average: self.steady_average.unwrap_or(t.steady_average),
             dynamics: self.dynamics.unwrap_or(t.dynamics),
             ..t
@@ -302,6 +308,26 @@ fn identity(opts: &StudyOptions) -> String {
     )
 }
 
+/// The identity as written by granflow before the steadiness guard (its times had no
+/// `steady_run_in_min` and `steady_window`): a study started then is still recognised.
+fn legacy_identity(opts: &StudyOptions) -> String {
+    let t = opts.final_times();
+    let times = format!(
+        "ProtocolTimes {{ mix: {:?}, settle_max: {:?}, settle_ke: {:?}, initial: {:?}, steady_run_in: {:?}, steady_average: {:?}, dynamics: {:?} }}",
+        t.mix, t.settle_max, t.settle_ke, t.initial, t.steady_run_in, t.steady_average, t.dynamics
+    );
+    format!(
+        "case = \"{}\"\nscale = {}\nbox = {:?}\ntime_scale = {}\nsample_every = {}\nseed = {}\ntimes = \"{}\"\n",
+        opts.case.to_ascii_uppercase(),
+        opts.scale,
+        opts.box_side,
+        opts.time_factor(),
+        opts.sample_every,
+        opts.seed,
+        times
+    )
+}
+
 /// Replay the recordings of an analysed stage through the analyses of `cfg` into
 /// `stage/analysis/` (replacing an earlier analysis there).
 fn analyse(outcome: &StageOutcome, cfg: &Config) -> Result<PathBuf, StudyError> {
@@ -342,7 +368,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     let id = identity(opts);
     if id_path.exists() {
         let found = std::fs::read_to_string(&id_path).map_err(|e| io_err(&id_path, e))?;
-        if found != id {
+        if found != id && found != legacy_identity(opts) {
             return Err(StudyError::Mismatch {
                 dir: out.display().to_string(),
                 found: found.replace('\n', "; "),
@@ -379,111 +405,134 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     let mut rotation: Option<serde_json::Value> = None;
 
     if opts.parts.steady {
-        let stages = protocol::homogeneous(angle, &times);
-        let done = protocol::run_stages(&cfg, &stages, &out.join("homogeneous"), ctl)?;
-        for o in &done {
-            stages_wall.push((o.name.clone(), o.wall_s, o.status.final_step));
-        }
-        let settle = &done[1];
-        notes.push(format!(
+        'steady: {
+            let stages = protocol::homogeneous(angle, &times);
+            let done = if opts.report_only {
+                protocol::recorded_stages(&cfg, &stages, &out.join("homogeneous"))
+            } else {
+                protocol::run_stages(&cfg, &stages, &out.join("homogeneous"), ctl)?
+            };
+            if done.len() < stages.len() {
+                notes.push(format!(
+                    "the steady run is not recorded yet ({} of {} stages): not analysed",
+                    done.len(),
+                    stages.len()
+                ));
+                break 'steady;
+            }
+            for o in &done {
+                stages_wall.push((o.name.clone(), o.wall_s, o.status.final_step));
+            }
+            let settle = &done[1];
+            notes.push(format!(
             "settling at 0°: kinetic energy {:.3e} mgd at t = {:.2} ({}; threshold {:.3e} = 1e-5 x {n}/{n_paper} bodies)",
             settle.status.kinetic_energy,
             settle.status.time,
             if settle.status.settled { "below the threshold" } else { "threshold not reached in the longest settling time" },
             times.settle_ke
         ));
-        note_flow_states(&done, &mut arrested, &mut notes);
-        let last = done.last().expect("stages");
-        let mut scfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
-        let flow = last.flow.clone().unwrap_or_default();
-        if let Some(t) = flow.average_from {
-            scfg.analysis.averaging.t_start = t;
-        }
-        steady_reached_at = flow.steady.as_ref().map(|v| v.reached_at);
-        if let Some(t) = steady_reached_at {
-            notes.push(format!(
+            note_flow_states(&done, &mut arrested, &mut notes);
+            let last = done.last().expect("stages");
+            let mut scfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
+            let flow = last.flow.clone().unwrap_or_default();
+            if let Some(t) = flow.average_from {
+                scfg.analysis.averaging.t_start = t;
+            }
+            steady_reached_at = flow.steady.as_ref().map(|v| v.reached_at);
+            if let Some(t) = steady_reached_at {
+                notes.push(format!(
                 "the steady run met the steadiness criterion at t = {t:.1} and was averaged from there to t = {:.1} ({})",
                 last.status.time, flow.criterion
             ));
-        }
-        notes.extend(flow.notes.iter().cloned());
-        if flow.arrested_at.is_some() {
-            notes.push(
+            }
+            notes.extend(flow.notes.iter().cloned());
+            if flow.arrested_at.is_some() {
+                notes.push(
                 "the steady run arrested: it is not analysed (its profiles would be those of a static pile)"
                     .into(),
             );
-        }
-        let dir = if flow.arrested_at.is_none() {
-            Some(analyse(last, &scfg)?)
-        } else {
-            None
-        };
-        if let Some(dir) = &dir {
-            let text = std::fs::read_to_string(dir.join("profiles.json"))
-                .map_err(|e| io_err(&dir.join("profiles.json"), e))?;
-            steady_summary =
-                Some(
-                    serde_json::from_str(&text).map_err(|e| StudyError::Analysis {
-                        stage: last.name.clone(),
-                        msg: e.to_string(),
-                    })?,
-                );
-            diffusivity = read_json(&dir.join("diffusivity.json"));
-            rotation = read_json(&dir.join("rotation.json"));
-        }
-        let dir = dir.unwrap_or_else(|| last.dir.join("analysis"));
-        for f in [
-            "profiles.csv",
-            "profiles.svg",
-            "profiles.json",
-            "diffusivity.csv",
-            "diffusivity.svg",
-            "diffusivity.json",
-            "rotation.csv",
-            "rotation.svg",
-            "rotation.json",
-        ] {
-            copies.push((dir.join(f), format!("steady_{f}")));
-        }
-        copies.push((last.dir.join("energy.csv"), "steady_energy.csv".into()));
-        copies.push((
-            last.dir.join("flow_state.csv"),
-            "steady_flow_state.csv".into(),
-        ));
-        copies.push((
-            last.dir.join("flow_state.json"),
-            "steady_flow_state.json".into(),
-        ));
-    }
-    if opts.parts.dynamics {
-        let b_below = !case.starts_with("EV");
-        let stages = protocol::graded(angle, b_below, &times);
-        let done = protocol::run_stages(&cfg, &stages, &out.join("graded"), ctl)?;
-        for o in &done {
-            stages_wall.push((o.name.clone(), o.wall_s, o.status.final_step));
-        }
-        note_flow_states(&done, &mut arrested, &mut notes);
-        let last = done.last().expect("stages");
-        let mut gcfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
-        gcfg.analysis.consumers.diffusivity = false;
-        gcfg.analysis.consumers.rotation = false;
-        let flow = last.flow.clone().unwrap_or_default();
-        if let Some(t) = flow.arrested_at {
-            gcfg.analysis.centroid.fit_until = Some(t);
-            notes.push(format!(
-                "the graded run arrested at t = {t:.1}: the centroid fit uses the frames before that only"
+            }
+            let dir = if flow.arrested_at.is_none() {
+                Some(analyse(last, &scfg)?)
+            } else {
+                None
+            };
+            if let Some(dir) = &dir {
+                let text = std::fs::read_to_string(dir.join("profiles.json"))
+                    .map_err(|e| io_err(&dir.join("profiles.json"), e))?;
+                steady_summary =
+                    Some(
+                        serde_json::from_str(&text).map_err(|e| StudyError::Analysis {
+                            stage: last.name.clone(),
+                            msg: e.to_string(),
+                        })?,
+                    );
+                diffusivity = read_json(&dir.join("diffusivity.json"));
+                rotation = read_json(&dir.join("rotation.json"));
+            }
+            let dir = dir.unwrap_or_else(|| last.dir.join("analysis"));
+            for f in [
+                "profiles.csv",
+                "profiles.svg",
+                "profiles.json",
+                "diffusivity.csv",
+                "diffusivity.svg",
+                "diffusivity.json",
+                "rotation.csv",
+                "rotation.svg",
+                "rotation.json",
+            ] {
+                copies.push((dir.join(f), format!("steady_{f}")));
+            }
+            copies.push((last.dir.join("energy.csv"), "steady_energy.csv".into()));
+            copies.push((
+                last.dir.join("flow_state.csv"),
+                "steady_flow_state.csv".into(),
+            ));
+            copies.push((
+                last.dir.join("flow_state.json"),
+                "steady_flow_state.json".into(),
             ));
         }
-        graded_steady_from = flow.steady.as_ref().map(|v| v.steady_from);
-        // leave the collapse of the starting lattice out of the fit
-        gcfg.analysis.centroid.fit_from = 10.0 * opts.scale;
-        gcfg.analysis.centroid.fit_after_collapse = true;
-        if let Some(d) = steady_summary.as_ref().map(|s| s.delta.mean) {
-            if d.is_finite() && d > 0.0 {
-                gcfg.analysis.centroid.delta = Some(d);
+    }
+    if opts.parts.dynamics {
+        'dynamics: {
+            let b_below = !case.starts_with("EV");
+            let stages = protocol::graded(angle, b_below, &times);
+            let done = if opts.report_only {
+                protocol::recorded_stages(&cfg, &stages, &out.join("graded"))
+            } else {
+                protocol::run_stages(&cfg, &stages, &out.join("graded"), ctl)?
+            };
+            if done.len() < stages.len() {
+                notes.push("the graded run is not recorded yet: not analysed".into());
+                break 'dynamics;
             }
-        }
-        notes.push(format!(
+            for o in &done {
+                stages_wall.push((o.name.clone(), o.wall_s, o.status.final_step));
+            }
+            note_flow_states(&done, &mut arrested, &mut notes);
+            let last = done.last().expect("stages");
+            let mut gcfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
+            gcfg.analysis.consumers.diffusivity = false;
+            gcfg.analysis.consumers.rotation = false;
+            let flow = last.flow.clone().unwrap_or_default();
+            if let Some(t) = flow.arrested_at {
+                gcfg.analysis.centroid.fit_until = Some(t);
+                notes.push(format!(
+                "the graded run arrested at t = {t:.1}: the centroid fit uses the frames before that only"
+            ));
+            }
+            graded_steady_from = flow.steady.as_ref().map(|v| v.steady_from);
+            // leave the collapse of the starting lattice out of the fit
+            gcfg.analysis.centroid.fit_from = 10.0 * opts.scale;
+            gcfg.analysis.centroid.fit_after_collapse = true;
+            if let Some(d) = steady_summary.as_ref().map(|s| s.delta.mean) {
+                if d.is_finite() && d > 0.0 {
+                    gcfg.analysis.centroid.delta = Some(d);
+                }
+            }
+            notes.push(format!(
             "centroid fit of the graded run from t = {} or later, once the starting lattice has collapsed (centroids.json notes when), δ {}",
             gcfg.analysis.centroid.fit_from,
             match gcfg.analysis.centroid.delta {
@@ -491,25 +540,45 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
                 None => "from the graded run's own φ profile".into(),
             }
         ));
-        let dir = analyse(last, &gcfg)?;
-        centroids = read_json(&dir.join("centroids.json"));
-        if let Some(t0) = centroids.as_ref().and_then(|c| jf(c, &["time_origin"])) {
-            notes.push(format!(
-                "the centroid fit starts at t = {t0:.2} of the graded run (t' = 0 there)"
+            let dir = analyse(last, &gcfg)?;
+            centroids = read_json(&dir.join("centroids.json"));
+            if last.flow.is_none() {
+                // recorded without the online guard (an older granflow, or still running): the
+                // replay's flow_state consumer has the same tests on the same frame signals
+                if let Some(f) = read_json(&dir.join("flow_state.json")) {
+                    graded_steady_from = jf(&f, &["steady", "steady_from"]);
+                    if let Some(t) = jf(&f, &["arrested_at"]) {
+                        arrested.push((last.name.clone(), t));
+                        notes.push(format!(
+                            "warning: the replay finds the graded run arrested from t = {t:.1}; re-run the report with the fit cut there"
+                        ));
+                    }
+                    notes.push(
+                        "flow state of the graded run from its replay (no online guard)".into(),
+                    );
+                }
+            }
+            if let Some(t0) = centroids.as_ref().and_then(|c| jf(c, &["time_origin"])) {
+                notes.push(format!(
+                    "the centroid fit starts at t = {t0:.2} of the graded run (t' = 0 there)"
+                ));
+            }
+            for f in ["centroids.csv", "centroids.svg", "centroids.json"] {
+                copies.push((dir.join(f), format!("dynamics_{f}")));
+            }
+            for f in ["flow_state.csv", "flow_state.json"] {
+                copies.push((dir.join(f), format!("dynamics_replay_{f}")));
+            }
+            copies.push((last.dir.join("energy.csv"), "dynamics_energy.csv".into()));
+            copies.push((
+                last.dir.join("flow_state.csv"),
+                "dynamics_flow_state.csv".into(),
+            ));
+            copies.push((
+                last.dir.join("flow_state.json"),
+                "dynamics_flow_state.json".into(),
             ));
         }
-        for f in ["centroids.csv", "centroids.svg", "centroids.json"] {
-            copies.push((dir.join(f), format!("dynamics_{f}")));
-        }
-        copies.push((last.dir.join("energy.csv"), "dynamics_energy.csv".into()));
-        copies.push((
-            last.dir.join("flow_state.csv"),
-            "dynamics_flow_state.csv".into(),
-        ));
-        copies.push((
-            last.dir.join("flow_state.json"),
-            "dynamics_flow_state.json".into(),
-        ));
     }
 
     // species table

@@ -2,9 +2,10 @@
 //! around the stage's frame publisher):
 //!
 //! - at every frame the guard samples the **kinetic energy**, the mass-weighted **mean v_x**, the
-//!   **flow height δ** (where the frame's φ profile in 1 d slabs falls to half its bulk value,
-//!   above the base surface) and each mobile species' **centroid height y_G**, and appends them to
-//!   `flow_state.csv` in the stage directory (kept on resume, cut back to the checkpoint);
+//!   **flow height δ** and each mobile species' **centroid height y_G** of the published frame
+//!   ([`flow_series::frame_sample`], the same function a replay's `flow_state` consumer uses),
+//!   and appends them to `flow_state.csv` in the stage directory (kept on resume, cut back to
+//!   the checkpoint);
 //! - **arrest** ([`flow_state::arrest_time`]): when KE and mean v_x have collapsed for the hold
 //!   time, the stage stops at once, as complete, with the reason in `status.json` and
 //!   `flow_state.json`; nothing after it is a flow;
@@ -17,10 +18,12 @@
 //! `flow_state.json` ([`FlowStateReport`]) is what the study reads: when averaging starts, whether
 //! the stage arrested, and the verdict with its windows.
 
-use crate::analysis::common::layer_thickness;
+use crate::analysis::common::RunInfo;
+use crate::analysis::flow_series;
 use crate::analysis::flow_state::{
     self, ArrestSettings, Series, SteadinessSettings, SteadyVerdict,
 };
+use crate::publish::FramePublisher;
 use crate::run::{RunError, StepObserver};
 use crate::solver::Solver;
 use serde::{Deserialize, Serialize};
@@ -79,79 +82,9 @@ pub struct FlowGuard {
     series: Series,
     csv: Option<std::fs::File>,
     report: FlowStateReport,
-    y_base: f64,
+    info: Option<RunInfo>,
     n_mobile: usize,
     stop: Option<String>,
-}
-
-/// Mobile species indices into `sys.species`, in order.
-fn mobile_species(solver: &Solver) -> Vec<usize> {
-    let sys = solver.sys();
-    (0..sys.species.len())
-        .filter(|&s| !sys.species[s].frozen)
-        .collect()
-}
-
-/// The base surface: the mean top of the frozen spheres (0 without a base) [d], the same
-/// definition as [`crate::analysis::common::base_surface`].
-fn base_surface(solver: &Solver) -> f64 {
-    let sys = solver.sys();
-    let (mut sum, mut n) = (0.0, 0usize);
-    for (p, k) in sys.spheres.pos.iter().zip(&sys.spheres.kin) {
-        if k.frozen != 0 {
-            sum += p.x[1] + p.r;
-            n += 1;
-        }
-    }
-    if n == 0 {
-        0.0
-    } else {
-        sum / n as f64
-    }
-}
-
-/// One frame's signals: KE [mgd], mass-weighted mean v_x [√(gd)], δ [d], y_G per species [d].
-fn sample(solver: &Solver, mobile: &[usize], y_base: f64) -> Vec<f64> {
-    let sys = solver.sys();
-    let b = &sys.bodies;
-    let (mut m_sum, mut mv_sum) = (0.0, 0.0);
-    let mut yg = vec![(0.0, 0usize); mobile.len()];
-    let mut vol: Vec<f64> = Vec::new();
-    for i in 0..b.id.len() {
-        let s = b.species[i] as usize;
-        let sp = &sys.species[s];
-        if sp.frozen {
-            continue;
-        }
-        m_sum += sp.mass;
-        mv_sum += sp.mass * b.v[i][0];
-        if let Some(k) = mobile.iter().position(|&m| m == s) {
-            yg[k].0 += b.x[i][1];
-            yg[k].1 += 1;
-        }
-        let y = b.x[i][1];
-        if (0.0..1e6).contains(&y) {
-            let slab = y as usize;
-            if vol.len() <= slab {
-                vol.resize(slab + 1, 0.0);
-            }
-            vol[slab] += sp.volume;
-        }
-    }
-    let area = sys.sim_box.lx * sys.sim_box.lz;
-    let phi: Vec<f64> = vol.iter().map(|v| v / area).collect();
-    let y_mid: Vec<f64> = (0..phi.len()).map(|k| k as f64 + 0.5).collect();
-    let delta = layer_thickness(&y_mid, &phi, 1.0, y_base, 0.2, 0.8).map_or(f64::NAN, |x| x.0);
-    let mut out = vec![
-        sys.kinetic_energy(),
-        if m_sum > 0.0 { mv_sum / m_sum } else { 0.0 },
-        delta,
-    ];
-    out.extend(
-        yg.iter()
-            .map(|(s, n)| if *n > 0 { s / *n as f64 } else { f64::NAN }),
-    );
-    out
 }
 
 impl FlowGuard {
@@ -164,7 +97,7 @@ impl FlowGuard {
             series: Series::new(&[]),
             csv: None,
             report: FlowStateReport::default(),
-            y_base: 0.0,
+            info: None,
             n_mobile: 0,
             stop: None,
         }
@@ -218,17 +151,17 @@ impl FlowGuard {
         Ok(keep)
     }
 
-    fn start(&mut self, solver: &Solver) -> Result<(), RunError> {
-        let mobile = mobile_species(solver);
-        self.y_base = base_surface(solver);
+    fn start(
+        &mut self,
+        solver: &Solver,
+        header: &crate::proto::RunHeader,
+        first: Option<&crate::proto::Frame>,
+    ) -> Result<(), RunError> {
+        let info = RunInfo::from_header(header, crate::analysis::settings::DMixChoice::Geometric)
+            .map_err(|e| RunError::Stream(e.to_string()))?;
         self.n_mobile = solver.counts().0;
-        let mut names = vec!["kinetic_energy", "vx", "delta"]
-            .into_iter()
-            .map(String::from)
-            .collect::<Vec<_>>();
-        for (k, _) in mobile.iter().enumerate() {
-            names.push(format!("yG_{}", ["A", "B"].get(k).copied().unwrap_or("X")));
-        }
+        let names = flow_series::signal_names(&info);
+        self.info = Some(info);
         let refs: Vec<&str> = names.iter().map(String::as_str).collect();
         self.series = Series::new(&refs);
         let path = self.dir.join("flow_state.csv");
@@ -277,8 +210,8 @@ impl FlowGuard {
         self.report.arrested_at = None;
         self.report.signals = names;
         self.report.criterion = self.criterion();
-        if step == 0 {
-            self.observe(solver)?;
+        if let (0, Some(f)) = (step, first) {
+            self.observe(f)?;
         }
         Ok(())
     }
@@ -295,13 +228,13 @@ impl FlowGuard {
             })
     }
 
-    fn observe(&mut self, solver: &Solver) -> Result<(), RunError> {
-        let t = solver.time();
-        let v = sample(solver, &mobile_species(solver), self.y_base);
-        if let Some(f) = self.csv.as_mut() {
+    fn observe(&mut self, f: &crate::proto::Frame) -> Result<(), RunError> {
+        let t = f.time;
+        let v = flow_series::frame_sample(self.info.as_ref().expect("started"), f);
+        if let Some(out) = self.csv.as_mut() {
             // shortest round-trip text: a resumed guard reads back the very same values
             let row: Vec<String> = v.iter().map(|x| format!("{x:e}")).collect();
-            let _ = writeln!(f, "{},{t:e},{}", solver.step_count(), row.join(","));
+            let _ = writeln!(out, "{},{t:e},{}", f.step, row.join(","));
         }
         if self.check(t, &v) {
             self.write_report()?;
@@ -392,28 +325,32 @@ impl FlowGuard {
     }
 }
 
-/// A step observer with a flow guard: the guard samples at the inner observer's frames and may
-/// end the run.
-pub struct Guarded<O: StepObserver> {
-    pub inner: O,
+/// The frame publisher of a stage with a flow guard: the guard samples every published frame
+/// and may end the run.
+pub struct Guarded {
+    pub inner: FramePublisher,
     pub guard: FlowGuard,
 }
 
-impl<O: StepObserver> StepObserver for Guarded<O> {
+impl StepObserver for Guarded {
     fn start(&mut self, solver: &Solver) -> Result<(), RunError> {
         self.inner.start(solver)?;
-        self.guard.start(solver)
+        let header = self.inner.header().cloned().expect("published at start");
+        let first = self.inner.last_frame().cloned();
+        self.guard.start(solver, &header, first.as_deref())
     }
     fn before_step(&mut self, solver: &mut Solver) {
         self.inner.before_step(solver);
     }
     fn needs_sync(&self, step: u64) -> bool {
-        self.inner.needs_sync(step) || step.is_multiple_of(self.guard.sample_every)
+        self.inner.needs_sync(step)
     }
     fn after_step(&mut self, solver: &Solver) -> Result<(), RunError> {
         self.inner.after_step(solver)?;
         if solver.step_count().is_multiple_of(self.guard.sample_every) {
-            self.guard.observe(solver)?;
+            if let Some(f) = self.inner.last_frame().cloned() {
+                self.guard.observe(&f)?;
+            }
         }
         Ok(())
     }

@@ -84,19 +84,24 @@ pub struct ProtocolTimes {
 }
 
 impl Default for ProtocolTimes {
-    /// The paper's values where it gives them; 20 for the initial period, 500 of run-in and
-    /// 2000 for the dynamics (the paper's centroid figures reach steady values well before).
+    /// The paper's values where it gives them (mix 100 at 32°, settle to KE 1e-5, averaging
+    /// 4 × 250), 20 for the initial period (not given), and durations for the paper's depth
+    /// chosen from the measured segregation time: τ_c ≈ 900 time units at δ ≈ 12 d, growing as
+    /// δ² (segregation is diffusive across the depth), is ≈ 4 000 at the paper's δ ≈ 26 d. The
+    /// graded run lasts 3 τ_c ≈ 12 000 (95 % of the rise); the steady run's run-in may last as
+    /// long (at most 12 000, at least 500) and ends as soon as two 250-time-unit windows agree.
+    /// A reduced-scale study multiplies them by its time scale (default s²).
     fn default() -> Self {
         ProtocolTimes {
             mix: 100.0,
             settle_max: 400.0,
             settle_ke: 1e-5,
             initial: 20.0,
-            steady_run_in: 500.0,
-            steady_run_in_min: 200.0,
-            steady_window: 100.0,
+            steady_run_in: 12000.0,
+            steady_run_in_min: 500.0,
+            steady_window: 250.0,
             steady_average: 1000.0,
-            dynamics: 2000.0,
+            dynamics: 12000.0,
         }
     }
 }
@@ -322,6 +327,53 @@ pub fn recording_segments(dir: &Path) -> (Vec<PathBuf>, Vec<u64>) {
             .map(|s| dir.join(format!("trajectory-from-{s}.mcap"))),
     );
     (paths, from)
+}
+
+/// The stages of `stages` in `dir` that have a recording, in order, as they stand (complete,
+/// interrupted or still running), without running anything: `granflow study --report-only`.
+/// A stage without `status.json` gets one from its `energy.csv` (last row, not complete).
+/// Stops at the first stage with no recording.
+pub fn recorded_stages(base: &Config, stages: &[Stage], dir: &Path) -> Vec<StageOutcome> {
+    let mut out = Vec::new();
+    for (k, stage) in stages.iter().enumerate() {
+        let sdir = stage_dir(dir, k, stage);
+        if !sdir.join("trajectory.mcap").exists() {
+            break;
+        }
+        let last_row = std::fs::read_to_string(sdir.join("energy.csv"))
+            .ok()
+            .and_then(|t| {
+                let l = t.lines().rev().find(|l| !l.starts_with('#'))?.to_string();
+                let f: Vec<f64> = l.split(',').filter_map(|v| v.trim().parse().ok()).collect();
+                (f.len() >= 3).then(|| (f[0] as u64, f[1], f[2]))
+            });
+        let mut status = RunStatus::read(&sdir).unwrap_or(RunStatus {
+            final_step: 0,
+            total_steps: stage_config(base, stage).steps(),
+            time: 0.0,
+            complete: false,
+            settled: false,
+            ended_early: None,
+            kinetic_energy: f64::NAN,
+            wall_s: 0.0,
+        });
+        if let Some((step, t, ke)) = last_row.filter(|r| r.0 > status.final_step) {
+            status.final_step = step;
+            status.time = t;
+            status.kinetic_energy = ke;
+            status.complete = false;
+        }
+        out.push(StageOutcome {
+            name: stage.name.clone(),
+            recordings: recording_segments(&sdir),
+            flow: FlowStateReport::read(&sdir),
+            dir: sdir,
+            wall_s: status.wall_s,
+            status,
+            skipped: true,
+        });
+    }
+    out
 }
 
 /// Give every mobile body of the state a new random velocity uniform in [−a, a]³.
