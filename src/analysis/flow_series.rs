@@ -81,8 +81,8 @@ pub struct FlowSeriesReport {
     pub frames: usize,
     /// Time from which the flow is arrested (to the end), if it is [√(d/g)].
     pub arrested_at: Option<f64>,
-    /// The first steadiness verdict on the series (windows of 100 time units, 5 blocks,
-    /// 3 standard errors), if steady.
+    /// The first steadiness verdict on the series (windows of `flow_state.window` time units,
+    /// 5 blocks, 3 standard errors), if steady.
     pub steady: Option<SteadyVerdict>,
     /// The tests, in words.
     pub criterion: String,
@@ -113,7 +113,10 @@ impl FlowSeriesConsumer {
         let (_, series, steps) = self.state.as_ref()?;
         let ke = series.signal("kinetic_energy").unwrap_or(&[]);
         let a = ArrestSettings::default();
-        let s = SteadinessSettings::default();
+        let s = SteadinessSettings {
+            window: self.cfg.flow_state.window,
+            ..Default::default()
+        };
         let bodies = self.bodies.max(1);
         let _ = steps;
         Some(FlowSeriesReport {

@@ -277,8 +277,26 @@ pub struct AnalysisConfig {
     pub msd: MsdConfig,
     /// Centroid-rise fit.
     pub centroid: CentroidConfig,
-    /// Steady-state detector.
+    /// Steady-state detector of the centroid consumer (the older, window-drift test).
     pub steady: SteadyConfig,
+    /// The flow-state consumer's steadiness test (the study's criterion).
+    pub flow_state: FlowStateConfig,
+}
+
+/// `[flow_state]`: the steadiness test of the flow-state consumer
+/// ([`super::flow_state::steady_time`], 5 blocks per window, 3 standard errors).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FlowStateConfig {
+    /// Window length [√(d/g)]: two consecutive windows must agree. Default 100 (a study sets its
+    /// own, 250 × its time scale).
+    pub window: f64,
+}
+
+impl Default for FlowStateConfig {
+    fn default() -> Self {
+        FlowStateConfig { window: 100.0 }
+    }
 }
 
 /// A setting outside its allowed range (or unparsable settings).
@@ -403,6 +421,7 @@ impl AnalysisConfig {
         if let Some(d) = self.centroid.delta {
             positive("centroid.delta", d)?;
         }
+        positive("flow_state.window", self.flow_state.window)?;
         let st = &self.steady;
         positive("steady.window", st.window)?;
         positive("steady.tol_ke", st.tol_ke)?;

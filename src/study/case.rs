@@ -331,11 +331,16 @@ fn legacy_identity(opts: &StudyOptions) -> String {
 /// Replay the recordings of an analysed stage through the analyses of `cfg` into
 /// `stage/analysis/` (replacing an earlier analysis there).
 fn analyse(outcome: &StageOutcome, cfg: &Config) -> Result<PathBuf, StudyError> {
-    let dir = outcome.dir.join("analysis");
+    analyse_into(outcome, cfg, "analysis")
+}
+
+/// [`analyse`] into `stage/<sub>/`.
+fn analyse_into(outcome: &StageOutcome, cfg: &Config, sub: &str) -> Result<PathBuf, StudyError> {
+    let dir = outcome.dir.join(sub);
     if dir.exists() {
         std::fs::remove_dir_all(&dir).map_err(|e| io_err(&dir, e))?;
     }
-    let consumers = crate::publish::analysis_consumers(cfg, &outcome.dir, 0);
+    let consumers = crate::analysis::settings::build_consumers(&cfg.analysis, &dir);
     let (paths, from) = &outcome.recordings;
     crate::record::replay_segments(paths, from, consumers).map_err(|e| StudyError::Analysis {
         stage: outcome.name.clone(),
@@ -516,6 +521,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
             let mut gcfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
             gcfg.analysis.consumers.diffusivity = false;
             gcfg.analysis.consumers.rotation = false;
+            gcfg.analysis.flow_state.window = times.steady_window;
             let flow = last.flow.clone().unwrap_or_default();
             if let Some(t) = flow.arrested_at {
                 gcfg.analysis.centroid.fit_until = Some(t);
@@ -568,6 +574,34 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
             }
             for f in ["flow_state.csv", "flow_state.json"] {
                 copies.push((dir.join(f), format!("dynamics_replay_{f}")));
+            }
+            // steady profiles from the end of the graded run, once it is steady (the paper found
+            // both starts give the same steady profiles), when no steady run gave them
+            match graded_steady_from {
+                Some(t_s) if steady_summary.is_none() => {
+                    let mut ecfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
+                    ecfg.analysis.averaging.t_start = t_s;
+                    ecfg.analysis.consumers.centroids = false;
+                    let edir = analyse_into(last, &ecfg, "analysis-steady-end")?;
+                    let p = edir.join("profiles.json");
+                    steady_summary = read_json(&p).and_then(|v| serde_json::from_value(v).ok());
+                    diffusivity = read_json(&edir.join("diffusivity.json"));
+                    rotation = read_json(&edir.join("rotation.json"));
+                    notes.push(format!(
+                        "steady profiles from the end of the graded run, averaged from t = {t_s:.1} where it became steady by the flow-state test (no steady run from the homogeneous start)"
+                    ));
+                    for f in [
+                        "profiles.csv", "profiles.svg", "profiles.json", "diffusivity.csv",
+                        "diffusivity.svg", "diffusivity.json", "rotation.csv", "rotation.svg",
+                        "rotation.json",
+                    ] {
+                        copies.push((edir.join(f), format!("graded_end_{f}")));
+                    }
+                }
+                None if steady_summary.is_none() => notes.push(
+                    "the graded run is not steady by the flow-state test: no steady profiles from its end".into(),
+                ),
+                _ => {}
             }
             copies.push((last.dir.join("energy.csv"), "dynamics_energy.csv".into()));
             copies.push((
@@ -811,10 +845,10 @@ pub fn summary_markdown(s: &StudySummary) -> String {
             let _ = writeln!(m, "- {c}");
         }
     }
-    let _ = writeln!(m, "\n| species | λ | d | N | d_g | r_g (table) | y_G: fit start → end | y_Gf (fit) | τ_c [√(δ/g)] | τ_c [√(d/g)] | ξ_s | D (dense) | φ_X/φ (dense) | abs(mean ω_z)/(½γ̇) |");
+    let _ = writeln!(m, "\n| species | λ | d | N | d_g | r_g (table) | y_G: fit start → end | y_Gf (fit) | τ_c [√(δ/g)] | τ_c [√(d/g)] | ξ_s | ξ_s if fully mixed | y′_G,end − y′_mix | vs mixed | D (dense) | φ_X/φ (dense) | abs(mean ω_z)/(½γ̇) |");
     let _ = writeln!(
         m,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for sp in &s.species {
         let _ = writeln!(
@@ -939,4 +973,36 @@ pub fn summary_markdown(s: &StudySummary) -> String {
         "\nFiles: steady_profiles.svg (the six-panel profile figure), steady_diffusivity.svg (D(y)), steady_rotation.svg (ω_z against γ̇), dynamics_centroids.svg (y_G(t) with its fit), and their CSV/JSON."
     );
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every row of every table in the report has as many cells as its header (a column added
+    /// to the rows but not the header shifted every value one column over).
+    #[test]
+    fn report_tables_have_as_many_cells_as_headers() {
+        let mut s = StudySummary {
+            case: "SS4".into(),
+            species: vec![StudySpecies::default(), StudySpecies::default()],
+            ..Default::default()
+        };
+        s.species[0].verdict = Some("sinks".into());
+        s.arrested = vec![("steady".into(), 12.0)];
+        let md = summary_markdown(&s);
+        let mut header: Option<usize> = None;
+        for line in md.lines() {
+            if !line.starts_with('|') {
+                header = None;
+                continue;
+            }
+            let cells = line.matches('|').count();
+            match header {
+                None => header = Some(cells),
+                Some(h) => assert_eq!(cells, h, "{line}\n{md}"),
+            }
+        }
+        assert!(md.contains("steady at t = 12.0"));
+    }
 }
