@@ -343,9 +343,14 @@ pub struct RecordConfig {
     pub viz_every: u64,
     /// zstd level 1..=19. Default 3.
     pub zstd_level: u32,
-    /// Publish and record a contact record (pair, force, branch vector) with every frame, so
-    /// stresses are spread along branch vectors across slabs (online and in replay). Default false.
+    /// Publish and record a contact record (pair, force, branch vector) with the frames, so
+    /// stresses are spread along branch vectors across slabs, base contacts in full (online and
+    /// in replay). Default false.
     pub contacts: bool,
+    /// With `contacts`: a contact record with every this many frames (the frames whose step is a
+    /// multiple of `contacts_every × run.sample_every`); the contact stress is averaged over the
+    /// records. Default 1.
+    pub contacts_every: u64,
 }
 
 impl Default for RecordConfig {
@@ -356,6 +361,7 @@ impl Default for RecordConfig {
             viz_every: 10,
             zstd_level: 3,
             contacts: false,
+            contacts_every: 1,
         }
     }
 }
@@ -540,6 +546,9 @@ impl Config {
         let rec = &self.record;
         if rec.flush_every == 0 {
             return Err(range_err("record.flush_every", 0, "integers >= 1"));
+        }
+        if rec.contacts_every == 0 {
+            return Err(range_err("record.contacts_every", 0, "integers >= 1"));
         }
         if rec.viz_every == 0 {
             return Err(range_err("record.viz_every", 0, "integers >= 1"));

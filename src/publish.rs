@@ -275,6 +275,7 @@ pub struct FramePublisher {
     capacity: usize,
     frames: u64,
     contacts: bool,
+    contacts_every: u64,
     header: Option<Arc<proto::RunHeader>>,
     last: Option<Arc<proto::Frame>>,
 }
@@ -298,6 +299,7 @@ impl FramePublisher {
             capacity: crate::stream::DEFAULT_CAPACITY,
             frames: 0,
             contacts: false,
+            contacts_every: 1,
             header: None,
             last: None,
         }
@@ -309,13 +311,28 @@ impl FramePublisher {
         self
     }
 
+    /// A contact record with every `k`-th frame only (by step, so a resumed run records the
+    /// same ones).
+    pub fn with_contacts_every(mut self, k: u64) -> FramePublisher {
+        self.contacts_every = k.max(1);
+        self
+    }
+
+    /// The publisher of a run of `cfg`: its frame interval and contact records.
+    pub fn for_config(consumers: Vec<Box<dyn Consumer>>, cfg: &Config) -> FramePublisher {
+        FramePublisher::new(consumers, cfg.run.sample_every)
+            .with_contacts(cfg.record.contacts)
+            .with_contacts_every(cfg.record.contacts_every)
+    }
+
     fn publish(&mut self, solver: &Solver) -> Result<(), RunError> {
         let hub = self.hub.as_mut().expect("started");
         let f = Arc::new(frame(solver));
         self.last = Some(f.clone());
         hub.publish(Message::Frame(f))
             .map_err(|e| RunError::Stream(e.to_string()))?;
-        if self.contacts {
+        let frame_no = solver.step_count() / self.sample_every.max(1);
+        if self.contacts && frame_no.is_multiple_of(self.contacts_every) {
             hub.publish(Message::Contacts(Arc::new(contact_record(solver))))
                 .map_err(|e| RunError::Stream(e.to_string()))?;
         }

@@ -112,8 +112,9 @@ fn static_column_stresses_equal_the_overburden() {
     for k in 0..n {
         let above: f64 = phi[k + 1..].iter().filter(|v| v.is_finite()).sum::<f64>() + 0.5 * phi[k];
         let w = rho * above;
-        // the bulk of the column: base slab and the loose top excluded
-        if y[k] < 2.0 || w < 0.25 * rho * phi.iter().filter(|v| v.is_finite()).sum::<f64>() {
+        // every slab above the base surface (y_b ≈ 1.1), the lowest included: base contacts
+        // count in full along their branch vectors; the loose top is excluded
+        if y[k] < 1.0 || w < 0.25 * rho * phi.iter().filter(|v| v.is_finite()).sum::<f64>() {
             continue;
         }
         checked += 1;

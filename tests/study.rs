@@ -237,6 +237,12 @@ fn study_end_to_end_states_and_resume() {
         serde_json::from_str(&std::fs::read_to_string(rep.join("steady_profiles.json")).unwrap())
             .unwrap();
     assert_eq!(prof["t_start"].as_f64(), Some(from));
+    // the study records contact records (every 10th frame): the contact stress is spread along
+    // branch vectors, base contacts in full
+    assert_eq!(
+        prof["contact_stress_method"].as_str(),
+        Some("contact_records")
+    );
     match sa.steady_reached_at {
         Some(t) => assert_eq!(t, from),
         None => assert!(

@@ -289,6 +289,10 @@ pub fn case_config(opts: &StudyOptions) -> Result<(Config, Vec<String>), StudyEr
     cfg.run.thermo_every = 1000;
     cfg.record.enabled = true;
     cfg.record.viz_every = 10;
+    // contact records (every 10th frame) for the contact stress along branch vectors: base
+    // contacts count in full, so σ_yy is the overburden down to the lowest slab
+    cfg.record.contacts = true;
+    cfg.record.contacts_every = 10;
     cfg.analysis.label = name.clone();
     cfg.validate()?;
     Ok((cfg, changes))

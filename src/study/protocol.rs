@@ -471,7 +471,7 @@ pub fn run_stages(
             stop_below_ke: stage.until_ke_below,
         };
         let consumers = crate::publish::recorder_consumers(&solver.cfg, &sdir, solver.step_count());
-        let publisher = crate::publish::FramePublisher::new(consumers, solver.cfg.run.sample_every);
+        let publisher = crate::publish::FramePublisher::for_config(consumers, &solver.cfg);
         let summary = match &stage.guard {
             Some(g) => {
                 let guard =
