@@ -8,8 +8,10 @@
 //!   its position **at the time origin** (slabs up to 1.5 × the height of the first sample; a
 //!   body higher than that at an origin counts only in the whole-layer values).
 //! - `D = ½ × slope` of `MSD(τ)` over the lag window (per species, for the whole layer and per
-//!   slab, [`MsdEstimator::diffusivity`]); the quoted errors are the regression errors, which
-//!   underestimate the statistical uncertainty (the MSD points are correlated).
+//!   slab, [`MsdEstimator::diffusivity`]). The errors of the dense-region pooled D per species
+//!   and of the mixture are standard errors over independent blocks of
+//!   `msd.block_time` of time origins, each with its own MSD; the whole-layer and per-slab
+//!   errors are regression errors, which underestimate the uncertainty (correlated points).
 //! - The paper's local volume-averaged diffusivity `D(y) = Σ φ_X D_X(y)/Σ φ_X` and its depth
 //!   average over the dense region; per species and for all bodies, also the diffusivity of the
 //!   MSD pooled over the dense slabs (counts-weighted) and the plain mean of `D_X(y)` there.
@@ -29,7 +31,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::common::{self, dense_slabs, layer_thickness, Column, RunInfo, SlabAccumulator};
+use super::common::{self, dense_slabs, layer_thickness, Column, RunInfo, SlabAccumulator, Stat};
 use super::fit;
 use super::msd::{MsdEstimator, SlabSpec};
 use super::settings::AnalysisConfig;
@@ -131,6 +133,8 @@ struct Tracker {
     ids: Vec<u32>,
     group: Vec<u32>,
     est: MsdEstimator,
+    /// One estimator per block of `msd.block_time` of time origins: (block start, estimator).
+    blocks: Vec<(f64, MsdEstimator)>,
     coord: Vec<f64>,
     missing: u64,
 }
@@ -220,9 +224,7 @@ impl DiffusivityConsumer {
         };
         let phi_at = |s: usize, k: usize| phi_s[s].get(k).copied().unwrap_or(0.0);
         let mut notes = vec![
-            "D = 1/2 slope of MSD_y(lag) over the lag window; errors are regression errors \
-             (underestimates: MSD points are correlated)"
-                .to_string(),
+            "D = 1/2 slope of MSD_y(lag) over the lag window".to_string(),
             "slab of a body = slab of its position at the time origin".to_string(),
             "mixture D(y) = sum(phi_X D_X)/sum(phi_X) (the paper's local volume average)"
                 .to_string(),
@@ -233,6 +235,7 @@ impl DiffusivityConsumer {
         let mut species_out = Vec::new();
         let mut all_dense = DValue::nan();
         let mut mix_dense = DValue::nan();
+        let mut blocks_used = 0usize;
         let (samples, bodies) = (
             st.tracker.as_ref().map_or(0, |t| t.est.n_pushes()),
             st.tracker.as_ref().map_or(0, |t| t.ids.len()),
@@ -393,6 +396,41 @@ impl DiffusivityConsumer {
                 .collect();
             all_dense = fit_d(&pooled(est, &cells), w);
             mix_dense = mean_err_over(&dmix, &emix);
+            // errors from independent blocks of time origins (not the regression errors of
+            // correlated MSD points), where there are at least two blocks
+            let wts: Vec<f64> = (0..ns)
+                .map(|s| dense.iter().map(|&k| phi_at(s, k)).sum::<f64>())
+                .collect();
+            let mut per_species: Vec<Vec<f64>> = vec![Vec::new(); ns];
+            let mut per_mix = Vec::new();
+            for (_, e) in &tr.blocks {
+                let ds: Vec<f64> = (0..ns)
+                    .map(|s| {
+                        let c: Vec<(u32, Option<usize>)> =
+                            dense.iter().map(|&k| (s as u32, Some(k))).collect();
+                        fit_d(&pooled(e, &c), w).value.unwrap_or(f64::NAN)
+                    })
+                    .collect();
+                let wsum: f64 = wts.iter().sum();
+                if ds.iter().all(|d| d.is_finite()) && wsum > 0.0 {
+                    per_mix.push(ds.iter().zip(&wts).map(|(d, w)| d * w).sum::<f64>() / wsum);
+                }
+                for (s, d) in ds.into_iter().enumerate() {
+                    if d.is_finite() {
+                        per_species[s].push(d);
+                    }
+                }
+            }
+            let block_err = |v: &[f64]| (v.len() >= 2).then(|| Stat::of(v).err);
+            for (s, sp) in species_out.iter_mut().enumerate() {
+                if let Some(e) = block_err(&per_species[s]) {
+                    sp.dense_pooled.err = Some(e);
+                }
+            }
+            if let Some(e) = block_err(&per_mix) {
+                mix_dense.err = Some(e);
+            }
+            blocks_used = per_mix.len();
         } else {
             notes.push(format!(
                 "no frames at or after t_start = {}: outputs are empty",
@@ -434,6 +472,17 @@ impl DiffusivityConsumer {
                 ));
             }
         }
+        notes.push(if blocks_used >= 2 {
+            format!(
+                "errors of dense_pooled and mixture_dense: standard error over {blocks_used} blocks of {} time units of time origins (independent blocks); whole-layer and per-slab errors are regression errors",
+                cfg.msd.block_time
+            )
+        } else {
+            format!(
+                "fewer than two blocks of {} time units: every error is a regression error (an underestimate)",
+                cfg.msd.block_time
+            )
+        });
         let report = DiffusivityReport {
             label: cfg.label.clone(),
             lag_window: w,
@@ -538,6 +587,7 @@ impl Consumer for DiffusivityConsumer {
             st.tracker = Some(Tracker {
                 ids,
                 group,
+                blocks: Vec::new(),
                 est,
                 coord: vec![f64::NAN; n],
                 missing: 0,
@@ -552,6 +602,22 @@ impl Consumer for DiffusivityConsumer {
             }
         }
         tr.est.push(f.time, &tr.coord, &tr.group);
+        let bt = self.cfg.msd.block_time;
+        if tr.blocks.last().is_none_or(|(t0, _)| f.time >= t0 + bt) {
+            if let Some((_, e)) = tr.blocks.last_mut() {
+                e.close_origins();
+            }
+            let e = MsdEstimator::new(
+                tr.ids.len(),
+                tr.est.max_lag(),
+                tr.est.origin_every(),
+                tr.est.slabs(),
+            );
+            tr.blocks.push((f.time, e));
+        }
+        for (_, e) in tr.blocks.iter_mut().filter(|(_, e)| !e.is_done()) {
+            e.push(f.time, &tr.coord, &tr.group);
+        }
         Ok(())
     }
 
@@ -689,6 +755,38 @@ mod tests {
         assert!(msd.starts_with("lag [sqrt(d/g)],msd_A [d^2],n_A [-],msd_B [d^2]"));
         assert_eq!(msd.lines().count(), 31);
         tu::assert_svg(&dir.path().join("diffusivity.svg"));
+    }
+
+    /// Errors from independent blocks of time origins: with six blocks of 10 time units, the
+    /// dense-region D of random walks lies within three block errors of the truth, and the block
+    /// error is larger than the regression error of correlated MSD points (an underestimate).
+    #[test]
+    fn errors_come_from_independent_blocks() {
+        let (d_a, d_b) = (0.05, 0.02);
+        let frames = walks(d_a, d_b, 3000, 600, 13);
+        let run = |block_time: f64| {
+            let dir = tempfile::tempdir().unwrap();
+            let mut c = cfg();
+            c.msd.block_time = block_time;
+            let mut cons = DiffusivityConsumer::new(c, dir.path());
+            tu::feed(&mut cons, &tu::header(24.0), &tu::messages(frames.clone()));
+            cons.result().unwrap().report
+        };
+        let blocked = run(10.0);
+        let single = run(1000.0);
+        for (s, want) in [(0, d_a), (1, d_b)] {
+            let b = &blocked.species[s].dense_pooled;
+            let r = &single.species[s].dense_pooled;
+            let (v, e) = (b.value.unwrap(), b.err.unwrap());
+            assert!((v - want).abs() < 3.0 * e, "{v} ± {e} vs {want}");
+            assert!(e > r.err.unwrap(), "block {e} vs regression {:?}", r.err);
+            assert_eq!(b.value, r.value, "the value is the one of all origins");
+        }
+        assert!(blocked
+            .notes
+            .iter()
+            .any(|n| n.contains("blocks of 10 time units")));
+        assert!(single.notes.iter().any(|n| n.contains("regression error")));
     }
 
     /// The diffusive check: random walks give MSD ∝ τ (α ≈ 1, no warning); bodies drifting at

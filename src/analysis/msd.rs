@@ -117,6 +117,8 @@ pub struct MsdEstimator {
     origins: VecDeque<Origin>,
     spare: Option<Origin>,
     pushes: u64,
+    /// New time origins are taken (false once [`MsdEstimator::close_origins`] is called).
+    taking_origins: bool,
     /// Per lag: summed lag time over (origin, sample) pairs and number of pairs.
     lag_time: Vec<KSum>,
     lag_pairs: Vec<u64>,
@@ -165,6 +167,7 @@ impl MsdEstimator {
             origins: VecDeque::with_capacity(cap + 1),
             spare: None,
             pushes: 0,
+            taking_origins: true,
             lag_time: vec![KSum::default(); max_lag + 1],
             lag_pairs: vec![0; max_lag + 1],
             groups: Vec::new(),
@@ -181,6 +184,17 @@ impl MsdEstimator {
     /// Largest lag, in pushes.
     pub fn max_lag(&self) -> usize {
         self.max_lag
+    }
+
+    /// Takes no more time origins: the held ones finish their lags, then the estimator is done
+    /// ([`MsdEstimator::is_done`]) and its sums stay as they are.
+    pub fn close_origins(&mut self) {
+        self.taking_origins = false;
+    }
+
+    /// Closed and with no origin left: further pushes change nothing.
+    pub fn is_done(&self) -> bool {
+        !self.taking_origins && self.origins.is_empty()
     }
 
     /// Pushes between time origins.
@@ -291,7 +305,10 @@ impl MsdEstimator {
                 break;
             }
         }
-        if k.is_multiple_of(self.origin_every as u64) {
+        if !self.taking_origins {
+            self.spare = None;
+        }
+        if self.taking_origins && k.is_multiple_of(self.origin_every as u64) {
             let mut o = self.spare.take().unwrap_or_else(|| Origin {
                 push_index: 0,
                 t: 0.0,

@@ -197,6 +197,10 @@ pub struct MsdConfig {
     /// Lag-time window `[t_min, t_max]` of the straight-line fit, D = ½ slope [√(d/g)].
     /// Default [2, 10].
     pub lag_window: (f64, f64),
+    /// Time origins are grouped in blocks of this length [√(d/g)], each with its own MSD and D;
+    /// the dense-region D's error is the standard error over the blocks (independent: far longer
+    /// than the lag window). Default 250 (the paper's averaging set).
+    pub block_time: f64,
 }
 
 impl Default for MsdConfig {
@@ -206,6 +210,7 @@ impl Default for MsdConfig {
             max_lag_time: 10.0,
             origin_every: 10,
             lag_window: (2.0, 10.0),
+            block_time: 250.0,
         }
     }
 }
@@ -408,6 +413,7 @@ impl AnalysisConfig {
                 ),
             ));
         }
+        positive("msd.block_time", self.msd.block_time)?;
         finite("centroid.fit_from", self.centroid.fit_from)?;
         if let Some(t) = self.centroid.fit_until {
             if !(t.is_finite() && t > self.centroid.fit_from) {
