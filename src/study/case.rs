@@ -665,8 +665,8 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         if let Some(d) = &diffusivity {
             if let Some(e) = d["species"].get(k) {
                 sp.diffusivity = Value {
-                    value: jf(e, &["dense_mean", "value"]),
-                    err: jf(e, &["dense_mean", "err"]),
+                    value: jf(e, &["dense_pooled", "value"]),
+                    err: jf(e, &["dense_pooled", "err"]),
                 };
             }
         }

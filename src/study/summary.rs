@@ -63,7 +63,8 @@ pub struct StudySpecies {
     pub tau_c_time: Option<f64>,
     /// Segregation index ξ_s = (y_Gf − y_G0)/δ [-].
     pub xi_s: Option<f64>,
-    /// Depth-averaged self-diffusivity in y over the dense region [d√(gd)].
+    /// Self-diffusivity in y of the MSD pooled over the dense region [d√(gd)], error over
+    /// independent blocks of time origins.
     pub diffusivity: Value,
     /// Depth-averaged concentration φ_X/φ over the dense region (steady run).
     pub concentration: Value,
