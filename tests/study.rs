@@ -243,6 +243,24 @@ fn study_end_to_end_states_and_resume() {
         prof["contact_stress_method"].as_str(),
         Some("contact_records")
     );
+    // one contact record with exactly every 10th frame (by step: frames every 200 steps)
+    let mut rec =
+        granflow::record::open(a.join("graded/01-graded-dynamics/trajectory.mcap")).unwrap();
+    let (mut tenth_frames, mut records) = (0, 0);
+    while let Some(m) = rec.next_message() {
+        match m.unwrap() {
+            Message::Frame(f) if f.step % 2000 == 0 => tenth_frames += 1,
+            Message::Contacts(c) => {
+                assert_eq!(c.step % 2000, 0, "a record off the 10th frames");
+                records += 1;
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        tenth_frames > 10 && records == tenth_frames,
+        "{records} vs {tenth_frames}"
+    );
     match sa.steady_reached_at {
         Some(t) => assert_eq!(t, from),
         None => assert!(

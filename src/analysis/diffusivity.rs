@@ -718,6 +718,14 @@ mod tests {
         frames
     }
 
+    /// The report of a consumer with settings `c` fed `frames`.
+    fn report_of(c: AnalysisConfig, frames: Vec<proto::Frame>) -> DiffusivityReport {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cons = DiffusivityConsumer::new(c, dir.path());
+        tu::feed(&mut cons, &tu::header(24.0), &tu::messages(frames));
+        cons.result().unwrap().report
+    }
+
     fn cfg() -> AnalysisConfig {
         let mut c = AnalysisConfig::default();
         c.msd.max_lag_time = 3.0;
@@ -765,12 +773,9 @@ mod tests {
         let (d_a, d_b) = (0.05, 0.02);
         let frames = walks(d_a, d_b, 3000, 600, 13);
         let run = |block_time: f64| {
-            let dir = tempfile::tempdir().unwrap();
             let mut c = cfg();
             c.msd.block_time = block_time;
-            let mut cons = DiffusivityConsumer::new(c, dir.path());
-            tu::feed(&mut cons, &tu::header(24.0), &tu::messages(frames.clone()));
-            cons.result().unwrap().report
+            report_of(c, frames.clone())
         };
         let blocked = run(10.0);
         let single = run(1000.0);
@@ -793,11 +798,7 @@ mod tests {
     /// constant random velocities give MSD ∝ τ² (α ≈ 2), flagged as not diffusive.
     #[test]
     fn msd_exponent_tells_diffusive_from_ballistic() {
-        let frames = walks(0.05, 0.05, 2000, 400, 4);
-        let dir = tempfile::tempdir().unwrap();
-        let mut c = DiffusivityConsumer::new(cfg(), dir.path());
-        tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
-        let r = c.result().unwrap().report;
+        let r = report_of(cfg(), walks(0.05, 0.05, 2000, 400, 4));
         for sp in &r.species {
             let a = sp.msd_exponent.unwrap();
             assert!((a - 1.0).abs() < 0.05, "{a}");
@@ -819,10 +820,7 @@ mod tests {
                 b.pos[1] += v * tu::FRAME_DT;
             }
         }
-        let dir = tempfile::tempdir().unwrap();
-        let mut c = DiffusivityConsumer::new(cfg(), dir.path());
-        tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
-        let r = c.result().unwrap().report;
+        let r = report_of(cfg(), frames);
         for sp in &r.species {
             let a = sp.msd_exponent.unwrap();
             assert!((a - 2.0).abs() < 0.05, "{a}");

@@ -110,7 +110,7 @@ impl FlowSeriesConsumer {
 
     /// The report so far (None before `start`).
     pub fn result(&self) -> Option<FlowSeriesReport> {
-        let (_, series, steps) = self.state.as_ref()?;
+        let (_, series, _) = self.state.as_ref()?;
         let ke = series.signal("kinetic_energy").unwrap_or(&[]);
         let a = ArrestSettings::default();
         let s = SteadinessSettings {
@@ -118,17 +118,13 @@ impl FlowSeriesConsumer {
             ..Default::default()
         };
         let bodies = self.bodies.max(1);
-        let _ = steps;
         Some(FlowSeriesReport {
             label: self.cfg.label.clone(),
             signals: series.names.clone(),
             frames: series.t.len(),
             arrested_at: flow_state::arrest_time(&series.t, ke, series.signal("vx"), bodies, &a),
             steady: flow_state::steady_time(series, &s),
-            criterion: format!(
-                "arrest: kinetic energy below {:e} mgd per body and |mean v_x| below {:e} sqrt(gd) to the end, for at least {} time units; steady: two consecutive windows of {} time units ({} blocks) agree for every signal within {} combined standard errors, with no trend beyond {} standard errors",
-                a.ke_per_body, a.vx, a.hold, s.window, s.blocks, s.z, s.z
-            ),
+            criterion: flow_state::describe(&a, &s),
         })
     }
 }

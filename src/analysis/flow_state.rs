@@ -207,6 +207,14 @@ pub fn steady_time(series: &Series, s: &SteadinessSettings) -> Option<SteadyVerd
     None
 }
 
+/// The arrest and steadiness tests in words, as written into the outputs.
+pub fn describe(a: &ArrestSettings, s: &SteadinessSettings) -> String {
+    format!(
+        "arrest: kinetic energy below {:e} mgd per body and |mean v_x| below {:e} sqrt(gd) for {} time units; steady: two consecutive windows of {} time units ({} blocks each) agree for every signal within {} combined standard errors of their block means, and the line through the block means changes by less than {} of its standard errors (or within {} of the mean)",
+        a.ke_per_body, a.vx, a.hold, s.window, s.blocks, s.z, s.z, s.rel_floor
+    )
+}
+
 /// The steadiness test for the two windows that end at the latest sample only: what
 /// [`steady_time`] finds when it is called after every new sample, at O(window) cost (a run
 /// checks it as it goes).

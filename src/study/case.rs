@@ -480,28 +480,10 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
                 rotation = read_json(&dir.join("rotation.json"));
             }
             let dir = dir.unwrap_or_else(|| last.dir.join("analysis"));
-            for f in [
-                "profiles.csv",
-                "profiles.svg",
-                "profiles.json",
-                "diffusivity.csv",
-                "diffusivity.svg",
-                "diffusivity.json",
-                "rotation.csv",
-                "rotation.svg",
-                "rotation.json",
-            ] {
+            for f in STEADY_ANALYSIS_FILES {
                 copies.push((dir.join(f), format!("steady_{f}")));
             }
-            copies.push((last.dir.join("energy.csv"), "steady_energy.csv".into()));
-            copies.push((
-                last.dir.join("flow_state.csv"),
-                "steady_flow_state.csv".into(),
-            ));
-            copies.push((
-                last.dir.join("flow_state.json"),
-                "steady_flow_state.json".into(),
-            ));
+            stage_files(&mut copies, &last.dir, "steady");
         }
     }
     if opts.parts.dynamics {
@@ -594,11 +576,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
                     notes.push(format!(
                         "steady profiles from the end of the graded run, averaged from t = {t_s:.1} where it became steady by the flow-state test (no steady run from the homogeneous start)"
                     ));
-                    for f in [
-                        "profiles.csv", "profiles.svg", "profiles.json", "diffusivity.csv",
-                        "diffusivity.svg", "diffusivity.json", "rotation.csv", "rotation.svg",
-                        "rotation.json",
-                    ] {
+                    for f in STEADY_ANALYSIS_FILES {
                         copies.push((edir.join(f), format!("graded_end_{f}")));
                     }
                 }
@@ -607,15 +585,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
                 ),
                 _ => {}
             }
-            copies.push((last.dir.join("energy.csv"), "dynamics_energy.csv".into()));
-            copies.push((
-                last.dir.join("flow_state.csv"),
-                "dynamics_flow_state.csv".into(),
-            ));
-            copies.push((
-                last.dir.join("flow_state.json"),
-                "dynamics_flow_state.json".into(),
-            ));
+            stage_files(&mut copies, &last.dir, "dynamics");
         }
     }
 
@@ -767,6 +737,26 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     let p = report.join("summary.md");
     std::fs::write(&p, summary_markdown(&summary)).map_err(|e| io_err(&p, e))?;
     Ok(summary)
+}
+
+/// The analysis files of a steady profile that the report copies.
+const STEADY_ANALYSIS_FILES: [&str; 9] = [
+    "profiles.csv",
+    "profiles.svg",
+    "profiles.json",
+    "diffusivity.csv",
+    "diffusivity.svg",
+    "diffusivity.json",
+    "rotation.csv",
+    "rotation.svg",
+    "rotation.json",
+];
+
+/// Queues a stage's own files (energy and flow state) for the report as `<prefix>_<file>`.
+fn stage_files(copies: &mut Vec<(PathBuf, String)>, dir: &Path, prefix: &str) {
+    for f in ["energy.csv", "flow_state.csv", "flow_state.json"] {
+        copies.push((dir.join(f), format!("{prefix}_{f}")));
+    }
 }
 
 /// Adds every stage's arrest to `arrested` and `notes`.

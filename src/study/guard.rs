@@ -104,20 +104,14 @@ impl FlowGuard {
     }
 
     fn criterion(&self) -> String {
-        let a = &self.settings.arrest;
-        let s = &self.settings.steady;
-        let mut c = format!(
-            "arrest: kinetic energy below {:e} mgd per body and |mean v_x| below {:e} sqrt(gd) for {} time units",
-            a.ke_per_body, a.vx, a.hold
-        );
+        let mut c = flow_state::describe(&self.settings.arrest, &self.settings.steady);
         if let GuardMode::RunInUntilSteady {
             run_in_min,
             average,
         } = self.settings.mode
         {
             c.push_str(&format!(
-                "; steady: from t = {run_in_min} on, two consecutive windows of {} time units ({} blocks each) agree for every signal within {} combined standard errors of their block means, and the line through the block means changes by less than {} of its standard errors (or within {} of the mean); averaging {average} time units from the first such time",
-                s.window, s.blocks, s.z, s.z, s.rel_floor
+                "; the run-in ends at the first such time from t = {run_in_min} on, then {average} time units are averaged"
             ));
         }
         c
