@@ -344,69 +344,73 @@ pub(crate) unsafe fn steps(
     dt: f64,
     gravity: V3,
 ) -> (f64, Option<usize>) {
-    let n = items.len().min(LANES);
-    let mut b = Buf {
-        mass: [1.0; LANES],
-        ii: [[1.0; LANES]; 3],
-        ..Buf::default()
-    };
-    b.q[0] = [1.0; LANES];
-    for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {
-        b.mass[l] = sp.mass;
-        for d in 0..3 {
-            b.ii[d][l] = sp.inv_inertia[d];
-        }
-        for c in 0..2 {
-            let k = f0 + c;
-            let (f, t, p, xb) = (*sf.add(k), *st.add(k), (*a.src.add(k)).x, *a.x_build.add(k));
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
+    unsafe {
+        let n = items.len().min(LANES);
+        let mut b = Buf {
+            mass: [1.0; LANES],
+            ii: [[1.0; LANES]; 3],
+            ..Buf::default()
+        };
+        b.q[0] = [1.0; LANES];
+        for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {
+            b.mass[l] = sp.mass;
             for d in 0..3 {
-                b.off[c][d][l] = sp.offsets[c][d];
-                b.f[c][d][l] = f[d];
-                b.t[c][d][l] = t[d];
-                b.sx[c][d][l] = p[d];
-                b.xb[c][d][l] = xb[d];
+                b.ii[d][l] = sp.inv_inertia[d];
+            }
+            for c in 0..2 {
+                let k = f0 + c;
+                let (f, t, p, xb) = (*sf.add(k), *st.add(k), (*a.src.add(k)).x, *a.x_build.add(k));
+                for d in 0..3 {
+                    b.off[c][d][l] = sp.offsets[c][d];
+                    b.f[c][d][l] = f[d];
+                    b.t[c][d][l] = t[d];
+                    b.sx[c][d][l] = p[d];
+                    b.xb[c][d][l] = xb[d];
+                }
+            }
+            let (x, v, lm, q) = (*a.x.add(bi), *a.v.add(bi), *a.l.add(bi), *a.q.add(bi));
+            for d in 0..3 {
+                b.x[d][l] = x[d];
+                b.v[d][l] = v[d];
+                b.l[d][l] = lm[d];
+            }
+            for d in 0..4 {
+                b.q[d][l] = q[d];
             }
         }
-        let (x, v, lm, q) = (*a.x.add(bi), *a.v.add(bi), *a.l.add(bi), *a.q.add(bi));
-        for d in 0..3 {
-            b.x[d][l] = x[d];
-            b.v[d][l] = v[d];
-            b.l[d][l] = lm[d];
+        let isa = crate::contact::lanes::Isa::detect();
+        match axis {
+            0 => step_isa::<0>(isa, &mut b, dt, gravity),
+            1 => step_isa::<1>(isa, &mut b, dt, gravity),
+            _ => step_isa::<2>(isa, &mut b, dt, gravity),
         }
-        for d in 0..4 {
-            b.q[d][l] = q[d];
+        let mut moved = (0.0, None);
+        for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {
+            if b.scalar[l] {
+                moved = merge_displacements(moved, body_step(a, sf, st, sp, bi, f0, dt, gravity));
+                continue;
+            }
+            *a.x.add(bi) = [b.x[0][l], b.x[1][l], b.x[2][l]];
+            *a.v.add(bi) = [b.v[0][l], b.v[1][l], b.v[2][l]];
+            *a.l.add(bi) = [b.l[0][l], b.l[1][l], b.l[2][l]];
+            *a.q.add(bi) = [b.q[0][l], b.q[1][l], b.q[2][l], b.q[3][l]];
+            let om = [b.om[0][l], b.om[1][l], b.om[2][l]];
+            *a.omega.add(bi) = om;
+            for c in 0..2 {
+                let k = f0 + c;
+                *sf.add(k) = [0.0; 3];
+                *st.add(k) = [0.0; 3];
+                (*a.dst.add(k)).x = [b.px[c][0][l], b.px[c][1][l], b.px[c][2][l]];
+                let kk = &mut *a.kin.add(k);
+                kk.v = [b.pv[c][0][l], b.pv[c][1][l], b.pv[c][2][l]];
+                kk.w = om;
+                moved = merge_displacements(moved, displacement(b.d2[c][l], k));
+            }
         }
+        moved
     }
-    let isa = crate::contact::lanes::Isa::detect();
-    match axis {
-        0 => step_isa::<0>(isa, &mut b, dt, gravity),
-        1 => step_isa::<1>(isa, &mut b, dt, gravity),
-        _ => step_isa::<2>(isa, &mut b, dt, gravity),
-    }
-    let mut moved = (0.0, None);
-    for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {
-        if b.scalar[l] {
-            moved = merge_displacements(moved, body_step(a, sf, st, sp, bi, f0, dt, gravity));
-            continue;
-        }
-        *a.x.add(bi) = [b.x[0][l], b.x[1][l], b.x[2][l]];
-        *a.v.add(bi) = [b.v[0][l], b.v[1][l], b.v[2][l]];
-        *a.l.add(bi) = [b.l[0][l], b.l[1][l], b.l[2][l]];
-        *a.q.add(bi) = [b.q[0][l], b.q[1][l], b.q[2][l], b.q[3][l]];
-        let om = [b.om[0][l], b.om[1][l], b.om[2][l]];
-        *a.omega.add(bi) = om;
-        for c in 0..2 {
-            let k = f0 + c;
-            *sf.add(k) = [0.0; 3];
-            *st.add(k) = [0.0; 3];
-            (*a.dst.add(k)).x = [b.px[c][0][l], b.px[c][1][l], b.px[c][2][l]];
-            let kk = &mut *a.kin.add(k);
-            kk.v = [b.pv[c][0][l], b.pv[c][1][l], b.pv[c][2][l]];
-            kk.w = om;
-            moved = merge_displacements(moved, displacement(b.d2[c][l], k));
-        }
-    }
-    moved
 }
 
 #[cfg(test)]
@@ -474,6 +478,8 @@ mod tests {
             };
             let items: Vec<(usize, usize)> = (0..nb).map(|k| (k, 2 * k)).collect();
             let g = [0.4, -0.9, 0.0];
+            // SAFETY: the pointers come from live vectors of nb bodies and 2 nb spheres, and
+            // each item names a distinct body.
             let moved = unsafe {
                 if lanes {
                     let m1 = steps(

@@ -47,8 +47,8 @@ pub(crate) struct StepFinish<'a> {
     pub first_sphere: &'a [u32],
     /// Current sphere positions and velocities (read; written in place by the serial pass only
     /// for spheres the loop is done with).
-    pub pos: View<Pos>,
-    pub kin: View<Kin>,
+    pub pos: View<'a, Pos>,
+    pub kin: View<'a, Kin>,
     pub ptrs: BodyPtrs,
     pub plate: Option<Plate<'a>>,
     pub dt: f64,
@@ -71,29 +71,33 @@ impl<'a> StepFinish<'a> {
     /// The plate contact of sphere i, if it is a candidate.
     #[inline(always)]
     unsafe fn plate(&self, i: usize, acc: &mut Acc, sf: *mut V3, st: *mut V3) {
-        if let Some(pl) = &self.plate {
-            if acc.plate_at < pl.list.len() && pl.list[acc.plate_at] as usize == i {
-                let wf = &mut *pl.force.add(acc.plate_at);
-                let (p, k) = (self.pos.get_unchecked(i), self.kin.get_unchecked(i));
-                match plate_pair(
-                    &pl.law,
-                    pl.damping,
-                    p,
-                    k,
-                    &mut *pl.shear.add(i),
-                    self.dt,
-                    pl.update,
-                ) {
-                    Some((ff, ww)) => {
-                        *wf = ff;
-                        let f = &mut *sf.add(i);
-                        *f = vec3::add(*f, ff);
-                        let t = &mut *st.add(i);
-                        *t = vec3::sub(*t, vec3::scale(ww, p.r));
+        // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+        // operation below relies.
+        unsafe {
+            if let Some(pl) = &self.plate {
+                if acc.plate_at < pl.list.len() && pl.list[acc.plate_at] as usize == i {
+                    let wf = &mut *pl.force.add(acc.plate_at);
+                    let (p, k) = (self.pos.get_unchecked(i), self.kin.get_unchecked(i));
+                    match plate_pair(
+                        &pl.law,
+                        pl.damping,
+                        p,
+                        k,
+                        &mut *pl.shear.add(i),
+                        self.dt,
+                        pl.update,
+                    ) {
+                        Some((ff, ww)) => {
+                            *wf = ff;
+                            let f = &mut *sf.add(i);
+                            *f = vec3::add(*f, ff);
+                            let t = &mut *st.add(i);
+                            *t = vec3::sub(*t, vec3::scale(ww, p.r));
+                        }
+                        None => *wf = [0.0; 3],
                     }
-                    None => *wf = [0.0; 3],
+                    acc.plate_at += 1;
                 }
-                acc.plate_at += 1;
             }
         }
     }
@@ -101,18 +105,22 @@ impl<'a> StepFinish<'a> {
     /// (body, first sphere, species) when sphere i is the last of a mobile body.
     #[inline(always)]
     unsafe fn last_of_body(&self, i: usize) -> Option<(usize, usize, &'a Species)> {
-        let b = *self.body.get_unchecked(i);
-        if i + 1 < self.body.len() && *self.body.get_unchecked(i + 1) == b {
-            return None; // not the body's last sphere
+        // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+        // operation below relies.
+        unsafe {
+            let b = *self.body.get_unchecked(i);
+            if i + 1 < self.body.len() && *self.body.get_unchecked(i + 1) == b {
+                return None; // not the body's last sphere
+            }
+            let b = b as usize;
+            let sp = &self.species[self.body_species[b] as usize];
+            if sp.frozen {
+                return None; // its forces stay for the base force; cleared after the pass
+            }
+            let f0 = self.first_sphere[b] as usize;
+            debug_assert!(f0 + sp.radii.len() == i + 1);
+            Some((b, f0, sp))
         }
-        let b = b as usize;
-        let sp = &self.species[self.body_species[b] as usize];
-        if sp.frozen {
-            return None; // its forces stay for the base force; cleared after the pass
-        }
-        let f0 = self.first_sphere[b] as usize;
-        debug_assert!(f0 + sp.radii.len() == i + 1);
-        Some((b, f0, sp))
     }
 }
 
@@ -133,14 +141,18 @@ impl Finish for StepFinish<'_> {
 
     #[inline(always)]
     unsafe fn done(&self, i: usize, acc: &mut Acc, sf: *mut V3, st: *mut V3) {
-        self.plate(i, acc, sf, st);
-        if let Some((b, f0, sp)) = self.last_of_body(i) {
-            let (d2, bad) = if sp.spherical {
-                sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
-            } else {
-                body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
-            };
-            (acc.d2, acc.bad) = merge_displacements((acc.d2, acc.bad), (d2, bad));
+        // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+        // operation below relies.
+        unsafe {
+            self.plate(i, acc, sf, st);
+            if let Some((b, f0, sp)) = self.last_of_body(i) {
+                let (d2, bad) = if sp.spherical {
+                    sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
+                } else {
+                    body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
+                };
+                (acc.d2, acc.bad) = merge_displacements((acc.d2, acc.bad), (d2, bad));
+            }
         }
     }
 
@@ -148,43 +160,48 @@ impl Finish for StepFinish<'_> {
     /// `done`), then the body steps; dumbbells go to [`dumbbell_lanes`] sixteen at a time.
     #[inline(always)]
     unsafe fn done_range(&self, lo: usize, hi: usize, acc: &mut Acc, sf: *mut V3, st: *mut V3) {
-        for i in lo..hi {
-            self.plate(i, acc, sf, st);
-        }
-        let mut items = [(0usize, 0usize); dumbbell_lanes::LANES];
-        let mut sps: [&Species; dumbbell_lanes::LANES] = [&self.species[0]; dumbbell_lanes::LANES];
-        let (mut n, mut axis) = (0usize, 0usize);
-        let mut moved = (acc.d2, acc.bad);
-        // SAFETY: as for `done`: the bodies are this block's, each listed once
-        let flush = |sps: &[&Species], items: &[(usize, usize)], axis: usize| unsafe {
-            dumbbell_lanes::steps(&self.ptrs, sf, st, sps, items, axis, self.dt, self.gravity)
-        };
-        for i in lo..hi {
-            let Some((b, f0, sp)) = self.last_of_body(i) else {
-                continue;
-            };
-            if sp.spherical {
-                let r = sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
-                moved = merge_displacements(moved, r);
-            } else if dumbbell_lanes::fits(sp) {
-                let k = sp.symmetry_axis.unwrap_or(0);
-                if n == dumbbell_lanes::LANES || (n > 0 && k != axis) {
-                    moved = merge_displacements(moved, flush(&sps[..n], &items[..n], axis));
-                    n = 0;
-                }
-                axis = k;
-                items[n] = (b, f0);
-                sps[n] = sp;
-                n += 1;
-            } else {
-                let r = body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
-                moved = merge_displacements(moved, r);
+        // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+        // operation below relies.
+        unsafe {
+            for i in lo..hi {
+                self.plate(i, acc, sf, st);
             }
+            let mut items = [(0usize, 0usize); dumbbell_lanes::LANES];
+            let mut sps: [&Species; dumbbell_lanes::LANES] =
+                [&self.species[0]; dumbbell_lanes::LANES];
+            let (mut n, mut axis) = (0usize, 0usize);
+            let mut moved = (acc.d2, acc.bad);
+            // SAFETY: as for `done`: the bodies are this block's, each listed once
+            let flush = |sps: &[&Species], items: &[(usize, usize)], axis: usize| {
+                dumbbell_lanes::steps(&self.ptrs, sf, st, sps, items, axis, self.dt, self.gravity)
+            };
+            for i in lo..hi {
+                let Some((b, f0, sp)) = self.last_of_body(i) else {
+                    continue;
+                };
+                if sp.spherical {
+                    let r = sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
+                    moved = merge_displacements(moved, r);
+                } else if dumbbell_lanes::fits(sp) {
+                    let k = sp.symmetry_axis.unwrap_or(0);
+                    if n == dumbbell_lanes::LANES || (n > 0 && k != axis) {
+                        moved = merge_displacements(moved, flush(&sps[..n], &items[..n], axis));
+                        n = 0;
+                    }
+                    axis = k;
+                    items[n] = (b, f0);
+                    sps[n] = sp;
+                    n += 1;
+                } else {
+                    let r = body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
+                    moved = merge_displacements(moved, r);
+                }
+            }
+            if n > 0 {
+                moved = merge_displacements(moved, flush(&sps[..n], &items[..n], axis));
+            }
+            (acc.d2, acc.bad) = moved;
         }
-        if n > 0 {
-            moved = merge_displacements(moved, flush(&sps[..n], &items[..n], axis));
-        }
-        (acc.d2, acc.bad) = moved;
     }
 
     fn merge(a: Acc, b: Acc) -> Acc {

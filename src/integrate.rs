@@ -209,14 +209,17 @@ pub(crate) struct BodyPtrs {
 // SAFETY: every task touches only the entries of its own body and of that body's spheres
 // (disjoint ranges: the spheres of body b are first_sphere[b]..first_sphere[b] + n_b).
 unsafe impl Sync for BodyPtrs {}
+// SAFETY: as for `Sync`: the pointers are plain addresses into arrays of `f64` data.
 unsafe impl Send for BodyPtrs {}
 
 /// A pointer shared by the tasks of a pass that write disjoint entries through it.
 #[derive(Clone, Copy)]
 pub(crate) struct Shared<T>(pub *mut T);
-// SAFETY: each user writes only the entries it owns (see the callers).
-unsafe impl<T> Sync for Shared<T> {}
-unsafe impl<T> Send for Shared<T> {}
+// SAFETY: each user writes only the entries it owns (see the callers); the `T`s themselves move
+// between threads that way, hence `T: Send`.
+unsafe impl<T: Send> Sync for Shared<T> {}
+// SAFETY: as for `Sync`.
+unsafe impl<T: Send> Send for Shared<T> {}
 
 /// One mobile body's [`final_integrate`] of this step followed by its [`initial_integrate`] and
 /// [`System::update_spheres`] of the next one: totals from its spheres `f0..f0+n` (force + m g,
@@ -240,64 +243,68 @@ pub(crate) unsafe fn body_step(
     dt: f64,
     gravity: V3,
 ) -> (f64, Option<usize>) {
-    let n = sp.radii.len();
-    let (v, l, om) = (&mut *a.v.add(bi), &mut *a.l.add(bi), &mut *a.omega.add(bi));
-    let (x, q) = (&mut *a.x.add(bi), &mut *a.q.add(bi));
-    // final_integrate (the totals stay local: no output reads them before the next
-    // synchronised step recomputes them)
-    let (f, t) = if sp.spherical {
-        (
-            vec3::add(*sf.add(f0), vec3::scale(gravity, sp.mass)),
-            *st.add(f0),
-        )
-    } else {
-        let mut ft = vec3::scale(gravity, sp.mass);
-        let mut tt = [0.0; 3];
-        for k in f0..f0 + n {
-            let fk = *sf.add(k);
-            ft = vec3::add(ft, fk);
-            let arm = vec3::sub((*a.src.add(k)).x, *x);
-            tt = vec3::add(tt, vec3::add(*st.add(k), vec3::cross(arm, fk)));
-        }
-        (ft, tt)
-    };
-    half_kick(sp, dt, v, l, &f, &t);
-    // initial_integrate of the next step
-    half_kick(sp, dt, v, l, &f, &t);
-    drift(sp, dt, x, v, q, l);
-    // one rotation matrix for ω and the sphere arms (the values angular_velocity and
-    // update_spheres compute)
-    let r = if sp.spherical {
-        [[0.0; 3]; 3]
-    } else {
-        vec3::qmat(*q)
-    };
-    *om = if sp.spherical {
-        angular_velocity(sp, *q, *l)
-    } else {
-        angular_velocity_r(sp, &r, *l)
-    };
-    // update_spheres of the next step
-    let (x, v, om) = (*x, *v, *om);
-    let mut moved = (0.0, None);
-    for (c, k) in (f0..f0 + n).enumerate() {
-        *sf.add(k) = [0.0; 3];
-        *st.add(k) = [0.0; 3];
-        let p = &mut *a.dst.add(k);
-        let kk = &mut *a.kin.add(k);
-        if sp.spherical {
-            p.x = x;
-            kk.v = v;
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
+    unsafe {
+        let n = sp.radii.len();
+        let (v, l, om) = (&mut *a.v.add(bi), &mut *a.l.add(bi), &mut *a.omega.add(bi));
+        let (x, q) = (&mut *a.x.add(bi), &mut *a.q.add(bi));
+        // final_integrate (the totals stay local: no output reads them before the next
+        // synchronised step recomputes them)
+        let (f, t) = if sp.spherical {
+            (
+                vec3::add(*sf.add(f0), vec3::scale(gravity, sp.mass)),
+                *st.add(f0),
+            )
         } else {
-            let arm = vec3::mat_vec(&r, sp.offsets[c]);
-            p.x = vec3::add(x, arm);
-            kk.v = vec3::add(v, vec3::cross(om, arm));
+            let mut ft = vec3::scale(gravity, sp.mass);
+            let mut tt = [0.0; 3];
+            for k in f0..f0 + n {
+                let fk = *sf.add(k);
+                ft = vec3::add(ft, fk);
+                let arm = vec3::sub((*a.src.add(k)).x, *x);
+                tt = vec3::add(tt, vec3::add(*st.add(k), vec3::cross(arm, fk)));
+            }
+            (ft, tt)
+        };
+        half_kick(sp, dt, v, l, &f, &t);
+        // initial_integrate of the next step
+        half_kick(sp, dt, v, l, &f, &t);
+        drift(sp, dt, x, v, q, l);
+        // one rotation matrix for ω and the sphere arms (the values angular_velocity and
+        // update_spheres compute)
+        let r = if sp.spherical {
+            [[0.0; 3]; 3]
+        } else {
+            vec3::qmat(*q)
+        };
+        *om = if sp.spherical {
+            angular_velocity(sp, *q, *l)
+        } else {
+            angular_velocity_r(sp, &r, *l)
+        };
+        // update_spheres of the next step
+        let (x, v, om) = (*x, *v, *om);
+        let mut moved = (0.0, None);
+        for (c, k) in (f0..f0 + n).enumerate() {
+            *sf.add(k) = [0.0; 3];
+            *st.add(k) = [0.0; 3];
+            let p = &mut *a.dst.add(k);
+            let kk = &mut *a.kin.add(k);
+            if sp.spherical {
+                p.x = x;
+                kk.v = v;
+            } else {
+                let arm = vec3::mat_vec(&r, sp.offsets[c]);
+                p.x = vec3::add(x, arm);
+                kk.v = vec3::add(v, vec3::cross(om, arm));
+            }
+            kk.w = om;
+            let d2 = vec3::norm2(vec3::sub(p.x, *a.x_build.add(k)));
+            moved = merge_displacements(moved, displacement(d2, k));
         }
-        kk.w = om;
-        let d2 = vec3::norm2(vec3::sub(p.x, *a.x_build.add(k)));
-        moved = merge_displacements(moved, displacement(d2, k));
+        moved
     }
-    moved
 }
 
 /// [`body_step`] for a spherical body (sphere k), reading its position and velocity from the
@@ -319,24 +326,28 @@ pub(crate) unsafe fn sphere_step(
     dt: f64,
     gravity: V3,
 ) -> (f64, Option<usize>) {
-    let mut x = (*a.src.add(k)).x;
-    let mut v = (*a.kin_src.add(k)).v;
-    let l = &mut *a.l.add(bi);
-    let f = vec3::add(*sf.add(k), vec3::scale(gravity, sp.mass));
-    let t = *st.add(k);
-    half_kick(sp, dt, &mut v, l, &f, &t);
-    half_kick(sp, dt, &mut v, l, &f, &t);
-    for c in 0..3 {
-        x[c] += dt * v[c];
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
+    unsafe {
+        let mut x = (*a.src.add(k)).x;
+        let mut v = (*a.kin_src.add(k)).v;
+        let l = &mut *a.l.add(bi);
+        let f = vec3::add(*sf.add(k), vec3::scale(gravity, sp.mass));
+        let t = *st.add(k);
+        half_kick(sp, dt, &mut v, l, &f, &t);
+        half_kick(sp, dt, &mut v, l, &f, &t);
+        for c in 0..3 {
+            x[c] += dt * v[c];
+        }
+        let om = vec3::scale(*l, sp.inv_inertia[0]); // angular_velocity of a sphere
+        *sf.add(k) = [0.0; 3];
+        *st.add(k) = [0.0; 3];
+        (*a.dst.add(k)).x = x;
+        let kk = &mut *a.kin.add(k);
+        kk.v = v;
+        kk.w = om;
+        displacement(vec3::norm2(vec3::sub(x, *a.x_build.add(k))), k)
     }
-    let om = vec3::scale(*l, sp.inv_inertia[0]); // angular_velocity of a sphere
-    *sf.add(k) = [0.0; 3];
-    *st.add(k) = [0.0; 3];
-    (*a.dst.add(k)).x = x;
-    let kk = &mut *a.kin.add(k);
-    kk.v = v;
-    kk.w = om;
-    displacement(vec3::norm2(vec3::sub(x, *a.x_build.add(k))), k)
 }
 
 /// [`final_integrate`] of this step followed by [`initial_integrate`] and

@@ -4,6 +4,11 @@
 //! Data flows one way: [`config`] → [`chute`]/[`state`] → [`solver`] → stream → consumers → files.
 //! Units: length d, mass m, time √(d/g), force mg.
 
+// Every unsafe operation sits in its own `unsafe` block with a `SAFETY:` comment, also inside
+// `unsafe fn`s.
+#![deny(unsafe_op_in_unsafe_fn)]
+#![deny(clippy::undocumented_unsafe_blocks)]
+
 pub mod analysis;
 pub mod bench;
 pub mod body;

@@ -18,21 +18,27 @@ use serde::{Deserialize, Serialize};
 /// The half Verlet list.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct NeighborList {
-    pub pair_i: Vec<u32>,
-    pub pair_j: Vec<u32>,
+    pub(crate) pair_i: Vec<u32>,
+    pub(crate) pair_j: Vec<u32>,
     /// Image code of j (index into `shift_table`): the separation is x_i − x_j − shift [d].
-    pub image: Vec<u8>,
+    pub(crate) image: Vec<u8>,
     /// The nine image shifts (kx, 0, kz)·(lx, lz) for kx, kz ∈ {−1, 0, 1}; code = 3(kx+1) + kz+1.
-    pub shift_table: [V3; 9],
-    pub row_start: Vec<u32>,
-    pub trans_start: Vec<u32>,
-    pub trans_pair: Vec<u32>,
+    pub(crate) shift_table: [V3; 9],
+    pub(crate) row_start: Vec<u32>,
+    pub(crate) trans_start: Vec<u32>,
+    pub(crate) trans_pair: Vec<u32>,
     /// Sphere positions at the last build.
-    pub x_build: Vec<V3>,
+    pub(crate) x_build: Vec<V3>,
     /// Verlet skin [d].
     pub skin: f64,
     /// Number of builds so far.
     pub builds: u64,
+    /// The sphere count the list is known to be well formed for: set by [`NeighborList::build`]
+    /// and [`NeighborList::validate`], never deserialized. The force loop reads the index arrays
+    /// without bounds checks and refuses a list that is not marked valid for its sphere count, so
+    /// no list that safe code can make (by deserializing, say) reaches those reads unchecked.
+    #[serde(skip)]
+    valid_for: Option<usize>,
 }
 
 impl NeighborList {
@@ -41,6 +47,50 @@ impl NeighborList {
             skin,
             ..Default::default()
         }
+    }
+
+    /// First partner of each pair.
+    pub fn pair_i(&self) -> &[u32] {
+        &self.pair_i
+    }
+
+    /// Second partner of each pair (j > i).
+    pub fn pair_j(&self) -> &[u32] {
+        &self.pair_j
+    }
+
+    /// Pairs of row i are `row_start[i]..row_start[i+1]`.
+    pub fn row_start(&self) -> &[u32] {
+        &self.row_start
+    }
+
+    /// The pairs in which each sphere is the second partner: `trans_pair[trans_start[j]..
+    /// trans_start[j+1]]`, in increasing pair order.
+    pub fn transposed(&self) -> (&[u32], &[u32]) {
+        (&self.trans_start, &self.trans_pair)
+    }
+
+    /// Sphere positions at the last build [d] (empty before the first).
+    pub fn x_build(&self) -> &[V3] {
+        &self.x_build
+    }
+
+    /// Forget the last build, so that the next step rebuilds (after a change of `skin`, say).
+    pub fn invalidate(&mut self) {
+        self.x_build.clear();
+    }
+
+    /// The sphere count the list is marked well formed for (see [`NeighborList::validate`]).
+    pub fn valid_for(&self) -> Option<usize> {
+        self.valid_for
+    }
+
+    /// Check the list with [`NeighborList::is_consistent`] and mark it valid for `n` spheres if
+    /// it is (a list read from a checkpoint); returns whether it is.
+    pub fn validate(&mut self, n: usize) -> bool {
+        let ok = self.is_consistent(n);
+        self.valid_for = ok.then_some(n);
+        ok
     }
 
     pub fn n_pairs(&self) -> usize {
@@ -188,6 +238,7 @@ impl NeighborList {
         self.trans_pair = trans_pair;
         self.x_build = xs;
         self.builds += 1;
+        self.valid_for = Some(n);
     }
 
     /// Whether the list is well formed for `n` spheres (rows monotone, partners in range and

@@ -168,9 +168,8 @@ impl Solver {
         assert_species_in_table(&st.sys, &damping);
         let wall_list = wall_candidates(&st.sys, cfg.neighbor.skin);
         let mut st = st;
-        if !st.nlist.is_consistent(st.sys.n_spheres())
-            || st.history.shear.len() != st.nlist.n_pairs()
-        {
+        let n_spheres = st.sys.n_spheres();
+        if !st.nlist.validate(n_spheres) || st.history.shear.len() != st.nlist.n_pairs() {
             // a damaged list cannot be trusted: rebuild it at the first step
             st.nlist = NeighborList::new(cfg.neighbor.skin);
             st.history = ContactHistory::default();

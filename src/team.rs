@@ -45,6 +45,7 @@ struct Inner {
 // SAFETY: `job` is written only by the caller of `run` while no helper reads it (before the
 // epoch is released, after every helper has finished), and read by helpers between the two.
 unsafe impl Sync for Inner {}
+// SAFETY: as for `Sync`: the job pointer is only dereferenced under the epoch protocol.
 unsafe impl Send for Inner {}
 
 /// A team of `size` members: the calling thread and `size − 1` helper threads.
@@ -135,6 +136,8 @@ impl Team {
         // SAFETY: the pointer is cleared before `run` returns, and `run` returns only after
         // every helper has finished with it, so it never outlives `f`.
         let job: Job = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), Job>(job) };
+        // SAFETY: no helper reads `job` now: the last run ended with `pending` at zero and the
+        // epoch is not yet released.
         unsafe { *inner.job.get() = Some(job) };
         inner.pending.store(inner.size - 1, Ordering::Relaxed);
         inner.rest.store(false, Ordering::Release);
@@ -147,6 +150,7 @@ impl Team {
             inner.panicked.store(true, Ordering::Release);
         }
         wait_until(|| inner.pending.load(Ordering::Acquire) == 0);
+        // SAFETY: `pending` is zero: every helper is done with the job.
         unsafe { *inner.job.get() = None };
         let panicked = inner.panicked.swap(false, Ordering::AcqRel);
         if panicked {
@@ -212,8 +216,10 @@ fn helper(inner: &Inner, index: usize) {
         // SAFETY: the caller wrote the job before releasing the epoch and keeps it alive until
         // `pending` reaches zero.
         if let Some(job) = unsafe { *inner.job.get() } {
-            let r =
-                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe { (*job)(index) }));
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                // SAFETY: as above: the job outlives this call.
+                unsafe { (*job)(index) }
+            }));
             if r.is_err() {
                 inner.panicked.store(true, Ordering::Release);
             }

@@ -176,7 +176,7 @@ fn block_plan_splits_and_cross_lists_match_the_list() {
     let nl = &s.st.nlist;
     let body = &s.st.sys.spheres.body;
     let n = body.len();
-    let row = |i: usize| nl.row_start[i] as usize..nl.row_start[i + 1] as usize;
+    let row = |i: usize| nl.row_start()[i] as usize..nl.row_start()[i + 1] as usize;
     for blocks in [2usize, 3] {
         let plan = BlockPlan::new(nl, n, blocks, Some(body), None);
         assert_eq!(plan.bounds().len(), blocks + 1);
@@ -187,12 +187,12 @@ fn block_plan_splits_and_cross_lists_match_the_list() {
                 lo == 0 || body[lo] != body[lo - 1],
                 "block {b} splits a body"
             );
-            let later = |i: usize| row(i).any(|k| nl.pair_j[k] as usize >= hi);
+            let later = |i: usize| row(i).any(|k| nl.pair_j()[k] as usize >= hi);
             let split = plan.split()[b];
             assert!((lo..split).all(|i| !later(i)));
             assert!(split == hi || later(split));
             let cross: Vec<u32> = (lo..hi)
-                .filter(|&j| (0..lo).any(|i| row(i).any(|k| nl.pair_j[k] as usize == j)))
+                .filter(|&j| (0..lo).any(|i| row(i).any(|k| nl.pair_j()[k] as usize == j)))
                 .map(|j| j as u32)
                 .collect();
             assert_eq!(plan.cross()[b], cross, "block {b}");
@@ -203,7 +203,7 @@ fn block_plan_splits_and_cross_lists_match_the_list() {
                 "some pair crosses the cut"
             );
             // block 0 measured three times slower per pair: it gets fewer pairs
-            let pairs0 = nl.row_start[plan.bounds()[1]] as u64;
+            let pairs0 = nl.row_start()[plan.bounds()[1]] as u64;
             let pairs1 = nl.n_pairs() as u64 - pairs0;
             plan.add_busy(0, 3 * pairs0 * 100, 100);
             plan.add_busy(1, pairs1 * 100, 0);
@@ -217,4 +217,29 @@ fn block_plan_splits_and_cross_lists_match_the_list() {
             assert!(next.fits(nl, 2) && !next.fits(nl, 3));
         }
     }
+}
+
+/// The force loop reads the list's indices without bounds checks, so it trusts only a list it
+/// built or validated: a deserialized list is unmarked, a damaged one fails validation, and a
+/// step with an unvalidated list put into the solver's public state panics instead of reading
+/// out of bounds.
+#[test]
+fn force_loop_trusts_only_lists_it_built_or_validated() {
+    use granflow::neighbor::NeighborList;
+    let mut s = mixed_solver();
+    run(&mut s, 50);
+    let n = s.st.sys.n_spheres();
+    assert_eq!(s.st.nlist.valid_for(), Some(n));
+    let text = serde_json::to_string(&s.st.nlist).unwrap();
+    let mut back: NeighborList = serde_json::from_str(&text).unwrap();
+    assert_eq!(back.valid_for(), None, "a deserialized list is not trusted");
+    assert!(back.validate(n) && back.valid_for() == Some(n));
+    assert!(!back.clone().validate(n + 1), "validated for another sphere count");
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["pair_j"][0] = serde_json::json!(n + 1000);
+    let mut bad: NeighborList = serde_json::from_value(v).unwrap();
+    assert!(!bad.validate(n), "a partner out of range passed validation");
+    s.st.nlist = bad;
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.step()));
+    assert!(r.is_err(), "a step ran with an unvalidated list");
 }

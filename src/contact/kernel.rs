@@ -34,6 +34,7 @@ use crate::state::{Kin, Pos};
 use crate::team::Team;
 use crate::vec3::{self, V3};
 use rayon::prelude::*;
+use std::marker::PhantomData;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
@@ -51,36 +52,44 @@ pub struct PairStore<'a> {
 /// A read-only view of a particle array, by raw pointer: in the fused step the body updates
 /// write, in place, entries that the loop has finished reading ([`crate::fused`]), so no shared
 /// reference may claim the whole array unchanged.
-pub struct View<T> {
+pub struct View<'a, T> {
     ptr: *const T,
     len: usize,
+    _borrow: PhantomData<&'a [T]>,
 }
 
-impl<T> Clone for View<T> {
+impl<T> Clone for View<'_, T> {
     fn clone(&self) -> Self {
         *self
     }
 }
-impl<T> Copy for View<T> {}
-// SAFETY: a view only reads; its users see to it that no entry is read while it is written.
-unsafe impl<T> Send for View<T> {}
-unsafe impl<T> Sync for View<T> {}
+impl<T> Copy for View<'_, T> {}
+// SAFETY: a view only reads `T`s, as a `&[T]` would, so it may cross threads when `&T` may
+// (`T: Sync`); its users see to it that no entry is read while it is written.
+unsafe impl<T: Sync> Send for View<'_, T> {}
+// SAFETY: as for `Send`: shared access is reads of `T: Sync` only.
+unsafe impl<T: Sync> Sync for View<'_, T> {}
 
-impl<T> View<T> {
-    /// A view of a slice (valid while the slice's storage is).
-    pub fn new(s: &[T]) -> View<T> {
+impl<'a, T> View<'a, T> {
+    /// A view of a slice, borrowing it for `'a`.
+    pub fn new(s: &'a [T]) -> View<'a, T> {
         View {
             ptr: s.as_ptr(),
             len: s.len(),
+            _borrow: PhantomData,
         }
     }
 
     /// A view of `len` entries at `ptr`.
     ///
     /// # Safety
-    /// `ptr` must point to `len` initialised entries that stay allocated while the view is used.
-    pub unsafe fn from_raw(ptr: *const T, len: usize) -> View<T> {
-        View { ptr, len }
+    /// `ptr` must point to `len` initialised entries that stay allocated for `'a`.
+    pub unsafe fn from_raw(ptr: *const T, len: usize) -> View<'a, T> {
+        View {
+            ptr,
+            len,
+            _borrow: PhantomData,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -98,8 +107,9 @@ impl<T> View<T> {
     /// # Safety
     /// i < len, and entry i is not being written.
     #[inline(always)]
-    pub unsafe fn get_unchecked(&self, i: usize) -> &T {
-        &*self.ptr.add(i)
+    pub unsafe fn get_unchecked(&self, i: usize) -> &'a T {
+        // SAFETY: i < len (the caller's contract), and the entries live for 'a (construction).
+        unsafe { &*self.ptr.add(i) }
     }
 }
 
@@ -108,8 +118,8 @@ pub struct Inputs<'a> {
     pub law: LawParams,
     pub damping: &'a DampingTable,
     pub nl: &'a NeighborList,
-    pub pos: View<Pos>,
-    pub kin: View<Kin>,
+    pub pos: View<'a, Pos>,
+    pub kin: View<'a, Kin>,
     pub dt: f64,
     pub update: bool,
     /// Overlaps above this fraction of the smaller diameter are reported (`run.max_overlap`).
@@ -151,8 +161,12 @@ pub trait Finish: Sync {
     /// As for [`Finish::done`], for each sphere of the range.
     #[inline(always)]
     unsafe fn done_range(&self, lo: usize, hi: usize, acc: &mut Self::Acc, f: *mut V3, t: *mut V3) {
-        for i in lo..hi {
-            self.done(i, acc, f, t);
+        // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+        // operation below relies.
+        unsafe {
+            for i in lo..hi {
+                self.done(i, acc, f, t);
+            }
         }
     }
     /// Combine two blocks' accumulators (exact and order-independent).
@@ -187,6 +201,7 @@ struct Ptrs {
 }
 // SAFETY: see the module documentation: blocks write disjoint slots in each phase.
 unsafe impl Send for Ptrs {}
+// SAFETY: as for `Send`.
 unsafe impl Sync for Ptrs {}
 
 /// The force of a touching pair (i, j) of separation `del` = x_i − x_j − shift, |del|² = `rsq`:
@@ -204,24 +219,28 @@ unsafe fn touching(
     rsq: f64,
     shear: &mut V3,
 ) -> (V3, V3, f64) {
-    let rj = inp.pos.get_unchecked(j).r;
-    let kj = inp.kin.get_unchecked(j);
-    let pidx = ki.sp as usize * inp.damping.n_species + kj.sp as usize;
-    let vr = vec3::sub(ki.v, kj.v);
-    let wsum = vec3::add(vec3::scale(ki.w, ri), vec3::scale(kj.w, rj));
-    l3_pair(
-        &inp.law,
-        inp.damping.cn[pidx],
-        inp.damping.ct[pidx],
-        del,
-        rsq,
-        ri + rj,
-        vr,
-        wsum,
-        shear,
-        inp.dt,
-        inp.update,
-    )
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
+    unsafe {
+        let rj = inp.pos.get_unchecked(j).r;
+        let kj = inp.kin.get_unchecked(j);
+        let pidx = ki.sp as usize * inp.damping.n_species + kj.sp as usize;
+        let vr = vec3::sub(ki.v, kj.v);
+        let wsum = vec3::add(vec3::scale(ki.w, ri), vec3::scale(kj.w, rj));
+        l3_pair(
+            &inp.law,
+            inp.damping.cn[pidx],
+            inp.damping.ct[pidx],
+            del,
+            rsq,
+            ri + rj,
+            vr,
+            wsum,
+            shear,
+            inp.dt,
+            inp.update,
+        )
+    }
 }
 
 /// Run the loop over rows `lo..hi`, adding to partners j only when `j < jmax`; returns the largest
@@ -245,146 +264,150 @@ unsafe fn rows<F: Finish>(
     hi: usize,
     jmax: usize,
 ) -> (f64, F::Acc) {
-    let nl = inp.nl;
-    let mut acc = fin.begin(lo);
-    let lim2 = 2.0 * inp.overlap_limit;
-    let mut excess = f64::NEG_INFINITY;
-    let mut hit = [0u32; BATCH];
-    let isa = Isa::detect();
-    let simd = touch::simd_available();
-    let pairs = PairArrays {
-        pair_i: nl.pair_i.as_ptr(),
-        pair_j: nl.pair_j.as_ptr(),
-        image: nl.image.as_ptr(),
-        shift: &nl.shift_table,
-        pos: inp.pos.as_ptr(),
-        live: p.live,
-        shear: p.shear,
-        touch: if p.store {
-            p.touch
-        } else {
-            std::ptr::null_mut()
-        },
-    };
-    let mut buf = LaneBuf::new_boxed();
-    let rs = |i: usize| *nl.row_start.get_unchecked(i) as usize;
-    let (k_lo, k_hi) = (rs(lo), rs(hi));
-    let mut next = lo; // the next sphere to hand to `fin`
-    let mut c0 = k_lo;
-    loop {
-        let c1 = (c0 + BATCH).min(k_hi);
-        // pass 1: distance test, touching pairs packed into `hit`
-        let nh = touch::pass(&pairs, c0, c1, &mut hit, simd);
-        // pass 2: the contact law for the touching pairs, in lanes: gather, law, then add in
-        // pair order (the separation is computed again: keeping it from pass 1 measured slower)
-        let mut h0 = 0;
-        while h0 < nh {
-            let m = (nh - h0).min(LANES);
-            for l in 0..m {
-                let k = *hit.get_unchecked(h0 + l) as usize;
-                let i = *nl.pair_i.get_unchecked(k) as usize;
-                let j = *nl.pair_j.get_unchecked(k) as usize;
-                let pi = inp.pos.get_unchecked(i);
-                let pj = inp.pos.get_unchecked(j);
-                let del = vec3::sub(
-                    vec3::sub(pi.x, pj.x),
-                    *nl.shift_table
-                        .get_unchecked(*nl.image.get_unchecked(k) as usize),
-                );
-                let ki = inp.kin.get_unchecked(i);
-                let kj = inp.kin.get_unchecked(j);
-                let pidx = ki.sp as usize * inp.damping.n_species + kj.sp as usize;
-                let s = *p.shear.add(k);
-                let b = &mut *buf;
-                *b.dx.get_unchecked_mut(l) = del[0];
-                *b.dy.get_unchecked_mut(l) = del[1];
-                *b.dz.get_unchecked_mut(l) = del[2];
-                *b.ri.get_unchecked_mut(l) = pi.r;
-                *b.rj.get_unchecked_mut(l) = pj.r;
-                *b.vix.get_unchecked_mut(l) = ki.v[0];
-                *b.viy.get_unchecked_mut(l) = ki.v[1];
-                *b.viz.get_unchecked_mut(l) = ki.v[2];
-                *b.vjx.get_unchecked_mut(l) = kj.v[0];
-                *b.vjy.get_unchecked_mut(l) = kj.v[1];
-                *b.vjz.get_unchecked_mut(l) = kj.v[2];
-                *b.wix.get_unchecked_mut(l) = ki.w[0];
-                *b.wiy.get_unchecked_mut(l) = ki.w[1];
-                *b.wiz.get_unchecked_mut(l) = ki.w[2];
-                *b.wjx.get_unchecked_mut(l) = kj.w[0];
-                *b.wjy.get_unchecked_mut(l) = kj.w[1];
-                *b.wjz.get_unchecked_mut(l) = kj.w[2];
-                *b.cn.get_unchecked_mut(l) = inp.damping.cn[pidx];
-                *b.ct.get_unchecked_mut(l) = inp.damping.ct[pidx];
-                *b.sx.get_unchecked_mut(l) = s[0];
-                *b.sy.get_unchecked_mut(l) = s[1];
-                *b.sz.get_unchecked_mut(l) = s[2];
-            }
-            lanes::law(isa, &inp.law, &mut buf, m, inp.dt, inp.update);
-            let b = &*buf;
-            for l in 0..m {
-                let k = *hit.get_unchecked(h0 + l) as usize;
-                let i = *nl.pair_i.get_unchecked(k) as usize;
-                let j = *nl.pair_j.get_unchecked(k) as usize;
-                *p.shear.add(k) = [
-                    *b.sx.get_unchecked(l),
-                    *b.sy.get_unchecked(l),
-                    *b.sz.get_unchecked(l),
-                ];
-                let ff = [
-                    *b.fx.get_unchecked(l),
-                    *b.fy.get_unchecked(l),
-                    *b.fz.get_unchecked(l),
-                ];
-                let fi = &mut *p.f.add(i);
-                *fi = vec3::add(*fi, ff);
-                let ti = &mut *p.t.add(i);
-                *ti = vec3::sub(
-                    *ti,
-                    [
-                        *b.tix.get_unchecked(l),
-                        *b.tiy.get_unchecked(l),
-                        *b.tiz.get_unchecked(l),
-                    ],
-                );
-                if j < jmax {
-                    let fj = &mut *p.f.add(j);
-                    *fj = vec3::sub(*fj, ff);
-                    let tj = &mut *p.t.add(j);
-                    *tj = vec3::sub(
-                        *tj,
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
+    unsafe {
+        let nl = inp.nl;
+        let mut acc = fin.begin(lo);
+        let lim2 = 2.0 * inp.overlap_limit;
+        let mut excess = f64::NEG_INFINITY;
+        let mut hit = [0u32; BATCH];
+        let isa = Isa::detect();
+        let simd = touch::simd_available();
+        let pairs = PairArrays {
+            pair_i: nl.pair_i.as_ptr(),
+            pair_j: nl.pair_j.as_ptr(),
+            image: nl.image.as_ptr(),
+            shift: &nl.shift_table,
+            pos: inp.pos.as_ptr(),
+            live: p.live,
+            shear: p.shear,
+            touch: if p.store {
+                p.touch
+            } else {
+                std::ptr::null_mut()
+            },
+        };
+        let mut buf = LaneBuf::new_boxed();
+        let rs = |i: usize| *nl.row_start.get_unchecked(i) as usize;
+        let (k_lo, k_hi) = (rs(lo), rs(hi));
+        let mut next = lo; // the next sphere to hand to `fin`
+        let mut c0 = k_lo;
+        loop {
+            let c1 = (c0 + BATCH).min(k_hi);
+            // pass 1: distance test, touching pairs packed into `hit`
+            let nh = touch::pass(&pairs, c0, c1, &mut hit, simd);
+            // pass 2: the contact law for the touching pairs, in lanes: gather, law, then add in
+            // pair order (the separation is computed again: keeping it from pass 1 measured slower)
+            let mut h0 = 0;
+            while h0 < nh {
+                let m = (nh - h0).min(LANES);
+                for l in 0..m {
+                    let k = *hit.get_unchecked(h0 + l) as usize;
+                    let i = *nl.pair_i.get_unchecked(k) as usize;
+                    let j = *nl.pair_j.get_unchecked(k) as usize;
+                    let pi = inp.pos.get_unchecked(i);
+                    let pj = inp.pos.get_unchecked(j);
+                    let del = vec3::sub(
+                        vec3::sub(pi.x, pj.x),
+                        *nl.shift_table
+                            .get_unchecked(*nl.image.get_unchecked(k) as usize),
+                    );
+                    let ki = inp.kin.get_unchecked(i);
+                    let kj = inp.kin.get_unchecked(j);
+                    let pidx = ki.sp as usize * inp.damping.n_species + kj.sp as usize;
+                    let s = *p.shear.add(k);
+                    let b = &mut *buf;
+                    *b.dx.get_unchecked_mut(l) = del[0];
+                    *b.dy.get_unchecked_mut(l) = del[1];
+                    *b.dz.get_unchecked_mut(l) = del[2];
+                    *b.ri.get_unchecked_mut(l) = pi.r;
+                    *b.rj.get_unchecked_mut(l) = pj.r;
+                    *b.vix.get_unchecked_mut(l) = ki.v[0];
+                    *b.viy.get_unchecked_mut(l) = ki.v[1];
+                    *b.viz.get_unchecked_mut(l) = ki.v[2];
+                    *b.vjx.get_unchecked_mut(l) = kj.v[0];
+                    *b.vjy.get_unchecked_mut(l) = kj.v[1];
+                    *b.vjz.get_unchecked_mut(l) = kj.v[2];
+                    *b.wix.get_unchecked_mut(l) = ki.w[0];
+                    *b.wiy.get_unchecked_mut(l) = ki.w[1];
+                    *b.wiz.get_unchecked_mut(l) = ki.w[2];
+                    *b.wjx.get_unchecked_mut(l) = kj.w[0];
+                    *b.wjy.get_unchecked_mut(l) = kj.w[1];
+                    *b.wjz.get_unchecked_mut(l) = kj.w[2];
+                    *b.cn.get_unchecked_mut(l) = inp.damping.cn[pidx];
+                    *b.ct.get_unchecked_mut(l) = inp.damping.ct[pidx];
+                    *b.sx.get_unchecked_mut(l) = s[0];
+                    *b.sy.get_unchecked_mut(l) = s[1];
+                    *b.sz.get_unchecked_mut(l) = s[2];
+                }
+                lanes::law(isa, &inp.law, &mut buf, m, inp.dt, inp.update);
+                let b = &*buf;
+                for l in 0..m {
+                    let k = *hit.get_unchecked(h0 + l) as usize;
+                    let i = *nl.pair_i.get_unchecked(k) as usize;
+                    let j = *nl.pair_j.get_unchecked(k) as usize;
+                    *p.shear.add(k) = [
+                        *b.sx.get_unchecked(l),
+                        *b.sy.get_unchecked(l),
+                        *b.sz.get_unchecked(l),
+                    ];
+                    let ff = [
+                        *b.fx.get_unchecked(l),
+                        *b.fy.get_unchecked(l),
+                        *b.fz.get_unchecked(l),
+                    ];
+                    let fi = &mut *p.f.add(i);
+                    *fi = vec3::add(*fi, ff);
+                    let ti = &mut *p.t.add(i);
+                    *ti = vec3::sub(
+                        *ti,
                         [
-                            *b.tjx.get_unchecked(l),
-                            *b.tjy.get_unchecked(l),
-                            *b.tjz.get_unchecked(l),
+                            *b.tix.get_unchecked(l),
+                            *b.tiy.get_unchecked(l),
+                            *b.tiz.get_unchecked(l),
                         ],
                     );
+                    if j < jmax {
+                        let fj = &mut *p.f.add(j);
+                        *fj = vec3::sub(*fj, ff);
+                        let tj = &mut *p.t.add(j);
+                        *tj = vec3::sub(
+                            *tj,
+                            [
+                                *b.tjx.get_unchecked(l),
+                                *b.tjy.get_unchecked(l),
+                                *b.tjz.get_unchecked(l),
+                            ],
+                        );
+                    }
+                    if p.store {
+                        *p.pf.add(k) = ff;
+                        *p.pw.add(k) = [
+                            *b.wx.get_unchecked(l),
+                            *b.wy.get_unchecked(l),
+                            *b.wz.get_unchecked(l),
+                        ];
+                    }
+                    let (ri, rj) = (*b.ri.get_unchecked(l), *b.rj.get_unchecked(l));
+                    excess = excess.max(*b.overlap.get_unchecked(l) - lim2 * ri.min(rj));
                 }
-                if p.store {
-                    *p.pf.add(k) = ff;
-                    *p.pw.add(k) = [
-                        *b.wx.get_unchecked(l),
-                        *b.wy.get_unchecked(l),
-                        *b.wz.get_unchecked(l),
-                    ];
-                }
-                let (ri, rj) = (*b.ri.get_unchecked(l), *b.rj.get_unchecked(l));
-                excess = excess.max(*b.overlap.get_unchecked(l) - lim2 * ri.min(rj));
+                h0 += m;
             }
-            h0 += m;
+            // every sphere whose row ended in this batch is final (no later pair names it)
+            let first = next;
+            while next < hi && rs(next + 1) <= c1 {
+                next += 1;
+            }
+            fin.done_range(first, next, &mut acc, p.f, p.t);
+            if c1 == k_hi {
+                break;
+            }
+            c0 = c1;
         }
-        // every sphere whose row ended in this batch is final (no later pair names it)
-        let first = next;
-        while next < hi && rs(next + 1) <= c1 {
-            next += 1;
-        }
-        fin.done_range(first, next, &mut acc, p.f, p.t);
-        if c1 == k_hi {
-            break;
-        }
-        c0 = c1;
+        debug_assert!(next == hi);
+        (excess, acc)
     }
-    debug_assert!(next == hi);
-    (excess, acc)
 }
 
 /// Phase 1 for block `lo..hi`: the cross pairs (first sphere before `lo`) of its spheres `js`
@@ -394,42 +417,46 @@ unsafe fn rows<F: Finish>(
 /// # Safety
 /// As for [`rows`], for the force slots of `lo..hi`; the springs must not be written concurrently.
 unsafe fn cross(inp: &Inputs, p: Ptrs, lo: usize, js: &[u32]) {
-    let nl = inp.nl;
-    for &j in js {
-        let j = j as usize;
-        let pj = *inp.pos.get_unchecked(j);
-        let mut fj = *p.f.add(j);
-        let mut tj = *p.t.add(j);
-        let (t0, t1) = (
-            *nl.trans_start.get_unchecked(j) as usize,
-            *nl.trans_start.get_unchecked(j + 1) as usize,
-        );
-        for &k in nl.trans_pair.get_unchecked(t0..t1) {
-            let k = k as usize;
-            let i = *nl.pair_i.get_unchecked(k) as usize;
-            if i >= lo {
-                break; // the rest of j's pairs come from its own block, in pair order
-            }
-            let pi = inp.pos.get_unchecked(i);
-            let del = vec3::sub(
-                vec3::sub(pi.x, pj.x),
-                *nl.shift_table
-                    .get_unchecked(*nl.image.get_unchecked(k) as usize),
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
+    unsafe {
+        let nl = inp.nl;
+        for &j in js {
+            let j = j as usize;
+            let pj = *inp.pos.get_unchecked(j);
+            let mut fj = *p.f.add(j);
+            let mut tj = *p.t.add(j);
+            let (t0, t1) = (
+                *nl.trans_start.get_unchecked(j) as usize,
+                *nl.trans_start.get_unchecked(j + 1) as usize,
             );
-            let rsq = vec3::norm2(del);
-            let rs = pi.r + pj.r;
-            let touch = rsq < rs * rs; // the test of `rows` (a NaN distance does not touch)
-            if !touch {
-                continue;
+            for &k in nl.trans_pair.get_unchecked(t0..t1) {
+                let k = k as usize;
+                let i = *nl.pair_i.get_unchecked(k) as usize;
+                if i >= lo {
+                    break; // the rest of j's pairs come from its own block, in pair order
+                }
+                let pi = inp.pos.get_unchecked(i);
+                let del = vec3::sub(
+                    vec3::sub(pi.x, pj.x),
+                    *nl.shift_table
+                        .get_unchecked(*nl.image.get_unchecked(k) as usize),
+                );
+                let rsq = vec3::norm2(del);
+                let rs = pi.r + pj.r;
+                let touch = rsq < rs * rs; // the test of `rows` (a NaN distance does not touch)
+                if !touch {
+                    continue;
+                }
+                let mut sh = *p.shear.add(k);
+                let ki = inp.kin.get_unchecked(i);
+                let (ff, ww, _) = touching(inp, ki, pi.r, j, del, rsq, &mut sh);
+                fj = vec3::sub(fj, ff);
+                tj = vec3::sub(tj, vec3::scale(ww, pj.r));
             }
-            let mut sh = *p.shear.add(k);
-            let ki = inp.kin.get_unchecked(i);
-            let (ff, ww, _) = touching(inp, ki, pi.r, j, del, rsq, &mut sh);
-            fj = vec3::sub(fj, ff);
-            tj = vec3::sub(tj, vec3::scale(ww, pj.r));
+            *p.f.add(j) = fj;
+            *p.t.add(j) = tj;
         }
-        *p.f.add(j) = fj;
-        *p.t.add(j) = tj;
     }
 }
 
@@ -633,6 +660,12 @@ pub fn accumulate_with<F: Finish>(
     let nl = inp.nl;
     let np = nl.n_pairs();
     assert!(inp.kin.len() == n && out.f.len() == n && out.t.len() == n);
+    // the unchecked reads below rely on the list's contents, which only `build` and `validate`
+    // vouch for
+    assert!(
+        nl.valid_for() == Some(n),
+        "neighbour list not validated for {n} spheres"
+    );
     assert!(nl.row_start.len() == n + 1 && out.shear.len() == np && out.live.len() == np);
     assert!(nl.trans_start.len() == n + 1 && nl.pair_i.len() == np && nl.image.len() == np);
     assert!(inp.damping.cn.len() >= inp.damping.n_species * inp.damping.n_species);
@@ -697,12 +730,17 @@ pub fn accumulate_with<F: Finish>(
                 // block (their springs are no other block's cross pairs); the rest once every
                 // later block has read its cross springs
                 let t0 = Instant::now();
+                // SAFETY: phase 1 of block b writes only the force slots of its own spheres
+                // (see above).
                 unsafe { cross(inp, p, lo, &plan.cross[b]) };
                 crossed[b].store(true, Ordering::Release);
+                // SAFETY: rows lo..split name no sphere of a later block, so their springs are
+                // no other block's cross pairs.
                 let a = unsafe { rows(inp, p, fin, lo, split, hi) };
                 let t1 = Instant::now();
                 team.wait_for(|| crossed[b + 1..].iter().all(|c| c.load(Ordering::Acquire)));
                 let t2 = Instant::now();
+                // SAFETY: every later block has read its cross springs (the wait above).
                 let r = unsafe { rows(inp, p, fin, split, hi, hi) };
                 let busy = (t1 - t0) + t2.elapsed();
                 plan.add_busy(b, busy.as_nanos() as u64, (b == 0) as u64);
@@ -715,11 +753,13 @@ pub fn accumulate_with<F: Finish>(
                 .collect()
         }
         _ => {
+            // SAFETY: phase 1 of block b writes only the force slots of its own spheres.
             (0..blocks).into_par_iter().for_each(|b| unsafe {
                 cross(inp, p, bounds[b], &plan.cross[b]);
             });
             (0..blocks)
                 .into_par_iter()
+                // SAFETY: phase 2 runs after every phase 1 (the first pass has joined).
                 .map(|b| unsafe { rows(inp, p, fin, bounds[b], bounds[b + 1], bounds[b + 1]) })
                 .collect()
         }

@@ -55,12 +55,16 @@ pub(crate) unsafe fn pass(
     hit: &mut [u32],
     simd: bool,
 ) -> usize {
-    #[cfg(target_arch = "x86_64")]
-    if simd {
-        return pass_avx512(a, c0, c1, hit);
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
+    unsafe {
+        #[cfg(target_arch = "x86_64")]
+        if simd {
+            return pass_avx512(a, c0, c1, hit);
+        }
+        let _ = simd;
+        pass_scalar(a, c0, c1, hit, 0)
     }
-    let _ = simd;
-    pass_scalar(a, c0, c1, hit, 0)
 }
 
 /// The scalar pass over `c0..c1`, appending to `hit` from `nh`; returns the new count.
@@ -72,97 +76,105 @@ unsafe fn pass_scalar(
     hit: &mut [u32],
     mut nh: usize,
 ) -> usize {
-    for k in c0..c1 {
-        let i = *a.pair_i.add(k) as usize;
-        let j = *a.pair_j.add(k) as usize;
-        let pi = &*a.pos.add(i);
-        let pj = &*a.pos.add(j);
-        let sh = a.shift.get_unchecked(*a.image.add(k) as usize);
-        let del = [
-            pi.x[0] - pj.x[0] - sh[0],
-            pi.x[1] - pj.x[1] - sh[1],
-            pi.x[2] - pj.x[2] - sh[2],
-        ];
-        let rsq = del[0] * del[0] + del[1] * del[1] + del[2] * del[2];
-        let rs = pi.r + pj.r;
-        let t = rsq < rs * rs; // a NaN distance does not touch
-        *hit.get_unchecked_mut(nh) = k as u32;
-        nh += t as usize;
-        // one rarely taken branch: the pair stopped touching
-        let live = a.live.add(k);
-        let was = *live;
-        *live = t as u8;
-        if was > t as u8 {
-            *a.shear.add(k) = [0.0; 3];
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
+    unsafe {
+        for k in c0..c1 {
+            let i = *a.pair_i.add(k) as usize;
+            let j = *a.pair_j.add(k) as usize;
+            let pi = &*a.pos.add(i);
+            let pj = &*a.pos.add(j);
+            let sh = a.shift.get_unchecked(*a.image.add(k) as usize);
+            let del = [
+                pi.x[0] - pj.x[0] - sh[0],
+                pi.x[1] - pj.x[1] - sh[1],
+                pi.x[2] - pj.x[2] - sh[2],
+            ];
+            let rsq = del[0] * del[0] + del[1] * del[1] + del[2] * del[2];
+            let rs = pi.r + pj.r;
+            let t = rsq < rs * rs; // a NaN distance does not touch
+            *hit.get_unchecked_mut(nh) = k as u32;
+            nh += t as usize;
+            // one rarely taken branch: the pair stopped touching
+            let live = a.live.add(k);
+            let was = *live;
+            *live = t as u8;
+            if was > t as u8 {
+                *a.shear.add(k) = [0.0; 3];
+            }
+            if !a.touch.is_null() {
+                *a.touch.add(k) = t;
+            }
         }
-        if !a.touch.is_null() {
-            *a.touch.add(k) = t;
-        }
+        nh
     }
-    nh
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,bmi2")]
 unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> usize {
-    use std::arch::x86_64::*;
-    // the nine image shifts, one table per component (codes 0–7 in the first, 8 in the second)
-    let tab = |c: usize| {
-        let s = a.shift;
-        (
-            _mm512_setr_pd(
-                s[0][c], s[1][c], s[2][c], s[3][c], s[4][c], s[5][c], s[6][c], s[7][c],
-            ),
-            _mm512_set1_pd(s[8][c]),
-        )
-    };
-    let (sx0, sx1) = tab(0);
-    let (sy0, sy1) = tab(1);
-    let (sz0, sz1) = tab(2);
-    let base = a.pos as *const f64;
-    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-    let mut nh = 0usize;
-    let mut k = c0;
-    while k + 8 <= c1 {
-        let vi = _mm256_slli_epi32::<2>(_mm256_loadu_si256(a.pair_i.add(k) as *const __m256i));
-        let vj = _mm256_slli_epi32::<2>(_mm256_loadu_si256(a.pair_j.add(k) as *const __m256i));
-        // Pos is four f64 (x, y, z, r): index 4i + component
-        let g = |v: __m256i, c: usize| _mm512_i32gather_pd::<8>(v, base.add(c));
-        let img = _mm512_cvtepu8_epi64(_mm_loadl_epi64(a.image.add(k) as *const __m128i));
-        let shx = _mm512_permutex2var_pd(sx0, img, sx1);
-        let shy = _mm512_permutex2var_pd(sy0, img, sy1);
-        let shz = _mm512_permutex2var_pd(sz0, img, sz1);
-        let dx = _mm512_sub_pd(_mm512_sub_pd(g(vi, 0), g(vj, 0)), shx);
-        let dy = _mm512_sub_pd(_mm512_sub_pd(g(vi, 1), g(vj, 1)), shy);
-        let dz = _mm512_sub_pd(_mm512_sub_pd(g(vi, 2), g(vj, 2)), shz);
-        let rsq = _mm512_add_pd(
-            _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)),
-            _mm512_mul_pd(dz, dz),
-        );
-        let rs = _mm512_add_pd(g(vi, 3), g(vj, 3));
-        let m = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(rsq, _mm512_mul_pd(rs, rs));
-        let ks = _mm256_add_epi32(_mm256_set1_epi32(k as i32), lane);
-        _mm256_mask_compressstoreu_epi32(hit.as_mut_ptr().add(nh) as *mut i32, m, ks);
-        nh += m.count_ones() as usize;
-        // live flags, one byte per pair
-        let now = _pdep_u64(m as u64, 0x0101_0101_0101_0101);
-        let lp = a.live.add(k) as *mut u64;
-        let was = lp.read_unaligned();
-        lp.write_unaligned(now);
-        let stopped = was & !now;
-        if stopped != 0 {
-            for b in 0..8 {
-                if (stopped >> (8 * b)) & 1 != 0 {
-                    *a.shear.add(k + b) = [0.0; 3];
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
+    unsafe {
+        use std::arch::x86_64::*;
+        // the nine image shifts, one table per component (codes 0–7 in the first, 8 in the second)
+        let tab = |c: usize| {
+            let s = a.shift;
+            (
+                _mm512_setr_pd(
+                    s[0][c], s[1][c], s[2][c], s[3][c], s[4][c], s[5][c], s[6][c], s[7][c],
+                ),
+                _mm512_set1_pd(s[8][c]),
+            )
+        };
+        let (sx0, sx1) = tab(0);
+        let (sy0, sy1) = tab(1);
+        let (sz0, sz1) = tab(2);
+        let base = a.pos as *const f64;
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mut nh = 0usize;
+        let mut k = c0;
+        while k + 8 <= c1 {
+            let vi = _mm256_slli_epi32::<2>(_mm256_loadu_si256(a.pair_i.add(k) as *const __m256i));
+            let vj = _mm256_slli_epi32::<2>(_mm256_loadu_si256(a.pair_j.add(k) as *const __m256i));
+            // Pos is four f64 (x, y, z, r): index 4i + component
+            let g = |v: __m256i, c: usize| _mm512_i32gather_pd::<8>(v, base.add(c));
+            let img = _mm512_cvtepu8_epi64(_mm_loadl_epi64(a.image.add(k) as *const __m128i));
+            let shx = _mm512_permutex2var_pd(sx0, img, sx1);
+            let shy = _mm512_permutex2var_pd(sy0, img, sy1);
+            let shz = _mm512_permutex2var_pd(sz0, img, sz1);
+            let dx = _mm512_sub_pd(_mm512_sub_pd(g(vi, 0), g(vj, 0)), shx);
+            let dy = _mm512_sub_pd(_mm512_sub_pd(g(vi, 1), g(vj, 1)), shy);
+            let dz = _mm512_sub_pd(_mm512_sub_pd(g(vi, 2), g(vj, 2)), shz);
+            let rsq = _mm512_add_pd(
+                _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)),
+                _mm512_mul_pd(dz, dz),
+            );
+            let rs = _mm512_add_pd(g(vi, 3), g(vj, 3));
+            let m = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(rsq, _mm512_mul_pd(rs, rs));
+            let ks = _mm256_add_epi32(_mm256_set1_epi32(k as i32), lane);
+            _mm256_mask_compressstoreu_epi32(hit.as_mut_ptr().add(nh) as *mut i32, m, ks);
+            nh += m.count_ones() as usize;
+            // live flags, one byte per pair
+            let now = _pdep_u64(m as u64, 0x0101_0101_0101_0101);
+            let lp = a.live.add(k) as *mut u64;
+            let was = lp.read_unaligned();
+            lp.write_unaligned(now);
+            let stopped = was & !now;
+            if stopped != 0 {
+                for b in 0..8 {
+                    if (stopped >> (8 * b)) & 1 != 0 {
+                        *a.shear.add(k + b) = [0.0; 3];
+                    }
                 }
             }
+            if !a.touch.is_null() {
+                (a.touch.add(k) as *mut u64).write_unaligned(now);
+            }
+            k += 8;
         }
-        if !a.touch.is_null() {
-            (a.touch.add(k) as *mut u64).write_unaligned(now);
-        }
-        k += 8;
+        pass_scalar(a, k, c1, hit, nh)
     }
-    pass_scalar(a, k, c1, hit, nh)
 }
 
 #[cfg(test)]
@@ -220,6 +232,7 @@ mod tests {
             for len in [5usize, 128, 77, 8, 300, 1, 481] {
                 let c1 = (c0 + len).min(np);
                 let mut hit = vec![0u32; c1 - c0];
+                // SAFETY: the arrays hold np pairs of in-range spheres and c1 <= np.
                 let nh = unsafe { pass(&a, c0, c1, &mut hit, simd) };
                 hits.extend_from_slice(&hit[..nh]);
                 c0 = c1;
