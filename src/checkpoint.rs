@@ -98,16 +98,13 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), Checkp
             "not a granflow checkpoint (no GRANFLOW magic)",
         ));
     }
+    // the checksum first: a flipped bit in the version fields is damage, not another version
     let version = u32_at(8);
-    if version != FORMAT_VERSION {
-        return Err(format_err(
-            path,
-            format!(
-                "checkpoint format version {version}; this granflow reads version \
-                 {FORMAT_VERSION} (resume it with the granflow that wrote it)"
-            ),
-        ));
-    }
+    let other_version = || {
+        (version != FORMAT_VERSION)
+            .then(|| format!(" (or a checkpoint of format version {version}: this granflow reads version {FORMAT_VERSION})"))
+            .unwrap_or_default()
+    };
     let n = u64::from_le_bytes(bytes[16..24].try_into().unwrap());
     let end = usize::try_from(n)
         .ok()
@@ -118,8 +115,9 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), Checkp
             path,
             format!(
                 "damaged: the header says {n} payload bytes, the file has {} (truncated or \
-                 overwritten)",
-                bytes.len().saturating_sub(HEADER + 4)
+                 overwritten){}",
+                bytes.len().saturating_sub(HEADER + 4),
+                other_version()
             ),
         ));
     };
@@ -127,8 +125,20 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), Checkp
     if crc32fast::hash(&bytes[..end]) != stored {
         return Err(format_err(
             path,
-            "damaged: the CRC-32 checksum does not match (a changed byte or bit); the state \
-             cannot be trusted",
+            format!(
+                "damaged: the CRC-32 checksum does not match (a changed byte or bit); the state \
+                 cannot be trusted{}",
+                other_version()
+            ),
+        ));
+    }
+    if version != FORMAT_VERSION {
+        return Err(format_err(
+            path,
+            format!(
+                "checkpoint format version {version}; this granflow reads version \
+                 {FORMAT_VERSION} (resume it with the granflow that wrote it)"
+            ),
         ));
     }
     let engine = u32_at(12);
@@ -143,8 +153,14 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), Checkp
             ),
         ));
     }
-    let p: Payload = postcard::from_bytes(&bytes[HEADER..end])
+    let (p, rest): (Payload, _) = postcard::take_from_bytes(&bytes[HEADER..end])
         .map_err(|e| format_err(path, format!("undecodable state: {e}")))?;
+    if !rest.is_empty() {
+        return Err(format_err(
+            path,
+            format!("undecodable state: {} bytes after the state", rest.len()),
+        ));
+    }
     let cfg = Config::from_toml(&p.config_toml)?;
     Ok((cfg, p.state))
 }
@@ -231,11 +247,9 @@ mod tests {
                 let mut b = bytes.clone();
                 b[k] ^= 1 << bit;
                 let e = decode(Path::new("x"), &b).unwrap_err().to_string();
+                // the checksum is checked before the versions: damage is named as such
                 assert!(
-                    e.contains("damaged")
-                        || e.contains("magic")
-                        || e.contains("format version")
-                        || e.contains("engine bits version"),
+                    e.contains("damaged") || (k < 8 && e.contains("magic")),
                     "byte {k} bit {bit}: {e}"
                 );
             }
@@ -251,18 +265,43 @@ mod tests {
     #[test]
     fn another_version_or_engine_is_refused_by_name() {
         let (cfg, st) = sample();
+        let reseal = |b: &mut Vec<u8>| {
+            let end = b.len() - 4;
+            let crc = crc32fast::hash(&b[..end]);
+            b[end..].copy_from_slice(&crc.to_le_bytes());
+        };
+        // another format version, with a valid checksum
+        let mut b = encode(&cfg, &st);
+        b[8..12].copy_from_slice(&1u32.to_le_bytes());
+        reseal(&mut b);
+        let e = decode(Path::new("x"), &b).unwrap_err().to_string();
+        assert!(e.contains("format version 1") && !e.contains("damaged"), "{e}");
+        // ... and without one: damaged, and the other version is mentioned
         let mut b = encode(&cfg, &st);
         b[8..12].copy_from_slice(&1u32.to_le_bytes());
         let e = decode(Path::new("x"), &b).unwrap_err().to_string();
-        assert!(e.contains("format version 1"), "{e}");
+        assert!(e.contains("damaged") && e.contains("format version 1"), "{e}");
         // another engine, with a valid checksum
         let mut b = encode(&cfg, &st);
         b[12..16].copy_from_slice(&(crate::chute::ENGINE_BITS_VERSION + 1).to_le_bytes());
-        let end = b.len() - 4;
-        let crc = crc32fast::hash(&b[..end]);
-        b[end..].copy_from_slice(&crc.to_le_bytes());
+        reseal(&mut b);
         let e = decode(Path::new("x"), &b).unwrap_err().to_string();
         assert!(e.contains("engine bits version"), "{e}");
+    }
+
+    /// Bytes after the state inside a well-sealed payload are refused, not ignored.
+    #[test]
+    fn trailing_bytes_after_the_state_are_refused() {
+        let (cfg, st) = sample();
+        let b = encode(&cfg, &st);
+        let n = u64::from_le_bytes(b[16..24].try_into().unwrap()) as usize;
+        let mut c = b[..HEADER + n].to_vec();
+        c.extend_from_slice(&[0, 0, 0]);
+        c[16..24].copy_from_slice(&((n + 3) as u64).to_le_bytes());
+        let crc = crc32fast::hash(&c);
+        c.extend_from_slice(&crc.to_le_bytes());
+        let e = decode(Path::new("x"), &c).unwrap_err().to_string();
+        assert!(e.contains("3 bytes after the state"), "{e}");
     }
 
     #[test]

@@ -234,7 +234,10 @@ fn force_loop_trusts_only_lists_it_built_or_validated() {
     let mut back: NeighborList = serde_json::from_str(&text).unwrap();
     assert_eq!(back.valid_for(), None, "a deserialized list is not trusted");
     assert!(back.validate(n) && back.valid_for() == Some(n));
-    assert!(!back.clone().validate(n + 1), "validated for another sphere count");
+    assert!(
+        !back.clone().validate(n + 1),
+        "validated for another sphere count"
+    );
     let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
     v["pair_j"][0] = serde_json::json!(n + 1000);
     let mut bad: NeighborList = serde_json::from_value(v).unwrap();
