@@ -275,12 +275,18 @@ mod tests {
         b[8..12].copy_from_slice(&1u32.to_le_bytes());
         reseal(&mut b);
         let e = decode(Path::new("x"), &b).unwrap_err().to_string();
-        assert!(e.contains("format version 1") && !e.contains("damaged"), "{e}");
+        assert!(
+            e.contains("format version 1") && !e.contains("damaged"),
+            "{e}"
+        );
         // ... and without one: damaged, and the other version is mentioned
         let mut b = encode(&cfg, &st);
         b[8..12].copy_from_slice(&1u32.to_le_bytes());
         let e = decode(Path::new("x"), &b).unwrap_err().to_string();
-        assert!(e.contains("damaged") && e.contains("format version 1"), "{e}");
+        assert!(
+            e.contains("damaged") && e.contains("format version 1"),
+            "{e}"
+        );
         // another engine, with a valid checksum
         let mut b = encode(&cfg, &st);
         b[12..16].copy_from_slice(&(crate::chute::ENGINE_BITS_VERSION + 1).to_le_bytes());

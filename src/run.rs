@@ -256,29 +256,34 @@ fn write_if_changed(path: &Path, text: &str) -> Result<(), RunError> {
 }
 
 /// Drop the rows of `energy.csv` past `step` (written after the checkpoint a resumed run starts
-/// from, by a run that was killed), so that a resumed run never repeats a row.
-fn truncate_thermo(path: &Path, step: u64) -> Result<(), RunError> {
+/// from, by a run that was killed), and any torn last line, so that a resumed run never repeats a
+/// row. Returns whether the file (still) begins with its complete header line.
+fn truncate_thermo(path: &Path, step: u64) -> Result<bool, RunError> {
     let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(());
+        return Ok(false);
     };
     let keep: String = text
         .split_inclusive('\n')
         .filter(|l| {
-            l.starts_with('#')
-                || l.split(',')
-                    .next()
-                    .and_then(|v| v.trim().parse::<u64>().ok())
-                    .is_some_and(|s| s <= step && l.ends_with('\n'))
+            l.ends_with('\n')
+                && (l.starts_with('#')
+                    || l.split(',')
+                        .next()
+                        .and_then(|v| v.trim().parse::<u64>().ok())
+                        .is_some_and(|s| s <= step))
         })
         .collect();
     if keep.len() != text.len() {
         let tmp = path.with_extension("csv.tmp");
-        std::fs::write(&tmp, keep)
+        std::fs::write(&tmp, &keep)
             .and_then(|_| std::fs::rename(&tmp, path))
             .map_err(|e| out_err(path, e))?;
     }
-    Ok(())
+    Ok(keep.starts_with(THERMO_HEADER))
 }
+
+/// The header line of `energy.csv`.
+const THERMO_HEADER: &str = "# step, time [sqrt(d/g)], kinetic_energy [mgd], base_force_x [mg], base_force_y [mg], base_force_z [mg], neighbor_builds";
 
 /// Build the solver of a new run, or load it from the run directory's checkpoint.
 pub fn make_solver(cfg: Option<Config>, opts: &RunOptions) -> Result<Solver, RunError> {
@@ -313,19 +318,18 @@ pub fn run_solver(
     let total = cfg.steps();
     let start_step = solver.step_count();
     let thermo_path = out.join("energy.csv");
-    truncate_thermo(&thermo_path, start_step)?;
-    let new_file = !thermo_path.exists();
+    let has_header = truncate_thermo(&thermo_path, start_step)?;
     let mut thermo = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(&thermo_path)
         .map_err(|e| out_err(&thermo_path, e))?;
-    if new_file {
-        writeln!(
-            thermo,
-            "# step, time [sqrt(d/g)], kinetic_energy [mgd], base_force_x [mg], base_force_y [mg], base_force_z [mg], neighbor_builds"
-        )
-        .map_err(|e| out_err(&thermo_path, e))?;
+    if !has_header {
+        if std::fs::metadata(&thermo_path).is_ok_and(|m| m.len() > 0) {
+            // rows without a header (a header torn by a kill): start the file again
+            thermo.set_len(0).map_err(|e| out_err(&thermo_path, e))?;
+        }
+        writeln!(thermo, "{THERMO_HEADER}").map_err(|e| out_err(&thermo_path, e))?;
     }
     let (n_bodies, n_spheres) = solver.counts();
     let mut progress = crate::progress::Progress::new(opts.progress, total, start_step, n_bodies);
@@ -497,5 +501,31 @@ impl StepObserver for NoObserver {
     }
     fn after_step(&mut self, _solver: &Solver) -> Result<(), RunError> {
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// After a kill, `energy.csv` keeps its header and the rows up to the checkpoint's step; a
+    /// torn last row, rows past the step and a torn header line are dropped.
+    #[test]
+    fn thermo_truncation_drops_rows_past_the_step_and_torn_lines() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("energy.csv");
+        std::fs::write(&p, format!("{THERMO_HEADER}\n0, 0\n10, 1\n20, 2\n30, 3")).unwrap();
+        assert!(truncate_thermo(&p, 20).unwrap());
+        assert_eq!(
+            std::fs::read_to_string(&p).unwrap(),
+            format!("{THERMO_HEADER}\n0, 0\n10, 1\n20, 2\n")
+        );
+        assert!(truncate_thermo(&p, 10).unwrap());
+        assert!(std::fs::read_to_string(&p).unwrap().ends_with("\n10, 1\n"));
+        // a header torn by the kill: no header is reported, and nothing of it is kept
+        std::fs::write(&p, &THERMO_HEADER[..20]).unwrap();
+        assert!(!truncate_thermo(&p, 0).unwrap());
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "");
+        assert!(!truncate_thermo(&dir.path().join("none.csv"), 0).unwrap());
     }
 }
