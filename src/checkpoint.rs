@@ -161,6 +161,9 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), Checkp
             format!("undecodable state: {} bytes after the state", rest.len()),
         ));
     }
+    p.state
+        .check()
+        .map_err(|e| format_err(path, format!("inconsistent state: {e}")))?;
     let cfg = Config::from_toml(&p.config_toml)?;
     Ok((cfg, p.state))
 }

@@ -41,7 +41,7 @@ fn range_err(field: &str, value: impl std::fmt::Display, allowed: &str) -> Confi
 #[serde(rename_all = "snake_case")]
 pub enum DampingMode {
     /// γ_n computed for every pair of body masses so that every pair has restitution `e`
-    /// (physics.md §1.2: γ_n = 2√(k_n/m_eff)(−ln e)/√(π² + ln² e)).
+    /// (docs/physics.md §1.2: γ_n = 2√(k_n/m_eff)(−ln e)/√(π² + ln² e)).
     Restitution,
     /// One fixed γ_n for every pair (Silbert's 50, or 51.4275 as in the LAMMPS decks);
     /// the restitution then depends on m_eff.

@@ -18,6 +18,8 @@ pub mod config;
 pub mod contact;
 mod dumbbell_lanes;
 mod fused;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod integrate;
 pub mod lammps_data;
 pub mod neighbor;

@@ -538,7 +538,7 @@ fn command(cli: Cli) -> Result<()> {
                     std::fs::write(&path, p.config.to_toml())?;
                 }
             }
-            println!("VV and SS numbers: option 1 of physics.md §6 (the same total solid volume as EV, 6157.5 d^3).");
+            println!("VV and SS numbers: option 1 of docs/physics.md §6 (the same total solid volume as EV, 6157.5 d^3).");
         }
         Cmd::Shapes => {
             print!("{}", granflow::shape::shapes_report());

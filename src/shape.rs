@@ -7,11 +7,11 @@
 //! # The solid
 //! A template is the **union** of its component spheres: material where spheres overlap counts
 //! once. For two equal spheres this is the paper's dumbbell, "two spheres fused, each losing half
-//! of the overlap lens" (physics.md §4).
+//! of the overlap lens" (docs/physics.md §4).
 //!
 //! # Mass properties ([`ClumpTemplate::mass_properties`])
 //! * One sphere of diameter d: V = π d³/6 and I = m d²/10 about every axis through its centre.
-//! * Two equal spheres (any axis orientation): the closed form of physics.md §4, see
+//! * Two equal spheres (any axis orientation): the closed form of docs/physics.md §4, see
 //!   [`dumbbell_exact`].
 //! * Anything else (n spheres, unequal sizes, any placement): a converged, deterministic
 //!   numerical integration of the union, see [`ClumpTemplate::numerical_mass_properties`].
@@ -318,7 +318,7 @@ impl ClumpTemplate {
 }
 
 /// Closed form for the union of two equal spheres of diameter d with centres l = (λ − 1) d apart
-/// (physics.md §4). Returns (V, I_axial/m, I_perp/m): the union volume (d³) and the principal
+/// (docs/physics.md §4). Returns (V, I_axial/m, I_perp/m): the union volume (d³) and the principal
 /// moments per unit mass about the centroid (d²), axial (about the line of centres) and
 /// perpendicular. Independent of density.
 ///
@@ -352,7 +352,7 @@ pub fn dumbbell_exact(diameter: f64, lambda: f64) -> (f64, f64, f64) {
     (volume, i_axial / volume, i_perp / volume)
 }
 
-/// One row of the paper's table of dumbbell structural properties (paper.tex, `tab:dumbbells`), as
+/// One row of the paper's table of dumbbell structural properties (docs/physics.md §4), as
 /// printed: component diameter d, aspect ratio λ, particle volume V, "radius of gyration" r_g and
 /// geometric mean diameter d_g, all in units of the unit-sphere diameter.
 #[derive(Clone, Debug, PartialEq)]
@@ -448,7 +448,7 @@ pub fn equal_volume_diameter(lambda: f64) -> f64 {
 /// table's V, I_ax/m and I_perp/m (d², about the centroid), d_g = λ^(1/3) d and the table's d_g,
 /// the table's r_g, the exact perpendicular-axis radius of gyration √(I_perp/m), and the closest
 /// simple formula to the table's r_g, √(d²/10 + l²/4)·d/d_g (two full spheres without overlap
-/// correction, divided by λ^(1/3); physics.md §4). Ends with a note line on the table's errors.
+/// correction, divided by λ^(1/3); docs/physics.md §4). Ends with a note line on the table's errors.
 pub fn shapes_report() -> String {
     let rows = paper_shape_table();
     let mut out = String::new();
@@ -1229,7 +1229,7 @@ mod tests {
     #[test]
     #[allow(clippy::approx_constant)] // 0.5236 is the printed table value, not π/6
     fn dumbbell_exact_reproduces_physics_table() {
-        // (d, λ, V, I_ax/m, I_perp/m) as printed in physics.md §4.
+        // (d, λ, V, I_ax/m, I_perp/m) as printed in docs/physics.md §4.
         let rows = [
             (1.0, 1.0, 0.5236, 0.10000, 0.10000),
             (0.92, 1.2, 0.5284, 0.08915, 0.10890),

@@ -43,6 +43,8 @@ pub enum SolverError {
         y: f64,
         where_: String,
     },
+    #[error("inconsistent state (a damaged or foreign checkpoint?): {0}")]
+    BadState(String),
     #[error("time step run.dt = {dt} is too large for the contact time t_c = {tc:.3e}: allowed dt <= t_c/10 = {max:.3e}")]
     TimeStep { dt: f64, tc: f64, max: f64 },
 }
@@ -67,6 +69,23 @@ pub struct SolverState {
     pub index_of_id: Vec<u32>,
     /// Force the flow exerted on the base and plate during the last step [mg].
     pub base_force: V3,
+}
+
+impl SolverState {
+    /// [`System::check`], and the id → index map the inverse of the spheres' ids.
+    pub fn check(&self) -> Result<(), String> {
+        self.sys.check()?;
+        let ids = &self.sys.spheres.id;
+        if self.index_of_id.len() != ids.len()
+            || ids
+                .iter()
+                .enumerate()
+                .any(|(k, &id)| self.index_of_id[id as usize] as usize != k)
+        {
+            return Err("the sphere index of each id does not match the ids".into());
+        }
+        Ok(())
+    }
 }
 
 /// The time stepper.
@@ -149,6 +168,7 @@ impl Solver {
 
     /// A solver continuing exactly from a saved state (forces and lists included).
     pub fn from_state(cfg: Config, st: SolverState) -> Result<Solver, SolverError> {
+        st.check().map_err(SolverError::BadState)?;
         let law = LawParams::from_config(&cfg.contact);
         let damping = DampingTable::new(&st.sys.species, &cfg.contact);
         let dt = cfg.run.dt;

@@ -122,6 +122,120 @@ impl System {
         }
     }
 
+    /// Whether the arrays describe one consistent system (a state read from a checkpoint is
+    /// checked with it before any solver uses it): equal lengths, species and body indices in
+    /// range, each body's spheres contiguous and of its species' template, and finite, positive
+    /// masses, inertias, radii and box. Returns the first inconsistency found.
+    pub fn check(&self) -> Result<(), String> {
+        let ok_pos = |v: f64| v.is_finite() && v > 0.0;
+        if !(ok_pos(self.sim_box.lx) && ok_pos(self.sim_box.lz)) {
+            return Err(format!("box {:?}", self.sim_box));
+        }
+        if self.species.is_empty() || self.species.len() > u16::MAX as usize {
+            return Err(format!("{} species", self.species.len()));
+        }
+        for (s, sp) in self.species.iter().enumerate() {
+            let good = ok_pos(sp.mass)
+                && ok_pos(sp.volume)
+                && sp.inertia.iter().chain(&sp.inv_inertia).all(|&v| ok_pos(v))
+                && !sp.radii.is_empty()
+                && sp.radii.len() == sp.offsets.len()
+                && sp.radii.iter().all(|&r| ok_pos(r))
+                && sp.offsets.iter().flatten().all(|v| v.is_finite())
+                && sp.symmetry_axis.is_none_or(|k| k < 3);
+            if !good {
+                return Err(format!(
+                    "species {s} ({:?}) has bad mass properties",
+                    sp.name
+                ));
+            }
+        }
+        let b = &self.bodies;
+        let nb = b.id.len();
+        let lens = [
+            b.species.len(),
+            b.x.len(),
+            b.v.len(),
+            b.q.len(),
+            b.l.len(),
+            b.omega.len(),
+            b.f.len(),
+            b.t.len(),
+            b.image.len(),
+            b.first_sphere.len(),
+        ];
+        if lens.iter().any(|&n| n != nb) {
+            return Err(format!("body arrays of lengths {nb} and {lens:?}"));
+        }
+        let sp = &self.spheres;
+        let ns = sp.id.len();
+        let lens = [
+            sp.body.len(),
+            sp.comp.len(),
+            sp.pos.len(),
+            sp.kin.len(),
+            sp.f.len(),
+            sp.t.len(),
+            sp.wall_shear.len(),
+        ];
+        if lens.iter().any(|&n| n != ns) || ns > u32::MAX as usize {
+            return Err(format!("sphere arrays of lengths {ns} and {lens:?}"));
+        }
+        let mut next = 0usize;
+        for k in 0..nb {
+            let s = b.species[k] as usize;
+            let Some(species) = self.species.get(s) else {
+                return Err(format!(
+                    "body {k} has species {s} of {}",
+                    self.species.len()
+                ));
+            };
+            if b.first_sphere[k] as usize != next {
+                return Err(format!(
+                    "body {k} starts at sphere {}, not {next}",
+                    b.first_sphere[k]
+                ));
+            }
+            let finite = [b.x[k], b.v[k], b.l[k], b.omega[k]]
+                .iter()
+                .flatten()
+                .chain(&b.q[k])
+                .all(|v| v.is_finite());
+            if !finite {
+                return Err(format!(
+                    "body {k} has a non-finite position, velocity or rotation"
+                ));
+            }
+            for c in 0..species.radii.len() {
+                let i = next + c;
+                if i >= ns
+                    || sp.body[i] as usize != k
+                    || sp.comp[i] as usize != c
+                    || sp.kin[i].sp as usize != s
+                    || (sp.kin[i].frozen != 0) != species.frozen
+                    || sp.pos[i].r != species.radii[c]
+                    || !sp.pos[i].x.iter().all(|v| v.is_finite())
+                {
+                    return Err(format!(
+                        "sphere {i} does not match component {c} of body {k}"
+                    ));
+                }
+            }
+            next += species.radii.len();
+        }
+        if next != ns {
+            return Err(format!("{ns} spheres, the bodies have {next}"));
+        }
+        let mut seen = vec![false; ns];
+        for &id in &sp.id {
+            match seen.get_mut(id as usize) {
+                Some(s) if !*s => *s = true,
+                _ => return Err(format!("sphere id {id} repeated or out of range 0..{ns}")),
+            }
+        }
+        Ok(())
+    }
+
     pub fn n_bodies(&self) -> usize {
         self.bodies.id.len()
     }

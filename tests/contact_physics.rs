@@ -118,7 +118,7 @@ fn sphere_on_frozen_sphere_uses_the_mobile_mass() {
     assert!((e - 0.88).abs() < 1e-3, "e = {e}");
     let tc_a = contact_time(2e5, m, gamma_for_restitution(2e5, m, 0.88));
     assert!((tc - tc_a).abs() / tc_a < 1e-3, "tc {tc} vs {tc_a}");
-    // LAMMPS' fixed gamma against the base gives e = 0.839 (physics.md §1.2)
+    // LAMMPS' fixed gamma against the base gives e = 0.839 (docs/physics.md §1.2)
     let (e, _, _) = collide(1.0, 1.0, true, DampingMode::FixedGamma);
     assert!((e - 0.839).abs() < 1.5e-3, "e = {e}");
 }

@@ -12,6 +12,7 @@ mod config_property;
 mod contact_physics;
 mod determinism;
 mod kill_resume;
+mod reader_mutation;
 mod record_roundtrip;
 mod rigid_body;
 mod simd_paths;

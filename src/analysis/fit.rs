@@ -8,7 +8,7 @@
 //! * The centroid rise of the paper,
 //!   `y′_G(t′) = y′_G0 + (y′_Gf − y′_G0)[1 − exp(−t′/τ_c)]` ([`fit_centroid`]).
 //! * The steady segregation profile of Gray & Chugunov (2006) in its numerically stable form
-//!   (physics.md §3) ([`concentration_small`], [`concentration_large`], [`fit_peclet`],
+//!   (docs/physics.md §3) ([`concentration_small`], [`concentration_large`], [`fit_peclet`],
 //!   [`centroid_from_pe`]).
 //! * The rheology laws `μ(I) = μ_s + (μ_m − μ_s)/(1 + I₀/I)` and `φ(I) = φ_max − b Iⁿ`
 //!   ([`fit_mu_i`], [`fit_phi_i`]), the paper's volume-average mixture rule and its parameter table.
@@ -744,7 +744,7 @@ pub fn fit_centroid(t_prime: &[f64], y_prime: &[f64]) -> Result<CentroidFit, Fit
 }
 
 // ---------------------------------------------------------------------------------------------
-// Segregation theory (Gray & Chugunov 2006), numerically stable form of physics.md §3
+// Segregation theory (Gray & Chugunov 2006), numerically stable form of docs/physics.md §3
 // ---------------------------------------------------------------------------------------------
 
 /// Logistic `1/(1 + eᶻ)` without overflow.
@@ -781,7 +781,7 @@ fn shift_c_dpe(pe: f64, fbar: f64) -> f64 {
 /// Steady concentration of the **small (sinking)** species, `φ_s(y*)`, whose layer mean is
 /// `f̄_s = fbar_small`; solution of `dφ_s/dy* = −Pe φ_s(1 − φ_s)` with `∫₀¹ φ_s dy* = f̄_s`.
 ///
-/// Stable form (physics.md §3):
+/// Stable form (docs/physics.md §3):
 /// `c = ln(−expm1(−Pe(1 − f̄_s))) − ln(−expm1(−Pe f̄_s))`,
 /// `φ_s = 1/(1 + exp(Pe(y* − f̄_s) + c)) = ½[1 − tanh((Pe(y* − f̄_s) + c)/2)]`.
 ///
@@ -813,7 +813,7 @@ pub fn concentration_small(y_star: f64, pe: f64, fbar_small: f64) -> f64 {
 
 /// Steady concentration of the **large (rising)** species, `φ_l(y*)`, with layer mean
 /// `f̄_l = fbar_large`: `φ_l(y*; f̄_l) = 1 − φ_s(y*; 1 − f̄_l)` (the correct form for any `f̄`,
-/// physics.md §3; the paper's "−" branch agrees only for `f̄ = ½`). For `f̄_l = ½` this is
+/// docs/physics.md §3; the paper's "−" branch agrees only for `f̄ = ½`). For `f̄_l = ½` this is
 /// `½[1 + tanh(Pe(y* − ½)/2)]`.
 pub fn concentration_large(y_star: f64, pe: f64, fbar_large: f64) -> f64 {
     1.0 - concentration_small(y_star, pe, 1.0 - fbar_large)
@@ -895,7 +895,7 @@ fn transition_small(pe: f64, fbar_small: f64) -> f64 {
 /// Centroid of the **rising** species over the layer, taking `φ` uniform over `δ`:
 /// `y_G/δ = ∫₀¹ y* φ_l(y*) dy* / ∫₀¹ φ_l(y*) dy*`, with `φ_l = concentration_large(·, pe, fbar)`
 /// and `fbar` the rising species' layer mean. For `f̄ = ½`: 0.5 at `Pe = 0`, 0.541 at 1, 0.663 at
-/// 5, 0.719 at 10, → 0.75 as `Pe → ∞` (physics.md §3).
+/// 5, 0.719 at 10, → 0.75 as `Pe → ∞` (docs/physics.md §3).
 pub fn centroid_from_pe(pe: f64, fbar: f64) -> f64 {
     let pe = pe.abs();
     let ym = transition_small(pe, 1.0 - fbar);
@@ -1268,10 +1268,10 @@ pub fn fit_phi_i(i: &[f64], phi: &[f64]) -> Result<PhiIFit, FitError> {
     })
 }
 
-/// The paper's table of fitted rheology parameters (physics.md §7, paper Table III), one row per
+/// The paper's table of fitted rheology parameters (docs/physics.md §7, paper Table III), one row per
 /// pure species: `(label, component diameter d, aspect ratio λ, μ(I) parameters, φ(I)
 /// parameters)`. The `d` of the "vary-d" rows are the paper's rounded values (the exact
-/// equal-volume diameters are 0.9172, 0.8608, 0.8311, 0.8105; physics.md §4).
+/// equal-volume diameters are 0.9172, 0.8608, 0.8311, 0.8105; docs/physics.md §4).
 pub fn paper_rheology_table() -> Vec<(&'static str, f64, f64, MuIParams, PhiIParams)> {
     #[allow(clippy::type_complexity)]
     let rows: [(&'static str, f64, f64, [f64; 6]); 9] = [

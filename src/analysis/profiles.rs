@@ -836,7 +836,7 @@ mod tests {
     fn overburden_contact_stress_gives_exact_p_and_sigma_yy() {
         // Bodies at rest in slabs 0..10, two per sub-layer; per-body shares chosen so that the
         // slab sum of W_yy is the binned overburden ρ_p g cosβ V_slab (Σ_{j>k} φ_j + ½ φ_k) dy
-        // (physics.md §5), with W_xy = tanβ W_yy and W_xx = W_zz = W_yy (isotropic normal
+        // (docs/physics.md §5), with W_xy = tanβ W_yy and W_xx = W_zz = W_yy (isotropic normal
         // stresses).
         let beta = 24f64.to_radians();
         let nsl = 10;

@@ -1,5 +1,5 @@
 //! The L3 contact law of Silbert et al. (2001), exactly as LAMMPS `gran/hooke/history` writes it
-//! (physics.md §1.1 and §1.3):
+//! (docs/physics.md §1.1 and §1.3):
 //!
 //! ```text
 //! F_n = [k_n δ − c_n (v_r·n)] n                       δ = R_i + R_j − r,  n = (x_i − x_j)/r
@@ -38,7 +38,7 @@ impl LawParams {
 }
 
 /// The normal damping rate γ_n(e) [√(g/d)] that gives restitution `e` for a pair of effective
-/// mass `m_eff` (physics.md §1.2): γ_n = 2√(k_n/m_eff)(−ln e)/√(π² + ln² e).
+/// mass `m_eff` (docs/physics.md §1.2): γ_n = 2√(k_n/m_eff)(−ln e)/√(π² + ln² e).
 pub fn gamma_for_restitution(kn: f64, m_eff: f64, e: f64) -> f64 {
     let le = libm::log(e);
     2.0 * (kn / m_eff).sqrt() * (-le)

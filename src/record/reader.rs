@@ -177,32 +177,100 @@ struct State {
     stats: Stats,
 }
 
-/// Checks the layout of an attachment record body before `mcap::parse_record` slices it.
-fn attachment_layout_ok(body: &[u8]) -> bool {
-    let u32_at = |p: usize| -> Option<u64> {
-        Some(u32::from_le_bytes(body.get(p..p.checked_add(4)?)?.try_into().ok()?) as u64)
+/// A field of an MCAP record body (the MCAP specification's primitive types).
+#[derive(Clone, Copy)]
+enum Field {
+    U16,
+    U32,
+    U64,
+    /// uint32 byte length, then UTF-8 bytes.
+    Str,
+    /// uint32 byte length, then (Str, Str) entries filling it exactly.
+    Map,
+    /// uint32 length, then bytes.
+    Bytes32,
+    /// uint64 length, then bytes.
+    Bytes64,
+    /// The rest of the body.
+    Rest,
+}
+
+/// The body layout of each record that `mcap::parse_record` is asked to parse.
+fn layout(opcode: u8) -> Option<&'static [Field]> {
+    use Field::*;
+    Some(match opcode {
+        op::HEADER => &[Str, Str],
+        op::SCHEMA => &[U16, Str, Str, Bytes32],
+        op::CHANNEL => &[U16, U16, Str, Str, Map],
+        op::MESSAGE => &[U16, U32, U64, U64, Rest],
+        op::CHUNK => &[U64, U64, U64, U32, Str, Bytes64],
+        op::ATTACHMENT => &[U64, U64, Str, Str, Bytes64, U32],
+        op::METADATA => &[Str, Map],
+        _ => return None,
+    })
+}
+
+/// Whether every length inside a record body fits the body. The mcap crate allocates the length a
+/// string or byte field declares before it reads the bytes, so a damaged length (a flipped bit)
+/// would otherwise ask for gigabytes; checked here, by hand, before `mcap::parse_record`.
+fn layout_ok(opcode: u8, body: &[u8]) -> bool {
+    let Some(fields) = layout(opcode) else {
+        return true;
     };
-    let u64_at = |p: usize| -> Option<u64> {
-        Some(u64::from_le_bytes(
-            body.get(p..p.checked_add(8)?)?.try_into().ok()?,
-        ))
+    let len_at = |p: usize, w: usize| -> Option<usize> {
+        let b = body.get(p..p.checked_add(w)?)?;
+        let mut v = [0u8; 8];
+        v[..w].copy_from_slice(b);
+        usize::try_from(u64::from_le_bytes(v)).ok()
     };
-    let check = || -> Option<bool> {
-        let mut p: u64 = 16; // log_time, create_time
-        for _ in 0..2 {
-            let n = u32_at(usize::try_from(p).ok()?)?;
-            p = p.checked_add(4)?.checked_add(n)?;
+    // the end of a field starting at p, within `end`
+    let skip = |p: usize, w: usize, end: usize| -> Option<usize> {
+        let n = len_at(p, w)?;
+        let e = p.checked_add(w)?.checked_add(n)?;
+        (e <= end).then_some(e)
+    };
+    let walk = || -> Option<bool> {
+        let mut p = 0usize;
+        for f in fields {
+            p = match f {
+                Field::U16 => p + 2,
+                Field::U32 => p + 4,
+                Field::U64 => p + 8,
+                Field::Str | Field::Bytes32 => skip(p, 4, body.len())?,
+                Field::Bytes64 => skip(p, 8, body.len())?,
+                Field::Rest => body.len(),
+                Field::Map => {
+                    let end = skip(p, 4, body.len())?;
+                    let mut q = p + 4;
+                    while q < end {
+                        q = skip(skip(q, 4, end)?, 4, end)?;
+                    }
+                    end
+                }
+            };
+            if p > body.len() {
+                return Some(false);
+            }
         }
-        let data_len = u64_at(usize::try_from(p).ok()?)?;
-        let end = p.checked_add(8)?.checked_add(data_len)?.checked_add(4)?;
-        Some(end <= body.len() as u64)
+        Some(true)
     };
-    check().unwrap_or(false)
+    walk().unwrap_or(false)
+}
+
+/// `mcap::parse_record`, after [`layout_ok`].
+fn parse_checked(opcode: u8, body: &[u8]) -> Result<Record<'_>, Problem> {
+    if !layout_ok(opcode, body) {
+        return Err(corrupt(format!(
+            "{} record with inconsistent lengths",
+            opcode_name(opcode)
+        )));
+    }
+    Ok(mcap::parse_record(opcode, body)?)
 }
 
 impl State {
     fn schema(&mut self, body: &[u8]) -> Result<(), Problem> {
-        let Record::Schema { header, .. } = mcap::parse_record(op::SCHEMA, body)? else {
+        let Record::Schema { header, .. } = parse_checked(op::SCHEMA, body)? else {
             return Err(corrupt("schema record did not parse as a schema"));
         };
         if header.id == 0 {
@@ -228,7 +296,7 @@ impl State {
     }
 
     fn channel(&mut self, body: &[u8]) -> Result<(), Problem> {
-        let Record::Channel(ch) = mcap::parse_record(op::CHANNEL, body)? else {
+        let Record::Channel(ch) = parse_checked(op::CHANNEL, body)? else {
             return Err(corrupt("channel record did not parse as a channel"));
         };
         if let Some(old) = self.channels.get(&ch.id) {
@@ -279,7 +347,7 @@ impl State {
     }
 
     fn message(&mut self, body: &[u8], out: &mut Vec<Item>) -> Result<(), Problem> {
-        let Record::Message { header, data } = mcap::parse_record(op::MESSAGE, body)? else {
+        let Record::Message { header, data } = parse_checked(op::MESSAGE, body)? else {
             return Err(corrupt("message record did not parse as a message"));
         };
         let ch = self
@@ -313,7 +381,7 @@ impl State {
 
     /// Reads the records of one chunk (CRC checked before any record is used).
     fn chunk(&mut self, body: &[u8]) -> Result<(), Problem> {
-        let Record::Chunk { header, data } = mcap::parse_record(op::CHUNK, body)? else {
+        let Record::Chunk { header, data } = parse_checked(op::CHUNK, body)? else {
             return Err(corrupt("chunk record did not parse as a chunk"));
         };
         self.stats.chunks += 1;
@@ -403,7 +471,7 @@ impl State {
                 | op::SUMMARY_OFFSET => {}
                 op::CHUNK_INDEX => self.stats.chunk_indexes += 1,
                 op::STATISTICS => {
-                    let Record::Statistics(s) = mcap::parse_record(op::STATISTICS, body)? else {
+                    let Record::Statistics(s) = parse_checked(op::STATISTICS, body)? else {
                         return Err(corrupt("statistics record did not parse"));
                     };
                     if s.message_count != self.stats.messages
@@ -431,7 +499,7 @@ impl State {
                 if self.records != 1 {
                     return Err(corrupt("a second Header record"));
                 }
-                let Record::Header(h) = mcap::parse_record(op::HEADER, body)? else {
+                let Record::Header(h) = parse_checked(op::HEADER, body)? else {
                     return Err(corrupt("header record did not parse"));
                 };
                 self.stats.library = h.library;
@@ -446,11 +514,7 @@ impl State {
             op::CHUNK => self.chunk(body)?,
             op::MESSAGE_INDEX => self.stats.message_indexes += 1,
             op::ATTACHMENT => {
-                if !attachment_layout_ok(body) {
-                    return Err(corrupt("attachment record with inconsistent lengths"));
-                }
-                let Record::Attachment { header, data, .. } =
-                    mcap::parse_record(op::ATTACHMENT, body)?
+                let Record::Attachment { header, data, .. } = parse_checked(op::ATTACHMENT, body)?
                 else {
                     return Err(corrupt("attachment record did not parse"));
                 };
@@ -461,7 +525,7 @@ impl State {
                 });
             }
             op::METADATA => {
-                let Record::Metadata(m) = mcap::parse_record(op::METADATA, body)? else {
+                let Record::Metadata(m) = parse_checked(op::METADATA, body)? else {
                     return Err(corrupt("metadata record did not parse"));
                 };
                 self.stats.metadata.push(m.name.clone());

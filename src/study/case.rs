@@ -162,7 +162,7 @@ fn io_err(p: &Path, e: impl std::fmt::Display) -> StudyError {
 }
 
 /// The paper's expectations for a case: the caption angle, the species found near the free
-/// surface, and the derived bulk I and φ of physics.md §6.
+/// surface, and the derived bulk I and φ of docs/physics.md §6.
 pub fn paper_expectation(case: &str, angle: f64) -> PaperExpectation {
     const DERIVED: [(&str, f64, f64); 12] = [
         ("EV1", 0.052, 0.585),
@@ -897,7 +897,7 @@ pub fn summary_markdown(s: &StudySummary) -> String {
     );
     let _ = writeln!(
         m,
-        "| δ [d] | {} | ≈ 26–27 at full scale (physics.md §6) |",
+        "| δ [d] | {} | ≈ 26–27 at full scale (docs/physics.md §6) |",
         fmt_v(&s.delta, 2)
     );
     let _ = writeln!(m, "| Pe | {} | |", fmt_v(&s.pe, 2));

@@ -1,9 +1,9 @@
-//! The paper's cases as ready configurations (physics.md §4 and §6): the mixtures EV1–4 (equal
+//! The paper's cases as ready configurations (docs/physics.md §4 and §6): the mixtures EV1–4 (equal
 //! volume: spheres and dumbbells of the exact equal-volume component diameter), VV1–4 (varying
 //! volume, d = 1 dumbbells), SS1–4 (spheres of two sizes), each at the inclination of its figure
 //! caption, and the monodisperse species of the rheology runs.
 //!
-//! Particle numbers: EV 5 880 + 5 880. VV and SS: option 1 of physics.md §6 — the same total solid
+//! Particle numbers: EV 5 880 + 5 880. VV and SS: option 1 of docs/physics.md §6 — the same total solid
 //! volume as EV (6 157.5 d³), N_A = 5 115 for the λ = 1.1 species and 5 880 for spheres. Every
 //! preset is a plain [`Config`]; `granflow presets --write DIR` writes them as TOML files to copy
 //! and edit.

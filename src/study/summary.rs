@@ -91,7 +91,7 @@ pub struct PaperExpectation {
     pub rising: String,
     /// The paper's words on the case.
     pub note: String,
-    /// Bulk I expected from the paper's volume-averaged μ(I) parameters at 50/50 (physics.md
+    /// Bulk I expected from the paper's volume-averaged μ(I) parameters at 50/50 (docs/physics.md
     /// §6, derived, rough).
     #[serde(default)]
     pub inertial_number_derived: Option<f64>,
