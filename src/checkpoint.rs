@@ -101,9 +101,14 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), Checkp
     // the checksum first: a flipped bit in the version fields is damage, not another version
     let version = u32_at(8);
     let other_version = || {
-        (version != FORMAT_VERSION)
-            .then(|| format!(" (or a checkpoint of format version {version}: this granflow reads version {FORMAT_VERSION})"))
-            .unwrap_or_default()
+        if version == FORMAT_VERSION {
+            String::new()
+        } else {
+            format!(
+                " (or a checkpoint of format version {version}: this granflow reads version \
+                 {FORMAT_VERSION})"
+            )
+        }
     };
     let n = u64::from_le_bytes(bytes[16..24].try_into().unwrap());
     let end = usize::try_from(n)

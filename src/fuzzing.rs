@@ -72,8 +72,11 @@ pub fn sweep(data: &[u8]) {
         crate::study::sweep::Sweep::from_toml(text, Path::new("fuzz-sweep.toml"), Path::new("."));
 }
 
+/// A reader's entry point.
+pub type Target = fn(&[u8]);
+
 /// Every entry point by name.
-pub const TARGETS: [(&str, fn(&[u8])); 6] = [
+pub const TARGETS: [(&str, Target); 6] = [
     ("mcap", mcap),
     ("config_toml", config_toml),
     ("lammps_data", lammps_data),
