@@ -1340,32 +1340,121 @@ impl Column {
     }
 }
 
-/// Writes a CSV file: one header line `name [unit],...`, then one line per row (rows = the
-/// longest column; missing cells are NaN). Zero rows give a header-only file.
+/// Writes a CSV file (the `csv` crate; cells quoted where they need it): one header line
+/// `name [unit],...`, then one line per row (rows = the longest column; missing cells are NaN).
+/// Zero rows give a header-only file.
 pub fn write_csv(path: &Path, cols: &[Column]) -> Result<(), ConsumerError> {
-    let mut s = String::new();
-    let head: Vec<String> = cols.iter().map(|c| csv_cell(&c.header)).collect();
-    s.push_str(&head.join(","));
-    s.push('\n');
     let rows = cols.iter().map(|c| c.values.len()).max().unwrap_or(0);
+    let mut records = Vec::with_capacity(rows + 1);
+    records.push(cols.iter().map(|c| c.header.clone()).collect());
     for r in 0..rows {
-        let line: Vec<String> = cols
-            .iter()
-            .map(|c| fmt_num(c.values.get(r).copied().unwrap_or(f64::NAN)))
-            .collect();
-        s.push_str(&line.join(","));
-        s.push('\n');
+        records.push(
+            cols.iter()
+                .map(|c| fmt_num(c.values.get(r).copied().unwrap_or(f64::NAN)))
+                .collect(),
+        );
     }
-    write_text(path, &s)
+    write_text(path, &csv_text(&records))
 }
 
-/// A CSV cell, quoted if it holds a comma, quote or newline.
-pub fn csv_cell(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
+/// CSV text of `records` (the `csv` crate: RFC 4180 quoting where a cell needs it).
+pub fn csv_text(records: &[Vec<String>]) -> String {
+    let mut w = csv::WriterBuilder::new()
+        .flexible(true)
+        .from_writer(Vec::new());
+    for r in records {
+        w.write_record(r)
+            .expect("writing CSV to memory cannot fail");
     }
+    String::from_utf8(w.into_inner().expect("in memory")).expect("UTF-8 in, UTF-8 out")
+}
+
+/// A CSV table as read back: the header cells and the rows (lines starting with `#` are
+/// comments; rows may be shorter or longer than the header).
+#[derive(Clone, Debug, Default)]
+pub struct CsvTable {
+    pub header: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
+impl CsvTable {
+    /// Parses CSV text with the `csv` crate (quoted cells with commas read as one cell).
+    pub fn parse(text: &str) -> Result<CsvTable, String> {
+        let mut r = csv::ReaderBuilder::new()
+            .comment(Some(b'#'))
+            .flexible(true)
+            .has_headers(true)
+            .from_reader(text.as_bytes());
+        let header = r
+            .headers()
+            .map_err(|e| e.to_string())?
+            .iter()
+            .map(String::from)
+            .collect();
+        let rows = r
+            .records()
+            .map(|rec| rec.map(|r| r.iter().map(String::from).collect()))
+            .collect::<Result<_, _>>()
+            .map_err(|e| e.to_string())?;
+        Ok(CsvTable { header, rows })
+    }
+
+    /// Parses CSV text with no header row (a `#` comment line may stand for one).
+    pub fn parse_rows(text: &str) -> Result<CsvTable, String> {
+        let mut r = csv::ReaderBuilder::new()
+            .comment(Some(b'#'))
+            .flexible(true)
+            .has_headers(false)
+            .from_reader(text.as_bytes());
+        let rows = r
+            .records()
+            .map(|rec| rec.map(|r| r.iter().map(String::from).collect()))
+            .collect::<Result<_, _>>()
+            .map_err(|e| e.to_string())?;
+        Ok(CsvTable {
+            header: Vec::new(),
+            rows,
+        })
+    }
+
+    /// [`CsvTable::parse_rows`] of a file; the message names it.
+    pub fn read_rows(path: &Path) -> Result<CsvTable, String> {
+        let text =
+            fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+        CsvTable::parse_rows(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    /// Reads and parses a file; the message names it.
+    pub fn read(path: &Path) -> Result<CsvTable, String> {
+        let text =
+            fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+        CsvTable::parse(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    /// The index of the column whose header, less its ` [unit]`, is `name`.
+    pub fn column(&self, name: &str) -> Option<usize> {
+        self.header
+            .iter()
+            .position(|h| h.split(" [").next().unwrap_or("").trim() == name)
+    }
+
+    /// Cell `c` of row `r` as a number (NaN if missing or not a number).
+    pub fn number(&self, r: usize, c: usize) -> f64 {
+        self.rows
+            .get(r)
+            .and_then(|row| row.get(c))
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or(f64::NAN)
+    }
+}
+
+/// A CSV cell, quoted if it holds a comma, quote or newline (as the `csv` crate quotes it).
+pub fn csv_cell(s: &str) -> String {
+    if s.is_empty() {
+        return String::new();
+    }
+    let t = csv_text(&[vec![s.to_string()]]);
+    t.strip_suffix('\n').unwrap_or(&t).to_string()
 }
 
 /// Writes text, creating the parent directory.
@@ -1549,5 +1638,35 @@ mod tests {
         assert_eq!(fmt_num(f64::NAN), "NaN");
         assert_eq!(fmt_num(0.0), "0");
         assert_eq!(csv_cell("a,b"), "\"a,b\"");
+        assert_eq!(csv_cell(""), "");
+    }
+
+    /// A header cell with a comma is quoted by the writer and read back as one cell, so the
+    /// columns after it keep their places (a reader that splits on commas shifts them by one).
+    #[test]
+    fn csv_round_trip_keeps_quoted_cells_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("t.csv");
+        let cols = [
+            Column::new("y_mid", "d", vec![0.5, 1.5]),
+            Column::new("note, with comma", "-", vec![1.0, 2.0]),
+            Column::new("mu", "-", vec![0.45, f64::NAN]),
+        ];
+        write_csv(&p, &cols).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(
+            text.starts_with("y_mid [d],\"note, with comma [-]\",mu [-]\n"),
+            "{text}"
+        );
+        let t = CsvTable::read(&p).unwrap();
+        assert_eq!(t.header.len(), 3);
+        let mu = t.column("mu").unwrap();
+        assert_eq!(mu, 2);
+        assert_eq!(t.number(0, mu), 0.45);
+        assert!(t.number(1, mu).is_nan());
+        assert_eq!(t.column("note, with comma"), Some(1));
+        let rows = CsvTable::parse_rows("# step, t\n1, 2.5\n2, 3.5\n").unwrap();
+        assert_eq!(rows.rows.len(), 2);
+        assert_eq!(rows.number(1, 1), 3.5);
     }
 }

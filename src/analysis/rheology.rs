@@ -23,7 +23,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use super::common::{self, csv_cell, fmt_num};
+use super::common::{self, fmt_num};
 use super::fit::{self, MuIFit, MuIParams, PhiIFit, PhiIParams};
 use super::profiles::ProfileSummary;
 use crate::plot::{self, Series};
@@ -422,14 +422,13 @@ fn opt(v: Option<f64>) -> String {
 /// Writes `rheology.json`, `rheology.csv`, `mu_I.svg` and `phi_I.svg` into `dir`.
 pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerError> {
     common::write_json(&dir.join("rheology.json"), r)?;
-    let mut s = String::from(
-        "label,angle_deg [deg],I [-],I_err [-],mu [-],mu_err [-],phi [-],phi_err [-],\
+    let header = "label,angle_deg [deg],I [-],I_err [-],mu [-],mu_err [-],phi [-],phi_err [-],\
          mu_fit_all [-],phi_fit_all [-],mu_mixture_paper [-],phi_mixture_paper [-],\
-         mu_mixture_fitted [-],phi_mixture_fitted [-]\n",
-    );
+         mu_mixture_fitted [-],phi_mixture_fitted [-]";
+    let mut records: Vec<Vec<String>> = vec![header.split(',').map(String::from).collect()];
     for p in &r.points {
         let cells = [
-            csv_cell(&p.label),
+            p.label.clone(),
             opt(p.angle_deg),
             fmt_num(p.inertial_number),
             fmt_num(p.inertial_number_err),
@@ -444,9 +443,9 @@ pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerErro
             opt(p.mu_mixture_fitted),
             opt(p.phi_mixture_fitted),
         ];
-        s.push_str(&cells.join(","));
-        s.push('\n');
+        records.push(cells.to_vec());
     }
+    let s = common::csv_text(&records);
     common::write_text(&dir.join("rheology.csv"), &s)?;
     let i_max = r
         .points

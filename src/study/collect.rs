@@ -27,7 +27,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::summary::{StudySummary, Value};
-use crate::analysis::common::{fmt_num, ContactStressSource, SpeciesInfo, Stat};
+use crate::analysis::common::{fmt_num, ContactStressSource, CsvTable, SpeciesInfo, Stat};
 use crate::analysis::profiles::{ProfileSummary, SpeciesSummary};
 use crate::analysis::rheology::{collect_rheology, write_rheology};
 use crate::analysis::settings::{DMixChoice, PhiMode};
@@ -287,15 +287,13 @@ fn run_row(
 fn run_arrested(dir: &Path) -> Option<f64> {
     let cfg = crate::config::Config::from_file(&dir.join("config.toml")).ok()?;
     let n: usize = cfg.species.iter().map(|s| s.count).sum();
-    let text = std::fs::read_to_string(dir.join("energy.csv")).ok()?;
+    let table = CsvTable::read_rows(&dir.join("energy.csv")).ok()?;
     let (mut t, mut ke) = (Vec::new(), Vec::new());
-    for l in text.lines().filter(|l| !l.starts_with('#')) {
-        let f: Vec<&str> = l.split(',').collect();
-        if let (Some(a), Some(b)) = (f.get(1), f.get(2)) {
-            if let (Ok(a), Ok(b)) = (a.trim().parse::<f64>(), b.trim().parse::<f64>()) {
-                t.push(a);
-                ke.push(b);
-            }
+    for r in 0..table.rows.len() {
+        let (a, b) = (table.number(r, 1), table.number(r, 2));
+        if a.is_finite() && b.is_finite() {
+            t.push(a);
+            ke.push(b);
         }
     }
     crate::analysis::flow_state::arrest_time(&t, &ke, None, n, &Default::default())
@@ -421,8 +419,9 @@ fn cell(v: Option<f64>) -> String {
     v.filter(|x| x.is_finite()).map(fmt_num).unwrap_or_default()
 }
 
+/// A text cell as is: the CSV writer quotes it where it needs to.
 fn text_cell(s: &str) -> String {
-    crate::analysis::common::csv_cell(s)
+    s.to_string()
 }
 
 /// The header of `collect.csv` (units in brackets).
@@ -432,8 +431,7 @@ Pe [-],Pe_err [-],mid_slope [1/d],mid_slope_err [1/d],mu [-],mu_err [-],phi [-],
 
 /// `collect.csv`: [`CSV_HEADER`] then one line per row; missing values are empty cells.
 pub fn csv_text(rows: &[CollectRow]) -> String {
-    let mut s = String::from(CSV_HEADER);
-    s.push('\n');
+    let mut records: Vec<Vec<String>> = vec![CSV_HEADER.split(',').map(String::from).collect()];
     for r in rows {
         let mut c = vec![
             text_cell(&r.label),
@@ -464,10 +462,9 @@ pub fn csv_text(rows: &[CollectRow]) -> String {
             ve(&mut c, v);
         }
         c.push(text_cell(r.arrested.as_deref().unwrap_or("")));
-        s.push_str(&c.join(","));
-        s.push('\n');
+        records.push(c);
     }
-    s
+    crate::analysis::common::csv_text(&records)
 }
 
 fn out_err(p: &Path, e: impl std::fmt::Display) -> CollectError {

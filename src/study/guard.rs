@@ -228,6 +228,8 @@ impl FlowGuard {
         if let Some(out) = self.csv.as_mut() {
             // shortest round-trip text: a resumed guard reads back the very same values
             let row: Vec<String> = v.iter().map(|x| format!("{x:e}")).collect();
+            // a journal of numbers only (nothing to quote), written and cut back line by line
+            // for crash recovery, so by hand rather than through the `csv` crate's writer
             let _ = writeln!(out, "{},{t:e},{}", f.step, row.join(","));
         }
         if self.check(t, &v) {

@@ -340,12 +340,14 @@ pub fn recorded_stages(base: &Config, stages: &[Stage], dir: &Path) -> Vec<Stage
         if !sdir.join("trajectory.mcap").exists() {
             break;
         }
-        let last_row = std::fs::read_to_string(sdir.join("energy.csv"))
+        let last_row = crate::analysis::common::CsvTable::read_rows(&sdir.join("energy.csv"))
             .ok()
             .and_then(|t| {
-                let l = t.lines().rev().find(|l| !l.starts_with('#'))?.to_string();
-                let f: Vec<f64> = l.split(',').filter_map(|v| v.trim().parse().ok()).collect();
-                (f.len() >= 3).then(|| (f[0] as u64, f[1], f[2]))
+                let r = t.rows.len().checked_sub(1)?;
+                let f = [t.number(r, 0), t.number(r, 1), t.number(r, 2)];
+                f.iter()
+                    .all(|v| v.is_finite())
+                    .then(|| (f[0] as u64, f[1], f[2]))
             });
         let mut status = RunStatus::read(&sdir).unwrap_or(RunStatus {
             final_step: 0,

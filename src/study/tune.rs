@@ -524,36 +524,23 @@ pub fn trial_config(base: &Config, s: &TuneSettings, k: usize, angle_deg: f64) -
     cfg
 }
 
-/// Reads a profiles.csv: slab centres and the named columns (header cells "name [unit]").
+/// Reads a profiles.csv: slab centres and the named columns (header cells "name [unit]"; the
+/// `csv` crate reads a quoted cell with commas as one cell).
 fn read_csv_columns(path: &Path, names: &[&str]) -> Result<(Vec<f64>, Vec<Vec<f64>>), String> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
-    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
-    let head: Vec<&str> = lines
-        .next()
-        .ok_or_else(|| format!("{}: empty", path.display()))?
-        .split(',')
-        .map(|h| h.split(" [").next().unwrap_or("").trim())
-        .collect();
+    let table = crate::analysis::common::CsvTable::read(path)?;
     let col = |n: &str| {
-        head.iter()
-            .position(|h| *h == n)
+        table
+            .column(n)
             .ok_or_else(|| format!("{}: no column {n}", path.display()))
     };
     let cy = col("y_mid")?;
     let idx: Vec<usize> = names.iter().map(|n| col(n)).collect::<Result<_, _>>()?;
-    let (mut y, mut cols) = (Vec::new(), vec![Vec::new(); names.len()]);
-    for l in lines.filter(|l| !l.trim().is_empty()) {
-        let v: Vec<f64> = l
-            .split(',')
-            .map(|x| x.trim().parse().unwrap_or(f64::NAN))
-            .collect();
-        let get = |i: usize| v.get(i).copied().unwrap_or(f64::NAN);
-        y.push(get(cy));
-        for (c, &i) in cols.iter_mut().zip(&idx) {
-            c.push(get(i));
-        }
-    }
+    let rows = 0..table.rows.len();
+    let y = rows.clone().map(|r| table.number(r, cy)).collect();
+    let cols = idx
+        .iter()
+        .map(|&i| rows.clone().map(|r| table.number(r, i)).collect())
+        .collect();
     Ok((y, cols))
 }
 
