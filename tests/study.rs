@@ -317,3 +317,42 @@ fn study_end_to_end_states_and_resume() {
         .to_string()
         .contains("another study"));
 }
+
+/// A long run carried to another machine without its early recording (`tools/longrun.sh`
+/// keeps the checkpoint and the journals, not the GBs of frames): resumed there, its report's
+/// centroid series still starts at t = 0, from the flow guard's journal, with the same centroids
+/// as the uninterrupted run, and says where the recording starts.
+#[test]
+fn a_run_resumed_without_its_early_recording_keeps_its_centroid_series() {
+    let dir = tempfile::tempdir().unwrap();
+    let only_dynamics = |out: &Path| {
+        let mut o = tiny(out);
+        o.parts.steady = false;
+        o
+    };
+    let a = dir.path().join("a");
+    run_study(&only_dynamics(&a), &StageControl::default()).unwrap();
+    let c = dir.path().join("c");
+    let stop = StageControl {
+        stop_after: Some(25_000),
+        ..Default::default()
+    };
+    assert!(run_study(&only_dynamics(&c), &stop).is_err(), "interrupted");
+    let stage = c.join("graded/01-graded-dynamics");
+    std::fs::remove_file(stage.join("trajectory.mcap")).unwrap();
+    run_study(&only_dynamics(&c), &StageControl::default()).unwrap();
+    let table = |d: &Path| {
+        granflow::analysis::common::CsvTable::read(&d.join("report/dynamics_centroids.csv"))
+            .unwrap()
+    };
+    let (ta, tc) = (table(&a), table(&c));
+    assert_eq!(ta.rows.len(), tc.rows.len(), "the same points");
+    for name in ["t", "kinetic_energy", "yG_A", "yG_B"] {
+        let (ia, ic) = (ta.column(name).unwrap(), tc.column(name).unwrap());
+        for r in 0..ta.rows.len() {
+            assert_eq!(ta.number(r, ia), tc.number(r, ic), "{name} row {r}");
+        }
+    }
+    let json = std::fs::read_to_string(c.join("report/dynamics_centroids.json")).unwrap();
+    assert!(json.contains("come from the flow-state journal"), "{json}");
+}

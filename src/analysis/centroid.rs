@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::common::{self, layer_thickness, Column, RunInfo, SlabAccumulator};
+use super::common::{self, layer_thickness, Column, CsvTable, RunInfo, SlabAccumulator};
 use super::fit::{self, CentroidFit};
 use super::settings::{AnalysisConfig, SteadyConfig};
 use crate::plot::{self, Series};
@@ -340,6 +340,60 @@ struct State {
     /// Centroid of all mobile bodies [d].
     y_all: Vec<f64>,
     steady: SteadyState,
+    /// Leading entries taken from `centroid.prefix` rather than from frames.
+    prefix_rows: usize,
+}
+
+impl State {
+    /// The rows of the flow-state journal at `path` from before `t_first` (the first replayed
+    /// frame), as frames of centroids and kinetic energy only; `cnt` is the bodies per species
+    /// (the same in every frame), which weights the all-bodies centroid.
+    fn push_prefix(&mut self, path: &Path, t_first: f64, cnt: &[u64]) -> Result<(), ConsumerError> {
+        let bad =
+            |m: String| ConsumerError::Invalid(format!("centroid.prefix {}: {m}", path.display()));
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let names: Vec<String> = text
+            .lines()
+            .next()
+            .and_then(|l| l.strip_prefix('#'))
+            .ok_or_else(|| bad("no header line".into()))?
+            .split(',')
+            .map(|h| h.split(" [").next().unwrap_or("").trim().to_string())
+            .collect();
+        let col = |n: &str| {
+            names
+                .iter()
+                .position(|h| h == n)
+                .ok_or_else(|| bad(format!("no column {n}")))
+        };
+        let (ct, cke) = (col("time")?, col("kinetic_energy")?);
+        let cy: Vec<usize> = self
+            .info
+            .species
+            .iter()
+            .map(|sp| col(&format!("yG_{}", sp.letter)))
+            .collect::<Result<_, _>>()?;
+        let rows = CsvTable::parse_rows(&text).map_err(bad)?;
+        let n_all: u64 = cnt.iter().sum();
+        for r in 0..rows.rows.len() {
+            let t = rows.number(r, ct);
+            if !(t < t_first) {
+                continue;
+            }
+            let yg: Vec<f64> = cy.iter().map(|&c| rows.number(r, c)).collect();
+            let ke = rows.number(r, cke);
+            let y_all = yg.iter().zip(cnt).map(|(y, &n)| y * n as f64).sum::<f64>() / n_all as f64;
+            self.time.push(t);
+            self.ke.push(ke);
+            self.y_all.push(y_all);
+            for (s, y) in yg.iter().enumerate() {
+                self.yg[s].push(*y);
+            }
+            self.steady.push(t, ke, yg[0]);
+            self.prefix_rows += 1;
+        }
+        Ok(())
+    }
 }
 
 /// The centroid consumer (name "centroids"); see the [module documentation](self).
@@ -397,6 +451,21 @@ impl CentroidConsumer {
                 )
             }
         };
+        if st.prefix_rows > 0 {
+            notes.push(format!(
+                "the first {} points (t = {:.1} to {:.1}) come from the flow-state journal {} \
+                 (centroids and kinetic energy only): the recording starts at t = {:.1}; delta \
+                 is measured from the recorded frames",
+                st.prefix_rows,
+                st.time[0],
+                st.time[st.prefix_rows - 1],
+                cfg.centroid
+                    .prefix
+                    .as_ref()
+                    .map_or(String::new(), |p| p.display().to_string()),
+                st.time.get(st.prefix_rows).copied().unwrap_or(f64::NAN)
+            ));
+        }
         let mut fit_from = cfg.centroid.fit_from;
         if cfg.centroid.fit_after_collapse {
             if let Some(t) = collapse_end(&st.time, &st.y_all, delta, st.info.g) {
@@ -587,11 +656,13 @@ impl Consumer for CentroidConsumer {
             yg: vec![Vec::new(); ns],
             y_all: Vec::new(),
             steady: SteadyState::from_config(&self.cfg.steady),
+            prefix_rows: 0,
         });
         Ok(())
     }
 
     fn message(&mut self, msg: &Message) -> Result<(), ConsumerError> {
+        let prefix = self.cfg.centroid.prefix.clone();
         let st = self
             .state
             .as_mut()
@@ -607,6 +678,11 @@ impl Consumer for CentroidConsumer {
             let s = st.info.species_index(f.species[k])?;
             sum[s] += f.position[3 * k + 1];
             cnt[s] += 1;
+        }
+        if st.time.is_empty() {
+            if let Some(path) = prefix {
+                st.push_prefix(&path, f.time, &cnt)?;
+            }
         }
         st.time.push(f.time);
         st.ke.push(f.kinetic_energy);

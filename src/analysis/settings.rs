@@ -235,6 +235,12 @@ pub struct CentroidConfig {
     /// guard found the layer arrested: a fit never uses a static pile). Default: none, to the end.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fit_until: Option<f64>,
+    /// A flow-state journal (`flow_state.csv` of a guarded stage: step, time, kinetic energy,
+    /// v_x, δ, then y_G of each species) whose rows before the first replayed frame start the
+    /// series: for a long run whose early recording was not kept (`tools/longrun.sh`), the
+    /// centroid fit still starts at t = 0. Default: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub prefix: Option<std::path::PathBuf>,
 }
 
 /// `[steady]`: the steady-state detector ([`super::centroid::SteadyState`]).

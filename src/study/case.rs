@@ -344,8 +344,21 @@ fn analyse_into(outcome: &StageOutcome, cfg: &Config, sub: &str) -> Result<PathB
     if dir.exists() {
         std::fs::remove_dir_all(&dir).map_err(|e| io_err(&dir, e))?;
     }
+    let mut cfg = cfg.clone();
+    let journal = outcome.dir.join("flow_state.csv");
+    if !outcome.dir.join("trajectory.mcap").exists() && journal.exists() {
+        // a long run whose early recording was not carried over: its flow guard's journal
+        // starts the centroid series
+        cfg.analysis.centroid.prefix = Some(journal);
+    }
     let consumers = crate::analysis::settings::build_consumers(&cfg.analysis, &dir);
     let (paths, from) = &outcome.recordings;
+    if !paths.first().is_some_and(|p| p.exists()) {
+        return Err(StudyError::Analysis {
+            stage: outcome.name.clone(),
+            msg: format!("no recording in {}", outcome.dir.display()),
+        });
+    }
     crate::record::replay_segments(paths, from, consumers).map_err(|e| StudyError::Analysis {
         stage: outcome.name.clone(),
         msg: e.to_string(),

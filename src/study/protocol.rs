@@ -326,7 +326,18 @@ pub fn recording_segments(dir: &Path) -> (Vec<PathBuf>, Vec<u64>) {
         from.iter()
             .map(|s| dir.join(format!("trajectory-from-{s}.mcap"))),
     );
+    if !paths[0].exists() && !from.is_empty() {
+        // the early segments of a long run carried to another machine without its recording
+        // (`tools/longrun.sh`): the analyses start at the first segment kept
+        paths.remove(0);
+        from.remove(0);
+    }
     (paths, from)
+}
+
+/// Whether a stage directory holds a recording (its first segment, or a later one only).
+fn has_recording(dir: &Path) -> bool {
+    recording_segments(dir).0.iter().any(|p| p.exists())
 }
 
 /// The stages of `stages` in `dir` that have a recording, in order, as they stand (complete,
@@ -337,7 +348,7 @@ pub fn recorded_stages(base: &Config, stages: &[Stage], dir: &Path) -> Vec<Stage
     let mut out = Vec::new();
     for (k, stage) in stages.iter().enumerate() {
         let sdir = stage_dir(dir, k, stage);
-        if !sdir.join("trajectory.mcap").exists() {
+        if !has_recording(&sdir) {
             break;
         }
         let last_row = crate::analysis::common::CsvTable::read_rows(&sdir.join("energy.csv"))
