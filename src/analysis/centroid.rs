@@ -377,7 +377,7 @@ impl State {
         let n_all: u64 = cnt.iter().sum();
         for r in 0..rows.rows.len() {
             let t = rows.number(r, ct);
-            if !(t < t_first) {
+            if t.is_nan() || t >= t_first {
                 continue;
             }
             let yg: Vec<f64> = cy.iter().map(|&c| rows.number(r, c)).collect();
