@@ -35,6 +35,13 @@ pub struct Species {
     pub template: ClumpTemplate,
 }
 
+/// The symmetry axis of a body whose other two principal moments are equal, if any (the
+/// integrator then rotates it as a free symmetric top).
+pub fn symmetry_axis(inertia: &V3) -> Option<usize> {
+    let eq = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs());
+    (0..3).find(|&k| eq(inertia[(k + 1) % 3], inertia[(k + 2) % 3]))
+}
+
 /// The clump template of a configured species.
 pub fn template_of(s: &SpeciesConfig) -> ClumpTemplate {
     match s.shape {
@@ -90,7 +97,7 @@ impl Species {
             symmetry_axis: if spherical {
                 None
             } else {
-                crate::integrate::symmetry_axis(&inertia)
+                symmetry_axis(&inertia)
             },
             offsets,
             radii,

@@ -83,12 +83,6 @@ pub fn symmetric_top_rotation(q: [f64; 4], l: V3, inv_inertia: &V3, k: usize, h:
     vec3::qrenormalize(vec3::qmul(vec3::qmul(ql, q), qb))
 }
 
-/// The symmetry axis of a body whose other two principal moments are equal, if any.
-pub fn symmetry_axis(inertia: &V3) -> Option<usize> {
-    let eq = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs());
-    (0..3).find(|&k| eq(inertia[(k + 1) % 3], inertia[(k + 2) % 3]))
-}
-
 /// Half kick of one body: v += ½ dt F/m, L += ½ dt T (velocity Verlet).
 #[inline(always)]
 fn half_kick(s: &Species, dt: f64, v: &mut V3, l: &mut V3, f: &V3, t: &V3) {

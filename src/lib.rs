@@ -3,6 +3,24 @@
 //!
 //! Data flows one way: [`config`] → [`chute`]/[`state`] → [`solver`] → stream → consumers → files.
 //! Units: length d, mass m, time √(d/g), force mg.
+//!
+//! # Dependency rule
+//! The top-level modules form layers; a module imports only from its own layer or lower ones,
+//! and there is no import cycle (`tests/architecture.rs` reads the `crate::…` paths of `src/`
+//! and fails on either):
+//!
+//! | layer | modules |
+//! |---|---|
+//! | core | `vec3`, `rng`, `shape`, `proto`, `plot`, `lammps_data`, `team`, `progress` |
+//! | schema | `config` (serde structs and their own ranges; depends on nothing of the crate) |
+//! | geometry | `body` (species, mass properties) |
+//! | engine | `state`, `neighbor`, `contact`, `integrate`, `dumbbell_lanes`, `fused`, `solver` |
+//! | setup | `chute` (base, lattice, pour, cache), `checkpoint`, `validate` (the checks of a configuration that need bodies, law and lattice), `run` |
+//! | stream | `stream` (frames, hub), `record` (MCAP writer and reader) |
+//! | analysis | `analysis` (estimators and consumers) |
+//! | publish | `publish` (the solver's frames to the consumers) |
+//! | study | `bench`, `study` (protocols, study, sweep, tune, collect) |
+//! | app | `fuzzing` (readers' entry points); the commands are `main.rs` |
 
 // Every unsafe operation sits in its own `unsafe` block with a `SAFETY:` comment, also inside
 // `unsafe fn`s.
@@ -36,4 +54,5 @@ pub mod state;
 pub mod stream;
 pub mod study;
 pub mod team;
+pub mod validate;
 pub mod vec3;

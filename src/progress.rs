@@ -79,7 +79,7 @@ impl Progress {
                     "granflow: step {step} of {} ({:.1} %), t = {}, {body_rate}, ETA {}, KE {:.4e}",
                     self.total,
                     100.0 * step as f64 / self.total.max(1) as f64,
-                    crate::run::fmt_time(time),
+                    fmt_time(time),
                     format_duration(left),
                     kinetic_energy()
                 );
@@ -120,6 +120,14 @@ pub fn format_duration(s: f64) -> String {
         (0, m, sec) => format!("{m}m {sec:02}s"),
         (h, m, _) => format!("{h}h {m:02}m"),
     }
+}
+
+/// A time for people: at most 6 significant digits, no float noise ("7.84", not
+/// "7.840000000000001").
+pub fn fmt_time(t: f64) -> String {
+    let s = format!("{t:.6}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    s.to_string()
 }
 
 #[cfg(test)]

@@ -208,13 +208,7 @@ pub fn prepare_out(out: &Path, resume: bool) -> Result<(), RunError> {
     std::fs::create_dir_all(out).map_err(|e| out_err(out, e))
 }
 
-/// A time for people: at most 6 significant digits, no float noise ("7.84", not
-/// "7.840000000000001").
-pub fn fmt_time(t: f64) -> String {
-    let s = format!("{t:.6}");
-    let s = s.trim_end_matches('0').trim_end_matches('.');
-    s.to_string()
-}
+pub use crate::progress::fmt_time;
 
 /// The run's own `config.toml` must be the configuration of its checkpoint: an edited copy in
 /// either place is refused, with the first differing line.

@@ -5,6 +5,7 @@
 mod common;
 
 mod analysis_stream;
+mod architecture;
 mod base_cache;
 mod chute_flow;
 mod config_errors;

@@ -1335,9 +1335,9 @@ impl fmt::Display for Info {
             (Some((s0, s1)), Some((t0, t1))) => writeln!(
                 f,
                 "duration:    {} tau (t = {} .. {}, steps {s0} .. {s1}; {} frames; dt = {}, sample every {} steps)",
-                crate::run::fmt_time(self.duration),
-                crate::run::fmt_time(t0),
-                crate::run::fmt_time(t1),
+                crate::progress::fmt_time(self.duration),
+                crate::progress::fmt_time(t0),
+                crate::progress::fmt_time(t1),
                 self.frames,
                 self.dt,
                 self.sample_every

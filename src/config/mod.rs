@@ -5,6 +5,8 @@
 //! Units throughout: length d (unit-sphere diameter), mass m (unit-sphere mass), time √(d/g),
 //! force mg.
 
+pub mod analysis;
+
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -28,7 +30,7 @@ pub enum ConfigError {
     Invalid(String),
 }
 
-fn range_err(field: &str, value: impl std::fmt::Display, allowed: &str) -> ConfigError {
+pub(crate) fn range_err(field: &str, value: impl std::fmt::Display, allowed: &str) -> ConfigError {
     ConfigError::Range {
         field: field.to_string(),
         value: value.to_string(),
@@ -384,7 +386,7 @@ pub struct Config {
     pub record: RecordConfig,
     /// `[analysis]`: the measurement consumers (see `src/analysis/settings.rs`).
     #[serde(default)]
-    pub analysis: crate::analysis::settings::AnalysisConfig,
+    pub analysis: analysis::AnalysisConfig,
     #[serde(default = "default_species")]
     pub species: Vec<SpeciesConfig>,
 }
@@ -474,19 +476,11 @@ impl Config {
         (self.run.duration / self.run.dt).round() as u64
     }
 
-    /// Check every field's range, and that a data file it needs exists. The message names the
-    /// field and the allowed range.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        self.validate_with(true)
-    }
-
-    /// [`Config::validate`] without the data-file check: for a resumed run, which reads its
-    /// state from the checkpoint, not from the data file (which may have moved since).
-    pub fn validate_resumed(&self) -> Result<(), ConfigError> {
-        self.validate_with(false)
-    }
-
-    fn validate_with(&self, files: bool) -> Result<(), ConfigError> {
+    /// The range of every field on its own, and that a data file it needs exists (if `files`):
+    /// the schema's part of [`Config::validate`] (in `crate::validate`, which adds the checks
+    /// that need the bodies, the contact law and the lattice). The message names the field and
+    /// the allowed range.
+    pub(crate) fn check_ranges(&self, files: bool) -> Result<(), ConfigError> {
         let r = &self.run;
         pos("run.dt", r.dt)?;
         if !(r.duration.is_finite() && r.duration >= 0.0) {
@@ -517,7 +511,7 @@ impl Config {
             ));
         }
         self.analysis.validate().map_err(|e| match e {
-            crate::analysis::settings::AnalysisConfigError::Range {
+            analysis::AnalysisConfigError::Range {
                 field,
                 value,
                 allowed,
@@ -642,7 +636,6 @@ impl Config {
         if self.species.len() > 255 {
             return Err(range_err("species", self.species.len(), "1 to 255 species"));
         }
-        let mut max_extent: f64 = ch.base_diameter * ch.base_lambda;
         for (k, s) in self.species.iter().enumerate() {
             let f = |name: &str| format!("species[{k}].{name}");
             let name = s.name.trim();
@@ -697,25 +690,6 @@ impl Config {
                     )?;
                 }
             }
-            let template = crate::body::template_of(s);
-            template
-                .validate()
-                .map_err(|e| ConfigError::Invalid(format!("species[{k}] (`{}`): {e}", s.name)))?;
-            max_extent = max_extent.max(2.0 * template.max_extent());
-        }
-        // The box must hold a body and keep periodic images unique: L >= 3 (largest pair cutoff).
-        let cutoff = max_extent + self.neighbor.skin;
-        let min_l = 3.0 * cutoff;
-        for (name, l) in [("chute.lx", ch.lx), ("chute.lz", ch.lz)] {
-            if !(l.is_finite() && l >= min_l && l <= MAX_SIDE) {
-                return Err(range_err(
-                    name,
-                    l,
-                    &format!(
-                        "[{min_l:.3}, {MAX_SIDE}] d (at least 3 x the largest body size + skin)"
-                    ),
-                ));
-            }
         }
         if ch.lx * ch.lz > MAX_AREA {
             return Err(range_err(
@@ -732,43 +706,12 @@ impl Config {
                 "no bodies: every [[species]] has count = 0".into(),
             ));
         }
-        // the time step against the shortest binary contact, and the lattice against the box
-        let species = crate::chute::species_of(self, self.chute.base_diameter)
-            .map_err(|e| ConfigError::Invalid(e.to_string()))?;
-        let tc = crate::contact::DampingTable::new(&species, &self.contact).min_contact_time;
-        if r.dt > tc / 10.0 {
-            return Err(range_err(
-                "run.dt",
-                r.dt,
-                &format!(
-                    "(0, {:.3e}] (t_c/10, with the shortest contact time t_c = {tc:.3e})",
-                    tc / 10.0
-                ),
-            ));
-        }
-        if i.mode == InitMode::Lattice {
-            let lat = crate::chute::lattice(self, &species, crate::chute::base_top_bound(self))
-                .map_err(|e| ConfigError::Invalid(e.to_string()))?;
-            let total: usize = self.species.iter().map(|s| s.count).sum();
-            let layers = total.div_ceil(lat.nx * lat.nz).max(1);
-            let top = lat.y0 + (layers - 1) as f64 * lat.a;
-            if ch.escape_height <= top + lat.a {
-                return Err(range_err(
-                    "chute.escape_height",
-                    ch.escape_height,
-                    &format!(
-                        "above {:.2} (the starting lattice reaches y = {top:.2})",
-                        top + lat.a
-                    ),
-                ));
-            }
-        }
         Ok(())
     }
 }
 
 /// The longest box side [d] and the largest box area [d²] (4 × 10⁷ bodies at the paper's depth).
-const MAX_SIDE: f64 = 1e4;
+pub(crate) const MAX_SIDE: f64 = 1e4;
 const MAX_AREA: f64 = 1e6;
 /// The most bodies of one species.
 const MAX_BODIES: usize = 100_000_000;
