@@ -662,7 +662,6 @@ impl Consumer for CentroidConsumer {
     }
 
     fn message(&mut self, msg: &Message) -> Result<(), ConsumerError> {
-        let prefix = self.cfg.centroid.prefix.clone();
         let st = self
             .state
             .as_mut()
@@ -680,8 +679,8 @@ impl Consumer for CentroidConsumer {
             cnt[s] += 1;
         }
         if st.time.is_empty() {
-            if let Some(path) = prefix {
-                st.push_prefix(&path, f.time, &cnt)?;
+            if let Some(path) = self.cfg.centroid.prefix.as_deref() {
+                st.push_prefix(path, f.time, &cnt)?;
             }
         }
         st.time.push(f.time);

@@ -1380,17 +1380,36 @@ pub struct CsvTable {
 impl CsvTable {
     /// Parses CSV text with the `csv` crate (quoted cells with commas read as one cell).
     pub fn parse(text: &str) -> Result<CsvTable, String> {
+        CsvTable::parse_with(text, true)
+    }
+
+    /// Parses CSV text with no header row (a `#` comment line may stand for one).
+    pub fn parse_rows(text: &str) -> Result<CsvTable, String> {
+        CsvTable::parse_with(text, false)
+    }
+
+    /// Reads and parses a file; the message names it.
+    pub fn read(path: &Path) -> Result<CsvTable, String> {
+        CsvTable::read_with(path, true)
+    }
+
+    /// [`CsvTable::parse_rows`] of a file; the message names it.
+    pub fn read_rows(path: &Path) -> Result<CsvTable, String> {
+        CsvTable::read_with(path, false)
+    }
+
+    fn parse_with(text: &str, has_header: bool) -> Result<CsvTable, String> {
         let mut r = csv::ReaderBuilder::new()
             .comment(Some(b'#'))
             .flexible(true)
-            .has_headers(true)
+            .has_headers(has_header)
             .from_reader(text.as_bytes());
-        let header = r
-            .headers()
-            .map_err(|e| e.to_string())?
-            .iter()
-            .map(String::from)
-            .collect();
+        let header = if has_header {
+            let h = r.headers().map_err(|e| e.to_string())?;
+            h.iter().map(String::from).collect()
+        } else {
+            Vec::new()
+        };
         let rows = r
             .records()
             .map(|rec| rec.map(|r| r.iter().map(String::from).collect()))
@@ -1399,36 +1418,10 @@ impl CsvTable {
         Ok(CsvTable { header, rows })
     }
 
-    /// Parses CSV text with no header row (a `#` comment line may stand for one).
-    pub fn parse_rows(text: &str) -> Result<CsvTable, String> {
-        let mut r = csv::ReaderBuilder::new()
-            .comment(Some(b'#'))
-            .flexible(true)
-            .has_headers(false)
-            .from_reader(text.as_bytes());
-        let rows = r
-            .records()
-            .map(|rec| rec.map(|r| r.iter().map(String::from).collect()))
-            .collect::<Result<_, _>>()
-            .map_err(|e| e.to_string())?;
-        Ok(CsvTable {
-            header: Vec::new(),
-            rows,
-        })
-    }
-
-    /// [`CsvTable::parse_rows`] of a file; the message names it.
-    pub fn read_rows(path: &Path) -> Result<CsvTable, String> {
+    fn read_with(path: &Path, has_header: bool) -> Result<CsvTable, String> {
         let text =
             fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
-        CsvTable::parse_rows(&text).map_err(|e| format!("{}: {e}", path.display()))
-    }
-
-    /// Reads and parses a file; the message names it.
-    pub fn read(path: &Path) -> Result<CsvTable, String> {
-        let text =
-            fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
-        CsvTable::parse(&text).map_err(|e| format!("{}: {e}", path.display()))
+        CsvTable::parse_with(&text, has_header).map_err(|e| format!("{}: {e}", path.display()))
     }
 
     /// The index of the column whose header, less its ` [unit]`, is `name`.
@@ -1446,15 +1439,6 @@ impl CsvTable {
             .and_then(|v| v.trim().parse().ok())
             .unwrap_or(f64::NAN)
     }
-}
-
-/// A CSV cell, quoted if it holds a comma, quote or newline (as the `csv` crate quotes it).
-pub fn csv_cell(s: &str) -> String {
-    if s.is_empty() {
-        return String::new();
-    }
-    let t = csv_text(&[vec![s.to_string()]]);
-    t.strip_suffix('\n').unwrap_or(&t).to_string()
 }
 
 /// Writes text, creating the parent directory.
@@ -1637,8 +1621,7 @@ mod tests {
         assert_eq!(fmt_num(1e-7), "1e-7");
         assert_eq!(fmt_num(f64::NAN), "NaN");
         assert_eq!(fmt_num(0.0), "0");
-        assert_eq!(csv_cell("a,b"), "\"a,b\"");
-        assert_eq!(csv_cell(""), "");
+        assert_eq!(csv_text(&[vec!["a,b".into(), String::new()]]), "\"a,b\",\n");
     }
 
     /// A header cell with a comma is quoted by the writer and read back as one cell, so the
