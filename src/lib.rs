@@ -1,26 +1,30 @@
 //! granflow: discrete-element simulation of dense granular flows of spheres and rigid clumps
 //! (dumbbells) down a rough, periodic inclined plane, after Mandal & Khakhar.
 //!
-//! Data flows one way: [`config`] → [`chute`]/[`state`] → [`solver`] → stream → consumers → files.
+//! Data flows one way: [`config`] → [`setup`] (chute, starting state) → [`engine`] (the solver)
+//! → [`runner`] (step loop, frames) → [`stream`] → consumers ([`record`], [`analysis`]) → files.
 //! Units: length d, mass m, time √(d/g), force mg.
 //!
 //! # Dependency rule
-//! The top-level modules form layers; a module imports only from its own layer or lower ones,
-//! and there is no import cycle (`tests/architecture.rs` reads the `crate::…` paths of `src/`
-//! and fails on either):
+//! Each folder of `src/` is one layer. A module imports only from its own layer or lower ones,
+//! and no two modules import each other, directly or through others (`tests/architecture.rs`
+//! reads the `crate::…` paths of `src/` and fails on either, or on a source outside the
+//! folders). Lowest first:
 //!
-//! | layer | modules |
+//! | layer | what it holds |
 //! |---|---|
-//! | core | `vec3`, `rng`, `shape`, `proto`, `plot`, `lammps_data`, `team`, `progress` |
-//! | schema | `config` (serde structs and their own ranges; depends on nothing of the crate) |
-//! | geometry | `body` (species, mass properties) |
-//! | engine | `state`, `neighbor`, `contact`, `integrate`, `dumbbell_lanes`, `fused`, `solver` |
-//! | setup | `chute` (base, lattice, pour, cache), `checkpoint`, `validate` (the checks of a configuration that need bodies, law and lattice), `run` |
-//! | stream | `stream` (frames, hub), `record` (MCAP writer and reader) |
-//! | analysis | `analysis` (estimators and consumers) |
-//! | publish | `publish` (the solver's frames to the consumers) |
-//! | study | `bench`, `study` (protocols, study, sweep, tune, collect) |
-//! | app | `fuzzing` (readers' entry points); the commands are `main.rs` |
+//! | [`support`] | `vec3`, `rng`, `team` (worker threads), `progress` |
+//! | [`config`] | the serde schema of a run and its own ranges (a leaf) |
+//! | [`geometry`] | `shape` (clump templates, exact mass properties), `body` (species) |
+//! | [`engine`] | `state`, `neighbor`, `contact` (law, history, kernels), `integrate`, `solver` (with the fused and dumbbell-lane paths) |
+//! | [`setup`] | `chute` (base, lattice, pour, base cache), `lammps_data`, `checkpoint`, `validate` (the checks of a configuration that need bodies, law and lattice) |
+//! | [`stream`] | `proto` (the recording schema), the frame hub and its consumers' trait |
+//! | [`record`] | the MCAP writer, reader and Foxglove scene |
+//! | [`report`] | `plot` (SVG) |
+//! | [`analysis`] | estimators and consumers |
+//! | [`runner`] | `run` (the step loop, checkpoints, clean stop), `publish` (header and frames to the consumers) |
+//! | [`study`] | the paper's cases: presets, protocols, study, sweep, tune, collect |
+//! | [`app`] | `bench` (the benchmark decks), `fuzzing` (readers' entry points); the commands are `main.rs` |
 
 // Every unsafe operation sits in its own `unsafe` block with a `SAFETY:` comment, also inside
 // `unsafe fn`s.
@@ -28,31 +32,14 @@
 #![deny(clippy::undocumented_unsafe_blocks)]
 
 pub mod analysis;
-pub mod bench;
-pub mod body;
-pub mod checkpoint;
-pub mod chute;
+pub mod app;
 pub mod config;
-pub mod contact;
-mod dumbbell_lanes;
-mod fused;
-#[doc(hidden)]
-pub mod fuzzing;
-pub mod integrate;
-pub mod lammps_data;
-pub mod neighbor;
-pub mod plot;
-pub mod progress;
-pub mod proto;
-pub mod publish;
+pub mod engine;
+pub mod geometry;
 pub mod record;
-pub mod rng;
-pub mod run;
-pub mod shape;
-pub mod solver;
-pub mod state;
+pub mod report;
+pub mod runner;
+pub mod setup;
 pub mod stream;
 pub mod study;
-pub mod team;
-pub mod validate;
-pub mod vec3;
+pub mod support;

@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use granflow::config::Config;
-use granflow::run::{self, RunOptions};
+use granflow::runner::run::{self, RunOptions};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -317,9 +317,9 @@ fn exit_code(e: &anyhow::Error) -> u8 {
     });
     let bad_input = e.chain().any(|c| {
         c.is::<granflow::config::ConfigError>()
-            || c.is::<granflow::checkpoint::CheckpointError>()
+            || c.is::<granflow::setup::checkpoint::CheckpointError>()
             || c.is::<granflow::record::RecordError>()
-            || c.downcast_ref::<granflow::run::RunError>()
+            || c.downcast_ref::<granflow::runner::run::RunError>()
                 .is_some_and(|r| r.is_bad_input())
             || c.downcast_ref::<ProtocolError>()
                 .is_some_and(|p| p.is_bad_input())
@@ -405,23 +405,25 @@ fn command(cli: Cli) -> Result<()> {
             eprintln!("granflow: writing to {}", out.display());
             if solver.cfg.record.enabled || record.is_some() {
                 let path = record.clone().unwrap_or_else(|| {
-                    granflow::publish::recording_path(&out, solver.step_count())
+                    granflow::runner::publish::recording_path(&out, solver.step_count())
                 });
                 eprintln!(
                     "granflow: recording to {} (about {:.1} MB)",
                     path.display(),
-                    granflow::publish::recording_estimate(&solver) as f64 / 1e6
+                    granflow::runner::publish::recording_estimate(&solver) as f64 / 1e6
                 );
             }
-            let consumers = granflow::publish::run_consumers_recording_to(
+            let consumers = granflow::runner::publish::run_consumers_recording_to(
                 &solver.cfg,
                 &out,
                 solver.step_count(),
                 record.as_deref(),
             );
-            let mut publisher =
-                granflow::publish::FramePublisher::new(consumers, solver.cfg.run.sample_every)
-                    .with_contacts(solver.cfg.record.contacts);
+            let mut publisher = granflow::runner::publish::FramePublisher::new(
+                consumers,
+                solver.cfg.run.sample_every,
+            )
+            .with_contacts(solver.cfg.record.contacts);
             let summary = run::run_solver(&mut solver, &opts, &mut publisher)?;
             for l in &summary.lines {
                 println!("{l}");
@@ -455,16 +457,23 @@ fn command(cli: Cli) -> Result<()> {
             skin,
             record,
         } => {
-            let data = granflow::bench::data_dir(data.as_deref(), &cache)?;
-            let mut solver = granflow::bench::deck_solver(&deck, &data, &cache, skin)?;
+            let data = granflow::app::bench::data_dir(data.as_deref(), &cache)?;
+            let mut solver = granflow::app::bench::deck_solver(&deck, &data, &cache, skin)?;
             let r = match &record {
-                None => granflow::bench::bench(&deck, &mut solver, warmup, steps, None)?,
+                None => granflow::app::bench::bench(&deck, &mut solver, warmup, steps, None)?,
                 Some(dir) => {
                     run::prepare_out(dir, false)?;
                     solver.cfg.run.sample_every = 100;
-                    let consumers = granflow::publish::run_consumers(&solver.cfg, dir, 0);
-                    let mut publisher = granflow::publish::FramePublisher::new(consumers, 100);
-                    granflow::bench::bench(&deck, &mut solver, warmup, steps, Some(&mut publisher))?
+                    let consumers = granflow::runner::publish::run_consumers(&solver.cfg, dir, 0);
+                    let mut publisher =
+                        granflow::runner::publish::FramePublisher::new(consumers, 100);
+                    granflow::app::bench::bench(
+                        &deck,
+                        &mut solver,
+                        warmup,
+                        steps,
+                        Some(&mut publisher),
+                    )?
                 }
             };
             eprintln!(
@@ -508,7 +517,7 @@ fn command(cli: Cli) -> Result<()> {
                 cfg.analysis = parsed.analysis;
             }
             drop(rec);
-            let consumers = granflow::publish::replay_consumers(&cfg, &out);
+            let consumers = granflow::runner::publish::replay_consumers(&cfg, &out);
             if paths.len() > 1 {
                 eprintln!(
                     "granflow: replaying {} segments of {}",
@@ -541,7 +550,7 @@ fn command(cli: Cli) -> Result<()> {
             println!("VV and SS numbers: option 1 of docs/physics.md §6 (the same total solid volume as EV, 6157.5 d^3).");
         }
         Cmd::Shapes => {
-            print!("{}", granflow::shape::shapes_report());
+            print!("{}", granflow::geometry::shape::shapes_report());
         }
         Cmd::Study {
             case,

@@ -4,8 +4,8 @@
 use crate::common;
 
 use granflow::config::{BaseKind, Config, SpeciesConfig};
-use granflow::publish::{replay_consumers, run_consumers, FramePublisher};
-use granflow::run::{make_solver, prepare_out, run_solver, RunOptions};
+use granflow::runner::publish::{replay_consumers, run_consumers, FramePublisher};
+use granflow::runner::run::{make_solver, prepare_out, run_solver, RunOptions};
 use std::collections::BTreeMap;
 use std::path::Path;
 

@@ -7,41 +7,10 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-/// The layers, lowest first (the same table as `src/lib.rs`).
-const LAYERS: &[(&str, &[&str])] = &[
-    (
-        "core",
-        &[
-            "vec3",
-            "rng",
-            "shape",
-            "proto",
-            "plot",
-            "lammps_data",
-            "team",
-            "progress",
-        ],
-    ),
-    ("schema", &["config"]),
-    ("geometry", &["body"]),
-    (
-        "engine",
-        &[
-            "state",
-            "neighbor",
-            "contact",
-            "integrate",
-            "dumbbell_lanes",
-            "fused",
-            "solver",
-        ],
-    ),
-    ("setup", &["chute", "checkpoint", "validate", "run"]),
-    ("stream", &["stream", "record"]),
-    ("analysis", &["analysis"]),
-    ("publish", &["publish"]),
-    ("study", &["bench", "study"]),
-    ("app", &["fuzzing"]),
+/// The layers, lowest first (the same table as `src/lib.rs`): each is one folder of `src/`.
+const LAYERS: &[&str] = &[
+    "support", "config", "geometry", "engine", "setup", "stream", "record", "report", "analysis",
+    "runner", "study", "app",
 ];
 
 /// Source text without comments and without `#[cfg(test)]` items (their braces matched).
@@ -89,58 +58,95 @@ fn production_code(text: &str) -> String {
     out
 }
 
-/// The top-level module each `crate::NAME` path of `code` names.
-fn imports(code: &str) -> BTreeSet<String> {
+/// A module: the layer folder and, inside it, the file or subfolder (empty for the folder's own
+/// `mod.rs` and for items it re-exports).
+type Module = (String, String);
+
+/// The modules that `code` names by `crate::FOLDER::NAME` paths; `NAME` counts only where it is
+/// one of `known` (the folder's files and subfolders).
+fn imports(code: &str, known: &BTreeSet<Module>) -> BTreeSet<Module> {
+    let ident = |s: &str| -> String {
+        s.chars()
+            .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+            .collect()
+    };
     let mut out = BTreeSet::new();
     let mut rest = code;
     while let Some(k) = rest.find("crate::") {
-        let name: String = rest[k + 7..]
-            .chars()
-            .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
-            .collect();
-        if !name.is_empty() {
-            out.insert(name);
-        }
         rest = &rest[k + 7..];
+        let folder = ident(rest);
+        if folder.is_empty() {
+            continue;
+        }
+        let after = &rest[folder.len()..];
+        let name = after.strip_prefix("::").map(ident).unwrap_or_default();
+        let m = (folder.clone(), name);
+        out.insert(if known.contains(&m) {
+            m
+        } else {
+            (folder, String::new())
+        });
     }
     out
 }
 
-/// Module → the modules it imports, from (path relative to `src/`, text) pairs.
-fn graph(files: &[(String, String)]) -> BTreeMap<String, BTreeSet<String>> {
-    let mut g: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+/// The module a source file (path relative to `src/`) belongs to; `None` for `lib.rs`/`main.rs`.
+fn module_of(rel: &str) -> Option<Module> {
+    let parts: Vec<&str> = rel.split('/').collect();
+    match parts.as_slice() {
+        [_] => None,
+        [folder, "mod.rs"] => Some((folder.to_string(), String::new())),
+        [folder, file, ..] => Some((folder.to_string(), file.trim_end_matches(".rs").to_string())),
+        [] => None,
+    }
+}
+
+/// Module → the modules it imports, from (path relative to `src/`, text) pairs. Top-level files
+/// other than `lib.rs` and `main.rs` are modules outside every folder, named by their file.
+fn graph(files: &[(String, String)]) -> BTreeMap<Module, BTreeSet<Module>> {
+    let of = |rel: &str| {
+        module_of(rel).or_else(|| {
+            let top = rel.trim_end_matches(".rs");
+            (top != "lib" && top != "main").then(|| (top.to_string(), String::new()))
+        })
+    };
+    let known: BTreeSet<Module> = files.iter().filter_map(|(r, _)| of(r)).collect();
+    let mut g: BTreeMap<Module, BTreeSet<Module>> = BTreeMap::new();
     for (rel, text) in files {
-        let top = rel
-            .split('/')
-            .next()
-            .unwrap()
-            .trim_end_matches(".rs")
-            .to_string();
-        if top == "lib" || top == "main" {
-            continue;
-        }
-        let deps = imports(&production_code(text));
-        let e = g.entry(top.clone()).or_default();
-        e.extend(deps.into_iter().filter(|d| *d != top));
+        let Some(m) = of(rel) else { continue };
+        let deps = imports(&production_code(text), &known);
+        let e = g.entry(m.clone()).or_default();
+        e.extend(deps.into_iter().filter(|d| *d != m));
     }
     g
 }
 
-/// Every breach of the rule in `g`: modules with no layer, imports from a higher layer, and
-/// import cycles.
-fn breaches(g: &BTreeMap<String, BTreeSet<String>>) -> Vec<String> {
-    let layer = |m: &str| LAYERS.iter().position(|(_, ms)| ms.contains(&m));
+fn name(m: &Module) -> String {
+    if m.1.is_empty() {
+        m.0.clone()
+    } else {
+        format!("{}::{}", m.0, m.1)
+    }
+}
+
+/// Every breach of the rule in `g`: modules outside the layer folders, imports from a higher
+/// layer, and import cycles between modules.
+fn breaches(g: &BTreeMap<Module, BTreeSet<Module>>) -> Vec<String> {
+    let layer = |m: &Module| LAYERS.iter().position(|l| *l == m.0);
     let mut out = Vec::new();
     for (m, deps) in g {
         let Some(lm) = layer(m) else {
-            out.push(format!("module `{m}` has no layer in the table"));
+            out.push(format!("module `{}` is in no layer folder", name(m)));
             continue;
         };
         for d in deps.iter().filter(|d| g.contains_key(*d)) {
             match layer(d) {
                 Some(ld) if ld > lm => out.push(format!(
-                    "`{m}` ({}) imports `{d}` ({}), a higher layer",
-                    LAYERS[lm].0, LAYERS[ld].0
+                    "`{}` ({}) imports `{}` ({}), a higher layer",
+                    name(m),
+                    LAYERS[lm],
+                    name(d),
+                    LAYERS[ld]
                 )),
                 _ => {}
             }
@@ -148,22 +154,22 @@ fn breaches(g: &BTreeMap<String, BTreeSet<String>>) -> Vec<String> {
     }
     // cycles: a depth-first search that meets a module on its own path
     fn visit(
-        m: &str,
-        g: &BTreeMap<String, BTreeSet<String>>,
-        path: &mut Vec<String>,
-        done: &mut BTreeSet<String>,
+        m: &Module,
+        g: &BTreeMap<Module, BTreeSet<Module>>,
+        path: &mut Vec<Module>,
+        done: &mut BTreeSet<Module>,
         out: &mut Vec<String>,
     ) {
         if let Some(k) = path.iter().position(|p| p == m) {
-            let mut cyc = path[k..].to_vec();
-            cyc.push(m.to_string());
+            let mut cyc: Vec<String> = path[k..].iter().map(name).collect();
+            cyc.push(name(m));
             out.push(format!("import cycle: {}", cyc.join(" -> ")));
             return;
         }
-        if !done.insert(m.to_string()) {
+        if !done.insert(m.clone()) {
             return;
         }
-        path.push(m.to_string());
+        path.push(m.clone());
         for d in g.get(m).into_iter().flatten() {
             if g.contains_key(d) {
                 visit(d, g, path, done, out);
@@ -206,26 +212,45 @@ fn sources() -> Vec<(String, String)> {
 fn src_follows_the_layers_with_no_import_cycle() {
     let files = sources();
     let g = graph(&files);
-    assert!(g.len() >= 25, "{} modules found", g.len());
+    assert!(g.len() >= 40, "{} modules found", g.len());
     let b = breaches(&g);
     assert!(
         b.is_empty(),
         "the dependency rule is broken:\n{}",
         b.join("\n")
     );
-    // every module of the table exists
-    for (_, ms) in LAYERS {
-        for m in *ms {
-            assert!(
-                g.contains_key(*m),
-                "the table names `{m}`, which src/ does not have"
-            );
-        }
+    // the folders are the layers: each layer folder exists, and no source sits outside them
+    for l in LAYERS {
+        assert!(
+            g.keys().any(|m| m.0 == *l),
+            "the table names `{l}`, which src/ does not have"
+        );
     }
+    for (rel, _) in &files {
+        assert!(
+            rel == "lib.rs"
+                || rel == "main.rs"
+                || LAYERS.iter().any(|l| rel.starts_with(&format!("{l}/"))),
+            "src/{rel} is in no layer folder"
+        );
+    }
+    // lib.rs declares exactly the layer folders
+    let lib =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/lib.rs")).unwrap();
+    let declared: BTreeSet<&str> = lib
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("pub mod "))
+        .map(|l| l.trim_end_matches(';'))
+        .collect();
+    assert_eq!(
+        declared,
+        LAYERS.iter().copied().collect(),
+        "src/lib.rs modules"
+    );
 }
 
-/// The checker itself: a deliberate upward import, a cycle within a layer and a module without a
-/// layer are each reported; test modules and comments are not read.
+/// The checker itself: a deliberate upward import, a cycle within a layer and a module outside
+/// the folders are each reported; test modules and comments are not read.
 #[test]
 fn the_rule_check_fails_on_deliberate_violations() {
     let mut files = sources();
@@ -239,28 +264,29 @@ fn the_rule_check_fails_on_deliberate_violations() {
             .push_str(extra);
         breaches(&graph(&f))
     };
-    let up = with("vec3.rs", "\nuse crate::study::case::run_study;\n");
+    let up = with("support/vec3.rs", "\nuse crate::study::case::run_study;\n");
     assert!(
         up.iter()
-            .any(|b| b.contains("`vec3` (core) imports `study`")),
+            .any(|b| b.contains("`support::vec3` (support) imports `study::case` (study)")),
         "{up:?}"
     );
     // state -> solver closes a cycle with solver -> state (both in the engine layer)
     let cyc = with(
-        "state.rs",
-        "\nfn f() { let _ = crate::solver::Solver::new; }\n",
+        "engine/state.rs",
+        "\nfn f() { let _ = crate::engine::solver::Solver::new; }\n",
     );
     assert!(cyc.iter().any(|b| b.starts_with("import cycle")), "{cyc:?}");
     // inside a test module or a comment an import does not count
     let quiet = with(
-        "vec3.rs",
+        "support/vec3.rs",
         "\n// crate::study is mentioned here\n#[cfg(test)]\nmod t { use crate::study::case; }\n",
     );
     assert!(quiet.is_empty(), "{quiet:?}");
-    files.push(("newthing.rs".into(), "use crate::vec3::V3;".into()));
+    files.push(("newthing.rs".into(), "use crate::support::vec3::V3;".into()));
     let b = breaches(&graph(&files));
     assert!(
-        b.iter().any(|b| b.contains("`newthing` has no layer")),
+        b.iter()
+            .any(|b| b.contains("`newthing` is in no layer folder")),
         "{b:?}"
     );
 }

@@ -2,8 +2,8 @@
 //! threads: the path every user takes (the first run pours the base, later runs read it).
 
 use granflow::config::Config;
-use granflow::publish::{run_consumers, FramePublisher};
-use granflow::run::{make_solver, prepare_out, run_solver, RunOptions};
+use granflow::runner::publish::{run_consumers, FramePublisher};
+use granflow::runner::run::{make_solver, prepare_out, run_solver, RunOptions};
 use granflow::stream::Message;
 use std::path::Path;
 
@@ -42,8 +42,8 @@ fn run_into(cfg: &Config, out: &Path, threads: usize) -> (Vec<Vec<u8>>, Vec<u8>)
         }
     }
     // the state alone: the checkpoint file also holds the config, whose cache path differs
-    let (_, st) = granflow::checkpoint::load(&out.join("checkpoint")).unwrap();
-    let state = granflow::checkpoint::state_bytes(&st);
+    let (_, st) = granflow::setup::checkpoint::load(&out.join("checkpoint")).unwrap();
+    let state = granflow::setup::checkpoint::state_bytes(&st);
     (frames, state)
 }
 
@@ -91,13 +91,13 @@ fn a_corrupt_cache_file_is_poured_again_not_trusted() {
     let mut cfg = default_chute(&dir.path().join("cache"));
     cfg.chute.lx = 5.0;
     cfg.chute.lz = 5.0;
-    let first = granflow::chute::bumpy_base(&cfg).unwrap();
-    let path = granflow::chute::base_cache_path(&cfg);
+    let first = granflow::setup::chute::bumpy_base(&cfg).unwrap();
+    let path = granflow::setup::chute::base_cache_path(&cfg);
     let mut bytes = std::fs::read(&path).unwrap();
     let k = bytes.len() / 2;
     bytes[k] ^= 0x10; // one flipped bit in a coordinate
     std::fs::write(&path, &bytes).unwrap();
-    let again = granflow::chute::bumpy_base(&cfg).unwrap();
+    let again = granflow::setup::chute::bumpy_base(&cfg).unwrap();
     assert_eq!(first, again);
     assert_ne!(
         std::fs::read(&path).unwrap(),
@@ -110,7 +110,7 @@ fn a_corrupt_cache_file_is_poured_again_not_trusted() {
 fn the_cache_key_covers_every_input_of_the_pour() {
     let dir = tempfile::tempdir().unwrap();
     let base = default_chute(&dir.path().join("cache"));
-    let key = granflow::chute::base_cache_path;
+    let key = granflow::setup::chute::base_cache_path;
     let mut changed: Vec<(&str, Config)> = Vec::new();
     let mut push = |name, f: &dyn Fn(&mut Config)| {
         let mut c = base.clone();

@@ -4,9 +4,9 @@
 use crate::common;
 
 use granflow::config::Config;
-use granflow::publish::FramePublisher;
-use granflow::run::StepObserver;
-use granflow::solver::Solver;
+use granflow::engine::solver::Solver;
+use granflow::runner::publish::FramePublisher;
+use granflow::runner::run::StepObserver;
 
 #[test]
 fn steady_chute_base_traction_balances_weight() {
@@ -24,10 +24,10 @@ fn steady_chute_base_traction_balances_weight() {
     cfg.analysis.consumers.rotation = false;
     cfg.run.sample_every = 200;
     cfg.validate().unwrap();
-    let sys = granflow::chute::build_system(&cfg).unwrap();
+    let sys = granflow::setup::chute::build_system(&cfg).unwrap();
     let mut s = Solver::new(cfg.clone(), sys).unwrap();
     // the profiles consumer measures mu = |tau_xy|/P online, from the frames
-    let consumers = granflow::publish::analysis_consumers(&cfg, dir.path(), 0);
+    let consumers = granflow::runner::publish::analysis_consumers(&cfg, dir.path(), 0);
     let mut publisher = FramePublisher::new(consumers, cfg.run.sample_every).with_contacts(true);
     publisher.start(&s).unwrap();
     let beta = cfg.chute.angle_deg.to_radians();

@@ -6,7 +6,7 @@
 //! parameter would cost seconds a trial); the base parameters are still checked by `validate`.
 
 use granflow::config::Config;
-use granflow::rng::Rng;
+use granflow::support::rng::Rng;
 use toml::Value;
 
 /// The configuration of every trial before its one change.
@@ -137,9 +137,9 @@ fn every_numeric_field_is_refused_by_name_or_runs_finite() {
                 }
             };
             let outcome = std::panic::catch_unwind(|| -> Result<bool, String> {
-                let sys = granflow::chute::build_system(&cfg).map_err(|e| e.to_string())?;
-                let mut s =
-                    granflow::solver::Solver::new(cfg.clone(), sys).map_err(|e| e.to_string())?;
+                let sys = granflow::setup::chute::build_system(&cfg).map_err(|e| e.to_string())?;
+                let mut s = granflow::engine::solver::Solver::new(cfg.clone(), sys)
+                    .map_err(|e| e.to_string())?;
                 for _ in 0..10 {
                     s.step().map_err(|e| e.to_string())?;
                 }

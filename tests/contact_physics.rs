@@ -2,8 +2,8 @@
 
 use crate::common::*;
 use granflow::config::DampingMode;
-use granflow::contact::law::{contact_time, gamma_for_restitution, restitution_for_gamma};
-use granflow::solver::Solver;
+use granflow::engine::contact::law::{contact_time, gamma_for_restitution, restitution_for_gamma};
+use granflow::engine::solver::Solver;
 
 /// Two bodies approach along x; returns (measured restitution, measured contact time).
 fn collide(d1: f64, d2: f64, frozen_second: bool, mode: DampingMode) -> (f64, f64, f64) {

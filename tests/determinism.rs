@@ -1,8 +1,8 @@
 //! The same config and seed give the same bits with 1 and 2 threads, and across a restart.
 
 use crate::common::*;
-use granflow::run::{make_solver, run_solver, NoObserver, RunOptions};
-use granflow::solver::Solver;
+use granflow::engine::solver::Solver;
+use granflow::runner::run::{make_solver, run_solver, NoObserver, RunOptions};
 
 fn mixed_chute() -> granflow::config::Config {
     let mut a = sphere_species("s", 1.0);
@@ -20,13 +20,13 @@ fn mixed_chute() -> granflow::config::Config {
 }
 
 fn state_bytes(s: &Solver) -> Vec<u8> {
-    granflow::checkpoint::state_bytes(&s.st)
+    granflow::setup::checkpoint::state_bytes(&s.st)
 }
 
 /// The mixed chute's solver at t = 0.
 fn mixed_solver() -> Solver {
     let cfg = mixed_chute();
-    let sys = granflow::chute::build_system(&cfg).unwrap();
+    let sys = granflow::setup::chute::build_system(&cfg).unwrap();
     Solver::new(cfg, sys).unwrap()
 }
 
@@ -70,7 +70,7 @@ fn restart_continues_bit_identically() {
         out: straight.clone(),
         ..Default::default()
     };
-    granflow::run::prepare_out(&opts.out, false).unwrap();
+    granflow::runner::run::prepare_out(&opts.out, false).unwrap();
     let mut s1 = make_solver(Some(cfg.clone()), &opts).unwrap();
     run_solver(&mut s1, &opts, &mut NoObserver).unwrap();
     // stopped after 50021 steps (mid-contact: many contacts are open), then resumed
@@ -79,7 +79,7 @@ fn restart_continues_bit_identically() {
         stop_after: Some(50021),
         ..Default::default()
     };
-    granflow::run::prepare_out(&opts.out, false).unwrap();
+    granflow::runner::run::prepare_out(&opts.out, false).unwrap();
     let mut s2 = make_solver(Some(cfg.clone()), &opts).unwrap();
     let sum = run_solver(&mut s2, &opts, &mut NoObserver).unwrap();
     assert!(sum.interrupted);
@@ -169,7 +169,7 @@ fn fused_steps_agree_for_one_two_and_three_threads() {
 /// block; a plan made after timing a slow first block gives that block fewer pairs.
 #[test]
 fn block_plan_splits_and_cross_lists_match_the_list() {
-    use granflow::contact::kernel::BlockPlan;
+    use granflow::engine::contact::kernel::BlockPlan;
     let mut s = mixed_solver();
     run(&mut s, 200);
     s.sync_bodies();
@@ -225,7 +225,7 @@ fn block_plan_splits_and_cross_lists_match_the_list() {
 /// out of bounds.
 #[test]
 fn force_loop_trusts_only_lists_it_built_or_validated() {
-    use granflow::neighbor::NeighborList;
+    use granflow::engine::neighbor::NeighborList;
     let mut s = mixed_solver();
     run(&mut s, 50);
     let n = s.st.sys.n_spheres();

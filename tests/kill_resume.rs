@@ -69,7 +69,7 @@ fn killed_at_random_moments_and_resumed_gives_the_uninterrupted_bits() {
 
     // kill times from a fixed seed: the trials repeat, and land at different moments of a step,
     // a checkpoint or a flush
-    let mut rng = granflow::rng::Rng::new(7);
+    let mut rng = granflow::support::rng::Rng::new(7);
     for trial in 0..3 {
         let out = dir.path().join(format!("killed-{trial}"));
         let o = out.to_str().unwrap();
@@ -91,7 +91,7 @@ fn killed_at_random_moments_and_resumed_gives_the_uninterrupted_bits() {
             child.kill().unwrap(); // SIGKILL
             child.wait().unwrap();
             kills += 1;
-            let done = granflow::run::RunStatus::read(&out).is_some_and(|s| s.complete);
+            let done = granflow::runner::run::RunStatus::read(&out).is_some_and(|s| s.complete);
             if done {
                 break; // it finished between the check and the kill
             }
@@ -220,9 +220,9 @@ fn sigterm_finishes_the_recording_and_checkpoints() {
     assert_eq!(st.code(), Some(130), "interrupted");
     let info = granflow::record::info(out.join("trajectory.mcap")).unwrap();
     assert!(info.complete && info.indexed, "the recording is finished");
-    let status = granflow::run::RunStatus::read(&out).unwrap();
+    let status = granflow::runner::run::RunStatus::read(&out).unwrap();
     assert!(!status.complete);
-    let (_, state) = granflow::checkpoint::load(&out.join("checkpoint")).unwrap();
+    let (_, state) = granflow::setup::checkpoint::load(&out.join("checkpoint")).unwrap();
     assert_eq!(state.step, status.final_step);
     assert!(state.step > 0 && state.step < 80_000);
     assert!(exe()
@@ -262,7 +262,7 @@ fn killed_at_its_first_checkpoint_resumes_to_the_same_frames() {
     let mut child = start_new_run(dir.path(), &out);
     child.kill().unwrap();
     child.wait().unwrap();
-    let (_, state) = granflow::checkpoint::load(&out.join("checkpoint")).unwrap();
+    let (_, state) = granflow::setup::checkpoint::load(&out.join("checkpoint")).unwrap();
     assert!(state.step <= 4000, "killed at step {}", state.step);
     let o = out.to_str().unwrap();
     let r = exe()
@@ -304,7 +304,7 @@ fn wall_time_checkpoints_are_written() {
     );
     child.kill().unwrap();
     child.wait().unwrap();
-    let (_, state) = granflow::checkpoint::load(&out.join("checkpoint")).unwrap();
+    let (_, state) = granflow::setup::checkpoint::load(&out.join("checkpoint")).unwrap();
     assert!(
         state.step > 0 && state.step % 1000 == 0,
         "last checkpoint at step {}",

@@ -1,5 +1,5 @@
 //! A short, deterministic mutation pass over every reader of untrusted files
-//! (`granflow::fuzzing`, the same entry points as the fuzz targets in `fuzz/`): the seed files
+//! (`granflow::app::fuzzing`, the same entry points as the fuzz targets in `fuzz/`): the seed files
 //! of `fuzz/seeds` with bit flips, overwritten bytes, truncations, deleted and repeated spans,
 //! and every input the fuzzers ever failed on (`fuzz/regressions`). Each must be read or
 //! refused without a panic. The fuzzers themselves run for millions of inputs (README
@@ -92,7 +92,7 @@ fn seeds(target: &str) -> Vec<PathBuf> {
 #[test]
 fn every_reader_survives_mutated_seeds_and_past_fuzzer_finds() {
     let mut tried = 0usize;
-    for (target, read) in granflow::fuzzing::TARGETS {
+    for (target, read) in granflow::app::fuzzing::TARGETS {
         let seeds = seeds(target);
         assert!(!seeds.is_empty(), "no seeds for {target}");
         let mut rng = Rng(0x9e37_79b9_7f4a_7c15 ^ target.len() as u64);

@@ -4,8 +4,8 @@
 use crate::common;
 
 use granflow::config::{BaseKind, Config, ShapeKind, SpeciesConfig};
-use granflow::publish::{run_consumers, FramePublisher};
-use granflow::run::{make_solver, prepare_out, run_solver, RunOptions};
+use granflow::runner::publish::{run_consumers, FramePublisher};
+use granflow::runner::run::{make_solver, prepare_out, run_solver, RunOptions};
 use granflow::stream::{Collector, Consumer, Message};
 
 fn small_run_config() -> Config {
@@ -130,17 +130,20 @@ fn interrupted_run_leaves_a_complete_recording_and_a_checkpoint() {
         FramePublisher,
         std::sync::Arc<std::sync::atomic::AtomicBool>,
     );
-    impl granflow::run::StepObserver for Trip {
-        fn start(&mut self, s: &granflow::solver::Solver) -> Result<(), granflow::run::RunError> {
+    impl granflow::runner::run::StepObserver for Trip {
+        fn start(
+            &mut self,
+            s: &granflow::engine::solver::Solver,
+        ) -> Result<(), granflow::runner::run::RunError> {
             self.0.start(s)
         }
-        fn before_step(&mut self, s: &mut granflow::solver::Solver) {
+        fn before_step(&mut self, s: &mut granflow::engine::solver::Solver) {
             self.0.before_step(s)
         }
         fn after_step(
             &mut self,
-            s: &granflow::solver::Solver,
-        ) -> Result<(), granflow::run::RunError> {
+            s: &granflow::engine::solver::Solver,
+        ) -> Result<(), granflow::runner::run::RunError> {
             if s.step_count() == 1300 {
                 self.1.store(true, std::sync::atomic::Ordering::SeqCst); // "Ctrl-C"
             }
@@ -148,8 +151,8 @@ fn interrupted_run_leaves_a_complete_recording_and_a_checkpoint() {
         }
         fn finish(
             &mut self,
-            s: &granflow::solver::Solver,
-        ) -> Result<Vec<String>, granflow::run::RunError> {
+            s: &granflow::engine::solver::Solver,
+        ) -> Result<Vec<String>, granflow::runner::run::RunError> {
             self.0.finish(s)
         }
     }
@@ -159,7 +162,7 @@ fn interrupted_run_leaves_a_complete_recording_and_a_checkpoint() {
     let info = granflow::record::info(out.join("trajectory.mcap")).unwrap();
     assert!(info.complete, "the recording must be finished on interrupt");
     assert_eq!(info.frames, 6); // steps 0, 250, ..., 1250
-    let (c, st) = granflow::checkpoint::load(&out.join("checkpoint")).unwrap();
+    let (c, st) = granflow::setup::checkpoint::load(&out.join("checkpoint")).unwrap();
     assert_eq!(st.step, 1300);
     assert_eq!(c, cfg);
 }
@@ -180,7 +183,7 @@ fn recording_size_estimate_matches_a_real_run() {
     };
     prepare_out(&out, false).unwrap();
     let mut solver = make_solver(Some(cfg.clone()), &opts).unwrap();
-    let est = granflow::publish::recording_estimate(&solver) as f64;
+    let est = granflow::runner::publish::recording_estimate(&solver) as f64;
     let mut publisher = FramePublisher::new(run_consumers(&cfg, &out, 0), cfg.run.sample_every);
     run_solver(&mut solver, &opts, &mut publisher).unwrap();
     let actual = std::fs::metadata(out.join("trajectory.mcap"))

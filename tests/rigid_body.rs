@@ -1,8 +1,8 @@
 //! Rigid clumps: torque-free rotation, gravity at the centre of mass, momentum conservation.
 
 use crate::common::*;
-use granflow::solver::Solver;
-use granflow::vec3;
+use granflow::engine::solver::Solver;
+use granflow::support::vec3;
 
 #[test]
 fn torque_free_tumbling_dumbbell_conserves_energy_and_angular_momentum() {
@@ -155,7 +155,7 @@ fn colliding_spheres_and_dumbbells_conserve_linear_momentum() {
     let mut cfg = empty_config(vec![sa, sb], 6.0);
     cfg.init.velocity_amplitude = 2.0;
     cfg.init.spacing = 1.0;
-    let sys = granflow::chute::build_system(&cfg).unwrap();
+    let sys = granflow::setup::chute::build_system(&cfg).unwrap();
     let mut s = Solver::new(cfg, sys).unwrap();
     let p = |s: &Solver| {
         let sys = s.sys();

@@ -3,8 +3,8 @@
 //! without those instructions. A process of its own: the switch is process-wide.
 
 use crate::common::*;
-use granflow::contact::lanes::{force_scalar, Isa};
-use granflow::solver::Solver;
+use granflow::engine::contact::lanes::{force_scalar, Isa};
+use granflow::engine::solver::Solver;
 
 fn mixed_solver() -> Solver {
     let mut a = sphere_species("s", 1.0);
@@ -15,7 +15,7 @@ fn mixed_solver() -> Solver {
     cfg.chute.angle_deg = 24.0;
     cfg.neighbor.sort_every = 2;
     cfg.run.checkpoint_every = 0;
-    let sys = granflow::chute::build_system(&cfg).unwrap();
+    let sys = granflow::setup::chute::build_system(&cfg).unwrap();
     Solver::new(cfg, sys).unwrap()
 }
 
@@ -36,7 +36,7 @@ fn trajectory(threads: usize) -> Vec<u8> {
             }
             s.step().unwrap();
             assert!(s.st.nlist.builds > 3);
-            granflow::checkpoint::state_bytes(&s.st)
+            granflow::setup::checkpoint::state_bytes(&s.st)
         })
 }
 

@@ -4,12 +4,12 @@
 use crate::common;
 
 use granflow::config::{Arrangement, BaseKind, Config, SpeciesConfig};
-use granflow::proto;
-use granflow::rng::Rng;
-use granflow::run::{self, NoObserver, RunOptions, RunStatus};
+use granflow::runner::run::{self, NoObserver, RunOptions, RunStatus};
+use granflow::stream::proto;
 use granflow::stream::Message;
 use granflow::study::case::{run_study, StudyOptions};
 use granflow::study::protocol::{self, ProtocolTimes, StageControl, StageStart};
+use granflow::support::rng::Rng;
 use std::path::Path;
 
 /// The first frame of a stage's recording.
@@ -27,15 +27,17 @@ fn first_frame(stage: &Path) -> proto::Frame {
 fn arrangements_alternate_and_grade() {
     let mut rng = Rng::new(1);
     // 10 A and 6 B on layers of 4: A A A A | B B B B | A A A A | B B A A
-    let alt = granflow::chute::arrange(&[10, 6], 4, Arrangement::AlternatingLayers, &mut rng);
+    let alt =
+        granflow::setup::chute::arrange(&[10, 6], 4, Arrangement::AlternatingLayers, &mut rng);
     assert_eq!(alt, [0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 0, 1, 1, 0, 0]);
     // unequal numbers: the B layers spread over the height (12 A, 4 B on layers of 2)
-    let alt = granflow::chute::arrange(&[12, 4], 2, Arrangement::AlternatingLayers, &mut rng);
+    let alt =
+        granflow::setup::chute::arrange(&[12, 4], 2, Arrangement::AlternatingLayers, &mut rng);
     let layers: Vec<usize> = alt.chunks(2).map(|l| l[0]).collect();
     assert_eq!(layers, [0, 1, 0, 0, 0, 1, 0, 0]);
-    let g = granflow::chute::arrange(&[3, 2], 4, Arrangement::Graded, &mut rng);
+    let g = granflow::setup::chute::arrange(&[3, 2], 4, Arrangement::Graded, &mut rng);
     assert_eq!(g, [0, 0, 0, 1, 1]);
-    let r = granflow::chute::arrange(&[3, 2], 4, Arrangement::GradedReversed, &mut rng);
+    let r = granflow::setup::chute::arrange(&[3, 2], 4, Arrangement::GradedReversed, &mut rng);
     assert_eq!(r, [1, 1, 0, 0, 0]);
 }
 

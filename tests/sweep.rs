@@ -3,7 +3,7 @@
 //! then `granflow collect` on the sweep directory.
 
 use granflow::config::Config;
-use granflow::run::RunStatus;
+use granflow::runner::run::RunStatus;
 use std::path::Path;
 use std::process::Command;
 

@@ -1,2 +1,2 @@
 #![no_main]
-libfuzzer_sys::fuzz_target!(|data: &[u8]| granflow::fuzzing::config_toml(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| granflow::app::fuzzing::config_toml(data));

@@ -1,2 +1,2 @@
 #![no_main]
-libfuzzer_sys::fuzz_target!(|data: &[u8]| granflow::fuzzing::lammps_data(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| granflow::app::fuzzing::lammps_data(data));

@@ -1,2 +1,2 @@
 #![no_main]
-libfuzzer_sys::fuzz_target!(|data: &[u8]| granflow::fuzzing::sweep(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| granflow::app::fuzzing::sweep(data));

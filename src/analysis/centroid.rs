@@ -25,8 +25,8 @@ use serde::Serialize;
 use super::common::{self, layer_thickness, Column, CsvTable, RunInfo, SlabAccumulator};
 use super::fit::{self, CentroidFit};
 use super::settings::{AnalysisConfig, SteadyConfig};
-use crate::plot::{self, Series};
-use crate::proto;
+use crate::report::plot::{self, Series};
+use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
 // ---------------------------------------------------------------------------------------------

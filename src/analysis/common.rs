@@ -26,7 +26,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::settings::{AnalysisConfig, DMixChoice, PhiMode};
-use crate::proto;
+use crate::stream::proto;
 use crate::stream::ConsumerError;
 
 // ---------------------------------------------------------------------------------------------
@@ -204,7 +204,7 @@ pub fn base_surface(h: &proto::RunHeader) -> f64 {
             continue;
         };
         // header quaternions are (x, y, z, w); vec3 takes (w, x, y, z)
-        let r = crate::vec3::qmat([q[3], q[0], q[1], q[2]]);
+        let r = crate::support::vec3::qmat([q[3], q[0], q[1], q[2]]);
         let comps = h
             .species
             .iter()
@@ -222,7 +222,7 @@ pub fn base_surface(h: &proto::RunHeader) -> f64 {
         }
         for c in comps {
             let o = [c.offset[0], c.offset[1], c.offset[2]];
-            let y = p[1] + crate::vec3::mat_vec(&r, o)[1];
+            let y = p[1] + crate::support::vec3::mat_vec(&r, o)[1];
             sum += y + 0.5 * c.diameter;
             n += 1;
         }

@@ -35,8 +35,8 @@ use super::common::{self, dense_slabs, layer_thickness, Column, RunInfo, SlabAcc
 use super::fit;
 use super::msd::{MsdEstimator, SlabSpec};
 use super::settings::AnalysisConfig;
-use crate::plot::{self, Series, Style};
-use crate::proto;
+use crate::report::plot::{self, Series, Style};
+use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
 /// A value (diffusivity, slope or flux) with its (regression) error.

@@ -19,7 +19,7 @@ use serde::Serialize;
 use super::common::{self, layer_thickness, Column, RunInfo};
 use super::flow_state::{self, ArrestSettings, Series, SteadinessSettings, SteadyVerdict};
 use super::settings::AnalysisConfig;
-use crate::proto;
+use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
 /// The signal names for the mobile species of `info`.

@@ -300,7 +300,7 @@ fn compare_windows(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::Rng;
+    use crate::support::rng::Rng;
 
     /// A series of f(t) + noise of amplitude `noise`, sampled every `dt` up to `t_end`.
     fn synthetic(f: impl Fn(f64) -> f64, noise: f64, dt: f64, t_end: f64, seed: u64) -> Series {

@@ -37,8 +37,8 @@ use super::common::{
 use super::mid_slope::{mid_slope, MidSlope};
 use super::segregation::{fit_segregation, SegregationSummary};
 use super::settings::{AnalysisConfig, DMixChoice, PhiMode};
-use crate::plot::{self, Panel, Series, Style};
-use crate::proto;
+use crate::report::plot::{self, Panel, Series, Style};
+use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
 /// Per-species part of [`ProfileSummary`].

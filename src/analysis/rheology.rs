@@ -26,7 +26,7 @@ use serde::Serialize;
 use super::common::{self, fmt_num};
 use super::fit::{self, MuIFit, MuIParams, PhiIFit, PhiIParams};
 use super::profiles::ProfileSummary;
-use crate::plot::{self, Series};
+use crate::report::plot::{self, Series};
 use crate::stream::ConsumerError;
 
 /// One species of a run's composition.

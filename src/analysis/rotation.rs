@@ -27,8 +27,8 @@ use super::common::{
     SlabAccumulator, SlabProfile, Stat,
 };
 use super::settings::AnalysisConfig;
-use crate::plot::{self, Series, Style};
-use crate::proto;
+use crate::report::plot::{self, Series, Style};
+use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
 /// The sign convention, as written into the outputs.

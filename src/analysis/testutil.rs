@@ -4,7 +4,7 @@ use std::f64::consts::PI;
 use std::path::Path;
 use std::sync::Arc;
 
-use crate::proto;
+use crate::stream::proto;
 use crate::stream::{Consumer, Message};
 
 /// splitmix64 with Box–Muller normals: deterministic test noise.

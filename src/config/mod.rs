@@ -477,7 +477,7 @@ impl Config {
     }
 
     /// The range of every field on its own, and that a data file it needs exists (if `files`):
-    /// the schema's part of [`Config::validate`] (in `crate::validate`, which adds the checks
+    /// the schema's part of [`Config::validate`] (in `crate::setup::validate`, which adds the checks
     /// that need the bodies, the contact law and the lattice). The message names the field and
     /// the allowed range.
     pub(crate) fn check_ranges(&self, files: bool) -> Result<(), ConfigError> {

@@ -9,7 +9,7 @@
 //! | `/granflow/contacts` | `granflow.v1.ContactRecord` | contact records (if enabled) |
 //! | `/viz/particles` | `foxglove.SceneUpdate` | every `viz_every`-th frame, for Foxglove's 3D panel |
 //!
-//! Schemas are binary `FileDescriptorSet`s ([`crate::proto::FILE_DESCRIPTOR_SET`] and the one
+//! Schemas are binary `FileDescriptorSet`s ([`crate::stream::proto::FILE_DESCRIPTOR_SET`] and the one
 //! shipped by the `foxglove` crate). Message log time = publish time = simulation time in
 //! integer nanoseconds, [`sim_time_ns`]`(step, dt)`; 1 tau = 1 s on the MCAP clock. The run
 //! configuration is stored as the metadata record `run_config` and the attachment
@@ -30,11 +30,11 @@ pub use writer::{estimate_size_bytes, Recorder, RecorderOptions};
 
 use std::path::PathBuf;
 
-/// Topic of the single [`crate::proto::RunHeader`] message.
+/// Topic of the single [`crate::stream::proto::RunHeader`] message.
 pub const TOPIC_HEADER: &str = "/granflow/header";
-/// Topic of the [`crate::proto::Frame`] messages.
+/// Topic of the [`crate::stream::proto::Frame`] messages.
 pub const TOPIC_FRAME: &str = "/granflow/frame";
-/// Topic of the [`crate::proto::ContactRecord`] messages.
+/// Topic of the [`crate::stream::proto::ContactRecord`] messages.
 pub const TOPIC_CONTACTS: &str = "/granflow/contacts";
 /// Topic of the `foxglove.SceneUpdate` messages.
 pub const TOPIC_VIZ: &str = "/viz/particles";

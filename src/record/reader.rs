@@ -30,7 +30,7 @@ use super::{
     sim_time_ns, RecordError, CONFIG_ATTACHMENT, ENCODING, METADATA_NAME, TOPIC_CONTACTS,
     TOPIC_FRAME, TOPIC_HEADER,
 };
-use crate::proto;
+use crate::stream::proto;
 use crate::stream::{Consumer, Hub, HubReport, Message, DEFAULT_CAPACITY};
 
 /// Largest amount of file data handed to the MCAP reader at once. Unit: bytes.
@@ -1335,9 +1335,9 @@ impl fmt::Display for Info {
             (Some((s0, s1)), Some((t0, t1))) => writeln!(
                 f,
                 "duration:    {} tau (t = {} .. {}, steps {s0} .. {s1}; {} frames; dt = {}, sample every {} steps)",
-                crate::progress::fmt_time(self.duration),
-                crate::progress::fmt_time(t0),
-                crate::progress::fmt_time(t1),
+                crate::support::progress::fmt_time(self.duration),
+                crate::support::progress::fmt_time(t0),
+                crate::support::progress::fmt_time(t1),
                 self.frames,
                 self.dt,
                 self.sample_every

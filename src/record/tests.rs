@@ -7,7 +7,7 @@ use std::sync::Arc;
 use prost::Message as _;
 
 use super::*;
-use crate::proto;
+use crate::stream::proto;
 use crate::stream::{Collector, Consumer, ConsumerError, Hub, Message};
 
 /// Small deterministic generator (64-bit LCG).

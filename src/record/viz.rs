@@ -18,7 +18,7 @@ use foxglove::messages::{
     Vector3,
 };
 
-use crate::proto;
+use crate::stream::proto;
 use crate::stream::ConsumerError;
 
 /// Frame id of every entity.

@@ -13,7 +13,7 @@ use super::{
     sim_time_ns, CONFIG_ATTACHMENT, CONFIG_MEDIA_TYPE, ENCODING, METADATA_NAME, SCENE_UPDATE_NAME,
     TOPIC_CONTACTS, TOPIC_FRAME, TOPIC_HEADER, TOPIC_VIZ,
 };
-use crate::proto;
+use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
 /// Target uncompressed chunk size. Unit: bytes.

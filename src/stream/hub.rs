@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
 
 use super::{Consumer, ConsumerError, Message, StreamError};
-use crate::proto;
+use crate::stream::proto;
 
 /// The first failure of any consumer: (consumer index, error).
 type FirstFailure = Arc<OnceLock<(usize, Arc<ConsumerError>)>>;

@@ -12,12 +12,11 @@
 //!   dropped; its result is reported in the [`HubReport`].
 
 mod hub;
+pub mod proto;
 
 pub use hub::{ConsumerReport, Hub, HubReport};
 
 use std::sync::{Arc, Mutex};
-
-use crate::proto;
 
 /// A good default channel capacity (messages per consumer) for [`Hub::start`].
 pub const DEFAULT_CAPACITY: usize = 4;

@@ -397,7 +397,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
             });
         }
     } else {
-        crate::run::check_out(out, false).map_err(|e| io_err(out, e))?;
+        crate::runner::run::check_out(out, false).map_err(|e| io_err(out, e))?;
         std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
         std::fs::write(&id_path, &id).map_err(|e| io_err(&id_path, e))?;
     }
@@ -610,7 +610,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         } else {
             s.lambda
         };
-        let r_g_table = crate::shape::table_rg(s.diameter, Some(lambda));
+        let r_g_table = crate::geometry::shape::table_rg(s.diameter, Some(lambda));
         let letter = ["A", "B"][k.min(1)].to_string();
         let mut sp = StudySpecies {
             letter: letter.clone(),
@@ -618,7 +618,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
             lambda,
             diameter: s.diameter,
             count: s.count,
-            d_g: crate::shape::geometric_diameter(s.diameter, lambda),
+            d_g: crate::geometry::shape::geometric_diameter(s.diameter, lambda),
             r_g_table,
             ..Default::default()
         };

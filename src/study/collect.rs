@@ -31,7 +31,7 @@ use crate::analysis::common::{fmt_num, ContactStressSource, CsvTable, SpeciesInf
 use crate::analysis::profiles::{ProfileSummary, SpeciesSummary};
 use crate::analysis::rheology::{collect_rheology, write_rheology};
 use crate::analysis::settings::{DMixChoice, PhiMode};
-use crate::plot::{self, Panel, Series};
+use crate::report::plot::{self, Panel, Series};
 
 /// A collection error.
 #[derive(Debug, thiserror::Error)]
@@ -220,7 +220,7 @@ fn run_row(
         .and_then(opt);
     let rg_ratio = if two {
         let rg = |s: &SpeciesSummary| {
-            crate::shape::table_rg(s.species.d_component, s.species.aspect_ratio)
+            crate::geometry::shape::table_rg(s.species.d_component, s.species.aspect_ratio)
         };
         rg(&sp[0]).zip(rg(&sp[1])).map(|(a, b)| b / a)
     } else {
@@ -552,7 +552,7 @@ fn write_figures(rows: &[CollectRow], out: &Path) -> Result<Vec<String>, Collect
 /// Collects `dirs` into `out` (see the [module documentation](self)). `out` must be absent or
 /// empty; it is created.
 pub fn collect(dirs: &[PathBuf], out: &Path) -> Result<CollectReport, CollectError> {
-    if crate::run::dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
+    if crate::runner::run::dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
         return Err(CollectError::OutExists(out.display().to_string()));
     }
     let mut warnings = Vec::new();
@@ -712,7 +712,7 @@ mod tests {
             diameter: d,
             count: 10,
             d_g: lambda.cbrt() * d,
-            r_g_table: crate::shape::table_rg(d, Some(lambda)),
+            r_g_table: crate::geometry::shape::table_rg(d, Some(lambda)),
             tau_c: Some(1.5),
             xi_s: Some(-0.1),
             concentration: Value::of(0.5),
@@ -866,10 +866,19 @@ mod tests {
 
     #[test]
     fn table_rg_matches_the_papers_rows() {
-        assert_eq!(crate::shape::table_rg(1.0, Some(1.0)), Some(0.316));
-        assert_eq!(crate::shape::table_rg(0.8608, Some(1.4)), Some(0.284));
-        assert_eq!(crate::shape::table_rg(1.0, Some(1.3)), Some(0.316));
-        assert_eq!(crate::shape::table_rg(1.0, Some(2.5)), None);
-        assert_eq!(crate::shape::table_rg(1.0, None), None);
+        assert_eq!(
+            crate::geometry::shape::table_rg(1.0, Some(1.0)),
+            Some(0.316)
+        );
+        assert_eq!(
+            crate::geometry::shape::table_rg(0.8608, Some(1.4)),
+            Some(0.284)
+        );
+        assert_eq!(
+            crate::geometry::shape::table_rg(1.0, Some(1.3)),
+            Some(0.316)
+        );
+        assert_eq!(crate::geometry::shape::table_rg(1.0, Some(2.5)), None);
+        assert_eq!(crate::geometry::shape::table_rg(1.0, None), None);
     }
 }

@@ -23,9 +23,9 @@ use crate::analysis::flow_series;
 use crate::analysis::flow_state::{
     self, ArrestSettings, Series, SteadinessSettings, SteadyVerdict,
 };
-use crate::publish::FramePublisher;
-use crate::run::{RunError, StepObserver};
-use crate::solver::Solver;
+use crate::engine::solver::Solver;
+use crate::runner::publish::FramePublisher;
+use crate::runner::run::{RunError, StepObserver};
 use serde::{Deserialize, Serialize};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -148,8 +148,8 @@ impl FlowGuard {
     fn start(
         &mut self,
         solver: &Solver,
-        header: &crate::proto::RunHeader,
-        first: Option<&crate::proto::Frame>,
+        header: &crate::stream::proto::RunHeader,
+        first: Option<&crate::stream::proto::Frame>,
     ) -> Result<(), RunError> {
         let info = RunInfo::from_header(header, crate::analysis::settings::DMixChoice::Geometric)
             .map_err(|e| RunError::Stream(e.to_string()))?;
@@ -222,7 +222,7 @@ impl FlowGuard {
             })
     }
 
-    fn observe(&mut self, f: &crate::proto::Frame) -> Result<(), RunError> {
+    fn observe(&mut self, f: &crate::stream::proto::Frame) -> Result<(), RunError> {
         let t = f.time;
         let v = flow_series::frame_sample(self.info.as_ref().expect("started"), f);
         if let Some(out) = self.csv.as_mut() {
@@ -363,7 +363,7 @@ impl StepObserver for Guarded {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::Rng;
+    use crate::support::rng::Rng;
 
     const NAMES: [&str; 5] = ["kinetic_energy", "vx", "delta", "yG_A", "yG_B"];
 

@@ -52,7 +52,7 @@ const SPECIES: &[(&str, f64, f64)] = &[
 
 fn species(name: &str, lambda: f64, d: f64, count: usize) -> SpeciesConfig {
     let d = if d == 0.0 {
-        crate::shape::equal_volume_diameter(lambda)
+        crate::geometry::shape::equal_volume_diameter(lambda)
     } else {
         d
     };
@@ -108,7 +108,7 @@ pub fn presets() -> Vec<Preset> {
     for &(name, lambda, d) in SPECIES {
         let s = species(name, lambda, d, 0);
         // the same solid volume as the mixtures: 6157.5 d³
-        let vol = crate::shape::dumbbell_exact(s.diameter, lambda).0;
+        let vol = crate::geometry::shape::dumbbell_exact(s.diameter, lambda).0;
         let count = (6157.5 / vol).round() as usize;
         let s = SpeciesConfig { count, ..s };
         v.push(Preset {
@@ -134,7 +134,7 @@ pub fn preset(name: &str) -> Option<Preset> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::body::Species;
+    use crate::geometry::body::Species;
 
     fn volume(s: &SpeciesConfig) -> f64 {
         Species::from_config(s).unwrap().volume

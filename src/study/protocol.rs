@@ -15,11 +15,11 @@
 
 use super::guard::{FlowStateReport, GuardMode, GuardSettings, Guarded};
 use crate::analysis::flow_state::{ArrestSettings, SteadinessSettings};
-use crate::checkpoint;
 use crate::config::{Arrangement, Config};
-use crate::rng::Rng;
-use crate::run::{self, RunError, RunOptions, RunStatus};
-use crate::solver::Solver;
+use crate::engine::solver::Solver;
+use crate::runner::run::{self, RunError, RunOptions, RunStatus};
+use crate::setup::checkpoint;
+use crate::support::rng::Rng;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -390,7 +390,7 @@ pub fn recorded_stages(base: &Config, stages: &[Stage], dir: &Path) -> Vec<Stage
 }
 
 /// Give every mobile body of the state a new random velocity uniform in [−a, a]³.
-fn new_velocities(st: &mut crate::solver::SolverState, a: f64, seed: u64) {
+fn new_velocities(st: &mut crate::engine::solver::SolverState, a: f64, seed: u64) {
     let mut rng = Rng::new(seed);
     let sys = &mut st.sys;
     let mut order: Vec<usize> = (0..sys.n_bodies()).collect();
@@ -452,7 +452,11 @@ pub fn run_stages(
                         .map_err(|e| err(RunError::Checkpoint(e)))?;
                     st.step = 0;
                     if let Some(a) = stage.new_velocities {
-                        new_velocities(&mut st, a, cfg.run.seed ^ crate::chute::fnv1a(&stage.name));
+                        new_velocities(
+                            &mut st,
+                            a,
+                            cfg.run.seed ^ crate::setup::chute::fnv1a(&stage.name),
+                        );
                     }
                     Solver::continue_with(cfg.clone(), st).map_err(|e| err(e.into()))?
                 }
@@ -483,8 +487,9 @@ pub fn run_stages(
             interrupt: ctl.interrupt.clone(),
             stop_below_ke: stage.until_ke_below,
         };
-        let consumers = crate::publish::recorder_consumers(&solver.cfg, &sdir, solver.step_count());
-        let publisher = crate::publish::FramePublisher::for_config(consumers, &solver.cfg);
+        let consumers =
+            crate::runner::publish::recorder_consumers(&solver.cfg, &sdir, solver.step_count());
+        let publisher = crate::runner::publish::FramePublisher::for_config(consumers, &solver.cfg);
         let summary = match &stage.guard {
             Some(g) => {
                 let guard =

@@ -42,7 +42,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
-use crate::run::RunStatus;
+use crate::runner::run::RunStatus;
 
 /// A sweep error; messages name the sweep-file field at fault.
 #[derive(Debug, thiserror::Error)]

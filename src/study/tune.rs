@@ -25,8 +25,8 @@ use crate::analysis::common::nan_null;
 use crate::analysis::fit::linear_fit;
 use crate::analysis::profiles::ProfileSummary;
 use crate::config::{Config, ConfigError};
-use crate::publish::{self, FramePublisher};
-use crate::run::{self, RunError, RunOptions, RunStatus};
+use crate::runner::publish::{self, FramePublisher};
+use crate::runner::run::{self, RunError, RunOptions, RunStatus};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -742,7 +742,7 @@ fn write_outputs(
 /// Checks that `out` can hold this tune: absent, empty, or holding a previous tune of the same
 /// target and value (which is then resumed). Creates it.
 pub fn prepare_tune_out(out: &Path, s: &TuneSettings) -> Result<(), TuneError> {
-    if crate::run::dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
+    if crate::runner::run::dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
         match TuneReport::read(out) {
             None => {
                 return Err(out_err(

@@ -1,11 +1,11 @@
 #![allow(dead_code)]
 //! Small systems built by hand for the physics tests.
 
-use granflow::body::Species;
 use granflow::config::{BaseKind, Config, SpeciesConfig};
-use granflow::shape::ClumpTemplate;
-use granflow::solver::Solver;
-use granflow::state::{SimBox, System};
+use granflow::engine::solver::Solver;
+use granflow::engine::state::{SimBox, System};
+use granflow::geometry::body::Species;
+use granflow::geometry::shape::ClumpTemplate;
 
 /// The base cache of one test: inside that test's own temporary directory, so that every test
 /// pours its base cold, as on a fresh machine, whatever ran before it.

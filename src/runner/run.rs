@@ -1,10 +1,10 @@
 //! Driving a run: output directory, start or resume, the step loop with thermo output, periodic
 //! checkpoints and a clean stop on Ctrl-C or error (a checkpoint is always written on the way out).
 
-use crate::checkpoint::{self, CheckpointError};
-use crate::chute::{self, ChuteError};
 use crate::config::{Config, ConfigError};
-use crate::solver::{Solver, SolverError, StageTimers};
+use crate::engine::solver::{Solver, SolverError, StageTimers};
+use crate::setup::checkpoint::{self, CheckpointError};
+use crate::setup::chute::{self, ChuteError};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -208,7 +208,7 @@ pub fn prepare_out(out: &Path, resume: bool) -> Result<(), RunError> {
     std::fs::create_dir_all(out).map_err(|e| out_err(out, e))
 }
 
-pub use crate::progress::fmt_time;
+pub use crate::support::progress::fmt_time;
 
 /// The run's own `config.toml` must be the configuration of its checkpoint: an edited copy in
 /// either place is refused, with the first differing line.
@@ -326,7 +326,8 @@ pub fn run_solver(
         writeln!(thermo, "{THERMO_HEADER}").map_err(|e| out_err(&thermo_path, e))?;
     }
     let (n_bodies, n_spheres) = solver.counts();
-    let mut progress = crate::progress::Progress::new(opts.progress, total, start_step, n_bodies);
+    let mut progress =
+        crate::support::progress::Progress::new(opts.progress, total, start_step, n_bodies);
     let t0 = Instant::now();
     let mut interrupted = false;
     let mut settled = false;

@@ -6,14 +6,14 @@
 //! fixed by its parameters and `chute.base_seed`, and cached under `chute.base_cache`.
 //! Bases and whole states can also come from a LAMMPS data file.
 
-use crate::body::Species;
 use crate::config::{Arrangement, BaseKind, Config, InitMode, ShapeKind, SpeciesConfig};
-use crate::lammps_data::{DataError, DataFile};
-use crate::rng::Rng;
-use crate::shape::{ClumpTemplate, ShapeError};
-use crate::solver::{Solver, SolverError};
-use crate::state::{SimBox, System};
-use crate::vec3::{self, V3};
+use crate::engine::solver::{Solver, SolverError};
+use crate::engine::state::{SimBox, System};
+use crate::geometry::body::Species;
+use crate::geometry::shape::{ClumpTemplate, ShapeError};
+use crate::setup::lammps_data::{DataError, DataFile};
+use crate::support::rng::Rng;
+use crate::support::vec3::{self, V3};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
@@ -56,7 +56,7 @@ pub fn species_of(cfg: &Config, base_diameter: f64) -> Result<Vec<Species>, Chut
             ClumpTemplate::dumbbell(ch.base_diameter, ch.base_lambda),
             6.0 / std::f64::consts::PI,
             true,
-            crate::shape::geometric_diameter(ch.base_diameter, ch.base_lambda),
+            crate::geometry::shape::geometric_diameter(ch.base_diameter, ch.base_lambda),
         )?,
     };
     species.push(base);

@@ -1,7 +1,7 @@
-//! The L3 law of [`crate::contact::law::l3_pair`] for many contacts at once, in structure-of-arrays
+//! The L3 law of [`crate::engine::contact::law::l3_pair`] for many contacts at once, in structure-of-arrays
 //! lanes, so the compiler evaluates it with vector instructions.
 //!
-//! The contact loop ([`crate::contact::kernel`]) packs the touching pairs of a batch into a
+//! The contact loop ([`crate::engine::contact::kernel`]) packs the touching pairs of a batch into a
 //! [`LaneBuf`] (inputs gathered per pair), runs [`law`] over the lanes, and then adds the results
 //! to the spheres in pair order. Every lane does exactly the IEEE operations of `l3_pair`, in the
 //! same order (Rust never fuses a multiply and an add, and vector square roots and divisions are
@@ -9,7 +9,7 @@
 //! CPU; the Coulomb branch of `l3_pair` becomes a select here. [`law`] picks the widest vector
 //! instructions the CPU has (AVX-512, AVX2, or the SSE2 baseline) at run time.
 
-use crate::contact::law::LawParams;
+use crate::engine::contact::law::LawParams;
 
 /// Lanes per buffer.
 pub const LANES: usize = 64;
@@ -273,8 +273,8 @@ pub fn law(isa: Isa, p: &LawParams, b: &mut LaneBuf, n: usize, dt: f64, update: 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::contact::law::l3_pair;
-    use crate::rng::Rng;
+    use crate::engine::contact::law::l3_pair;
+    use crate::support::rng::Rng;
 
     /// Random contacts, sticking and sliding, with and without tangential damping and update:
     /// every lane variant gives the bits of the scalar law.

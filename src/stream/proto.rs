@@ -4,7 +4,7 @@
 //! protox; no system `protoc`). Field documentation, with units, comes from the .proto comments.
 //! Units: length d, mass m, time tau = sqrt(d/g), force m g; quaternions are x, y, z, w.
 //!
-//! Use the types as `crate::proto::Frame`, `crate::proto::RunHeader`, ... (re-exported from
+//! Use the types as `crate::stream::proto::Frame`, `crate::stream::proto::RunHeader`, ... (re-exported from
 //! [`v1`]).
 
 /// prost-generated types of package `granflow.v1`.

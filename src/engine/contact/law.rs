@@ -12,9 +12,9 @@
 //! with c_n = γ_n m_eff and c_t = γ_t m_eff per pair of body masses ([`DampingTable`]).
 //! Units: force mg, length d, time √(d/g).
 
-use crate::body::Species;
 use crate::config::{ContactConfig, DampingMode};
-use crate::vec3::{self, V3};
+use crate::geometry::body::Species;
+use crate::support::vec3::{self, V3};
 
 /// The material constants of the law.
 #[derive(Clone, Copy, Debug)]
@@ -209,8 +209,8 @@ pub fn l3_pair(
 pub fn plate_pair(
     law: &LawParams,
     damping: &DampingTable,
-    p: &crate::state::Pos,
-    k: &crate::state::Kin,
+    p: &crate::engine::state::Pos,
+    k: &crate::engine::state::Kin,
     shear: &mut V3,
     dt: f64,
     update: bool,

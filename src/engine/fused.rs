@@ -2,9 +2,9 @@
 //! memory.
 //!
 //! In the contact loop a sphere's force is final at the end of its own row (no later row names
-//! it, [`crate::contact::kernel`]). So at that moment its plate contact is added, and when it is
+//! it, [`crate::engine::contact::kernel`]). So at that moment its plate contact is added, and when it is
 //! the last sphere of its body, the body's second half kick of this step and the first half kick,
-//! drift and sphere update of the next ([`crate::integrate::body_step`]) are done there, while
+//! drift and sphere update of the next ([`crate::engine::integrate::body_step`]) are done there, while
 //! its data is still in cache. The new sphere positions and velocities go to a second buffer,
 //! because later rows (and, with threads, the other blocks) still read the current ones; the
 //! buffers are swapped after the pass.
@@ -14,16 +14,16 @@
 //! saves a stream of body data per step.
 //!
 //! Every sphere and body sees exactly the operations of the separate passes (contacts, then the
-//! plate, then [`crate::integrate::fused_final_initial`]) in the same order, so the trajectory has
+//! plate, then [`crate::engine::integrate::fused_final_initial`]) in the same order, so the trajectory has
 //! the same bits as the unfused step, for any number of threads.
 
-use crate::body::Species;
-use crate::contact::kernel::{Finish, View};
-use crate::contact::law::{plate_pair, DampingTable, LawParams};
-use crate::dumbbell_lanes;
-use crate::integrate::{body_step, sphere_step, BodyPtrs};
-use crate::state::{merge_displacements, Kin, Pos};
-use crate::vec3::{self, V3};
+use crate::engine::contact::kernel::{Finish, View};
+use crate::engine::contact::law::{plate_pair, DampingTable, LawParams};
+use crate::engine::dumbbell_lanes;
+use crate::engine::integrate::{body_step, sphere_step, BodyPtrs};
+use crate::engine::state::{merge_displacements, Kin, Pos};
+use crate::geometry::body::Species;
+use crate::support::vec3::{self, V3};
 
 /// The plate contacts of the spheres near the plate.
 pub(crate) struct Plate<'a> {
@@ -38,7 +38,7 @@ pub(crate) struct Plate<'a> {
     pub update: bool,
 }
 
-/// What [`crate::contact::kernel::accumulate_with`] does with each final sphere in a fused step.
+/// What [`crate::engine::contact::kernel::accumulate_with`] does with each final sphere in a fused step.
 pub(crate) struct StepFinish<'a> {
     pub species: &'a [Species],
     /// Body of each sphere.

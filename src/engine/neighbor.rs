@@ -10,8 +10,8 @@
 //! is the second partner, in increasing pair order, so forces can be gathered per sphere without
 //! locks and in a fixed order.
 
-use crate::state::{SimBox, Spheres};
-use crate::vec3::{self, V3};
+use crate::engine::state::{SimBox, Spheres};
+use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 

@@ -9,16 +9,16 @@
 //! same bits.
 
 use crate::config::Config;
-use crate::contact::kernel::{self, Inputs, Outputs, PairStore, View};
-use crate::contact::law::{plate_pair, DampingTable, LawParams};
-use crate::contact::ContactHistory;
-use crate::fused::{Plate, StepFinish};
-use crate::integrate;
-use crate::integrate::BodyPtrs;
-use crate::neighbor::NeighborList;
-use crate::state::System;
-use crate::team::Team;
-use crate::vec3::{self, V3};
+use crate::engine::contact::kernel::{self, Inputs, Outputs, PairStore, View};
+use crate::engine::contact::law::{plate_pair, DampingTable, LawParams};
+use crate::engine::contact::ContactHistory;
+use crate::engine::fused::{Plate, StepFinish};
+use crate::engine::integrate;
+use crate::engine::integrate::BodyPtrs;
+use crate::engine::neighbor::NeighborList;
+use crate::engine::state::System;
+use crate::support::team::Team;
+use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -110,8 +110,8 @@ pub struct Solver {
     wall_force: Vec<V3>,
     /// The second buffer of sphere positions and velocities for the fused pass (frozen spheres
     /// as in the first; refreshed at each rebuild).
-    pos_next: Vec<crate::state::Pos>,
-    kin_next: Vec<crate::state::Kin>,
+    pos_next: Vec<crate::engine::state::Pos>,
+    kin_next: Vec<crate::engine::state::Kin>,
     /// The worker team of the fused pass, one member per thread of the current rayon pool.
     team: Option<Team>,
     /// The block cut of the fused pass for the current list and thread count.
@@ -375,7 +375,7 @@ impl Solver {
     }
 
     /// Contact forces and torques on every sphere (pairs, then the plate) and the base force.
-    /// The pair loop gives the same bits for any number of threads ([`crate::contact::kernel`]).
+    /// The pair loop gives the same bits for any number of threads ([`crate::engine::contact::kernel`]).
     pub fn compute_forces(&mut self, update_history: bool) -> Result<(), SolverError> {
         let store = self.keep_pair_forces;
         self.keep_pair_forces = false;
@@ -415,7 +415,7 @@ impl Solver {
         }
     }
 
-    /// The fused step ([`crate::fused`]): contact and plate forces, each body's second half kick
+    /// The fused step ([`crate::engine::fused`]): contact and plate forces, each body's second half kick
     /// and the next step's first half (kick, drift, sphere update) in one pass; then the base
     /// force. Bit-identical to `compute_forces` + `fused_final_initial`.
     fn fused_pass(&mut self) -> Result<(), SolverError> {
@@ -562,7 +562,7 @@ impl Solver {
             });
     }
 
-    /// The sphere–sphere forces ([`crate::contact::kernel`]): one block per thread. Returns the
+    /// The sphere–sphere forces ([`crate::engine::contact::kernel`]): one block per thread. Returns the
     /// largest overlap excess over `run.max_overlap` (positive: a blow-up).
     fn forces(&mut self, update: bool, store: bool, blocks: usize) -> f64 {
         let st = &mut self.st;
@@ -747,7 +747,8 @@ fn frozen_list(sys: &System) -> Vec<u32> {
 /// locality of the neighbour list.
 pub fn sort_bodies_by_cell(sys: &mut System, skin: f64) {
     let rmax = sys.spheres.pos.iter().map(|k| k.r).fold(0.0, f64::max);
-    let grid = crate::neighbor::CellGrid::new(&sys.bodies.x, &sys.sim_box, 2.0 * rmax + skin);
+    let grid =
+        crate::engine::neighbor::CellGrid::new(&sys.bodies.x, &sys.sim_box, 2.0 * rmax + skin);
     let mut keys: Vec<(usize, u32, usize)> = (0..sys.n_bodies())
         .map(|b| {
             let (cx, cy, cz) = grid.cell_of(sys.bodies.x[b]);

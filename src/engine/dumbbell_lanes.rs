@@ -1,4 +1,4 @@
-//! [`crate::integrate::body_step`] for up to [`LANES`] two-sphere axisymmetric bodies (dumbbells)
+//! [`crate::engine::integrate::body_step`] for up to [`LANES`] two-sphere axisymmetric bodies (dumbbells)
 //! at once, in structure-of-arrays lanes the compiler turns into vector instructions.
 //!
 //! One body step is a long chain of dependent operations (kicks, the two rotations of the
@@ -11,11 +11,11 @@
 
 #![allow(clippy::needless_range_loop)] // lane loops index several arrays at once
 
-use crate::body::Species;
-use crate::contact::lanes::select;
-use crate::integrate::{body_step, BodyPtrs};
-use crate::state::{displacement, merge_displacements};
-use crate::vec3::{SMALL_ANGLE_SQ, V3};
+use crate::engine::contact::lanes::select;
+use crate::engine::integrate::{body_step, BodyPtrs};
+use crate::engine::state::{displacement, merge_displacements};
+use crate::geometry::body::Species;
+use crate::support::vec3::{SMALL_ANGLE_SQ, V3};
 
 /// Bodies per call (16: the compiler does not vectorise shorter loops).
 pub(crate) const LANES: usize = 16;
@@ -305,8 +305,8 @@ fn step_baseline<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
     step_lanes::<K>(b, dt, g)
 }
 
-fn step_isa<const K: usize>(isa: crate::contact::lanes::Isa, b: &mut Buf, dt: f64, g: V3) {
-    use crate::contact::lanes::Isa;
+fn step_isa<const K: usize>(isa: crate::engine::contact::lanes::Isa, b: &mut Buf, dt: f64, g: V3) {
+    use crate::engine::contact::lanes::Isa;
     match isa {
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => {
@@ -380,7 +380,7 @@ pub(crate) unsafe fn steps(
                 b.q[d][l] = q[d];
             }
         }
-        let isa = crate::contact::lanes::Isa::detect();
+        let isa = crate::engine::contact::lanes::Isa::detect();
         match axis {
             0 => step_isa::<0>(isa, &mut b, dt, gravity),
             1 => step_isa::<1>(isa, &mut b, dt, gravity),
@@ -416,9 +416,9 @@ pub(crate) unsafe fn steps(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::shape::ClumpTemplate;
-    use crate::state::{Kin, Pos};
-    use crate::vec3;
+    use crate::engine::state::{Kin, Pos};
+    use crate::geometry::shape::ClumpTemplate;
+    use crate::support::vec3;
     use std::f64::consts::PI;
 
     /// Twenty dumbbells of two species, one spinning so fast that its lane falls back to the
@@ -433,7 +433,7 @@ mod tests {
                 .unwrap();
         assert!(fits(&a) && fits(&b) && a.symmetry_axis == b.symmetry_axis);
         let nb = 20;
-        let mut rng = crate::rng::Rng::new(11);
+        let mut rng = crate::support::rng::Rng::new(11);
         let mut u = |s: f64| s * rng.range(-1.0, 1.0);
         let sp: Vec<&Species> = (0..nb).map(|k| if k % 3 == 0 { &b } else { &a }).collect();
         let x: Vec<V3> = (0..nb).map(|_| [u(5.0), u(5.0), u(5.0)]).collect();

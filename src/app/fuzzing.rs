@@ -36,18 +36,18 @@ pub fn lammps_data(data: &[u8]) {
     let Ok(text) = std::str::from_utf8(data) else {
         return;
     };
-    let _ = crate::lammps_data::DataFile::parse(text, "fuzz.data");
+    let _ = crate::setup::lammps_data::DataFile::parse(text, "fuzz.data");
 }
 
 /// A checkpoint's `state.bin`: decode it and build the solver a resume would build.
 pub fn checkpoint(data: &[u8]) {
-    let Ok((cfg, st)) = crate::checkpoint::decode(Path::new("fuzz/state.bin"), data) else {
+    let Ok((cfg, st)) = crate::setup::checkpoint::decode(Path::new("fuzz/state.bin"), data) else {
         return;
     };
     if cfg.validate_resumed().is_err() {
         return;
     }
-    let _ = crate::solver::Solver::from_state(cfg, st);
+    let _ = crate::engine::solver::Solver::from_state(cfg, st);
 }
 
 /// As [`checkpoint`], with the checksum recomputed over the mutated bytes first, so that the

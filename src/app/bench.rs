@@ -1,10 +1,10 @@
 //! Benchmark decks: the very states LAMMPS was timed in (`tools/lammps/data/`, built into the
 //! binary), with the peers' fixed γ_n, and a poured mixture (`ev2`), built once and cached.
 
-use crate::checkpoint;
 use crate::config::{BaseKind, Config, DampingMode, InitMode, SpeciesConfig};
-use crate::run::RunError;
-use crate::solver::Solver;
+use crate::engine::solver::Solver;
+use crate::runner::run::RunError;
+use crate::setup::checkpoint;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -45,19 +45,19 @@ pub struct BenchResult {
 const BENCH_DATA: [(&str, &[u8]); 4] = [
     (
         "base.data",
-        include_bytes!("../tools/lammps/data/base.data.zst"),
+        include_bytes!("../../tools/lammps/data/base.data.zst"),
     ),
     (
         "base_L10.data",
-        include_bytes!("../tools/lammps/data/base_L10.data.zst"),
+        include_bytes!("../../tools/lammps/data/base_L10.data.zst"),
     ),
     (
         "spheres_poured.data",
-        include_bytes!("../tools/lammps/data/spheres_poured.data.zst"),
+        include_bytes!("../../tools/lammps/data/spheres_poured.data.zst"),
     ),
     (
         "dumbbells_poured.data",
-        include_bytes!("../tools/lammps/data/dumbbells_poured.data.zst"),
+        include_bytes!("../../tools/lammps/data/dumbbells_poured.data.zst"),
     ),
 ];
 
@@ -115,7 +115,7 @@ pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
             cfg.init.data_file = data.join("dumbbells_poured.data").display().to_string();
         }
         "ev2" => {
-            let d = crate::shape::equal_volume_diameter(1.4);
+            let d = crate::geometry::shape::equal_volume_diameter(1.4);
             cfg.species = vec![
                 SpeciesConfig::sphere("A", 1.0, 5880),
                 SpeciesConfig::dumbbell("B", d, 1.4, 5880),
@@ -163,7 +163,7 @@ pub fn deck_solver(
             "bench: pouring the ev2 deck for 20 time units (once; cached in {})",
             dir.display()
         );
-        let sys = crate::chute::build_system(&cfg)?;
+        let sys = crate::setup::chute::build_system(&cfg)?;
         let mut s = Solver::new(cfg.clone(), sys)?;
         let steps = (20.0 / cfg.run.dt).round() as u64;
         for _ in 0..steps {
@@ -173,7 +173,7 @@ pub fn deck_solver(
         checkpoint::save(&dir, &cfg, &s.st)?;
         return Ok(s);
     }
-    let sys = crate::chute::build_system(&cfg)?;
+    let sys = crate::setup::chute::build_system(&cfg)?;
     Ok(Solver::new(cfg, sys)?)
 }
 
@@ -184,7 +184,7 @@ pub fn bench(
     solver: &mut Solver,
     warmup: u64,
     steps: u64,
-    mut observer: Option<&mut dyn crate::run::StepObserver>,
+    mut observer: Option<&mut dyn crate::runner::run::StepObserver>,
 ) -> Result<BenchResult, RunError> {
     for _ in 0..warmup {
         solver.step()?;

@@ -8,7 +8,7 @@
 //! |---|---|
 //! | 8 | magic `GRANFLOW` |
 //! | 4 | format version (u32 LE), [`FORMAT_VERSION`] |
-//! | 4 | engine bits version (u32 LE), [`crate::chute::ENGINE_BITS_VERSION`] |
+//! | 4 | engine bits version (u32 LE), [`crate::setup::chute::ENGINE_BITS_VERSION`] |
 //! | 8 | payload length n (u64 LE) |
 //! | n | payload: postcard encoding of the configuration's TOML text and the [`SolverState`] |
 //! | 4 | CRC-32 (u32 LE) of everything before it |
@@ -19,7 +19,7 @@
 //! while writing leaves the previous checkpoint intact.
 
 use crate::config::{Config, ConfigError};
-use crate::solver::SolverState;
+use crate::engine::solver::SolverState;
 use std::io::Write;
 use std::path::Path;
 
@@ -81,7 +81,7 @@ pub fn encode(cfg: &Config, state: &SolverState) -> Vec<u8> {
     let mut out = Vec::with_capacity(HEADER + body.len() + 4);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    out.extend_from_slice(&crate::chute::ENGINE_BITS_VERSION.to_le_bytes());
+    out.extend_from_slice(&crate::setup::chute::ENGINE_BITS_VERSION.to_le_bytes());
     out.extend_from_slice(&(body.len() as u64).to_le_bytes());
     out.extend_from_slice(&body);
     let crc = crc32fast::hash(&out);
@@ -147,14 +147,14 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), Checkp
         ));
     }
     let engine = u32_at(12);
-    if engine != crate::chute::ENGINE_BITS_VERSION {
+    if engine != crate::setup::chute::ENGINE_BITS_VERSION {
         return Err(format_err(
             path,
             format!(
                 "written by engine bits version {engine}, this granflow is version {}: it would \
                  not continue the trajectory bit for bit (resume it with the granflow that \
                  wrote it)",
-                crate::chute::ENGINE_BITS_VERSION
+                crate::setup::chute::ENGINE_BITS_VERSION
             ),
         ));
     }
@@ -224,8 +224,8 @@ mod tests {
         cfg.chute.lx = 6.0;
         cfg.chute.lz = 6.0;
         cfg.species[0].count = 30;
-        let sys = crate::chute::build_system(&cfg).unwrap();
-        let mut s = crate::solver::Solver::new(cfg.clone(), sys).unwrap();
+        let sys = crate::setup::chute::build_system(&cfg).unwrap();
+        let mut s = crate::engine::solver::Solver::new(cfg.clone(), sys).unwrap();
         for _ in 0..200 {
             s.step().unwrap();
         }
@@ -297,7 +297,7 @@ mod tests {
         );
         // another engine, with a valid checksum
         let mut b = encode(&cfg, &st);
-        b[12..16].copy_from_slice(&(crate::chute::ENGINE_BITS_VERSION + 1).to_le_bytes());
+        b[12..16].copy_from_slice(&(crate::setup::chute::ENGINE_BITS_VERSION + 1).to_le_bytes());
         reseal(&mut b);
         let e = decode(Path::new("x"), &b).unwrap_err().to_string();
         assert!(e.contains("engine bits version"), "{e}");

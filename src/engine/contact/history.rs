@@ -6,8 +6,8 @@
 //! springs are carried to the new list by id, and a checkpoint writes them with the list.
 //! Analysis code gets `&ContactHistory` (read-only) through [`ContactHistory::active`].
 
-use crate::neighbor::NeighborList;
-use crate::vec3::V3;
+use crate::engine::neighbor::NeighborList;
+use crate::support::vec3::V3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 

@@ -26,13 +26,13 @@
 //! block's rows that name no later block run before that wait, [`BlockPlan`]); force slots of a
 //! block are written only by that block.
 
-use crate::contact::lanes::{self, Isa, LaneBuf, LANES};
-use crate::contact::law::{l3_pair, DampingTable, LawParams};
-use crate::contact::touch::{self, PairArrays};
-use crate::neighbor::NeighborList;
-use crate::state::{Kin, Pos};
-use crate::team::Team;
-use crate::vec3::{self, V3};
+use crate::engine::contact::lanes::{self, Isa, LaneBuf, LANES};
+use crate::engine::contact::law::{l3_pair, DampingTable, LawParams};
+use crate::engine::contact::touch::{self, PairArrays};
+use crate::engine::neighbor::NeighborList;
+use crate::engine::state::{Kin, Pos};
+use crate::support::team::Team;
+use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
 use std::marker::PhantomData;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -50,7 +50,7 @@ pub struct PairStore<'a> {
 }
 
 /// A read-only view of a particle array, by raw pointer: in the fused step the body updates
-/// write, in place, entries that the loop has finished reading ([`crate::fused`]), so no shared
+/// write, in place, entries that the loop has finished reading ([`crate::engine::fused`]), so no shared
 /// reference may claim the whole array unchanged.
 pub struct View<'a, T> {
     ptr: *const T,
@@ -141,7 +141,7 @@ pub struct Outputs<'a> {
 
 /// What happens to a sphere once its force and torque of the step are final: nothing for a plain
 /// force evaluation, or the plate contact and (at the last sphere of a body) the body's time step
-/// for the fused step ([`crate::solver`]). In the serial loop sphere i is final at the end of row
+/// for the fused step ([`crate::engine::solver`]). In the serial loop sphere i is final at the end of row
 /// i (no later row names it); in a block, likewise, since its cross pairs came in phase 1.
 pub trait Finish: Sync {
     /// Per-block accumulator (largest displacement, first bad sphere, ...).

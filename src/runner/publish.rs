@@ -3,10 +3,10 @@
 //! [`Hub`]. The solver knows nothing of MCAP or plots; consumers never reach back into it.
 
 use crate::config::Config;
-use crate::proto;
+use crate::engine::solver::Solver;
 use crate::record::{estimate_size_bytes, Recorder, RecorderOptions};
-use crate::run::{RunError, StepObserver};
-use crate::solver::Solver;
+use crate::runner::run::{RunError, StepObserver};
+use crate::stream::proto;
 use crate::stream::{Consumer, Hub, Message};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -208,8 +208,8 @@ pub fn contact_record(solver: &Solver) -> proto::ContactRecord {
             sp.body[nl.pair_i[k] as usize] as usize,
             sp.body[nl.pair_j[k] as usize] as usize,
         );
-        let branch = crate::vec3::sub(
-            crate::vec3::sub(sys.bodies.x[bi], sys.bodies.x[bj]),
+        let branch = crate::support::vec3::sub(
+            crate::support::vec3::sub(sys.bodies.x[bi], sys.bodies.x[bj]),
             nl.shift(k),
         );
         rec.body_i.push(sys.bodies.id[bi]);

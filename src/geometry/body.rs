@@ -1,9 +1,9 @@
 //! Species: rigid bodies built from clump templates, with mass and principal inertia of the
-//! exact union volume (see [`crate::shape`]).
+//! exact union volume (see [`crate::geometry::shape`]).
 
 use crate::config::{ShapeKind, SpeciesConfig};
-use crate::shape::{ClumpTemplate, Component, ShapeError};
-use crate::vec3::V3;
+use crate::geometry::shape::{ClumpTemplate, Component, ShapeError};
+use crate::support::vec3::V3;
 use serde::{Deserialize, Serialize};
 
 /// One kind of rigid body, ready for the solver.
@@ -112,7 +112,7 @@ impl Species {
         let t = template_of(s);
         let d_g = match s.shape {
             ShapeKind::Sphere => s.diameter,
-            ShapeKind::Dumbbell => crate::shape::geometric_diameter(s.diameter, s.lambda),
+            ShapeKind::Dumbbell => crate::geometry::shape::geometric_diameter(s.diameter, s.lambda),
             ShapeKind::Clump => {
                 let v = t.mass_properties(1.0)?.volume;
                 (6.0 * v / std::f64::consts::PI).cbrt()
@@ -131,7 +131,7 @@ impl Species {
         self.offsets
             .iter()
             .zip(&self.radii)
-            .map(|(o, r)| crate::vec3::norm(*o) + r)
+            .map(|(o, r)| crate::support::vec3::norm(*o) + r)
             .fold(0.0, f64::max)
     }
 }

@@ -16,11 +16,11 @@
 //! (two rotations, no splitting error). Spheres (one centred component, isotropic I) carry no
 //! orientation: ω = L/I.
 
-use crate::body::Species;
-use crate::state::{
+use crate::engine::state::{
     angular_velocity, angular_velocity_r, displacement, merge_displacements, Kin, Pos, System,
 };
-use crate::vec3::{self, V3};
+use crate::geometry::body::Species;
+use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
 
 /// Rotate the body-frame angular momentum `lb` and orientation `q` about body axis `k` for a
@@ -303,7 +303,7 @@ pub(crate) unsafe fn body_step(
 
 /// [`body_step`] for a spherical body (sphere k), reading its position and velocity from the
 /// sphere arrays and writing them only there: the body's own `x`, `v` and `omega` are left
-/// behind (equal, bit for bit, to the sphere's until then; [`crate::solver`] copies them back
+/// behind (equal, bit for bit, to the sphere's until then; [`crate::engine::solver`] copies them back
 /// before anything reads them). Only the angular momentum L is kept in the body arrays.
 ///
 /// # Safety

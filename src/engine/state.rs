@@ -5,8 +5,8 @@
 //! velocity `omega` (derived). Its component spheres are contiguous in the sphere arrays, starting at
 //! `first_sphere[b]`. Ids are stable across sorting and restarts; indices are not.
 
-use crate::body::Species;
-use crate::vec3::{self, V3};
+use crate::geometry::body::Species;
+use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 

@@ -1,4 +1,4 @@
-//! The distance pass of the contact loop ([`crate::contact::kernel`]): which listed pairs of a
+//! The distance pass of the contact loop ([`crate::engine::contact::kernel`]): which listed pairs of a
 //! batch touch, packed in pair order, with the per-pair `live` flags kept up to date (a pair that
 //! stops touching has its spring cleared).
 //!
@@ -7,8 +7,8 @@
 //! the touching indices). Both compute |x_i − x_j − shift|² and (R_i + R_j)² with the same IEEE
 //! operations in the same order, so they decide every pair alike.
 
-use crate::state::Pos;
-use crate::vec3::V3;
+use crate::engine::state::Pos;
+use crate::support::vec3::V3;
 
 /// The pair and sphere arrays the pass reads and writes.
 #[derive(Clone, Copy)]
@@ -26,7 +26,7 @@ pub(crate) struct PairArrays<'a> {
 
 /// Whether the AVX-512 pass can run here.
 pub(crate) fn simd_available() -> bool {
-    if crate::contact::lanes::scalar_only() {
+    if crate::engine::contact::lanes::scalar_only() {
         return false;
     }
     #[cfg(target_arch = "x86_64")]
@@ -180,7 +180,7 @@ unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::Rng;
+    use crate::support::rng::Rng;
 
     /// Random pairs (some at NaN positions, some whose springs must be cleared): the vector pass
     /// gives the scalar pass's hits, flags and springs.

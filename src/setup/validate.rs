@@ -31,7 +31,7 @@ impl Config {
         let ch = &self.chute;
         let mut max_extent: f64 = ch.base_diameter * ch.base_lambda;
         for (k, s) in self.species.iter().enumerate() {
-            let template = crate::body::template_of(s);
+            let template = crate::geometry::body::template_of(s);
             template
                 .validate()
                 .map_err(|e| ConfigError::Invalid(format!("species[{k}] (`{}`): {e}", s.name)))?;
@@ -56,9 +56,10 @@ impl Config {
     /// The time step against the shortest binary contact, and the lattice against the box.
     fn check_time_step_and_lattice(&self) -> Result<(), ConfigError> {
         let (r, ch, i) = (&self.run, &self.chute, &self.init);
-        let species = crate::chute::species_of(self, self.chute.base_diameter)
+        let species = crate::setup::chute::species_of(self, self.chute.base_diameter)
             .map_err(|e| ConfigError::Invalid(e.to_string()))?;
-        let tc = crate::contact::DampingTable::new(&species, &self.contact).min_contact_time;
+        let tc =
+            crate::engine::contact::DampingTable::new(&species, &self.contact).min_contact_time;
         if r.dt > tc / 10.0 {
             return Err(range_err(
                 "run.dt",
@@ -70,8 +71,12 @@ impl Config {
             ));
         }
         if i.mode == InitMode::Lattice {
-            let lat = crate::chute::lattice(self, &species, crate::chute::base_top_bound(self))
-                .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+            let lat = crate::setup::chute::lattice(
+                self,
+                &species,
+                crate::setup::chute::base_top_bound(self),
+            )
+            .map_err(|e| ConfigError::Invalid(e.to_string()))?;
             let total: usize = self.species.iter().map(|s| s.count).sum();
             let layers = total.div_ceil(lat.nx * lat.nz).max(1);
             let top = lat.y0 + (layers - 1) as f64 * lat.a;

@@ -1,0 +1,6 @@
+//! The commands' library side: the benchmark decks, and the entry points of the readers of
+//! untrusted files for the fuzzers.
+
+pub mod bench;
+#[doc(hidden)]
+pub mod fuzzing;

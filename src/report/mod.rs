@@ -1,0 +1,3 @@
+//! Drawing results: the SVG plotting helpers.
+
+pub mod plot;
