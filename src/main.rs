@@ -267,6 +267,7 @@ struct Interrupted {
 
 fn main() -> std::process::ExitCode {
     quiet_on_closed_pipe();
+    granflow::app::terminal::install();
     let cli = Cli::parse();
     let threads = match &cli.cmd {
         Cmd::Run { threads, .. } | Cmd::Tune { threads, .. } => *threads,
@@ -682,7 +683,7 @@ fn command(cli: Cli) -> Result<()> {
             out,
             print,
             dry_run,
-        } => granflow::study::sweep::run_cli(&file, jobs, threads_per_run, out, print, dry_run)?,
+        } => granflow::app::sweep::run_cli(&file, jobs, threads_per_run, out, print, dry_run)?,
         Cmd::Collect { dirs, out } => {
             let r = granflow::study::collect::collect(&dirs, &out)?;
             for w in &r.warnings {

@@ -290,3 +290,43 @@ fn the_rule_check_fails_on_deliberate_violations() {
         "{b:?}"
     );
 }
+
+/// The library below the app layer never writes to the terminal or installs signal handlers: its
+/// notices are `log` records and its progress goes to the view the app installs.
+#[test]
+fn only_the_app_layer_prints_or_handles_signals() {
+    let banned = [
+        "println!",
+        "eprintln!",
+        "print!(",
+        "eprint!(",
+        "ctrlc::",
+        "indicatif::",
+        "std::io::stdout",
+        "std::io::stderr",
+    ];
+    let mut found = Vec::new();
+    for (rel, text) in sources() {
+        // the app layer may print; `record/tests.rs` and `analysis/testutil.rs` are test modules
+        if rel == "main.rs"
+            || rel.starts_with("app/")
+            || rel.ends_with("/tests.rs")
+            || rel.ends_with("/testutil.rs")
+        {
+            continue;
+        }
+        let code = production_code(&text);
+        for b in banned {
+            if code.contains(b) {
+                found.push(format!("src/{rel}: {b}"));
+            }
+        }
+    }
+    assert!(found.is_empty(), "{found:#?}");
+    // and the check sees a print where there is one
+    let app = production_code(
+        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/app/terminal.rs"))
+            .unwrap(),
+    );
+    assert!(app.contains("eprintln!"));
+}

@@ -159,7 +159,7 @@ pub fn deck_solver(
             }
             return Ok(Solver::from_state(c, st)?);
         }
-        eprintln!(
+        log::info!(
             "bench: pouring the ev2 deck for 20 time units (once; cached in {})",
             dir.display()
         );

@@ -4,3 +4,5 @@
 pub mod bench;
 #[doc(hidden)]
 pub mod fuzzing;
+pub mod sweep;
+pub mod terminal;

@@ -435,7 +435,7 @@ pub fn run_solver(
             }
         }
     }
-    if let Some(p) = &progress {
+    if let Some(p) = progress.as_mut() {
         p.finish(solver.step_count());
     }
     let wall = t0.elapsed().as_secs_f64();

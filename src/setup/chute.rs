@@ -462,12 +462,12 @@ pub fn bumpy_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
         if let Some(base) = decode_base(&bytes) {
             return Ok(base);
         }
-        eprintln!(
+        log::warn!(
             "granflow: base cache {} is corrupt; pouring it again",
             path.display()
         );
     }
-    eprintln!(
+    log::info!(
         "granflow: pouring the bumpy base ({} x {}, seed {}) once; cached as {}",
         cfg.chute.lx,
         cfg.chute.lz,

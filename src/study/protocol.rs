@@ -470,7 +470,7 @@ pub fn run_stages(
             }
         };
         if ctl.progress {
-            eprintln!(
+            log::info!(
                 "granflow: stage {}/{} {}: {}{}",
                 k + 1,
                 stages.len(),
@@ -519,7 +519,7 @@ pub fn run_stages(
             });
         }
         if ctl.progress && stage.until_ke_below.is_some() {
-            eprintln!(
+            log::info!(
                 "granflow: stage {}: kinetic energy {:.3e} mgd at t = {:.2}{}",
                 stage.name,
                 status.kinetic_energy,
@@ -533,7 +533,7 @@ pub fn run_stages(
         }
         if ctl.progress {
             if let Some(why) = &status.ended_early {
-                eprintln!("granflow: stage {} ended early: {why}", stage.name);
+                log::info!("granflow: stage {} ended early: {why}", stage.name);
             }
         }
         outcomes.push(StageOutcome {

@@ -792,7 +792,7 @@ pub fn run_sweep(
         });
         match args {
             Some(a) => todo.push((k, a)),
-            None => eprintln!("sweep: {} is complete, skipped", j.name),
+            None => log::info!("sweep: {} is complete, skipped", j.name),
         }
     }
     write_record(dir, &record)?;
@@ -811,19 +811,19 @@ pub fn run_sweep(
                 };
                 let job = &sweep.jobs[*k];
                 let log = job_log_path(dir, job);
-                eprintln!("sweep: [{}/{}] starting {}", i + 1, n_todo, job.name);
+                log::info!("sweep: [{}/{}] starting {}", i + 1, n_todo, job.name);
                 let t = Instant::now();
                 let res = run_child(&opts.exe, args, &log);
                 let wall = t.elapsed().as_secs_f64();
                 match &res {
-                    Ok((_, true)) => eprintln!("sweep: {} done in {wall:.1} s", job.name),
-                    Ok((code, false)) => eprintln!(
+                    Ok((_, true)) => log::info!("sweep: {} done in {wall:.1} s", job.name),
+                    Ok((code, false)) => log::info!(
                         "sweep: {} FAILED (exit code {}), log {}",
                         job.name,
                         code.map_or("none (signal)".to_string(), |c| c.to_string()),
                         log.display()
                     ),
-                    Err(e) => eprintln!("sweep: {} FAILED to start: {e}", job.name),
+                    Err(e) => log::info!("sweep: {} FAILED to start: {e}", job.name),
                 }
                 results.lock().expect("no panics").push((*k, res, wall));
             });
@@ -843,105 +843,6 @@ pub fn run_sweep(
     record.wall_s = t0.elapsed().as_secs_f64();
     write_record(dir, &record)?;
     Ok(record)
-}
-
-/// `granflow sweep FILE [--jobs J] [--threads-per-run T] [--out DIR] [--print] [--dry-run]`:
-/// prints the lines of `--print` or `--dry-run`, or runs the sweep (Ctrl-C: no further job is
-/// started) and fails if any job failed.
-pub fn run_cli(
-    file: &Path,
-    jobs: Option<usize>,
-    threads_per_run: Option<usize>,
-    out: Option<PathBuf>,
-    print: bool,
-    dry_run: bool,
-) -> Result<(), SweepError> {
-    if jobs == Some(0) || threads_per_run == Some(0) {
-        return Err(SweepError::Exe(
-            "--jobs and --threads-per-run must be at least 1".into(),
-        ));
-    }
-    let sweep = Sweep::from_file(file)?;
-    let dir = sweep_dir(&sweep, out.as_deref());
-    if dry_run {
-        println!(
-            "sweep {} in {}: {} jobs",
-            sweep.section.name,
-            dir.display(),
-            sweep.jobs.len()
-        );
-        for l in dry_run_lines(&sweep, &dir) {
-            println!("{l}");
-        }
-        return Ok(());
-    }
-    let exe = std::env::current_exe().map_err(|e| SweepError::Exe(e.to_string()))?;
-    let opts = SweepOptions {
-        dir,
-        jobs,
-        threads_per_run,
-        exe,
-        file: file.to_path_buf(),
-    };
-    if print {
-        for l in print_lines(&sweep, &opts)? {
-            println!("{l}");
-        }
-        return Ok(());
-    }
-    let flag = Arc::new(AtomicBool::new(false));
-    {
-        let f = flag.clone();
-        // Children share the terminal's process group and checkpoint on Ctrl-C themselves.
-        let _ = ctrlc::set_handler(move || {
-            if !f.swap(true, Ordering::SeqCst) {
-                eprintln!("sweep: interrupt: no further job is started");
-            }
-        });
-    }
-    eprintln!(
-        "sweep {}: {} jobs, {} at once, {} thread(s) each, in {}",
-        sweep.section.name,
-        sweep.jobs.len(),
-        opts.parallel(&sweep),
-        opts.threads(&sweep),
-        opts.dir.display()
-    );
-    let r = run_sweep(&sweep, &opts, Some(flag))?;
-    let failed = r.failed();
-    let counts = |o: &str| r.jobs.iter().filter(|j| j.outcome == o).count();
-    println!(
-        "sweep {}: {} done, {} skipped (complete), {} failed, {} not started, {:.1} s; {}",
-        r.name,
-        counts("done"),
-        counts("skipped"),
-        failed.len(),
-        counts("not started"),
-        r.wall_s,
-        opts.dir.join("sweep.json").display()
-    );
-    if !failed.is_empty() {
-        return Err(SweepError::Failed {
-            n: failed.len(),
-            total: r.jobs.len(),
-            list: failed
-                .iter()
-                .map(|j| {
-                    format!(
-                        "{} (exit code {}, log {})",
-                        j.name,
-                        j.exit_code.map_or("none".into(), |c| c.to_string()),
-                        j.log
-                    )
-                })
-                .collect::<Vec<_>>()
-                .join("; "),
-        });
-    }
-    if counts("not started") > 0 {
-        return Err(SweepError::Interrupted(counts("not started")));
-    }
-    Ok(())
 }
 
 /// A child's exit code and success, or why it did not start.

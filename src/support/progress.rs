@@ -1,98 +1,90 @@
-//! Progress of a long run for people: a bar with rate and ETA on a terminal, plain lines (one a
-//! minute) in a batch log, where a bar would be unreadable.
+//! Progress of a long run for people: steps done, rate, ETA and kinetic energy. The library
+//! only measures; what shows it (a bar on a terminal, plain lines in a batch log) is installed
+//! once by the application with [`set_view`]. With no view installed nothing is shown, so the
+//! library never writes to the terminal itself.
 
-use std::io::IsTerminal;
-use std::time::{Duration, Instant};
+use std::sync::OnceLock;
+use std::time::Instant;
 
-/// Interval of the plain progress lines when stderr is not a terminal.
-const LINE_EVERY: Duration = Duration::from_secs(60);
+/// One reading of a run's progress, at most four a second.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProgressUpdate {
+    /// Steps done (counted from the run's first step, also across a resume).
+    pub step: u64,
+    /// Steps of the whole run.
+    pub total: u64,
+    /// Simulated time [√(d/g)].
+    pub time: f64,
+    /// Body-steps per wall-clock second over the last reading.
+    pub body_rate: f64,
+    /// Wall-clock seconds left at that rate.
+    pub eta_s: f64,
+    /// Kinetic energy [m g d].
+    pub kinetic_energy: f64,
+}
 
-/// Where progress goes.
-enum Sink {
-    Bar(indicatif::ProgressBar),
-    Lines { last_line: Instant },
+/// What shows one run's progress (the application's terminal bar or log lines).
+pub trait ProgressSink: Send {
+    /// A new reading.
+    fn update(&mut self, u: &ProgressUpdate);
+    /// The run ended at `step`.
+    fn finish(&mut self, step: u64);
+}
+
+/// Makes the sink of a run of `total` steps that starts at `start_step`.
+pub type ProgressView = dyn Fn(u64, u64) -> Box<dyn ProgressSink> + Send + Sync;
+
+static VIEW: OnceLock<Box<ProgressView>> = OnceLock::new();
+
+/// Installs how progress is shown, once per process (later calls are ignored and return false).
+pub fn set_view(view: Box<ProgressView>) -> bool {
+    VIEW.set(view).is_ok()
 }
 
 /// Progress of one run: steps done of `total`, body-steps/s, ETA and kinetic energy.
 pub struct Progress {
-    sink: Sink,
+    sink: Box<dyn ProgressSink>,
     total: u64,
     n_bodies: usize,
     last: Instant,
     last_step: u64,
-    rate: f64,
 }
 
 impl Progress {
-    /// Progress from `start_step` to `total`, or `None` when it is off.
+    /// Progress from `start_step` to `total`, or `None` when it is off or no view is installed.
     pub fn new(enabled: bool, total: u64, start_step: u64, n_bodies: usize) -> Option<Progress> {
-        if !enabled {
-            return None;
-        }
-        let sink = if std::io::stderr().is_terminal() {
-            let b = indicatif::ProgressBar::new(total);
-            b.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{bar:30} {pos}/{len} steps  ETA {eta}  {msg}",
-                )
-                .expect("template"),
-            );
-            b.set_position(start_step);
-            Sink::Bar(b)
-        } else {
-            Sink::Lines {
-                last_line: Instant::now(),
-            }
-        };
+        let view = VIEW.get().filter(|_| enabled)?;
         Some(Progress {
-            sink,
+            sink: view(total, start_step),
             total,
             n_bodies,
             last: Instant::now(),
             last_step: start_step,
-            rate: 0.0,
         })
     }
 
-    /// After a synchronised step: update at most four times a second (a line a minute).
+    /// After a synchronised step: a reading at most four times a second.
     pub fn update(&mut self, step: u64, time: f64, kinetic_energy: impl FnOnce() -> f64) {
         let dt = self.last.elapsed().as_secs_f64();
         if dt < 0.25 {
             return;
         }
-        self.rate = (step - self.last_step) as f64 / dt;
+        let rate = (step - self.last_step) as f64 / dt;
         self.last = Instant::now();
         self.last_step = step;
-        let body_rate = format_rate(self.rate * self.n_bodies as f64, "body-steps/s");
-        match &mut self.sink {
-            Sink::Bar(b) => {
-                b.set_position(step);
-                b.set_message(format!("{body_rate}  KE {:.4e}", kinetic_energy()));
-            }
-            Sink::Lines { last_line } => {
-                if last_line.elapsed() < LINE_EVERY {
-                    return;
-                }
-                *last_line = Instant::now();
-                let left = self.total.saturating_sub(step) as f64 / self.rate.max(1e-9);
-                eprintln!(
-                    "granflow: step {step} of {} ({:.1} %), t = {}, {body_rate}, ETA {}, KE {:.4e}",
-                    self.total,
-                    100.0 * step as f64 / self.total.max(1) as f64,
-                    fmt_time(time),
-                    format_duration(left),
-                    kinetic_energy()
-                );
-            }
-        }
+        self.sink.update(&ProgressUpdate {
+            step,
+            total: self.total,
+            time,
+            body_rate: rate * self.n_bodies as f64,
+            eta_s: self.total.saturating_sub(step) as f64 / rate.max(1e-9),
+            kinetic_energy: kinetic_energy(),
+        });
     }
 
     /// At the end of the run.
-    pub fn finish(&self, step: u64) {
-        if let Sink::Bar(b) = &self.sink {
-            b.set_position(step);
-            b.finish();
-        }
+    pub fn finish(&mut self, step: u64) {
+        self.sink.finish(step);
     }
 }
 

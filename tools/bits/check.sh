@@ -9,7 +9,8 @@ here=$(cd "$(dirname "$0")" && pwd)
 mkdir -p "$out"; out=$(realpath "$out")
 cd "$out"
 rm -rf three default cache runs
-sed "s|^\[chute\]|[chute]\nbase_cache = \"$out/cache\"|" "$here/three_species.toml" > three.toml
+# a relative cache path, so that the configuration inside the checkpoint is the same in any OUTDIR
+sed 's|^\[chute\]|[chute]\nbase_cache = "cache"|' "$here/three_species.toml" > three.toml
 "$bin" run --config three.toml --threads 1 --out three --quiet > three.log 2>&1
 "$bin" run --threads 1 --out default --quiet > default.log 2>&1
 echo "three-species checkpoint: $(md5sum < three/checkpoint/state.bin | cut -c1-32)"
