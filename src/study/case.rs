@@ -298,40 +298,6 @@ pub fn case_config(opts: &StudyOptions) -> Result<(Config, Vec<String>), StudyEr
     Ok((cfg, changes))
 }
 
-/// The identity of a study directory (`study.toml`), compared on every resume.
-fn identity(opts: &StudyOptions) -> String {
-    format!(
-        "case = \"{}\"\nscale = {}\nbox = {:?}\ntime_scale = {}\nsample_every = {}\nseed = {}\ntimes = \"{:?}\"\n",
-        opts.case.to_ascii_uppercase(),
-        opts.scale,
-        opts.box_side,
-        opts.time_factor(),
-        opts.sample_every,
-        opts.seed,
-        opts.final_times()
-    )
-}
-
-/// The identity as written by granflow before the steadiness guard (its times had no
-/// `steady_run_in_min` and `steady_window`): a study started then is still recognised.
-fn legacy_identity(opts: &StudyOptions) -> String {
-    let t = opts.final_times();
-    let times = format!(
-        "ProtocolTimes {{ mix: {:?}, settle_max: {:?}, settle_ke: {:?}, initial: {:?}, steady_run_in: {:?}, steady_average: {:?}, dynamics: {:?} }}",
-        t.mix, t.settle_max, t.settle_ke, t.initial, t.steady_run_in, t.steady_average, t.dynamics
-    );
-    format!(
-        "case = \"{}\"\nscale = {}\nbox = {:?}\ntime_scale = {}\nsample_every = {}\nseed = {}\ntimes = \"{}\"\n",
-        opts.case.to_ascii_uppercase(),
-        opts.scale,
-        opts.box_side,
-        opts.time_factor(),
-        opts.sample_every,
-        opts.seed,
-        times
-    )
-}
-
 /// Replay the recordings of an analysed stage through the analyses of `cfg` into
 /// `stage/analysis/` (replacing an earlier analysis there).
 fn analyse(outcome: &StageOutcome, cfg: &Config) -> Result<PathBuf, StudyError> {
@@ -387,10 +353,10 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     let (cfg, changes) = case_config(opts)?;
     let out = &opts.out;
     let id_path = out.join("study.toml");
-    let id = identity(opts);
+    let id = super::identity::StudyIdentity::of(opts);
     if id_path.exists() {
         let found = std::fs::read_to_string(&id_path).map_err(|e| io_err(&id_path, e))?;
-        if found != id && found != legacy_identity(opts) {
+        if !id.matches(&found) {
             return Err(StudyError::Mismatch {
                 dir: out.display().to_string(),
                 found: found.replace('\n', "; "),
@@ -399,7 +365,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     } else {
         crate::runner::run::check_out(out, false).map_err(|e| io_err(out, e))?;
         std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
-        std::fs::write(&id_path, &id).map_err(|e| io_err(&id_path, e))?;
+        std::fs::write(&id_path, id.to_toml()).map_err(|e| io_err(&id_path, e))?;
     }
     let times = opts.final_times();
     // the settling threshold is for the paper's 11 760 bodies; keep it per body

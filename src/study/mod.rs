@@ -4,6 +4,7 @@
 pub mod case;
 pub mod collect;
 pub mod guard;
+pub mod identity;
 pub mod presets;
 pub mod protocol;
 pub mod summary;

@@ -60,7 +60,8 @@ pub struct Stage {
 }
 
 /// Durations of the protocols [√(d/g)] and the settling threshold [mgd].
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ProtocolTimes {
     /// Flow at 32° from the lattice (paper: 100).
     pub mix: f64,

@@ -1,0 +1,155 @@
+//! The identity of a study directory, `DIR/study.toml`: what fixes the study's numbers (case,
+//! scale, box, time scale, sampling, seed and every duration). Written by serde as TOML when the
+//! study starts and compared on every resume, so that a directory is never continued with other
+//! settings. Directories written before this file was TOML (Rust debug text such as
+//! `box = Some(6.0)`) are still recognised.
+
+use serde::{Deserialize, Serialize};
+
+use super::case::StudyOptions;
+use super::protocol::ProtocolTimes;
+
+/// The contents of `study.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudyIdentity {
+    /// Case name in capitals (EV1–4, VV1–4, SS1–4).
+    pub case: String,
+    /// Geometric scale s.
+    pub scale: f64,
+    /// Box side L_x = L_z [d] where one was given instead of 20·s.
+    #[serde(rename = "box", default, skip_serializing_if = "Option::is_none")]
+    pub box_side: Option<f64>,
+    /// Factor of every duration.
+    pub time_scale: f64,
+    /// A frame every this many steps.
+    pub sample_every: u64,
+    /// Seed of the lattices and velocities.
+    pub seed: u64,
+    /// The durations in use [√(d/g)] and the settling threshold [mgd].
+    pub times: ProtocolTimes,
+}
+
+impl StudyIdentity {
+    /// The identity of a study run with `opts`.
+    pub fn of(opts: &StudyOptions) -> StudyIdentity {
+        StudyIdentity {
+            case: opts.case.to_ascii_uppercase(),
+            scale: opts.scale,
+            box_side: opts.box_side,
+            time_scale: opts.time_factor(),
+            sample_every: opts.sample_every,
+            seed: opts.seed,
+            times: opts.final_times(),
+        }
+    }
+
+    /// The TOML text of `study.toml`.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("plain numbers and strings serialise")
+    }
+
+    /// Whether `text` (a `study.toml` found on disk) names this identity, in today's TOML or in
+    /// one of the two earlier debug-text forms.
+    pub fn matches(&self, text: &str) -> bool {
+        match toml::from_str::<StudyIdentity>(text) {
+            Ok(found) => found == *self,
+            Err(_) => text == self.debug_text() || text == self.debug_text_before_guard(),
+        }
+    }
+
+    /// The debug-text form written before `study.toml` was TOML.
+    fn debug_text(&self) -> String {
+        self.debug_with(format!("{:?}", self.times))
+    }
+
+    /// The debug-text form written before the steadiness guard (its times had no
+    /// `steady_run_in_min` and `steady_window`).
+    fn debug_text_before_guard(&self) -> String {
+        let t = &self.times;
+        self.debug_with(format!(
+            "ProtocolTimes {{ mix: {:?}, settle_max: {:?}, settle_ke: {:?}, initial: {:?}, steady_run_in: {:?}, steady_average: {:?}, dynamics: {:?} }}",
+            t.mix, t.settle_max, t.settle_ke, t.initial, t.steady_run_in, t.steady_average, t.dynamics
+        ))
+    }
+
+    fn debug_with(&self, times: String) -> String {
+        format!(
+            "case = \"{}\"\nscale = {}\nbox = {:?}\ntime_scale = {}\nsample_every = {}\nseed = {}\ntimes = \"{}\"\n",
+            self.case, self.scale, self.box_side, self.time_scale, self.sample_every, self.seed, times
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opts() -> StudyOptions {
+        StudyOptions {
+            box_side: Some(6.0),
+            scale: 0.4,
+            ..StudyOptions::new("ev2", "unused".as_ref())
+        }
+    }
+
+    #[test]
+    fn study_toml_is_toml_that_reads_back_to_the_same_identity() {
+        let id = StudyIdentity::of(&opts());
+        let text = id.to_toml();
+        assert!(!text.contains("Some("), "{text}");
+        assert!(!text.contains("ProtocolTimes"), "{text}");
+        let v: toml::Table = toml::from_str(&text).unwrap();
+        assert_eq!(v["box"].as_float(), Some(6.0));
+        assert_eq!(v["case"].as_str(), Some("EV2"));
+        assert!(v["times"]["dynamics"].as_float().is_some(), "{text}");
+        assert!(id.matches(&text));
+        let other = StudyIdentity {
+            seed: 2,
+            ..id.clone()
+        };
+        assert!(!other.matches(&text));
+        // no box: the key is left out and reads back as None
+        let no_box = StudyIdentity {
+            box_side: None,
+            ..id
+        };
+        assert!(!no_box.to_toml().contains("box"));
+        assert!(no_box.matches(&no_box.to_toml()));
+    }
+
+    /// Directories written in the two debug-text forms are still recognised: the reduced-scale
+    /// EV2 of `examples/` (before the steadiness guard) and the full-depth EV2 carried in
+    /// `examples/longruns/` (after it), each with the options it was run with.
+    #[test]
+    fn directories_written_in_the_debug_text_forms_are_recognised() {
+        let read = |rel: &str| {
+            std::fs::read_to_string(format!("{}/examples/{rel}", env!("CARGO_MANIFEST_DIR")))
+                .unwrap()
+        };
+        let thin = StudyOptions {
+            sample_every: 1000,
+            steady_run_in: Some(600.0),
+            steady_average: Some(400.0),
+            dynamics: Some(3000.0),
+            ..opts()
+        };
+        let example = read("study-EV2/study.toml");
+        assert!(example.contains("box = Some(6.0)"), "{example}");
+        assert!(StudyIdentity::of(&thin).matches(&example));
+        let full = StudyOptions {
+            box_side: Some(10.0),
+            sample_every: 5000,
+            dynamics: Some(12000.0),
+            ..StudyOptions::new("EV2", "unused".as_ref())
+        };
+        let carried = read("longruns/EV2-full/study.toml");
+        assert!(carried.contains("steady_window"), "{carried}");
+        assert!(StudyIdentity::of(&full).matches(&carried));
+        // another seed is another study, in either form
+        let other = StudyOptions { seed: 2, ..full };
+        assert!(!StudyIdentity::of(&other).matches(&carried));
+        let id = StudyIdentity::of(&thin);
+        assert!(!id.matches(&id.debug_text().replace("seed = 1", "seed = 2")));
+    }
+}
