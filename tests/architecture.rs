@@ -205,6 +205,8 @@ fn sources() -> Vec<(String, String)> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut out = Vec::new();
     walk(&root, &root, &mut out);
+    // whole files that are `#[cfg(test)]` modules (`record/tests.rs`, `analysis/testutil.rs`)
+    out.retain(|(rel, _)| !rel.ends_with("/tests.rs") && !rel.ends_with("/testutil.rs"));
     out
 }
 
@@ -329,4 +331,25 @@ fn only_the_app_layer_prints_or_handles_signals() {
             .unwrap(),
     );
     assert!(app.contains("eprintln!"));
+}
+
+/// The analyses read the run's parameters from the header's typed fields, never from the
+/// configuration text embedded in it (issue 13: one way for parameters).
+#[test]
+fn the_analyses_parse_no_toml() {
+    let mut read = 0;
+    for (rel, text) in sources() {
+        if !rel.starts_with("analysis/") {
+            continue;
+        }
+        read += 1;
+        let code = production_code(&text);
+        for b in ["toml", "config_toml"] {
+            assert!(
+                !code.contains(b),
+                "src/{rel} mentions `{b}` outside its tests"
+            );
+        }
+    }
+    assert!(read >= 10, "{read} analysis files");
 }

@@ -12,8 +12,9 @@ Checks:
   * EVERY message is decoded through the schema embedded in the file
     (``mcap_protobuf.decoder.DecoderFactory``); scene updates are also decoded with the static
     ``foxglove_schemas_protobuf`` class (wire compatibility with Foxglove's definitions);
-  * exactly one run header, first, with schema_version 1; the run_config metadata and the
-    config.toml attachment match it;
+  * exactly one run header, first, with schema_version 2 (a finite inclination_deg whose
+    gravity direction matches, and slab bins); the run_config metadata and the config.toml
+    attachment match it;
   * frames: counts (``--expect-frames``), bodies per frame (``--expect-bodies``), packed array
     lengths, unit quaternions, strictly increasing steps;
   * every channel: log_time non-decreasing in file order, publish_time == log_time, and for
@@ -206,7 +207,13 @@ def run(path, expect_frames, expect_bodies):
                 if topic == TOPIC_HEADER:
                     c.check(header is None, "structure", "more than one run header")
                     header = msg
-                    c.check(msg.schema_version == 1, "schema", f"schema_version {msg.schema_version}, expected 1")
+                    c.check(msg.schema_version == 2, "schema", f"schema_version {msg.schema_version}, expected 2")
+                    beta = math.radians(msg.inclination_deg)
+                    g = list(msg.gravity)
+                    gn = math.sqrt(sum(x * x for x in g)) if len(g) == 3 else 0.0
+                    c.check(gn > 0 and abs(g[0] / gn - math.sin(beta)) < 1e-12 and abs(g[1] / gn + math.cos(beta)) < 1e-12,
+                            "schema", f"inclination_deg {msg.inclination_deg} does not match gravity {g}")
+                    c.check(msg.HasField("bins") and msg.bins.bin_dy > 0, "schema", "no slab bins in the header")
                     c.check(rec.log_time == 0, "log_time", f"header log_time {rec.log_time}, expected 0")
                 elif header is None:
                     c.fail("structure", f"message on {topic} before the run header")
@@ -270,7 +277,7 @@ def run(path, expect_frames, expect_bodies):
     c.check(header is not None, "structure", "no run header")
     config = metadata.get("run_config")
     if c.check(config is not None, "metadata", "no run_config metadata") and header is not None:
-        c.check(config.get("schema_version") == "1", "metadata", f"run_config schema_version {config.get('schema_version')}")
+        c.check(config.get("schema_version") == "2", "metadata", f"run_config schema_version {config.get('schema_version')}")
         c.check(config.get("mobile_count") == str(header.mobile_count), "metadata", "run_config mobile_count differs from the header")
     att = attachments.get("config.toml")
     if c.check(att is not None, "attachment", "no config.toml attachment") and header is not None:
@@ -296,6 +303,7 @@ def run(path, expect_frames, expect_bodies):
     if header is not None:
         out["header"] = {
             "schema_version": header.schema_version,
+            "inclination_deg": header.inclination_deg,
             "granflow_version": header.granflow_version,
             "dt": header.dt,
             "sample_every": header.sample_every,

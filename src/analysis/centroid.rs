@@ -678,12 +678,13 @@ impl Consumer for CentroidConsumer {
             sum[s] += f.position[3 * k + 1];
             cnt[s] += 1;
         }
+        let time = st.info.time(f.step);
         if st.time.is_empty() {
             if let Some(path) = self.cfg.centroid.prefix.as_deref() {
-                st.push_prefix(path, f.time, &cnt)?;
+                st.push_prefix(path, time, &cnt)?;
             }
         }
-        st.time.push(f.time);
+        st.time.push(time);
         st.ke.push(f.kinetic_energy);
         let n_all: u64 = cnt.iter().sum();
         st.y_all.push(if n_all > 0 {
@@ -699,7 +700,7 @@ impl Consumer for CentroidConsumer {
             });
         }
         let y0 = st.yg[0].last().copied().unwrap_or(f64::NAN);
-        st.steady.push(f.time, f.kinetic_energy, y0);
+        st.steady.push(time, f.kinetic_energy, y0);
         Ok(())
     }
 

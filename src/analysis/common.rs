@@ -175,10 +175,13 @@ pub struct RunInfo {
     pub g: f64,
     /// Inclination β [degrees], if known.
     pub angle_deg: Option<f64>,
-    /// Where the angle came from ("config_toml chute.angle_deg", "gravity vector" or "unknown").
+    /// Where the angle came from: the header's typed field (a schema-1 header is completed by
+    /// the reader, see [`crate::record::reader::complete_version_1`]) or "unknown".
     pub angle_source: String,
     /// Time between frames, dt × sample_every [√(d/g)].
     pub frame_interval: f64,
+    /// The time step [√(d/g)]: the analyses' one clock is [`RunInfo::time`].
+    pub dt: f64,
     /// `(id, y)` of every frozen base body, sorted by id.
     pub base_y: Vec<(u32, f64)>,
     /// Frozen species ids (sorted).
@@ -247,6 +250,12 @@ fn invalid(msg: impl Into<String>) -> ConsumerError {
 }
 
 impl RunInfo {
+    /// The time of step `step`, `step × dt` [√(d/g)]: the one clock of every analysis (the
+    /// frames' own `time` field is the same product, written for other readers).
+    pub fn time(&self, step: u64) -> f64 {
+        step as f64 * self.dt
+    }
+
     /// Reads the species table, box, gravity and angle from the header.
     pub fn from_header(h: &proto::RunHeader, d_mix: DMixChoice) -> Result<RunInfo, ConsumerError> {
         h.validate()?;
@@ -335,22 +344,18 @@ impl RunInfo {
         };
         let g = (gravity[0].powi(2) + gravity[1].powi(2) + gravity[2].powi(2)).sqrt();
         let g = if g > 0.0 && g.is_finite() { g } else { 1.0 };
-        let from_toml = toml::from_str::<toml::Table>(&h.config_toml)
-            .ok()
-            .and_then(|t| {
-                let ch = t.get("chute")?.as_table()?;
-                let v = ch.get("angle_deg")?;
-                v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
-            });
-        let (angle_deg, angle_source) = if let Some(a) = from_toml {
-            (Some(a), "config_toml chute.angle_deg".to_string())
-        } else if h.gravity.len() == 3 {
+        let (angle_deg, angle_source) = if !h.inclination_deg.is_finite() {
+            (None, "unknown".to_string())
+        } else if h.schema_version >= 2 {
             (
-                Some(gravity[0].atan2(-gravity[1]).to_degrees()),
-                "gravity vector".to_string(),
+                Some(h.inclination_deg),
+                "header inclination_deg".to_string(),
             )
         } else {
-            (None, "unknown".to_string())
+            (
+                Some(h.inclination_deg),
+                "header inclination_deg (schema 1: from its configuration or gravity)".to_string(),
+            )
         };
         let mut base_y = Vec::new();
         if let Some(b) = &h.base {
@@ -377,6 +382,7 @@ impl RunInfo {
             angle_deg,
             angle_source,
             frame_interval: h.dt * h.sample_every.max(1) as f64,
+            dt: h.dt,
             base_y,
             frozen_species,
             base_surface: base_surface(h),
@@ -764,7 +770,8 @@ impl SlabAccumulator {
         for k in 0..f.len() {
             self.remember(f.id[k], f.position[3 * k + 1], false);
         }
-        if f.time < self.t_start {
+        let time = info.time(f.step);
+        if time < self.t_start {
             return Ok(());
         }
         let stride = self.stride();
@@ -780,7 +787,7 @@ impl SlabAccumulator {
         let slabs: Vec<Option<usize>> = (0..f.len())
             .map(|k| self.slab_of(f.position[3 * k + 1]))
             .collect();
-        let sums = self.blocks.begin_frame(f.time);
+        let sums = self.blocks.begin_frame(time);
         let ensure = |sums: &mut Vec<f64>, k: usize| {
             let need = GLOBALS + (k + 1) * stride;
             if sums.len() < need {
@@ -845,9 +852,13 @@ impl SlabAccumulator {
     }
 
     /// Adds one contact record (positions from the latest frame and the header's base).
-    pub fn add_contacts(&mut self, c: &proto::ContactRecord) -> Result<(), ConsumerError> {
+    pub fn add_contacts(
+        &mut self,
+        c: &proto::ContactRecord,
+        info: &RunInfo,
+    ) -> Result<(), ConsumerError> {
         c.validate()?;
-        if c.time < self.t_start {
+        if info.time(c.step) < self.t_start {
             return Ok(());
         }
         let stride = self.stride();

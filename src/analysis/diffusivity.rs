@@ -556,7 +556,8 @@ impl Consumer for DiffusivityConsumer {
             return Ok(());
         };
         st.acc.add_frame(f, &st.info)?;
-        if f.time < self.cfg.averaging.t_start {
+        let time = st.info.time(f.step);
+        if time < self.cfg.averaging.t_start {
             return Ok(());
         }
         st.averaged += 1;
@@ -601,9 +602,9 @@ impl Consumer for DiffusivityConsumer {
                 Err(_) => tr.missing += 1,
             }
         }
-        tr.est.push(f.time, &tr.coord, &tr.group);
+        tr.est.push(time, &tr.coord, &tr.group);
         let bt = self.cfg.msd.block_time;
-        if tr.blocks.last().is_none_or(|(t0, _)| f.time >= t0 + bt) {
+        if tr.blocks.last().is_none_or(|(t0, _)| time >= t0 + bt) {
             if let Some((_, e)) = tr.blocks.last_mut() {
                 e.close_origins();
             }
@@ -613,10 +614,10 @@ impl Consumer for DiffusivityConsumer {
                 tr.est.origin_every(),
                 tr.est.slabs(),
             );
-            tr.blocks.push((f.time, e));
+            tr.blocks.push((time, e));
         }
         for (_, e) in tr.blocks.iter_mut().filter(|(_, e)| !e.is_done()) {
-            e.push(f.time, &tr.coord, &tr.group);
+            e.push(time, &tr.coord, &tr.group);
         }
         Ok(())
     }

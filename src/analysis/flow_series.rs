@@ -148,7 +148,7 @@ impl Consumer for FlowSeriesConsumer {
             return Ok(());
         };
         if let Message::Frame(f) = msg {
-            series.push(f.time, &frame_sample(info, f));
+            series.push(info.time(f.step), &frame_sample(info, f));
             steps.push(f.step);
             self.bodies = self.bodies.max(f.len());
         }

@@ -603,7 +603,7 @@ impl Consumer for ProfilesConsumer {
             .ok_or_else(|| ConsumerError::Invalid("profiles: message before start".into()))?;
         match msg {
             Message::Frame(f) => st.acc.add_frame(f, &st.info),
-            Message::Contacts(c) => st.acc.add_contacts(c),
+            Message::Contacts(c) => st.acc.add_contacts(c, &st.info),
         }
     }
 
@@ -913,7 +913,7 @@ mod tests {
         let info = RunInfo::from_header(&h, DMixChoice::Geometric).unwrap();
         let mut acc = SlabAccumulator::from_config(&info, &AnalysisConfig::default());
         acc.add_frame(&tu::frame(0, &bodies, 0.0), &info).unwrap();
-        acc.add_contacts(&f2).unwrap();
+        acc.add_contacts(&f2, &info).unwrap();
         let sets = acc.sets(1);
         let p = acc.derive(&sets[0], &info, acc.n_slabs(&sets));
         assert_eq!(p.contact_source, ContactStressSource::ContactRecords);

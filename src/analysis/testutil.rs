@@ -112,11 +112,18 @@ pub fn header(angle_deg: f64) -> proto::RunHeader {
     ];
     let n = 4;
     proto::RunHeader {
-        schema_version: 1,
+        schema_version: proto::SCHEMA_VERSION,
         granflow_version: "test".into(),
-        config_toml: format!("[chute]\nangle_deg = {angle_deg:?}\nlx = 10.0\n"),
-        dt: 1e-4,
-        sample_every: 1000,
+        // the analyses read the typed field; this text says another angle to prove it
+        config_toml: "[chute]\nangle_deg = 45.0\nlx = 10.0\n".into(),
+        inclination_deg: angle_deg,
+        bins: Some(proto::SlabBins {
+            bin_dy: 1.0,
+            y_min: 0.0,
+        }),
+        // a frame every step, so that a frame's step is its index and its time step × dt
+        dt: FRAME_DT,
+        sample_every: 1,
         damping: "test".into(),
         r#box: Some(proto::SimBox {
             lx: LX,

@@ -781,7 +781,7 @@ pub fn open(path: impl AsRef<Path>) -> Result<Recording, RecordError> {
             }
         }
     };
-    if header.schema_version != proto::SCHEMA_VERSION {
+    if !(proto::OLDEST_SCHEMA_VERSION..=proto::SCHEMA_VERSION).contains(&header.schema_version) {
         return Err(RecordError::WrongSchema {
             found: format!(
                 "{} schema version {}",
@@ -789,8 +789,9 @@ pub fn open(path: impl AsRef<Path>) -> Result<Recording, RecordError> {
                 header.schema_version
             ),
             expected: format!(
-                "{} schema version {}",
+                "{} schema version {} to {}",
                 proto::PACKAGE,
+                proto::OLDEST_SCHEMA_VERSION,
                 proto::SCHEMA_VERSION
             ),
         });
@@ -798,6 +799,7 @@ pub fn open(path: impl AsRef<Path>) -> Result<Recording, RecordError> {
     if let Err(e) = header.validate() {
         return Err(scanner.error(corrupt(format!("malformed run header: {e}"))));
     }
+    let header = complete_version_1(header);
     let mut warnings = Vec::new();
     if !scanner.ends_with_magic {
         warnings.push(format!(
@@ -1384,4 +1386,27 @@ impl fmt::Display for Info {
         }
         Ok(())
     }
+}
+
+/// A schema-1 header with the fields of schema 2 filled in, so that consumers read one kind of
+/// header: the inclination from the embedded configuration's `chute.angle_deg` (the value the
+/// run used; a version-1 file has no other exact record of it), else from the gravity vector
+/// (β = atan2(g_x, −g_y)). Schema 1 had no slab bins; `bins` stays absent. The version field is
+/// kept, so that a reader can tell a completed header from a written one.
+pub fn complete_version_1(mut h: proto::RunHeader) -> proto::RunHeader {
+    if h.schema_version != 1 {
+        return h;
+    }
+    let from_config = toml::from_str::<toml::Table>(&h.config_toml)
+        .ok()
+        .and_then(|t| {
+            let v = t.get("chute")?.as_table()?.get("angle_deg")?.clone();
+            v.as_float().or_else(|| v.as_integer().map(|i| i as f64))
+        });
+    h.inclination_deg = match (from_config, h.gravity.as_slice()) {
+        (Some(a), _) => a,
+        (None, [gx, gy, _]) => gx.atan2(-gy).to_degrees(),
+        _ => f64::NAN,
+    };
+    h
 }

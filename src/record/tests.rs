@@ -118,6 +118,12 @@ fn header(n_mobile: u32, n_base: u32, rng: &mut Lcg) -> proto::RunHeader {
         species: vec![sphere, dumbbell, base_sp],
         base: Some(base),
         mobile_count: n_mobile,
+        // the direction of the gravity vector above
+        inclination_deg: 0.4067f64.atan2(0.9135).to_degrees(),
+        bins: Some(proto::SlabBins {
+            bin_dy: 1.0,
+            y_min: 0.0,
+        }),
     }
 }
 
@@ -633,26 +639,26 @@ fn wrong_schema_version_is_refused() {
     let mut h = header(4, 2, &mut rng);
 
     // The recorder refuses to write another version.
-    let path = dir.path().join("v2.mcap");
-    h.schema_version = 2;
+    let path = dir.path().join("v3.mcap");
+    h.schema_version = 3;
     let mut rec = Recorder::new(options(&path));
     let e = rec.start(&h).unwrap_err();
-    assert!(e.to_string().contains("schema_version 2"), "{e}");
+    assert!(e.to_string().contains("schema_version 3"), "{e}");
 
     // The reader refuses a file with another schema version ...
     write_custom(&path, proto::RUN_HEADER_NAME, &h);
     let e = open(&path).err().expect("must refuse");
     match &e {
         RecordError::WrongSchema { found, expected } => {
-            assert!(found.contains("version 2"), "{found}");
-            assert!(expected.contains("version 1"), "{expected}");
+            assert!(found.contains("version 3"), "{found}");
+            assert!(expected.contains("version 1 to 2"), "{expected}");
         }
         other => panic!("expected WrongSchema, got {other}"),
     }
-    assert!(e.to_string().contains("schema version 2"), "{e}");
+    assert!(e.to_string().contains("schema version 3"), "{e}");
 
     // ... or another schema package.
-    h.schema_version = 1;
+    h.schema_version = proto::SCHEMA_VERSION;
     write_custom(&path, "granflow.v2.RunHeader", &h);
     let e = open(&path).err().expect("must refuse");
     assert!(
@@ -665,6 +671,52 @@ fn wrong_schema_version_is_refused() {
     let mut rec = open(&path).unwrap();
     assert_eq!(rec.header(), &h);
     assert_eq!(rec.messages().count(), 0);
+}
+
+/// A schema-1 file (no inclination or bins fields) is still read: its header is completed with
+/// the inclination of its configuration, or of its gravity vector where the configuration does
+/// not say, and the analyses then read that typed field.
+#[test]
+fn schema_version_1_files_still_read_with_the_inclination_filled_in() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rng = Lcg(9);
+    let mut h = header(4, 2, &mut rng);
+    h.schema_version = 1;
+    h.inclination_deg = 0.0;
+    h.bins = None;
+    h.config_toml = "[chute]\nangle_deg = 24.5\n".into();
+    let path = dir.path().join("v1.mcap");
+    write_custom(&path, proto::RUN_HEADER_NAME, &h);
+    let rec = open(&path).unwrap();
+    assert_eq!(rec.header().schema_version, 1);
+    assert_eq!(rec.header().inclination_deg, 24.5);
+    assert_eq!(rec.header().bins, None);
+    let info = crate::analysis::common::RunInfo::from_header(
+        rec.header(),
+        crate::config::analysis::DMixChoice::Geometric,
+    )
+    .unwrap();
+    assert_eq!(info.angle_deg, Some(24.5));
+    assert!(
+        info.angle_source.contains("schema 1"),
+        "{}",
+        info.angle_source
+    );
+    // no angle in the configuration: from gravity (0.4067, -0.9135), beta = atan2(gx, -gy)
+    h.config_toml = "[run]\ndt = 1e-4\n".into();
+    write_custom(&path, proto::RUN_HEADER_NAME, &h);
+    let rec = open(&path).unwrap();
+    let want = 0.4067f64.atan2(0.9135).to_degrees();
+    assert_eq!(rec.header().inclination_deg, want);
+    // a schema-2 header is taken as written, whatever its configuration text says
+    let mut h2 = header(4, 2, &mut rng);
+    h2.config_toml = "[chute]\nangle_deg = 45.0\n".into();
+    write_custom(&path, proto::RUN_HEADER_NAME, &h2);
+    assert_eq!(
+        open(&path).unwrap().header().inclination_deg,
+        h2.inclination_deg
+    );
+    assert_ne!(h2.inclination_deg, 45.0);
 }
 
 #[test]
@@ -781,7 +833,7 @@ fn python_checker_passes_and_agrees() {
     assert_eq!(pos, first.position_of(0).to_vec());
     assert_eq!(v["frames"]["first_kinetic_energy"], first.kinetic_energy);
     assert_eq!(v["header"]["mobile_count"], 50);
-    assert_eq!(v["header"]["schema_version"], 1);
+    assert_eq!(v["header"]["schema_version"], 2);
     assert_eq!(v["scenes"]["spheres_first"], 25 + 2 * 25 + 30);
 
     // ... and fails on a damaged file.

@@ -74,6 +74,11 @@ pub fn run_header(solver: &Solver) -> proto::RunHeader {
         species,
         base: Some(base),
         mobile_count: sys.n_mobile() as u32,
+        inclination_deg: cfg.chute.angle_deg,
+        bins: Some(proto::SlabBins {
+            bin_dy: cfg.analysis.slabs.bin_dy,
+            y_min: cfg.analysis.slabs.y_min,
+        }),
     }
 }
 

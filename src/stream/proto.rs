@@ -20,8 +20,13 @@ pub use v1::*;
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/granflow_v1_fds.bin"));
 
-/// Version of the `granflow.v1` schema written into [`RunHeader::schema_version`].
-pub const SCHEMA_VERSION: u32 = 1;
+/// Version of the `granflow.v1` schema written into [`RunHeader::schema_version`]: 2 added the
+/// typed inclination and slab bins.
+pub const SCHEMA_VERSION: u32 = 2;
+
+/// The oldest schema version still read (its header is completed on reading, see
+/// `record::reader`).
+pub const OLDEST_SCHEMA_VERSION: u32 = 1;
 
 /// Protobuf package of the schema.
 pub const PACKAGE: &str = "granflow.v1";
