@@ -395,16 +395,16 @@ fn command(cli: Cli) -> Result<()> {
                 nb,
                 ns,
                 solver.sys().n_bodies() - nb,
-                solver.cfg.chute.lx,
-                solver.cfg.chute.lz,
-                solver.cfg.chute.angle_deg,
-                solver.dt,
-                solver.cfg.steps(),
-                solver.cfg.run.duration
+                solver.cfg().chute.lx,
+                solver.cfg().chute.lz,
+                solver.cfg().chute.angle_deg,
+                solver.dt(),
+                solver.cfg().steps(),
+                solver.cfg().run.duration
             );
-            eprintln!("granflow: {}", solver.damping.description);
+            eprintln!("granflow: {}", solver.params().damping().description);
             eprintln!("granflow: writing to {}", out.display());
-            if solver.cfg.record.enabled || record.is_some() {
+            if solver.cfg().record.enabled || record.is_some() {
                 let path = record.clone().unwrap_or_else(|| {
                     granflow::runner::publish::recording_path(&out, solver.step_count())
                 });
@@ -415,16 +415,16 @@ fn command(cli: Cli) -> Result<()> {
                 );
             }
             let consumers = granflow::runner::publish::run_consumers_recording_to(
-                &solver.cfg,
+                solver.cfg(),
                 &out,
                 solver.step_count(),
                 record.as_deref(),
             );
             let mut publisher = granflow::runner::publish::FramePublisher::new(
                 consumers,
-                solver.cfg.run.sample_every,
+                solver.cfg().run.sample_every,
             )
-            .with_contacts(solver.cfg.record.contacts);
+            .with_contacts(solver.cfg().record.contacts);
             let summary = run::run_solver(&mut solver, &opts, &mut publisher)?;
             for l in &summary.lines {
                 println!("{l}");
@@ -459,13 +459,15 @@ fn command(cli: Cli) -> Result<()> {
             record,
         } => {
             let data = granflow::app::bench::data_dir(data.as_deref(), &cache)?;
-            let mut solver = granflow::app::bench::deck_solver(&deck, &data, &cache, skin)?;
+            // with --record, a frame every 100 steps
+            let sample_every = record.as_ref().map(|_| 100);
+            let mut solver =
+                granflow::app::bench::deck_solver(&deck, &data, &cache, skin, sample_every)?;
             let r = match &record {
                 None => granflow::app::bench::bench(&deck, &mut solver, warmup, steps, None)?,
                 Some(dir) => {
                     run::prepare_out(dir, false)?;
-                    solver.cfg.run.sample_every = 100;
-                    let consumers = granflow::runner::publish::run_consumers(&solver.cfg, dir, 0);
+                    let consumers = granflow::runner::publish::run_consumers(solver.cfg(), dir, 0);
                     let mut publisher =
                         granflow::runner::publish::FramePublisher::new(consumers, 100);
                     granflow::app::bench::bench(

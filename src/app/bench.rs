@@ -137,21 +137,27 @@ pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
 }
 
 /// The starting solver of a deck; `ev2` is poured for 20 time units once and cached in `cache`.
+/// `skin` and `sample_every` replace the deck's values.
 pub fn deck_solver(
     deck: &str,
     data: &Path,
     cache: &Path,
     skin: Option<f64>,
+    sample_every: Option<u64>,
 ) -> Result<Solver, RunError> {
     let mut cfg = deck_config(deck, data)?;
     if let Some(s) = skin {
         cfg.neighbor.skin = s;
+    }
+    if let Some(n) = sample_every {
+        cfg.run.sample_every = n;
     }
     cfg.validate()?;
     if deck == "ev2" {
         let dir = cache.join("bench-ev2");
         // a cached deck of another checkpoint format or engine version is poured again
         if let Ok((mut c, mut st)) = checkpoint::load(&dir) {
+            c.run.sample_every = cfg.run.sample_every;
             if let Some(s) = skin {
                 c.neighbor.skin = s;
                 st.nlist.skin = s;
@@ -192,7 +198,7 @@ pub fn bench(
     if let Some(o) = observer.as_deref_mut() {
         o.start(solver)?;
     }
-    let sample = solver.cfg.run.sample_every;
+    let sample = solver.cfg().run.sample_every;
     solver.timers = Default::default();
     let builds0 = solver.st.nlist.builds;
     let t0 = Instant::now();
@@ -241,7 +247,7 @@ pub fn bench(
         neighbor_builds: solver.st.nlist.builds - builds0,
         pairs: solver.st.nlist.n_pairs(),
         contacts,
-        damping: solver.damping.description.clone(),
+        damping: solver.params().damping().description.clone(),
         stages: "fused steps: contacts_s includes the plate contacts and the body updates; \
                  integrate_s counts the synchronised steps only"
             .into(),

@@ -7,5 +7,6 @@ mod dumbbell_lanes;
 mod fused;
 pub mod integrate;
 pub mod neighbor;
+pub mod params;
 pub mod solver;
 pub mod state;

@@ -10,12 +10,13 @@
 
 use crate::config::Config;
 use crate::engine::contact::kernel::{self, Inputs, Outputs, PairStore, View};
-use crate::engine::contact::law::{plate_pair, DampingTable, LawParams};
+use crate::engine::contact::law::{plate_pair, DampingTable};
 use crate::engine::contact::ContactHistory;
 use crate::engine::fused::{Plate, StepFinish};
 use crate::engine::integrate;
 use crate::engine::integrate::BodyPtrs;
 use crate::engine::neighbor::NeighborList;
+use crate::engine::params::{StepParams, TimeStepError};
 use crate::engine::state::System;
 use crate::support::team::Team;
 use crate::support::vec3::{self, V3};
@@ -45,8 +46,8 @@ pub enum SolverError {
     },
     #[error("inconsistent state (a damaged or foreign checkpoint?): {0}")]
     BadState(String),
-    #[error("time step run.dt = {dt} is too large for the contact time t_c = {tc:.3e}: allowed dt <= t_c/10 = {max:.3e}")]
-    TimeStep { dt: f64, tc: f64, max: f64 },
+    #[error(transparent)]
+    TimeStep(#[from] TimeStepError),
 }
 
 /// Wall-clock seconds spent in each stage.
@@ -90,12 +91,13 @@ impl SolverState {
 
 /// The time stepper.
 pub struct Solver {
-    pub cfg: Config,
+    /// The run's configuration, read by the layers above (the run driver, the recorder) through
+    /// [`Solver::cfg`] and never changed after the solver is built; the step itself reads only
+    /// `params`.
+    cfg: Config,
     pub st: SolverState,
-    pub law: LawParams,
-    pub damping: DampingTable,
-    pub gravity: V3,
-    pub dt: f64,
+    /// The step's parameters, built and checked once in [`Solver::from_state`].
+    params: StepParams,
     pub timers: StageTimers,
     /// Per-pair force on the first sphere, from the last force evaluation [mg].
     pub pair_force: Vec<V3>,
@@ -127,8 +129,6 @@ pub struct Solver {
     /// The next step's first half, done by [`Solver::step_fused`]: (max squared displacement,
     /// first non-finite sphere).
     prestep: Option<(f64, Option<usize>)>,
-    wall_on: bool,
-    escape_height: f64,
 }
 
 impl Solver {
@@ -162,30 +162,17 @@ impl Solver {
         s.rebuild();
         s.keep_pair_forces = true;
         s.compute_forces(false)?;
-        integrate::final_integrate(&mut s.st.sys, s.dt, s.gravity, false);
+        integrate::final_integrate(&mut s.st.sys, s.params.dt, s.params.gravity, false);
         Ok(s)
     }
 
     /// A solver continuing exactly from a saved state (forces and lists included).
     pub fn from_state(cfg: Config, st: SolverState) -> Result<Solver, SolverError> {
         st.check().map_err(SolverError::BadState)?;
-        let law = LawParams::from_config(&cfg.contact);
-        let damping = DampingTable::new(&st.sys.species, &cfg.contact);
-        let dt = cfg.run.dt;
-        let tc = damping.min_contact_time;
-        if dt > tc / 10.0 {
-            return Err(SolverError::TimeStep {
-                dt,
-                tc,
-                max: tc / 10.0,
-            });
-        }
-        let b = cfg.chute.angle_deg.to_radians();
-        let g = cfg.chute.gravity;
-        let gravity = [g * libm::sin(b), -g * libm::cos(b), 0.0];
+        let params = StepParams::new(&cfg, &st.sys.species)?;
         let np = st.nlist.n_pairs();
         let frozen = frozen_list(&st.sys);
-        assert_species_in_table(&st.sys, &damping);
+        assert_species_in_table(&st.sys, &params.damping);
         let wall_list = wall_candidates(&st.sys, cfg.neighbor.skin);
         let mut st = st;
         let n_spheres = st.sys.n_spheres();
@@ -201,14 +188,9 @@ impl Solver {
             team: None,
             plan: None,
             bodies_stale: false,
-            wall_on: cfg.chute.wall,
-            escape_height: cfg.chute.escape_height,
             cfg,
             st,
-            law,
-            damping,
-            gravity,
-            dt,
+            params,
             timers: StageTimers::default(),
             pair_force: vec![[0.0; 3]; np],
             pair_w: vec![[0.0; 3]; np],
@@ -230,9 +212,24 @@ impl Solver {
         self.st.step
     }
 
+    /// The run's configuration.
+    pub fn cfg(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// The step's parameters (time step, gravity, law, damping, skin).
+    pub fn params(&self) -> &StepParams {
+        &self.params
+    }
+
+    /// Time step [√(d/g)].
+    pub fn dt(&self) -> f64 {
+        self.params.dt
+    }
+
     /// Simulation time t = step · dt [√(d/g)].
     pub fn time(&self) -> f64 {
-        self.st.step as f64 * self.dt
+        self.st.step as f64 * self.params.dt
     }
 
     /// Rebuild the neighbour list: wrap bodies into the box, re-sort by cell every
@@ -244,10 +241,10 @@ impl Solver {
         self.sync_bodies();
         let st = &mut self.st;
         st.sys.wrap();
-        let sort_every = self.cfg.neighbor.sort_every;
+        let sort_every = self.params.sort_every;
         let old_index = st.index_of_id.clone();
         if sort_every > 0 && st.nlist.builds.is_multiple_of(sort_every) {
-            sort_bodies_by_cell(&mut st.sys, self.cfg.neighbor.skin);
+            sort_bodies_by_cell(&mut st.sys, self.params.skin);
             for (k, &id) in st.sys.spheres.id.iter().enumerate() {
                 st.index_of_id[id as usize] = k as u32;
             }
@@ -266,8 +263,8 @@ impl Solver {
         self.pair_w.resize(np, [0.0; 3]);
         self.pair_touch.resize(np, false);
         self.frozen_spheres = frozen_list(&st.sys);
-        assert_species_in_table(&st.sys, &self.damping);
-        self.wall_list = wall_candidates(&st.sys, self.cfg.neighbor.skin);
+        assert_species_in_table(&st.sys, &self.params.damping);
+        self.wall_list = wall_candidates(&st.sys, self.params.skin);
         self.wall_force = vec![[0.0; 3]; self.wall_list.len()];
         self.pos_next.clone_from(&st.sys.spheres.pos);
         self.kin_next.clone_from(&st.sys.spheres.kin);
@@ -296,7 +293,7 @@ impl Solver {
         let (d2, bad) = match self.prestep.take() {
             Some(p) => p,
             None => {
-                integrate::initial_integrate(&mut self.st.sys, self.dt);
+                integrate::initial_integrate(&mut self.st.sys, self.params.dt);
                 self.st.sys.update_spheres(Some(&self.st.nlist.x_build))
             }
         };
@@ -333,12 +330,12 @@ impl Solver {
         if fuse {
             self.prestep = Some(integrate::fused_final_initial(
                 &mut self.st.sys,
-                self.dt,
-                self.gravity,
+                self.params.dt,
+                self.params.gravity,
                 &self.st.nlist.x_build,
             ));
         } else {
-            integrate::final_integrate(&mut self.st.sys, self.dt, self.gravity, true);
+            integrate::final_integrate(&mut self.st.sys, self.params.dt, self.params.gravity, true);
         }
         self.timers.integrate += t4.elapsed().as_secs_f64();
         Ok(())
@@ -358,13 +355,13 @@ impl Solver {
             }
             let y = sys.bodies.x[b][1];
             let lo = -2.0 * s.bounding_radius() - 1.0;
-            if y < lo || y > self.escape_height || !y.is_finite() {
+            if y < lo || y > self.params.escape_height || !y.is_finite() {
                 return Err(SolverError::Escaped {
                     step,
                     body: sys.bodies.id[b],
                     y,
-                    where_: if y > self.escape_height {
-                        format!("above chute.escape_height = {}", self.escape_height)
+                    where_: if y > self.params.escape_height {
+                        format!("above chute.escape_height = {}", self.params.escape_height)
                     } else {
                         "below the base plate".into()
                     },
@@ -382,7 +379,7 @@ impl Solver {
         self.pair_forces_valid = store;
         let excess = self.forces(update_history, store, rayon::current_num_threads());
         if excess > 0.0 {
-            return Err(self.overlap_error(self.cfg.run.max_overlap));
+            return Err(self.overlap_error(self.params.max_overlap));
         }
         self.wall_forces(update_history);
         self.base_force();
@@ -466,26 +463,26 @@ impl Solver {
                 kin_src: kin,
                 x_build: st.nlist.x_build.as_ptr(),
             },
-            plate: self.wall_on.then(|| Plate {
-                law: self.law,
-                damping: &self.damping,
+            plate: self.params.wall.then(|| Plate {
+                law: self.params.law,
+                damping: &self.params.damping,
                 list: &self.wall_list,
                 force: self.wall_force.as_mut_ptr(),
                 shear: wall_shear,
                 update: true,
             }),
-            dt: self.dt,
-            gravity: self.gravity,
+            dt: self.params.dt,
+            gravity: self.params.gravity,
         };
         let inp = Inputs {
-            law: self.law,
-            damping: &self.damping,
+            law: self.params.law,
+            damping: &self.params.damping,
             nl: &st.nlist,
             pos: pos_view,
             kin: kin_view,
-            dt: self.dt,
+            dt: self.params.dt,
             update: true,
-            overlap_limit: self.cfg.run.max_overlap,
+            overlap_limit: self.params.max_overlap,
         };
         let out = Outputs {
             f: &mut sp.f,
@@ -513,7 +510,7 @@ impl Solver {
         let (excess, acc) =
             kernel::accumulate_with(&inp, out, &fin, blocks, team, self.plan.as_ref());
         if excess > 0.0 {
-            return Err(self.overlap_error(self.cfg.run.max_overlap));
+            return Err(self.overlap_error(self.params.max_overlap));
         }
         if !in_place {
             let sp = &mut self.st.sys.spheres;
@@ -569,14 +566,14 @@ impl Solver {
         let sp = &mut st.sys.spheres;
         st.history.sync_live();
         let inp = Inputs {
-            law: self.law,
-            damping: &self.damping,
+            law: self.params.law,
+            damping: &self.params.damping,
             nl: &st.nlist,
             pos: View::new(&sp.pos),
             kin: View::new(&sp.kin),
-            dt: self.dt,
+            dt: self.params.dt,
             update,
-            overlap_limit: self.cfg.run.max_overlap,
+            overlap_limit: self.params.max_overlap,
         };
         let store = if store {
             Some(PairStore {
@@ -601,11 +598,11 @@ impl Solver {
     /// `wall_list` (no other sphere can reach the plate before the next rebuild, and their plate
     /// springs are zero). The spheres are independent; the loop is serial because they are few.
     fn wall_forces(&mut self, update: bool) {
-        if !self.wall_on {
+        if !self.params.wall {
             return;
         }
         let sp = &mut self.st.sys.spheres;
-        let (dt, law, damping) = (self.dt, self.law, &self.damping);
+        let (dt, law, damping) = (self.params.dt, self.params.law, &self.params.damping);
         for (&i, wf) in self.wall_list.iter().zip(self.wall_force.iter_mut()) {
             let i = i as usize;
             match plate_pair(
@@ -635,7 +632,7 @@ impl Solver {
         for &p in &self.frozen_spheres {
             base = vec3::add(base, sps.f[p as usize]);
         }
-        if self.wall_on {
+        if self.params.wall {
             for wf in &self.wall_force {
                 base = vec3::sub(base, *wf);
             }

@@ -19,7 +19,7 @@ fn xyzw(q: [f64; 4]) -> [f64; 4] {
 /// The run header: configuration, species table, box and frozen base.
 pub fn run_header(solver: &Solver) -> proto::RunHeader {
     let sys = solver.sys();
-    let cfg = &solver.cfg;
+    let cfg = solver.cfg();
     let species = sys
         .species
         .iter()
@@ -60,9 +60,9 @@ pub fn run_header(solver: &Solver) -> proto::RunHeader {
         schema_version: proto::SCHEMA_VERSION,
         granflow_version: env!("CARGO_PKG_VERSION").to_string(),
         config_toml: cfg.to_toml(),
-        dt: solver.dt,
+        dt: solver.dt(),
         sample_every: cfg.run.sample_every,
-        damping: solver.damping.description.clone(),
+        damping: solver.params().damping().description.clone(),
         r#box: Some(proto::SimBox {
             lx: sys.sim_box.lx,
             ly: cfg.chute.escape_height,
@@ -70,7 +70,7 @@ pub fn run_header(solver: &Solver) -> proto::RunHeader {
             periodic_x: true,
             periodic_z: true,
         }),
-        gravity: solver.gravity.to_vec(),
+        gravity: solver.params().gravity().to_vec(),
         species,
         base: Some(base),
         mobile_count: sys.n_mobile() as u32,
@@ -255,7 +255,7 @@ pub fn recording_path(out: &Path, start_step: u64) -> PathBuf {
 
 /// A rough size of the recording of the rest of a run [bytes].
 pub fn recording_estimate(solver: &Solver) -> u64 {
-    let cfg = &solver.cfg;
+    let cfg = solver.cfg();
     let sys = solver.sys();
     let (nb, ns) = solver.counts();
     let remaining = cfg.steps().saturating_sub(solver.step_count());

@@ -307,7 +307,7 @@ pub fn run_solver(
     observer: &mut dyn StepObserver,
 ) -> Result<RunSummary, RunError> {
     let out = &opts.out;
-    let cfg = solver.cfg.clone();
+    let cfg = solver.cfg().clone();
     write_if_changed(&out.join("config.toml"), &cfg.to_toml())?;
     let total = cfg.steps();
     let start_step = solver.step_count();

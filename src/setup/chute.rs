@@ -506,7 +506,7 @@ pub fn pour_base(cfg: &Config) -> Result<Vec<BaseBody>, ChuteError> {
     let mut solver = Solver::new(pcfg, sys)?;
     // fall and settle: at least 6 time units, then until the kinetic energy per body < 1e-4
     // (at most 15)
-    let dt = solver.dt;
+    let dt = solver.dt();
     let chunk = (1.0 / dt).round() as u64;
     let mut t_units = 0;
     loop {

@@ -58,15 +58,15 @@ impl Config {
         let (r, ch, i) = (&self.run, &self.chute, &self.init);
         let species = crate::setup::chute::species_of(self, self.chute.base_diameter)
             .map_err(|e| ConfigError::Invalid(e.to_string()))?;
-        let tc =
-            crate::engine::contact::DampingTable::new(&species, &self.contact).min_contact_time;
-        if r.dt > tc / 10.0 {
+        // the solver's own check (engine::params), reported here as the field's range
+        let damping = crate::engine::contact::DampingTable::new(&species, &self.contact);
+        if let Err(e) = crate::engine::params::time_step_limit(r.dt, &damping) {
             return Err(range_err(
                 "run.dt",
                 r.dt,
                 &format!(
-                    "(0, {:.3e}] (t_c/10, with the shortest contact time t_c = {tc:.3e})",
-                    tc / 10.0
+                    "(0, {:.3e}] (t_c/10, with the shortest contact time t_c = {:.3e})",
+                    e.max, e.tc
                 ),
             ));
         }

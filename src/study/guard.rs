@@ -306,7 +306,7 @@ impl FlowGuard {
             let _ = f.sync_data();
         }
         if let GuardMode::RunInUntilSteady { average, .. } = self.settings.mode {
-            let complete = solver.step_count() >= solver.cfg.steps() || self.stop.is_some();
+            let complete = solver.step_count() >= solver.cfg().steps() || self.stop.is_some();
             if complete && self.report.average_from.is_none() && self.report.arrested_at.is_none() {
                 let from = (solver.time() - average).max(0.0);
                 self.report.average_from = Some(from);

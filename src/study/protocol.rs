@@ -489,12 +489,12 @@ pub fn run_stages(
             stop_below_ke: stage.until_ke_below,
         };
         let consumers =
-            crate::runner::publish::recorder_consumers(&solver.cfg, &sdir, solver.step_count());
-        let publisher = crate::runner::publish::FramePublisher::for_config(consumers, &solver.cfg);
+            crate::runner::publish::recorder_consumers(solver.cfg(), &sdir, solver.step_count());
+        let publisher = crate::runner::publish::FramePublisher::for_config(consumers, solver.cfg());
         let summary = match &stage.guard {
             Some(g) => {
                 let guard =
-                    super::guard::FlowGuard::new(g.clone(), &sdir, solver.cfg.run.sample_every);
+                    super::guard::FlowGuard::new(g.clone(), &sdir, solver.cfg().run.sample_every);
                 let mut obs = Guarded {
                     inner: publisher,
                     guard,

@@ -683,9 +683,9 @@ fn run_trial(
         };
         let mut solver = run::make_solver(Some(cfg.clone()), &opts).map_err(rerr)?;
         run::prepare_out(&dir, false).map_err(rerr)?;
-        let consumers = publish::run_consumers(&solver.cfg, &dir, 0);
-        let mut publisher = FramePublisher::new(consumers, solver.cfg.run.sample_every)
-            .with_contacts(solver.cfg.record.contacts);
+        let consumers = publish::run_consumers(solver.cfg(), &dir, 0);
+        let mut publisher = FramePublisher::new(consumers, solver.cfg().run.sample_every)
+            .with_contacts(solver.cfg().record.contacts);
         run::run_solver(&mut solver, &opts, &mut publisher).map_err(rerr)?;
         false
     };
