@@ -119,7 +119,10 @@ mod tests {
         let e = StepParams::new(&cfg, &species).unwrap_err();
         assert_eq!(e.max, max);
         let msg = cfg.validate().unwrap_err().to_string();
-        assert!(msg.contains("run.dt") && msg.contains(&format!("{max:.3e}")), "{msg}");
+        assert!(
+            msg.contains("run.dt") && msg.contains(&format!("{max:.3e}")),
+            "{msg}"
+        );
         cfg.run.dt = max;
         let p = StepParams::new(&cfg, &species).unwrap();
         assert_eq!(p.dt(), max);

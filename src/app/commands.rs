@@ -1,0 +1,514 @@
+//! The long commands: `run`, `bench`, `replay`, `study` and `tune`, each with its arguments.
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+
+use super::signals::{interrupt_flag, Interrupted};
+use crate::config::Config;
+use crate::runner::run::{self, RunOptions};
+
+/// The arguments of `granflow run`.
+#[derive(Args)]
+pub struct RunArgs {
+    /// The run's TOML configuration (see README for every field).
+    #[arg(long, conflicts_with = "preset")]
+    pub config: Option<PathBuf>,
+    /// One of the paper's cases (see `granflow presets`), e.g. EV2.
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Output directory (default: the next free runs/run-NNNN).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write the recording here instead of DIR/trajectory.mcap (must not exist).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Continue the run in this directory from its checkpoint.
+    #[arg(long, conflicts_with_all = ["config", "out"])]
+    pub resume: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The arguments of `granflow bench`.
+#[derive(Args)]
+pub struct BenchArgs {
+    /// spheres, dumbbells or ev2.
+    #[arg(long, default_value = "spheres")]
+    pub deck: String,
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    #[arg(long, default_value_t = 10_000)]
+    pub steps: u64,
+    #[arg(long, default_value_t = 1_000)]
+    pub warmup: u64,
+    /// Directory of LAMMPS data files to use instead of the built-in states
+    /// (tools/lammps/data/*.data.zst, decompressed once into CACHE/bench-data/).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Also record every 100 steps and run the analyses, into this (new) directory, to
+    /// measure what the stream costs.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Verlet skin [d] (default: the peers' 0.2).
+    #[arg(long)]
+    pub skin: Option<f64>,
+    /// Where the poured ev2 deck is cached.
+    #[arg(long, default_value = "runs/cache")]
+    pub cache: PathBuf,
+}
+
+/// The arguments of `granflow replay`.
+#[derive(Args)]
+pub struct ReplayArgs {
+    /// The recording (trajectory.mcap) to feed through the analyses, or a run directory: then
+    /// every segment of a resumed run (trajectory.mcap, trajectory-from-STEP.mcap, ...) in
+    /// order, as one stream.
+    pub recording: PathBuf,
+    /// Output directory; the analyses go to OUT/analysis/ (must be absent or empty).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A TOML file whose [analysis] section replaces the recorded run's.
+    #[arg(long)]
+    pub analysis: Option<PathBuf>,
+}
+
+/// The arguments of `granflow study`.
+#[derive(Args)]
+pub struct StudyArgs {
+    /// EV1-4, VV1-4 or SS1-4.
+    pub case: String,
+    /// Box sides and layer depth x SCALE (body numbers x SCALE^3), 0 < SCALE <= 1.
+    #[arg(long, default_value_t = 1.0)]
+    pub scale: f64,
+    /// Every duration x this (default SCALE^2).
+    #[arg(long)]
+    pub time_scale: Option<f64>,
+    /// Box side L_x = L_z [d] instead of 20 x SCALE (numbers follow the area).
+    #[arg(long = "box")]
+    pub box_side: Option<f64>,
+    /// Longest run-in of the steady run before averaging [sqrt(d/g)] (replaces the scaled 12000); the run-in ends earlier once the flow is steady.
+    #[arg(long)]
+    pub run_in: Option<f64>,
+    /// Averaging time of the steady run, in 4 sets [sqrt(d/g)] (replaces the scaled 1000).
+    #[arg(long)]
+    pub average: Option<f64>,
+    /// Duration of the graded run [sqrt(d/g)] (replaces the scaled 12000).
+    #[arg(long)]
+    pub dynamics: Option<f64>,
+    /// Study directory (default runs/study-CASE[-sSCALE]).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Only one part: "steady" (homogeneous protocol and steady run) or "dynamics" (graded
+    /// start and segregation dynamics).
+    #[arg(long)]
+    pub only: Option<String>,
+    /// A frame every this many steps.
+    #[arg(long, default_value_t = 1000)]
+    pub sample_every: u64,
+    /// Seed of the lattices and velocities.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Run nothing: analyse what the study's stages have recorded so far (an interrupted or
+    /// running stage up to its last complete frame) and write the report.
+    #[arg(long)]
+    pub report_only: bool,
+}
+
+/// The arguments of `granflow tune`.
+#[derive(Args)]
+pub struct TuneArgs {
+    /// The base TOML configuration.
+    #[arg(long, conflicts_with = "preset", required_unless_present = "preset")]
+    pub config: Option<PathBuf>,
+    /// The base preset (see `granflow presets`).
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// mu, inertial-number or stress-gradient-ratio.
+    #[arg(long)]
+    pub target: crate::study::tune::Target,
+    /// The target response [-].
+    #[arg(long)]
+    pub value: f64,
+    /// The angle bracket [deg].
+    #[arg(long, num_args = 2, value_names = ["LO", "HI"], default_values_t = [20.0, 30.0])]
+    pub bracket: Vec<f64>,
+    /// Simulated duration of each trial [sqrt(d/g)].
+    #[arg(long, default_value_t = 100.0)]
+    pub duration: f64,
+    /// Averaging start of each trial [sqrt(d/g)].
+    #[arg(long, default_value_t = 50.0)]
+    pub average_from: f64,
+    /// Absolute tolerance on the response [-].
+    #[arg(long, default_value_t = 0.005)]
+    pub tol: f64,
+    /// The most trials.
+    #[arg(long, default_value_t = 8)]
+    pub max_runs: usize,
+    /// Output directory (default: the next free runs/tune-NNNN; a previous tune resumes).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// `granflow run`.
+pub fn run(args: RunArgs) -> Result<()> {
+    let RunArgs {
+        config,
+        preset,
+        out,
+        resume,
+        quiet,
+        record,
+        ..
+    } = args;
+    if let Some(r) = &record {
+        if r.exists() {
+            bail!(
+                "--record {}: the file exists (nothing was overwritten)",
+                r.display()
+            );
+        }
+    }
+    let cfg = run_config(config.as_deref(), preset.as_deref())?;
+    let (out, is_resume) = match resume {
+        Some(d) => (d, true),
+        None => (
+            out.unwrap_or_else(|| run::default_out_dir(std::path::Path::new("runs"))),
+            false,
+        ),
+    };
+    run::check_out(&out, is_resume)?;
+    let interrupt = interrupt_flag()?;
+    let opts = RunOptions {
+        out: out.clone(),
+        resume: is_resume,
+        progress: !quiet,
+        stop_after: None,
+        stop_below_ke: None,
+        interrupt: Some(interrupt),
+    };
+    if !is_resume && cfg.is_none() {
+        eprintln!("granflow: no --config given; running the built-in default (800 unit spheres on a 10 x 10 bumpy base at 24 degrees, 5 time units)");
+    }
+    let mut solver = run::make_solver(cfg, &opts)?;
+    run::prepare_out(&out, is_resume)?;
+    announce(&solver, &out, record.as_deref());
+    let consumers = crate::runner::publish::run_consumers_recording_to(
+        solver.cfg(),
+        &out,
+        solver.step_count(),
+        record.as_deref(),
+    );
+    let mut publisher =
+        crate::runner::publish::FramePublisher::new(consumers, solver.cfg().run.sample_every)
+            .with_contacts(solver.cfg().record.contacts);
+    let summary = run::run_solver(&mut solver, &opts, &mut publisher)?;
+    print_summary(&summary, &out);
+    if summary.interrupted {
+        return Err(Interrupted {
+            resume: format!("continue with `granflow run --resume {}`", out.display()),
+        }
+        .into());
+    }
+    Ok(())
+}
+
+/// The configuration of `--config FILE` or `--preset NAME`, validated; `None` for the built-in
+/// default.
+fn run_config(config: Option<&std::path::Path>, preset: Option<&str>) -> Result<Option<Config>> {
+    let cfg = match (config, preset) {
+        (Some(p), _) => Some(Config::from_file(p)?),
+        (None, Some(name)) => Some(
+            crate::study::presets::preset(name)
+                .with_context(|| format!("unknown preset {name}; see `granflow presets`"))?
+                .config,
+        ),
+        (None, None) => None,
+    };
+    if let Some(c) = &cfg {
+        c.validate()?;
+    }
+    Ok(cfg)
+}
+
+/// What a run is about to do, on stderr.
+fn announce(
+    solver: &crate::engine::solver::Solver,
+    out: &std::path::Path,
+    record: Option<&std::path::Path>,
+) {
+    let (nb, ns) = solver.counts();
+    eprintln!(
+        "granflow: {} mobile bodies ({} spheres), {} base bodies, box {} x {}, beta = {} deg, dt = {}, {} steps to t = {}",
+        nb,
+        ns,
+        solver.sys().n_bodies() - nb,
+        solver.cfg().chute.lx,
+        solver.cfg().chute.lz,
+        solver.cfg().chute.angle_deg,
+        solver.dt(),
+        solver.cfg().steps(),
+        solver.cfg().run.duration
+    );
+    eprintln!("granflow: {}", solver.params().damping().description);
+    eprintln!("granflow: writing to {}", out.display());
+    if solver.cfg().record.enabled || record.is_some() {
+        let path = record.map_or_else(
+            || crate::runner::publish::recording_path(out, solver.step_count()),
+            std::path::Path::to_path_buf,
+        );
+        eprintln!(
+            "granflow: recording to {} (about {:.1} MB)",
+            path.display(),
+            crate::runner::publish::recording_estimate(solver) as f64 / 1e6
+        );
+    }
+}
+
+/// The run's closing lines, on stdout.
+fn print_summary(summary: &crate::runner::run::RunSummary, out: &std::path::Path) {
+    for l in &summary.lines {
+        println!("{l}");
+    }
+    println!(
+        "{} steps in {:.1} s: {:.2} M body-steps/s, {:.2} M sphere-steps/s (neighbour {:.1} s, contacts {:.1} s, integration {:.1} s){}",
+        summary.steps_done,
+        summary.wall_s,
+        summary.body_steps_per_s / 1e6,
+        summary.sphere_steps_per_s / 1e6,
+        summary.timers.neighbor,
+        summary.timers.contacts,
+        summary.timers.integrate,
+        if summary.interrupted { "; interrupted" } else { "" }
+    );
+    println!("outputs in {}", out.display());
+}
+
+/// `granflow bench`.
+pub fn bench(args: BenchArgs) -> Result<()> {
+    let BenchArgs {
+        deck,
+        threads,
+        steps,
+        warmup,
+        data,
+        cache,
+        skin,
+        record,
+    } = args;
+    let data = crate::app::bench::data_dir(data.as_deref(), &cache)?;
+    // with --record, a frame every 100 steps
+    let sample_every = record.as_ref().map(|_| 100);
+    let mut solver = crate::app::bench::deck_solver(&deck, &data, &cache, skin, sample_every)?;
+    let r = match &record {
+        None => crate::app::bench::bench(&deck, &mut solver, warmup, steps, None)?,
+        Some(dir) => {
+            run::prepare_out(dir, false)?;
+            let consumers = crate::runner::publish::run_consumers(solver.cfg(), dir, 0);
+            let mut publisher = crate::runner::publish::FramePublisher::new(consumers, 100);
+            crate::app::bench::bench(&deck, &mut solver, warmup, steps, Some(&mut publisher))?
+        }
+    };
+    eprintln!(
+        "{}: {:.2} M body-steps/s, {:.2} M sphere-steps/s on {} thread(s)",
+        deck,
+        r.body_steps_per_s / 1e6,
+        r.sphere_steps_per_s / 1e6,
+        threads
+    );
+    println!("{}", serde_json::to_string(&r)?);
+    Ok(())
+}
+
+/// `granflow replay`.
+pub fn replay(args: ReplayArgs) -> Result<()> {
+    let ReplayArgs {
+        recording,
+        out,
+        analysis,
+    } = args;
+    run::prepare_out(&out, false)?;
+    // a run directory: all its segments (a resumed run) as one stream
+    let (paths, from) = if recording.is_dir() {
+        crate::study::protocol::recording_segments(&recording)
+    } else {
+        (vec![recording.clone()], vec![])
+    };
+    let rec = crate::record::open(&paths[0])?;
+    let mut cfg = Config::from_toml(&rec.header().config_toml)
+        .context("the recording's embedded configuration")?;
+    if let Some(p) = analysis {
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        #[derive(serde::Deserialize)]
+        struct OnlyAnalysis {
+            #[serde(default)]
+            analysis: crate::analysis::settings::AnalysisConfig,
+        }
+        let parsed: OnlyAnalysis =
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+        parsed
+            .analysis
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{}: [analysis] {e}", p.display()))?;
+        cfg.analysis = parsed.analysis;
+    }
+    drop(rec);
+    let consumers = crate::runner::publish::replay_consumers(&cfg, &out);
+    if paths.len() > 1 {
+        eprintln!(
+            "granflow: replaying {} segments of {}",
+            paths.len(),
+            recording.display()
+        );
+    }
+    let report = crate::record::replay_segments(&paths, &from, consumers)?;
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    println!("{}", report.hub);
+    Ok(())
+}
+
+/// `granflow study`.
+pub fn study(args: StudyArgs) -> Result<()> {
+    let StudyArgs {
+        case,
+        scale,
+        time_scale,
+        box_side,
+        run_in,
+        average,
+        dynamics,
+        out,
+        only,
+        sample_every,
+        seed,
+        quiet,
+        report_only,
+        ..
+    } = args;
+    use crate::study::case::{run_study, Parts, StudyOptions};
+    let out = out.unwrap_or_else(|| {
+        let name = if scale == 1.0 {
+            format!("study-{}", case.to_ascii_uppercase())
+        } else {
+            format!("study-{}-s{scale}", case.to_ascii_uppercase())
+        };
+        PathBuf::from("runs").join(name)
+    });
+    let mut opts = StudyOptions::new(&case, &out);
+    opts.scale = scale;
+    opts.time_scale = time_scale;
+    opts.box_side = box_side;
+    opts.steady_run_in = run_in;
+    opts.steady_average = average;
+    opts.dynamics = dynamics;
+    opts.sample_every = sample_every;
+    opts.seed = seed;
+    opts.report_only = report_only;
+    opts.parts = match only.as_deref() {
+        None => Parts {
+            steady: true,
+            dynamics: true,
+        },
+        Some("steady") => Parts {
+            steady: true,
+            dynamics: false,
+        },
+        Some("dynamics") => Parts {
+            steady: false,
+            dynamics: true,
+        },
+        Some(o) => bail!("--only {o}: allowed \"steady\" or \"dynamics\""),
+    };
+    let ctl = crate::study::protocol::StageControl {
+        progress: !quiet,
+        interrupt: Some(interrupt_flag()?),
+        stop_after: None,
+    };
+    eprintln!(
+        "granflow: study {} in {}",
+        case.to_ascii_uppercase(),
+        out.display()
+    );
+    if let Ok((cfg, _)) = crate::study::case::case_config(&opts) {
+        let t = opts.final_times();
+        let longest =
+            t.mix + t.settle_max + t.initial + t.steady_run_in + t.steady_average + t.dynamics;
+        let n: usize = cfg.species.iter().map(|s| s.count).sum();
+        eprintln!(
+            "granflow: {n} bodies in a {} x {} box; at most {longest:.0} time units ({:.2e} steps) in all stages",
+            cfg.chute.lx,
+            cfg.chute.lz,
+            longest / cfg.run.dt
+        );
+    }
+    let summary = run_study(&opts, &ctl)?;
+    print!("{}", crate::study::case::summary_markdown(&summary));
+    println!("report in {}", out.join("report").display());
+    Ok(())
+}
+
+/// `granflow tune`.
+pub fn tune(args: TuneArgs) -> Result<()> {
+    let TuneArgs {
+        config,
+        preset,
+        target,
+        value,
+        bracket,
+        duration,
+        average_from,
+        tol,
+        max_runs,
+        out,
+        quiet,
+        ..
+    } = args;
+    use crate::study::tune;
+    let base = tune::base_config(preset.as_deref(), config.as_deref())?;
+    let s = tune::TuneSettings {
+        target,
+        value,
+        bracket: (bracket[0], bracket[1]),
+        duration,
+        average_from,
+        tol,
+        angle_tol: tune::ANGLE_TOL_DEG,
+        max_runs,
+    };
+    let out = out.unwrap_or_else(|| tune::default_out_dir(std::path::Path::new("runs")));
+    eprintln!(
+        "granflow tune: {target} = {value} in [{}, {}] deg, writing to {}",
+        s.bracket.0,
+        s.bracket.1,
+        out.display()
+    );
+    let r = tune::tune(&base, &s, &out, !quiet, &mut |t| println!("{t}"))?;
+    println!(
+        "beta = {:.4} deg: {target} = {:.5} (target {value}), converged {}, {} runs ({})",
+        r.angle_deg,
+        r.value,
+        r.converged,
+        r.runs,
+        r.stop.as_str()
+    );
+    Ok(())
+}
