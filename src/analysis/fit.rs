@@ -1268,84 +1268,6 @@ pub fn fit_phi_i(i: &[f64], phi: &[f64]) -> Result<PhiIFit, FitError> {
     })
 }
 
-/// The paper's table of fitted rheology parameters (docs/physics.md §7, paper Table III), one row per
-/// pure species: `(label, component diameter d, aspect ratio λ, μ(I) parameters, φ(I)
-/// parameters)`. The `d` of the "vary-d" rows are the paper's rounded values (the exact
-/// equal-volume diameters are 0.9172, 0.8608, 0.8311, 0.8105; docs/physics.md §4).
-pub fn paper_rheology_table() -> Vec<(&'static str, f64, f64, MuIParams, PhiIParams)> {
-    #[allow(clippy::type_complexity)]
-    let rows: [(&'static str, f64, f64, [f64; 6]); 9] = [
-        ("sphere", 1.0, 1.0, [0.37, 0.74, 0.38, 0.59, 0.17, 1.18]),
-        (
-            "vary-d λ=1.2",
-            0.92,
-            1.2,
-            [0.44, 0.74, 0.38, 0.59, 0.15, 1.18],
-        ),
-        (
-            "vary-d λ=1.4",
-            0.86,
-            1.4,
-            [0.52, 0.78, 0.38, 0.59, 0.14, 1.18],
-        ),
-        (
-            "vary-d λ=1.55",
-            0.831,
-            1.55,
-            [0.55, 0.84, 0.38, 0.59, 0.14, 1.18],
-        ),
-        (
-            "vary-d λ=1.7",
-            0.81,
-            1.7,
-            [0.57, 0.86, 0.38, 0.57, 0.13, 1.18],
-        ),
-        (
-            "fixed-d λ=1.1",
-            1.0,
-            1.1,
-            [0.40, 0.72, 0.38, 0.59, 0.16, 1.18],
-        ),
-        (
-            "fixed-d λ=1.2",
-            1.0,
-            1.2,
-            [0.44, 0.74, 0.38, 0.59, 0.14, 1.18],
-        ),
-        (
-            "fixed-d λ=1.3",
-            1.0,
-            1.3,
-            [0.48, 0.75, 0.38, 0.595, 0.13, 1.18],
-        ),
-        (
-            "fixed-d λ=1.4",
-            1.0,
-            1.4,
-            [0.52, 0.78, 0.38, 0.59, 0.125, 1.18],
-        ),
-    ];
-    rows.iter()
-        .map(|&(label, d, lambda, v)| {
-            (
-                label,
-                d,
-                lambda,
-                MuIParams {
-                    mu_s: v[0],
-                    mu_m: v[1],
-                    i0: v[2],
-                },
-                PhiIParams {
-                    phi_max: v[3],
-                    b: v[4],
-                    n: v[5],
-                },
-            )
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1836,9 +1758,20 @@ mod tests {
         assert!((fit.centroid_rising - 0.5).abs() < 1e-9);
     }
 
+    /// The paper's fitted parameters of spheres (its Table III, first row).
     fn sphere() -> (MuIParams, PhiIParams) {
-        let row = paper_rheology_table()[0];
-        (row.3, row.4)
+        (
+            MuIParams {
+                mu_s: 0.37,
+                mu_m: 0.74,
+                i0: 0.38,
+            },
+            PhiIParams {
+                phi_max: 0.59,
+                b: 0.17,
+                n: 1.18,
+            },
+        )
     }
 
     #[test]
@@ -1892,44 +1825,5 @@ mod tests {
         let phi0: Vec<f64> = i.iter().map(|&x| phi_of_i(&truth, x)).collect();
         let f0 = fit_phi_i(&i, &phi0).unwrap();
         assert!((f0.params.n - 1.18).abs() < 1e-8 && (f0.params.b - 0.17).abs() < 1e-8);
-    }
-
-    #[test]
-    fn rheology_table_and_mixture_rule() {
-        let t = paper_rheology_table();
-        assert_eq!(t.len(), 9);
-        let (s_mu, s_phi) = sphere();
-        assert_eq!(
-            (
-                s_mu.mu_s,
-                s_mu.mu_m,
-                s_mu.i0,
-                s_phi.phi_max,
-                s_phi.b,
-                s_phi.n
-            ),
-            (0.37, 0.74, 0.38, 0.59, 0.17, 1.18)
-        );
-        let ev4 = t.iter().find(|r| r.0 == "vary-d λ=1.7").unwrap();
-        assert_eq!(
-            (ev4.1, ev4.2, ev4.3.mu_m, ev4.4.phi_max),
-            (0.81, 1.7, 0.86, 0.57)
-        );
-        let ff13 = t.iter().find(|r| r.0 == "fixed-d λ=1.3").unwrap();
-        assert_eq!((ff13.3.mu_s, ff13.4.phi_max, ff13.4.b), (0.48, 0.595, 0.13));
-        // 50/50 sphere + vary-d λ=1.4 (EV2).
-        let ev2 = t.iter().find(|r| r.0 == "vary-d λ=1.4").unwrap();
-        let m = mixture_rule(&[(0.29, s_mu), (0.29, ev2.3)]);
-        assert!((m.mu_s - 0.445).abs() < 1e-12 && (m.mu_m - 0.76).abs() < 1e-12);
-        assert!((m.i0 - 0.38).abs() < 1e-12);
-        let p = mixture_rule_phi(&[(0.3, s_phi), (0.1, ev2.4)]);
-        assert!((p.b - (0.3 * 0.17 + 0.1 * 0.14) / 0.4).abs() < 1e-12);
-        assert!((p.n - 1.18).abs() < 1e-12);
-        // One species alone gives its own parameters.
-        assert_eq!(mixture_rule(&[(0.58, s_mu)]), s_mu);
-        // Evaluators.
-        assert!((mu_of_i(&s_mu, 0.38) - (0.37 + 0.37 / 2.0)).abs() < 1e-15);
-        assert_eq!(mu_of_i(&s_mu, 0.0), 0.37);
-        assert!((phi_of_i(&s_phi, 1.0) - 0.42).abs() < 1e-15);
     }
 }

@@ -10,9 +10,8 @@ pub mod flow_state;
 pub mod mid_slope;
 pub mod msd;
 pub mod profiles;
-pub mod rheology;
 pub mod rotation;
 pub mod segregation;
 pub mod settings;
 #[cfg(test)]
-mod testutil;
+pub(crate) mod testutil;

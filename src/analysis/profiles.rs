@@ -55,7 +55,7 @@ pub struct SpeciesSummary {
 }
 
 /// The summary of a profiles run (`profiles.json`); deserialisable, for
-/// [`super::rheology::collect_rheology`].
+/// [`crate::study::rheology::collect_rheology`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ProfileSummary {
     /// Run label (from the analysis settings).

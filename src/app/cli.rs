@@ -193,7 +193,7 @@ fn command(cli: Cli) -> Result<()> {
             println!("VV and SS numbers: option 1 of docs/physics.md §6 (the same total solid volume as EV, 6157.5 d^3).");
         }
         Cmd::Shapes => {
-            print!("{}", crate::geometry::shape::shapes_report());
+            print!("{}", crate::study::tables::shapes_report());
         }
         Cmd::Study(a) => commands::study(a)?,
         Cmd::Tune(a) => commands::tune(a)?,

@@ -576,7 +576,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         } else {
             s.lambda
         };
-        let r_g_table = crate::geometry::shape::table_rg(s.diameter, Some(lambda));
+        let r_g_table = crate::study::tables::table_rg(s.diameter, Some(lambda));
         let letter = ["A", "B"][k.min(1)].to_string();
         let mut sp = StudySpecies {
             letter: letter.clone(),

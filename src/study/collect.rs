@@ -15,7 +15,7 @@
 //!
 //! Outputs in OUT (which must be absent or empty): `collect.csv` and `collect.json` (one row per
 //! input, [`CollectRow`]); `rheology.json`, `rheology.csv`, `mu_I.svg`, `phi_I.svg`
-//! ([`crate::analysis::rheology`] over every input); `tau_c.svg`, `xi_s.svg`, `S.svg`, `Pe.svg`
+//! ([`crate::study::rheology`] over every input); `tau_c.svg`, `xi_s.svg`, `S.svg`, `Pe.svg`
 //! (each two panels: against d_g^B/d_g^A and against r_g^B/r_g^A, points labelled by case;
 //! inputs with a missing value are left out).
 
@@ -29,9 +29,9 @@ use serde::Serialize;
 use super::summary::{StudySummary, Value};
 use crate::analysis::common::{fmt_num, ContactStressSource, CsvTable, SpeciesInfo, Stat};
 use crate::analysis::profiles::{ProfileSummary, SpeciesSummary};
-use crate::analysis::rheology::{collect_rheology, write_rheology};
 use crate::analysis::settings::{DMixChoice, PhiMode};
 use crate::report::plot::{self, Panel, Series};
+use crate::study::rheology::{collect_rheology, write_rheology};
 
 /// A collection error.
 #[derive(Debug, thiserror::Error)]
@@ -220,7 +220,7 @@ fn run_row(
         .and_then(opt);
     let rg_ratio = if two {
         let rg = |s: &SpeciesSummary| {
-            crate::geometry::shape::table_rg(s.species.d_component, s.species.aspect_ratio)
+            crate::study::tables::table_rg(s.species.d_component, s.species.aspect_ratio)
         };
         rg(&sp[0]).zip(rg(&sp[1])).map(|(a, b)| b / a)
     } else {
@@ -712,7 +712,7 @@ mod tests {
             diameter: d,
             count: 10,
             d_g: lambda.cbrt() * d,
-            r_g_table: crate::geometry::shape::table_rg(d, Some(lambda)),
+            r_g_table: crate::study::tables::table_rg(d, Some(lambda)),
             tau_c: Some(1.5),
             xi_s: Some(-0.1),
             concentration: Value::of(0.5),
@@ -866,19 +866,13 @@ mod tests {
 
     #[test]
     fn table_rg_matches_the_papers_rows() {
+        assert_eq!(crate::study::tables::table_rg(1.0, Some(1.0)), Some(0.316));
         assert_eq!(
-            crate::geometry::shape::table_rg(1.0, Some(1.0)),
-            Some(0.316)
-        );
-        assert_eq!(
-            crate::geometry::shape::table_rg(0.8608, Some(1.4)),
+            crate::study::tables::table_rg(0.8608, Some(1.4)),
             Some(0.284)
         );
-        assert_eq!(
-            crate::geometry::shape::table_rg(1.0, Some(1.3)),
-            Some(0.316)
-        );
-        assert_eq!(crate::geometry::shape::table_rg(1.0, Some(2.5)), None);
-        assert_eq!(crate::geometry::shape::table_rg(1.0, None), None);
+        assert_eq!(crate::study::tables::table_rg(1.0, Some(1.3)), Some(0.316));
+        assert_eq!(crate::study::tables::table_rg(1.0, Some(2.5)), None);
+        assert_eq!(crate::study::tables::table_rg(1.0, None), None);
     }
 }

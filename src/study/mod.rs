@@ -7,6 +7,8 @@ pub mod guard;
 pub mod identity;
 pub mod presets;
 pub mod protocol;
+pub mod rheology;
 pub mod summary;
 pub mod sweep;
+pub mod tables;
 pub mod tune;

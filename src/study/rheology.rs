@@ -7,7 +7,7 @@
 //!   ([`fit::fit_mu_i`], [`fit::fit_phi_i`], with parameter standard errors);
 //! - the same fits per **pure species** (runs where one species holds ≥ 99 % of the dense-region
 //!   volume; species told apart by name, component diameter and aspect ratio), each compared
-//!   with the matching row of the paper's table ([`fit::paper_rheology_table`]: λ ≈ 1 matches
+//!   with the matching row of the paper's table ([`crate::study::tables::paper_rheology_table`]: λ ≈ 1 matches
 //!   "sphere"; otherwise the row within 0.026 in λ and 0.03 in d);
 //! - for every run, the paper's volume-averaged **mixture rule** ([`fit::mixture_rule`],
 //!   [`fit::mixture_rule_phi`], weights the dense-region φ_X of the run) evaluated at the run's
@@ -23,9 +23,9 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use super::common::{self, fmt_num};
-use super::fit::{self, MuIFit, MuIParams, PhiIFit, PhiIParams};
-use super::profiles::ProfileSummary;
+use crate::analysis::common::{self, fmt_num};
+use crate::analysis::fit::{self, MuIFit, MuIParams, PhiIFit, PhiIParams};
+use crate::analysis::profiles::ProfileSummary;
 use crate::report::plot::{self, Series};
 use crate::stream::ConsumerError;
 
@@ -164,7 +164,7 @@ fn fin(v: f64) -> Option<f64> {
 /// The paper row for a body of component diameter `d` and aspect ratio `lambda`.
 pub fn paper_row_for(d: f64, lambda: Option<f64>) -> Option<(String, MuIParams, PhiIParams)> {
     let lambda = lambda?;
-    let table = fit::paper_rheology_table();
+    let table = crate::study::tables::paper_rheology_table();
     if (lambda - 1.0).abs() < 0.01 {
         return table
             .iter()
@@ -374,7 +374,7 @@ pub fn collect_rheology(summaries: &[ProfileSummary]) -> RheologyReport {
             pt.phi_mixture_fitted = fin(fit::phi_of_i(&ph, x));
         }
     }
-    let paper_table = fit::paper_rheology_table()
+    let paper_table = crate::study::tables::paper_rheology_table()
         .into_iter()
         .map(|r| PaperRow {
             label: r.0.to_string(),
@@ -613,7 +613,7 @@ mod tests {
 
     #[test]
     fn fits_recover_parameters_and_mixture_rule() {
-        let table = fit::paper_rheology_table();
+        let table = crate::study::tables::paper_rheology_table();
         let sphere = table.iter().find(|r| r.0 == "sphere").unwrap();
         let db = table.iter().find(|r| r.0 == "vary-d λ=1.4").unwrap();
         let a = species("sphere", 1.0, 1.0);
