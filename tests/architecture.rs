@@ -353,3 +353,144 @@ fn the_analyses_parse_no_toml() {
     }
     assert!(read >= 10, "{read} analysis files");
 }
+
+/// Every function of `production` (one source's text without tests) with its line count, from
+/// its `fn` line to the closing brace at the same indentation.
+fn function_lengths(production: &str) -> Vec<(String, usize)> {
+    let lines: Vec<&str> = production.lines().collect();
+    let mut out = Vec::new();
+    for (i, l) in lines.iter().enumerate() {
+        let t = l.trim_start();
+        let indent = &l[..l.len() - t.len()];
+        let t = t
+            .trim_start_matches("pub(crate) ")
+            .trim_start_matches("pub(super) ")
+            .trim_start_matches("pub ")
+            .trim_start_matches("const ")
+            .trim_start_matches("unsafe ");
+        let Some(rest) = t.strip_prefix("fn ") else {
+            continue;
+        };
+        let name: String = rest
+            .chars()
+            .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+            .collect();
+        let close = format!("{indent}}}");
+        if l.trim_end().ends_with(';') {
+            continue; // a declaration without a body
+        }
+        if let Some(j) = (i + 1..lines.len()).find(|&j| lines[j].trim_end() == close) {
+            out.push((name, j - i + 1));
+        }
+    }
+    out
+}
+
+/// The vector kernels, whose hot loops are kept whole on purpose (README "How a step is done").
+const VECTOR_KERNELS: &[&str] = &[
+    "engine/contact/kernel.rs",
+    "engine/contact/lanes.rs",
+    "engine/contact/touch.rs",
+    "engine/dumbbell_lanes.rs",
+    "engine/fused.rs",
+];
+
+/// The longest a function may be, outside the vector kernels.
+const MAX_FN_LINES: usize = 80;
+
+/// The functions still longer than [`MAX_FN_LINES`] (issue 13 item 6, in progress): each may only
+/// shrink. A new long function, a listed one that grew, and a listed one now short enough (to be
+/// taken off the list) each fail.
+const LONG_FUNCTIONS: &[(&str, &str, usize)] = &[
+    ("analysis/centroid.rs", "result", 208),
+    ("analysis/common.rs", "from_header", 131),
+    ("analysis/common.rs", "add_frame", 85),
+    ("analysis/common.rs", "derive", 114),
+    ("analysis/diffusivity.rs", "result", 303),
+    ("analysis/fit.rs", "lm_core", 211),
+    ("analysis/fit.rs", "fit_centroid", 88),
+    ("analysis/fit.rs", "fit_peclet", 81),
+    ("analysis/msd.rs", "push_with_slab_coord", 95),
+    ("analysis/profiles.rs", "compute_profiles", 194),
+    ("analysis/profiles.rs", "write_profiles", 85),
+    ("analysis/rotation.rs", "result", 90),
+    ("config/analysis.rs", "validate", 81),
+    ("config/mod.rs", "check_ranges", 228),
+    ("engine/neighbor.rs", "build", 135),
+    ("engine/solver.rs", "fused_pass", 111),
+    ("engine/state.rs", "check", 109),
+    ("record/reader.rs", "handle", 90),
+    ("record/reader.rs", "open", 91),
+    ("record/reader.rs", "info", 115),
+    ("record/reader.rs", "fmt", 94),
+    ("record/viz.rs", "new", 81),
+    ("record/writer.rs", "create", 90),
+    ("report/plot.rs", "draw_panel", 129),
+    ("runner/run.rs", "run_solver", 186),
+    ("setup/checkpoint.rs", "decode", 82),
+    ("setup/lammps_data.rs", "parse", 118),
+    ("study/case.rs", "case_config", 94),
+    ("study/case.rs", "run_study", 368),
+    ("study/case.rs", "summary_markdown", 145),
+    ("study/collect.rs", "collect", 97),
+    ("study/protocol.rs", "run_stages", 143),
+    ("study/rheology.rs", "collect_rheology", 191),
+    ("study/rheology.rs", "write_rheology", 110),
+    ("study/sweep.rs", "from_toml", 97),
+    ("study/sweep.rs", "expand_run", 95),
+    ("study/sweep.rs", "run_sweep", 103),
+    ("study/tune.rs", "find_angle_with", 93),
+    ("study/tune.rs", "run_trial", 83),
+];
+
+#[test]
+fn functions_fit_on_a_screen_or_are_listed_and_shrinking() {
+    let mut found = Vec::new();
+    for (rel, text) in sources() {
+        if rel == "main.rs" || VECTOR_KERNELS.contains(&rel.as_str()) {
+            continue;
+        }
+        for (name, n) in function_lengths(&production_code(&text)) {
+            if n > MAX_FN_LINES {
+                found.push((rel.clone(), name, n));
+            }
+        }
+    }
+    let mut problems = Vec::new();
+    for (rel, name, n) in &found {
+        match LONG_FUNCTIONS
+            .iter()
+            .find(|(r, f, _)| r == rel && f == name)
+        {
+            None => problems.push(format!("new long function: src/{rel} {name}: {n} lines")),
+            Some((_, _, max)) if n > max => {
+                problems.push(format!("src/{rel} {name} grew: {n} lines, listed {max}"))
+            }
+            _ => {}
+        }
+    }
+    for (r, f, _) in LONG_FUNCTIONS {
+        if !found.iter().any(|(rel, name, _)| rel == r && name == f) {
+            problems.push(format!(
+                "src/{r} {f} is short now: take it off LONG_FUNCTIONS"
+            ));
+        }
+    }
+    let listing: Vec<String> = found
+        .iter()
+        .map(|(r, f, n)| format!("    (\"{r}\", \"{f}\", {n}),"))
+        .collect();
+    assert!(
+        problems.is_empty(),
+        "{}\n\ntoday's long functions:\n{}",
+        problems.join("\n"),
+        listing.join("\n")
+    );
+    // the measure itself: a function of 3 lines, and one of 82 body lines
+    let long = format!("fn a() {{\n{}}}\n", "    x();\n".repeat(81));
+    assert_eq!(
+        function_lengths("fn f() {\n    g();\n}\n"),
+        vec![("f".to_string(), 3)]
+    );
+    assert_eq!(function_lengths(&long), vec![("a".to_string(), 83)]);
+}

@@ -53,6 +53,22 @@ pub fn run_cli(
         }
         return Ok(());
     }
+    let flag = stop_flag();
+    eprintln!(
+        "sweep {}: {} jobs, {} at once, {} thread(s) each, in {}",
+        sweep.section.name,
+        sweep.jobs.len(),
+        opts.parallel(&sweep),
+        opts.threads(&sweep),
+        opts.dir.display()
+    );
+    let r = run_sweep(&sweep, &opts, Some(flag))?;
+    report(&r, &opts.dir)
+}
+
+/// A flag set by Ctrl-C: no further job is started. Children share the terminal's process group
+/// and checkpoint on Ctrl-C themselves.
+fn stop_flag() -> Arc<AtomicBool> {
     let flag = Arc::new(AtomicBool::new(false));
     {
         let f = flag.clone();
@@ -63,15 +79,11 @@ pub fn run_cli(
             }
         });
     }
-    eprintln!(
-        "sweep {}: {} jobs, {} at once, {} thread(s) each, in {}",
-        sweep.section.name,
-        sweep.jobs.len(),
-        opts.parallel(&sweep),
-        opts.threads(&sweep),
-        opts.dir.display()
-    );
-    let r = run_sweep(&sweep, &opts, Some(flag))?;
+    flag
+}
+
+/// The sweep's closing line, and an error if any job failed or was not started.
+fn report(r: &crate::study::sweep::SweepRecord, dir: &Path) -> Result<(), SweepError> {
     let failed = r.failed();
     let counts = |o: &str| r.jobs.iter().filter(|j| j.outcome == o).count();
     println!(
@@ -82,7 +94,7 @@ pub fn run_cli(
         failed.len(),
         counts("not started"),
         r.wall_s,
-        opts.dir.join("sweep.json").display()
+        dir.join("sweep.json").display()
     );
     if !failed.is_empty() {
         return Err(SweepError::Failed {
