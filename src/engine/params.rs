@@ -1,7 +1,7 @@
 //! The parameters of a time step, built once from a configuration and the species, and
 //! validated once: the solver's own copy, private to the engine, which nothing changes after the
-//! solver is built. The configuration check (`setup::validate`) calls the same
-//! [`time_step_limit`], so the limit on `run.dt` exists in one place.
+//! solver is built. The configuration check (`setup::validate`) builds them the same way, so the
+//! limit on `run.dt` exists in one place ([`StepParams::new`]).
 
 use crate::config::Config;
 use crate::engine::contact::law::{DampingTable, LawParams};
@@ -22,7 +22,7 @@ pub struct TimeStepError {
 
 /// The time step against the shortest contact: `dt ≤ t_c/10`, t_c the shortest binary contact
 /// time of the damping table (docs/physics.md §1; ten steps per contact at least).
-pub fn time_step_limit(dt: f64, damping: &DampingTable) -> Result<(), TimeStepError> {
+fn time_step_limit(dt: f64, damping: &DampingTable) -> Result<(), TimeStepError> {
     let tc = damping.min_contact_time;
     if dt > tc / 10.0 {
         return Err(TimeStepError {
@@ -90,16 +90,6 @@ impl StepParams {
     /// The damping table (its `description` says how damping was set).
     pub fn damping(&self) -> &DampingTable {
         &self.damping
-    }
-
-    /// The law's material constants.
-    pub fn law(&self) -> &LawParams {
-        &self.law
-    }
-
-    /// Verlet skin [d].
-    pub fn skin(&self) -> f64 {
-        self.skin
     }
 }
 

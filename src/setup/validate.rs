@@ -58,9 +58,9 @@ impl Config {
         let (r, ch, i) = (&self.run, &self.chute, &self.init);
         let species = crate::setup::chute::species_of(self, self.chute.base_diameter)
             .map_err(|e| ConfigError::Invalid(e.to_string()))?;
-        // the solver's own check (engine::params), reported here as the field's range
-        let damping = crate::engine::contact::DampingTable::new(&species, &self.contact);
-        if let Err(e) = crate::engine::params::time_step_limit(r.dt, &damping) {
+        // the very parameters the solver builds (engine::params), the refusal reported here as
+        // the field's range
+        if let Err(e) = crate::engine::params::StepParams::new(self, &species) {
             return Err(range_err(
                 "run.dt",
                 r.dt,
