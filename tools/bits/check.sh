@@ -16,7 +16,10 @@ sed 's|^\[chute\]|[chute]\nbase_cache = "cache"|' "$here/three_species.toml" > t
 "$bin" run --threads 1 --out default --quiet > default.log 2>&1
 echo "three-species checkpoint: $(md5sum < three/checkpoint/state.bin | cut -c1-32)"
 echo "default run frames:       $(python3 "$here/frames_md5.py" default/trajectory.mcap)"
-# instructions per step: 300 steps minus the start-up and 1 step, over 299
+# instructions per step: 300 steps minus the start-up and 1 step, over 299. The first bench in a
+# fresh directory also decodes the built-in LAMMPS data into runs/cache/bench-data (75 M
+# instructions, measured), so one uncounted bench writes them before any count.
+"$bin" bench --deck spheres --steps 1 --warmup 0 --threads 1 > /dev/null 2>&1
 count() { valgrind --tool=callgrind --callgrind-out-file=cg.out "$bin" bench --deck "$1" \
     --steps "$2" --warmup 0 --threads 1 > /dev/null 2> cg.log
   grep -o 'Collected : [0-9]*' cg.log | cut -d' ' -f3; }
