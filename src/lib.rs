@@ -2,7 +2,8 @@
 //! (dumbbells) down a rough, periodic inclined plane, after Mandal & Khakhar.
 //!
 //! Data flows one way: [`config`] → [`setup`] (chute, starting state) → [`engine`] (the solver)
-//! → [`runner`] (step loop, frames) → [`stream`] → consumers ([`record`], [`analysis`]) → files.
+//! → [`runner`] (step loop, frames) → [`stream`] → consumers ([`record`], [`analysis`]) →
+//! [`report`] (files).
 //! Units: length d, mass m, time √(d/g), force mg.
 //!
 //! # Dependency rule
@@ -20,8 +21,8 @@
 //! | [`setup`] | `chute` (base, lattice, pour, base cache), `lammps_data`, `checkpoint`, `validate` (the checks of a configuration that need bodies, law and lattice) |
 //! | [`stream`] | `proto` (the recording schema), the frame hub and its consumers' trait |
 //! | [`record`] | the MCAP writer, reader and Foxglove scene |
-//! | [`report`] | `plot` (SVG) |
-//! | [`analysis`] | estimators and consumers |
+//! | [`analysis`] | estimators and consumers; each returns its outcome as data and writes no file |
+//! | [`report`] | results as files, in one place: `files` (CSV, JSON), `plot` (SVG), one writer per analysis, `outputs` (an analysis with its files; the consumers a configuration asks for) |
 //! | [`runner`] | `run` (the step loop, checkpoints, clean stop), `publish` (header and frames to the consumers) |
 //! | [`study`] | the paper's cases: presets, protocols, study, sweep, tune, collect |
 //! | [`app`] | `bench` (the benchmark decks), `fuzzing` (readers' entry points); the commands are `main.rs` |

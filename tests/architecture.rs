@@ -9,7 +9,7 @@ use std::path::Path;
 
 /// The layers, lowest first (the same table as `src/lib.rs`): each is one folder of `src/`.
 const LAYERS: &[&str] = &[
-    "support", "config", "geometry", "engine", "setup", "stream", "record", "report", "analysis",
+    "support", "config", "geometry", "engine", "setup", "stream", "record", "analysis", "report",
     "runner", "study", "app",
 ];
 
@@ -348,6 +348,37 @@ fn the_analyses_parse_no_toml() {
             assert!(
                 !code.contains(b),
                 "src/{rel} mentions `{b}` outside its tests"
+            );
+        }
+    }
+    assert!(read >= 10, "{read} analysis files");
+}
+
+/// The analyses return data and write no file: the CSV, JSON and SVG writers are the report
+/// layer's (issue 13 item 4).
+#[test]
+fn the_analyses_write_no_files() {
+    let mut read = 0;
+    for (rel, text) in sources() {
+        if !rel.starts_with("analysis/") {
+            continue;
+        }
+        read += 1;
+        let code = production_code(&text);
+        for b in [
+            "write_csv",
+            "write_json",
+            "write_text",
+            "plot::",
+            "fs::write",
+            "File::create",
+            "create_dir",
+            "report::",
+            "svg",
+        ] {
+            assert!(
+                !code.contains(b),
+                "src/{rel} writes files (`{b}`) outside its tests"
             );
         }
     }

@@ -18,14 +18,13 @@
 #![allow(rustdoc::broken_intra_doc_links)]
 
 use std::collections::VecDeque;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Serialize;
 
 use super::common::{self, layer_thickness, Column, CsvTable, RunInfo, SlabAccumulator};
 use super::fit::{self, CentroidFit};
 use super::settings::{AnalysisConfig, SteadyConfig};
-use crate::report::plot::{self, Series};
 use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
@@ -399,18 +398,13 @@ impl State {
 /// The centroid consumer (name "centroids"); see the [module documentation](self).
 pub struct CentroidConsumer {
     cfg: AnalysisConfig,
-    out_dir: PathBuf,
     state: Option<State>,
 }
 
 impl CentroidConsumer {
-    /// A consumer writing into `out_dir`.
-    pub fn new(cfg: AnalysisConfig, out_dir: &Path) -> Self {
-        Self {
-            cfg,
-            out_dir: out_dir.to_path_buf(),
-            state: None,
-        }
+    /// A consumer with the settings `cfg`.
+    pub fn new(cfg: AnalysisConfig) -> Self {
+        Self { cfg, state: None }
     }
 
     /// The detector's current state (None before `start`).
@@ -705,49 +699,38 @@ impl Consumer for CentroidConsumer {
     }
 
     fn finish(&mut self) -> Result<String, ConsumerError> {
-        let Some((report, cols)) = self.result() else {
-            return Ok("never started, nothing written".into());
-        };
-        let dir = &self.out_dir;
-        common::write_csv(&dir.join("centroids.csv"), &cols)?;
-        common::write_json(&dir.join("centroids.json"), &report)?;
-        let mut series = Vec::new();
-        if let (Some(d), Some(t0), Some(u)) = (report.delta, report.time_origin, report.time_unit) {
-            let st = self.state.as_ref().expect("started");
-            let tmax = st.time.last().map_or(0.0, |t| (t - t0) / u);
-            for (s, sc) in report.species.iter().enumerate() {
-                // At most ~400 plotted points per species (every k-th frame; the CSV has all).
-                let every = st.time.len().div_ceil(400).max(1);
-                let pts: Vec<(f64, f64)> = st
-                    .time
-                    .iter()
-                    .zip(&st.yg[s])
-                    .step_by(every)
-                    .map(|(t, y)| ((t - t0) / u, (y - report.base_surface) / d))
-                    .collect();
-                series.push(Series::points(format!("{} ({})", sc.letter, sc.name), pts));
-                if let Some(f) = &sc.fit {
-                    let line: Vec<(f64, f64)> = (0..=200)
-                        .map(|k| {
-                            let t = tmax * k as f64 / 200.0;
-                            (t, fit::centroid_model(t, f.y0, f.yf, f.tau_c))
-                        })
-                        .collect();
-                    series.push(Series::line(
-                        format!("fit {}: tau_c = {:.3}", sc.letter, f.tau_c),
-                        line,
-                    ));
-                }
-            }
-        }
-        plot::line_plot(
-            &dir.join("centroids.svg"),
-            "Centroid rise",
-            "t / sqrt(delta/g) [-]",
-            "(y_G - y_base) / delta [-]",
-            &series,
-        )
-        .map_err(|e| common::other("centroids.svg", e))?;
+        Ok(super::finish_summary(self))
+    }
+}
+
+/// The centroid analysis's outcome: the report, the CSV columns and the series behind the plot.
+pub struct CentroidOutcome {
+    /// `centroids.json`.
+    pub report: CentroidReport,
+    /// `centroids.csv` columns.
+    pub columns: Vec<Column>,
+    /// Frame times [√(d/g)].
+    pub time: Vec<f64>,
+    /// Centroid height of each species per frame [d].
+    pub yg: Vec<Vec<f64>>,
+}
+
+impl super::Analysis for CentroidConsumer {
+    type Outcome = CentroidOutcome;
+
+    fn outcome(&self) -> Option<CentroidOutcome> {
+        let (report, columns) = self.result()?;
+        let st = self.state.as_ref()?;
+        Some(CentroidOutcome {
+            report,
+            columns,
+            time: st.time.clone(),
+            yg: st.yg.clone(),
+        })
+    }
+
+    fn summary(&self, o: &CentroidOutcome) -> String {
+        let report = &o.report;
         let fits: Vec<String> = report
             .species
             .iter()
@@ -756,14 +739,13 @@ impl Consumer for CentroidConsumer {
                 None => format!("{}: no fit", s.letter),
             })
             .collect();
-        Ok(format!(
-            "{} frames, delta = {}, {}; steady = {} -> {}",
+        format!(
+            "{} frames, delta = {}, {}; steady = {}",
             report.frames,
             common::fmt_opt(report.delta, 3),
             fits.join(", "),
             report.steady.steady,
-            dir.display()
-        ))
+        )
     }
 }
 
@@ -771,6 +753,7 @@ impl Consumer for CentroidConsumer {
 mod tests {
     use super::*;
     use crate::analysis::testutil::{self as tu, Body};
+    use crate::report::outputs::Reported;
 
     #[test]
     fn centroid_fit_recovers_tau_c() {
@@ -799,10 +782,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut cfg = AnalysisConfig::default();
         cfg.centroid.delta = Some(delta);
-        let mut c = CentroidConsumer::new(cfg, dir.path());
+        let mut c = Reported::new(CentroidConsumer::new(cfg), dir.path());
         let h = tu::header(24.0);
         tu::feed(&mut c, &h, &tu::messages(frames));
-        let (rep, _) = c.result().unwrap();
+        let (rep, _) = c.analysis().result().unwrap();
         let b = &rep.species[1];
         let f = b.fit.as_ref().unwrap();
         assert!((f.tau_c / tau - 1.0).abs() < 0.05, "{f:?}");
@@ -853,9 +836,9 @@ mod tests {
             let dir = tempfile::tempdir().unwrap();
             let mut cfg = AnalysisConfig::default();
             cfg.centroid.delta = Some(delta);
-            let mut c = CentroidConsumer::new(cfg, dir.path());
+            let mut c = Reported::new(CentroidConsumer::new(cfg), dir.path());
             tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
-            let (rep, _) = c.result().unwrap();
+            let (rep, _) = c.analysis().result().unwrap();
             let m = rep.mixed_reference.as_ref().expect("mixed reference");
             assert!((m.y_prime[0] - 0.5).abs() < 0.002, "{m:?}");
             let a = &rep.species[0];
@@ -892,9 +875,9 @@ mod tests {
         let mut outs = Vec::new();
         for _ in 0..2 {
             let dir = tempfile::tempdir().unwrap();
-            let mut c = CentroidConsumer::new(AnalysisConfig::default(), dir.path());
+            let mut c = Reported::new(CentroidConsumer::new(AnalysisConfig::default()), dir.path());
             tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames.clone()));
-            let (rep, _) = c.result().unwrap();
+            let (rep, _) = c.analysis().result().unwrap();
             // δ above the base surface y_b = 1 (the test base's sphere tops), not the plate
             assert_eq!(rep.base_surface, 1.0);
             assert!((rep.delta.unwrap() - 15.0).abs() < 1e-9, "{:?}", rep.delta);

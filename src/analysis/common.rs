@@ -1,7 +1,7 @@
 //! Shared machinery of the stream consumers: the run description taken from the header
 //! ([`RunInfo`], [`SpeciesInfo`]), the slab accumulator with mergeable frame blocks
 //! ([`SlabAccumulator`]), the per-set slab fields ([`SlabProfile`]), the layer thickness δ,
-//! set statistics and the CSV / JSON writers.
+//! set statistics, CSV columns and the CSV reader (the writers are `crate::report::files`).
 //!
 //! Conventions used by every consumer:
 //! - slab `k` is `[y_min + k·dy, y_min + (k+1)·dy)`; bodies (centres) below `y_min` are ignored;
@@ -20,7 +20,6 @@
 #![allow(rustdoc::broken_intra_doc_links)]
 
 use std::fs;
-use std::io::Write as _;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -1312,26 +1311,6 @@ pub fn other(what: &str, e: impl std::fmt::Display) -> ConsumerError {
     ConsumerError::Other(format!("{what}: {e}"))
 }
 
-/// A number for CSV: plain decimal in [1e-4, 1e6), otherwise exponent form; shortest text that
-/// reads back to the same f64; "NaN", "inf", "-inf" for non-finite values.
-pub fn fmt_num(v: f64) -> String {
-    if v.is_nan() {
-        "NaN".into()
-    } else if v.is_infinite() {
-        if v > 0.0 {
-            "inf".into()
-        } else {
-            "-inf".into()
-        }
-    } else if v == 0.0 {
-        "0".into()
-    } else if (1e-4..1e6).contains(&v.abs()) {
-        format!("{v}")
-    } else {
-        format!("{v:e}")
-    }
-}
-
 /// One CSV column: header text (name and unit, e.g. `phi [-]`) and values.
 #[derive(Debug, Clone)]
 pub struct Column {
@@ -1349,35 +1328,6 @@ impl Column {
             values,
         }
     }
-}
-
-/// Writes a CSV file (the `csv` crate; cells quoted where they need it): one header line
-/// `name [unit],...`, then one line per row (rows = the longest column; missing cells are NaN).
-/// Zero rows give a header-only file.
-pub fn write_csv(path: &Path, cols: &[Column]) -> Result<(), ConsumerError> {
-    let rows = cols.iter().map(|c| c.values.len()).max().unwrap_or(0);
-    let mut records = Vec::with_capacity(rows + 1);
-    records.push(cols.iter().map(|c| c.header.clone()).collect());
-    for r in 0..rows {
-        records.push(
-            cols.iter()
-                .map(|c| fmt_num(c.values.get(r).copied().unwrap_or(f64::NAN)))
-                .collect(),
-        );
-    }
-    write_text(path, &csv_text(&records))
-}
-
-/// CSV text of `records` (the `csv` crate: RFC 4180 quoting where a cell needs it).
-pub fn csv_text(records: &[Vec<String>]) -> String {
-    let mut w = csv::WriterBuilder::new()
-        .flexible(true)
-        .from_writer(Vec::new());
-    for r in records {
-        w.write_record(r)
-            .expect("writing CSV to memory cannot fail");
-    }
-    String::from_utf8(w.into_inner().expect("in memory")).expect("UTF-8 in, UTF-8 out")
 }
 
 /// A CSV table as read back: the header cells and the rows (lines starting with `#` are
@@ -1450,26 +1400,6 @@ impl CsvTable {
             .and_then(|v| v.trim().parse().ok())
             .unwrap_or(f64::NAN)
     }
-}
-
-/// Writes text, creating the parent directory.
-pub fn write_text(path: &Path, text: &str) -> Result<(), ConsumerError> {
-    if let Some(dir) = path.parent() {
-        if !dir.as_os_str().is_empty() {
-            fs::create_dir_all(dir)?;
-        }
-    }
-    let mut f = fs::File::create(path)?;
-    f.write_all(text.as_bytes())?;
-    f.flush()?;
-    Ok(())
-}
-
-/// Writes pretty JSON (plus a final newline).
-pub fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), ConsumerError> {
-    let mut s = serde_json::to_string_pretty(v).map_err(|e| other("JSON encoding", e))?;
-    s.push('\n');
-    write_text(path, &s)
 }
 
 /// Points `(x[k], y[k])` with both finite.
@@ -1624,43 +1554,5 @@ mod tests {
         assert_eq!(d[2], 3.0);
         assert!(d[3].is_nan());
         assert!(d[4].is_nan());
-    }
-
-    #[test]
-    fn csv_formatting() {
-        assert_eq!(fmt_num(0.25), "0.25");
-        assert_eq!(fmt_num(1e-7), "1e-7");
-        assert_eq!(fmt_num(f64::NAN), "NaN");
-        assert_eq!(fmt_num(0.0), "0");
-        assert_eq!(csv_text(&[vec!["a,b".into(), String::new()]]), "\"a,b\",\n");
-    }
-
-    /// A header cell with a comma is quoted by the writer and read back as one cell, so the
-    /// columns after it keep their places (a reader that splits on commas shifts them by one).
-    #[test]
-    fn csv_round_trip_keeps_quoted_cells_whole() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("t.csv");
-        let cols = [
-            Column::new("y_mid", "d", vec![0.5, 1.5]),
-            Column::new("note, with comma", "-", vec![1.0, 2.0]),
-            Column::new("mu", "-", vec![0.45, f64::NAN]),
-        ];
-        write_csv(&p, &cols).unwrap();
-        let text = std::fs::read_to_string(&p).unwrap();
-        assert!(
-            text.starts_with("y_mid [d],\"note, with comma [-]\",mu [-]\n"),
-            "{text}"
-        );
-        let t = CsvTable::read(&p).unwrap();
-        assert_eq!(t.header.len(), 3);
-        let mu = t.column("mu").unwrap();
-        assert_eq!(mu, 2);
-        assert_eq!(t.number(0, mu), 0.45);
-        assert!(t.number(1, mu).is_nan());
-        assert_eq!(t.column("note, with comma"), Some(1));
-        let rows = CsvTable::parse_rows("# step, t\n1, 2.5\n2, 3.5\n").unwrap();
-        assert_eq!(rows.rows.len(), 2);
-        assert_eq!(rows.number(1, 1), 3.5);
     }
 }

@@ -27,7 +27,6 @@
 #![allow(rustdoc::broken_intra_doc_links)]
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
@@ -35,7 +34,6 @@ use super::common::{self, dense_slabs, layer_thickness, Column, RunInfo, SlabAcc
 use super::fit;
 use super::msd::{MsdEstimator, SlabSpec};
 use super::settings::AnalysisConfig;
-use crate::report::plot::{self, Series, Style};
 use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
@@ -151,7 +149,6 @@ struct State {
 /// The diffusivity consumer (name "diffusivity"); see the [module documentation](self).
 pub struct DiffusivityConsumer {
     cfg: AnalysisConfig,
-    out_dir: PathBuf,
     state: Option<State>,
 }
 
@@ -191,13 +188,9 @@ pub struct DiffusivityResult {
 }
 
 impl DiffusivityConsumer {
-    /// A consumer writing into `out_dir`.
-    pub fn new(cfg: AnalysisConfig, out_dir: &Path) -> Self {
-        Self {
-            cfg,
-            out_dir: out_dir.to_path_buf(),
-            state: None,
-        }
+    /// A consumer with the settings `cfg`.
+    pub fn new(cfg: AnalysisConfig) -> Self {
+        Self { cfg, state: None }
     }
 
     /// The results from what was received so far (None before `start`).
@@ -623,60 +616,18 @@ impl Consumer for DiffusivityConsumer {
     }
 
     fn finish(&mut self) -> Result<String, ConsumerError> {
-        let Some(res) = self.result() else {
-            return Ok("never started, nothing written".into());
-        };
-        let dir = &self.out_dir;
-        common::write_csv(&dir.join("msd.csv"), &res.msd)?;
-        common::write_csv(&dir.join("diffusivity.csv"), &res.profile)?;
-        common::write_json(&dir.join("diffusivity.json"), &res.report)?;
-        let col = |name: &str| {
-            res.profile
-                .iter()
-                .find(|c| c.header.starts_with(&format!("{name} [")))
-        };
-        let mut series = Vec::new();
-        if let Some(y) = col("y_mid") {
-            for sp in &res.report.species {
-                if let (Some(d), Some(e)) = (
-                    col(&format!("D_{}", sp.letter)),
-                    col(&format!("D_{}_err", sp.letter)),
-                ) {
-                    series.push(
-                        Series::points(
-                            format!("{} ({})", sp.letter, sp.name),
-                            y.values
-                                .iter()
-                                .copied()
-                                .zip(d.values.iter().copied())
-                                .collect(),
-                        )
-                        .with_errors(e.values.clone()),
-                    );
-                }
-            }
-            if let Some(m) = col("D_mix") {
-                series.push(
-                    Series::line(
-                        "mixture (volume average)",
-                        y.values
-                            .iter()
-                            .copied()
-                            .zip(m.values.iter().copied())
-                            .collect(),
-                    )
-                    .with_style(Style::Line),
-                );
-            }
-        }
-        plot::line_plot(
-            &dir.join("diffusivity.svg"),
-            "Self-diffusivity in y",
-            "y [d]",
-            "D [d sqrt(gd)]",
-            &series,
-        )
-        .map_err(|e| common::other("diffusivity.svg", e))?;
+        Ok(super::finish_summary(self))
+    }
+}
+
+impl super::Analysis for DiffusivityConsumer {
+    type Outcome = DiffusivityResult;
+
+    fn outcome(&self) -> Option<DiffusivityResult> {
+        self.result()
+    }
+
+    fn summary(&self, res: &DiffusivityResult) -> String {
         let r = &res.report;
         let ds: Vec<String> = r
             .species
@@ -689,12 +640,7 @@ impl Consumer for DiffusivityConsumer {
                 )
             })
             .collect();
-        Ok(format!(
-            "{} samples, {} -> {}",
-            r.samples,
-            ds.join(", "),
-            dir.display()
-        ))
+        format!("{} samples, {}", r.samples, ds.join(", "))
     }
 }
 
@@ -702,6 +648,7 @@ impl Consumer for DiffusivityConsumer {
 mod tests {
     use super::*;
     use crate::analysis::testutil::{self as tu, Body};
+    use crate::report::outputs::Reported;
 
     fn walks(d_a: f64, d_b: f64, n: u32, steps: u64, seed: u64) -> Vec<proto::Frame> {
         let mut rng = tu::Rng(seed);
@@ -722,9 +669,9 @@ mod tests {
     /// The report of a consumer with settings `c` fed `frames`.
     fn report_of(c: AnalysisConfig, frames: Vec<proto::Frame>) -> DiffusivityReport {
         let dir = tempfile::tempdir().unwrap();
-        let mut cons = DiffusivityConsumer::new(c, dir.path());
+        let mut cons = Reported::new(DiffusivityConsumer::new(c), dir.path());
         tu::feed(&mut cons, &tu::header(24.0), &tu::messages(frames));
-        cons.result().unwrap().report
+        cons.analysis().result().unwrap().report
     }
 
     fn cfg() -> AnalysisConfig {
@@ -740,9 +687,9 @@ mod tests {
         let (d_a, d_b) = (0.08, 0.03);
         let frames = walks(d_a, d_b, 4000, 600, 21);
         let dir = tempfile::tempdir().unwrap();
-        let mut c = DiffusivityConsumer::new(cfg(), dir.path());
+        let mut c = Reported::new(DiffusivityConsumer::new(cfg()), dir.path());
         tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
-        let r = c.result().unwrap().report;
+        let r = c.analysis().result().unwrap().report;
         let da = r.species[0].whole_layer.value.unwrap();
         let db = r.species[1].whole_layer.value.unwrap();
         assert!((da / d_a - 1.0).abs() < 0.03, "D_A = {da}");
@@ -841,9 +788,9 @@ mod tests {
         let mut c = cfg();
         c.msd.sample_interval = 0.2;
         c.msd.origin_every = 3;
-        let mut cons = DiffusivityConsumer::new(c, dir.path());
+        let mut cons = Reported::new(DiffusivityConsumer::new(c), dir.path());
         tu::feed(&mut cons, &tu::header(24.0), &tu::messages(frames));
-        let r = cons.result().unwrap().report;
+        let r = cons.analysis().result().unwrap().report;
         assert_eq!(r.stride, 2);
         assert_eq!(r.samples, 300);
         assert_eq!(r.max_lag_samples, 15);
@@ -857,7 +804,7 @@ mod tests {
         let mut outs = Vec::new();
         for _ in 0..2 {
             let dir = tempfile::tempdir().unwrap();
-            let mut c = DiffusivityConsumer::new(cfg(), dir.path());
+            let mut c = Reported::new(DiffusivityConsumer::new(cfg()), dir.path());
             tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames.clone()));
             outs.push((tu::dir_bytes(dir.path()), dir));
         }
@@ -867,7 +814,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut c2 = cfg();
         c2.averaging.t_start = 1e6;
-        let mut c = DiffusivityConsumer::new(c2, dir.path());
+        let mut c = Reported::new(DiffusivityConsumer::new(c2), dir.path());
         tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames));
         let j: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(dir.path().join("diffusivity.json")).unwrap(),

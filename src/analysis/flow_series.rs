@@ -1,7 +1,7 @@
 //! The flow-state series of a run, from its frames: [`frame_sample`] (one frame's signals) and
-//! [`FlowSeriesConsumer`] (consumer name "flow_state"), which writes the series and the
-//! [`super::flow_state`] verdicts (arrest, steadiness) into `flow_state.csv` and
-//! `flow_state.json`. The study's online guard samples with the same [`frame_sample`], so a
+//! [`FlowSeriesConsumer`] (consumer name "flow_state"), whose outcome is the series and the
+//! [`super::flow_state`] verdicts (arrest, steadiness), written by `crate::report::flow_state`
+//! into `flow_state.csv` and `flow_state.json`. The study's online guard samples with the same [`frame_sample`], so a
 //! replay of a recording finds the same arrest and steadiness as the run did.
 //!
 //! Signals per frame:
@@ -11,8 +11,6 @@
 //!   body volume in the 1 d slab of its centre, from y = 0) falls to half its bulk value
 //!   ([`super::common::layer_thickness`], dense region 0.2–0.8 δ);
 //! - `yG_X` [d]: the number-mean centre height of each mobile species X.
-
-use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
@@ -91,18 +89,16 @@ pub struct FlowSeriesReport {
 /// The flow-state consumer; see the [module documentation](self).
 pub struct FlowSeriesConsumer {
     cfg: AnalysisConfig,
-    out_dir: PathBuf,
     state: Option<(RunInfo, Series, Vec<u64>)>,
     /// Mobile bodies per frame (the largest frame), for the arrest test's per-body energy.
     bodies: usize,
 }
 
 impl FlowSeriesConsumer {
-    /// A consumer writing into `out_dir`.
-    pub fn new(cfg: AnalysisConfig, out_dir: &Path) -> Self {
+    /// A consumer with the settings `cfg`.
+    pub fn new(cfg: AnalysisConfig) -> Self {
         Self {
             cfg,
-            out_dir: out_dir.to_path_buf(),
             state: None,
             bodies: 0,
         }
@@ -156,10 +152,22 @@ impl Consumer for FlowSeriesConsumer {
     }
 
     fn finish(&mut self) -> Result<String, ConsumerError> {
-        let Some(rep) = self.result() else {
-            return Ok("never started, nothing written".into());
-        };
-        let (_, series, steps) = self.state.as_ref().expect("started");
+        Ok(super::finish_summary(self))
+    }
+}
+
+/// The flow state's outcome: the report and the journal's columns.
+pub struct FlowSeriesOutcome {
+    /// `flow_state.json`.
+    pub report: FlowSeriesReport,
+    /// `flow_state.csv` columns: step, time, then one per signal.
+    pub columns: Vec<Column>,
+}
+
+impl FlowSeriesConsumer {
+    /// The journal as columns (None before `start`).
+    fn columns(&self) -> Option<Vec<Column>> {
+        let (_, series, steps) = self.state.as_ref()?;
         let mut cols = vec![
             Column::new("step", "-", steps.iter().map(|&s| s as f64).collect()),
             Column::new("time", "sqrt(d/g)", series.t.clone()),
@@ -172,15 +180,28 @@ impl Consumer for FlowSeriesConsumer {
             };
             cols.push(Column::new(name, unit, v.clone()));
         }
-        common::write_csv(&self.out_dir.join("flow_state.csv"), &cols)?;
-        common::write_json(&self.out_dir.join("flow_state.json"), &rep)?;
-        Ok(format!(
-            "{} frames, arrested: {}, steady from: {} -> {}",
+        Some(cols)
+    }
+}
+
+impl super::Analysis for FlowSeriesConsumer {
+    type Outcome = FlowSeriesOutcome;
+
+    fn outcome(&self) -> Option<FlowSeriesOutcome> {
+        Some(FlowSeriesOutcome {
+            report: self.result()?,
+            columns: self.columns()?,
+        })
+    }
+
+    fn summary(&self, o: &FlowSeriesOutcome) -> String {
+        let rep = &o.report;
+        format!(
+            "{} frames, arrested: {}, steady from: {}",
             rep.frames,
             common::fmt_opt(rep.arrested_at, 1),
             common::fmt_opt(rep.steady.as_ref().map(|v| v.steady_from), 1),
-            self.out_dir.display()
-        ))
+        )
     }
 }
 
@@ -188,6 +209,7 @@ impl Consumer for FlowSeriesConsumer {
 mod tests {
     use super::*;
     use crate::analysis::testutil::{self as tu, Body};
+    use crate::report::outputs::Reported;
 
     /// A uniform packing from y = 1 to 21 above the test base (surface y_b = 1) moving at
     /// v_x = 2: δ = 20, mean v_x = 2, y_G = 11; then the flow stops and is found arrested.
@@ -217,9 +239,12 @@ mod tests {
             frames.push(tu::frame(s, &bodies, if moving { 8000.0 } else { 0.0 }));
         }
         let dir = tempfile::tempdir().unwrap();
-        let mut c = FlowSeriesConsumer::new(AnalysisConfig::default(), dir.path());
+        let mut c = Reported::new(
+            FlowSeriesConsumer::new(AnalysisConfig::default()),
+            dir.path(),
+        );
         tu::feed(&mut c, &tu::header(24.0), &tu::messages(frames.clone()));
-        let (info, series, _) = c.state.as_ref().unwrap();
+        let (info, series, _) = c.analysis().state.as_ref().unwrap();
         let v = frame_sample(info, &frames[0]);
         assert!((v[1] - 2.0).abs() < 1e-12, "{v:?}");
         // φ from 4000 bodies: a random packing; δ within half a slab of 20
@@ -232,7 +257,7 @@ mod tests {
             series.names,
             ["kinetic_energy", "vx", "delta", "yG_A", "yG_B"]
         );
-        let rep = c.result().unwrap();
+        let rep = c.analysis().result().unwrap();
         assert_eq!(rep.arrested_at, Some(frames[100].time));
         assert!(dir.path().join("flow_state.csv").exists());
         assert!(dir.path().join("flow_state.json").exists());

@@ -26,18 +26,15 @@
 // Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
 #![allow(rustdoc::broken_intra_doc_links)]
 
-use std::path::{Path, PathBuf};
-
 use serde::{Deserialize, Serialize};
 
 use super::common::{
-    self, dense_slabs, layer_thickness, mean_err_columns, mean_over, nan_null, Column,
+    dense_slabs, layer_thickness, mean_err_columns, mean_over, nan_null, Column,
     ContactStressSource, RunInfo, SlabAccumulator, SlabProfile, SpeciesInfo, Stat,
 };
 use super::mid_slope::{mid_slope, MidSlope};
 use super::segregation::{fit_segregation, SegregationSummary};
 use super::settings::{AnalysisConfig, DMixChoice, PhiMode};
-use crate::report::plot::{self, Panel, Series, Style};
 use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
@@ -464,93 +461,6 @@ pub fn compute_profiles(
     }
 }
 
-/// Writes `profiles.csv`, `profiles.json` and `profiles.svg` into `dir`.
-pub fn write_profiles(res: &ProfilesResult, dir: &Path) -> Result<(), ConsumerError> {
-    common::write_csv(&dir.join("profiles.csv"), &res.table.csv_columns())?;
-    common::write_json(&dir.join("profiles.json"), &res.summary)?;
-    let t = &res.table;
-    let y = &t.y_mid;
-    let series = |name: &str, label: &str, style: Style| -> Series {
-        match t.get(name) {
-            Some(c) => {
-                let pts: Vec<(f64, f64)> = y.iter().copied().zip(c.mean.iter().copied()).collect();
-                Series {
-                    name: label.to_string(),
-                    points: pts,
-                    y_err: Some(c.err.clone()),
-                    style,
-                    labels: None,
-                }
-            }
-            None => Series::points(label, Vec::new()),
-        }
-    };
-    let mut conc = vec![series("conc_B", "phi_B/phi", Style::Points)];
-    if let Some(seg) = &res.summary.segregation {
-        let d = res.summary.delta.mean;
-        if seg.pe.is_finite() && d.is_finite() {
-            let ym = res.summary.y_min;
-            let pts: Vec<(f64, f64)> = (0..=100)
-                .map(|k| {
-                    let ys = seg.y_star_range[0]
-                        + (seg.y_star_range[1] - seg.y_star_range[0]) * k as f64 / 100.0;
-                    (ym + ys * d, seg.conc_b_model(ys))
-                })
-                .collect();
-            conc.push(Series::line(format!("theory, Pe = {:.3}", seg.pe), pts));
-        }
-    }
-    let mut vx = vec![series("vx_A", "A", Style::Points)];
-    if t.get("vx_B").is_some() {
-        vx.push(series("vx_B", "B", Style::Line));
-    }
-    let panel = |title: &str, ylab: &str, s: Vec<Series>| Panel {
-        title: title.to_string(),
-        x_label: "y [d]".to_string(),
-        y_label: ylab.to_string(),
-        series: s,
-    };
-    let figure = vec![
-        panel("(a) mean velocity", "v_x [sqrt(gd)]", vx),
-        panel("(b) concentration of B", "phi_B/phi [-]", conc),
-        panel(
-            "(c) volume fraction",
-            "phi [-]",
-            vec![series("phi", "phi", Style::LinePoints)],
-        ),
-        panel(
-            "(d) shear stress",
-            "tau_xy [mg/d^2]",
-            vec![series("tau_xy", "tau_xy", Style::LinePoints)],
-        ),
-        panel(
-            "(e) pressure",
-            "P [mg/d^2]",
-            vec![series("P", "P", Style::LinePoints)],
-        ),
-        panel(
-            "(f) shear rate",
-            "dv_x/dy [sqrt(g/d)]",
-            vec![series("gamma_dot", "gamma_dot", Style::LinePoints)],
-        ),
-    ];
-    plot::panels(
-        &dir.join("profiles.svg"),
-        &format!(
-            "Steady profiles{}",
-            if res.summary.label.is_empty() {
-                String::new()
-            } else {
-                format!(" - {}", res.summary.label)
-            }
-        ),
-        &figure,
-        3,
-    )
-    .map_err(|e| common::other("profiles.svg", e))?;
-    Ok(())
-}
-
 struct State {
     info: RunInfo,
     acc: SlabAccumulator,
@@ -559,18 +469,13 @@ struct State {
 /// The profiles consumer (name "profiles"); see the [module documentation](self).
 pub struct ProfilesConsumer {
     cfg: AnalysisConfig,
-    out_dir: PathBuf,
     state: Option<State>,
 }
 
 impl ProfilesConsumer {
-    /// A consumer writing into `out_dir`.
-    pub fn new(cfg: AnalysisConfig, out_dir: &Path) -> Self {
-        Self {
-            cfg,
-            out_dir: out_dir.to_path_buf(),
-            state: None,
-        }
+    /// A consumer with the settings `cfg`.
+    pub fn new(cfg: AnalysisConfig) -> Self {
+        Self { cfg, state: None }
     }
 
     /// The results so far (None before `start`).
@@ -608,22 +513,24 @@ impl Consumer for ProfilesConsumer {
     }
 
     fn finish(&mut self) -> Result<String, ConsumerError> {
-        let Some(res) = self.result() else {
-            return Ok("never started, nothing written".into());
-        };
-        write_profiles(&res, &self.out_dir)?;
+        Ok(super::finish_summary(self))
+    }
+}
+
+impl super::Analysis for ProfilesConsumer {
+    type Outcome = ProfilesResult;
+
+    fn outcome(&self) -> Option<ProfilesResult> {
+        self.result()
+    }
+
+    fn summary(&self, res: &ProfilesResult) -> String {
         let s = &res.summary;
-        Ok(format!(
+        format!(
             "{} sets of {:?} frames, delta = {:.3} d, mu = {:.4}, phi = {:.4}, I = {:.4} \
-             (dense region) -> {}",
-            s.n_sets,
-            s.frames_per_set,
-            s.delta.mean,
-            s.mu.mean,
-            s.phi.mean,
-            s.inertial_number.mean,
-            self.out_dir.display()
-        ))
+             (dense region)",
+            s.n_sets, s.frames_per_set, s.delta.mean, s.mu.mean, s.phi.mean, s.inertial_number.mean,
+        )
     }
 }
 
@@ -631,14 +538,16 @@ impl Consumer for ProfilesConsumer {
 mod tests {
     use super::*;
     use crate::analysis::testutil::{self as tu, Body};
+    use crate::report::outputs::Reported;
     use std::f64::consts::PI;
+    use std::path::Path;
 
     fn run(cfg: &AnalysisConfig, frames: Vec<proto::Frame>, dir: &Path) -> ProfilesResult {
         let h = tu::header(24.0);
-        let mut c = ProfilesConsumer::new(cfg.clone(), dir);
+        let mut c = Reported::new(ProfilesConsumer::new(cfg.clone()), dir);
         let msgs = tu::messages(frames);
         tu::feed(&mut c, &h, &msgs);
-        c.result().unwrap()
+        c.analysis().result().unwrap()
     }
 
     /// A lattice of bodies symmetric within each slab (so slab means of y are slab centres).
@@ -960,7 +869,7 @@ mod tests {
         assert!(back.notes.iter().any(|n| n.contains("no frames")));
         tu::assert_svg(&dir.path().join("profiles.svg"));
         // A consumer that never started writes nothing and does not fail.
-        let mut c = ProfilesConsumer::new(cfg, dir.path());
+        let mut c = Reported::new(ProfilesConsumer::new(cfg), dir.path());
         assert!(c.finish().is_ok());
         assert!(c
             .message(&tu::messages(vec![proto::Frame::default()])[0])

@@ -13,21 +13,19 @@
 //! each species whose centres lie in the slab; `γ̇` from centred differences of the
 //! mass-weighted v_x profile of all bodies. Mean over sets ± standard error.
 //!
-//! Outputs: `rotation.csv`, `rotation.json`, `rotation.svg` (|ω_z| per species and ½|γ̇| against y).
+//! Outcome: the report and the CSV columns, written by `crate::report::rotation` as `rotation.csv`,
+//! `rotation.json` and `rotation.svg` (|ω_z| per species and ½|γ̇| against y).
 
 // Units are written in brackets ("[d]", "[mg/d²]"), which rustdoc would read as links.
 #![allow(rustdoc::broken_intra_doc_links)]
 
-use std::path::{Path, PathBuf};
-
 use serde::Serialize;
 
 use super::common::{
-    self, dense_slabs, layer_thickness, mean_err_columns, mean_over, Column, RunInfo,
-    SlabAccumulator, SlabProfile, Stat,
+    dense_slabs, layer_thickness, mean_err_columns, mean_over, Column, RunInfo, SlabAccumulator,
+    SlabProfile, Stat,
 };
 use super::settings::AnalysisConfig;
-use crate::report::plot::{self, Series, Style};
 use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
 
@@ -90,7 +88,6 @@ struct State {
 /// The rotation consumer (name "rotation"); see the [module documentation](self).
 pub struct RotationConsumer {
     cfg: AnalysisConfig,
-    out_dir: PathBuf,
     state: Option<State>,
 }
 
@@ -136,13 +133,9 @@ fn per_set_columns(p: &SlabProfile, info: &RunInfo) -> Vec<(String, &'static str
 }
 
 impl RotationConsumer {
-    /// A consumer writing into `out_dir`.
-    pub fn new(cfg: AnalysisConfig, out_dir: &Path) -> Self {
-        Self {
-            cfg,
-            out_dir: out_dir.to_path_buf(),
-            state: None,
-        }
+    /// A consumer with the settings `cfg`.
+    pub fn new(cfg: AnalysisConfig) -> Self {
+        Self { cfg, state: None }
     }
 
     /// The report and CSV columns from what was received so far (None before `start`).
@@ -265,49 +258,18 @@ impl Consumer for RotationConsumer {
     }
 
     fn finish(&mut self) -> Result<String, ConsumerError> {
-        let Some((report, cols)) = self.result() else {
-            return Ok("never started, nothing written".into());
-        };
-        let dir = &self.out_dir;
-        common::write_csv(&dir.join("rotation.csv"), &cols)?;
-        common::write_json(&dir.join("rotation.json"), &report)?;
-        let col = |name: &str| {
-            cols.iter()
-                .find(|c| c.header.starts_with(&format!("{name} [")))
-        };
-        let mut series = Vec::new();
-        if let Some(y) = col("y_mid") {
-            let pts = |c: &Column| -> Vec<(f64, f64)> {
-                y.values
-                    .iter()
-                    .copied()
-                    .zip(c.values.iter().copied())
-                    .collect()
-            };
-            for sp in &report.species {
-                let l = &sp.letter;
-                if let (Some(w), Some(e)) = (
-                    col(&format!("abs_mean_omega_z_{l}")),
-                    col(&format!("abs_mean_omega_z_{l}_err")),
-                ) {
-                    series.push(
-                        Series::points(format!("|mean omega_z| {l} ({})", sp.name), pts(w))
-                            .with_errors(e.values.clone()),
-                    );
-                }
-            }
-            if let Some(h) = col("half_abs_gamma_dot") {
-                series.push(Series::line("|gamma_dot|/2", pts(h)).with_style(Style::Line));
-            }
-        }
-        plot::line_plot(
-            &dir.join("rotation.svg"),
-            "Rotation against the continuum value",
-            "y [d]",
-            "angular velocity [sqrt(g/d)]",
-            &series,
-        )
-        .map_err(|e| common::other("rotation.svg", e))?;
+        Ok(super::finish_summary(self))
+    }
+}
+
+impl super::Analysis for RotationConsumer {
+    type Outcome = (RotationReport, Vec<Column>);
+
+    fn outcome(&self) -> Option<Self::Outcome> {
+        self.result()
+    }
+
+    fn summary(&self, (report, _): &Self::Outcome) -> String {
         let r: Vec<String> = report
             .species
             .iter()
@@ -318,7 +280,7 @@ impl Consumer for RotationConsumer {
                 )
             })
             .collect();
-        Ok(format!("{} -> {}", r.join(", "), dir.display()))
+        r.join(", ")
     }
 }
 
@@ -326,6 +288,7 @@ impl Consumer for RotationConsumer {
 mod tests {
     use super::*;
     use crate::analysis::testutil::{self as tu, Body};
+    use crate::report::outputs::Reported;
 
     /// Bodies roll with the shear on average, ω̄_z = −½γ̇, but each spins by ±c about that mean
     /// with c > ½γ̇, so half of them spin backwards. The paper's ratio |ω̄_z|/(½γ̇) is 1; the
@@ -351,9 +314,9 @@ mod tests {
             })
             .collect();
         let dir = tempfile::tempdir().unwrap();
-        let mut cons = RotationConsumer::new(AnalysisConfig::default(), dir.path());
+        let mut cons = Reported::new(RotationConsumer::new(AnalysisConfig::default()), dir.path());
         tu::feed(&mut cons, &tu::header(24.0), &tu::messages(frames.clone()));
-        let (rep, cols) = cons.result().unwrap();
+        let (rep, cols) = cons.analysis().result().unwrap();
         for sp in &rep.species {
             // Slab means: the ±c spins cancel only on average over a slab's bodies.
             assert!((sp.omega_z.mean + 0.5 * a).abs() < 0.02, "{sp:?}");
@@ -382,7 +345,10 @@ mod tests {
         tu::assert_svg(&dir.path().join("rotation.svg"));
         // Determinism.
         let dir2 = tempfile::tempdir().unwrap();
-        let mut c2 = RotationConsumer::new(AnalysisConfig::default(), dir2.path());
+        let mut c2 = Reported::new(
+            RotationConsumer::new(AnalysisConfig::default()),
+            dir2.path(),
+        );
         tu::feed(&mut c2, &tu::header(24.0), &tu::messages(frames));
         let a1 = tu::dir_bytes(dir.path());
         assert_eq!(a1.len(), 3);

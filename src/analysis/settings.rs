@@ -1,49 +1,8 @@
-//! The analysis consumers a configuration asks for ([`build_consumers`]). The `[analysis]`
-//! schema itself is [`crate::config::analysis`] (re-exported here), so that the configuration
-//! depends on no consumer.
-
-use std::path::Path;
+//! The `[analysis]` settings, re-exported from [`crate::config::analysis`] (so that the
+//! configuration depends on no consumer); the consumers they switch on are made by
+//! `crate::report::outputs::build_consumers`.
 
 pub use crate::config::analysis::*;
-use crate::stream::Consumer;
-
-/// The enabled consumers, each writing its files into `out_dir` (created in `finish` if
-/// missing), in the order profiles, centroids, diffusivity, rotation, flow_state.
-pub fn build_consumers(cfg: &AnalysisConfig, out_dir: &Path) -> Vec<Box<dyn Consumer>> {
-    let mut v: Vec<Box<dyn Consumer>> = Vec::new();
-    let c = &cfg.consumers;
-    if c.profiles {
-        v.push(Box::new(super::profiles::ProfilesConsumer::new(
-            cfg.clone(),
-            out_dir,
-        )));
-    }
-    if c.centroids {
-        v.push(Box::new(super::centroid::CentroidConsumer::new(
-            cfg.clone(),
-            out_dir,
-        )));
-    }
-    if c.diffusivity {
-        v.push(Box::new(super::diffusivity::DiffusivityConsumer::new(
-            cfg.clone(),
-            out_dir,
-        )));
-    }
-    if c.rotation {
-        v.push(Box::new(super::rotation::RotationConsumer::new(
-            cfg.clone(),
-            out_dir,
-        )));
-    }
-    if c.flow_state {
-        v.push(Box::new(super::flow_series::FlowSeriesConsumer::new(
-            cfg.clone(),
-            out_dir,
-        )));
-    }
-    v
-}
 
 #[cfg(test)]
 mod tests {
@@ -87,33 +46,5 @@ mod tests {
         assert!(e.to_string().contains("binn_dy"), "{e}");
         let e = AnalysisConfig::from_toml("[slabs]\nd_mix = \"mean\"\n").unwrap_err();
         assert!(matches!(e, AnalysisConfigError::Parse(_)), "{e}");
-    }
-
-    #[test]
-    fn build_consumers_follows_switches() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut c = AnalysisConfig::default();
-        let names: Vec<String> = build_consumers(&c, dir.path())
-            .iter()
-            .map(|x| x.name().to_string())
-            .collect();
-        assert_eq!(
-            names,
-            [
-                "profiles",
-                "centroids",
-                "diffusivity",
-                "rotation",
-                "flow_state"
-            ]
-        );
-        c.consumers.centroids = false;
-        c.consumers.rotation = false;
-        c.consumers.flow_state = false;
-        let names: Vec<String> = build_consumers(&c, dir.path())
-            .iter()
-            .map(|x| x.name().to_string())
-            .collect();
-        assert_eq!(names, ["profiles", "diffusivity"]);
     }
 }

@@ -183,7 +183,7 @@ pub fn analysis_consumers(cfg: &Config, out: &Path, start_step: u64) -> Vec<Box<
     } else {
         out.join(format!("analysis-from-{start_step}"))
     };
-    crate::analysis::settings::build_consumers(&cfg.analysis, &dir)
+    crate::report::outputs::build_consumers(&cfg.analysis, &dir)
 }
 
 /// The consumers of an offline replay: the analyses of `cfg.analysis` into `out/analysis`.

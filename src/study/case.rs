@@ -317,7 +317,7 @@ fn analyse_into(outcome: &StageOutcome, cfg: &Config, sub: &str) -> Result<PathB
         // starts the centroid series
         cfg.analysis.centroid.prefix = Some(journal);
     }
-    let consumers = crate::analysis::settings::build_consumers(&cfg.analysis, &dir);
+    let consumers = crate::report::outputs::build_consumers(&cfg.analysis, &dir);
     let (paths, from) = &outcome.recordings;
     if !paths.first().is_some_and(|p| p.exists()) {
         return Err(StudyError::Analysis {

@@ -27,9 +27,10 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::summary::{StudySummary, Value};
-use crate::analysis::common::{fmt_num, ContactStressSource, CsvTable, SpeciesInfo, Stat};
+use crate::analysis::common::{ContactStressSource, CsvTable, SpeciesInfo, Stat};
 use crate::analysis::profiles::{ProfileSummary, SpeciesSummary};
 use crate::analysis::settings::{DMixChoice, PhiMode};
+use crate::report::files::fmt_num;
 use crate::report::plot::{self, Panel, Series};
 use crate::study::rheology::{collect_rheology, write_rheology};
 
@@ -464,7 +465,7 @@ pub fn csv_text(rows: &[CollectRow]) -> String {
         c.push(text_cell(r.arrested.as_deref().unwrap_or("")));
         records.push(c);
     }
-    crate::analysis::common::csv_text(&records)
+    crate::report::files::csv_text(&records)
 }
 
 fn out_err(p: &Path, e: impl std::fmt::Display) -> CollectError {

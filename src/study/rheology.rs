@@ -23,9 +23,10 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::analysis::common::{self, fmt_num};
+use crate::analysis::common;
 use crate::analysis::fit::{self, MuIFit, MuIParams, PhiIFit, PhiIParams};
 use crate::analysis::profiles::ProfileSummary;
+use crate::report::files::{self, fmt_num};
 use crate::report::plot::{self, Series};
 use crate::stream::ConsumerError;
 
@@ -421,7 +422,7 @@ fn opt(v: Option<f64>) -> String {
 
 /// Writes `rheology.json`, `rheology.csv`, `mu_I.svg` and `phi_I.svg` into `dir`.
 pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerError> {
-    common::write_json(&dir.join("rheology.json"), r)?;
+    files::write_json(&dir.join("rheology.json"), r)?;
     let header = "label,angle_deg [deg],I [-],I_err [-],mu [-],mu_err [-],phi [-],phi_err [-],\
          mu_fit_all [-],phi_fit_all [-],mu_mixture_paper [-],phi_mixture_paper [-],\
          mu_mixture_fitted [-],phi_mixture_fitted [-]";
@@ -445,8 +446,8 @@ pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerErro
         ];
         records.push(cells.to_vec());
     }
-    let s = common::csv_text(&records);
-    common::write_text(&dir.join("rheology.csv"), &s)?;
+    let s = files::csv_text(&records);
+    files::write_text(&dir.join("rheology.csv"), &s)?;
     let i_max = r
         .points
         .iter()
