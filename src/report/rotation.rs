@@ -11,8 +11,8 @@ use crate::stream::ConsumerError;
 
 /// Writes `rotation.csv`, `rotation.json` and `rotation.svg` into `dir`.
 pub fn write(report: &RotationReport, cols: &[Column], dir: &Path) -> Result<(), ConsumerError> {
-    files::write_csv(&dir.join("rotation.csv"), &cols)?;
-    files::write_json(&dir.join("rotation.json"), &report)?;
+    files::write_csv(&dir.join("rotation.csv"), cols)?;
+    files::write_json(&dir.join("rotation.json"), report)?;
     let col = |name: &str| {
         cols.iter()
             .find(|c| c.header.starts_with(&format!("{name} [")))
