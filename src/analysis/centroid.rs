@@ -416,159 +416,13 @@ impl CentroidConsumer {
     pub fn result(&self) -> Option<(CentroidReport, Vec<Column>)> {
         let st = self.state.as_ref()?;
         let cfg = &self.cfg;
-        let ns = st.info.n_species();
-        let y_base = st.info.base_surface;
         let mut notes = Vec::new();
-        let (delta, source) = match cfg.centroid.delta {
-            Some(d) => (Some(d), "config centroid.delta".to_string()),
-            None => {
-                let sets = st.acc.sets(cfg.averaging.n_sets);
-                let n = st.acc.n_slabs(&sets);
-                let d = sets.last().and_then(|b| {
-                    let p = st.acc.derive(b, &st.info, n);
-                    layer_thickness(
-                        &p.y_mid,
-                        &p.phi,
-                        cfg.slabs.bin_dy,
-                        y_base,
-                        cfg.averaging.dense_lo,
-                        cfg.averaging.dense_hi,
-                    )
-                    .map(|x| x.0)
-                });
-                (
-                    d,
-                    format!(
-                        "phi profile of the last of {} equal sets of all frames",
-                        cfg.averaging.n_sets
-                    ),
-                )
-            }
-        };
-        if st.prefix_rows > 0 {
-            notes.push(format!(
-                "the first {} points (t = {:.1} to {:.1}) come from the flow-state journal {} \
-                 (centroids and kinetic energy only): the recording starts at t = {:.1}; delta \
-                 is measured from the recorded frames",
-                st.prefix_rows,
-                st.time[0],
-                st.time[st.prefix_rows - 1],
-                cfg.centroid
-                    .prefix
-                    .as_ref()
-                    .map_or(String::new(), |p| p.display().to_string()),
-                st.time.get(st.prefix_rows).copied().unwrap_or(f64::NAN)
-            ));
-        }
-        let mut fit_from = cfg.centroid.fit_from;
-        if cfg.centroid.fit_after_collapse {
-            if let Some(t) = collapse_end(&st.time, &st.y_all, delta, st.info.g) {
-                notes.push(format!(
-                    "the starting packing had settled at t = {t:.3} (the centroid of all bodies then moves by at most 0.01 delta over 2 sqrt(delta/g))"
-                ));
-                fit_from = fit_from.max(t);
-            }
-        }
-        let t0 = st.time.iter().copied().find(|&t| t >= fit_from);
-        let unit = delta.map(|d| (d / st.info.g).sqrt());
-        let t_stop = cfg.centroid.fit_until.unwrap_or(f64::INFINITY);
-        let t_last = st.time.iter().copied().rev().find(|&t| t <= t_stop);
-        let end_window = t0
-            .zip(t_last)
-            .map(|(a, b)| [b - END_WINDOW_FRACTION * (b - a), b]);
-        let end_mean = |v: &[f64]| -> Option<[f64; 2]> {
-            let (d, w) = (delta?, end_window?);
-            let sel: Vec<f64> = st
-                .time
-                .iter()
-                .zip(v)
-                .filter(|(&t, y)| t >= w[0] && t <= w[1] && y.is_finite())
-                .map(|(_, &y)| (y - y_base) / d)
-                .collect();
-            let (m, e) = crate::analysis::flow_state::block_mean_se(&sel, 5)?;
-            Some([m, e])
-        };
-        let mixed = end_mean(&st.y_all);
-        let species: Vec<SpeciesCentroid> = (0..ns)
-            .map(|s| {
-                let sp = &st.info.species[s];
-                let ys = &st.yg[s];
-                let mut out = SpeciesCentroid {
-                    letter: sp.letter.clone(),
-                    name: sp.name.clone(),
-                    y_g_first: ys.first().copied().filter(|v| v.is_finite()),
-                    y_g_last: ys.last().copied().filter(|v| v.is_finite()),
-                    y_g_fit_start: t0.and_then(|t0| {
-                        st.time
-                            .iter()
-                            .zip(ys)
-                            .find(|(&t, y)| t >= t0 && y.is_finite())
-                            .map(|(_, &y)| y)
-                    }),
-                    fit: None,
-                    tau_c_time: None,
-                    xi_s: None,
-                    error: None,
-                    warning: None,
-                    y_prime_end: end_mean(ys),
-                    xi_s_mixed: None,
-                    above_mixed: None,
-                    verdict: None,
-                };
-                if let (Some(e), Some(m)) = (out.y_prime_end, mixed) {
-                    let diff = e[0] - m[0];
-                    let err = (e[1] * e[1] + m[1] * m[1]).sqrt();
-                    out.above_mixed = Some([diff, err]);
-                    out.verdict = Some(
-                        if diff > 2.0 * err {
-                            "rises"
-                        } else if diff < -2.0 * err {
-                            "sinks"
-                        } else {
-                            "mixed"
-                        }
-                        .into(),
-                    );
-                }
-                if let (Some(m), Some(y0), Some(d)) = (mixed, out.y_g_fit_start, delta) {
-                    out.xi_s_mixed = Some(m[0] - (y0 - y_base) / d);
-                }
-                let (Some(d), Some(t0), Some(u)) = (delta, t0, unit) else {
-                    out.error = Some("no layer thickness δ (or no frames)".into());
-                    return out;
-                };
-                let mut tp = Vec::new();
-                let mut yp = Vec::new();
-                let t_end = cfg.centroid.fit_until.unwrap_or(f64::INFINITY);
-                for (&t, &y) in st.time.iter().zip(ys) {
-                    if y.is_finite() && t >= t0 && t <= t_end {
-                        tp.push((t - t0) / u);
-                        yp.push((y - y_base) / d);
-                    }
-                }
-                let span = tp.last().copied().unwrap_or(0.0);
-                match fit::fit_centroid(&tp, &yp) {
-                    Ok(f) if f.tau_c > MAX_TAU_OVER_SPAN * span => {
-                        out.error = Some(format!(
-                            "no plateau: the fitted tau_c = {:.3e} is more than {MAX_TAU_OVER_SPAN} times the fitted span t' = {span:.1} (the centroid still moves linearly); run longer",
-                            f.tau_c
-                        ));
-                    }
-                    Ok(f) => {
-                        if f.tau_c > span {
-                            out.warning = Some(format!(
-                                "tau_c = {:.1} exceeds the fitted span t' = {span:.1}: y'_Gf and xi_s are extrapolated",
-                                f.tau_c
-                            ));
-                        }
-                        out.tau_c_time = Some(f.tau_c * u);
-                        out.xi_s = Some(f.xi_s);
-                        out.fit = Some(f);
-                    }
-                    Err(e) => out.error = Some(format!("centroid fit failed: {e}")),
-                }
-                out
-            })
+        let (delta, source) = self.layer_thickness(st);
+        notes.extend(prefix_note(st, cfg));
+        let frame = FitFrame::new(st, cfg, delta, &mut notes);
+        let mixed = frame.end_mean(&st.time, &st.y_all);
+        let species: Vec<SpeciesCentroid> = (0..st.info.n_species())
+            .map(|s| species_centroid(st, s, &frame, mixed))
             .collect();
         if st.time.is_empty() {
             notes.push("no frames received: outputs are empty".to_string());
@@ -576,14 +430,14 @@ impl CentroidConsumer {
         let report = CentroidReport {
             label: cfg.label.clone(),
             averaging: "number mean of the centre heights y of all bodies of the species".into(),
-            base_surface: y_base,
+            base_surface: frame.y_base,
             delta,
             delta_source: source,
-            time_origin: t0,
-            time_unit: unit,
+            time_origin: frame.t0,
+            time_unit: frame.unit,
             frames: st.time.len(),
             species,
-            mixed_reference: mixed.zip(end_window).map(|(m, w)| MixedReference {
+            mixed_reference: mixed.zip(frame.end_window).map(|(m, w)| MixedReference {
                 y_prime: m,
                 window: w,
                 method: "number-mean height of all mobile bodies above the base over delta, \
@@ -595,32 +449,244 @@ impl CentroidConsumer {
             steady: st.steady.report(),
             notes,
         };
-        let mut cols = vec![
-            Column::new("t", "sqrt(d/g)", st.time.clone()),
-            Column::new(
-                "t_prime",
-                "-",
-                match (t0, unit) {
-                    (Some(t0), Some(u)) => st.time.iter().map(|t| (t - t0) / u).collect(),
-                    _ => vec![f64::NAN; st.time.len()],
-                },
+        Some((report, centroid_columns(st, &frame)))
+    }
+
+    /// The layer thickness δ [d] the heights are scaled by, and where it came from: the
+    /// configured `centroid.delta`, else the φ profile of the last of `n_sets` sets.
+    fn layer_thickness(&self, st: &State) -> (Option<f64>, String) {
+        let cfg = &self.cfg;
+        if let Some(d) = cfg.centroid.delta {
+            return (Some(d), "config centroid.delta".to_string());
+        }
+        let sets = st.acc.sets(cfg.averaging.n_sets);
+        let n = st.acc.n_slabs(&sets);
+        let d = sets.last().and_then(|b| {
+            let p = st.acc.derive(b, &st.info, n);
+            layer_thickness(
+                &p.y_mid,
+                &p.phi,
+                cfg.slabs.bin_dy,
+                st.info.base_surface,
+                cfg.averaging.dense_lo,
+                cfg.averaging.dense_hi,
+            )
+            .map(|x| x.0)
+        });
+        (
+            d,
+            format!(
+                "phi profile of the last of {} equal sets of all frames",
+                cfg.averaging.n_sets
             ),
-            Column::new("kinetic_energy", "mgd", st.ke.clone()),
-        ];
-        for s in 0..ns {
-            let l = &st.info.species[s].letter;
-            cols.push(Column::new(&format!("yG_{l}"), "d", st.yg[s].clone()));
-            cols.push(Column::new(
-                &format!("yG_{l}_prime"),
-                "-",
-                match delta {
-                    Some(d) => st.yg[s].iter().map(|y| (y - y_base) / d).collect(),
-                    None => vec![f64::NAN; st.time.len()],
-                },
+        )
+    }
+}
+
+/// The note on points taken from the flow-state journal before the recording starts, if any.
+fn prefix_note(st: &State, cfg: &AnalysisConfig) -> Option<String> {
+    if st.prefix_rows == 0 {
+        return None;
+    }
+    Some(format!(
+        "the first {} points (t = {:.1} to {:.1}) come from the flow-state journal {} \
+         (centroids and kinetic energy only): the recording starts at t = {:.1}; delta \
+         is measured from the recorded frames",
+        st.prefix_rows,
+        st.time[0],
+        st.time[st.prefix_rows - 1],
+        cfg.centroid
+            .prefix
+            .as_ref()
+            .map_or(String::new(), |p| p.display().to_string()),
+        st.time.get(st.prefix_rows).copied().unwrap_or(f64::NAN)
+    ))
+}
+
+/// What the fit of every species shares: the base surface y_b [d], the layer thickness δ [d],
+/// the fit's time origin t0 and time unit √(δ/g) [√(d/g)], the end window [t_a, t_b] of the
+/// mixed reference and the last time fitted (`fit_until`, else ∞).
+struct FitFrame {
+    y_base: f64,
+    delta: Option<f64>,
+    t0: Option<f64>,
+    unit: Option<f64>,
+    end_window: Option<[f64; 2]>,
+    t_end: f64,
+}
+
+impl FitFrame {
+    /// The frame of the fits: t0 is the first frame at or after `fit_from`, moved past the
+    /// settling of the starting packing when `fit_after_collapse` (with a note); the end window
+    /// is the last [`END_WINDOW_FRACTION`] of [t0, last frame ≤ `fit_until`].
+    fn new(st: &State, cfg: &AnalysisConfig, delta: Option<f64>, notes: &mut Vec<String>) -> Self {
+        let mut fit_from = cfg.centroid.fit_from;
+        if cfg.centroid.fit_after_collapse {
+            if let Some(t) = collapse_end(&st.time, &st.y_all, delta, st.info.g) {
+                notes.push(format!(
+                    "the starting packing had settled at t = {t:.3} (the centroid of all bodies then moves by at most 0.01 delta over 2 sqrt(delta/g))"
+                ));
+                fit_from = fit_from.max(t);
+            }
+        }
+        let t0 = st.time.iter().copied().find(|&t| t >= fit_from);
+        let unit = delta.map(|d| (d / st.info.g).sqrt());
+        let t_end = cfg.centroid.fit_until.unwrap_or(f64::INFINITY);
+        let t_last = st.time.iter().copied().rev().find(|&t| t <= t_end);
+        let end_window = t0
+            .zip(t_last)
+            .map(|(a, b)| [b - END_WINDOW_FRACTION * (b - a), b]);
+        FitFrame {
+            y_base: st.info.base_surface,
+            delta,
+            t0,
+            unit,
+            end_window,
+            t_end,
+        }
+    }
+
+    /// The mean of y' = (y − y_b)/δ over the end window ± the standard error of 5 block means.
+    fn end_mean(&self, time: &[f64], v: &[f64]) -> Option<[f64; 2]> {
+        let (d, w) = (self.delta?, self.end_window?);
+        let sel: Vec<f64> = time
+            .iter()
+            .zip(v)
+            .filter(|(&t, y)| t >= w[0] && t <= w[1] && y.is_finite())
+            .map(|(_, &y)| (y - self.y_base) / d)
+            .collect();
+        let (m, e) = crate::analysis::flow_state::block_mean_se(&sel, 5)?;
+        Some([m, e])
+    }
+}
+
+/// Species `s`: its first, last and fit-start heights, its end against the mixed reference, and
+/// the fit of its rise.
+fn species_centroid(
+    st: &State,
+    s: usize,
+    frame: &FitFrame,
+    mixed: Option<[f64; 2]>,
+) -> SpeciesCentroid {
+    let sp = &st.info.species[s];
+    let ys = &st.yg[s];
+    let mut out = SpeciesCentroid {
+        letter: sp.letter.clone(),
+        name: sp.name.clone(),
+        y_g_first: ys.first().copied().filter(|v| v.is_finite()),
+        y_g_last: ys.last().copied().filter(|v| v.is_finite()),
+        y_g_fit_start: frame.t0.and_then(|t0| {
+            st.time
+                .iter()
+                .zip(ys)
+                .find(|(&t, y)| t >= t0 && y.is_finite())
+                .map(|(_, &y)| y)
+        }),
+        fit: None,
+        tau_c_time: None,
+        xi_s: None,
+        error: None,
+        warning: None,
+        y_prime_end: frame.end_mean(&st.time, ys),
+        xi_s_mixed: None,
+        above_mixed: None,
+        verdict: None,
+    };
+    compare_with_mixed(&mut out, mixed, frame);
+    fit_rise(&mut out, &st.time, ys, frame);
+    out
+}
+
+/// The species' end height against the mixed reference: the difference ± the combined
+/// standard error, the verdict (rises or sinks beyond 2 errors, else mixed), and
+/// ξ_s,mixed = y'_mixed − y'(t0).
+fn compare_with_mixed(out: &mut SpeciesCentroid, mixed: Option<[f64; 2]>, frame: &FitFrame) {
+    if let (Some(e), Some(m)) = (out.y_prime_end, mixed) {
+        let diff = e[0] - m[0];
+        let err = (e[1] * e[1] + m[1] * m[1]).sqrt();
+        out.above_mixed = Some([diff, err]);
+        out.verdict = Some(
+            if diff > 2.0 * err {
+                "rises"
+            } else if diff < -2.0 * err {
+                "sinks"
+            } else {
+                "mixed"
+            }
+            .into(),
+        );
+    }
+    if let (Some(m), Some(y0), Some(d)) = (mixed, out.y_g_fit_start, frame.delta) {
+        out.xi_s_mixed = Some(m[0] - (y0 - frame.y_base) / d);
+    }
+}
+
+/// The fit of y'(t') = (y_G − y_b)/δ against t' = (t − t0)/√(δ/g) ([`fit::fit_centroid`]):
+/// refused as "no plateau" when τ_c exceeds [`MAX_TAU_OVER_SPAN`] × the fitted span, flagged as
+/// extrapolated when it exceeds the span.
+fn fit_rise(out: &mut SpeciesCentroid, time: &[f64], ys: &[f64], frame: &FitFrame) {
+    let (Some(d), Some(t0), Some(u)) = (frame.delta, frame.t0, frame.unit) else {
+        out.error = Some("no layer thickness δ (or no frames)".into());
+        return;
+    };
+    let mut tp = Vec::new();
+    let mut yp = Vec::new();
+    for (&t, &y) in time.iter().zip(ys) {
+        if y.is_finite() && t >= t0 && t <= frame.t_end {
+            tp.push((t - t0) / u);
+            yp.push((y - frame.y_base) / d);
+        }
+    }
+    let span = tp.last().copied().unwrap_or(0.0);
+    match fit::fit_centroid(&tp, &yp) {
+        Ok(f) if f.tau_c > MAX_TAU_OVER_SPAN * span => {
+            out.error = Some(format!(
+                "no plateau: the fitted tau_c = {:.3e} is more than {MAX_TAU_OVER_SPAN} times the fitted span t' = {span:.1} (the centroid still moves linearly); run longer",
+                f.tau_c
             ));
         }
-        Some((report, cols))
+        Ok(f) => {
+            if f.tau_c > span {
+                out.warning = Some(format!(
+                    "tau_c = {:.1} exceeds the fitted span t' = {span:.1}: y'_Gf and xi_s are extrapolated",
+                    f.tau_c
+                ));
+            }
+            out.tau_c_time = Some(f.tau_c * u);
+            out.xi_s = Some(f.xi_s);
+            out.fit = Some(f);
+        }
+        Err(e) => out.error = Some(format!("centroid fit failed: {e}")),
     }
+}
+
+/// The `centroids.csv` columns: t, t', the kinetic energy, and per species y_G and y'_G.
+fn centroid_columns(st: &State, frame: &FitFrame) -> Vec<Column> {
+    let mut cols = vec![
+        Column::new("t", "sqrt(d/g)", st.time.clone()),
+        Column::new(
+            "t_prime",
+            "-",
+            match (frame.t0, frame.unit) {
+                (Some(t0), Some(u)) => st.time.iter().map(|t| (t - t0) / u).collect(),
+                _ => vec![f64::NAN; st.time.len()],
+            },
+        ),
+        Column::new("kinetic_energy", "mgd", st.ke.clone()),
+    ];
+    for s in 0..st.info.n_species() {
+        let l = &st.info.species[s].letter;
+        cols.push(Column::new(&format!("yG_{l}"), "d", st.yg[s].clone()));
+        cols.push(Column::new(
+            &format!("yG_{l}_prime"),
+            "-",
+            match frame.delta {
+                Some(d) => st.yg[s].iter().map(|y| (y - frame.y_base) / d).collect(),
+                None => vec![f64::NAN; st.time.len()],
+            },
+        ));
+    }
+    cols
 }
 
 impl Consumer for CentroidConsumer {

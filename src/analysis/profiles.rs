@@ -272,17 +272,129 @@ pub fn compute_profiles(
     cfg: &AnalysisConfig,
 ) -> ProfilesResult {
     let a = &cfg.averaging;
-    let y_min = cfg.slabs.y_min;
     let y_base = info.base_surface;
     let dy = cfg.slabs.bin_dy;
     let blocks = acc.sets(a.n_sets);
     let nslabs = acc.n_slabs(&blocks);
     let sets: Vec<SlabProfile> = blocks.iter().map(|b| acc.derive(b, info, nslabs)).collect();
+    let table = profile_table(acc, info, cfg, &sets, nslabs);
+    let (lo, hi) = (a.dense_lo, a.dense_hi);
+    let layer = DenseLayer::of(&table, &sets, cfg, y_base);
+    let delta = layer.delta;
+    let dstat = |f: &dyn Fn(&SlabProfile) -> Vec<f64>| -> Stat {
+        let v: Vec<f64> = sets
+            .iter()
+            .map(|p| mean_over(&f(p), &layer.dense))
+            .collect();
+        Stat::of(&v)
+    };
+    let mid_slope = (info.n_species() == 2).then(|| mid_slope(&sets, y_base, delta, dy));
+    let segregation = mid_slope
+        .as_ref()
+        .map(|m| segregation_of(info, &table, m.value, delta, cfg));
+    let source = contact_source(&sets);
+    let summary = ProfileSummary {
+        label: cfg.label.clone(),
+        angle_deg: info.angle_deg,
+        angle_source: info.angle_source.clone(),
+        tan_beta: info.angle_deg.map(|b| b.to_radians().tan()),
+        y_min: cfg.slabs.y_min,
+        base_surface: y_base,
+        bin_dy: cfg.slabs.bin_dy,
+        volume_fraction_mode: cfg.slabs.volume_fraction,
+        d_mix_choice: cfg.slabs.d_mix,
+        contact_stress_method: source,
+        t_start: a.t_start,
+        t_first: sets.first().map_or(f64::NAN, |p| p.t_first),
+        t_last: sets.last().map_or(f64::NAN, |p| p.t_last),
+        n_sets: sets.len(),
+        frames_per_set: sets.iter().map(|p| p.frames).collect(),
+        delta: Stat {
+            mean: delta,
+            err: Stat::of(&layer.delta_sets).err,
+        },
+        bulk_phi: Stat {
+            mean: layer.bulk_phi,
+            err: Stat::of(&layer.bulk_sets).err,
+        },
+        dense_region: if delta.is_finite() {
+            Some([y_base + lo * delta, y_base + hi * delta])
+        } else {
+            None
+        },
+        dense_slabs: layer.dense.len(),
+        mu: dstat(&|p| p.mu.clone()),
+        phi: dstat(&|p| p.phi.clone()),
+        inertial_number: dstat(&|p| p.inertial.clone()),
+        pressure: dstat(&|p| p.pressure.clone()),
+        tau_xy: dstat(&|p| p.tau_xy.clone()),
+        gamma_dot: dstat(&|p| p.gamma_dot.clone()),
+        d_mix: dstat(&|p| p.d_mix.clone()),
+        rho_p: dstat(&|p| p.rho_p.clone()),
+        species: species_summaries(info, &sets, &layer.dense),
+        mid_slope,
+        segregation,
+        notes: profile_notes(acc, cfg, source, y_base),
+    };
+    ProfilesResult {
+        summary,
+        table,
+        sets,
+    }
+}
+
+/// The fit of the concentration profile of B to the theory, with the mid-layer slope `slope`.
+fn segregation_of(
+    info: &RunInfo,
+    table: &ProfileTable,
+    slope: f64,
+    delta: f64,
+    cfg: &AnalysisConfig,
+) -> SegregationSummary {
+    let phis = vec![table.mean("phi_A"), table.mean("phi_B")];
+    fit_segregation(
+        &info.species,
+        &table.y_mid,
+        &phis,
+        info.base_surface,
+        delta,
+        slope,
+        cfg.averaging.dense_lo,
+        cfg.averaging.dense_hi,
+    )
+}
+
+/// Each species' φ, concentration φ_X/φ and v_x [√(gd)] over the dense slabs, mean ± standard
+/// error over the sets.
+fn species_summaries(info: &RunInfo, sets: &[SlabProfile], dense: &[usize]) -> Vec<SpeciesSummary> {
+    let dstat = |f: &dyn Fn(&SlabProfile) -> Vec<f64>| -> Stat {
+        let v: Vec<f64> = sets.iter().map(|p| mean_over(&f(p), dense)).collect();
+        Stat::of(&v)
+    };
+    (0..info.n_species())
+        .map(|s| SpeciesSummary {
+            species: info.species[s].clone(),
+            phi_dense: dstat(&|p| p.species[s].phi.clone()),
+            conc_dense: dstat(&|p| p.species[s].conc.clone()),
+            vx_dense: dstat(&|p| p.species[s].v.iter().map(|v| v[0]).collect()),
+        })
+        .collect()
+}
+
+/// The slab table: y_mid [d] and every per-set column as mean ± standard error over the sets
+/// (NaN columns of `nslabs` rows when there is no set).
+fn profile_table(
+    acc: &SlabAccumulator,
+    info: &RunInfo,
+    cfg: &AnalysisConfig,
+    sets: &[SlabProfile],
+    nslabs: usize,
+) -> ProfileTable {
     let mut table = ProfileTable {
         y_mid: (0..nslabs)
-            .map(|k| y_min + (k as f64 + 0.5) * cfg.slabs.bin_dy)
+            .map(|k| cfg.slabs.y_min + (k as f64 + 0.5) * cfg.slabs.bin_dy)
             .collect(),
-        base_surface: y_base,
+        base_surface: info.base_surface,
         columns: Vec::new(),
     };
     let per_set: Vec<Vec<(String, &'static str, Vec<f64>)>> =
@@ -306,59 +418,70 @@ pub fn compute_profiles(
             err,
         });
     }
-    let (lo, hi) = (a.dense_lo, a.dense_hi);
-    let phi_mean = table.mean("phi");
-    let lt = layer_thickness(&table.y_mid, &phi_mean, dy, y_base, lo, hi);
-    let delta_sets: Vec<f64> = sets
-        .iter()
-        .map(|p| {
-            layer_thickness(&p.y_mid, &p.phi, dy, y_base, lo, hi)
-                .map(|x| x.0)
-                .unwrap_or(f64::NAN)
-        })
-        .collect();
-    let delta = lt.map(|x| x.0).unwrap_or(f64::NAN);
-    let dense = if delta.is_finite() {
-        dense_slabs(&table.y_mid, y_base, delta, lo, hi)
-    } else {
-        Vec::new()
-    };
-    let bulk_sets: Vec<f64> = sets.iter().map(|p| mean_over(&p.phi, &dense)).collect();
-    let dstat = |f: &dyn Fn(&SlabProfile) -> Vec<f64>| -> Stat {
-        let v: Vec<f64> = sets.iter().map(|p| mean_over(&f(p), &dense)).collect();
-        Stat::of(&v)
-    };
-    let species: Vec<SpeciesSummary> = (0..info.n_species())
-        .map(|s| SpeciesSummary {
-            species: info.species[s].clone(),
-            phi_dense: dstat(&|p| p.species[s].phi.clone()),
-            conc_dense: dstat(&|p| p.species[s].conc.clone()),
-            vx_dense: dstat(&|p| p.species[s].v.iter().map(|v| v[0]).collect()),
-        })
-        .collect();
-    let mid_slope = (info.n_species() == 2).then(|| mid_slope(&sets, y_base, delta, dy));
-    let segregation = mid_slope.as_ref().map(|m| {
-        let phis = vec![table.mean("phi_A"), table.mean("phi_B")];
-        fit_segregation(
-            &info.species,
-            &table.y_mid,
-            &phis,
-            y_base,
+    table
+}
+
+/// The flowing layer: δ [d] of the mean φ profile and of each set, the bulk φ, and the dense
+/// slabs (centres within [y_b + lo δ, y_b + hi δ]) with each set's φ over them.
+struct DenseLayer {
+    delta: f64,
+    delta_sets: Vec<f64>,
+    bulk_phi: f64,
+    bulk_sets: Vec<f64>,
+    dense: Vec<usize>,
+}
+
+impl DenseLayer {
+    fn of(table: &ProfileTable, sets: &[SlabProfile], cfg: &AnalysisConfig, y_base: f64) -> Self {
+        let (lo, hi) = (cfg.averaging.dense_lo, cfg.averaging.dense_hi);
+        let dy = cfg.slabs.bin_dy;
+        let phi_mean = table.mean("phi");
+        let lt = layer_thickness(&table.y_mid, &phi_mean, dy, y_base, lo, hi);
+        let delta_sets: Vec<f64> = sets
+            .iter()
+            .map(|p| {
+                layer_thickness(&p.y_mid, &p.phi, dy, y_base, lo, hi)
+                    .map(|x| x.0)
+                    .unwrap_or(f64::NAN)
+            })
+            .collect();
+        let delta = lt.map(|x| x.0).unwrap_or(f64::NAN);
+        let dense = if delta.is_finite() {
+            dense_slabs(&table.y_mid, y_base, delta, lo, hi)
+        } else {
+            Vec::new()
+        };
+        let bulk_sets: Vec<f64> = sets.iter().map(|p| mean_over(&p.phi, &dense)).collect();
+        DenseLayer {
             delta,
-            m.value,
-            lo,
-            hi,
-        )
-    });
-    let source = sets
-        .iter()
+            delta_sets,
+            bulk_phi: lt.map(|x| x.1).unwrap_or(f64::NAN),
+            bulk_sets,
+            dense,
+        }
+    }
+}
+
+/// The most detailed contact-stress source of any set (records > per body > none).
+fn contact_source(sets: &[SlabProfile]) -> ContactStressSource {
+    sets.iter()
         .map(|p| p.contact_source)
         .max_by_key(|s| match s {
             ContactStressSource::None => 0,
             ContactStressSource::PerBody => 1,
             ContactStressSource::ContactRecords => 2,
         })
-        .unwrap_or(ContactStressSource::None);
+        .unwrap_or(ContactStressSource::None)
+}
+
+/// The notes of `profiles.json`: definitions (stresses, means, φ, I, errors, heights, δ), then
+/// what was missing or skipped.
+fn profile_notes(
+    acc: &SlabAccumulator,
+    cfg: &AnalysisConfig,
+    source: ContactStressSource,
+    y_base: f64,
+) -> Vec<String> {
     let mut notes = vec![
         format!("contact stress: {}", source.describe()),
         "stresses are compression-positive; P = tr(sigma)/3 (the paper's P = -tr/3 is a sign typo); \
@@ -396,7 +519,7 @@ pub fn compute_profiles(
     if acc.frames() == 0 {
         notes.push(format!(
             "no frames at or after t_start = {}: outputs are empty",
-            a.t_start
+            cfg.averaging.t_start
         ));
     }
     if acc.skipped_contacts > 0 {
@@ -408,57 +531,10 @@ pub fn compute_profiles(
     if acc.bodies_below > 0 {
         notes.push(format!(
             "{} body-frames with centre below y_min = {} were not counted",
-            acc.bodies_below, y_min
+            acc.bodies_below, cfg.slabs.y_min
         ));
     }
-    let summary = ProfileSummary {
-        label: cfg.label.clone(),
-        angle_deg: info.angle_deg,
-        angle_source: info.angle_source.clone(),
-        tan_beta: info.angle_deg.map(|b| b.to_radians().tan()),
-        y_min,
-        base_surface: y_base,
-        bin_dy: cfg.slabs.bin_dy,
-        volume_fraction_mode: cfg.slabs.volume_fraction,
-        d_mix_choice: cfg.slabs.d_mix,
-        contact_stress_method: source,
-        t_start: a.t_start,
-        t_first: sets.first().map_or(f64::NAN, |p| p.t_first),
-        t_last: sets.last().map_or(f64::NAN, |p| p.t_last),
-        n_sets: sets.len(),
-        frames_per_set: sets.iter().map(|p| p.frames).collect(),
-        delta: Stat {
-            mean: delta,
-            err: Stat::of(&delta_sets).err,
-        },
-        bulk_phi: Stat {
-            mean: lt.map(|x| x.1).unwrap_or(f64::NAN),
-            err: Stat::of(&bulk_sets).err,
-        },
-        dense_region: if delta.is_finite() {
-            Some([y_base + lo * delta, y_base + hi * delta])
-        } else {
-            None
-        },
-        dense_slabs: dense.len(),
-        mu: dstat(&|p| p.mu.clone()),
-        phi: dstat(&|p| p.phi.clone()),
-        inertial_number: dstat(&|p| p.inertial.clone()),
-        pressure: dstat(&|p| p.pressure.clone()),
-        tau_xy: dstat(&|p| p.tau_xy.clone()),
-        gamma_dot: dstat(&|p| p.gamma_dot.clone()),
-        d_mix: dstat(&|p| p.d_mix.clone()),
-        rho_p: dstat(&|p| p.rho_p.clone()),
-        species,
-        mid_slope,
-        segregation,
-        notes,
-    };
-    ProfilesResult {
-        summary,
-        table,
-        sets,
-    }
+    notes
 }
 
 struct State {
