@@ -358,85 +358,138 @@ impl AnalysisConfig {
         Ok(cfg)
     }
 
-    /// Check every range; the error names the field and the allowed range.
+    /// Check every range; the error names the field and the allowed range. The sections are
+    /// checked in turn: slabs, averaging, msd, centroid, flow_state, steady.
     pub fn validate(&self) -> Result<(), AnalysisConfigError> {
-        let s = &self.slabs;
-        if !(s.bin_dy.is_finite() && (0.01..=100.0).contains(&s.bin_dy)) {
-            return Err(range("slabs.bin_dy", s.bin_dy, "[0.01, 100] d"));
+        self.slabs.check()?;
+        self.averaging.check()?;
+        self.msd.check()?;
+        self.centroid.check()?;
+        positive("flow_state.window", self.flow_state.window)?;
+        self.steady.check()?;
+        Ok(())
+    }
+}
+
+impl SlabConfig {
+    /// `[slabs]`: the slab height bin_dy in [0.01, 100] d and a finite lower edge y_min [d].
+    fn check(&self) -> Result<(), AnalysisConfigError> {
+        if !(self.bin_dy.is_finite() && (0.01..=100.0).contains(&self.bin_dy)) {
+            return Err(range("slabs.bin_dy", self.bin_dy, "[0.01, 100] d"));
         }
-        finite("slabs.y_min", s.y_min)?;
-        let a = &self.averaging;
-        if a.t_start.is_nan() || a.t_start == f64::INFINITY {
+        finite("slabs.y_min", self.y_min)
+    }
+}
+
+impl AveragingConfig {
+    /// `[averaging]`: t_start [√(d/g)] finite or −∞, 1 ..= 1000 sets, and the dense region
+    /// 0 ≤ dense_lo < dense_hi ≤ 1 (fractions of δ).
+    fn check(&self) -> Result<(), AnalysisConfigError> {
+        if self.t_start.is_nan() || self.t_start == f64::INFINITY {
             return Err(range(
                 "averaging.t_start",
-                a.t_start,
+                self.t_start,
                 "finite values (or -inf)",
             ));
         }
-        if !(1..=1000).contains(&a.n_sets) {
-            return Err(range("averaging.n_sets", a.n_sets, "integers 1 ..= 1000"));
-        }
-        if !(a.dense_lo.is_finite() && a.dense_lo >= 0.0 && a.dense_lo < 1.0) {
-            return Err(range("averaging.dense_lo", a.dense_lo, "[0, 1)"));
-        }
-        if !(a.dense_hi.is_finite() && a.dense_hi > a.dense_lo && a.dense_hi <= 1.0) {
+        if !(1..=1000).contains(&self.n_sets) {
             return Err(range(
-                "averaging.dense_hi",
-                a.dense_hi,
-                &format!("(dense_lo = {}, 1]", a.dense_lo),
+                "averaging.n_sets",
+                self.n_sets,
+                "integers 1 ..= 1000",
             ));
         }
-        let m = &self.msd;
-        positive("msd.sample_interval", m.sample_interval)?;
-        positive("msd.max_lag_time", m.max_lag_time)?;
-        if m.max_lag_time / m.sample_interval > 1e5 {
+        if !(self.dense_lo.is_finite() && self.dense_lo >= 0.0 && self.dense_lo < 1.0) {
+            return Err(range("averaging.dense_lo", self.dense_lo, "[0, 1)"));
+        }
+        if !(self.dense_hi.is_finite() && self.dense_hi > self.dense_lo && self.dense_hi <= 1.0) {
+            return Err(range(
+                "averaging.dense_hi",
+                self.dense_hi,
+                &format!("(dense_lo = {}, 1]", self.dense_lo),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl MsdConfig {
+    /// `[msd]`: positive sampling interval and largest lag [√(d/g)], at most 10⁵ lags
+    /// (max_lag_time / sample_interval ≤ 1e5, kept in memory), an origin every ≥ 1 samples,
+    /// the fit window 0 ≤ t_min < t_max ≤ max_lag_time, and a positive block time.
+    fn check(&self) -> Result<(), AnalysisConfigError> {
+        positive("msd.sample_interval", self.sample_interval)?;
+        positive("msd.max_lag_time", self.max_lag_time)?;
+        if self.max_lag_time / self.sample_interval > 1e5 {
             return Err(range(
                 "msd.max_lag_time",
-                m.max_lag_time,
+                self.max_lag_time,
                 &format!(
                     "at most 1e5 x msd.sample_interval = {} (lags kept in memory)",
-                    1e5 * m.sample_interval
+                    1e5 * self.sample_interval
                 ),
             ));
         }
-        if m.origin_every == 0 {
+        if self.origin_every == 0 {
             return Err(range("msd.origin_every", 0, "integers >= 1"));
         }
-        let (t0, t1) = m.lag_window;
+        self.check_lag_window()?;
+        positive("msd.block_time", self.block_time)
+    }
+
+    /// The straight-line fit window `[t0, t1]` [√(d/g)]: 0 ≤ t0 < t1 ≤ max_lag_time.
+    fn check_lag_window(&self) -> Result<(), AnalysisConfigError> {
+        let (t0, t1) = self.lag_window;
         if !(t0.is_finite() && t0 >= 0.0) {
             return Err(range("msd.lag_window[0]", t0, "finite values >= 0"));
         }
-        if !(t1.is_finite() && t1 > t0 && t1 <= m.max_lag_time) {
+        if !(t1.is_finite() && t1 > t0 && t1 <= self.max_lag_time) {
             return Err(range(
                 "msd.lag_window[1]",
                 t1,
                 &format!(
                     "(lag_window[0] = {t0}, msd.max_lag_time = {}]",
-                    m.max_lag_time
+                    self.max_lag_time
                 ),
             ));
         }
-        positive("msd.block_time", self.msd.block_time)?;
-        finite("centroid.fit_from", self.centroid.fit_from)?;
-        if let Some(t) = self.centroid.fit_until {
-            if !(t.is_finite() && t > self.centroid.fit_from) {
+        Ok(())
+    }
+}
+
+impl CentroidConfig {
+    /// `[centroid]`: a finite fit_from, fit_until (if given) after it [√(d/g)], and a positive
+    /// provided δ [d] (if given).
+    fn check(&self) -> Result<(), AnalysisConfigError> {
+        finite("centroid.fit_from", self.fit_from)?;
+        if let Some(t) = self.fit_until {
+            if !(t.is_finite() && t > self.fit_from) {
                 return Err(range(
                     "centroid.fit_until",
                     t,
-                    &format!("> centroid.fit_from = {}", self.centroid.fit_from),
+                    &format!("> centroid.fit_from = {}", self.fit_from),
                 ));
             }
         }
-        if let Some(d) = self.centroid.delta {
+        if let Some(d) = self.delta {
             positive("centroid.delta", d)?;
         }
-        positive("flow_state.window", self.flow_state.window)?;
-        let st = &self.steady;
-        positive("steady.window", st.window)?;
-        positive("steady.tol_ke", st.tol_ke)?;
-        positive("steady.tol_yg", st.tol_yg)?;
-        if st.min_samples < 3 {
-            return Err(range("steady.min_samples", st.min_samples, "integers >= 3"));
+        Ok(())
+    }
+}
+
+impl SteadyConfig {
+    /// `[steady]`: a positive window [√(d/g)] and tolerances [-], and at least 3 samples.
+    fn check(&self) -> Result<(), AnalysisConfigError> {
+        positive("steady.window", self.window)?;
+        positive("steady.tol_ke", self.tol_ke)?;
+        positive("steady.tol_yg", self.tol_yg)?;
+        if self.min_samples < 3 {
+            return Err(range(
+                "steady.min_samples",
+                self.min_samples,
+                "integers >= 3",
+            ));
         }
         Ok(())
     }

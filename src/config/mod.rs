@@ -481,35 +481,24 @@ impl Config {
     /// that need the bodies, the contact law and the lattice). The message names the field and
     /// the allowed range.
     pub(crate) fn check_ranges(&self, files: bool) -> Result<(), ConfigError> {
+        self.run.check_stepping()?;
+        self.check_analysis()?;
+        self.record.check()?;
         let r = &self.run;
-        pos("run.dt", r.dt)?;
-        if !(r.duration.is_finite() && r.duration >= 0.0) {
-            return Err(range_err("run.duration", r.duration, "[0, inf)"));
+        if !(r.max_overlap > 0.0 && r.max_overlap <= 1.0) {
+            return Err(range_err("run.max_overlap", r.max_overlap, "(0, 1]"));
         }
-        if r.duration / r.dt > MAX_STEPS {
-            return Err(range_err(
-                "run.duration",
-                r.duration,
-                &format!(
-                    "[0, {:.3e}] (at most {MAX_STEPS:e} steps of run.dt = {})",
-                    MAX_STEPS * r.dt,
-                    r.dt
-                ),
-            ));
-        }
-        if r.sample_every == 0 {
-            return Err(range_err("run.sample_every", 0, "integers >= 1"));
-        }
-        if r.thermo_every == 0 {
-            return Err(range_err("run.thermo_every", 0, "integers >= 1"));
-        }
-        if !(r.checkpoint_wall_s.is_finite() && r.checkpoint_wall_s >= 0.0) {
-            return Err(range_err(
-                "run.checkpoint_wall_s",
-                r.checkpoint_wall_s,
-                "[0, inf) seconds",
-            ));
-        }
+        self.contact.check()?;
+        self.chute.check()?;
+        within("neighbor.skin", self.neighbor.skin, 1e-6, 10.0, "(0, 10] d")?;
+        self.check_init(files)?;
+        self.check_species()?;
+        self.check_box_and_bodies()
+    }
+
+    /// `[analysis]` on its own (its field names prefixed with `analysis.`), then that the
+    /// averaging window t ≥ t_start [√(d/g)] starts before the run ends when anything averages.
+    fn check_analysis(&self) -> Result<(), ConfigError> {
         self.analysis.validate().map_err(|e| match e {
             analysis::AnalysisConfigError::Range {
                 field,
@@ -522,6 +511,7 @@ impl Config {
             },
             other => ConfigError::Invalid(format!("[analysis]: {other}")),
         })?;
+        let r = &self.run;
         let t0 = self.analysis.averaging.t_start;
         let averages = self.analysis.consumers.profiles
             || self.analysis.consumers.rotation
@@ -537,73 +527,12 @@ impl Config {
                 ),
             ));
         }
-        let rec = &self.record;
-        if rec.flush_every == 0 {
-            return Err(range_err("record.flush_every", 0, "integers >= 1"));
-        }
-        if rec.contacts_every == 0 {
-            return Err(range_err("record.contacts_every", 0, "integers >= 1"));
-        }
-        if rec.viz_every == 0 {
-            return Err(range_err("record.viz_every", 0, "integers >= 1"));
-        }
-        if !(1..=19).contains(&rec.zstd_level) {
-            return Err(range_err("record.zstd_level", rec.zstd_level, "1 to 19"));
-        }
-        if !(r.max_overlap > 0.0 && r.max_overlap <= 1.0) {
-            return Err(range_err("run.max_overlap", r.max_overlap, "(0, 1]"));
-        }
-        let c = &self.contact;
-        pos("contact.kn", c.kn)?;
-        if !(c.kt_over_kn.is_finite() && c.kt_over_kn >= 0.0) {
-            return Err(range_err("contact.kt_over_kn", c.kt_over_kn, "[0, inf)"));
-        }
-        if !(c.friction.is_finite() && c.friction >= 0.0) {
-            return Err(range_err("contact.friction", c.friction, "[0, inf)"));
-        }
-        if !(c.restitution > 0.0 && c.restitution <= 1.0) {
-            return Err(range_err("contact.restitution", c.restitution, "(0, 1]"));
-        }
-        if !(c.gamma_n.is_finite() && c.gamma_n >= 0.0) {
-            return Err(range_err("contact.gamma_n", c.gamma_n, "[0, inf)"));
-        }
-        if !(c.gamma_t.is_finite() && c.gamma_t >= 0.0) {
-            return Err(range_err("contact.gamma_t", c.gamma_t, "[0, inf)"));
-        }
-        let ch = &self.chute;
-        if !(ch.angle_deg.is_finite() && ch.angle_deg > -90.0 && ch.angle_deg < 90.0) {
-            return Err(range_err("chute.angle_deg", ch.angle_deg, "(-90, 90)"));
-        }
-        within("chute.gravity", ch.gravity, 0.0, 100.0, "[0, 100] g")?;
-        within(
-            "chute.base_thickness",
-            ch.base_thickness,
-            1e-3,
-            100.0,
-            "[0.001, 100] d",
-        )?;
-        if !(ch.base_lambda.is_finite() && ch.base_lambda >= 1.0 && ch.base_lambda <= 2.0) {
-            return Err(range_err(
-                "chute.base_lambda",
-                ch.base_lambda,
-                "[1, 2] (a dumbbell's spheres touch up to lambda = 2)",
-            ));
-        }
-        within(
-            "chute.base_diameter",
-            ch.base_diameter,
-            1e-3,
-            1e3,
-            "[0.001, 1000] d",
-        )?;
-        within(
-            "chute.escape_height",
-            ch.escape_height,
-            1e-3,
-            1e6,
-            "(0, 1e6] d",
-        )?;
-        within("neighbor.skin", self.neighbor.skin, 1e-6, 10.0, "(0, 10] d")?;
+        Ok(())
+    }
+
+    /// `[init]`: lattice spacing, highest site [d] and velocity amplitude [√(gd)], and the LAMMPS
+    /// data file named (and, if `files`, present) when the bodies or the base come from one.
+    fn check_init(&self, files: bool) -> Result<(), ConfigError> {
         let i = &self.init;
         within("init.spacing", i.spacing, 1.0, 100.0, "[1, 100]")?;
         within("init.max_height", i.max_height, 1e-3, 1e6, "(0, 1e6] d")?;
@@ -614,7 +543,7 @@ impl Config {
             100.0,
             "[0, 100] sqrt(gd)",
         )?;
-        let needs_file = i.mode == InitMode::Lammps || ch.base == BaseKind::Lammps;
+        let needs_file = i.mode == InitMode::Lammps || self.chute.base == BaseKind::Lammps;
         if needs_file && i.data_file.is_empty() {
             return Err(ConfigError::Invalid(
                 "init.data_file must name a LAMMPS data file when init.mode or chute.base is \"lammps\""
@@ -628,6 +557,12 @@ impl Config {
                 i.data_file
             )));
         }
+        Ok(())
+    }
+
+    /// `[[species]]`: 1 to 255 species, each checked on its own ([`SpeciesConfig::check`]) and
+    /// named unlike the species before it.
+    fn check_species(&self) -> Result<(), ConfigError> {
         if self.species.is_empty() {
             return Err(ConfigError::Invalid(
                 "at least one [[species]] is required".into(),
@@ -637,60 +572,15 @@ impl Config {
             return Err(range_err("species", self.species.len(), "1 to 255 species"));
         }
         for (k, s) in self.species.iter().enumerate() {
-            let f = |name: &str| format!("species[{k}].{name}");
-            let name = s.name.trim();
-            if name.is_empty() || name == "base" || name != s.name {
-                return Err(ConfigError::Invalid(format!(
-                    "{} = {:?}: a species needs a name, without spaces around it, other than \
-                     \"base\" (the frozen base's)",
-                    f("name"),
-                    s.name
-                )));
-            }
-            if let Some(j) = self.species[..k].iter().position(|o| o.name == s.name) {
-                return Err(ConfigError::Invalid(format!(
-                    "{} = {:?} is also species[{j}].name; names must differ",
-                    f("name"),
-                    s.name
-                )));
-            }
-            within(&f("diameter"), s.diameter, 1e-3, 1e3, "[0.001, 1000] d")?;
-            if s.count > MAX_BODIES {
-                return Err(range_err(&f("count"), s.count, "0 to 100000000 bodies"));
-            }
-            if !(s.lambda.is_finite() && s.lambda >= 1.0 && s.lambda <= 2.0) {
-                return Err(range_err(
-                    &f("lambda"),
-                    s.lambda,
-                    "[1, 2] (a dumbbell's spheres touch up to lambda = 2)",
-                ));
-            }
-            within(&f("density"), s.density, 1e-6, 1e6, "[1e-6, 1e6] m/d^3")?;
-            if s.shape == ShapeKind::Clump && s.components.is_empty() {
-                return Err(ConfigError::Invalid(format!(
-                    "{} must list at least one [x, y, z, diameter] for shape = \"clump\"",
-                    f("components")
-                )));
-            }
-            for (j, c) in s.components.iter().enumerate() {
-                if !(c[3].is_finite() && c[3] > 0.0) {
-                    return Err(range_err(
-                        &format!("species[{k}].components[{j}][3] (diameter)"),
-                        c[3],
-                        "(0, inf)",
-                    ));
-                }
-                for (a, &x) in c[..3].iter().enumerate() {
-                    within(
-                        &format!("species[{k}].components[{j}][{a}]"),
-                        x,
-                        -100.0,
-                        100.0,
-                        "[-100, 100] d",
-                    )?;
-                }
-            }
+            s.check(k, &self.species[..k])?;
         }
+        Ok(())
+    }
+
+    /// The box and the body count together: chute area lx·lz at most [`MAX_AREA`] d², and on a
+    /// lattice at least one body.
+    fn check_box_and_bodies(&self) -> Result<(), ConfigError> {
+        let ch = &self.chute;
         if ch.lx * ch.lz > MAX_AREA {
             return Err(range_err(
                 "chute.lx",
@@ -701,10 +591,168 @@ impl Config {
                 ),
             ));
         }
-        if i.mode == InitMode::Lattice && self.species.iter().all(|s| s.count == 0) {
+        if self.init.mode == InitMode::Lattice && self.species.iter().all(|s| s.count == 0) {
             return Err(ConfigError::Invalid(
                 "no bodies: every [[species]] has count = 0".into(),
             ));
+        }
+        Ok(())
+    }
+}
+
+impl RunConfig {
+    /// `[run]` time stepping and output intervals: dt > 0 and 0 ≤ duration [√(d/g)] with
+    /// duration / dt ≤ [`MAX_STEPS`], intervals ≥ 1 step, and a wall-clock checkpoint interval
+    /// ≥ 0 s.
+    fn check_stepping(&self) -> Result<(), ConfigError> {
+        pos("run.dt", self.dt)?;
+        non_negative("run.duration", self.duration)?;
+        if self.duration / self.dt > MAX_STEPS {
+            return Err(range_err(
+                "run.duration",
+                self.duration,
+                &format!(
+                    "[0, {:.3e}] (at most {MAX_STEPS:e} steps of run.dt = {})",
+                    MAX_STEPS * self.dt,
+                    self.dt
+                ),
+            ));
+        }
+        at_least_one("run.sample_every", self.sample_every)?;
+        at_least_one("run.thermo_every", self.thermo_every)?;
+        if !(self.checkpoint_wall_s.is_finite() && self.checkpoint_wall_s >= 0.0) {
+            return Err(range_err(
+                "run.checkpoint_wall_s",
+                self.checkpoint_wall_s,
+                "[0, inf) seconds",
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl RecordConfig {
+    /// `[record]`: flush, contact and scene intervals ≥ 1 frame, zstd level 1 to 19.
+    fn check(&self) -> Result<(), ConfigError> {
+        at_least_one("record.flush_every", self.flush_every)?;
+        at_least_one("record.contacts_every", self.contacts_every)?;
+        at_least_one("record.viz_every", self.viz_every)?;
+        if !(1..=19).contains(&self.zstd_level) {
+            return Err(range_err("record.zstd_level", self.zstd_level, "1 to 19"));
+        }
+        Ok(())
+    }
+}
+
+impl ContactConfig {
+    /// `[contact]`: k_n > 0 [mg/d]; k_t/k_n, μ_p, γ_n and γ_t [√(g/d)] ≥ 0; 0 < e ≤ 1.
+    fn check(&self) -> Result<(), ConfigError> {
+        pos("contact.kn", self.kn)?;
+        non_negative("contact.kt_over_kn", self.kt_over_kn)?;
+        non_negative("contact.friction", self.friction)?;
+        if !(self.restitution > 0.0 && self.restitution <= 1.0) {
+            return Err(range_err("contact.restitution", self.restitution, "(0, 1]"));
+        }
+        non_negative("contact.gamma_n", self.gamma_n)?;
+        non_negative("contact.gamma_t", self.gamma_t)
+    }
+}
+
+impl ChuteConfig {
+    /// `[chute]`: −90° < β < 90°, g in [0, 100], and the base's thickness, aspect ratio λ,
+    /// diameter and the escape height [d] in range.
+    fn check(&self) -> Result<(), ConfigError> {
+        if !(self.angle_deg.is_finite() && self.angle_deg > -90.0 && self.angle_deg < 90.0) {
+            return Err(range_err("chute.angle_deg", self.angle_deg, "(-90, 90)"));
+        }
+        within("chute.gravity", self.gravity, 0.0, 100.0, "[0, 100] g")?;
+        within(
+            "chute.base_thickness",
+            self.base_thickness,
+            1e-3,
+            100.0,
+            "[0.001, 100] d",
+        )?;
+        within(
+            "chute.base_lambda",
+            self.base_lambda,
+            1.0,
+            2.0,
+            DUMBBELL_LAMBDA,
+        )?;
+        within(
+            "chute.base_diameter",
+            self.base_diameter,
+            1e-3,
+            1e3,
+            "[0.001, 1000] d",
+        )?;
+        within(
+            "chute.escape_height",
+            self.escape_height,
+            1e-3,
+            1e6,
+            "(0, 1e6] d",
+        )
+    }
+}
+
+impl SpeciesConfig {
+    /// Species `k` on its own: a trimmed name other than "base" and unlike the `earlier`
+    /// species', diameter [d], count, aspect ratio 1 ≤ λ ≤ 2, density [m/d³] and clump
+    /// components in range.
+    fn check(&self, k: usize, earlier: &[SpeciesConfig]) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("species[{k}].{name}");
+        let name = self.name.trim();
+        if name.is_empty() || name == "base" || name != self.name {
+            return Err(ConfigError::Invalid(format!(
+                "{} = {:?}: a species needs a name, without spaces around it, other than \
+                 \"base\" (the frozen base's)",
+                f("name"),
+                self.name
+            )));
+        }
+        if let Some(j) = earlier.iter().position(|o| o.name == self.name) {
+            return Err(ConfigError::Invalid(format!(
+                "{} = {:?} is also species[{j}].name; names must differ",
+                f("name"),
+                self.name
+            )));
+        }
+        within(&f("diameter"), self.diameter, 1e-3, 1e3, "[0.001, 1000] d")?;
+        if self.count > MAX_BODIES {
+            return Err(range_err(&f("count"), self.count, "0 to 100000000 bodies"));
+        }
+        within(&f("lambda"), self.lambda, 1.0, 2.0, DUMBBELL_LAMBDA)?;
+        within(&f("density"), self.density, 1e-6, 1e6, "[1e-6, 1e6] m/d^3")?;
+        self.check_components(k)
+    }
+
+    /// The clump template of species `k`: at least one component for a clump, each with a
+    /// diameter > 0 and centre coordinates in [−100, 100] d.
+    fn check_components(&self, k: usize) -> Result<(), ConfigError> {
+        if self.shape == ShapeKind::Clump && self.components.is_empty() {
+            return Err(ConfigError::Invalid(format!(
+                "species[{k}].components must list at least one [x, y, z, diameter] for shape = \"clump\""
+            )));
+        }
+        for (j, c) in self.components.iter().enumerate() {
+            if !(c[3].is_finite() && c[3] > 0.0) {
+                return Err(range_err(
+                    &format!("species[{k}].components[{j}][3] (diameter)"),
+                    c[3],
+                    "(0, inf)",
+                ));
+            }
+            for (a, &x) in c[..3].iter().enumerate() {
+                within(
+                    &format!("species[{k}].components[{j}][{a}]"),
+                    x,
+                    -100.0,
+                    100.0,
+                    "[-100, 100] d",
+                )?;
+            }
         }
         Ok(())
     }
@@ -729,6 +777,28 @@ fn within(field: &str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), Co
 /// a thousand cores), and well inside a u64 and an f64's exact integers.
 const MAX_STEPS: f64 = 1e12;
 
+/// The allowed range of a dumbbell's aspect ratio λ = length/d.
+const DUMBBELL_LAMBDA: &str = "[1, 2] (a dumbbell's spheres touch up to lambda = 2)";
+
+/// `v ≥ 0` (and finite), else a range error naming `field`.
+fn non_negative(field: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(range_err(field, v, "[0, inf)"))
+    }
+}
+
+/// An interval of at least one (step, frame), else a range error naming `field`.
+fn at_least_one(field: &str, n: u64) -> Result<(), ConfigError> {
+    if n == 0 {
+        Err(range_err(field, 0, "integers >= 1"))
+    } else {
+        Ok(())
+    }
+}
+
+/// `v > 0` (and finite), else a range error naming `field`.
 fn pos(field: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())

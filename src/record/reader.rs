@@ -454,6 +454,8 @@ impl State {
         Ok(())
     }
 
+    /// One top-level record: the first must be the Header; after DataEnd the record belongs to
+    /// the summary section.
     fn handle(&mut self, opcode: u8, body: &[u8]) -> Result<(), Problem> {
         self.records += 1;
         if self.records == 1 && opcode != op::HEADER {
@@ -463,47 +465,53 @@ impl State {
             )));
         }
         if self.in_summary {
-            match opcode {
-                op::SCHEMA
-                | op::CHANNEL
-                | op::ATTACHMENT_INDEX
-                | op::METADATA_INDEX
-                | op::SUMMARY_OFFSET => {}
-                op::CHUNK_INDEX => self.stats.chunk_indexes += 1,
-                op::STATISTICS => {
-                    let Record::Statistics(s) = parse_checked(op::STATISTICS, body)? else {
-                        return Err(corrupt("statistics record did not parse"));
-                    };
-                    if s.message_count != self.stats.messages
-                        || u64::from(s.chunk_count) != self.stats.chunks
-                    {
-                        return Err(corrupt(format!(
-                            "statistics say {} messages in {} chunks, the data section has {} in {}",
-                            s.message_count, s.chunk_count, self.stats.messages, self.stats.chunks
-                        )));
-                    }
-                    self.stats.statistics = true;
-                }
-                op::FOOTER => self.stats.footer = true,
-                other => {
-                    return Err(corrupt(format!(
-                        "unexpected record {} in the summary section",
-                        opcode_name(other)
-                    )))
-                }
-            }
-            return Ok(());
+            self.summary_record(opcode, body)
+        } else {
+            self.data_record(opcode, body)
         }
+    }
+
+    /// A record of the summary section (after DataEnd): indexes are counted, the statistics
+    /// checked against the data section, the footer noted; anything else is corrupt.
+    fn summary_record(&mut self, opcode: u8, body: &[u8]) -> Result<(), Problem> {
         match opcode {
-            op::HEADER => {
-                if self.records != 1 {
-                    return Err(corrupt("a second Header record"));
-                }
-                let Record::Header(h) = parse_checked(op::HEADER, body)? else {
-                    return Err(corrupt("header record did not parse"));
-                };
-                self.stats.library = h.library;
+            op::SCHEMA
+            | op::CHANNEL
+            | op::ATTACHMENT_INDEX
+            | op::METADATA_INDEX
+            | op::SUMMARY_OFFSET => {}
+            op::CHUNK_INDEX => self.stats.chunk_indexes += 1,
+            op::STATISTICS => self.statistics(body)?,
+            op::FOOTER => self.stats.footer = true,
+            other => {
+                return Err(corrupt(format!(
+                    "unexpected record {} in the summary section",
+                    opcode_name(other)
+                )))
             }
+        }
+        Ok(())
+    }
+
+    /// The Statistics record: its message and chunk counts must be those of the data section.
+    fn statistics(&mut self, body: &[u8]) -> Result<(), Problem> {
+        let Record::Statistics(s) = parse_checked(op::STATISTICS, body)? else {
+            return Err(corrupt("statistics record did not parse"));
+        };
+        if s.message_count != self.stats.messages || u64::from(s.chunk_count) != self.stats.chunks {
+            return Err(corrupt(format!(
+                "statistics say {} messages in {} chunks, the data section has {} in {}",
+                s.message_count, s.chunk_count, self.stats.messages, self.stats.chunks
+            )));
+        }
+        self.stats.statistics = true;
+        Ok(())
+    }
+
+    /// A record of the data section (up to and including DataEnd).
+    fn data_record(&mut self, opcode: u8, body: &[u8]) -> Result<(), Problem> {
+        match opcode {
+            op::HEADER => self.header(body)?,
             op::SCHEMA => self.schema(body)?,
             op::CHANNEL => self.channel(body)?,
             op::MESSAGE => {
@@ -513,24 +521,8 @@ impl State {
             }
             op::CHUNK => self.chunk(body)?,
             op::MESSAGE_INDEX => self.stats.message_indexes += 1,
-            op::ATTACHMENT => {
-                let Record::Attachment { header, data, .. } = parse_checked(op::ATTACHMENT, body)?
-                else {
-                    return Err(corrupt("attachment record did not parse"));
-                };
-                self.stats.attachments.push(header.name.clone());
-                self.pending.push_back(Item::Attachment {
-                    name: header.name,
-                    data: data.into_owned(),
-                });
-            }
-            op::METADATA => {
-                let Record::Metadata(m) = parse_checked(op::METADATA, body)? else {
-                    return Err(corrupt("metadata record did not parse"));
-                };
-                self.stats.metadata.push(m.name.clone());
-                self.pending.push_back(Item::Metadata(m));
-            }
+            op::ATTACHMENT => self.attachment(body)?,
+            op::METADATA => self.metadata(body)?,
             op::DATA_END => {
                 self.stats.data_end = true;
                 self.in_summary = true;
@@ -542,6 +534,41 @@ impl State {
                 )))
             }
         }
+        Ok(())
+    }
+
+    /// The MCAP Header record (only as the first record): the writer's library.
+    fn header(&mut self, body: &[u8]) -> Result<(), Problem> {
+        if self.records != 1 {
+            return Err(corrupt("a second Header record"));
+        }
+        let Record::Header(h) = parse_checked(op::HEADER, body)? else {
+            return Err(corrupt("header record did not parse"));
+        };
+        self.stats.library = h.library;
+        Ok(())
+    }
+
+    /// An Attachment record: its name noted, its data queued.
+    fn attachment(&mut self, body: &[u8]) -> Result<(), Problem> {
+        let Record::Attachment { header, data, .. } = parse_checked(op::ATTACHMENT, body)? else {
+            return Err(corrupt("attachment record did not parse"));
+        };
+        self.stats.attachments.push(header.name.clone());
+        self.pending.push_back(Item::Attachment {
+            name: header.name,
+            data: data.into_owned(),
+        });
+        Ok(())
+    }
+
+    /// A Metadata record: its name noted, the record queued.
+    fn metadata(&mut self, body: &[u8]) -> Result<(), Problem> {
+        let Record::Metadata(m) = parse_checked(op::METADATA, body)? else {
+            return Err(corrupt("metadata record did not parse"));
+        };
+        self.stats.metadata.push(m.name.clone());
+        self.pending.push_back(Item::Metadata(m));
         Ok(())
     }
 }
@@ -729,73 +756,12 @@ pub struct Recording {
 pub fn open(path: impl AsRef<Path>) -> Result<Recording, RecordError> {
     let path = path.as_ref();
     let mut scanner = Scanner::new(path)?;
-    let mut run_config = BTreeMap::new();
-    let mut config_attachment = None;
-    let header = loop {
-        match scanner.next_item() {
-            None => {
-                return Err(if scanner.truncated {
-                    RecordError::Truncated {
-                        path: path.to_path_buf(),
-                        detail: format!(
-                            "the file ({} bytes) ends before the run header is complete",
-                            scanner.total
-                        ),
-                    }
-                } else {
-                    RecordError::NotGranflow {
-                        path: path.to_path_buf(),
-                        detail: format!("no message on {TOPIC_HEADER}"),
-                    }
-                })
-            }
-            Some(Err(e)) => return Err(e),
-            Some(Ok(Item::Metadata(m))) => {
-                if m.name == METADATA_NAME {
-                    run_config = m.metadata;
-                }
-            }
-            Some(Ok(Item::Attachment { name, data })) => {
-                if name == CONFIG_ATTACHMENT {
-                    config_attachment = Some(data);
-                }
-            }
-            Some(Ok(Item::Message {
-                kind: Kind::Header,
-                data,
-                ..
-            })) => {
-                let h: proto::RunHeader = prost::Message::decode(data.as_slice()).map_err(|e| {
-                    scanner.error(corrupt(format!(
-                        "cannot decode the {}: {e}",
-                        proto::RUN_HEADER_NAME
-                    )))
-                })?;
-                break h;
-            }
-            Some(Ok(Item::Message { .. })) => {
-                return Err(RecordError::NotGranflow {
-                    path: path.to_path_buf(),
-                    detail: format!("the first message is not on {TOPIC_HEADER}"),
-                })
-            }
-        }
-    };
-    if !(proto::OLDEST_SCHEMA_VERSION..=proto::SCHEMA_VERSION).contains(&header.schema_version) {
-        return Err(RecordError::WrongSchema {
-            found: format!(
-                "{} schema version {}",
-                proto::PACKAGE,
-                header.schema_version
-            ),
-            expected: format!(
-                "{} schema version {} to {}",
-                proto::PACKAGE,
-                proto::OLDEST_SCHEMA_VERSION,
-                proto::SCHEMA_VERSION
-            ),
-        });
-    }
+    let Preamble {
+        header,
+        run_config,
+        config_attachment,
+    } = read_preamble(&mut scanner, path)?;
+    check_schema_version(&header)?;
     if let Err(e) = header.validate() {
         return Err(scanner.error(corrupt(format!("malformed run header: {e}"))));
     }
@@ -816,6 +782,103 @@ pub fn open(path: impl AsRef<Path>) -> Result<Recording, RecordError> {
         end_handled: false,
         time_warned: false,
     })
+}
+
+/// What a recording holds up to and including its run header.
+struct Preamble {
+    /// The decoded (not yet validated) run header.
+    header: proto::RunHeader,
+    /// The `run_config` metadata, if it came before the header.
+    run_config: BTreeMap<String, String>,
+    /// The `config.toml` attachment, if it came before the header.
+    config_attachment: Option<Vec<u8>>,
+}
+
+/// Reads up to the run header message (which must be the first message), keeping the
+/// `run_config` metadata and the `config.toml` attachment met on the way.
+fn read_preamble(scanner: &mut Scanner, path: &Path) -> Result<Preamble, RecordError> {
+    let mut run_config = BTreeMap::new();
+    let mut config_attachment = None;
+    loop {
+        match scanner.next_item() {
+            None => return Err(no_run_header(scanner, path)),
+            Some(Err(e)) => return Err(e),
+            Some(Ok(Item::Metadata(m))) => {
+                if m.name == METADATA_NAME {
+                    run_config = m.metadata;
+                }
+            }
+            Some(Ok(Item::Attachment { name, data })) => {
+                if name == CONFIG_ATTACHMENT {
+                    config_attachment = Some(data);
+                }
+            }
+            Some(Ok(Item::Message {
+                kind: Kind::Header,
+                data,
+                ..
+            })) => {
+                let header: proto::RunHeader =
+                    prost::Message::decode(data.as_slice()).map_err(|e| {
+                        scanner.error(corrupt(format!(
+                            "cannot decode the {}: {e}",
+                            proto::RUN_HEADER_NAME
+                        )))
+                    })?;
+                return Ok(Preamble {
+                    header,
+                    run_config,
+                    config_attachment,
+                });
+            }
+            Some(Ok(Item::Message { .. })) => {
+                return Err(RecordError::NotGranflow {
+                    path: path.to_path_buf(),
+                    detail: format!("the first message is not on {TOPIC_HEADER}"),
+                })
+            }
+        }
+    }
+}
+
+/// The error for a pass that ended before any run header: a cut file, or not a granflow
+/// recording.
+fn no_run_header(scanner: &Scanner, path: &Path) -> RecordError {
+    if scanner.truncated {
+        RecordError::Truncated {
+            path: path.to_path_buf(),
+            detail: format!(
+                "the file ({} bytes) ends before the run header is complete",
+                scanner.total
+            ),
+        }
+    } else {
+        RecordError::NotGranflow {
+            path: path.to_path_buf(),
+            detail: format!("no message on {TOPIC_HEADER}"),
+        }
+    }
+}
+
+/// The header's schema version is one this reader reads
+/// ([`proto::OLDEST_SCHEMA_VERSION`] to [`proto::SCHEMA_VERSION`]).
+fn check_schema_version(header: &proto::RunHeader) -> Result<(), RecordError> {
+    if !(proto::OLDEST_SCHEMA_VERSION..=proto::SCHEMA_VERSION).contains(&header.schema_version) {
+        return Err(RecordError::WrongSchema {
+            found: format!(
+                "{} schema version {}",
+                proto::PACKAGE,
+                header.schema_version
+            ),
+            expected: format!(
+                "{} schema version {} to {}",
+                proto::PACKAGE,
+                proto::OLDEST_SCHEMA_VERSION,
+                proto::SCHEMA_VERSION
+            ),
+        });
+    }
+    Ok(())
 }
 
 impl Recording {
@@ -1173,6 +1236,55 @@ pub struct Info {
 /// and summarises it.
 pub fn info(path: impl AsRef<Path>) -> Result<Info, RecordError> {
     let mut rec = open(path)?;
+    let (first, last) = first_and_last_frames(&mut rec)?;
+    let sc = &rec.scanner;
+    let stats = &sc.st.stats;
+    let h = &rec.header;
+    let steps = first
+        .as_ref()
+        .zip(last.as_ref())
+        .map(|(a, b)| (a.step, b.step));
+    let times = first
+        .as_ref()
+        .zip(last.as_ref())
+        .map(|(a, b)| (a.time, b.time));
+    Ok(Info {
+        path: sc.path.clone(),
+        file_bytes: sc.total,
+        complete: sc.complete,
+        indexed: sc.complete
+            && stats.chunk_indexes == stats.chunks
+            && (stats.chunks == 0 || stats.message_indexes > 0),
+        library: stats.library.clone(),
+        compression: stats.compressions.iter().cloned().collect(),
+        chunks: stats.chunks,
+        chunk_bytes_compressed: stats.chunk_compressed,
+        chunk_bytes_uncompressed: stats.chunk_uncompressed,
+        topics: topic_infos(&sc.st),
+        frames: stats.frames,
+        steps,
+        times,
+        duration: times.map_or(0.0, |(a, b)| b - a),
+        mobile_bodies: h.mobile_count,
+        first_frame_bodies: first.as_ref().map(|f| f.len()),
+        base_bodies: h.base_count(),
+        species: species_counts(h, first.as_ref()),
+        granflow_version: h.granflow_version.clone(),
+        schema_version: h.schema_version,
+        dt: h.dt,
+        sample_every: h.sample_every,
+        attachments: stats.attachments.clone(),
+        metadata: stats.metadata.clone(),
+        recovered: rec.recovered(),
+        warnings: rec.warnings.clone(),
+    })
+}
+
+/// Reads the rest of the file, every record checked, and decodes only its first and last
+/// frames (the first also as the last when there is one frame; none without frames).
+fn first_and_last_frames(
+    rec: &mut Recording,
+) -> Result<(Option<proto::Frame>, Option<proto::Frame>), RecordError> {
     let mut first: Option<proto::Frame> = None;
     let mut last_raw: Option<Vec<u8>> = None;
     while let Some(item) = rec.scanner.next_item() {
@@ -1194,20 +1306,27 @@ pub fn info(path: impl AsRef<Path>) -> Result<Info, RecordError> {
         Some(d) => Some(rec.decode(d, proto::FRAME_NAME)?),
         None => first.clone(),
     };
-    let sc = &rec.scanner;
-    let stats = &sc.st.stats;
-    let mut topics: Vec<TopicInfo> = sc
-        .st
+    Ok((first, last))
+}
+
+/// Every channel's topic, schema and message count, sorted by topic.
+fn topic_infos(st: &State) -> Vec<TopicInfo> {
+    let mut topics: Vec<TopicInfo> = st
         .channels
         .iter()
         .map(|(id, ch)| TopicInfo {
             topic: ch.topic.clone(),
             schema: ch.schema_name.clone(),
-            messages: stats.per_channel.get(id).copied().unwrap_or(0),
+            messages: st.stats.per_channel.get(id).copied().unwrap_or(0),
         })
         .collect();
     topics.sort_by(|a, b| a.topic.cmp(&b.topic));
-    let h = &rec.header;
+    topics
+}
+
+/// Bodies per species, sorted by id: the header's species, the mobile bodies of the `first`
+/// frame and the frozen base bodies counted in (an id the header lacks gets its own row).
+fn species_counts(h: &proto::RunHeader, first: Option<&proto::Frame>) -> Vec<SpeciesCount> {
     let mut species: Vec<SpeciesCount> = h
         .species
         .iter()
@@ -1241,50 +1360,13 @@ pub fn info(path: impl AsRef<Path>) -> Result<Info, RecordError> {
             species[i].mobile += 1;
         }
     };
-    if let Some(f) = &first {
+    if let Some(f) = first {
         f.species.iter().for_each(|&s| count(s, false));
     }
     if let Some(b) = &h.base {
         b.species.iter().for_each(|&s| count(s, true));
     }
-    let steps = first
-        .as_ref()
-        .zip(last.as_ref())
-        .map(|(a, b)| (a.step, b.step));
-    let times = first
-        .as_ref()
-        .zip(last.as_ref())
-        .map(|(a, b)| (a.time, b.time));
-    Ok(Info {
-        path: sc.path.clone(),
-        file_bytes: sc.total,
-        complete: sc.complete,
-        indexed: sc.complete
-            && stats.chunk_indexes == stats.chunks
-            && (stats.chunks == 0 || stats.message_indexes > 0),
-        library: stats.library.clone(),
-        compression: stats.compressions.iter().cloned().collect(),
-        chunks: stats.chunks,
-        chunk_bytes_compressed: stats.chunk_compressed,
-        chunk_bytes_uncompressed: stats.chunk_uncompressed,
-        topics,
-        frames: stats.frames,
-        steps,
-        times,
-        duration: times.map_or(0.0, |(a, b)| b - a),
-        mobile_bodies: h.mobile_count,
-        first_frame_bodies: first.as_ref().map(|f| f.len()),
-        base_bodies: h.base_count(),
-        species,
-        granflow_version: h.granflow_version.clone(),
-        schema_version: h.schema_version,
-        dt: h.dt,
-        sample_every: h.sample_every,
-        attachments: stats.attachments.clone(),
-        metadata: stats.metadata.clone(),
-        recovered: rec.recovered(),
-        warnings: rec.warnings.clone(),
-    })
+    species
 }
 
 fn mb(bytes: u64) -> String {
@@ -1293,6 +1375,17 @@ fn mb(bytes: u64) -> String {
 
 impl fmt::Display for Info {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        self.fmt_file(f)?;
+        self.fmt_run(f)?;
+        self.fmt_tables(f)?;
+        self.fmt_extras(f)
+    }
+}
+
+impl Info {
+    /// The file lines: size, completeness, writer and chunk compression (ratio =
+    /// compressed / uncompressed bytes).
+    fn fmt_file(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let yes = |b: bool| if b { "yes" } else { "NO" };
         writeln!(
             f,
@@ -1332,7 +1425,12 @@ impl fmt::Display for Info {
             self.chunks,
             mb(self.chunk_bytes_uncompressed),
             mb(self.chunk_bytes_compressed)
-        )?;
+        )
+    }
+
+    /// The run lines: duration [tau] with the first and last frame's time and step, and the
+    /// body counts.
+    fn fmt_run(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match (self.steps, self.times) {
             (Some((s0, s1)), Some((t0, t1))) => writeln!(
                 f,
@@ -1353,7 +1451,11 @@ impl fmt::Display for Info {
             self.first_frame_bodies
                 .map_or("-".to_string(), |n| n.to_string()),
             self.base_bodies
-        )?;
+        )
+    }
+
+    /// The species table (bodies per species) and the topic table (messages per topic).
+    fn fmt_tables(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(f, "species:")?;
         for s in &self.species {
             writeln!(
@@ -1370,6 +1472,11 @@ impl fmt::Display for Info {
                 t.topic, t.schema, t.messages
             )?;
         }
+        Ok(())
+    }
+
+    /// Metadata and attachment names (if any), what a truncated file recovered, and warnings.
+    fn fmt_extras(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         if !self.metadata.is_empty() || !self.attachments.is_empty() {
             writeln!(
                 f,

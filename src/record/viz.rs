@@ -132,89 +132,109 @@ fn sphere(centre: [f64; 3], diameter: f64, color: Color) -> SpherePrimitive {
     }
 }
 
+/// The drawn shape of every species, sorted by species id: frozen species grey
+/// ([`BASE_COLOR`]), the mobile ones coloured from [`PALETTE`] in id order. An id given twice is
+/// an error.
+fn species_shapes(species: &[proto::Species]) -> Result<Vec<Shape>, ConsumerError> {
+    let mut species: Vec<&proto::Species> = species.iter().collect();
+    species.sort_by_key(|s| s.id);
+    let mut shapes = Vec::with_capacity(species.len());
+    let mut rank = 0;
+    for s in species {
+        if shapes.iter().any(|sh: &Shape| sh.id == s.id) {
+            return Err(ConsumerError::Invalid(format!(
+                "species id {} appears twice in the header",
+                s.id
+            )));
+        }
+        let color = if s.frozen {
+            let [r, g, b, a] = BASE_COLOR;
+            Color { r, g, b, a }
+        } else {
+            let [r, g, b] = PALETTE[rank % PALETTE.len()];
+            rank += 1;
+            Color { r, g, b, a: 1.0 }
+        };
+        shapes.push(Shape {
+            id: s.id,
+            name: s.name.clone(),
+            components: drawn_components(s),
+            color,
+            frozen: s.frozen,
+        });
+    }
+    Ok(shapes)
+}
+
+/// The component spheres of species `s` as (offset in the body frame, diameter) [d]; a species
+/// without a shape is one sphere of its geometric diameter (1 if it has none).
+fn drawn_components(s: &proto::Species) -> Vec<([f64; 3], f64)> {
+    let mut components: Vec<([f64; 3], f64)> = s
+        .components
+        .iter()
+        .map(|c| ([c.offset[0], c.offset[1], c.offset[2]], c.diameter))
+        .collect();
+    if components.is_empty() {
+        // A species without a shape is drawn as one sphere of its geometric diameter.
+        let d = if s.geometric_diameter > 0.0 {
+            s.geometric_diameter
+        } else {
+            1.0
+        };
+        components.push(([0.0; 3], d));
+    }
+    components
+}
+
 impl SceneBuilder {
     /// Prepares the species shapes and the base spheres. Fails if the header's arrays are
     /// inconsistent or a base body has a species missing from the species table.
     pub fn new(header: &proto::RunHeader) -> Result<SceneBuilder, ConsumerError> {
         header.validate()?;
         let bx = header.r#box.unwrap_or_default();
-        let mut species: Vec<&proto::Species> = header.species.iter().collect();
-        species.sort_by_key(|s| s.id);
-        let mut shapes = Vec::with_capacity(species.len());
-        let mut rank = 0;
-        for s in species {
-            if shapes.iter().any(|sh: &Shape| sh.id == s.id) {
-                return Err(ConsumerError::Invalid(format!(
-                    "species id {} appears twice in the header",
-                    s.id
-                )));
-            }
-            let color = if s.frozen {
-                let [r, g, b, a] = BASE_COLOR;
-                Color { r, g, b, a }
-            } else {
-                let [r, g, b] = PALETTE[rank % PALETTE.len()];
-                rank += 1;
-                Color { r, g, b, a: 1.0 }
-            };
-            let mut components: Vec<([f64; 3], f64)> = s
-                .components
-                .iter()
-                .map(|c| ([c.offset[0], c.offset[1], c.offset[2]], c.diameter))
-                .collect();
-            if components.is_empty() {
-                // A species without a shape is drawn as one sphere of its geometric diameter.
-                let d = if s.geometric_diameter > 0.0 {
-                    s.geometric_diameter
-                } else {
-                    1.0
-                };
-                components.push(([0.0; 3], d));
-            }
-            shapes.push(Shape {
-                id: s.id,
-                name: s.name.clone(),
-                components,
-                color,
-                frozen: s.frozen,
-            });
-        }
         let mut builder = SceneBuilder {
             lx: bx.lx,
             lz: bx.lz,
             periodic_x: bx.periodic_x,
             periodic_z: bx.periodic_z,
-            shapes,
+            shapes: species_shapes(&header.species)?,
             base: Vec::new(),
         };
         if let Some(base) = &header.base {
-            let [r, g, b, a] = BASE_COLOR;
-            let grey = Color { r, g, b, a };
-            for k in 0..base.id.len() {
-                let sp = base.species[k];
-                let shape = builder.shape(sp).ok_or_else(|| {
-                    ConsumerError::Invalid(format!(
-                        "base body {} has species {sp}, which is not in the species table",
-                        base.id[k]
-                    ))
-                })?;
-                let x = [
-                    base.position[3 * k],
-                    base.position[3 * k + 1],
-                    base.position[3 * k + 2],
-                ];
-                let q = [
-                    base.orientation[4 * k],
-                    base.orientation[4 * k + 1],
-                    base.orientation[4 * k + 2],
-                    base.orientation[4 * k + 3],
-                ];
-                let mut spheres = Vec::new();
-                builder.place(shape, x, q, grey, &mut spheres);
-                builder.base.extend(spheres);
-            }
+            builder.place_base(base)?;
         }
         Ok(builder)
+    }
+
+    /// Places every body of the frozen base (grey, [`BASE_COLOR`]) once: its component spheres
+    /// at `x + R(q) offset`, wrapped into the box.
+    fn place_base(&mut self, base: &proto::FrozenBase) -> Result<(), ConsumerError> {
+        let [r, g, b, a] = BASE_COLOR;
+        let grey = Color { r, g, b, a };
+        for k in 0..base.id.len() {
+            let sp = base.species[k];
+            let shape = self.shape(sp).ok_or_else(|| {
+                ConsumerError::Invalid(format!(
+                    "base body {} has species {sp}, which is not in the species table",
+                    base.id[k]
+                ))
+            })?;
+            let x = [
+                base.position[3 * k],
+                base.position[3 * k + 1],
+                base.position[3 * k + 2],
+            ];
+            let q = [
+                base.orientation[4 * k],
+                base.orientation[4 * k + 1],
+                base.orientation[4 * k + 2],
+                base.orientation[4 * k + 3],
+            ];
+            let mut spheres = Vec::new();
+            self.place(shape, x, q, grey, &mut spheres);
+            self.base.extend(spheres);
+        }
+        Ok(())
     }
 
     fn shape(&self, species: u32) -> Option<&Shape> {

@@ -177,6 +177,95 @@ fn run_config(header: &proto::RunHeader, opts: &RecorderOptions) -> BTreeMap<Str
     m
 }
 
+/// Creates (or truncates) the output file and an MCAP writer on it: zstd chunks of
+/// [`CHUNK_SIZE`] bytes at `opts.zstd_level`, one compression thread, library "granflow <version>".
+fn mcap_writer(
+    opts: &RecorderOptions,
+    header: &proto::RunHeader,
+) -> Result<Writer<BufWriter<File>>, ConsumerError> {
+    let file = File::create(&opts.path)?;
+    let library = format!("granflow {}", header.granflow_version);
+    Ok(WriteOptions::new()
+        .compression(Some(Compression::Zstd))
+        .compression_level(opts.zstd_level)
+        .compression_threads(1)
+        .chunk_size(Some(CHUNK_SIZE))
+        .library(library)
+        .create(BufWriter::with_capacity(1 << 20, file))?)
+}
+
+/// Writes the `run_config` metadata and the `config.toml` attachment. Metadata and attachments
+/// close the current chunk: they are written before any schema, channel or message, so the
+/// first chunk holds the channels and the header.
+fn write_run_description(
+    writer: &mut Writer<BufWriter<File>>,
+    opts: &RecorderOptions,
+    header: &proto::RunHeader,
+) -> Result<(), ConsumerError> {
+    writer.write_metadata(&Metadata {
+        name: METADATA_NAME.to_string(),
+        metadata: run_config(header, opts),
+    })?;
+    writer.attach(&Attachment {
+        log_time: 0,
+        create_time: 0,
+        name: CONFIG_ATTACHMENT.to_string(),
+        media_type: CONFIG_MEDIA_TYPE.to_string(),
+        data: std::borrow::Cow::Borrowed(header.config_toml.as_bytes()),
+    })?;
+    Ok(())
+}
+
+/// The channel ids of a recording.
+struct Channels {
+    /// The run header ([`TOPIC_HEADER`]).
+    header: u16,
+    /// The frames ([`TOPIC_FRAME`]).
+    frame: u16,
+    /// The contact records ([`TOPIC_CONTACTS`]), if recorded.
+    contacts: Option<u16>,
+    /// The Foxglove scenes ([`TOPIC_VIZ`]), if drawn.
+    viz: Option<u16>,
+}
+
+impl Channels {
+    /// Adds the schemas and channels, in this order: header, frame, then contacts (if
+    /// `contacts`) and the scene (if `viz`).
+    fn add(
+        writer: &mut Writer<BufWriter<File>>,
+        contacts: bool,
+        viz: bool,
+    ) -> Result<Channels, ConsumerError> {
+        let fds = proto::FILE_DESCRIPTOR_SET;
+        let none = BTreeMap::new();
+        let header_schema = writer.add_schema(proto::RUN_HEADER_NAME, ENCODING, fds)?;
+        let header = writer.add_channel(header_schema, TOPIC_HEADER, ENCODING, &none)?;
+        let frame_schema = writer.add_schema(proto::FRAME_NAME, ENCODING, fds)?;
+        let frame = writer.add_channel(frame_schema, TOPIC_FRAME, ENCODING, &none)?;
+        let contacts = if contacts {
+            let s = writer.add_schema(proto::CONTACT_RECORD_NAME, ENCODING, fds)?;
+            Some(writer.add_channel(s, TOPIC_CONTACTS, ENCODING, &none)?)
+        } else {
+            None
+        };
+        let viz = if viz {
+            let schema = <foxglove::messages::SceneUpdate as foxglove::Encode>::get_schema()
+                .ok_or_else(|| ConsumerError::Other("foxglove SceneUpdate has no schema".into()))?;
+            debug_assert_eq!(schema.name, SCENE_UPDATE_NAME);
+            let s = writer.add_schema(&schema.name, &schema.encoding, &schema.data)?;
+            Some(writer.add_channel(s, TOPIC_VIZ, ENCODING, &none)?)
+        } else {
+            None
+        };
+        Ok(Channels {
+            header,
+            frame,
+            contacts,
+            viz,
+        })
+    }
+}
+
 impl Open {
     fn create(opts: &RecorderOptions, header: &proto::RunHeader) -> Result<Open, ConsumerError> {
         header.validate()?;
@@ -192,57 +281,14 @@ impl Open {
         } else {
             None
         };
-        let file = File::create(&opts.path)?;
-        let library = format!("granflow {}", header.granflow_version);
-        let mut writer = WriteOptions::new()
-            .compression(Some(Compression::Zstd))
-            .compression_level(opts.zstd_level)
-            .compression_threads(1)
-            .chunk_size(Some(CHUNK_SIZE))
-            .library(library)
-            .create(BufWriter::with_capacity(1 << 20, file))?;
-
-        // Metadata and attachments close the current chunk: write them before any schema,
-        // channel or message, so the first chunk holds the channels and the header.
-        writer.write_metadata(&Metadata {
-            name: METADATA_NAME.to_string(),
-            metadata: run_config(header, opts),
-        })?;
-        writer.attach(&Attachment {
-            log_time: 0,
-            create_time: 0,
-            name: CONFIG_ATTACHMENT.to_string(),
-            media_type: CONFIG_MEDIA_TYPE.to_string(),
-            data: std::borrow::Cow::Borrowed(header.config_toml.as_bytes()),
-        })?;
-
-        let fds = proto::FILE_DESCRIPTOR_SET;
-        let none = BTreeMap::new();
-        let header_schema = writer.add_schema(proto::RUN_HEADER_NAME, ENCODING, fds)?;
-        let header_channel = writer.add_channel(header_schema, TOPIC_HEADER, ENCODING, &none)?;
-        let frame_schema = writer.add_schema(proto::FRAME_NAME, ENCODING, fds)?;
-        let frame_channel = writer.add_channel(frame_schema, TOPIC_FRAME, ENCODING, &none)?;
-        let contacts_channel = if opts.contacts {
-            let s = writer.add_schema(proto::CONTACT_RECORD_NAME, ENCODING, fds)?;
-            Some(writer.add_channel(s, TOPIC_CONTACTS, ENCODING, &none)?)
-        } else {
-            None
-        };
-        let viz_channel = if scene.is_some() {
-            let schema = <foxglove::messages::SceneUpdate as foxglove::Encode>::get_schema()
-                .ok_or_else(|| ConsumerError::Other("foxglove SceneUpdate has no schema".into()))?;
-            debug_assert_eq!(schema.name, SCENE_UPDATE_NAME);
-            let s = writer.add_schema(&schema.name, &schema.encoding, &schema.data)?;
-            Some(writer.add_channel(s, TOPIC_VIZ, ENCODING, &none)?)
-        } else {
-            None
-        };
-
+        let mut writer = mcap_writer(opts, header)?;
+        write_run_description(&mut writer, opts, header)?;
+        let channels = Channels::add(&mut writer, opts.contacts, scene.is_some())?;
         let mut buf = Vec::new();
         prost::Message::encode(header, &mut buf)?;
         writer.write_to_known_channel(
             &MessageHeader {
-                channel_id: header_channel,
+                channel_id: channels.header,
                 sequence: 0,
                 log_time: 0,
                 publish_time: 0,
@@ -253,9 +299,9 @@ impl Open {
         Ok(Open {
             writer,
             dt: header.dt,
-            frame_channel,
-            contacts_channel,
-            viz_channel,
+            frame_channel: channels.frame,
+            contacts_channel: channels.contacts,
+            viz_channel: channels.viz,
             scene,
             frame_seq: 0,
             contacts_seq: 0,

@@ -89,75 +89,11 @@ pub fn encode(cfg: &Config, state: &SolverState) -> Vec<u8> {
     out
 }
 
-/// Decode `state.bin`'s bytes (`path` names the file in messages).
+/// Decode `state.bin`'s bytes (`path` names the file in messages): the seal (magic, length,
+/// checksum) first, then the versions, then the payload.
 pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), CheckpointError> {
-    let u32_at = |k: usize| u32::from_le_bytes(bytes[k..k + 4].try_into().unwrap());
-    if bytes.len() < HEADER + 4 || &bytes[..8] != MAGIC {
-        return Err(format_err(
-            path,
-            "not a granflow checkpoint (no GRANFLOW magic)",
-        ));
-    }
-    // the checksum first: a flipped bit in the version fields is damage, not another version
-    let version = u32_at(8);
-    let other_version = || {
-        if version == FORMAT_VERSION {
-            String::new()
-        } else {
-            format!(
-                " (or a checkpoint of format version {version}: this granflow reads version \
-                 {FORMAT_VERSION})"
-            )
-        }
-    };
-    let n = u64::from_le_bytes(bytes[16..24].try_into().unwrap());
-    let end = usize::try_from(n)
-        .ok()
-        .and_then(|n| n.checked_add(HEADER))
-        .filter(|&e| e.checked_add(4) == Some(bytes.len()));
-    let Some(end) = end else {
-        return Err(format_err(
-            path,
-            format!(
-                "damaged: the header says {n} payload bytes, the file has {} (truncated or \
-                 overwritten){}",
-                bytes.len().saturating_sub(HEADER + 4),
-                other_version()
-            ),
-        ));
-    };
-    let stored = u32_at(end);
-    if crc32fast::hash(&bytes[..end]) != stored {
-        return Err(format_err(
-            path,
-            format!(
-                "damaged: the CRC-32 checksum does not match (a changed byte or bit); the state \
-                 cannot be trusted{}",
-                other_version()
-            ),
-        ));
-    }
-    if version != FORMAT_VERSION {
-        return Err(format_err(
-            path,
-            format!(
-                "checkpoint format version {version}; this granflow reads version \
-                 {FORMAT_VERSION} (resume it with the granflow that wrote it)"
-            ),
-        ));
-    }
-    let engine = u32_at(12);
-    if engine != crate::setup::chute::ENGINE_BITS_VERSION {
-        return Err(format_err(
-            path,
-            format!(
-                "written by engine bits version {engine}, this granflow is version {}: it would \
-                 not continue the trajectory bit for bit (resume it with the granflow that \
-                 wrote it)",
-                crate::setup::chute::ENGINE_BITS_VERSION
-            ),
-        ));
-    }
+    let end = sealed_payload_end(path, bytes)?;
+    check_versions(path, bytes)?;
     let (p, rest): (Payload, _) = postcard::take_from_bytes(&bytes[HEADER..end])
         .map_err(|e| format_err(path, format!("undecodable state: {e}")))?;
     if !rest.is_empty() {
@@ -171,6 +107,93 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), Checkp
         .map_err(|e| format_err(path, format!("inconsistent state: {e}")))?;
     let cfg = Config::from_toml(&p.config_toml)?;
     Ok((cfg, p.state))
+}
+
+/// The u32 (LE) at byte `k` of `bytes`.
+fn u32_at(bytes: &[u8], k: usize) -> u32 {
+    u32::from_le_bytes(bytes[k..k + 4].try_into().unwrap())
+}
+
+/// The end of the payload (`HEADER + n`) once the magic, the payload length n and the CRC-32 of
+/// everything before the checksum all hold; else the damage. The checksum comes before the
+/// versions: a flipped bit in the version fields is damage, not another version.
+fn sealed_payload_end(path: &Path, bytes: &[u8]) -> Result<usize, CheckpointError> {
+    if bytes.len() < HEADER + 4 || &bytes[..8] != MAGIC {
+        return Err(format_err(
+            path,
+            "not a granflow checkpoint (no GRANFLOW magic)",
+        ));
+    }
+    let version = u32_at(bytes, 8);
+    let n = u64::from_le_bytes(bytes[16..24].try_into().unwrap());
+    let end = usize::try_from(n)
+        .ok()
+        .and_then(|n| n.checked_add(HEADER))
+        .filter(|&e| e.checked_add(4) == Some(bytes.len()));
+    let Some(end) = end else {
+        return Err(format_err(
+            path,
+            format!(
+                "damaged: the header says {n} payload bytes, the file has {} (truncated or \
+                 overwritten){}",
+                bytes.len().saturating_sub(HEADER + 4),
+                other_version_note(version)
+            ),
+        ));
+    };
+    let stored = u32_at(bytes, end);
+    if crc32fast::hash(&bytes[..end]) != stored {
+        return Err(format_err(
+            path,
+            format!(
+                "damaged: the CRC-32 checksum does not match (a changed byte or bit); the state \
+                 cannot be trusted{}",
+                other_version_note(version)
+            ),
+        ));
+    }
+    Ok(end)
+}
+
+/// For a damage message: that the file may instead be of another format `version` (nothing when
+/// the header names this one).
+fn other_version_note(version: u32) -> String {
+    if version == FORMAT_VERSION {
+        String::new()
+    } else {
+        format!(
+            " (or a checkpoint of format version {version}: this granflow reads version \
+             {FORMAT_VERSION})"
+        )
+    }
+}
+
+/// The header's format version is [`FORMAT_VERSION`] and its engine bits version this
+/// engine's (else the trajectory would not continue bit for bit).
+fn check_versions(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let version = u32_at(bytes, 8);
+    if version != FORMAT_VERSION {
+        return Err(format_err(
+            path,
+            format!(
+                "checkpoint format version {version}; this granflow reads version \
+                 {FORMAT_VERSION} (resume it with the granflow that wrote it)"
+            ),
+        ));
+    }
+    let engine = u32_at(bytes, 12);
+    if engine != crate::setup::chute::ENGINE_BITS_VERSION {
+        return Err(format_err(
+            path,
+            format!(
+                "written by engine bits version {engine}, this granflow is version {}: it would \
+                 not continue the trajectory bit for bit (resume it with the granflow that \
+                 wrote it)",
+                crate::setup::chute::ENGINE_BITS_VERSION
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Write `state` and `cfg` into `dir` (created if needed).
