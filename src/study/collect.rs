@@ -110,6 +110,15 @@ enum Input {
     Run(PathBuf, ProfileSummary),
 }
 
+impl Input {
+    /// The input directory.
+    fn dir(&self) -> &Path {
+        match self {
+            Input::Study(d, _) | Input::Run(d, _) => d,
+        }
+    }
+}
+
 fn read_json<T: serde::de::DeserializeOwned>(p: &Path) -> Result<T, String> {
     let text = std::fs::read_to_string(p).map_err(|e| format!("{}: {e}", p.display()))?;
     serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))
@@ -549,49 +558,49 @@ fn write_figures(rows: &[CollectRow], out: &Path) -> Result<Vec<String>, Collect
     Ok(files)
 }
 
-/// Collects `dirs` into `out` (see the [module documentation](self)). `out` must be absent or
-/// empty; it is created.
-pub fn collect(dirs: &[PathBuf], out: &Path) -> Result<CollectReport, CollectError> {
-    if crate::runner::run::dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
-        return Err(CollectError::OutExists(out.display().to_string()));
+/// The error for zero usable inputs, naming the directories searched.
+fn no_inputs(dirs: &[PathBuf]) -> CollectError {
+    CollectError::NoInputs {
+        dirs: dirs
+            .iter()
+            .map(|d| d.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
     }
-    let mut warnings = Vec::new();
-    let inputs = find_inputs(dirs, &mut warnings);
-    if inputs.is_empty() {
-        return Err(CollectError::NoInputs {
-            dirs: dirs
-                .iter()
-                .map(|d| d.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", "),
-        });
-    }
-    // Labels: directory names, the full path where two inputs share a name.
-    fn name_of(i: &Input) -> &Path {
-        match i {
-            Input::Study(d, _) | Input::Run(d, _) => d,
-        }
-    }
+}
+
+/// The inputs' labels: their directory names, the full path where two inputs share a name.
+fn input_labels(inputs: &[Input]) -> Vec<String> {
     let short: Vec<String> = inputs
         .iter()
         .map(|i| {
-            let d = name_of(i);
+            let d = i.dir();
             d.file_name()
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_else(|| d.display().to_string())
         })
         .collect();
-    let labels: Vec<String> = inputs
+    inputs
         .iter()
         .enumerate()
         .map(|(k, i)| {
             if short.iter().filter(|s| **s == short[k]).count() > 1 {
-                name_of(i).display().to_string()
+                i.dir().display().to_string()
             } else {
                 short[k].clone()
             }
         })
-        .collect();
+        .collect()
+}
+
+/// One table row per input, and the rheology points (as [`ProfileSummary`]s, relabelled) of
+/// the inputs whose flow did not arrest: a study whose steady run arrested has no point; an
+/// arrested plain run is kept out with a warning.
+fn rows_and_profiles(
+    inputs: &[Input],
+    labels: Vec<String>,
+    warnings: &mut Vec<String>,
+) -> (Vec<CollectRow>, Vec<ProfileSummary>) {
     let mut rows = Vec::new();
     let mut profiles = Vec::new();
     for (i, label) in inputs.iter().zip(labels) {
@@ -605,7 +614,7 @@ pub fn collect(dirs: &[PathBuf], out: &Path) -> Result<CollectReport, CollectErr
                 rows.push(row);
             }
             Input::Run(d, p) => {
-                let row = run_row(d, label.clone(), p, &mut warnings);
+                let row = run_row(d, label.clone(), p, warnings);
                 if row.arrested.is_none() {
                     let mut p = p.clone();
                     p.label = label;
@@ -621,6 +630,22 @@ pub fn collect(dirs: &[PathBuf], out: &Path) -> Result<CollectReport, CollectErr
             }
         }
     }
+    (rows, profiles)
+}
+
+/// Collects `dirs` into `out` (see the [module documentation](self)). `out` must be absent or
+/// empty; it is created.
+pub fn collect(dirs: &[PathBuf], out: &Path) -> Result<CollectReport, CollectError> {
+    if crate::runner::run::dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
+        return Err(CollectError::OutExists(out.display().to_string()));
+    }
+    let mut warnings = Vec::new();
+    let inputs = find_inputs(dirs, &mut warnings);
+    if inputs.is_empty() {
+        return Err(no_inputs(dirs));
+    }
+    let labels = input_labels(&inputs);
+    let (rows, profiles) = rows_and_profiles(&inputs, labels, &mut warnings);
     std::fs::create_dir_all(out).map_err(|e| out_err(out, e))?;
     let csv = out.join("collect.csv");
     std::fs::write(&csv, csv_text(&rows)).map_err(|e| out_err(&csv, e))?;

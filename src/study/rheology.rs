@@ -210,117 +210,132 @@ fn same_species(a: &CompositionEntry, b: &SpeciesRheology) -> bool {
         }
 }
 
-/// Builds the cross-run report (see the [module documentation](self)). Runs without a finite
-/// positive I, μ and φ are listed but not fitted.
-pub fn collect_rheology(summaries: &[ProfileSummary]) -> RheologyReport {
-    let mut points: Vec<RheologyPoint> = Vec::new();
-    let mut groups: Vec<SpeciesRheology> = Vec::new();
-    let mut group_pts: Vec<Vec<usize>> = Vec::new();
-    for (k, s) in summaries.iter().enumerate() {
-        let total: f64 = s
-            .species
-            .iter()
-            .map(|x| x.phi_dense.mean)
-            .filter(|v| v.is_finite() && *v > 0.0)
-            .sum();
-        let composition: Vec<CompositionEntry> = s
-            .species
-            .iter()
-            .map(|x| {
-                let phi = if x.phi_dense.mean.is_finite() {
-                    x.phi_dense.mean.max(0.0)
-                } else {
-                    0.0
-                };
-                CompositionEntry {
-                    name: x.species.name.clone(),
-                    d_component: x.species.d_component,
-                    aspect_ratio: x.species.aspect_ratio,
-                    phi,
-                    fraction: if total > 0.0 { phi / total } else { f64::NAN },
-                    paper_row: paper_row_for(x.species.d_component, x.species.aspect_ratio)
-                        .map(|r| r.0),
-                }
-            })
-            .collect();
-        let label = if s.label.is_empty() {
-            format!("run {k}")
-        } else {
-            s.label.clone()
+/// The pure-species groups of a report, in order of first appearance, with the indices of
+/// their runs' points.
+#[derive(Default)]
+struct PureGroups {
+    /// One entry per species (fits still empty while the runs are gathered).
+    species: Vec<SpeciesRheology>,
+    /// Point indices of each species' runs.
+    runs: Vec<Vec<usize>>,
+}
+
+impl PureGroups {
+    /// Adds run `k` (labelled `label`) to the group of species `c`, opening the group (with its
+    /// matching paper row) if it is new; returns the group index.
+    fn join(&mut self, c: &CompositionEntry, label: &str, k: usize) -> usize {
+        let g = match self.species.iter().position(|g| same_species(c, g)) {
+            Some(g) => g,
+            None => {
+                let paper = paper_row_for(c.d_component, c.aspect_ratio);
+                self.species.push(SpeciesRheology {
+                    name: c.name.clone(),
+                    d_component: c.d_component,
+                    aspect_ratio: c.aspect_ratio,
+                    runs: Vec::new(),
+                    fit: fit_pair(&[], &[], &[]),
+                    paper_row: paper.as_ref().map(|r| r.0.clone()),
+                    paper_mu: paper.as_ref().map(|r| r.1),
+                    paper_phi: paper.as_ref().map(|r| r.2),
+                    mu_minus_paper: None,
+                    phi_minus_paper: None,
+                });
+                self.runs.push(Vec::new());
+                self.species.len() - 1
+            }
         };
-        let usable = s.inertial_number.mean.is_finite()
-            && s.inertial_number.mean > 0.0
-            && s.mu.mean.is_finite()
-            && s.phi.mean.is_finite();
-        let pure = composition.iter().position(|c| c.fraction >= 0.99);
-        let mut pure_group = None;
-        if let (Some(p), true) = (pure, usable) {
-            let c = &composition[p];
-            let g = match groups.iter().position(|g| same_species(c, g)) {
-                Some(g) => g,
-                None => {
-                    let paper = paper_row_for(c.d_component, c.aspect_ratio);
-                    groups.push(SpeciesRheology {
-                        name: c.name.clone(),
-                        d_component: c.d_component,
-                        aspect_ratio: c.aspect_ratio,
-                        runs: Vec::new(),
-                        fit: fit_pair(&[], &[], &[]),
-                        paper_row: paper.as_ref().map(|r| r.0.clone()),
-                        paper_mu: paper.as_ref().map(|r| r.1),
-                        paper_phi: paper.as_ref().map(|r| r.2),
-                        mu_minus_paper: None,
-                        phi_minus_paper: None,
-                    });
-                    group_pts.push(Vec::new());
-                    groups.len() - 1
-                }
-            };
-            groups[g].runs.push(label.clone());
-            group_pts[g].push(k);
-            pure_group = Some(g);
-        }
-        points.push(RheologyPoint {
-            label,
-            angle_deg: s.angle_deg,
-            inertial_number: s.inertial_number.mean,
-            inertial_number_err: s.inertial_number.err,
-            mu: s.mu.mean,
-            mu_err: s.mu.err,
-            phi: s.phi.mean,
-            phi_err: s.phi.err,
-            composition,
-            pure_group,
-            mu_fit_all: None,
-            phi_fit_all: None,
-            mu_mixture_paper: None,
-            phi_mixture_paper: None,
-            mu_mixture_fitted: None,
-            phi_mixture_fitted: None,
-        });
+        self.species[g].runs.push(label.to_string());
+        self.runs[g].push(k);
+        g
     }
-    let usable: Vec<usize> = (0..points.len())
-        .filter(|&k| {
-            let p = &points[k];
-            p.inertial_number.is_finite()
-                && p.inertial_number > 0.0
-                && p.mu.is_finite()
-                && p.phi.is_finite()
+}
+
+/// The dense-region composition of a run: per species φ_X (negative or non-finite taken as 0),
+/// its fraction φ_X / Σφ_X (over the finite positive φ_X; NaN if there are none) and its paper row.
+fn dense_composition(s: &ProfileSummary) -> Vec<CompositionEntry> {
+    let total: f64 = s
+        .species
+        .iter()
+        .map(|x| x.phi_dense.mean)
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .sum();
+    s.species
+        .iter()
+        .map(|x| {
+            let phi = if x.phi_dense.mean.is_finite() {
+                x.phi_dense.mean.max(0.0)
+            } else {
+                0.0
+            };
+            CompositionEntry {
+                name: x.species.name.clone(),
+                d_component: x.species.d_component,
+                aspect_ratio: x.species.aspect_ratio,
+                phi,
+                fraction: if total > 0.0 { phi / total } else { f64::NAN },
+                paper_row: paper_row_for(x.species.d_component, x.species.aspect_ratio)
+                    .map(|r| r.0),
+            }
         })
-        .collect();
-    let cols = |idx: &[usize]| {
-        (
-            idx.iter()
-                .map(|&k| points[k].inertial_number)
-                .collect::<Vec<f64>>(),
-            idx.iter().map(|&k| points[k].mu).collect::<Vec<f64>>(),
-            idx.iter().map(|&k| points[k].phi).collect::<Vec<f64>>(),
-        )
+        .collect()
+}
+
+/// A finite positive inertial number I and finite μ and φ: the point can be fitted.
+fn fittable(i: f64, mu: f64, phi: f64) -> bool {
+    i.is_finite() && i > 0.0 && mu.is_finite() && phi.is_finite()
+}
+
+/// The point `(I, μ, φ)` of run `k` (model values still empty); a fittable run with one
+/// species holding ≥ 99 % of the dense-region volume joins that species' group in `groups`.
+fn run_point(k: usize, s: &ProfileSummary, groups: &mut PureGroups) -> RheologyPoint {
+    let composition = dense_composition(s);
+    let label = if s.label.is_empty() {
+        format!("run {k}")
+    } else {
+        s.label.clone()
     };
-    let (i, m, p) = cols(&usable);
-    let all_runs = fit_pair(&i, &m, &p);
-    for (g, idx) in groups.iter_mut().zip(&group_pts) {
-        let (i, m, p) = cols(idx);
+    let usable = fittable(s.inertial_number.mean, s.mu.mean, s.phi.mean);
+    let pure = composition.iter().position(|c| c.fraction >= 0.99);
+    let mut pure_group = None;
+    if let (Some(p), true) = (pure, usable) {
+        pure_group = Some(groups.join(&composition[p], &label, k));
+    }
+    RheologyPoint {
+        label,
+        angle_deg: s.angle_deg,
+        inertial_number: s.inertial_number.mean,
+        inertial_number_err: s.inertial_number.err,
+        mu: s.mu.mean,
+        mu_err: s.mu.err,
+        phi: s.phi.mean,
+        phi_err: s.phi.err,
+        composition,
+        pure_group,
+        mu_fit_all: None,
+        phi_fit_all: None,
+        mu_mixture_paper: None,
+        phi_mixture_paper: None,
+        mu_mixture_fitted: None,
+        phi_mixture_fitted: None,
+    }
+}
+
+/// The columns I, μ, φ of the points `idx`.
+fn point_columns(points: &[RheologyPoint], idx: &[usize]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    (
+        idx.iter()
+            .map(|&k| points[k].inertial_number)
+            .collect::<Vec<f64>>(),
+        idx.iter().map(|&k| points[k].mu).collect::<Vec<f64>>(),
+        idx.iter().map(|&k| points[k].phi).collect::<Vec<f64>>(),
+    )
+}
+
+/// Fits μ(I) and φ(I) of each pure species over its runs, and the differences fitted − paper
+/// of the parameters (μ_s, μ_m, I₀) and (φ_max, b, n) where the paper has the species.
+fn fit_pure_species(groups: &mut PureGroups, points: &[RheologyPoint]) {
+    for (g, idx) in groups.species.iter_mut().zip(&groups.runs) {
+        let (i, m, p) = point_columns(points, idx);
         g.fit = fit_pair(&i, &m, &p);
         if let (Some(f), Some(pm)) = (&g.fit.mu, &g.paper_mu) {
             g.mu_minus_paper = Some(MuIParams {
@@ -337,44 +352,54 @@ pub fn collect_rheology(summaries: &[ProfileSummary]) -> RheologyReport {
             });
         }
     }
-    for pt in points.iter_mut() {
-        let x = pt.inertial_number;
-        if let Some(f) = &all_runs.mu {
-            pt.mu_fit_all = fin(fit::mu_of_i(&f.params, x));
-        }
-        if let Some(f) = &all_runs.phi {
-            pt.phi_fit_all = fin(fit::phi_of_i(&f.params, x));
-        }
-        let present: Vec<&CompositionEntry> =
-            pt.composition.iter().filter(|c| c.phi > 0.0).collect();
-        if present.is_empty() || !x.is_finite() {
-            continue;
-        }
-        let paper: Option<Vec<(f64, MuIParams, PhiIParams)>> = present
-            .iter()
-            .map(|c| paper_row_for(c.d_component, c.aspect_ratio).map(|r| (c.phi, r.1, r.2)))
-            .collect();
-        if let Some(rows) = paper {
-            let mu = fit::mixture_rule(&rows.iter().map(|r| (r.0, r.1)).collect::<Vec<_>>());
-            let ph = fit::mixture_rule_phi(&rows.iter().map(|r| (r.0, r.2)).collect::<Vec<_>>());
-            pt.mu_mixture_paper = fin(fit::mu_of_i(&mu, x));
-            pt.phi_mixture_paper = fin(fit::phi_of_i(&ph, x));
-        }
-        let fitted: Option<Vec<(f64, MuIParams, PhiIParams)>> = present
-            .iter()
-            .map(|c| {
-                let g = groups.iter().find(|g| same_species(c, g))?;
-                Some((c.phi, g.fit.mu.as_ref()?.params, g.fit.phi.as_ref()?.params))
-            })
-            .collect();
-        if let Some(rows) = fitted {
-            let mu = fit::mixture_rule(&rows.iter().map(|r| (r.0, r.1)).collect::<Vec<_>>());
-            let ph = fit::mixture_rule_phi(&rows.iter().map(|r| (r.0, r.2)).collect::<Vec<_>>());
-            pt.mu_mixture_fitted = fin(fit::mu_of_i(&mu, x));
-            pt.phi_mixture_fitted = fin(fit::phi_of_i(&ph, x));
-        }
+}
+
+/// The mixture rule at inertial number `x`: μ(I) and φ(I) with the parameters volume-averaged
+/// over `rows` = (φ_X, μ(I) parameters, φ(I) parameters) of the species present (None where
+/// not finite).
+fn mixture_at(rows: &[(f64, MuIParams, PhiIParams)], x: f64) -> (Option<f64>, Option<f64>) {
+    let mu = fit::mixture_rule(&rows.iter().map(|r| (r.0, r.1)).collect::<Vec<_>>());
+    let ph = fit::mixture_rule_phi(&rows.iter().map(|r| (r.0, r.2)).collect::<Vec<_>>());
+    (fin(fit::mu_of_i(&mu, x)), fin(fit::phi_of_i(&ph, x)))
+}
+
+/// Fills the model values of a point at its I: the all-runs fits, and the mixture rule with
+/// the paper's pure-species parameters and with this report's pure-species fits (each where
+/// every species present has them).
+fn evaluate_models(pt: &mut RheologyPoint, all_runs: &FitPair, species: &[SpeciesRheology]) {
+    let x = pt.inertial_number;
+    if let Some(f) = &all_runs.mu {
+        pt.mu_fit_all = fin(fit::mu_of_i(&f.params, x));
     }
-    let paper_table = crate::study::tables::paper_rheology_table()
+    if let Some(f) = &all_runs.phi {
+        pt.phi_fit_all = fin(fit::phi_of_i(&f.params, x));
+    }
+    let present: Vec<&CompositionEntry> = pt.composition.iter().filter(|c| c.phi > 0.0).collect();
+    if present.is_empty() || !x.is_finite() {
+        return;
+    }
+    let paper: Option<Vec<(f64, MuIParams, PhiIParams)>> = present
+        .iter()
+        .map(|c| paper_row_for(c.d_component, c.aspect_ratio).map(|r| (c.phi, r.1, r.2)))
+        .collect();
+    if let Some(rows) = paper {
+        (pt.mu_mixture_paper, pt.phi_mixture_paper) = mixture_at(&rows, x);
+    }
+    let fitted: Option<Vec<(f64, MuIParams, PhiIParams)>> = present
+        .iter()
+        .map(|c| {
+            let g = species.iter().find(|g| same_species(c, g))?;
+            Some((c.phi, g.fit.mu.as_ref()?.params, g.fit.phi.as_ref()?.params))
+        })
+        .collect();
+    if let Some(rows) = fitted {
+        (pt.mu_mixture_fitted, pt.phi_mixture_fitted) = mixture_at(&rows, x);
+    }
+}
+
+/// The paper's table as JSON rows.
+fn paper_table_rows() -> Vec<PaperRow> {
+    crate::study::tables::paper_rheology_table()
         .into_iter()
         .map(|r| PaperRow {
             label: r.0.to_string(),
@@ -383,23 +408,50 @@ pub fn collect_rheology(summaries: &[ProfileSummary]) -> RheologyReport {
             mu: r.3,
             phi: r.4,
         })
-        .collect();
+        .collect()
+}
+
+/// The report's notes; `skipped` runs could not be fitted.
+fn report_notes(skipped: usize) -> Vec<String> {
     let mut notes = vec![
         "points: depth-averaged I, mu, phi over each run's dense region, errors over sets".into(),
         "pure runs: one species holds >= 99% of the dense-region volume".into(),
         "mixture rule: parameters volume-averaged with the run's dense-region phi_X (paper)".into(),
     ];
-    let skipped = points.len() - usable.len();
     if skipped > 0 {
         notes.push(format!(
             "{skipped} runs without finite positive I, mu, phi were not fitted"
         ));
     }
+    notes
+}
+
+/// Builds the cross-run report (see the [module documentation](self)). Runs without a finite
+/// positive I, μ and φ are listed but not fitted.
+pub fn collect_rheology(summaries: &[ProfileSummary]) -> RheologyReport {
+    let mut groups = PureGroups::default();
+    let mut points: Vec<RheologyPoint> = Vec::new();
+    for (k, s) in summaries.iter().enumerate() {
+        points.push(run_point(k, s, &mut groups));
+    }
+    let usable: Vec<usize> = (0..points.len())
+        .filter(|&k| {
+            let p = &points[k];
+            fittable(p.inertial_number, p.mu, p.phi)
+        })
+        .collect();
+    let (i, m, p) = point_columns(&points, &usable);
+    let all_runs = fit_pair(&i, &m, &p);
+    fit_pure_species(&mut groups, &points);
+    for pt in points.iter_mut() {
+        evaluate_models(pt, &all_runs, &groups.species);
+    }
+    let notes = report_notes(points.len() - usable.len());
     RheologyReport {
         points,
         all_runs,
-        species: groups,
-        paper_table,
+        species: groups.species,
+        paper_table: paper_table_rows(),
         notes,
     }
 }
@@ -419,9 +471,8 @@ fn opt(v: Option<f64>) -> String {
     fmt_num(v.unwrap_or(f64::NAN))
 }
 
-/// Writes `rheology.json`, `rheology.csv`, `mu_I.svg` and `phi_I.svg` into `dir`.
-pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerError> {
-    common::write_json(&dir.join("rheology.json"), r)?;
+/// The records of `rheology.csv`: the header, then one row per point (missing values NaN).
+fn rheology_csv_records(r: &RheologyReport) -> Vec<Vec<String>> {
     let header = "label,angle_deg [deg],I [-],I_err [-],mu [-],mu_err [-],phi [-],phi_err [-],\
          mu_fit_all [-],phi_fit_all [-],mu_mixture_paper [-],phi_mixture_paper [-],\
          mu_mixture_fitted [-],phi_mixture_fitted [-]";
@@ -445,8 +496,12 @@ pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerErro
         ];
         records.push(cells.to_vec());
     }
-    let s = common::csv_text(&records);
-    common::write_text(&dir.join("rheology.csv"), &s)?;
+    records
+}
+
+/// The I grid [-] the fitted curves are drawn on: 100 steps up to 1.05 × the largest finite
+/// measured I (at least 10⁻³).
+fn inertial_number_grid(r: &RheologyReport) -> Vec<f64> {
     let i_max = r
         .points
         .iter()
@@ -454,79 +509,92 @@ pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerErro
         .filter(|v| v.is_finite())
         .fold(0.0, f64::max)
         .max(1e-3);
-    let grid: Vec<f64> = (1..=100).map(|k| i_max * 1.05 * k as f64 / 100.0).collect();
-    for (file, is_mu) in [("mu_I.svg", true), ("phi_I.svg", false)] {
-        let mut series = Vec::new();
-        let val = |p: &RheologyPoint| {
-            if is_mu {
-                (p.mu, p.mu_err)
-            } else {
-                (p.phi, p.phi_err)
-            }
-        };
-        let mut add_points = |name: String, idx: Vec<&RheologyPoint>| {
-            let pts = idx.iter().map(|p| (p.inertial_number, val(p).0)).collect();
-            let err = idx.iter().map(|p| val(p).1).collect();
-            series.push(Series::points(name, pts).with_errors(err));
-        };
-        for (g, sp) in r.species.iter().enumerate() {
-            add_points(
-                sp.name.clone(),
-                r.points
-                    .iter()
-                    .filter(|p| p.pure_group == Some(g))
-                    .collect(),
-            );
-        }
-        let mixed: Vec<&RheologyPoint> =
-            r.points.iter().filter(|p| p.pure_group.is_none()).collect();
-        if !mixed.is_empty() {
-            add_points("mixtures".into(), mixed);
-        }
-        let curve = |f: &dyn Fn(f64) -> f64| -> Vec<(f64, f64)> {
-            grid.iter().map(|&x| (x, f(x))).collect()
-        };
-        for sp in &r.species {
-            if is_mu {
-                if let Some(f) = &sp.fit.mu {
-                    let p = f.params;
-                    series.push(Series::line(
-                        format!("fit {}", sp.name),
-                        curve(&|x| fit::mu_of_i(&p, x)),
-                    ));
-                }
-            } else if let Some(f) = &sp.fit.phi {
-                let p = f.params;
-                series.push(Series::line(
-                    format!("fit {}", sp.name),
-                    curve(&|x| fit::phi_of_i(&p, x)),
-                ));
-            }
-        }
-        if r.species.len() != 1 {
-            if is_mu {
-                if let Some(f) = &r.all_runs.mu {
-                    let p = f.params;
-                    series.push(Series::line(
-                        "fit, all runs",
-                        curve(&|x| fit::mu_of_i(&p, x)),
-                    ));
-                }
-            } else if let Some(f) = &r.all_runs.phi {
-                let p = f.params;
-                series.push(Series::line(
-                    "fit, all runs",
-                    curve(&|x| fit::phi_of_i(&p, x)),
-                ));
-            }
-        }
-        let (title, ylab) = if is_mu {
-            ("Friction law mu(I)", "mu = |tau_xy|/P [-]")
+    (1..=100).map(|k| i_max * 1.05 * k as f64 / 100.0).collect()
+}
+
+/// The measured points of one law (μ(I) if `is_mu`, else φ(I)) with their errors: one series
+/// per pure species, then one of the mixtures (if any).
+fn measured_series(r: &RheologyReport, is_mu: bool) -> Vec<Series> {
+    let mut series = Vec::new();
+    let val = |p: &RheologyPoint| {
+        if is_mu {
+            (p.mu, p.mu_err)
         } else {
-            ("Dilatancy law phi(I)", "phi [-]")
-        };
-        plot::line_plot(&dir.join(file), title, "I [-]", ylab, &series)
-            .map_err(|e| common::other(file, e))?;
+            (p.phi, p.phi_err)
+        }
+    };
+    let mut add_points = |name: String, idx: Vec<&RheologyPoint>| {
+        let pts = idx.iter().map(|p| (p.inertial_number, val(p).0)).collect();
+        let err = idx.iter().map(|p| val(p).1).collect();
+        series.push(Series::points(name, pts).with_errors(err));
+    };
+    for (g, sp) in r.species.iter().enumerate() {
+        add_points(
+            sp.name.clone(),
+            r.points
+                .iter()
+                .filter(|p| p.pure_group == Some(g))
+                .collect(),
+        );
+    }
+    let mixed: Vec<&RheologyPoint> = r.points.iter().filter(|p| p.pure_group.is_none()).collect();
+    if !mixed.is_empty() {
+        add_points("mixtures".into(), mixed);
+    }
+    series
+}
+
+/// The fitted curve of one law of `fit` over `grid` (μ(I) if `is_mu`, else φ(I)), if that fit
+/// succeeded.
+fn fitted_curve(fit: &FitPair, is_mu: bool, grid: &[f64]) -> Option<Vec<(f64, f64)>> {
+    let curve =
+        |f: &dyn Fn(f64) -> f64| -> Vec<(f64, f64)> { grid.iter().map(|&x| (x, f(x))).collect() };
+    if is_mu {
+        let p = fit.mu.as_ref()?.params;
+        Some(curve(&|x| fit::mu_of_i(&p, x)))
+    } else {
+        let p = fit.phi.as_ref()?.params;
+        Some(curve(&|x| fit::phi_of_i(&p, x)))
+    }
+}
+
+/// Writes the figure of one law (`mu_I.svg` if `is_mu`, else `phi_I.svg`): the measured
+/// points, each pure species' fit, and the all-runs fit unless there is exactly one species.
+fn write_law_figure(
+    r: &RheologyReport,
+    dir: &Path,
+    file: &str,
+    is_mu: bool,
+    grid: &[f64],
+) -> Result<(), ConsumerError> {
+    let mut series = measured_series(r, is_mu);
+    for sp in &r.species {
+        if let Some(c) = fitted_curve(&sp.fit, is_mu, grid) {
+            series.push(Series::line(format!("fit {}", sp.name), c));
+        }
+    }
+    if r.species.len() != 1 {
+        if let Some(c) = fitted_curve(&r.all_runs, is_mu, grid) {
+            series.push(Series::line("fit, all runs", c));
+        }
+    }
+    let (title, ylab) = if is_mu {
+        ("Friction law mu(I)", "mu = |tau_xy|/P [-]")
+    } else {
+        ("Dilatancy law phi(I)", "phi [-]")
+    };
+    plot::line_plot(&dir.join(file), title, "I [-]", ylab, &series)
+        .map_err(|e| common::other(file, e))
+}
+
+/// Writes `rheology.json`, `rheology.csv`, `mu_I.svg` and `phi_I.svg` into `dir`.
+pub fn write_rheology(r: &RheologyReport, dir: &Path) -> Result<(), ConsumerError> {
+    common::write_json(&dir.join("rheology.json"), r)?;
+    let s = common::csv_text(&rheology_csv_records(r));
+    common::write_text(&dir.join("rheology.csv"), &s)?;
+    let grid = inertial_number_grid(r);
+    for (file, is_mu) in [("mu_I.svg", true), ("phi_I.svg", false)] {
+        write_law_figure(r, dir, file, is_mu, &grid)?;
     }
     Ok(())
 }

@@ -253,66 +253,13 @@ impl Sweep {
             path: path.display().to_string(),
             msg: e.to_string(),
         })?;
-        let s = &file.sweep;
-        if !valid_name(&s.name) {
-            return Err(field_err(
-                path,
-                "sweep.name",
-                format!(
-                    "{:?}: must be a non-empty name of letters, digits, '-', '_', '.'",
-                    s.name
-                ),
-            ));
-        }
-        if s.jobs == Some(0) {
-            return Err(field_err(path, "sweep.jobs", "must be at least 1"));
-        }
-        if s.threads_per_run == Some(0) {
-            return Err(field_err(
-                path,
-                "sweep.threads_per_run",
-                "must be at least 1",
-            ));
-        }
+        check_section(&file.sweep, path)?;
         let mut jobs = Vec::new();
         for (k, r) in file.run.iter().enumerate() {
             jobs.extend(expand_run(r, k, path, base)?);
         }
         for (k, st) in file.study.iter().enumerate() {
-            let f = |n: &str| format!("study[{k}].{n}");
-            let scale = st.scale.unwrap_or(1.0);
-            if !(scale.is_finite() && scale > 0.0) {
-                return Err(field_err(path, f("scale"), format!("{scale}: must be > 0")));
-            }
-            let all = mixture_cases();
-            let cases = match &st.case {
-                Cases::One(c) if c.eq_ignore_ascii_case("all") => all.clone(),
-                Cases::One(c) => vec![c.clone()],
-                Cases::Many(v) => v.clone(),
-            };
-            if cases.is_empty() {
-                return Err(field_err(path, f("case"), "empty list"));
-            }
-            let prefix = st.name.clone().unwrap_or_else(|| "study".into());
-            for c in cases {
-                let Some(case) = all.iter().find(|a| a.eq_ignore_ascii_case(&c)) else {
-                    return Err(field_err(
-                        path,
-                        f("case"),
-                        format!(
-                            "unknown case {c:?}; the cases are {} or \"all\"",
-                            all.join(", ")
-                        ),
-                    ));
-                };
-                jobs.push(Job {
-                    name: format!("{prefix}-{case}"),
-                    kind: JobKind::Study {
-                        case: case.clone(),
-                        scale,
-                    },
-                });
-            }
+            jobs.extend(expand_study(st, k, path)?);
         }
         if jobs.is_empty() {
             return Err(field_err(
@@ -321,25 +268,7 @@ impl Sweep {
                 "the sweep has no [[run]] or [[study]] jobs",
             ));
         }
-        for (i, j) in jobs.iter().enumerate() {
-            if !valid_name(&j.name) || j.name == "configs" {
-                return Err(field_err(
-                    path,
-                    "name",
-                    format!("job name {:?} is not a usable directory name", j.name),
-                ));
-            }
-            if jobs[..i].iter().any(|o| o.name == j.name) {
-                return Err(field_err(
-                    path,
-                    "name",
-                    format!(
-                        "two jobs are named {:?}; give the entries different `name`s",
-                        j.name
-                    ),
-                ));
-            }
-        }
+        check_job_names(&jobs, path)?;
         Ok(Sweep {
             section: file.sweep,
             jobs,
@@ -347,17 +276,117 @@ impl Sweep {
     }
 }
 
-fn expand_run(r: &RunEntry, k: usize, path: &Path, base: &Path) -> Result<Vec<Job>, SweepError> {
-    let f = |n: &str| format!("run[{k}].{n}");
-    let (stem, mut cfg) = match (&r.preset, &r.config) {
-        (Some(_), Some(_)) => {
+/// Checks `[sweep]`: a usable name, and `jobs`, `threads_per_run` at least 1 where given.
+fn check_section(s: &SweepSection, path: &Path) -> Result<(), SweepError> {
+    if !valid_name(&s.name) {
+        return Err(field_err(
+            path,
+            "sweep.name",
+            format!(
+                "{:?}: must be a non-empty name of letters, digits, '-', '_', '.'",
+                s.name
+            ),
+        ));
+    }
+    if s.jobs == Some(0) {
+        return Err(field_err(path, "sweep.jobs", "must be at least 1"));
+    }
+    if s.threads_per_run == Some(0) {
+        return Err(field_err(
+            path,
+            "sweep.threads_per_run",
+            "must be at least 1",
+        ));
+    }
+    Ok(())
+}
+
+/// The jobs of `[[study]]` entry `k`: one `<prefix>-<CASE>` per case (names matched without
+/// regard to case, "all" for the twelve mixtures), at the entry's scale (> 0, default 1).
+fn expand_study(st: &StudyEntry, k: usize, path: &Path) -> Result<Vec<Job>, SweepError> {
+    let f = |n: &str| format!("study[{k}].{n}");
+    let scale = st.scale.unwrap_or(1.0);
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(field_err(path, f("scale"), format!("{scale}: must be > 0")));
+    }
+    let all = mixture_cases();
+    let cases = match &st.case {
+        Cases::One(c) if c.eq_ignore_ascii_case("all") => all.clone(),
+        Cases::One(c) => vec![c.clone()],
+        Cases::Many(v) => v.clone(),
+    };
+    if cases.is_empty() {
+        return Err(field_err(path, f("case"), "empty list"));
+    }
+    let prefix = st.name.clone().unwrap_or_else(|| "study".into());
+    let mut jobs = Vec::new();
+    for c in cases {
+        let Some(case) = all.iter().find(|a| a.eq_ignore_ascii_case(&c)) else {
             return Err(field_err(
                 path,
-                f("preset"),
-                "give `preset` or `config`, not both",
-            ))
+                f("case"),
+                format!(
+                    "unknown case {c:?}; the cases are {} or \"all\"",
+                    all.join(", ")
+                ),
+            ));
+        };
+        jobs.push(Job {
+            name: format!("{prefix}-{case}"),
+            kind: JobKind::Study {
+                case: case.clone(),
+                scale,
+            },
+        });
+    }
+    Ok(jobs)
+}
+
+/// Checks that every job name is a usable directory name (not `configs`) and unique.
+fn check_job_names(jobs: &[Job], path: &Path) -> Result<(), SweepError> {
+    for (i, j) in jobs.iter().enumerate() {
+        if !valid_name(&j.name) || j.name == "configs" {
+            return Err(field_err(
+                path,
+                "name",
+                format!("job name {:?} is not a usable directory name", j.name),
+            ));
         }
-        (None, None) => return Err(field_err(path, f("preset"), "give `preset` or `config`")),
+        if jobs[..i].iter().any(|o| o.name == j.name) {
+            return Err(field_err(
+                path,
+                "name",
+                format!(
+                    "two jobs are named {:?}; give the entries different `name`s",
+                    j.name
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The name of field `n` of `[[run]]` entry `k` in messages: `run[k].n`.
+fn run_field(k: usize, n: &str) -> String {
+    format!("run[{k}].{n}")
+}
+
+/// The job-name stem and configuration of `[[run]]` entry `k`: its `preset`, or its `config`
+/// file (relative to `base`; stem: the file stem), exactly one of the two.
+fn run_base_config(
+    r: &RunEntry,
+    k: usize,
+    path: &Path,
+    base: &Path,
+) -> Result<(String, Config), SweepError> {
+    let f = |n: &str| run_field(k, n);
+    match (&r.preset, &r.config) {
+        (Some(_), Some(_)) => Err(field_err(
+            path,
+            f("preset"),
+            "give `preset` or `config`, not both",
+        )),
+        (None, None) => Err(field_err(path, f("preset"), "give `preset` or `config`")),
         (Some(p), None) => {
             let pr = crate::study::presets::preset(p).ok_or_else(|| {
                 field_err(
@@ -366,7 +395,7 @@ fn expand_run(r: &RunEntry, k: usize, path: &Path, base: &Path) -> Result<Vec<Jo
                     format!("unknown preset {p:?}; see `granflow presets`"),
                 )
             })?;
-            (pr.name.to_string(), pr.config)
+            Ok((pr.name.to_string(), pr.config))
         }
         (None, Some(c)) => {
             let p = base.join(c);
@@ -376,10 +405,20 @@ fn expand_run(r: &RunEntry, k: usize, path: &Path, base: &Path) -> Result<Vec<Jo
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_else(|| format!("run{k}"));
-            (stem, cfg)
+            Ok((stem, cfg))
         }
-    };
-    let stem = r.name.clone().unwrap_or(stem);
+    }
+}
+
+/// Applies the overrides of `[[run]]` entry `k` to `cfg`: duration and averaging start
+/// [√(d/g)], seed, box sides lx, lz [d], species counts × `count_scale` (> 0; rounded, at
+/// least 1), recording and base cache.
+fn apply_run_overrides(
+    r: &RunEntry,
+    k: usize,
+    path: &Path,
+    cfg: &mut Config,
+) -> Result<(), SweepError> {
     if let Some(d) = r.duration {
         cfg.run.duration = d;
     }
@@ -396,7 +435,7 @@ fn expand_run(r: &RunEntry, k: usize, path: &Path, base: &Path) -> Result<Vec<Jo
         if !(c.is_finite() && c > 0.0) {
             return Err(field_err(
                 path,
-                f("count_scale"),
+                run_field(k, "count_scale"),
                 format!("{c}: must be > 0"),
             ));
         }
@@ -413,6 +452,16 @@ fn expand_run(r: &RunEntry, k: usize, path: &Path, base: &Path) -> Result<Vec<Jo
     if let Some(b) = &r.base_cache {
         cfg.chute.base_cache = b.clone();
     }
+    Ok(())
+}
+
+/// The jobs of `[[run]]` entry `k`: one `<stem>-b<angle>` per inclination β [deg] of
+/// `angle_deg` (one `<stem>` without it), each configuration labelled and validated.
+fn expand_run(r: &RunEntry, k: usize, path: &Path, base: &Path) -> Result<Vec<Job>, SweepError> {
+    let f = |n: &str| run_field(k, n);
+    let (stem, mut cfg) = run_base_config(r, k, path, base)?;
+    let stem = r.name.clone().unwrap_or(stem);
+    apply_run_overrides(r, k, path, &mut cfg)?;
     let angles: Vec<Option<f64>> = match &r.angle_deg {
         None => vec![None],
         Some(v) if v.is_empty() => {
@@ -736,6 +785,140 @@ fn move_aside(dir: &Path) -> Result<(), SweepError> {
     unreachable!()
 }
 
+/// A job to start: its index in the sweep and the arguments of its child process.
+type PendingJob = (usize, Vec<String>);
+
+/// A finished job: its index, how its child ended and its wall time [s].
+type FinishedJob = (usize, ChildResult, f64);
+
+/// The record of `job` before it runs: kind, paths, state, command line (None when complete,
+/// then "skipped", else "not started").
+fn initial_job_record(
+    opts: &SweepOptions,
+    dir: &Path,
+    job: &Job,
+    state: JobState,
+    args: Option<&Vec<String>>,
+) -> JobRecord {
+    let command = args.map(|a| {
+        let mut w = vec![shell_word(&opts.exe.display().to_string())];
+        w.extend(a.iter().map(|s| shell_word(s)));
+        w.join(" ")
+    });
+    JobRecord {
+        name: job.name.clone(),
+        kind: match job.kind {
+            JobKind::Run(_) => "run".into(),
+            JobKind::Study { .. } => "study".into(),
+        },
+        dir: job_dir(dir, job).display().to_string(),
+        log: job_log_path(dir, job).display().to_string(),
+        state_before: state,
+        outcome: if args.is_some() {
+            "not started".into()
+        } else {
+            "skipped".into()
+        },
+        exit_code: None,
+        command,
+        wall_s: 0.0,
+    }
+}
+
+/// Plans the jobs: moves stale run directories aside, records every job in `record` and
+/// returns the jobs to start, in job order (complete ones are skipped).
+fn plan_jobs(
+    sweep: &Sweep,
+    opts: &SweepOptions,
+    threads: usize,
+    record: &mut SweepRecord,
+) -> Result<Vec<PendingJob>, SweepError> {
+    let dir = &opts.dir;
+    let mut todo = Vec::new();
+    for (k, j) in sweep.jobs.iter().enumerate() {
+        let st = job_state(dir, j);
+        if st == JobState::Stale {
+            move_aside(&job_dir(dir, j))?;
+        }
+        let args = job_args(dir, j, st, threads);
+        record
+            .jobs
+            .push(initial_job_record(opts, dir, j, st, args.as_ref()));
+        match args {
+            Some(a) => todo.push((k, a)),
+            None => log::info!("sweep: {} is complete, skipped", j.name),
+        }
+    }
+    Ok(todo)
+}
+
+/// Logs how a job's child ended.
+fn log_job_outcome(job: &Job, res: &ChildResult, wall: f64, log: &Path) {
+    match res {
+        Ok((_, true)) => log::info!("sweep: {} done in {wall:.1} s", job.name),
+        Ok((code, false)) => log::info!(
+            "sweep: {} FAILED (exit code {}), log {}",
+            job.name,
+            code.map_or("none (signal)".to_string(), |c| c.to_string()),
+            log.display()
+        ),
+        Err(e) => log::info!("sweep: {} FAILED to start: {e}", job.name),
+    }
+}
+
+/// Runs the jobs `todo` as child processes, `parallel` at once (each worker takes the next
+/// job until none is left or `interrupt` is set); returns the finished jobs in finishing order.
+fn run_jobs(
+    sweep: &Sweep,
+    opts: &SweepOptions,
+    todo: &[PendingJob],
+    parallel: usize,
+    interrupt: Option<Arc<AtomicBool>>,
+) -> Vec<FinishedJob> {
+    let dir = &opts.dir;
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<FinishedJob>> = Mutex::new(Vec::new());
+    let n_todo = todo.len();
+    std::thread::scope(|s| {
+        for _ in 0..parallel.min(n_todo) {
+            s.spawn(|| loop {
+                if interrupt.as_ref().is_some_and(|f| f.load(Ordering::SeqCst)) {
+                    return;
+                }
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                let Some((k, args)) = todo.get(i) else {
+                    return;
+                };
+                let job = &sweep.jobs[*k];
+                let log = job_log_path(dir, job);
+                log::info!("sweep: [{}/{}] starting {}", i + 1, n_todo, job.name);
+                let t = Instant::now();
+                let res = run_child(&opts.exe, args, &log);
+                let wall = t.elapsed().as_secs_f64();
+                log_job_outcome(job, &res, wall, &log);
+                results.lock().expect("no panics").push((*k, res, wall));
+            });
+        }
+    });
+    results.into_inner().expect("no panics")
+}
+
+/// Enters the finished jobs' wall times, exit codes and outcomes ("done" or "failed") into
+/// `record`.
+fn record_outcomes(record: &mut SweepRecord, results: Vec<FinishedJob>) {
+    for (k, res, wall) in results {
+        let r = &mut record.jobs[k];
+        r.wall_s = wall;
+        match res {
+            Ok((code, ok)) => {
+                r.exit_code = code;
+                r.outcome = if ok { "done" } else { "failed" }.into();
+            }
+            Err(_) => r.outcome = "failed".into(),
+        }
+    }
+}
+
 /// Runs the sweep: writes the configurations, skips complete jobs, runs the others as child
 /// processes of `opts.exe`, at most [`SweepOptions::parallel`] at once, and writes `sweep.json`
 /// (at the start and at the end). A failed job does not stop the others; see
@@ -760,86 +943,10 @@ pub fn run_sweep(
         wall_s: 0.0,
         jobs: Vec::new(),
     };
-    let mut todo = Vec::new();
-    for (k, j) in sweep.jobs.iter().enumerate() {
-        let st = job_state(dir, j);
-        if st == JobState::Stale {
-            move_aside(&job_dir(dir, j))?;
-        }
-        let args = job_args(dir, j, st, threads);
-        let command = args.as_ref().map(|a| {
-            let mut w = vec![shell_word(&opts.exe.display().to_string())];
-            w.extend(a.iter().map(|s| shell_word(s)));
-            w.join(" ")
-        });
-        record.jobs.push(JobRecord {
-            name: j.name.clone(),
-            kind: match j.kind {
-                JobKind::Run(_) => "run".into(),
-                JobKind::Study { .. } => "study".into(),
-            },
-            dir: job_dir(dir, j).display().to_string(),
-            log: job_log_path(dir, j).display().to_string(),
-            state_before: st,
-            outcome: if args.is_some() {
-                "not started".into()
-            } else {
-                "skipped".into()
-            },
-            exit_code: None,
-            command,
-            wall_s: 0.0,
-        });
-        match args {
-            Some(a) => todo.push((k, a)),
-            None => log::info!("sweep: {} is complete, skipped", j.name),
-        }
-    }
+    let todo = plan_jobs(sweep, opts, threads, &mut record)?;
     write_record(dir, &record)?;
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<(usize, ChildResult, f64)>> = Mutex::new(Vec::new());
-    let n_todo = todo.len();
-    std::thread::scope(|s| {
-        for _ in 0..parallel.min(n_todo) {
-            s.spawn(|| loop {
-                if interrupt.as_ref().is_some_and(|f| f.load(Ordering::SeqCst)) {
-                    return;
-                }
-                let i = next.fetch_add(1, Ordering::SeqCst);
-                let Some((k, args)) = todo.get(i) else {
-                    return;
-                };
-                let job = &sweep.jobs[*k];
-                let log = job_log_path(dir, job);
-                log::info!("sweep: [{}/{}] starting {}", i + 1, n_todo, job.name);
-                let t = Instant::now();
-                let res = run_child(&opts.exe, args, &log);
-                let wall = t.elapsed().as_secs_f64();
-                match &res {
-                    Ok((_, true)) => log::info!("sweep: {} done in {wall:.1} s", job.name),
-                    Ok((code, false)) => log::info!(
-                        "sweep: {} FAILED (exit code {}), log {}",
-                        job.name,
-                        code.map_or("none (signal)".to_string(), |c| c.to_string()),
-                        log.display()
-                    ),
-                    Err(e) => log::info!("sweep: {} FAILED to start: {e}", job.name),
-                }
-                results.lock().expect("no panics").push((*k, res, wall));
-            });
-        }
-    });
-    for (k, res, wall) in results.into_inner().expect("no panics") {
-        let r = &mut record.jobs[k];
-        r.wall_s = wall;
-        match res {
-            Ok((code, ok)) => {
-                r.exit_code = code;
-                r.outcome = if ok { "done" } else { "failed" }.into();
-            }
-            Err(_) => r.outcome = "failed".into(),
-        }
-    }
+    let results = run_jobs(sweep, opts, &todo, parallel, interrupt);
+    record_outcomes(&mut record, results);
     record.wall_s = t0.elapsed().as_secs_f64();
     write_record(dir, &record)?;
     Ok(record)

@@ -298,6 +298,107 @@ pub fn check_search(
     Ok(())
 }
 
+/// Measures the response at `beta` [degrees], records the trial and returns g(β) =
+/// measure(β) − target; a non-finite response is [`TuneError::NotFinite`].
+fn measure_offset(
+    measure: &mut impl FnMut(f64) -> Result<f64, TuneError>,
+    target: f64,
+    beta: f64,
+    trials: &mut Vec<Trial>,
+) -> Result<f64, TuneError> {
+    let v = measure(beta)?;
+    if !v.is_finite() {
+        return Err(TuneError::NotFinite {
+            angle_deg: beta,
+            value: v,
+        });
+    }
+    trials.push(Trial {
+        angle_deg: beta,
+        value: v,
+    });
+    Ok(v - target)
+}
+
+/// The error for bracket ends `(a, g(a))`, `(b, g(b))` [degrees, -] on the same side of the
+/// target, with the hint which way to move the bracket (for an increasing response).
+fn not_bracketed(
+    target: f64,
+    (a, fa): (f64, f64),
+    (b, fb): (f64, f64),
+    trials: Vec<Trial>,
+) -> TuneError {
+    let hint = if fa < 0.0 {
+        "the response is below the target at both ends: move the bracket to larger angles"
+    } else {
+        "the response is above the target at both ends: move the bracket to smaller angles"
+    };
+    TuneError::NotBracketed {
+        target,
+        lo: a,
+        value_lo: fa + target,
+        hi: b,
+        value_hi: fb + target,
+        hint: hint.to_string(),
+        trials,
+    }
+}
+
+/// The Illinois regula-falsi bracket [a, b] [degrees] with g(a), g(b) of opposite signs.
+struct IllinoisBracket {
+    /// Lower end [degrees].
+    a: f64,
+    /// Upper end [degrees].
+    b: f64,
+    /// g at `a` (halved while `a` is stale).
+    fa: f64,
+    /// g at `b` (halved while `b` is stale).
+    fb: f64,
+    /// The end replaced last (−1: b, +1: a, 0: none yet).
+    side: i8,
+}
+
+impl IllinoisBracket {
+    /// The bracket as [a, b] [degrees].
+    fn ends(&self) -> [f64; 2] {
+        [self.a, self.b]
+    }
+
+    /// The next trial angle [degrees]: the false-position root c = (a g(b) − b g(a)) / (g(b) −
+    /// g(a)) (the midpoint if that is not finite), kept min(angle_tol/2, w/4) inside the ends.
+    fn next_angle(&self, angle_tol: f64) -> f64 {
+        let (a, b, fa, fb) = (self.a, self.b, self.fa, self.fb);
+        let w = b - a;
+        let mut c = (a * fb - b * fa) / (fb - fa);
+        if !c.is_finite() {
+            c = 0.5 * (a + b);
+        }
+        // Keep the new angle inside the bracket and apart from its ends.
+        let margin = (0.5 * angle_tol).min(0.25 * w);
+        c.clamp(a + margin, b - margin)
+    }
+
+    /// Replaces the end on the side of g(c) = `fc` by `c`; when the same end is replaced twice
+    /// running, the g of the stale other end is halved (the Illinois step).
+    fn replace(&mut self, c: f64, fc: f64) {
+        if fc.signum() == self.fb.signum() {
+            self.b = c;
+            self.fb = fc;
+            if self.side == -1 {
+                self.fa *= 0.5;
+            }
+            self.side = -1;
+        } else {
+            self.a = c;
+            self.fa = fc;
+            if self.side == 1 {
+                self.fb *= 0.5;
+            }
+            self.side = 1;
+        }
+    }
+}
+
 /// Finds β in `bracket` [degrees] with |measure(β) − target| ≤ `tol` (see the
 /// [module documentation](self)). `angle_tol` [degrees] is the narrowest bracket searched.
 /// Deterministic: the trial angles depend only on the settings and the measured values.
@@ -311,87 +412,46 @@ pub fn find_angle_with(
 ) -> Result<TuneResult, TuneError> {
     check_search(target, bracket, tol, angle_tol, max_runs)?;
     let mut trials: Vec<Trial> = Vec::new();
-    let mut eval = |beta: f64, trials: &mut Vec<Trial>| -> Result<f64, TuneError> {
-        let v = measure(beta)?;
-        if !v.is_finite() {
-            return Err(TuneError::NotFinite {
-                angle_deg: beta,
-                value: v,
-            });
-        }
-        trials.push(Trial {
-            angle_deg: beta,
-            value: v,
-        });
-        Ok(v - target)
-    };
+    let mut eval =
+        |beta: f64, trials: &mut Vec<Trial>| measure_offset(&mut measure, target, beta, trials);
     let done = |trials: Vec<Trial>, stop, bracket: Option<[f64; 2]>| {
         Ok(TuneResult {
             bracket,
             ..TuneResult::from_trials(target, tol, trials, stop)
         })
     };
-    let (mut a, mut b) = bracket;
-    let mut fa = eval(a, &mut trials)?;
+    let (a, b) = bracket;
+    let fa = eval(a, &mut trials)?;
     if fa.abs() <= tol {
         return done(trials, StopReason::Converged, None);
     }
-    let mut fb = eval(b, &mut trials)?;
+    let fb = eval(b, &mut trials)?;
     if fb.abs() <= tol {
         return done(trials, StopReason::Converged, None);
     }
     if fa.signum() == fb.signum() {
-        let hint = if fa < 0.0 {
-            "the response is below the target at both ends: move the bracket to larger angles"
-        } else {
-            "the response is above the target at both ends: move the bracket to smaller angles"
-        };
-        return Err(TuneError::NotBracketed {
-            target,
-            lo: a,
-            value_lo: fa + target,
-            hi: b,
-            value_hi: fb + target,
-            hint: hint.to_string(),
-            trials,
-        });
+        return Err(not_bracketed(target, (a, fa), (b, fb), trials));
     }
-    // Illinois: `side` is the end replaced last (−1: b, +1: a).
-    let mut side = 0i8;
+    let mut br = IllinoisBracket {
+        a,
+        b,
+        fa,
+        fb,
+        side: 0,
+    };
     loop {
         if trials.len() >= max_runs {
-            return done(trials, StopReason::MaxRuns, Some([a, b]));
+            return done(trials, StopReason::MaxRuns, Some(br.ends()));
         }
-        let w = b - a;
-        if w <= angle_tol {
-            return done(trials, StopReason::BracketNarrow, Some([a, b]));
+        if br.b - br.a <= angle_tol {
+            return done(trials, StopReason::BracketNarrow, Some(br.ends()));
         }
-        let mut c = (a * fb - b * fa) / (fb - fa);
-        if !c.is_finite() {
-            c = 0.5 * (a + b);
-        }
-        // Keep the new angle inside the bracket and apart from its ends.
-        let margin = (0.5 * angle_tol).min(0.25 * w);
-        let c = c.clamp(a + margin, b - margin);
+        let c = br.next_angle(angle_tol);
         let fc = eval(c, &mut trials)?;
         if fc.abs() <= tol {
-            return done(trials, StopReason::Converged, Some([a, b]));
+            return done(trials, StopReason::Converged, Some(br.ends()));
         }
-        if fc.signum() == fb.signum() {
-            b = c;
-            fb = fc;
-            if side == -1 {
-                fa *= 0.5;
-            }
-            side = -1;
-        } else {
-            a = c;
-            fa = fc;
-            if side == 1 {
-                fb *= 0.5;
-            }
-            side = 1;
-        }
+        br.replace(c, fc);
     }
 }
 
@@ -632,45 +692,59 @@ impl fmt::Display for TrialReport {
     }
 }
 
-/// Runs (or reuses) trial `k` at `angle_deg` [degrees] in `out/trial-NN` and measures it.
-fn run_trial(
-    base: &Config,
-    s: &TuneSettings,
-    out: &Path,
-    k: usize,
+/// One trial: its name ("trial-NN"), directory `out/trial-NN`, configuration and angle.
+struct TrialRun {
+    /// "trial-NN".
+    name: String,
+    /// `out/trial-NN`.
+    dir: PathBuf,
+    /// The trial's configuration ([`trial_config`]).
+    cfg: Config,
+    /// Inclination β [degrees].
     angle_deg: f64,
-    progress: bool,
-) -> Result<TrialReport, TuneError> {
-    let name = trial_name(k);
-    let dir = out.join(&name);
-    let cfg = trial_config(base, s, k, angle_deg);
-    let terr = |msg: String| TuneError::Trial {
-        trial: name.clone(),
-        angle_deg,
-        msg,
-    };
-    let complete = RunStatus::read(&dir).is_some_and(|st| st.complete)
-        && dir.join("analysis").join("profiles.json").exists();
-    let t0 = Instant::now();
-    let reused = if complete {
+}
+
+impl TrialRun {
+    /// A [`TuneError::Trial`] of this trial.
+    fn err(&self, msg: String) -> TuneError {
+        TuneError::Trial {
+            trial: self.name.clone(),
+            angle_deg: self.angle_deg,
+            msg,
+        }
+    }
+
+    /// Whether the directory holds a complete run (status.json complete, profiles.json there).
+    fn is_complete(&self) -> bool {
+        RunStatus::read(&self.dir).is_some_and(|st| st.complete)
+            && self.dir.join("analysis").join("profiles.json").exists()
+    }
+
+    /// Checks that the complete run in the directory has this trial's configuration.
+    fn check_reusable(&self) -> Result<(), TuneError> {
+        let dir = &self.dir;
         let stored = Config::from_file(&dir.join("config.toml"))
-            .map_err(|e| terr(format!("the complete trial cannot be reused: {e}")))?;
-        if stored != cfg {
-            return Err(terr(format!(
+            .map_err(|e| self.err(format!("the complete trial cannot be reused: {e}")))?;
+        if stored != self.cfg {
+            return Err(self.err(format!(
                 "{} holds a run with another configuration (beta = {} deg, duration {}); use another --out",
                 dir.display(),
                 stored.chute.angle_deg,
                 stored.run.duration
             )));
         }
-        true
-    } else {
+        Ok(())
+    }
+
+    /// Runs the trial afresh (removing what the directory held) as `granflow run` does.
+    fn run_fresh(&self, progress: bool) -> Result<(), TuneError> {
+        let dir = &self.dir;
         if dir.exists() {
-            std::fs::remove_dir_all(&dir).map_err(|e| out_err(&dir, e))?;
+            std::fs::remove_dir_all(dir).map_err(|e| out_err(dir, e))?;
         }
         let rerr = |source: RunError| TuneError::Run {
-            trial: name.clone(),
-            angle_deg,
+            trial: self.name.clone(),
+            angle_deg: self.angle_deg,
             source,
         };
         let opts = RunOptions {
@@ -681,29 +755,65 @@ fn run_trial(
             stop_below_ke: None,
             interrupt: None,
         };
-        let mut solver = run::make_solver(Some(cfg.clone()), &opts).map_err(rerr)?;
-        run::prepare_out(&dir, false).map_err(rerr)?;
-        let consumers = publish::run_consumers(solver.cfg(), &dir, 0);
+        let mut solver = run::make_solver(Some(self.cfg.clone()), &opts).map_err(rerr)?;
+        run::prepare_out(dir, false).map_err(rerr)?;
+        let consumers = publish::run_consumers(solver.cfg(), dir, 0);
         let mut publisher = FramePublisher::new(consumers, solver.cfg().run.sample_every)
             .with_contacts(solver.cfg().record.contacts);
         run::run_solver(&mut solver, &opts, &mut publisher).map_err(rerr)?;
+        Ok(())
+    }
+
+    /// Checks that the run completed and still flowed at its end: final kinetic energy per
+    /// mobile body ≥ [`STOPPED_KE_PER_BODY`] [mgd].
+    fn check_flowing(&self) -> Result<(), TuneError> {
+        let dir = &self.dir;
+        let status = RunStatus::read(dir).ok_or_else(|| {
+            self.err(format!("no readable {}", dir.join("status.json").display()))
+        })?;
+        if !status.complete {
+            return Err(self.err("the run did not complete".into()));
+        }
+        let n_mobile: usize = self.cfg.species.iter().map(|sp| sp.count).sum();
+        let ke_per_body = status.kinetic_energy / n_mobile.max(1) as f64;
+        if ke_per_body < STOPPED_KE_PER_BODY {
+            return Err(TuneError::Stopped {
+                trial: self.name.clone(),
+                angle_deg: self.angle_deg,
+                ke_per_body,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Runs (or reuses) trial `k` at `angle_deg` [degrees] in `out/trial-NN` and measures it.
+fn run_trial(
+    base: &Config,
+    s: &TuneSettings,
+    out: &Path,
+    k: usize,
+    angle_deg: f64,
+    progress: bool,
+) -> Result<TrialReport, TuneError> {
+    let name = trial_name(k);
+    let trial = TrialRun {
+        dir: out.join(&name),
+        name,
+        cfg: trial_config(base, s, k, angle_deg),
+        angle_deg,
+    };
+    let complete = trial.is_complete();
+    let t0 = Instant::now();
+    let reused = if complete {
+        trial.check_reusable()?;
+        true
+    } else {
+        trial.run_fresh(progress)?;
         false
     };
-    let status = RunStatus::read(&dir)
-        .ok_or_else(|| terr(format!("no readable {}", dir.join("status.json").display())))?;
-    if !status.complete {
-        return Err(terr("the run did not complete".into()));
-    }
-    let n_mobile: usize = cfg.species.iter().map(|sp| sp.count).sum();
-    let ke_per_body = status.kinetic_energy / n_mobile.max(1) as f64;
-    if ke_per_body < STOPPED_KE_PER_BODY {
-        return Err(TuneError::Stopped {
-            trial: name.clone(),
-            angle_deg,
-            ke_per_body,
-        });
-    }
-    let value = measure_dir(&dir, s.target).map_err(terr)?;
+    trial.check_flowing()?;
+    let value = measure_dir(&trial.dir, s.target).map_err(|msg| trial.err(msg))?;
     Ok(TrialReport {
         k,
         angle_deg,
