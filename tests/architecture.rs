@@ -385,6 +385,31 @@ fn the_analyses_write_no_files() {
     assert!(read >= 10, "{read} analysis files");
 }
 
+/// CSV is written and SVG drawn in one place, the report layer: no other module uses the `csv`
+/// crate's writer or `plotters` (issue 13 item 4).
+#[test]
+fn csv_and_svg_are_written_only_by_the_report_layer() {
+    let mut read = 0;
+    for (rel, text) in sources() {
+        if rel.starts_with("report/") {
+            continue;
+        }
+        read += 1;
+        let code = production_code(&text);
+        for b in ["csv::Writer", "csv::WriterBuilder", "plotters"] {
+            assert!(
+                !code.contains(b),
+                "src/{rel} uses `{b}`: write through crate::report"
+            );
+        }
+    }
+    assert!(read >= 50, "{read} files");
+    let report =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/report/files.rs"))
+            .unwrap();
+    assert!(report.contains("csv::WriterBuilder"));
+}
+
 /// Every function of `production` (one source's text without tests) with its line count, from
 /// its `fn` line to the closing brace at the same indentation.
 fn function_lengths(production: &str) -> Vec<(String, usize)> {
