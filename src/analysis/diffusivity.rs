@@ -167,6 +167,8 @@ fn pooled(est: &MsdEstimator, cells: &[(u32, Option<usize>)]) -> Vec<(f64, f64, 
         .collect()
 }
 
+/// `D = ½ slope` of a straight line through the `(lag, MSD)` points in the lag window `w`
+/// [d·√(gd)], with half the slope's regression error; NaN if the fit fails.
 fn fit_d(pts: &[(f64, f64, u64)], w: (f64, f64)) -> DValue {
     let sel: Vec<&(f64, f64, u64)> = pts.iter().filter(|p| p.0 >= w.0 && p.0 <= w.1).collect();
     let x: Vec<f64> = sel.iter().map(|p| p.0).collect();
@@ -177,6 +179,11 @@ fn fit_d(pts: &[(f64, f64, u64)], w: (f64, f64)) -> DValue {
     }
 }
 
+/// The `(group, slab)` cells of species `s` in the dense slabs `dense`.
+fn dense_cells(s: usize, dense: &[usize]) -> Vec<(u32, Option<usize>)> {
+    dense.iter().map(|&k| (s as u32, Some(k))).collect()
+}
+
 /// All outputs of [`DiffusivityConsumer::result`].
 pub struct DiffusivityResult {
     /// `diffusivity.json`.
@@ -185,6 +192,479 @@ pub struct DiffusivityResult {
     pub msd: Vec<Column>,
     /// `diffusivity.csv` columns.
     pub profile: Vec<Column>,
+}
+
+/// The slabs and the dense region shared by the phases of [`DiffusivityConsumer::result`]:
+/// this consumer's own φ profile (one set, frames ≥ t_start), its layer thickness δ and φ_X.
+struct Layer {
+    /// Lower edge of slab 0 [d].
+    y_min: f64,
+    /// Slab thickness [d].
+    dy: f64,
+    /// Base surface y_b [d]; the dense region lies at heights above it.
+    y_base: f64,
+    /// Lower edge of the dense region as a fraction of δ (0.2 by default).
+    lo: f64,
+    /// Upper edge of the dense region as a fraction of δ (0.8 by default).
+    hi: f64,
+    /// Layer thickness δ of the φ profile [d]; None without one.
+    delta: Option<f64>,
+    /// φ_X per species and slab [-] (empty rows without a profile).
+    phi: Vec<Vec<f64>>,
+}
+
+impl Layer {
+    /// From the φ profile (one set) accumulated in `st`.
+    fn of(st: &State, cfg: &AnalysisConfig) -> Layer {
+        let info = &st.info;
+        let (lo, hi) = (cfg.averaging.dense_lo, cfg.averaging.dense_hi);
+        let y_base = info.base_surface;
+        let dy = cfg.slabs.bin_dy;
+        let sets = st.acc.sets(1);
+        let n_acc = st.acc.n_slabs(&sets);
+        let prof = sets.first().map(|b| st.acc.derive(b, info, n_acc));
+        let (delta, phi): (Option<f64>, Vec<Vec<f64>>) = match &prof {
+            Some(p) => (
+                layer_thickness(&p.y_mid, &p.phi, dy, y_base, lo, hi).map(|x| x.0),
+                p.species.iter().map(|s| s.phi.clone()).collect(),
+            ),
+            None => (None, vec![Vec::new(); info.n_species()]),
+        };
+        Layer {
+            y_min: cfg.slabs.y_min,
+            dy,
+            y_base,
+            lo,
+            hi,
+            delta,
+            phi,
+        }
+    }
+
+    /// φ_X of species `s` in slab `k` [-] (0 outside the profile).
+    fn phi_at(&self, s: usize, k: usize) -> f64 {
+        self.phi[s].get(k).copied().unwrap_or(0.0)
+    }
+
+    /// The slab centres `y_min + (k + ½)·dy` [d] of `nslabs` slabs.
+    fn slab_midpoints(&self, nslabs: usize) -> Vec<f64> {
+        (0..nslabs)
+            .map(|k| self.y_min + (k as f64 + 0.5) * self.dy)
+            .collect()
+    }
+
+    /// The dense region `[y_b + lo·δ, y_b + hi·δ]` [d].
+    fn dense_region(&self) -> Option<[f64; 2]> {
+        self.delta
+            .map(|d| [self.y_base + self.lo * d, self.y_base + self.hi * d])
+    }
+
+    /// The slabs (centres `y_mid` [d]) in the dense region; none without δ.
+    fn dense_slabs(&self, y_mid: &[f64]) -> Vec<usize> {
+        match self.delta {
+            Some(d) => dense_slabs(y_mid, self.y_base, d, self.lo, self.hi),
+            None => Vec::new(),
+        }
+    }
+}
+
+/// `msd.csv`: the lag τ [√(d/g)], then `MSD_X(τ)` [d²] and its count per species (NaN and 0 at
+/// lags the species lacks), then the MSD of all bodies pooled and its count.
+fn msd_columns(est: &MsdEstimator, info: &RunInfo) -> Vec<Column> {
+    let ns = info.n_species();
+    let mut msd_cols = Vec::new();
+    let all_cells: Vec<(u32, Option<usize>)> = (0..ns as u32).map(|g| (g, None)).collect();
+    let all = pooled(est, &all_cells);
+    let lags: Vec<f64> = all.iter().map(|p| p.0).collect();
+    msd_cols.push(Column::new("lag", "sqrt(d/g)", lags.clone()));
+    for s in 0..ns {
+        let m = pooled(est, &[(s as u32, None)]);
+        let map: BTreeMap<u64, (f64, u64)> =
+            m.iter().map(|p| (p.0.to_bits(), (p.1, p.2))).collect();
+        let l = &info.species[s].letter;
+        msd_cols.push(Column::new(
+            &format!("msd_{l}"),
+            "d^2",
+            lags.iter()
+                .map(|t| map.get(&t.to_bits()).map_or(f64::NAN, |v| v.0))
+                .collect(),
+        ));
+        msd_cols.push(Column::new(
+            &format!("n_{l}"),
+            "-",
+            lags.iter()
+                .map(|t| map.get(&t.to_bits()).map_or(0.0, |v| v.1 as f64))
+                .collect(),
+        ));
+    }
+    msd_cols.push(Column::new(
+        "msd_all",
+        "d^2",
+        all.iter().map(|p| p.1).collect(),
+    ));
+    msd_cols.push(Column::new(
+        "n_all",
+        "-",
+        all.iter().map(|p| p.2 as f64).collect(),
+    ));
+    msd_cols
+}
+
+/// The columns of an empty `msd.csv` (no frames at or after t_start).
+fn empty_msd_columns(info: &RunInfo) -> Vec<Column> {
+    let mut msd_cols = vec![Column::new("lag", "sqrt(d/g)", Vec::new())];
+    for sp in &info.species {
+        msd_cols.push(Column::new(
+            &format!("msd_{}", sp.letter),
+            "d^2",
+            Vec::new(),
+        ));
+        msd_cols.push(Column::new(&format!("n_{}", sp.letter), "-", Vec::new()));
+    }
+    msd_cols.push(Column::new("msd_all", "d^2", Vec::new()));
+    msd_cols.push(Column::new("n_all", "-", Vec::new()));
+    msd_cols
+}
+
+/// `D_X(y)`: per species and slab, `D = ½ slope` of the MSD of the bodies that started in the
+/// slab [d·√(gd)], its regression error and the samples of the fit (NaN, NaN, 0 where the fit
+/// fails).
+struct SlabDiffusivities {
+    /// Number of slabs of the estimator.
+    nslabs: usize,
+    /// D per species and slab [d·√(gd)].
+    d: Vec<Vec<f64>>,
+    /// Regression error of D [d·√(gd)].
+    err: Vec<Vec<f64>>,
+    /// Samples of the fit [-].
+    samples: Vec<Vec<f64>>,
+}
+
+impl SlabDiffusivities {
+    /// Fits D over the lag window `w` [√(d/g)] for each of `ns` species and each slab of `est`.
+    fn fit(est: &MsdEstimator, ns: usize, w: (f64, f64)) -> SlabDiffusivities {
+        let nslabs = est.slabs().nslabs;
+        let mut d_sl = vec![vec![f64::NAN; nslabs]; ns];
+        let mut e_sl = vec![vec![f64::NAN; nslabs]; ns];
+        let mut n_sl = vec![vec![0.0; nslabs]; ns];
+        for s in 0..ns {
+            for k in 0..nslabs {
+                if let Ok(d) = est.diffusivity(s as u32, Some(k), w) {
+                    d_sl[s][k] = d.d;
+                    e_sl[s][k] = d.d_err;
+                    n_sl[s][k] = d.samples as f64;
+                }
+            }
+        }
+        SlabDiffusivities {
+            nslabs,
+            d: d_sl,
+            err: e_sl,
+            samples: n_sl,
+        }
+    }
+
+    /// The number of slabs up to the last one with data (a D or samples of some species): the
+    /// trailing slabs without data are trimmed from `diffusivity.csv`.
+    fn slabs_with_data(&self) -> usize {
+        let ns = self.d.len();
+        (0..self.nslabs)
+            .rev()
+            .find(|&k| (0..ns).any(|s| self.d[s][k].is_finite() || self.samples[s][k] > 0.0))
+            .map_or(0, |k| k + 1)
+    }
+
+    /// The paper's local volume-averaged diffusivity per slab, `D(y) = Σ φ_X D_X / Σ φ_X`, with
+    /// the error `√(Σ (φ_X err_X)²) / Σ φ_X` [d·√(gd)], over the species with φ_X > 0 and a
+    /// finite D_X (NaN where there is none).
+    fn mixture(&self, layer: &Layer) -> (Vec<f64>, Vec<f64>) {
+        let (ns, nslabs) = (self.d.len(), self.nslabs);
+        let (d_sl, e_sl) = (&self.d, &self.err);
+        let mut dmix = vec![f64::NAN; nslabs];
+        let mut emix = vec![f64::NAN; nslabs];
+        for k in 0..nslabs {
+            let (mut num, mut den, mut var) = (0.0, 0.0, 0.0);
+            for s in 0..ns {
+                let p = layer.phi_at(s, k);
+                if p > 0.0 && d_sl[s][k].is_finite() {
+                    num += p * d_sl[s][k];
+                    den += p;
+                    var += (p * e_sl[s][k]).powi(2);
+                }
+            }
+            if den > 0.0 {
+                dmix[k] = num / den;
+                emix[k] = var.sqrt() / den;
+            }
+        }
+        (dmix, emix)
+    }
+}
+
+/// `diffusivity.csv` over the slabs with data: y_mid [d], φ_X [-], then per species D_X ± err
+/// [d·√(gd)] and the samples of the fit, then the mixture's `D(y) = Σ φ_X D_X / Σ φ_X` ± err.
+fn profile_columns(
+    info: &RunInfo,
+    layer: &Layer,
+    y_mid: &[f64],
+    slab: &SlabDiffusivities,
+    (dmix, emix): (&[f64], &[f64]),
+) -> Vec<Column> {
+    let ns = info.n_species();
+    let last = slab.slabs_with_data();
+    let mut prof_cols = vec![Column::new("y_mid", "d", y_mid[..last].to_vec())];
+    for s in 0..ns {
+        let l = &info.species[s].letter;
+        prof_cols.push(Column::new(
+            &format!("phi_{l}"),
+            "-",
+            (0..last).map(|k| layer.phi_at(s, k)).collect(),
+        ));
+    }
+    for s in 0..ns {
+        let l = &info.species[s].letter;
+        prof_cols.push(Column::new(
+            &format!("D_{l}"),
+            "d*sqrt(gd)",
+            slab.d[s][..last].to_vec(),
+        ));
+        prof_cols.push(Column::new(
+            &format!("D_{l}_err"),
+            "d*sqrt(gd)",
+            slab.err[s][..last].to_vec(),
+        ));
+        prof_cols.push(Column::new(
+            &format!("samples_{l}"),
+            "-",
+            slab.samples[s][..last].to_vec(),
+        ));
+    }
+    prof_cols.push(Column::new("D_mix", "d*sqrt(gd)", dmix[..last].to_vec()));
+    prof_cols.push(Column::new(
+        "D_mix_err",
+        "d*sqrt(gd)",
+        emix[..last].to_vec(),
+    ));
+    prof_cols
+}
+
+/// The columns of an empty `diffusivity.csv` (no frames at or after t_start).
+fn empty_profile_columns(info: &RunInfo) -> Vec<Column> {
+    let mut prof_cols = vec![Column::new("y_mid", "d", Vec::new())];
+    for sp in &info.species {
+        prof_cols.push(Column::new(&format!("phi_{}", sp.letter), "-", Vec::new()));
+    }
+    for sp in &info.species {
+        let l = &sp.letter;
+        prof_cols.push(Column::new(&format!("D_{l}"), "d*sqrt(gd)", Vec::new()));
+        prof_cols.push(Column::new(&format!("D_{l}_err"), "d*sqrt(gd)", Vec::new()));
+        prof_cols.push(Column::new(&format!("samples_{l}"), "-", Vec::new()));
+    }
+    prof_cols.push(Column::new("D_mix", "d*sqrt(gd)", Vec::new()));
+    prof_cols.push(Column::new("D_mix_err", "d*sqrt(gd)", Vec::new()));
+    prof_cols
+}
+
+/// The plain mean of `d` [d·√(gd)] over the dense slabs where it is finite, with the error
+/// `√(Σ e²) / n`; NaN without any such slab.
+fn dense_mean(dense: &[usize], d: &[f64], e: &[f64]) -> DValue {
+    let sel: Vec<usize> = dense
+        .iter()
+        .copied()
+        .filter(|&k| d[k].is_finite())
+        .collect();
+    if sel.is_empty() {
+        return DValue::nan();
+    }
+    let n = sel.len() as f64;
+    let m = sel.iter().map(|&k| d[k]).sum::<f64>() / n;
+    let v = sel.iter().map(|&k| e[k].powi(2)).sum::<f64>().sqrt() / n;
+    DValue::new(m, v)
+}
+
+/// The warning for species `letter` whose MSD ∝ τ^α over the lag window `w` [√(d/g)] is not
+/// diffusive (|α − 1| > [`MAX_EXPONENT_DEVIATION`]).
+fn not_diffusive_warning(letter: &str, a: f64, w: (f64, f64)) -> String {
+    format!(
+        "warning: species {} is not diffusive in the lag window [{}, {}]: MSD ~ lag^{a:.3} (|alpha - 1| > {MAX_EXPONENT_DEVIATION}); D is not a diffusivity there: lengthen msd.lag_window and msd.max_lag_time",
+        letter, w.0, w.1
+    )
+}
+
+/// Per species over the lag window `w` [√(d/g)]: D of the whole layer, D of the MSD pooled over
+/// the dense slabs, the mean of D_X(y) there and the MSD exponent α (regression errors); a
+/// warning into `notes` for each species that is not diffusive.
+fn species_diffusivities(
+    est: &MsdEstimator,
+    info: &RunInfo,
+    dense: &[usize],
+    slab: &SlabDiffusivities,
+    w: (f64, f64),
+    notes: &mut Vec<String>,
+) -> Vec<SpeciesDiffusivity> {
+    let mut species_out = Vec::new();
+    for s in 0..info.n_species() {
+        let sp = &info.species[s];
+        let whole = est
+            .diffusivity(s as u32, None, w)
+            .map(|d| DValue::new(d.d, d.d_err))
+            .unwrap_or(DValue::nan());
+        let pts = pooled(est, &dense_cells(s, dense));
+        let alpha = msd_exponent(&pts, w);
+        if let Some(a) = alpha.filter(|a| (a - 1.0).abs() > MAX_EXPONENT_DEVIATION) {
+            notes.push(not_diffusive_warning(&sp.letter, a, w));
+        }
+        species_out.push(SpeciesDiffusivity {
+            letter: sp.letter.clone(),
+            name: sp.name.clone(),
+            whole_layer: whole,
+            dense_pooled: fit_d(&pts, w),
+            dense_mean: dense_mean(dense, &slab.d[s], &slab.err[s]),
+            msd_exponent: alpha,
+        });
+    }
+    species_out
+}
+
+/// In each block of time origins: the dense-region pooled D of each species [d·√(gd)] (where
+/// finite), and, where every species has one, the mixture's `Σ w_X D_X / Σ w_X` with the weights
+/// `w_X = Σ_dense φ_X`. Returns (per species, mixture), one value per block.
+fn block_diffusivities(
+    blocks: &[(f64, MsdEstimator)],
+    layer: &Layer,
+    dense: &[usize],
+    ns: usize,
+    w: (f64, f64),
+) -> (Vec<Vec<f64>>, Vec<f64>) {
+    let wts: Vec<f64> = (0..ns)
+        .map(|s| dense.iter().map(|&k| layer.phi_at(s, k)).sum::<f64>())
+        .collect();
+    let mut per_species: Vec<Vec<f64>> = vec![Vec::new(); ns];
+    let mut per_mix = Vec::new();
+    for (_, e) in blocks {
+        let ds: Vec<f64> = (0..ns)
+            .map(|s| {
+                fit_d(&pooled(e, &dense_cells(s, dense)), w)
+                    .value
+                    .unwrap_or(f64::NAN)
+            })
+            .collect();
+        let wsum: f64 = wts.iter().sum();
+        if ds.iter().all(|d| d.is_finite()) && wsum > 0.0 {
+            per_mix.push(ds.iter().zip(&wts).map(|(d, w)| d * w).sum::<f64>() / wsum);
+        }
+        for (s, d) in ds.into_iter().enumerate() {
+            if d.is_finite() {
+                per_species[s].push(d);
+            }
+        }
+    }
+    (per_species, per_mix)
+}
+
+/// The standard error over independent blocks of the values `v`; None with fewer than two.
+fn block_error(v: &[f64]) -> Option<f64> {
+    (v.len() >= 2).then(|| Stat::of(v).err)
+}
+
+/// The outputs of [`DiffusivityConsumer::result`] that come from the MSD of the tracked bodies.
+struct Fits {
+    /// `msd.csv` columns.
+    msd: Vec<Column>,
+    /// `diffusivity.csv` columns.
+    profile: Vec<Column>,
+    /// Per species.
+    species: Vec<SpeciesDiffusivity>,
+    /// All bodies pooled over the dense slabs.
+    all_dense: DValue,
+    /// Depth average of the mixture's D(y) over the dense region.
+    mixture_dense: DValue,
+    /// Blocks of time origins with a mixture D (block errors where ≥ 2).
+    blocks_used: usize,
+}
+
+impl Fits {
+    /// The fits of the tracked bodies `tr` over the lag window `w` [√(d/g)]; the warnings go to
+    /// `notes`. The errors of the dense-region pooled D and of the mixture are replaced by the
+    /// standard errors over independent blocks of time origins (not the regression errors of
+    /// correlated MSD points), where there are at least two blocks.
+    fn of(
+        tr: &Tracker,
+        info: &RunInfo,
+        layer: &Layer,
+        w: (f64, f64),
+        notes: &mut Vec<String>,
+    ) -> Fits {
+        let est = &tr.est;
+        let ns = info.n_species();
+        let msd = msd_columns(est, info);
+        let slab = SlabDiffusivities::fit(est, ns, w);
+        let y_mid = layer.slab_midpoints(slab.nslabs);
+        let (dmix, emix) = slab.mixture(layer);
+        let profile = profile_columns(info, layer, &y_mid, &slab, (&dmix, &emix));
+        let dense = layer.dense_slabs(&y_mid);
+        let mut species = species_diffusivities(est, info, &dense, &slab, w, notes);
+        let cells: Vec<(u32, Option<usize>)> = (0..ns as u32)
+            .flat_map(|g| dense.iter().map(move |&k| (g, Some(k))))
+            .collect();
+        let all_dense = fit_d(&pooled(est, &cells), w);
+        let mut mixture_dense = dense_mean(&dense, &dmix, &emix);
+        let (per_species, per_mix) = block_diffusivities(&tr.blocks, layer, &dense, ns, w);
+        for (s, sp) in species.iter_mut().enumerate() {
+            if let Some(e) = block_error(&per_species[s]) {
+                sp.dense_pooled.err = Some(e);
+            }
+        }
+        if let Some(e) = block_error(&per_mix) {
+            mixture_dense.err = Some(e);
+        }
+        Fits {
+            msd,
+            profile,
+            species,
+            all_dense,
+            mixture_dense,
+            blocks_used: per_mix.len(),
+        }
+    }
+
+    /// No tracked bodies: empty tables, no species, no values.
+    fn empty(info: &RunInfo) -> Fits {
+        Fits {
+            msd: empty_msd_columns(info),
+            profile: empty_profile_columns(info),
+            species: Vec::new(),
+            all_dense: DValue::nan(),
+            mixture_dense: DValue::nan(),
+            blocks_used: 0,
+        }
+    }
+}
+
+/// The definitions that open the notes of `diffusivity.json`.
+fn definition_notes() -> Vec<String> {
+    vec![
+        "D = 1/2 slope of MSD_y(lag) over the lag window".to_string(),
+        "slab of a body = slab of its position at the time origin".to_string(),
+        "mixture D(y) = sum(phi_X D_X)/sum(phi_X) (the paper's local volume average)".to_string(),
+        "unit of D: d^2/sqrt(d/g) = d sqrt(gd)".to_string(),
+    ]
+}
+
+/// The note on the errors: standard errors over `blocks_used` independent blocks of
+/// `block_time` [√(d/g)] of time origins, or regression errors with fewer than two blocks.
+fn error_note(blocks_used: usize, block_time: f64) -> String {
+    if blocks_used >= 2 {
+        format!(
+            "errors of dense_pooled and mixture_dense: standard error over {blocks_used} blocks of {} time units of time origins (independent blocks); whole-layer and per-slab errors are regression errors",
+            block_time
+        )
+    } else {
+        format!(
+            "fewer than two blocks of {} time units: every error is a regression error (an underestimate)",
+            block_time
+        )
+    }
 }
 
 impl DiffusivityConsumer {
@@ -198,265 +678,19 @@ impl DiffusivityConsumer {
         let st = self.state.as_ref()?;
         let cfg = &self.cfg;
         let info = &st.info;
-        let ns = info.n_species();
         let w = cfg.msd.lag_window;
-        let (lo, hi) = (cfg.averaging.dense_lo, cfg.averaging.dense_hi);
-        let y_min = cfg.slabs.y_min;
-        let y_base = info.base_surface;
-        let dy = cfg.slabs.bin_dy;
-        // φ profile (one set) for δ and φ_X.
-        let sets = st.acc.sets(1);
-        let n_acc = st.acc.n_slabs(&sets);
-        let prof = sets.first().map(|b| st.acc.derive(b, info, n_acc));
-        let (delta, phi_s): (Option<f64>, Vec<Vec<f64>>) = match &prof {
-            Some(p) => (
-                layer_thickness(&p.y_mid, &p.phi, dy, y_base, lo, hi).map(|x| x.0),
-                p.species.iter().map(|s| s.phi.clone()).collect(),
-            ),
-            None => (None, vec![Vec::new(); ns]),
+        let layer = Layer::of(st, cfg);
+        let mut notes = definition_notes();
+        let fits = match &st.tracker {
+            Some(tr) => Fits::of(tr, info, &layer, w, &mut notes),
+            None => {
+                notes.push(format!(
+                    "no frames at or after t_start = {}: outputs are empty",
+                    cfg.averaging.t_start
+                ));
+                Fits::empty(info)
+            }
         };
-        let phi_at = |s: usize, k: usize| phi_s[s].get(k).copied().unwrap_or(0.0);
-        let mut notes = vec![
-            "D = 1/2 slope of MSD_y(lag) over the lag window".to_string(),
-            "slab of a body = slab of its position at the time origin".to_string(),
-            "mixture D(y) = sum(phi_X D_X)/sum(phi_X) (the paper's local volume average)"
-                .to_string(),
-            "unit of D: d^2/sqrt(d/g) = d sqrt(gd)".to_string(),
-        ];
-        let mut msd_cols = Vec::new();
-        let mut prof_cols = Vec::new();
-        let mut species_out = Vec::new();
-        let mut all_dense = DValue::nan();
-        let mut mix_dense = DValue::nan();
-        let mut blocks_used = 0usize;
-        let (samples, bodies) = (
-            st.tracker.as_ref().map_or(0, |t| t.est.n_pushes()),
-            st.tracker.as_ref().map_or(0, |t| t.ids.len()),
-        );
-        let dense_region = delta.map(|d| [y_base + lo * d, y_base + hi * d]);
-        if let Some(tr) = &st.tracker {
-            let est = &tr.est;
-            let nslabs = est.slabs().nslabs;
-            // msd.csv
-            let all_cells: Vec<(u32, Option<usize>)> = (0..ns as u32).map(|g| (g, None)).collect();
-            let all = pooled(est, &all_cells);
-            let lags: Vec<f64> = all.iter().map(|p| p.0).collect();
-            msd_cols.push(Column::new("lag", "sqrt(d/g)", lags.clone()));
-            for s in 0..ns {
-                let m = pooled(est, &[(s as u32, None)]);
-                let map: BTreeMap<u64, (f64, u64)> =
-                    m.iter().map(|p| (p.0.to_bits(), (p.1, p.2))).collect();
-                let l = &info.species[s].letter;
-                msd_cols.push(Column::new(
-                    &format!("msd_{l}"),
-                    "d^2",
-                    lags.iter()
-                        .map(|t| map.get(&t.to_bits()).map_or(f64::NAN, |v| v.0))
-                        .collect(),
-                ));
-                msd_cols.push(Column::new(
-                    &format!("n_{l}"),
-                    "-",
-                    lags.iter()
-                        .map(|t| map.get(&t.to_bits()).map_or(0.0, |v| v.1 as f64))
-                        .collect(),
-                ));
-            }
-            msd_cols.push(Column::new(
-                "msd_all",
-                "d^2",
-                all.iter().map(|p| p.1).collect(),
-            ));
-            msd_cols.push(Column::new(
-                "n_all",
-                "-",
-                all.iter().map(|p| p.2 as f64).collect(),
-            ));
-            // D(y) per species.
-            let y_mid: Vec<f64> = (0..nslabs).map(|k| y_min + (k as f64 + 0.5) * dy).collect();
-            let mut d_sl = vec![vec![f64::NAN; nslabs]; ns];
-            let mut e_sl = vec![vec![f64::NAN; nslabs]; ns];
-            let mut n_sl = vec![vec![0.0; nslabs]; ns];
-            for s in 0..ns {
-                for k in 0..nslabs {
-                    if let Ok(d) = est.diffusivity(s as u32, Some(k), w) {
-                        d_sl[s][k] = d.d;
-                        e_sl[s][k] = d.d_err;
-                        n_sl[s][k] = d.samples as f64;
-                    }
-                }
-            }
-            let mut dmix = vec![f64::NAN; nslabs];
-            let mut emix = vec![f64::NAN; nslabs];
-            for k in 0..nslabs {
-                let (mut num, mut den, mut var) = (0.0, 0.0, 0.0);
-                for s in 0..ns {
-                    let p = phi_at(s, k);
-                    if p > 0.0 && d_sl[s][k].is_finite() {
-                        num += p * d_sl[s][k];
-                        den += p;
-                        var += (p * e_sl[s][k]).powi(2);
-                    }
-                }
-                if den > 0.0 {
-                    dmix[k] = num / den;
-                    emix[k] = var.sqrt() / den;
-                }
-            }
-            // Trim trailing slabs without data.
-            let last = (0..nslabs)
-                .rev()
-                .find(|&k| (0..ns).any(|s| d_sl[s][k].is_finite() || n_sl[s][k] > 0.0))
-                .map_or(0, |k| k + 1);
-            prof_cols.push(Column::new("y_mid", "d", y_mid[..last].to_vec()));
-            for s in 0..ns {
-                let l = &info.species[s].letter;
-                prof_cols.push(Column::new(
-                    &format!("phi_{l}"),
-                    "-",
-                    (0..last).map(|k| phi_at(s, k)).collect(),
-                ));
-            }
-            for s in 0..ns {
-                let l = &info.species[s].letter;
-                prof_cols.push(Column::new(
-                    &format!("D_{l}"),
-                    "d*sqrt(gd)",
-                    d_sl[s][..last].to_vec(),
-                ));
-                prof_cols.push(Column::new(
-                    &format!("D_{l}_err"),
-                    "d*sqrt(gd)",
-                    e_sl[s][..last].to_vec(),
-                ));
-                prof_cols.push(Column::new(
-                    &format!("samples_{l}"),
-                    "-",
-                    n_sl[s][..last].to_vec(),
-                ));
-            }
-            prof_cols.push(Column::new("D_mix", "d*sqrt(gd)", dmix[..last].to_vec()));
-            prof_cols.push(Column::new(
-                "D_mix_err",
-                "d*sqrt(gd)",
-                emix[..last].to_vec(),
-            ));
-            let dense: Vec<usize> = match delta {
-                Some(d) => dense_slabs(&y_mid, y_base, d, lo, hi),
-                None => Vec::new(),
-            };
-            let mean_err_over = |d: &[f64], e: &[f64]| -> DValue {
-                let sel: Vec<usize> = dense
-                    .iter()
-                    .copied()
-                    .filter(|&k| d[k].is_finite())
-                    .collect();
-                if sel.is_empty() {
-                    return DValue::nan();
-                }
-                let n = sel.len() as f64;
-                let m = sel.iter().map(|&k| d[k]).sum::<f64>() / n;
-                let v = sel.iter().map(|&k| e[k].powi(2)).sum::<f64>().sqrt() / n;
-                DValue::new(m, v)
-            };
-            for s in 0..ns {
-                let sp = &info.species[s];
-                let whole = est
-                    .diffusivity(s as u32, None, w)
-                    .map(|d| DValue::new(d.d, d.d_err))
-                    .unwrap_or(DValue::nan());
-                let cells: Vec<(u32, Option<usize>)> =
-                    dense.iter().map(|&k| (s as u32, Some(k))).collect();
-                let pts = pooled(est, &cells);
-                let alpha = msd_exponent(&pts, w);
-                if let Some(a) = alpha.filter(|a| (a - 1.0).abs() > MAX_EXPONENT_DEVIATION) {
-                    notes.push(format!(
-                        "warning: species {} is not diffusive in the lag window [{}, {}]: MSD ~ lag^{a:.3} (|alpha - 1| > {MAX_EXPONENT_DEVIATION}); D is not a diffusivity there: lengthen msd.lag_window and msd.max_lag_time",
-                        sp.letter, w.0, w.1
-                    ));
-                }
-                species_out.push(SpeciesDiffusivity {
-                    letter: sp.letter.clone(),
-                    name: sp.name.clone(),
-                    whole_layer: whole,
-                    dense_pooled: fit_d(&pts, w),
-                    dense_mean: mean_err_over(&d_sl[s], &e_sl[s]),
-                    msd_exponent: alpha,
-                });
-            }
-            let cells: Vec<(u32, Option<usize>)> = (0..ns as u32)
-                .flat_map(|g| dense.iter().map(move |&k| (g, Some(k))))
-                .collect();
-            all_dense = fit_d(&pooled(est, &cells), w);
-            mix_dense = mean_err_over(&dmix, &emix);
-            // errors from independent blocks of time origins (not the regression errors of
-            // correlated MSD points), where there are at least two blocks
-            let wts: Vec<f64> = (0..ns)
-                .map(|s| dense.iter().map(|&k| phi_at(s, k)).sum::<f64>())
-                .collect();
-            let mut per_species: Vec<Vec<f64>> = vec![Vec::new(); ns];
-            let mut per_mix = Vec::new();
-            for (_, e) in &tr.blocks {
-                let ds: Vec<f64> = (0..ns)
-                    .map(|s| {
-                        let c: Vec<(u32, Option<usize>)> =
-                            dense.iter().map(|&k| (s as u32, Some(k))).collect();
-                        fit_d(&pooled(e, &c), w).value.unwrap_or(f64::NAN)
-                    })
-                    .collect();
-                let wsum: f64 = wts.iter().sum();
-                if ds.iter().all(|d| d.is_finite()) && wsum > 0.0 {
-                    per_mix.push(ds.iter().zip(&wts).map(|(d, w)| d * w).sum::<f64>() / wsum);
-                }
-                for (s, d) in ds.into_iter().enumerate() {
-                    if d.is_finite() {
-                        per_species[s].push(d);
-                    }
-                }
-            }
-            let block_err = |v: &[f64]| (v.len() >= 2).then(|| Stat::of(v).err);
-            for (s, sp) in species_out.iter_mut().enumerate() {
-                if let Some(e) = block_err(&per_species[s]) {
-                    sp.dense_pooled.err = Some(e);
-                }
-            }
-            if let Some(e) = block_err(&per_mix) {
-                mix_dense.err = Some(e);
-            }
-            blocks_used = per_mix.len();
-        } else {
-            notes.push(format!(
-                "no frames at or after t_start = {}: outputs are empty",
-                cfg.averaging.t_start
-            ));
-        }
-        if msd_cols.is_empty() {
-            msd_cols.push(Column::new("lag", "sqrt(d/g)", Vec::new()));
-            for sp in &info.species {
-                msd_cols.push(Column::new(
-                    &format!("msd_{}", sp.letter),
-                    "d^2",
-                    Vec::new(),
-                ));
-                msd_cols.push(Column::new(&format!("n_{}", sp.letter), "-", Vec::new()));
-            }
-            msd_cols.push(Column::new("msd_all", "d^2", Vec::new()));
-            msd_cols.push(Column::new("n_all", "-", Vec::new()));
-        }
-        if prof_cols.is_empty() {
-            prof_cols.push(Column::new("y_mid", "d", Vec::new()));
-            for sp in &info.species {
-                prof_cols.push(Column::new(&format!("phi_{}", sp.letter), "-", Vec::new()));
-            }
-            for sp in &info.species {
-                let l = &sp.letter;
-                prof_cols.push(Column::new(&format!("D_{l}"), "d*sqrt(gd)", Vec::new()));
-                prof_cols.push(Column::new(&format!("D_{l}_err"), "d*sqrt(gd)", Vec::new()));
-                prof_cols.push(Column::new(&format!("samples_{l}"), "-", Vec::new()));
-            }
-            prof_cols.push(Column::new("D_mix", "d*sqrt(gd)", Vec::new()));
-            prof_cols.push(Column::new("D_mix_err", "d*sqrt(gd)", Vec::new()));
-        }
         if let Some(tr) = &st.tracker {
             if tr.missing > 0 {
                 notes.push(format!(
@@ -465,36 +699,26 @@ impl DiffusivityConsumer {
                 ));
             }
         }
-        notes.push(if blocks_used >= 2 {
-            format!(
-                "errors of dense_pooled and mixture_dense: standard error over {blocks_used} blocks of {} time units of time origins (independent blocks); whole-layer and per-slab errors are regression errors",
-                cfg.msd.block_time
-            )
-        } else {
-            format!(
-                "fewer than two blocks of {} time units: every error is a regression error (an underestimate)",
-                cfg.msd.block_time
-            )
-        });
+        notes.push(error_note(fits.blocks_used, cfg.msd.block_time));
         let report = DiffusivityReport {
             label: cfg.label.clone(),
             lag_window: w,
             stride: st.stride,
             max_lag_samples: st.max_lag,
             origin_every: cfg.msd.origin_every,
-            samples,
-            bodies,
-            delta,
-            dense_region,
-            species: species_out,
-            all_dense_pooled: all_dense,
-            mixture_dense: mix_dense,
+            samples: st.tracker.as_ref().map_or(0, |t| t.est.n_pushes()),
+            bodies: st.tracker.as_ref().map_or(0, |t| t.ids.len()),
+            delta: layer.delta,
+            dense_region: layer.dense_region(),
+            species: fits.species,
+            all_dense_pooled: fits.all_dense,
+            mixture_dense: fits.mixture_dense,
             notes,
         };
         Some(DiffusivityResult {
             report,
-            msd: msd_cols,
-            profile: prof_cols,
+            msd: fits.msd,
+            profile: fits.profile,
         })
     }
 }

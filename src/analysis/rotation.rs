@@ -132,6 +132,91 @@ fn per_set_columns(p: &SlabProfile, info: &RunInfo) -> Vec<(String, &'static str
     v
 }
 
+/// The CSV columns: y_mid [d], then each per-set column of [`per_set_columns`] as its mean and
+/// standard error over the sets; and the mean φ profile [-] (kept out of the CSV), for δ.
+fn mean_columns(st: &State, sets: &[SlabProfile], y_mid: &[f64]) -> (Vec<Column>, Vec<f64>) {
+    let info = &st.info;
+    let per: Vec<Vec<(String, &'static str, Vec<f64>)>> =
+        sets.iter().map(|p| per_set_columns(p, info)).collect();
+    let template = per
+        .first()
+        .cloned()
+        .unwrap_or_else(|| per_set_columns(&st.acc.derive(&Default::default(), info, 0), info));
+    let mut cols = vec![Column::new("y_mid", "d", y_mid.to_vec())];
+    let mut phi_mean = vec![0.0; y_mid.len()];
+    for (ci, (name, unit, _)) in template.iter().enumerate() {
+        let vals: Vec<Vec<f64>> = per.iter().map(|c| c[ci].2.clone()).collect();
+        let (m, e) = mean_err_columns(&vals);
+        if name == "phi" {
+            phi_mean = m.clone();
+            continue;
+        }
+        cols.push(Column::new(name, unit, m));
+        cols.push(Column::new(&format!("{name}_err"), unit, e));
+    }
+    (cols, phi_mean)
+}
+
+/// Mean ± standard error over the sets of the per-set value `f`.
+fn over_sets(sets: &[SlabProfile], f: &dyn Fn(&SlabProfile) -> f64) -> Stat {
+    Stat::of(&sets.iter().map(f).collect::<Vec<f64>>())
+}
+
+/// The continuum rotation ½|γ̇| (γ̇ = dv_x/dy) averaged over the dense slabs [√(g/d)].
+fn half_abs_shear_rate(p: &SlabProfile, dense: &[usize]) -> f64 {
+    let v: Vec<f64> = p.gamma_dot.iter().map(|g| 0.5 * g.abs()).collect();
+    mean_over(&v, dense)
+}
+
+/// |ω̄_z| of species `s`, the absolute value of each slab mean, averaged over the dense slabs
+/// [√(g/d)].
+fn abs_mean_omega_z(p: &SlabProfile, s: usize, dense: &[usize]) -> f64 {
+    let v: Vec<f64> = p.species[s].omega_z.iter().map(|w| w.abs()).collect();
+    mean_over(&v, dense)
+}
+
+/// Per species, the dense-region averages of ω_z [√(g/d)] and their ratios to the shear rate
+/// (½|γ̇| and −½γ̇), each mean ± standard error over the sets.
+fn species_rotation(info: &RunInfo, sets: &[SlabProfile], dense: &[usize]) -> Vec<SpeciesRotation> {
+    let half = |p: &SlabProfile| half_abs_shear_rate(p, dense);
+    info.species
+        .iter()
+        .enumerate()
+        .map(|(s, sp)| SpeciesRotation {
+            letter: sp.letter.clone(),
+            name: sp.name.clone(),
+            omega_z: over_sets(sets, &|p| mean_over(&p.species[s].omega_z, dense)),
+            abs_mean_omega_z: over_sets(sets, &|p| abs_mean_omega_z(p, s, dense)),
+            ratio_to_half_shear: over_sets(sets, &|p| abs_mean_omega_z(p, s, dense) / half(p)),
+            mean_abs_omega_z: over_sets(sets, &|p| mean_over(&p.species[s].abs_omega_z, dense)),
+            ratio_mean_abs_to_half_shear: over_sets(sets, &|p| {
+                mean_over(&p.species[s].abs_omega_z, dense) / half(p)
+            }),
+            ratio_signed_to_minus_half_shear: over_sets(sets, &|p| {
+                mean_over(&p.species[s].omega_z, dense) / (-0.5 * mean_over(&p.gamma_dot, dense))
+            }),
+        })
+        .collect()
+}
+
+/// The notes of `rotation.json`: definitions, errors, and whether the outputs are empty (no
+/// frames at or after `t_start` [√(d/g)]).
+fn rotation_notes(no_sets: bool, t_start: f64) -> Vec<String> {
+    let mut notes = vec![
+        "omega_z (the slab mean), mean_abs_omega_z: number means over the bodies of the species in the slab; ratio = |omega_z| / (|gamma_dot|/2) as in the paper's figure; \
+         gamma_dot = dvx/dy of the mass-weighted slab velocity (centred differences)"
+            .to_string(),
+        "errors: standard error over sets".to_string(),
+    ];
+    if no_sets {
+        notes.push(format!(
+            "no frames at or after t_start = {}: outputs are empty",
+            t_start
+        ));
+    }
+    notes
+}
+
 impl RotationConsumer {
     /// A consumer with the settings `cfg`.
     pub fn new(cfg: AnalysisConfig) -> Self {
@@ -152,80 +237,20 @@ impl RotationConsumer {
         let y_mid: Vec<f64> = (0..n)
             .map(|k| y_min + (k as f64 + 0.5) * cfg.slabs.bin_dy)
             .collect();
-        let per: Vec<Vec<(String, &'static str, Vec<f64>)>> =
-            sets.iter().map(|p| per_set_columns(p, info)).collect();
-        let template = per
-            .first()
-            .cloned()
-            .unwrap_or_else(|| per_set_columns(&st.acc.derive(&Default::default(), info, 0), info));
-        let mut cols = vec![Column::new("y_mid", "d", y_mid.clone())];
-        let mut phi_mean = vec![0.0; n];
-        for (ci, (name, unit, _)) in template.iter().enumerate() {
-            let vals: Vec<Vec<f64>> = per.iter().map(|c| c[ci].2.clone()).collect();
-            let (m, e) = mean_err_columns(&vals);
-            if name == "phi" {
-                phi_mean = m.clone();
-                continue;
-            }
-            cols.push(Column::new(name, unit, m));
-            cols.push(Column::new(&format!("{name}_err"), unit, e));
-        }
+        let (cols, phi_mean) = mean_columns(st, &sets, &y_mid);
         let dy = cfg.slabs.bin_dy;
         let delta = layer_thickness(&y_mid, &phi_mean, dy, y_base, lo, hi).map(|x| x.0);
         let dense = delta.map_or(Vec::new(), |d| dense_slabs(&y_mid, y_base, d, lo, hi));
-        let per_set = |f: &dyn Fn(&SlabProfile) -> f64| -> Stat {
-            Stat::of(&sets.iter().map(f).collect::<Vec<f64>>())
-        };
-        let half = |p: &SlabProfile| {
-            let v: Vec<f64> = p.gamma_dot.iter().map(|g| 0.5 * g.abs()).collect();
-            mean_over(&v, &dense)
-        };
-        let abs_mean = |p: &SlabProfile, s: usize| {
-            let v: Vec<f64> = p.species[s].omega_z.iter().map(|w| w.abs()).collect();
-            mean_over(&v, &dense)
-        };
-        let species = info
-            .species
-            .iter()
-            .enumerate()
-            .map(|(s, sp)| SpeciesRotation {
-                letter: sp.letter.clone(),
-                name: sp.name.clone(),
-                omega_z: per_set(&|p| mean_over(&p.species[s].omega_z, &dense)),
-                abs_mean_omega_z: per_set(&|p| abs_mean(p, s)),
-                ratio_to_half_shear: per_set(&|p| abs_mean(p, s) / half(p)),
-                mean_abs_omega_z: per_set(&|p| mean_over(&p.species[s].abs_omega_z, &dense)),
-                ratio_mean_abs_to_half_shear: per_set(&|p| {
-                    mean_over(&p.species[s].abs_omega_z, &dense) / half(p)
-                }),
-                ratio_signed_to_minus_half_shear: per_set(&|p| {
-                    mean_over(&p.species[s].omega_z, &dense)
-                        / (-0.5 * mean_over(&p.gamma_dot, &dense))
-                }),
-            })
-            .collect();
-        let mut notes = vec![
-            "omega_z (the slab mean), mean_abs_omega_z: number means over the bodies of the species in the slab; ratio = |omega_z| / (|gamma_dot|/2) as in the paper's figure; \
-             gamma_dot = dvx/dy of the mass-weighted slab velocity (centred differences)"
-                .to_string(),
-            "errors: standard error over sets".to_string(),
-        ];
-        if sets.is_empty() {
-            notes.push(format!(
-                "no frames at or after t_start = {}: outputs are empty",
-                cfg.averaging.t_start
-            ));
-        }
         let report = RotationReport {
             label: cfg.label.clone(),
             sign_convention: SIGN_CONVENTION.to_string(),
             delta,
             dense_region: delta.map(|d| [y_base + lo * d, y_base + hi * d]),
             frames_per_set: sets.iter().map(|p| p.frames).collect(),
-            gamma_dot: per_set(&|p| mean_over(&p.gamma_dot, &dense)),
-            half_abs_gamma_dot: per_set(&half),
-            species,
-            notes,
+            gamma_dot: over_sets(&sets, &|p| mean_over(&p.gamma_dot, &dense)),
+            half_abs_gamma_dot: over_sets(&sets, &|p| half_abs_shear_rate(p, &dense)),
+            species: species_rotation(info, &sets, &dense),
+            notes: rotation_notes(sets.is_empty(), cfg.averaging.t_start),
         };
         Some((report, cols))
     }
