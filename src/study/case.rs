@@ -209,6 +209,33 @@ pub fn case_config(opts: &StudyOptions) -> Result<(Config, Vec<String>), StudyEr
     let preset = presets::preset(&name)
         .filter(|_| is_mixture)
         .ok_or_else(|| StudyError::UnknownCase(opts.case.clone()))?;
+    check_ranges(opts)?;
+    let mut cfg = preset.config;
+    let mut changes = Vec::new();
+    scale_box(&mut cfg, opts, &mut changes);
+    let t = opts.final_times();
+    if t != opts.times {
+        changes.push(durations_change(opts, &t));
+    }
+    if let Some(c) = &opts.base_cache {
+        cfg.chute.base_cache = c.clone();
+    }
+    cfg.run.seed = opts.seed;
+    cfg.run.sample_every = opts.sample_every;
+    cfg.run.thermo_every = 1000;
+    cfg.record.enabled = true;
+    cfg.record.viz_every = 10;
+    // contact records (every 10th frame) for the contact stress along branch vectors: base
+    // contacts count in full, so σ_yy is the overburden down to the lowest slab
+    cfg.record.contacts = true;
+    cfg.record.contacts_every = 10;
+    cfg.analysis.label = name.clone();
+    cfg.validate()?;
+    Ok((cfg, changes))
+}
+
+/// Refuses a scale, time scale, frame interval, box side or duration out of range.
+fn check_ranges(opts: &StudyOptions) -> Result<(), StudyError> {
     if !(opts.scale > 0.0 && opts.scale <= 1.0) {
         return Err(StudyError::Range {
             field: "--scale",
@@ -231,9 +258,6 @@ pub fn case_config(opts: &StudyOptions) -> Result<(Config, Vec<String>), StudyEr
             allowed: ">= 1",
         });
     }
-    let mut cfg = preset.config;
-    let s = opts.scale;
-    let mut changes = Vec::new();
     for (field, v) in [
         ("--box", opts.box_side),
         ("--run-in", opts.steady_run_in),
@@ -248,6 +272,13 @@ pub fn case_config(opts: &StudyOptions) -> Result<(Config, Vec<String>), StudyEr
             });
         }
     }
+    Ok(())
+}
+
+/// The box sides × s (or `--box`) and the body numbers × the area and × s for the layer
+/// depth, each change described in `changes`.
+fn scale_box(cfg: &mut Config, opts: &StudyOptions, changes: &mut Vec<String>) {
+    let s = opts.scale;
     let (lx, lz) = (cfg.chute.lx, cfg.chute.lz);
     let side = opts.box_side.unwrap_or(lx * s);
     let area = side * side / (lx * lz);
@@ -264,38 +295,25 @@ pub fn case_config(opts: &StudyOptions) -> Result<(Config, Vec<String>), StudyEr
             ));
         }
     }
-    let t = opts.final_times();
-    if t != opts.times {
-        changes.push(format!(
-            "durations: mix {:.1}, settle at most {:.1}, initial {:.1}, steady run-in {:.1} + averaging {:.1}, dynamics {:.1} (paper-scale values x {tf:.4}{})",
-            t.mix,
-            t.settle_max,
-            t.initial,
-            t.steady_run_in,
-            t.steady_average,
-            t.dynamics,
-            if opts.steady_run_in.is_some() || opts.steady_average.is_some() || opts.dynamics.is_some() {
-                ", with --run-in/--average/--dynamics as given"
-            } else {
-                ""
-            }
-        ));
-    }
-    if let Some(c) = &opts.base_cache {
-        cfg.chute.base_cache = c.clone();
-    }
-    cfg.run.seed = opts.seed;
-    cfg.run.sample_every = opts.sample_every;
-    cfg.run.thermo_every = 1000;
-    cfg.record.enabled = true;
-    cfg.record.viz_every = 10;
-    // contact records (every 10th frame) for the contact stress along branch vectors: base
-    // contacts count in full, so σ_yy is the overburden down to the lowest slab
-    cfg.record.contacts = true;
-    cfg.record.contacts_every = 10;
-    cfg.analysis.label = name.clone();
-    cfg.validate()?;
-    Ok((cfg, changes))
+}
+
+/// The durations `t` in use against the paper's, in words.
+fn durations_change(opts: &StudyOptions, t: &ProtocolTimes) -> String {
+    let tf = opts.time_factor();
+    format!(
+        "durations: mix {:.1}, settle at most {:.1}, initial {:.1}, steady run-in {:.1} + averaging {:.1}, dynamics {:.1} (paper-scale values x {tf:.4}{})",
+        t.mix,
+        t.settle_max,
+        t.initial,
+        t.steady_run_in,
+        t.steady_average,
+        t.dynamics,
+        if opts.steady_run_in.is_some() || opts.steady_average.is_some() || opts.dynamics.is_some() {
+            ", with --run-in/--average/--dynamics as given"
+        } else {
+            ""
+        }
+    )
 }
 
 /// Replay the recordings of an analysed stage through the analyses of `cfg` into
@@ -351,6 +369,113 @@ fn stat(s: &crate::analysis::common::Stat) -> Value {
 /// Run (or resume) the study and write its report; returns the summary.
 pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary, StudyError> {
     let (cfg, changes) = case_config(opts)?;
+    claim_study_dir(opts)?;
+    let study = Study::new(opts, ctl, cfg);
+    let report = opts.out.join("report");
+    std::fs::create_dir_all(&report).map_err(|e| io_err(&report, e))?;
+    let mut found = Findings::default();
+    if opts.parts.steady {
+        steady_flow(&study, &mut found)?;
+    }
+    if opts.parts.dynamics {
+        segregation_dynamics(&study, &mut found)?;
+    }
+    let copies = std::mem::take(&mut found.copies);
+    let summary = study_summary(&study, changes, found);
+    write_report(&report, &copies, &summary)?;
+    Ok(summary)
+}
+
+/// What the stages of a study share: its options, the case's configuration and identity, and
+/// the durations in use.
+struct Study<'a> {
+    opts: &'a StudyOptions,
+    ctl: &'a StageControl,
+    cfg: Config,
+    /// The case name in capitals.
+    case: String,
+    /// Inclination of the steady and graded runs [deg].
+    angle: f64,
+    /// The durations, with the settling threshold per body.
+    times: ProtocolTimes,
+    /// Bodies of this study, and of the paper's case (the settling threshold's reference).
+    n: usize,
+    n_paper: usize,
+}
+
+impl<'a> Study<'a> {
+    /// The study of `opts` with the case's configuration `cfg`.
+    fn new(opts: &'a StudyOptions, ctl: &'a StageControl, cfg: Config) -> Study<'a> {
+        let times = opts.final_times();
+        // the settling threshold is for the paper's 11 760 bodies; keep it per body
+        let n_paper: usize = presets::preset(&opts.case)
+            .map(|p| p.config.species.iter().map(|s| s.count).sum())
+            .unwrap_or(1);
+        let n: usize = cfg.species.iter().map(|s| s.count).sum();
+        let times = ProtocolTimes {
+            settle_ke: times.settle_ke * n as f64 / n_paper as f64,
+            ..times
+        };
+        Study {
+            opts,
+            ctl,
+            angle: cfg.chute.angle_deg,
+            case: opts.case.to_ascii_uppercase(),
+            cfg,
+            times,
+            n,
+            n_paper,
+        }
+    }
+
+    /// Run the protocol `stages` in `DIR/<sub>/` (or, with `--report-only`, take them as
+    /// recorded so far).
+    fn stages(
+        &self,
+        stages: &[protocol::Stage],
+        sub: &str,
+    ) -> Result<Vec<StageOutcome>, StudyError> {
+        let dir = self.opts.out.join(sub);
+        Ok(if self.opts.report_only {
+            protocol::recorded_stages(&self.cfg, stages, &dir)
+        } else {
+            protocol::run_stages(&self.cfg, stages, &dir, self.ctl)?
+        })
+    }
+}
+
+/// What the stages and their analyses found, gathered for the report.
+#[derive(Default)]
+struct Findings {
+    notes: Vec<String>,
+    /// (stage, wall seconds, steps) in stage order.
+    stages_wall: Vec<(String, f64, u64)>,
+    /// The steady profiles (`profiles.json`), their diffusivity and rotation analyses.
+    steady_summary: Option<ProfileSummary>,
+    diffusivity: Option<serde_json::Value>,
+    rotation: Option<serde_json::Value>,
+    /// The centroid fit of the graded run (`centroids.json`).
+    centroids: Option<serde_json::Value>,
+    /// Files to copy into the report: (source, name in the report).
+    copies: Vec<(PathBuf, String)>,
+    arrested: Vec<(String, f64)>,
+    steady_reached_at: Option<f64>,
+    graded_steady_from: Option<f64>,
+}
+
+impl Findings {
+    /// Records the wall time and steps of every stage in `done`.
+    fn stage_walls(&mut self, done: &[StageOutcome]) {
+        for o in done {
+            self.stages_wall
+                .push((o.name.clone(), o.wall_s, o.status.final_step));
+        }
+    }
+}
+
+/// Claims the study directory for this study (`study.toml`), or checks that it holds this
+/// study already.
+fn claim_study_dir(opts: &StudyOptions) -> Result<(), StudyError> {
     let out = &opts.out;
     let id_path = out.join("study.toml");
     let id = super::identity::StudyIdentity::of(opts);
@@ -367,333 +492,260 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
         std::fs::write(&id_path, id.to_toml()).map_err(|e| io_err(&id_path, e))?;
     }
-    let times = opts.final_times();
-    // the settling threshold is for the paper's 11 760 bodies; keep it per body
-    let n_paper: usize = presets::preset(&opts.case)
-        .map(|p| p.config.species.iter().map(|s| s.count).sum())
-        .unwrap_or(1);
-    let n: usize = cfg.species.iter().map(|s| s.count).sum();
-    let times = ProtocolTimes {
-        settle_ke: times.settle_ke * n as f64 / n_paper as f64,
-        ..times
+    Ok(())
+}
+
+/// The homogeneous protocol (mix, settle, initial period) and the steady run at the case's
+/// angle, analysed from where it became steady, unless it arrested.
+fn steady_flow(study: &Study, found: &mut Findings) -> Result<(), StudyError> {
+    let stages = protocol::homogeneous(study.angle, &study.times);
+    let done = study.stages(&stages, "homogeneous")?;
+    if done.len() < stages.len() {
+        found.notes.push(format!(
+            "the steady run is not recorded yet ({} of {} stages): not analysed",
+            done.len(),
+            stages.len()
+        ));
+        return Ok(());
+    }
+    found.stage_walls(&done);
+    note_settling(study, &done[1], &mut found.notes);
+    note_flow_states(&done, &mut found.arrested, &mut found.notes);
+    let last = done.last().expect("stages");
+    let mut scfg = protocol::stage_config(&study.cfg, stages.last().expect("stages"));
+    let flow = last.flow.clone().unwrap_or_default();
+    if let Some(t) = flow.average_from {
+        scfg.analysis.averaging.t_start = t;
+    }
+    found.steady_reached_at = flow.steady.as_ref().map(|v| v.reached_at);
+    if let Some(t) = found.steady_reached_at {
+        found.notes.push(format!(
+            "the steady run met the steadiness criterion at t = {t:.1} and was averaged from there to t = {:.1} ({})",
+            last.status.time, flow.criterion
+        ));
+    }
+    found.notes.extend(flow.notes.iter().cloned());
+    if flow.arrested_at.is_some() {
+        found.notes.push(
+            "the steady run arrested: it is not analysed (its profiles would be those of a static pile)"
+                .into(),
+        );
+    }
+    let dir = if flow.arrested_at.is_none() {
+        let dir = analyse(last, &scfg)?;
+        read_steady_analyses(last, &dir, found)?;
+        dir
+    } else {
+        last.dir.join("analysis")
     };
-    let angle = cfg.chute.angle_deg;
-    let case = opts.case.to_ascii_uppercase();
-    let mut notes = Vec::new();
-    let mut stages_wall = Vec::new();
-    let mut steady_summary: Option<ProfileSummary> = None;
-    let mut diffusivity: Option<serde_json::Value> = None;
-    let mut centroids: Option<serde_json::Value> = None;
-    let report = out.join("report");
-    std::fs::create_dir_all(&report).map_err(|e| io_err(&report, e))?;
-    let mut copies: Vec<(PathBuf, String)> = Vec::new();
-    let mut arrested: Vec<(String, f64)> = Vec::new();
-    let mut steady_reached_at = None;
-    let mut graded_steady_from = None;
-    let mut rotation: Option<serde_json::Value> = None;
+    for f in STEADY_ANALYSIS_FILES {
+        found.copies.push((dir.join(f), format!("steady_{f}")));
+    }
+    stage_files(&mut found.copies, &last.dir, "steady");
+    Ok(())
+}
 
-    if opts.parts.steady {
-        'steady: {
-            let stages = protocol::homogeneous(angle, &times);
-            let done = if opts.report_only {
-                protocol::recorded_stages(&cfg, &stages, &out.join("homogeneous"))
-            } else {
-                protocol::run_stages(&cfg, &stages, &out.join("homogeneous"), ctl)?
-            };
-            if done.len() < stages.len() {
-                notes.push(format!(
-                    "the steady run is not recorded yet ({} of {} stages): not analysed",
-                    done.len(),
-                    stages.len()
-                ));
-                break 'steady;
-            }
-            for o in &done {
-                stages_wall.push((o.name.clone(), o.wall_s, o.status.final_step));
-            }
-            let settle = &done[1];
-            notes.push(format!(
-            "settling at 0°: kinetic energy {:.3e} mgd at t = {:.2} ({}; threshold {:.3e} = 1e-5 x {n}/{n_paper} bodies)",
-            settle.status.kinetic_energy,
-            settle.status.time,
-            if settle.status.settled { "below the threshold" } else { "threshold not reached in the longest settling time" },
-            times.settle_ke
+/// The note on the settling at 0°: where the kinetic energy ended against the threshold.
+fn note_settling(study: &Study, settle: &StageOutcome, notes: &mut Vec<String>) {
+    let (n, n_paper) = (study.n, study.n_paper);
+    notes.push(format!(
+        "settling at 0°: kinetic energy {:.3e} mgd at t = {:.2} ({}; threshold {:.3e} = 1e-5 x {n}/{n_paper} bodies)",
+        settle.status.kinetic_energy,
+        settle.status.time,
+        if settle.status.settled { "below the threshold" } else { "threshold not reached in the longest settling time" },
+        study.times.settle_ke
+    ));
+}
+
+/// Reads the steady run's profiles (required), diffusivity and rotation from its analysis in
+/// `dir`.
+fn read_steady_analyses(
+    last: &StageOutcome,
+    dir: &Path,
+    found: &mut Findings,
+) -> Result<(), StudyError> {
+    let text = std::fs::read_to_string(dir.join("profiles.json"))
+        .map_err(|e| io_err(&dir.join("profiles.json"), e))?;
+    found.steady_summary = Some(
+        serde_json::from_str(&text).map_err(|e| StudyError::Analysis {
+            stage: last.name.clone(),
+            msg: e.to_string(),
+        })?,
+    );
+    found.diffusivity = read_json(&dir.join("diffusivity.json"));
+    found.rotation = read_json(&dir.join("rotation.json"));
+    Ok(())
+}
+
+/// The normally graded start and the segregation dynamics at the case's angle: the centroid
+/// fit, and steady profiles from the run's end when no steady run gave them.
+fn segregation_dynamics(study: &Study, found: &mut Findings) -> Result<(), StudyError> {
+    let b_below = !study.case.starts_with("EV");
+    let stages = protocol::graded(study.angle, b_below, &study.times);
+    let done = study.stages(&stages, "graded")?;
+    if done.len() < stages.len() {
+        found
+            .notes
+            .push("the graded run is not recorded yet: not analysed".into());
+        return Ok(());
+    }
+    found.stage_walls(&done);
+    note_flow_states(&done, &mut found.arrested, &mut found.notes);
+    let last = done.last().expect("stages");
+    let stage = stages.last().expect("stages");
+    let gcfg = centroid_fit_config(study, stage, last, found);
+    let dir = analyse(last, &gcfg)?;
+    found.centroids = read_json(&dir.join("centroids.json"));
+    if last.flow.is_none() {
+        flow_state_from_replay(last, &dir, found);
+    }
+    if let Some(t0) = found
+        .centroids
+        .as_ref()
+        .and_then(|c| jf(c, &["time_origin"]))
+    {
+        found.notes.push(format!(
+            "the centroid fit starts at t = {t0:.2} of the graded run (t' = 0 there)"
         ));
-            note_flow_states(&done, &mut arrested, &mut notes);
-            let last = done.last().expect("stages");
-            let mut scfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
-            let flow = last.flow.clone().unwrap_or_default();
-            if let Some(t) = flow.average_from {
-                scfg.analysis.averaging.t_start = t;
-            }
-            steady_reached_at = flow.steady.as_ref().map(|v| v.reached_at);
-            if let Some(t) = steady_reached_at {
-                notes.push(format!(
-                "the steady run met the steadiness criterion at t = {t:.1} and was averaged from there to t = {:.1} ({})",
-                last.status.time, flow.criterion
+    }
+    for f in ["centroids.csv", "centroids.svg", "centroids.json"] {
+        found.copies.push((dir.join(f), format!("dynamics_{f}")));
+    }
+    for f in ["flow_state.csv", "flow_state.json"] {
+        found
+            .copies
+            .push((dir.join(f), format!("dynamics_replay_{f}")));
+    }
+    steady_profiles_from_graded_end(study, stage, last, found)?;
+    stage_files(&mut found.copies, &last.dir, "dynamics");
+    Ok(())
+}
+
+/// The analyses of the graded run: the centroid fit only (after the starting lattice's
+/// collapse, before an arrest, with the steady run's δ where it has one).
+fn centroid_fit_config(
+    study: &Study,
+    stage: &protocol::Stage,
+    last: &StageOutcome,
+    found: &mut Findings,
+) -> Config {
+    let mut gcfg = protocol::stage_config(&study.cfg, stage);
+    gcfg.analysis.consumers.diffusivity = false;
+    gcfg.analysis.consumers.rotation = false;
+    gcfg.analysis.flow_state.window = study.times.steady_window;
+    let flow = last.flow.clone().unwrap_or_default();
+    if let Some(t) = flow.arrested_at {
+        gcfg.analysis.centroid.fit_until = Some(t);
+        found.notes.push(format!(
+            "the graded run arrested at t = {t:.1}: the centroid fit uses the frames before that only"
+        ));
+    }
+    found.graded_steady_from = flow.steady.as_ref().map(|v| v.steady_from);
+    // leave the collapse of the starting lattice out of the fit
+    gcfg.analysis.centroid.fit_from = 10.0 * study.opts.scale;
+    gcfg.analysis.centroid.fit_after_collapse = true;
+    if let Some(d) = found.steady_summary.as_ref().map(|s| s.delta.mean) {
+        if d.is_finite() && d > 0.0 {
+            gcfg.analysis.centroid.delta = Some(d);
+        }
+    }
+    found.notes.push(format!(
+        "centroid fit of the graded run from t = {} or later, once the starting lattice has collapsed (centroids.json notes when), δ {}",
+        gcfg.analysis.centroid.fit_from,
+        match gcfg.analysis.centroid.delta {
+            Some(d) => format!("= {d:.3} from the steady run"),
+            None => "from the graded run's own φ profile".into(),
+        }
+    ));
+    gcfg
+}
+
+/// The graded run's flow state from its replay (in `dir`), for a run recorded without the
+/// online guard (an older granflow, or still running): the replay's flow_state consumer has
+/// the same tests on the same frame signals.
+fn flow_state_from_replay(last: &StageOutcome, dir: &Path, found: &mut Findings) {
+    if let Some(f) = read_json(&dir.join("flow_state.json")) {
+        found.graded_steady_from = jf(&f, &["steady", "steady_from"]);
+        if let Some(t) = jf(&f, &["arrested_at"]) {
+            found.arrested.push((last.name.clone(), t));
+            found.notes.push(format!(
+                "warning: the replay finds the graded run arrested from t = {t:.1}; re-run the report with the fit cut there"
             ));
-            }
-            notes.extend(flow.notes.iter().cloned());
-            if flow.arrested_at.is_some() {
-                notes.push(
-                "the steady run arrested: it is not analysed (its profiles would be those of a static pile)"
-                    .into(),
-            );
-            }
-            let dir = if flow.arrested_at.is_none() {
-                Some(analyse(last, &scfg)?)
-            } else {
-                None
-            };
-            if let Some(dir) = &dir {
-                let text = std::fs::read_to_string(dir.join("profiles.json"))
-                    .map_err(|e| io_err(&dir.join("profiles.json"), e))?;
-                steady_summary =
-                    Some(
-                        serde_json::from_str(&text).map_err(|e| StudyError::Analysis {
-                            stage: last.name.clone(),
-                            msg: e.to_string(),
-                        })?,
-                    );
-                diffusivity = read_json(&dir.join("diffusivity.json"));
-                rotation = read_json(&dir.join("rotation.json"));
-            }
-            let dir = dir.unwrap_or_else(|| last.dir.join("analysis"));
+        }
+        found
+            .notes
+            .push("flow state of the graded run from its replay (no online guard)".into());
+    }
+}
+
+/// Steady profiles from the end of the graded run, once it is steady (the paper found both
+/// starts give the same steady profiles), when no steady run gave them.
+fn steady_profiles_from_graded_end(
+    study: &Study,
+    stage: &protocol::Stage,
+    last: &StageOutcome,
+    found: &mut Findings,
+) -> Result<(), StudyError> {
+    match found.graded_steady_from {
+        Some(t_s) if found.steady_summary.is_none() => {
+            let mut ecfg = protocol::stage_config(&study.cfg, stage);
+            ecfg.analysis.averaging.t_start = t_s;
+            ecfg.analysis.consumers.centroids = false;
+            let edir = analyse_into(last, &ecfg, "analysis-steady-end")?;
+            let p = edir.join("profiles.json");
+            found.steady_summary = read_json(&p).and_then(|v| serde_json::from_value(v).ok());
+            found.diffusivity = read_json(&edir.join("diffusivity.json"));
+            found.rotation = read_json(&edir.join("rotation.json"));
+            found.notes.push(format!(
+                "steady profiles from the end of the graded run, averaged from t = {t_s:.1} where it became steady by the flow-state test (no steady run from the homogeneous start)"
+            ));
             for f in STEADY_ANALYSIS_FILES {
-                copies.push((dir.join(f), format!("steady_{f}")));
+                found.copies.push((edir.join(f), format!("graded_end_{f}")));
             }
-            stage_files(&mut copies, &last.dir, "steady");
         }
+        None if found.steady_summary.is_none() => found.notes.push(
+            "the graded run is not steady by the flow-state test: no steady profiles from its end"
+                .into(),
+        ),
+        _ => {}
     }
-    if opts.parts.dynamics {
-        'dynamics: {
-            let b_below = !case.starts_with("EV");
-            let stages = protocol::graded(angle, b_below, &times);
-            let done = if opts.report_only {
-                protocol::recorded_stages(&cfg, &stages, &out.join("graded"))
-            } else {
-                protocol::run_stages(&cfg, &stages, &out.join("graded"), ctl)?
-            };
-            if done.len() < stages.len() {
-                notes.push("the graded run is not recorded yet: not analysed".into());
-                break 'dynamics;
-            }
-            for o in &done {
-                stages_wall.push((o.name.clone(), o.wall_s, o.status.final_step));
-            }
-            note_flow_states(&done, &mut arrested, &mut notes);
-            let last = done.last().expect("stages");
-            let mut gcfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
-            gcfg.analysis.consumers.diffusivity = false;
-            gcfg.analysis.consumers.rotation = false;
-            gcfg.analysis.flow_state.window = times.steady_window;
-            let flow = last.flow.clone().unwrap_or_default();
-            if let Some(t) = flow.arrested_at {
-                gcfg.analysis.centroid.fit_until = Some(t);
-                notes.push(format!(
-                "the graded run arrested at t = {t:.1}: the centroid fit uses the frames before that only"
-            ));
-            }
-            graded_steady_from = flow.steady.as_ref().map(|v| v.steady_from);
-            // leave the collapse of the starting lattice out of the fit
-            gcfg.analysis.centroid.fit_from = 10.0 * opts.scale;
-            gcfg.analysis.centroid.fit_after_collapse = true;
-            if let Some(d) = steady_summary.as_ref().map(|s| s.delta.mean) {
-                if d.is_finite() && d > 0.0 {
-                    gcfg.analysis.centroid.delta = Some(d);
-                }
-            }
-            notes.push(format!(
-            "centroid fit of the graded run from t = {} or later, once the starting lattice has collapsed (centroids.json notes when), δ {}",
-            gcfg.analysis.centroid.fit_from,
-            match gcfg.analysis.centroid.delta {
-                Some(d) => format!("= {d:.3} from the steady run"),
-                None => "from the graded run's own φ profile".into(),
-            }
-        ));
-            let dir = analyse(last, &gcfg)?;
-            centroids = read_json(&dir.join("centroids.json"));
-            if last.flow.is_none() {
-                // recorded without the online guard (an older granflow, or still running): the
-                // replay's flow_state consumer has the same tests on the same frame signals
-                if let Some(f) = read_json(&dir.join("flow_state.json")) {
-                    graded_steady_from = jf(&f, &["steady", "steady_from"]);
-                    if let Some(t) = jf(&f, &["arrested_at"]) {
-                        arrested.push((last.name.clone(), t));
-                        notes.push(format!(
-                            "warning: the replay finds the graded run arrested from t = {t:.1}; re-run the report with the fit cut there"
-                        ));
-                    }
-                    notes.push(
-                        "flow state of the graded run from its replay (no online guard)".into(),
-                    );
-                }
-            }
-            if let Some(t0) = centroids.as_ref().and_then(|c| jf(c, &["time_origin"])) {
-                notes.push(format!(
-                    "the centroid fit starts at t = {t0:.2} of the graded run (t' = 0 there)"
-                ));
-            }
-            for f in ["centroids.csv", "centroids.svg", "centroids.json"] {
-                copies.push((dir.join(f), format!("dynamics_{f}")));
-            }
-            for f in ["flow_state.csv", "flow_state.json"] {
-                copies.push((dir.join(f), format!("dynamics_replay_{f}")));
-            }
-            // steady profiles from the end of the graded run, once it is steady (the paper found
-            // both starts give the same steady profiles), when no steady run gave them
-            match graded_steady_from {
-                Some(t_s) if steady_summary.is_none() => {
-                    let mut ecfg = protocol::stage_config(&cfg, stages.last().expect("stages"));
-                    ecfg.analysis.averaging.t_start = t_s;
-                    ecfg.analysis.consumers.centroids = false;
-                    let edir = analyse_into(last, &ecfg, "analysis-steady-end")?;
-                    let p = edir.join("profiles.json");
-                    steady_summary = read_json(&p).and_then(|v| serde_json::from_value(v).ok());
-                    diffusivity = read_json(&edir.join("diffusivity.json"));
-                    rotation = read_json(&edir.join("rotation.json"));
-                    notes.push(format!(
-                        "steady profiles from the end of the graded run, averaged from t = {t_s:.1} where it became steady by the flow-state test (no steady run from the homogeneous start)"
-                    ));
-                    for f in STEADY_ANALYSIS_FILES {
-                        copies.push((edir.join(f), format!("graded_end_{f}")));
-                    }
-                }
-                None if steady_summary.is_none() => notes.push(
-                    "the graded run is not steady by the flow-state test: no steady profiles from its end".into(),
-                ),
-                _ => {}
-            }
-            stage_files(&mut copies, &last.dir, "dynamics");
-        }
-    }
+    Ok(())
+}
 
-    // species table
-    let mut species = Vec::new();
-    for (k, s) in cfg.species.iter().enumerate() {
-        let lambda = if s.shape == ShapeKind::Sphere {
-            1.0
-        } else {
-            s.lambda
-        };
-        let r_g_table = crate::study::tables::table_rg(s.diameter, Some(lambda));
-        let letter = ["A", "B"][k.min(1)].to_string();
-        let mut sp = StudySpecies {
-            letter: letter.clone(),
-            name: s.name.clone(),
-            lambda,
-            diameter: s.diameter,
-            count: s.count,
-            d_g: crate::geometry::shape::geometric_diameter(s.diameter, lambda),
-            r_g_table,
-            ..Default::default()
-        };
-        if let Some(c) = &centroids {
-            if let Some(e) = c["species"].get(k) {
-                let delta = jf(c, &["delta"]);
-                sp.y_g0 = jf(e, &["fit", "y0"]).zip(delta).map(|(a, d)| a * d);
-                sp.y_gf = jf(e, &["fit", "yf"]).zip(delta).map(|(a, d)| a * d);
-                sp.tau_c = jf(e, &["fit", "tau_c"]);
-                sp.tau_c_time = jf(e, &["tau_c_time"]);
-                sp.xi_s = jf(e, &["xi_s"]);
-                sp.y_g_start = jf(e, &["y_g_fit_start"]);
-                sp.y_g_end = jf(e, &["y_g_last"]);
-                sp.xi_s_mixed = jf(e, &["xi_s_mixed"]);
-                sp.above_mixed = Value {
-                    value: e["above_mixed"].get(0).and_then(|v| v.as_f64()),
-                    err: e["above_mixed"].get(1).and_then(|v| v.as_f64()),
-                };
-                sp.verdict = e["verdict"].as_str().map(String::from);
-                for key in ["error", "warning"] {
-                    if let Some(msg) = e[key].as_str() {
-                        notes.push(format!("centroid fit of {}: {msg}", s.name));
-                    }
-                }
-            }
-        }
-        if let Some(d) = &diffusivity {
-            if let Some(e) = d["species"].get(k) {
-                sp.diffusivity = Value {
-                    value: jf(e, &["dense_pooled", "value"]),
-                    err: jf(e, &["dense_pooled", "err"]),
-                };
-            }
-        }
-        if let Some(p) = &steady_summary {
-            if let Some(e) = p.species.get(k) {
-                sp.concentration = stat(&e.conc_dense);
-            }
-        }
-        if let Some(e) = rotation.as_ref().and_then(|r| r["species"].get(k)) {
-            sp.rotation_ratio = Value {
-                value: jf(e, &["ratio_to_half_shear", "mean"]),
-                err: jf(e, &["ratio_to_half_shear", "err"]),
-            };
-        }
-        species.push(sp);
-    }
+/// The summary of the case from what its stages found.
+fn study_summary(study: &Study, changes: Vec<String>, mut found: Findings) -> StudySummary {
+    let species = species_table(&study.cfg, &mut found);
     let dg_ratio = species[1].d_g / species[0].d_g;
     let rg_ratio = species[1]
         .r_g_table
         .zip(species[0].r_g_table)
         .map(|(b, a)| b / a);
-    // which species rose in the graded run: the one that ends above the fully mixed reference
-    // by more than two standard errors (where it ends up, not the direction it moved)
-    let risers: Vec<&StudySpecies> = species
-        .iter()
-        .filter(|s| s.verdict.as_deref() == Some("rises"))
-        .collect();
-    let rising_dynamics = (risers.len() == 1).then(|| risers[0].letter.clone());
     let mut summary = StudySummary {
-        case: case.clone(),
-        scale: opts.scale,
-        time_scale: opts.time_factor(),
+        case: study.case.clone(),
+        scale: study.opts.scale,
+        time_scale: study.opts.time_factor(),
         changes,
-        angle_deg: angle,
-        box_xz: [cfg.chute.lx, cfg.chute.lz],
+        angle_deg: study.angle,
+        box_xz: [study.cfg.chute.lx, study.cfg.chute.lz],
         dg_ratio,
         rg_ratio,
-        rising_dynamics,
-        paper: paper_expectation(&case, angle),
-        stages: stages_wall,
-        steady_reached_at,
-        graded_steady_from,
-        arrested,
+        rising_dynamics: rising_against_mixed_reference(&species),
+        paper: paper_expectation(&study.case, study.angle),
+        stages: std::mem::take(&mut found.stages_wall),
+        steady_reached_at: found.steady_reached_at,
+        graded_steady_from: found.graded_steady_from,
+        arrested: std::mem::take(&mut found.arrested),
         ..Default::default()
     };
-    if let Some(p) = &steady_summary {
-        summary.delta = stat(&p.delta);
-        summary.mu = stat(&p.mu);
-        summary.phi = stat(&p.phi);
-        summary.inertial_number = stat(&p.inertial_number);
-        if let Some(m) = &p.mid_slope {
-            summary.mid_slope = Value::with_err(m.value, m.err);
-            let seg = p.segregation.as_ref();
-            if let Some(e) = seg.and_then(|s| s.error.as_ref()) {
-                notes.push(format!("Péclet fit: {e}"));
-            } else if let Some(seg) = seg {
-                summary.pe = Value::with_err(seg.pe, seg.pe_err);
-            }
-            if m.significant(2.0) {
-                summary.rising_steady = Some(if m.value > 0.0 { "B" } else { "A" }.to_string());
-            } else {
-                notes.push(format!(
-                    "steady profile: the mid-layer slope d(phi_B/phi)/dy = {:.4} ± {:.4} per d is within two standard errors of 0, so no species is named as rising",
-                    m.value, m.err
-                ));
-            }
-        }
-        if p.inertial_number.mean.is_finite() && p.inertial_number.mean <= 1e-4 {
-            notes.push(format!(
-                "the steady run stopped flowing (depth-averaged I = {:.2e}): the layer is too thin for this angle (below h_stop); its profiles are those of a static pile",
-                p.inertial_number.mean
-            ));
-        }
-        notes.extend(p.notes.iter().filter(|n| n.contains("warning")).cloned());
+    if let Some(p) = &found.steady_summary {
+        steady_flow_values(&mut summary, p, &mut found.notes);
     }
     if let (Some(d), Some(m)) = (
-        &diffusivity,
-        steady_summary.as_ref().and_then(|p| p.mid_slope.as_ref()),
+        &found.diffusivity,
+        found
+            .steady_summary
+            .as_ref()
+            .and_then(|p| p.mid_slope.as_ref()),
     ) {
         let (v, e) = crate::analysis::mid_slope::segregation_flux(
             jf(d, &["mixture_dense", "value"]),
@@ -703,19 +755,157 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
         summary.segregation_flux = Value { value: v, err: e };
     }
     summary.species = species;
-    summary.notes = notes;
-    for (src, name) in &copies {
+    summary.notes = found.notes;
+    summary
+}
+
+/// Which species rose in the graded run: the one that ends above the fully mixed reference
+/// by more than two standard errors (where it ends up, not the direction it moved).
+fn rising_against_mixed_reference(species: &[StudySpecies]) -> Option<String> {
+    let risers: Vec<&StudySpecies> = species
+        .iter()
+        .filter(|s| s.verdict.as_deref() == Some("rises"))
+        .collect();
+    (risers.len() == 1).then(|| risers[0].letter.clone())
+}
+
+/// The steady run's bulk values (δ, μ, φ, I), its Péclet fit and mid-layer slope (and with it
+/// the species rising in the steady profile), with notes on what could not be named.
+fn steady_flow_values(summary: &mut StudySummary, p: &ProfileSummary, notes: &mut Vec<String>) {
+    summary.delta = stat(&p.delta);
+    summary.mu = stat(&p.mu);
+    summary.phi = stat(&p.phi);
+    summary.inertial_number = stat(&p.inertial_number);
+    if let Some(m) = &p.mid_slope {
+        summary.mid_slope = Value::with_err(m.value, m.err);
+        let seg = p.segregation.as_ref();
+        if let Some(e) = seg.and_then(|s| s.error.as_ref()) {
+            notes.push(format!("Péclet fit: {e}"));
+        } else if let Some(seg) = seg {
+            summary.pe = Value::with_err(seg.pe, seg.pe_err);
+        }
+        if m.significant(2.0) {
+            summary.rising_steady = Some(if m.value > 0.0 { "B" } else { "A" }.to_string());
+        } else {
+            notes.push(format!(
+                "steady profile: the mid-layer slope d(phi_B/phi)/dy = {:.4} ± {:.4} per d is within two standard errors of 0, so no species is named as rising",
+                m.value, m.err
+            ));
+        }
+    }
+    if p.inertial_number.mean.is_finite() && p.inertial_number.mean <= 1e-4 {
+        notes.push(format!(
+            "the steady run stopped flowing (depth-averaged I = {:.2e}): the layer is too thin for this angle (below h_stop); its profiles are those of a static pile",
+            p.inertial_number.mean
+        ));
+    }
+    notes.extend(p.notes.iter().filter(|n| n.contains("warning")).cloned());
+}
+
+/// The species table: each species' shape and size, its centroid fit in the graded run, and
+/// its diffusivity, concentration and rotation in the steady run.
+fn species_table(cfg: &Config, found: &mut Findings) -> Vec<StudySpecies> {
+    let mut species = Vec::new();
+    for (k, s) in cfg.species.iter().enumerate() {
+        let mut sp = species_entry(k, s);
+        if let Some(c) = &found.centroids {
+            if let Some(e) = c["species"].get(k) {
+                centroid_fit_values(&mut sp, c, e, &mut found.notes);
+            }
+        }
+        if let Some(d) = &found.diffusivity {
+            if let Some(e) = d["species"].get(k) {
+                sp.diffusivity = Value {
+                    value: jf(e, &["dense_pooled", "value"]),
+                    err: jf(e, &["dense_pooled", "err"]),
+                };
+            }
+        }
+        if let Some(p) = &found.steady_summary {
+            if let Some(e) = p.species.get(k) {
+                sp.concentration = stat(&e.conc_dense);
+            }
+        }
+        if let Some(e) = found.rotation.as_ref().and_then(|r| r["species"].get(k)) {
+            sp.rotation_ratio = Value {
+                value: jf(e, &["ratio_to_half_shear", "mean"]),
+                err: jf(e, &["ratio_to_half_shear", "err"]),
+            };
+        }
+        species.push(sp);
+    }
+    species
+}
+
+/// Species `k` of the configuration as the table has it, before any analysis: letter, name,
+/// λ (1 for a sphere), d, N, d_g and the paper's r_g.
+fn species_entry(k: usize, s: &crate::config::SpeciesConfig) -> StudySpecies {
+    let lambda = if s.shape == ShapeKind::Sphere {
+        1.0
+    } else {
+        s.lambda
+    };
+    let r_g_table = crate::study::tables::table_rg(s.diameter, Some(lambda));
+    let letter = ["A", "B"][k.min(1)].to_string();
+    StudySpecies {
+        letter: letter.clone(),
+        name: s.name.clone(),
+        lambda,
+        diameter: s.diameter,
+        count: s.count,
+        d_g: crate::geometry::shape::geometric_diameter(s.diameter, lambda),
+        r_g_table,
+        ..Default::default()
+    }
+}
+
+/// A species' centroid fit `e` of the graded run (in `centroids`, whose δ converts the fitted
+/// heights to d) against the fully mixed reference; its failures and warnings as notes.
+fn centroid_fit_values(
+    sp: &mut StudySpecies,
+    centroids: &serde_json::Value,
+    e: &serde_json::Value,
+    notes: &mut Vec<String>,
+) {
+    let delta = jf(centroids, &["delta"]);
+    sp.y_g0 = jf(e, &["fit", "y0"]).zip(delta).map(|(a, d)| a * d);
+    sp.y_gf = jf(e, &["fit", "yf"]).zip(delta).map(|(a, d)| a * d);
+    sp.tau_c = jf(e, &["fit", "tau_c"]);
+    sp.tau_c_time = jf(e, &["tau_c_time"]);
+    sp.xi_s = jf(e, &["xi_s"]);
+    sp.y_g_start = jf(e, &["y_g_fit_start"]);
+    sp.y_g_end = jf(e, &["y_g_last"]);
+    sp.xi_s_mixed = jf(e, &["xi_s_mixed"]);
+    sp.above_mixed = Value {
+        value: e["above_mixed"].get(0).and_then(|v| v.as_f64()),
+        err: e["above_mixed"].get(1).and_then(|v| v.as_f64()),
+    };
+    sp.verdict = e["verdict"].as_str().map(String::from);
+    for key in ["error", "warning"] {
+        if let Some(msg) = e[key].as_str() {
+            notes.push(format!("centroid fit of {}: {msg}", sp.name));
+        }
+    }
+}
+
+/// The report: the analyses' files (time series thinned), `summary.json` and `summary.md`.
+fn write_report(
+    report: &Path,
+    copies: &[(PathBuf, String)],
+    summary: &StudySummary,
+) -> Result<(), StudyError> {
+    for (src, name) in copies {
         if src.exists() {
             let dst = report.join(name);
             copy_thinned(src, &dst, REPORT_MAX_ROWS).map_err(|e| io_err(&dst, e))?;
         }
     }
-    let json = serde_json::to_string_pretty(&summary).expect("plain struct") + "\n";
+    let json = serde_json::to_string_pretty(summary).expect("plain struct") + "\n";
     let p = report.join("summary.json");
     std::fs::write(&p, json).map_err(|e| io_err(&p, e))?;
     let p = report.join("summary.md");
-    std::fs::write(&p, summary_markdown(&summary)).map_err(|e| io_err(&p, e))?;
-    Ok(summary)
+    std::fs::write(&p, summary_markdown(summary)).map_err(|e| io_err(&p, e))?;
+    Ok(())
 }
 
 /// The analysis files of a steady profile that the report copies.
@@ -804,6 +994,19 @@ fn fmt_o(v: Option<f64>, digits: usize) -> String {
 /// The report's table, beside the paper's values and trends.
 pub fn summary_markdown(s: &StudySummary) -> String {
     let mut m = String::new();
+    md_scale(&mut m, s);
+    md_species_table(&mut m, s);
+    md_paper_table(&mut m, s);
+    md_stages_and_notes(&mut m, s);
+    let _ = writeln!(
+        m,
+        "\nFiles: steady_profiles.svg (the six-panel profile figure), steady_diffusivity.svg (D(y)), steady_rotation.svg (ω_z against γ̇), dynamics_centroids.svg (y_G(t) with its fit), and their CSV/JSON."
+    );
+    m
+}
+
+/// The report's title, scale, box and angle, and what the scale changed.
+fn md_scale(m: &mut String, s: &StudySummary) {
     let _ = writeln!(m, "# granflow study {}\n", s.case);
     let _ = writeln!(
         m,
@@ -818,6 +1021,11 @@ pub fn summary_markdown(s: &StudySummary) -> String {
             let _ = writeln!(m, "- {c}");
         }
     }
+}
+
+/// The species table: sizes, the centroid fit of the graded run against the fully mixed
+/// reference, and the steady run's diffusivity, concentration and rotation.
+fn md_species_table(m: &mut String, s: &StudySummary) {
     let _ = writeln!(m, "\n| species | λ | d | N | d_g | r_g (table) | y_G: fit start → end | y_Gf (fit) | τ_c [√(δ/g)] | τ_c [√(d/g)] | ξ_s | ξ_s if fully mixed | y′_G,end − y′_mix | vs mixed | D (dense) | φ_X/φ (dense) | abs(mean ω_z)/(½γ̇) |");
     let _ = writeln!(
         m,
@@ -851,6 +1059,11 @@ pub fn summary_markdown(s: &StudySummary) -> String {
             fmt_v(&sp.rotation_ratio, 3)
         );
     }
+}
+
+/// The table of quantities beside the paper's: angle, size ratios and the rising species,
+/// then the steady flow and the flow states.
+fn md_paper_table(m: &mut String, s: &StudySummary) {
     let p = &s.paper;
     let _ = writeln!(m, "\n| quantity | granflow | paper |");
     let _ = writeln!(m, "|---|---|---|");
@@ -874,6 +1087,14 @@ pub fn summary_markdown(s: &StudySummary) -> String {
         s.rising_steady.as_deref().unwrap_or("–"),
         p.rising
     );
+    md_steady_flow_rows(m, s);
+    md_flow_state_rows(m, s);
+}
+
+/// Rows of the steady flow: δ, Pe, the mid-layer slope, the segregation flux and the dense
+/// region's μ, φ and I.
+fn md_steady_flow_rows(m: &mut String, s: &StudySummary) {
+    let p = &s.paper;
     let _ = writeln!(
         m,
         "| δ [d] | {} | ≈ 26–27 at full scale (docs/physics.md §6) |",
@@ -908,6 +1129,11 @@ pub fn summary_markdown(s: &StudySummary) -> String {
         fmt_v(&s.inertial_number, 4),
         fmt_o(p.inertial_number_derived, 3)
     );
+}
+
+/// Rows of the flow states: when the steady and graded runs were steady, which stages
+/// arrested.
+fn md_flow_state_rows(m: &mut String, s: &StudySummary) {
     let _ = writeln!(
         m,
         "| steady run: steadiness reached at t | {} | |",
@@ -931,6 +1157,10 @@ pub fn summary_markdown(s: &StudySummary) -> String {
                 .join(", ")
         }
     );
+}
+
+/// The stages' wall times and steps, and the notes.
+fn md_stages_and_notes(m: &mut String, s: &StudySummary) {
     let _ = writeln!(m, "\nStages (wall seconds over all invocations, steps):\n");
     for (name, w, steps) in &s.stages {
         let _ = writeln!(m, "- {name}: {w:.0} s, {steps} steps");
@@ -941,11 +1171,6 @@ pub fn summary_markdown(s: &StudySummary) -> String {
             let _ = writeln!(m, "- {n}");
         }
     }
-    let _ = writeln!(
-        m,
-        "\nFiles: steady_profiles.svg (the six-panel profile figure), steady_diffusivity.svg (D(y)), steady_rotation.svg (ω_z against γ̇), dynamics_centroids.svg (y_G(t) with its fit), and their CSV/JSON."
-    );
-    m
 }
 
 #[cfg(test)]

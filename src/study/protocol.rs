@@ -417,136 +417,184 @@ pub fn run_stages(
     let mut prev_dir: Option<PathBuf> = None;
     for (k, stage) in stages.iter().enumerate() {
         let sdir = stage_dir(dir, k, stage);
-        let err = |source: RunError| ProtocolError::Run {
-            stage: stage.name.clone(),
-            source,
-        };
-        if let Some(status) = RunStatus::read(&sdir).filter(|s| s.complete) {
-            outcomes.push(StageOutcome {
-                name: stage.name.clone(),
-                recordings: recording_segments(&sdir),
-                flow: FlowStateReport::read(&sdir),
-                dir: sdir.clone(),
-                wall_s: status.wall_s,
-                status,
-                skipped: true,
-            });
-            prev_dir = Some(sdir);
-            continue;
-        }
-        let resume = sdir.join("checkpoint").join("state.bin").exists();
-        let cfg = stage_config(base, stage);
-        let mut solver = if resume {
-            let (c, st) = checkpoint::load(&sdir.join("checkpoint"))
-                .map_err(|e| err(RunError::Checkpoint(e)))?;
-            Solver::from_state(c, st).map_err(|e| err(e.into()))?
-        } else {
-            std::fs::create_dir_all(&sdir).map_err(|e| {
-                err(RunError::Output {
-                    path: sdir.display().to_string(),
-                    msg: e.to_string(),
-                })
-            })?;
-            match (&stage.start, &prev_dir) {
-                (StageStart::Previous, Some(p)) => {
-                    let (_, mut st) = checkpoint::load(&p.join("checkpoint"))
-                        .map_err(|e| err(RunError::Checkpoint(e)))?;
-                    st.step = 0;
-                    if let Some(a) = stage.new_velocities {
-                        new_velocities(
-                            &mut st,
-                            a,
-                            cfg.run.seed ^ crate::setup::chute::fnv1a(&stage.name),
-                        );
-                    }
-                    Solver::continue_with(cfg.clone(), st).map_err(|e| err(e.into()))?
-                }
-                _ => {
-                    let opts = RunOptions {
-                        out: sdir.clone(),
-                        ..Default::default()
-                    };
-                    run::make_solver(Some(cfg.clone()), &opts).map_err(err)?
-                }
-            }
-        };
-        if ctl.progress {
-            log::info!(
-                "granflow: stage {}/{} {}: {}{}",
-                k + 1,
-                stages.len(),
-                stage.name,
-                stage.description,
-                if resume { " (resumed)" } else { "" }
-            );
-        }
-        let opts = RunOptions {
-            out: sdir.clone(),
-            resume,
-            progress: ctl.progress,
-            stop_after: ctl.stop_after,
-            interrupt: ctl.interrupt.clone(),
-            stop_below_ke: stage.until_ke_below,
-        };
-        let consumers =
-            crate::runner::publish::recorder_consumers(solver.cfg(), &sdir, solver.step_count());
-        let publisher = crate::runner::publish::FramePublisher::for_config(consumers, solver.cfg());
-        let summary = match &stage.guard {
-            Some(g) => {
-                let guard =
-                    super::guard::FlowGuard::new(g.clone(), &sdir, solver.cfg().run.sample_every);
-                let mut obs = Guarded {
-                    inner: publisher,
-                    guard,
-                };
-                run::run_solver(&mut solver, &opts, &mut obs)
-            }
+        let outcome = match RunStatus::read(&sdir).filter(|s| s.complete) {
+            Some(status) => complete_stage(stage, &sdir, status),
             None => {
-                let mut obs = publisher;
-                run::run_solver(&mut solver, &opts, &mut obs)
+                let place = (k, stages.len());
+                run_stage(base, stage, place, &sdir, prev_dir.as_deref(), ctl)?
             }
-        }
-        .map_err(err)?;
-        let status = RunStatus::read(&sdir).ok_or_else(|| {
-            err(RunError::Output {
-                path: sdir.display().to_string(),
-                msg: "no status.json after the stage".into(),
-            })
-        })?;
-        if summary.interrupted {
-            return Err(ProtocolError::Interrupted {
-                stage: stage.name.clone(),
-                time: status.time,
-            });
-        }
-        if ctl.progress && stage.until_ke_below.is_some() {
-            log::info!(
-                "granflow: stage {}: kinetic energy {:.3e} mgd at t = {:.2}{}",
-                stage.name,
-                status.kinetic_energy,
-                status.time,
-                if status.settled {
-                    " (below the threshold)"
-                } else {
-                    " (the threshold was not reached within the stage's longest duration)"
-                }
-            );
-        }
-        if ctl.progress {
-            if let Some(why) = &status.ended_early {
-                log::info!("granflow: stage {} ended early: {why}", stage.name);
-            }
-        }
-        outcomes.push(StageOutcome {
-            name: stage.name.clone(),
-            recordings: recording_segments(&sdir),
-            flow: FlowStateReport::read(&sdir),
-            dir: sdir.clone(),
-            wall_s: status.wall_s.max(summary.wall_s),
-            status,
-            skipped: false,
-        });
+        };
+        outcomes.push(outcome);
         prev_dir = Some(sdir);
     }
     Ok(outcomes)
+}
+
+/// The outcome of a stage that was complete before (skipped).
+fn complete_stage(stage: &Stage, sdir: &Path, status: RunStatus) -> StageOutcome {
+    StageOutcome {
+        name: stage.name.clone(),
+        recordings: recording_segments(sdir),
+        flow: FlowStateReport::read(sdir),
+        dir: sdir.to_path_buf(),
+        wall_s: status.wall_s,
+        status,
+        skipped: true,
+    }
+}
+
+/// Run (or resume) `stage`, number `place.0` (0-based) of `place.1`, in `sdir`, continuing
+/// from `prev_dir` (the previous stage's directory); an interruption is an error.
+fn run_stage(
+    base: &Config,
+    stage: &Stage,
+    place: (usize, usize),
+    sdir: &Path,
+    prev_dir: Option<&Path>,
+    ctl: &StageControl,
+) -> Result<StageOutcome, ProtocolError> {
+    let err = |source: RunError| ProtocolError::Run {
+        stage: stage.name.clone(),
+        source,
+    };
+    let resume = sdir.join("checkpoint").join("state.bin").exists();
+    let cfg = stage_config(base, stage);
+    let mut solver = stage_solver(stage, cfg, sdir, prev_dir, resume).map_err(err)?;
+    if ctl.progress {
+        log::info!(
+            "granflow: stage {}/{} {}: {}{}",
+            place.0 + 1,
+            place.1,
+            stage.name,
+            stage.description,
+            if resume { " (resumed)" } else { "" }
+        );
+    }
+    let opts = RunOptions {
+        out: sdir.to_path_buf(),
+        resume,
+        progress: ctl.progress,
+        stop_after: ctl.stop_after,
+        interrupt: ctl.interrupt.clone(),
+        stop_below_ke: stage.until_ke_below,
+    };
+    let summary = run_recorded(&mut solver, stage, sdir, &opts).map_err(err)?;
+    let status = RunStatus::read(sdir).ok_or_else(|| {
+        err(RunError::Output {
+            path: sdir.display().to_string(),
+            msg: "no status.json after the stage".into(),
+        })
+    })?;
+    if summary.interrupted {
+        return Err(ProtocolError::Interrupted {
+            stage: stage.name.clone(),
+            time: status.time,
+        });
+    }
+    if ctl.progress {
+        log_stage_end(stage, &status);
+    }
+    Ok(StageOutcome {
+        name: stage.name.clone(),
+        recordings: recording_segments(sdir),
+        flow: FlowStateReport::read(sdir),
+        dir: sdir.to_path_buf(),
+        wall_s: status.wall_s.max(summary.wall_s),
+        status,
+        skipped: false,
+    })
+}
+
+/// The solver of a stage: resumed from the stage's own checkpoint, or (in a new stage
+/// directory) started from the previous stage's final state or from a new lattice.
+fn stage_solver(
+    stage: &Stage,
+    cfg: Config,
+    sdir: &Path,
+    prev_dir: Option<&Path>,
+    resume: bool,
+) -> Result<Solver, RunError> {
+    if resume {
+        let (c, st) = checkpoint::load(&sdir.join("checkpoint")).map_err(RunError::Checkpoint)?;
+        return Solver::from_state(c, st).map_err(RunError::from);
+    }
+    std::fs::create_dir_all(sdir).map_err(|e| RunError::Output {
+        path: sdir.display().to_string(),
+        msg: e.to_string(),
+    })?;
+    match (&stage.start, prev_dir) {
+        (StageStart::Previous, Some(p)) => continue_from_previous(stage, cfg, p),
+        _ => {
+            let opts = RunOptions {
+                out: sdir.to_path_buf(),
+                ..Default::default()
+            };
+            run::make_solver(Some(cfg), &opts)
+        }
+    }
+}
+
+/// A solver on the final state of the previous stage (in `prev_dir`), its step count reset,
+/// with new random velocities where the stage asks for them.
+fn continue_from_previous(stage: &Stage, cfg: Config, prev_dir: &Path) -> Result<Solver, RunError> {
+    let (_, mut st) =
+        checkpoint::load(&prev_dir.join("checkpoint")).map_err(RunError::Checkpoint)?;
+    st.step = 0;
+    if let Some(a) = stage.new_velocities {
+        new_velocities(
+            &mut st,
+            a,
+            cfg.run.seed ^ crate::setup::chute::fnv1a(&stage.name),
+        );
+    }
+    Solver::continue_with(cfg, st).map_err(RunError::from)
+}
+
+/// Run a stage's solver to its end with its recorder, behind the stage's flow guard if it
+/// has one.
+fn run_recorded(
+    solver: &mut Solver,
+    stage: &Stage,
+    sdir: &Path,
+    opts: &RunOptions,
+) -> Result<run::RunSummary, RunError> {
+    let consumers =
+        crate::runner::publish::recorder_consumers(solver.cfg(), sdir, solver.step_count());
+    let publisher = crate::runner::publish::FramePublisher::for_config(consumers, solver.cfg());
+    match &stage.guard {
+        Some(g) => {
+            let guard =
+                super::guard::FlowGuard::new(g.clone(), sdir, solver.cfg().run.sample_every);
+            let mut obs = Guarded {
+                inner: publisher,
+                guard,
+            };
+            run::run_solver(solver, opts, &mut obs)
+        }
+        None => {
+            let mut obs = publisher;
+            run::run_solver(solver, opts, &mut obs)
+        }
+    }
+}
+
+/// Progress at the end of a stage: the kinetic energy of a settling stage, and why a stage
+/// ended early.
+fn log_stage_end(stage: &Stage, status: &RunStatus) {
+    if stage.until_ke_below.is_some() {
+        log::info!(
+            "granflow: stage {}: kinetic energy {:.3e} mgd at t = {:.2}{}",
+            stage.name,
+            status.kinetic_energy,
+            status.time,
+            if status.settled {
+                " (below the threshold)"
+            } else {
+                " (the threshold was not reached within the stage's longest duration)"
+            }
+        );
+    }
+    if let Some(why) = &status.ended_early {
+        log::info!("granflow: stage {} ended early: {why}", stage.name);
+    }
 }
