@@ -1,6 +1,6 @@
 //! The `[analysis]` section of a configuration ([`AnalysisConfig`]): which measurements run
 //! on the stream, and their settings. The consumers themselves are built by
-//! `crate::analysis::settings::build_consumers`.
+//! `crate::report::outputs::build_consumers`.
 //!
 //! The configuration is one serde struct with sub-sections (TOML tables), every field with a
 //! unit and a default; unknown fields are refused and [`AnalysisConfig::validate`] names the
@@ -91,7 +91,7 @@ impl PhiMode {
     }
 }
 
-/// `[consumers]`: which consumers [`build_consumers`] creates.
+/// `[consumers]`: which consumers `crate::report::outputs::build_consumers` creates.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ConsumerSwitches {
