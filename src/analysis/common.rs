@@ -248,6 +248,176 @@ fn invalid(msg: impl Into<String>) -> ConsumerError {
     ConsumerError::Invalid(msg.into())
 }
 
+/// The simulation box of the header, checked to have positive finite lengths lx, lz [d].
+fn checked_box(h: &proto::RunHeader) -> Result<&proto::SimBox, ConsumerError> {
+    let bx = h
+        .r#box
+        .as_ref()
+        .ok_or_else(|| invalid("run header has no box"))?;
+    if !(bx.lx.is_finite() && bx.lx > 0.0 && bx.lz.is_finite() && bx.lz > 0.0) {
+        return Err(invalid(format!(
+            "box lx = {}, lz = {} must be positive",
+            bx.lx, bx.lz
+        )));
+    }
+    Ok(bx)
+}
+
+/// The mobile (not frozen) species of the header, sorted by id; an error if there are none.
+fn mobile_species(h: &proto::RunHeader) -> Result<Vec<&proto::Species>, ConsumerError> {
+    let mut mobile: Vec<&proto::Species> = h.species.iter().filter(|s| !s.frozen).collect();
+    mobile.sort_by_key(|s| s.id);
+    if mobile.is_empty() {
+        return Err(invalid("run header lists no mobile species"));
+    }
+    Ok(mobile)
+}
+
+/// Volume-equivalent diameter d_v = (6V/π)^{1/3} [d] of a body of volume `volume` [d³].
+fn volume_equivalent_diameter(volume: f64) -> f64 {
+    (6.0 * volume / std::f64::consts::PI).cbrt()
+}
+
+/// Mean diameter Σ d_c / N [d] of the component spheres `comps`, or `d_volume` if there are
+/// none (a plain sphere).
+fn mean_component_diameter(comps: &[([f64; 3], f64)], d_volume: f64) -> f64 {
+    if comps.is_empty() {
+        d_volume
+    } else {
+        comps.iter().map(|c| c.1).sum::<f64>() / comps.len() as f64
+    }
+}
+
+/// Aspect ratio λ of a body made of the component spheres `comps` (offset [d], diameter d [d]):
+/// 1 for one sphere (or none), λ = 1 + l/d for two equal spheres with centres l apart, `None`
+/// for other clumps.
+fn aspect_ratio(comps: &[([f64; 3], f64)]) -> Option<f64> {
+    match comps.len() {
+        0 | 1 => Some(1.0),
+        2 if (comps[0].1 - comps[1].1).abs() <= 1e-9 * comps[0].1 => {
+            let a = comps[0].0;
+            let b = comps[1].0;
+            let l = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+            Some(1.0 + l / comps[0].1)
+        }
+        _ => None,
+    }
+}
+
+/// The component spheres of a body: (body-frame offset [d], diameter [d]).
+type ComponentSpheres = Vec<([f64; 3], f64)>;
+
+impl SpeciesInfo {
+    /// The analysis view of the mobile species `s`, the `k`-th by id (column letter `k`), and
+    /// its component spheres (body-frame offset [d], diameter [d]): a species without a
+    /// component table is one sphere of diameter d_v at the body centre. Diameters [d]: d_v =
+    /// (6V/π)^{1/3}, d_component the mean component diameter, d_geometric from the table (d_v
+    /// if 0), d_mix the one `d_mix` picks; density ρ = m/V [m/d³].
+    fn from_species(
+        k: usize,
+        s: &proto::Species,
+        d_mix: DMixChoice,
+    ) -> Result<(SpeciesInfo, ComponentSpheres), ConsumerError> {
+        if !(s.mass.is_finite() && s.mass > 0.0 && s.volume.is_finite() && s.volume > 0.0) {
+            return Err(invalid(format!(
+                "species {} ('{}'): mass {} and volume {} must be positive",
+                s.id, s.name, s.mass, s.volume
+            )));
+        }
+        let comps: ComponentSpheres = s
+            .components
+            .iter()
+            .map(|c| ([c.offset[0], c.offset[1], c.offset[2]], c.diameter))
+            .collect();
+        let d_volume = volume_equivalent_diameter(s.volume);
+        let d_component = mean_component_diameter(&comps, d_volume);
+        let d_geometric = if s.geometric_diameter > 0.0 {
+            s.geometric_diameter
+        } else {
+            d_volume
+        };
+        let d_mix_value = match d_mix {
+            DMixChoice::Component => d_component,
+            DMixChoice::Geometric => d_geometric,
+            DMixChoice::Volume => d_volume,
+        };
+        let info = SpeciesInfo {
+            letter: letter(k),
+            id: s.id,
+            name: s.name.clone(),
+            mass: s.mass,
+            volume: s.volume,
+            density: s.mass / s.volume,
+            d_component,
+            d_geometric,
+            d_volume,
+            d_mix: d_mix_value,
+            aspect_ratio: aspect_ratio(&comps),
+            n_components: comps.len().max(1),
+        };
+        let comps = if comps.is_empty() {
+            vec![([0.0; 3], d_volume)]
+        } else {
+            comps
+        };
+        Ok((info, comps))
+    }
+}
+
+/// The gravity vector [g] of the header (`(0, −1, 0)` if it has none) and its magnitude
+/// g = |gravity| (1 if zero or not finite).
+fn gravity_and_magnitude(h: &proto::RunHeader) -> ([f64; 3], f64) {
+    let gravity = if h.gravity.len() == 3 {
+        [h.gravity[0], h.gravity[1], h.gravity[2]]
+    } else {
+        [0.0, -1.0, 0.0]
+    };
+    let g = (gravity[0].powi(2) + gravity[1].powi(2) + gravity[2].powi(2)).sqrt();
+    let g = if g > 0.0 && g.is_finite() { g } else { 1.0 };
+    (gravity, g)
+}
+
+/// The inclination β [degrees] of the header (`None` if not finite) and where it came from.
+fn inclination(h: &proto::RunHeader) -> (Option<f64>, String) {
+    if !h.inclination_deg.is_finite() {
+        (None, "unknown".to_string())
+    } else if h.schema_version >= 2 {
+        (
+            Some(h.inclination_deg),
+            "header inclination_deg".to_string(),
+        )
+    } else {
+        (
+            Some(h.inclination_deg),
+            "header inclination_deg (schema 1: from its configuration or gravity)".to_string(),
+        )
+    }
+}
+
+/// `(id, y)` of every frozen base body of the header, y its centre height [d], sorted by id.
+fn base_body_heights(h: &proto::RunHeader) -> Vec<(u32, f64)> {
+    let mut base_y = Vec::new();
+    if let Some(b) = &h.base {
+        for (k, &id) in b.id.iter().enumerate() {
+            base_y.push((id, b.position[3 * k + 1]));
+        }
+    }
+    base_y.sort_by_key(|p| p.0);
+    base_y
+}
+
+/// Ids of the frozen species of the header, sorted.
+fn frozen_species_ids(h: &proto::RunHeader) -> Vec<u32> {
+    let mut frozen_species: Vec<u32> = h
+        .species
+        .iter()
+        .filter(|s| s.frozen)
+        .map(|s| s.id)
+        .collect();
+    frozen_species.sort_unstable();
+    frozen_species
+}
+
 impl RunInfo {
     /// The time of step `step`, `step × dt` [√(d/g)]: the one clock of every analysis (the
     /// frames' own `time` field is the same product, written for other readers).
@@ -258,118 +428,21 @@ impl RunInfo {
     /// Reads the species table, box, gravity and angle from the header.
     pub fn from_header(h: &proto::RunHeader, d_mix: DMixChoice) -> Result<RunInfo, ConsumerError> {
         h.validate()?;
-        let bx = h
-            .r#box
-            .as_ref()
-            .ok_or_else(|| invalid("run header has no box"))?;
-        if !(bx.lx.is_finite() && bx.lx > 0.0 && bx.lz.is_finite() && bx.lz > 0.0) {
-            return Err(invalid(format!(
-                "box lx = {}, lz = {} must be positive",
-                bx.lx, bx.lz
-            )));
-        }
-        let mut mobile: Vec<&proto::Species> = h.species.iter().filter(|s| !s.frozen).collect();
-        mobile.sort_by_key(|s| s.id);
-        if mobile.is_empty() {
-            return Err(invalid("run header lists no mobile species"));
-        }
+        let bx = checked_box(h)?;
+        let mobile = mobile_species(h)?;
         let mut species = Vec::new();
         let mut components = Vec::new();
         let mut index = Vec::new();
         for (k, s) in mobile.iter().enumerate() {
-            if !(s.mass.is_finite() && s.mass > 0.0 && s.volume.is_finite() && s.volume > 0.0) {
-                return Err(invalid(format!(
-                    "species {} ('{}'): mass {} and volume {} must be positive",
-                    s.id, s.name, s.mass, s.volume
-                )));
-            }
-            let comps: Vec<([f64; 3], f64)> = s
-                .components
-                .iter()
-                .map(|c| ([c.offset[0], c.offset[1], c.offset[2]], c.diameter))
-                .collect();
-            let d_volume = (6.0 * s.volume / std::f64::consts::PI).cbrt();
-            let d_component = if comps.is_empty() {
-                d_volume
-            } else {
-                comps.iter().map(|c| c.1).sum::<f64>() / comps.len() as f64
-            };
-            let d_geometric = if s.geometric_diameter > 0.0 {
-                s.geometric_diameter
-            } else {
-                d_volume
-            };
-            let aspect_ratio = match comps.len() {
-                0 | 1 => Some(1.0),
-                2 if (comps[0].1 - comps[1].1).abs() <= 1e-9 * comps[0].1 => {
-                    let a = comps[0].0;
-                    let b = comps[1].0;
-                    let l = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
-                        .sqrt();
-                    Some(1.0 + l / comps[0].1)
-                }
-                _ => None,
-            };
-            let d_mix_value = match d_mix {
-                DMixChoice::Component => d_component,
-                DMixChoice::Geometric => d_geometric,
-                DMixChoice::Volume => d_volume,
-            };
-            species.push(SpeciesInfo {
-                letter: letter(k),
-                id: s.id,
-                name: s.name.clone(),
-                mass: s.mass,
-                volume: s.volume,
-                density: s.mass / s.volume,
-                d_component,
-                d_geometric,
-                d_volume,
-                d_mix: d_mix_value,
-                aspect_ratio,
-                n_components: comps.len().max(1),
-            });
-            components.push(if comps.is_empty() {
-                vec![([0.0; 3], d_volume)]
-            } else {
-                comps
-            });
+            let (info, comps) = SpeciesInfo::from_species(k, s, d_mix)?;
+            species.push(info);
+            components.push(comps);
             index.push((s.id, k));
         }
-        let gravity = if h.gravity.len() == 3 {
-            [h.gravity[0], h.gravity[1], h.gravity[2]]
-        } else {
-            [0.0, -1.0, 0.0]
-        };
-        let g = (gravity[0].powi(2) + gravity[1].powi(2) + gravity[2].powi(2)).sqrt();
-        let g = if g > 0.0 && g.is_finite() { g } else { 1.0 };
-        let (angle_deg, angle_source) = if !h.inclination_deg.is_finite() {
-            (None, "unknown".to_string())
-        } else if h.schema_version >= 2 {
-            (
-                Some(h.inclination_deg),
-                "header inclination_deg".to_string(),
-            )
-        } else {
-            (
-                Some(h.inclination_deg),
-                "header inclination_deg (schema 1: from its configuration or gravity)".to_string(),
-            )
-        };
-        let mut base_y = Vec::new();
-        if let Some(b) = &h.base {
-            for (k, &id) in b.id.iter().enumerate() {
-                base_y.push((id, b.position[3 * k + 1]));
-            }
-        }
-        base_y.sort_by_key(|p| p.0);
-        let mut frozen_species: Vec<u32> = h
-            .species
-            .iter()
-            .filter(|s| s.frozen)
-            .map(|s| s.id)
-            .collect();
-        frozen_species.sort_unstable();
+        let (gravity, g) = gravity_and_magnitude(h);
+        let (angle_deg, angle_source) = inclination(h);
+        let base_y = base_body_heights(h);
+        let frozen_species = frozen_species_ids(h);
         Ok(RunInfo {
             species,
             components,
@@ -615,6 +688,100 @@ const Q_AWZ: usize = 12;
 /// Per slab after the species: per-body contact shares (9), contact-record virial (9).
 const QC: usize = 18;
 
+/// Where the sums of a slab sit in a block's sums, and the slab grid: slab `k` is
+/// `[y_min + k·dy, y_min + (k+1)·dy)` [d].
+#[derive(Debug, Clone, Copy)]
+struct SlabLayout {
+    /// Entries per slab, `ns·QS + QC`.
+    stride: usize,
+    /// Number of species.
+    ns: usize,
+    /// Lower edge of slab 0 [d].
+    y_min: f64,
+    /// Slab height [d].
+    dy: f64,
+}
+
+impl SlabLayout {
+    /// Grows `sums` (with zeros) to hold slab `k`.
+    #[inline]
+    fn ensure(&self, sums: &mut Vec<f64>, k: usize) {
+        let need = GLOBALS + (k + 1) * self.stride;
+        if sums.len() < need {
+            sums.resize(need, 0.0);
+        }
+    }
+
+    /// Offset of the sums of species `s` in slab `k`.
+    #[inline]
+    fn species_at(&self, k: usize, s: usize) -> usize {
+        GLOBALS + k * self.stride + s * QS
+    }
+
+    /// Offset of the contact sums of slab `k`: the per-body shares (9), then the record
+    /// virial (9).
+    #[inline]
+    fn contacts_at(&self, k: usize) -> usize {
+        GLOBALS + k * self.stride + self.ns * QS
+    }
+
+    /// The exact φ rule for body `k` of frame `f` (species `s`): its volume V_s [d³] goes to
+    /// the slabs its component spheres meet, each slab getting V_s·v_c/Σ_c(πd_c³/6) for the
+    /// volume v_c [d³] of a component sphere inside it.
+    #[inline]
+    fn add_exact_volume(
+        &self,
+        sums: &mut Vec<f64>,
+        f: &proto::Frame,
+        k: usize,
+        s: usize,
+        info: &RunInfo,
+    ) {
+        let y = f.position[3 * k + 1];
+        let vol = info.species[s].volume;
+        let q = f.orientation_of(k);
+        let comps = &info.components[s];
+        let total: f64 = comps
+            .iter()
+            .map(|c| std::f64::consts::PI * c.1 * c.1 * c.1 / 6.0)
+            .sum();
+        for &(off, d) in comps {
+            let yc = y + rotate(q, off)[1];
+            sphere_slab_volumes(yc, 0.5 * d, self.y_min, self.dy, |kk, cv| {
+                self.ensure(sums, kk);
+                sums[self.species_at(kk, s) + Q_VOL] += vol * cv / total;
+            });
+        }
+    }
+}
+
+/// Adds one body's motion to its slab-and-species sums at `o`: N += 1, Σv += v [√(gd)],
+/// Σc⊗c += v⊗v (xx, yy, zz, xy, xz, yz) [gd], Σω_z += ω_z and Σ|ω_z| += |ω_z| [√(g/d)].
+#[inline]
+fn add_body_motion(sums: &mut [f64], o: usize, v: &[f64], wz: f64) {
+    sums[o + Q_N] += 1.0;
+    sums[o + Q_V] += v[0];
+    sums[o + Q_V + 1] += v[1];
+    sums[o + Q_V + 2] += v[2];
+    sums[o + Q_CC] += v[0] * v[0];
+    sums[o + Q_CC + 1] += v[1] * v[1];
+    sums[o + Q_CC + 2] += v[2] * v[2];
+    sums[o + Q_CC + 3] += v[0] * v[1];
+    sums[o + Q_CC + 4] += v[0] * v[2];
+    sums[o + Q_CC + 5] += v[1] * v[2];
+    sums[o + Q_WZ] += wz;
+    sums[o + Q_AWZ] += wz.abs();
+}
+
+/// Adds one body's share ½Σ_j F_ij⊗x_ij of the contact virial [mg·d] (row-major, 9 values) to
+/// the per-body contact sums of its slab, at `c`.
+#[inline]
+fn add_contact_share(sums: &mut [f64], c: usize, share: &[f64]) {
+    for (x, w) in sums[c..c + 9].iter_mut().zip(share) {
+        *x += w;
+    }
+}
+
 /// How the contact stress of a slab was obtained.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -745,6 +912,16 @@ impl SlabAccumulator {
         self.ns * QS + QC
     }
 
+    /// The block layout and slab grid of the sums.
+    fn layout(&self) -> SlabLayout {
+        SlabLayout {
+            stride: self.stride(),
+            ns: self.ns,
+            y_min: self.y_min,
+            dy: self.dy,
+        }
+    }
+
     /// Slab of height `y`, or `None` below `y_min` (or non-finite).
     pub fn slab_of(&self, y: f64) -> Option<usize> {
         if !y.is_finite() {
@@ -773,9 +950,8 @@ impl SlabAccumulator {
         if time < self.t_start {
             return Ok(());
         }
-        let stride = self.stride();
-        let ns = self.ns;
-        let (dy, y_min, mode) = (self.dy, self.y_min, self.mode);
+        let layout = self.layout();
+        let mode = self.mode;
         let has_stress = !f.contact_stress.is_empty();
         // Species and slab of every body first (so that errors leave no partial frame).
         let mut sp = Vec::with_capacity(f.len());
@@ -787,63 +963,27 @@ impl SlabAccumulator {
             .map(|k| self.slab_of(f.position[3 * k + 1]))
             .collect();
         let sums = self.blocks.begin_frame(time);
-        let ensure = |sums: &mut Vec<f64>, k: usize| {
-            let need = GLOBALS + (k + 1) * stride;
-            if sums.len() < need {
-                sums.resize(need, 0.0);
-            }
-        };
-        ensure(sums, 0);
+        layout.ensure(sums, 0);
         if has_stress {
             sums[G_STRESS_FRAMES] += 1.0;
         }
         for k in 0..f.len() {
             let s = sp[k];
-            let y = f.position[3 * k + 1];
             let Some(j) = slabs[k] else {
                 below += 1;
                 continue;
             };
-            ensure(sums, j);
-            let o = GLOBALS + j * stride + s * QS;
+            layout.ensure(sums, j);
+            let o = layout.species_at(j, s);
             let v = &f.velocity[3 * k..3 * k + 3];
-            let wz = f.angular_velocity[3 * k + 2];
-            sums[o + Q_N] += 1.0;
-            sums[o + Q_V] += v[0];
-            sums[o + Q_V + 1] += v[1];
-            sums[o + Q_V + 2] += v[2];
-            sums[o + Q_CC] += v[0] * v[0];
-            sums[o + Q_CC + 1] += v[1] * v[1];
-            sums[o + Q_CC + 2] += v[2] * v[2];
-            sums[o + Q_CC + 3] += v[0] * v[1];
-            sums[o + Q_CC + 4] += v[0] * v[2];
-            sums[o + Q_CC + 5] += v[1] * v[2];
-            sums[o + Q_WZ] += wz;
-            sums[o + Q_AWZ] += wz.abs();
-            let vol = info.species[s].volume;
+            add_body_motion(sums, o, v, f.angular_velocity[3 * k + 2]);
             match mode {
-                PhiMode::Centre => sums[o + Q_VOL] += vol,
-                PhiMode::Exact => {
-                    let q = f.orientation_of(k);
-                    let comps = &info.components[s];
-                    let total: f64 = comps
-                        .iter()
-                        .map(|c| std::f64::consts::PI * c.1 * c.1 * c.1 / 6.0)
-                        .sum();
-                    for &(off, d) in comps {
-                        let yc = y + rotate(q, off)[1];
-                        sphere_slab_volumes(yc, 0.5 * d, y_min, dy, |kk, cv| {
-                            ensure(sums, kk);
-                            sums[GLOBALS + kk * stride + s * QS + Q_VOL] += vol * cv / total;
-                        });
-                    }
-                }
+                PhiMode::Centre => sums[o + Q_VOL] += info.species[s].volume,
+                PhiMode::Exact => layout.add_exact_volume(sums, f, k, s, info),
             }
             if has_stress {
-                let c = GLOBALS + j * stride + ns * QS;
-                for a in 0..9 {
-                    sums[c + a] += f.contact_stress[9 * k + a];
-                }
+                let share = &f.contact_stress[9 * k..9 * k + 9];
+                add_contact_share(sums, layout.contacts_at(j), share);
             }
         }
         self.bodies_below += below;
@@ -947,118 +1087,159 @@ impl SlabAccumulator {
 
     /// Slab fields of one set, over `nslabs` slabs.
     pub fn derive(&self, set: &Block, info: &RunInfo, nslabs: usize) -> SlabProfile {
-        let stride = self.stride();
-        let ns = self.ns;
-        let at = |i: usize| set.sums.get(i).copied().unwrap_or(0.0);
-        let nf = set.frames.max(1) as f64;
-        let vslab = info.lx * info.lz * self.dy;
-        let n_records = at(G_RECORDS);
-        let n_stress = at(G_STRESS_FRAMES);
-        let source = if n_records > 0.0 {
+        let layout = self.layout();
+        let sums = SetSums::new(set, info.lx * info.lz * self.dy);
+        let source = sums.contact_source();
+        let mut p = SlabProfile::empty(self.ns, nslabs, set, source);
+        for k in 0..nslabs {
+            p.y_mid[k] = self.y_min + (k as f64 + 0.5) * self.dy;
+            let mut tot = SlabTotals::default();
+            for (s, sp) in p.species.iter_mut().enumerate() {
+                let o = layout.species_at(k, s);
+                sums.add_species_slab(o, k, &info.species[s], sp, &mut tot);
+            }
+            let sc = sums.contact_stress(source, layout.contacts_at(k));
+            p.set_mixture(k, &tot);
+            p.set_stresses(k, tot.sigma_s, sc);
+        }
+        p.set_rheology(self.dy);
+        p
+    }
+}
+
+/// The summed data of one set, read as means per frame: `nf` frames (at least 1), slab volume
+/// V_slab = lx·lz·dy [d³], the number of contact records and of frames that carried per-body
+/// contact stresses.
+struct SetSums<'a> {
+    sums: &'a [f64],
+    nf: f64,
+    vslab: f64,
+    n_records: f64,
+    n_stress: f64,
+}
+
+/// Sums over the species of one slab: φ = Σφ_s, mass Σ m_s N_s [m], momentum Σ m_s Σv
+/// [m √(gd)], Σφ_s ρ_s [m/d³], Σφ_s d_s [d] and the streaming stress Σσ_s [mg/d²].
+#[derive(Debug, Clone, Copy, Default)]
+struct SlabTotals {
+    phi: f64,
+    mass: f64,
+    mom: [f64; 3],
+    rho_phi: f64,
+    d_phi: f64,
+    sigma_s: [f64; 9],
+}
+
+impl<'a> SetSums<'a> {
+    /// The sums of `set`, with slabs of volume `vslab` [d³].
+    fn new(set: &'a Block, vslab: f64) -> Self {
+        let mut s = SetSums {
+            sums: &set.sums,
+            nf: set.frames.max(1) as f64,
+            vslab,
+            n_records: 0.0,
+            n_stress: 0.0,
+        };
+        s.n_records = s.at(G_RECORDS);
+        s.n_stress = s.at(G_STRESS_FRAMES);
+        s
+    }
+
+    /// Entry `i` of the sums (0 past the end: slabs never reached).
+    #[inline]
+    fn at(&self, i: usize) -> f64 {
+        self.sums.get(i).copied().unwrap_or(0.0)
+    }
+
+    /// How σ_c is obtained: from contact records if the set has any, else from per-body
+    /// shares if any frame carried them, else not at all.
+    fn contact_source(&self) -> ContactStressSource {
+        if self.n_records > 0.0 {
             ContactStressSource::ContactRecords
-        } else if n_stress > 0.0 {
+        } else if self.n_stress > 0.0 {
             ContactStressSource::PerBody
         } else {
             ContactStressSource::None
-        };
-        let mut p = SlabProfile::empty(ns, nslabs, set, source);
-        for k in 0..nslabs {
-            p.y_mid[k] = self.y_min + (k as f64 + 0.5) * self.dy;
-            let base = GLOBALS + k * stride;
-            let mut phi = 0.0;
-            let mut mass = 0.0;
-            let mut mom = [0.0; 3];
-            let mut rho_phi = 0.0;
-            let mut d_phi = 0.0;
-            let mut ss = [0.0; 9];
-            for s in 0..ns {
-                let o = base + s * QS;
-                let n = at(o + Q_N);
-                let sp = &mut p.species[s];
-                let m_s = info.species[s].mass;
-                sp.n[k] = n / nf;
-                sp.phi[k] = at(o + Q_VOL) / (nf * vslab);
-                phi += sp.phi[k];
-                rho_phi += sp.phi[k] * info.species[s].density;
-                d_phi += sp.phi[k] * info.species[s].d_mix;
-                if n > 0.0 {
-                    let v = [at(o + Q_V) / n, at(o + Q_V + 1) / n, at(o + Q_V + 2) / n];
-                    sp.v[k] = v;
-                    sp.omega_z[k] = at(o + Q_WZ) / n;
-                    sp.abs_omega_z[k] = at(o + Q_AWZ) / n;
-                    let cc = |i: usize| at(o + Q_CC + i) / n;
-                    // (m N/V)[⟨cc⟩ − vv], N/V per frame.
-                    let pref = m_s * n / (nf * vslab);
-                    let sym = [
-                        cc(0) - v[0] * v[0],
-                        cc(3) - v[0] * v[1],
-                        cc(4) - v[0] * v[2],
-                        cc(3) - v[0] * v[1],
-                        cc(1) - v[1] * v[1],
-                        cc(5) - v[1] * v[2],
-                        cc(4) - v[0] * v[2],
-                        cc(5) - v[1] * v[2],
-                        cc(2) - v[2] * v[2],
-                    ];
-                    for a in 0..9 {
-                        sp.sigma_s[k][a] = pref * sym[a];
-                        ss[a] += pref * sym[a];
-                    }
-                    mass += m_s * n;
-                    for (a, m) in mom.iter_mut().enumerate() {
-                        *m += m_s * at(o + Q_V + a);
-                    }
-                }
-            }
-            let c = base + ns * QS;
-            let mut sc = [0.0; 9];
-            match source {
-                ContactStressSource::ContactRecords => {
-                    for (a, x) in sc.iter_mut().enumerate() {
-                        *x = at(c + 9 + a) / (n_records * vslab);
-                    }
-                }
-                ContactStressSource::PerBody => {
-                    for (a, x) in sc.iter_mut().enumerate() {
-                        *x = at(c + a) / (n_stress * vslab);
-                    }
-                }
-                ContactStressSource::None => {}
-            }
-            p.phi[k] = phi;
-            if mass > 0.0 {
-                p.v[k] = [mom[0] / mass, mom[1] / mass, mom[2] / mass];
-            }
-            if phi > 0.0 {
-                p.rho_p[k] = rho_phi / phi;
-                p.d_mix[k] = d_phi / phi;
-                for s in 0..ns {
-                    p.species[s].conc[k] = p.species[s].phi[k] / phi;
-                }
-            }
-            let mut st = [0.0; 9];
-            for a in 0..9 {
-                st[a] = ss[a] + sc[a];
-            }
-            p.sigma_s[k] = ss;
-            p.sigma_c[k] = sc;
-            p.sigma[k] = st;
-            let pr = (st[0] + st[4] + st[8]) / 3.0;
-            p.pressure[k] = pr;
-            p.tau_xy[k] = st[1];
         }
-        // Shear rate: centred differences of the slab v_x profile (one-sided at the ends or next
-        // to an empty slab).
-        let vx: Vec<f64> = p.v.iter().map(|v| v[0]).collect();
-        p.gamma_dot = derivative(&vx, self.dy);
-        for k in 0..nslabs {
-            let pr = p.pressure[k];
-            if p.phi[k] > 0.0 && pr > 0.0 {
-                p.mu[k] = p.tau_xy[k].abs() / pr;
-                p.inertial[k] = p.gamma_dot[k].abs() * p.d_mix[k] / (pr / p.rho_p[k]).sqrt();
+    }
+
+    /// Fields of one species (`info`, sums at `o`) in slab `k`, written into `sp`, and its
+    /// share of the slab totals: bodies per frame N/N_f, φ_s = ΣV/(N_f V_slab), and where it has
+    /// bodies the number means of v [√(gd)], ω_z and |ω_z| [√(g/d)] and σ_s [mg/d²].
+    fn add_species_slab(
+        &self,
+        o: usize,
+        k: usize,
+        info: &SpeciesInfo,
+        sp: &mut SpeciesProfile,
+        tot: &mut SlabTotals,
+    ) {
+        let n = self.at(o + Q_N);
+        let m_s = info.mass;
+        sp.n[k] = n / self.nf;
+        sp.phi[k] = self.at(o + Q_VOL) / (self.nf * self.vslab);
+        tot.phi += sp.phi[k];
+        tot.rho_phi += sp.phi[k] * info.density;
+        tot.d_phi += sp.phi[k] * info.d_mix;
+        if n > 0.0 {
+            let at = |i: usize| self.at(o + i);
+            let v = [at(Q_V) / n, at(Q_V + 1) / n, at(Q_V + 2) / n];
+            sp.v[k] = v;
+            sp.omega_z[k] = at(Q_WZ) / n;
+            sp.abs_omega_z[k] = at(Q_AWZ) / n;
+            let sigma = self.kinetic_stress(o, n, m_s, v);
+            sp.sigma_s[k] = sigma;
+            for (t, x) in tot.sigma_s.iter_mut().zip(sigma) {
+                *t += x;
+            }
+            tot.mass += m_s * n;
+            for (a, m) in tot.mom.iter_mut().enumerate() {
+                *m += m_s * at(Q_V + a);
             }
         }
-        p
+    }
+
+    /// Streaming (kinetic) stress of one species in one slab, row-major [mg/d²]:
+    /// σ_s = (m N/V)[⟨cc⟩ − vv], with `n` bodies summed at `o` (N/V per frame), ⟨cc⟩ their
+    /// number mean of v⊗v and `v` their mean velocity [√(gd)].
+    #[inline]
+    fn kinetic_stress(&self, o: usize, n: f64, m_s: f64, v: [f64; 3]) -> [f64; 9] {
+        let cc = |i: usize| self.at(o + Q_CC + i) / n;
+        // (m N/V)[⟨cc⟩ − vv], N/V per frame.
+        let pref = m_s * n / (self.nf * self.vslab);
+        let sym = [
+            cc(0) - v[0] * v[0],
+            cc(3) - v[0] * v[1],
+            cc(4) - v[0] * v[2],
+            cc(3) - v[0] * v[1],
+            cc(1) - v[1] * v[1],
+            cc(5) - v[1] * v[2],
+            cc(4) - v[0] * v[2],
+            cc(5) - v[1] * v[2],
+            cc(2) - v[2] * v[2],
+        ];
+        sym.map(|x| pref * x)
+    }
+
+    /// Contact stress of the slab whose contact sums start at `c`, row-major [mg/d²]: the
+    /// record virial ΣF⊗x / (n_records V_slab) (method of planes), the per-body shares
+    /// Σ½ΣF⊗x / (n_stress V_slab), or zero.
+    fn contact_stress(&self, source: ContactStressSource, c: usize) -> [f64; 9] {
+        let mut sc = [0.0; 9];
+        match source {
+            ContactStressSource::ContactRecords => {
+                for (a, x) in sc.iter_mut().enumerate() {
+                    *x = self.at(c + 9 + a) / (self.n_records * self.vslab);
+                }
+            }
+            ContactStressSource::PerBody => {
+                for (a, x) in sc.iter_mut().enumerate() {
+                    *x = self.at(c + a) / (self.n_stress * self.vslab);
+                }
+            }
+            ContactStressSource::None => {}
+        }
+        sc
     }
 }
 
@@ -1181,6 +1362,55 @@ impl SlabProfile {
             gamma_dot: nan.clone(),
             mu: nan.clone(),
             inertial: nan,
+        }
+    }
+
+    /// Mixture fields of slab `k` from the species totals: φ = Σφ_s, the mass-weighted velocity
+    /// v = Σ m_s Σv / Σ m_s N_s [√(gd)] (if there is mass), and where φ > 0 the density
+    /// ρ_p = Σφ_s ρ_s/φ [m/d³], d_mix = Σφ_s d_s/φ [d] and the concentrations φ_s/φ.
+    fn set_mixture(&mut self, k: usize, tot: &SlabTotals) {
+        let (phi, mass, mom) = (tot.phi, tot.mass, tot.mom);
+        self.phi[k] = phi;
+        if mass > 0.0 {
+            self.v[k] = [mom[0] / mass, mom[1] / mass, mom[2] / mass];
+        }
+        if phi > 0.0 {
+            self.rho_p[k] = tot.rho_phi / phi;
+            self.d_mix[k] = tot.d_phi / phi;
+            for sp in &mut self.species {
+                sp.conc[k] = sp.phi[k] / phi;
+            }
+        }
+    }
+
+    /// Stresses of slab `k` [mg/d²] from the streaming `ss` and contact `sc` stresses:
+    /// σ = σ_s + σ_c, P = tr σ/3, τ_xy = σ_xy.
+    fn set_stresses(&mut self, k: usize, ss: [f64; 9], sc: [f64; 9]) {
+        let mut st = [0.0; 9];
+        for a in 0..9 {
+            st[a] = ss[a] + sc[a];
+        }
+        self.sigma_s[k] = ss;
+        self.sigma_c[k] = sc;
+        self.sigma[k] = st;
+        let pr = (st[0] + st[4] + st[8]) / 3.0;
+        self.pressure[k] = pr;
+        self.tau_xy[k] = st[1];
+    }
+
+    /// Shear rate γ̇ = dv_x/dy [√(g/d)]: centred differences of the slab v_x profile (one-sided
+    /// at the ends or next to an empty slab, see [`derivative`]); then, where φ > 0 and P > 0,
+    /// the friction coefficient μ = |τ_xy|/P and the inertial number I = |γ̇| d_mix/√(P/ρ_p).
+    fn set_rheology(&mut self, dy: f64) {
+        let vx: Vec<f64> = self.v.iter().map(|v| v[0]).collect();
+        self.gamma_dot = derivative(&vx, dy);
+        for k in 0..self.phi.len() {
+            let pr = self.pressure[k];
+            if self.phi[k] > 0.0 && pr > 0.0 {
+                self.mu[k] = self.tau_xy[k].abs() / pr;
+                self.inertial[k] =
+                    self.gamma_dot[k].abs() * self.d_mix[k] / (pr / self.rho_p[k]).sqrt();
+            }
         }
     }
 }
