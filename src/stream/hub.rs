@@ -22,6 +22,9 @@ pub struct ConsumerReport {
     pub frames: u64,
     /// Contact records delivered.
     pub contacts: u64,
+    /// Messages skipped because the consumer's channel was full (only a consumer that
+    /// [`Consumer::may_skip`]; 0 for every other).
+    pub skipped: u64,
     /// The error raised while processing messages (or a panic), if any.
     pub error: Option<Arc<ConsumerError>>,
     /// The result of `finish`: its one-line summary, or its error.
@@ -37,6 +40,9 @@ impl ConsumerReport {
     /// One line: `name: summary` or `name: FAILED: error`.
     pub fn line(&self) -> String {
         match (&self.error, &self.finish) {
+            (None, Ok(s)) if self.skipped > 0 => {
+                format!("{}: {} ({} messages skipped)", self.name, s, self.skipped)
+            }
             (None, Ok(s)) => format!("{}: {}", self.name, s),
             (Some(e), Ok(s)) => format!("{}: FAILED: {e} (finished: {s})", self.name),
             (None, Err(f)) => format!("{}: FAILED to finish: {f}", self.name),
@@ -97,6 +103,9 @@ struct Slot {
     name: String,
     tx: Option<Sender<Message>>,
     handle: Option<JoinHandle<ConsumerReport>>,
+    /// The consumer may miss messages: a full channel skips it rather than wait.
+    may_skip: bool,
+    skipped: u64,
 }
 
 /// Fan-out of the stream: one thread and one bounded channel per consumer.
@@ -163,6 +172,7 @@ fn consumer_thread(
         name,
         frames,
         contacts,
+        skipped: 0,
         error,
         finish,
     }
@@ -210,6 +220,7 @@ impl Hub {
         };
         for (index, consumer) in started.into_iter().enumerate() {
             let name = consumer.name().to_string();
+            let may_skip = consumer.may_skip();
             let (tx, rx) = bounded(capacity);
             let failure = hub.failure.clone();
             let thread_name = name.clone();
@@ -221,6 +232,8 @@ impl Hub {
                     name,
                     tx: Some(tx),
                     handle: Some(handle),
+                    may_skip,
+                    skipped: 0,
                 }),
                 Err(e) => {
                     // The consumers already running are finished when `hub` is dropped.
@@ -251,8 +264,9 @@ impl Hub {
         })
     }
 
-    /// Sends the same Arc to every consumer, blocking when a channel is full (never drops);
-    /// accumulates time spent blocked. Returns Err as soon as any consumer has failed (its
+    /// Sends the same Arc to every consumer, blocking when a channel is full (never drops),
+    /// except to a consumer that [`Consumer::may_skip`], which misses the message instead (it is
+    /// counted); accumulates time spent blocked. Returns Err as soon as any consumer has failed (its
     /// error), so the solver can stop. A failed consumer gets no further message; the others
     /// still do if publishing goes on.
     pub fn publish(&mut self, msg: Message) -> Result<(), StreamError> {
@@ -264,6 +278,10 @@ impl Hub {
             let Some(tx) = &slot.tx else { continue };
             let ok = match tx.try_send(msg.clone()) {
                 Ok(()) => true,
+                Err(TrySendError::Full(_)) if slot.may_skip => {
+                    slot.skipped += 1;
+                    true
+                }
                 Err(TrySendError::Full(m)) => {
                     let t0 = Instant::now();
                     let r = tx.send(m);
@@ -298,13 +316,17 @@ impl Hub {
         let mut consumers = Vec::with_capacity(self.slots.len());
         for slot in &mut self.slots {
             let report = match slot.handle.take().map(|h| h.join()) {
-                Some(Ok(r)) => r,
+                Some(Ok(r)) => ConsumerReport {
+                    skipped: slot.skipped,
+                    ..r
+                },
                 Some(Err(payload)) => {
                     let e = Arc::new(ConsumerError::Panicked(panic_message(payload.as_ref())));
                     ConsumerReport {
                         name: slot.name.clone(),
                         frames: 0,
                         contacts: 0,
+                        skipped: slot.skipped,
                         error: Some(e.clone()),
                         finish: Err(e),
                     }
@@ -422,6 +444,57 @@ mod tests {
             self.finished.store(true, Ordering::SeqCst);
             Ok("failing finished".into())
         }
+    }
+
+    /// A consumer that may skip (a live view) and is slow never holds up the publisher: it misses
+    /// messages, which are counted, while a complete consumer beside it gets every one.
+    #[test]
+    fn a_consumer_that_may_skip_never_blocks_and_counts_what_it_missed() {
+        struct Lossy(Slow);
+        impl Consumer for Lossy {
+            fn name(&self) -> &str {
+                "live"
+            }
+            fn start(&mut self, h: &proto::RunHeader) -> Result<(), ConsumerError> {
+                self.0.start(h)
+            }
+            fn message(&mut self, msg: &Message) -> Result<(), ConsumerError> {
+                self.0.message(msg)
+            }
+            fn finish(&mut self) -> Result<String, ConsumerError> {
+                self.0.finish()
+            }
+            fn may_skip(&self) -> bool {
+                true
+            }
+        }
+        let out = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let lossy = Lossy(Slow {
+            delay: Duration::from_millis(20),
+            seen: vec![],
+            out: out.clone(),
+        });
+        let (all, got) = Collector::new("all");
+        let consumers: Vec<Box<dyn Consumer>> = vec![Box::new(lossy), Box::new(all)];
+        let mut hub = Hub::start(Arc::new(proto::RunHeader::default()), consumers, 1).unwrap();
+        let t0 = Instant::now();
+        for s in 0..100 {
+            hub.publish(frame(s)).unwrap();
+        }
+        let publishing = t0.elapsed();
+        let report = hub.finish();
+        assert!(report.first_error.is_none());
+        // 100 messages at 20 ms each would take 2 s; the publisher did not wait for them
+        assert!(publishing < Duration::from_millis(1000), "{publishing:?}");
+        let live = &report.consumers[0];
+        assert!(live.skipped > 0, "{live:?}");
+        assert_eq!(live.frames + live.skipped, 100);
+        let seen = out.lock().unwrap().clone();
+        assert_eq!(seen.len() as u64, live.frames);
+        assert!(seen.windows(2).all(|w| w[0] < w[1]), "in order: {seen:?}");
+        assert!(live.line().contains("messages skipped"), "{}", live.line());
+        assert_eq!(report.consumers[1].skipped, 0);
+        assert_eq!(got.lock().unwrap().messages.len(), 100);
     }
 
     #[test]

@@ -157,6 +157,11 @@ pub trait Consumer: Send {
     fn message(&mut self, msg: &Message) -> Result<(), ConsumerError>;
     /// Finalise outputs (always called, also after errors elsewhere); returns a one-line human summary.
     fn finish(&mut self) -> Result<String, ConsumerError>;
+    /// Whether the consumer may miss messages rather than slow the publisher (a live view); false
+    /// for every consumer whose output must be complete (recorder, analyses).
+    fn may_skip(&self) -> bool {
+        false
+    }
 }
 
 /// What a [`Collector`] received.
