@@ -15,7 +15,7 @@
 //!
 //! Everything here is deterministic: no random numbers, no hash maps, fixed summation order.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, Dyn, SVD};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -296,6 +296,23 @@ where
     R: Fn(&DVector<f64>) -> DVector<f64>,
     J: Fn(&DVector<f64>, &DVector<f64>) -> DMatrix<f64>,
 {
+    check_lm_inputs(p0, opts)?;
+    let mut st = LmState::start(residual, p0, opts)?;
+    let mut iterations = 0usize;
+    let mut termination = Termination::MaxIterations;
+    while iterations < opts.max_iter {
+        iterations += 1;
+        if let Some(t) = lm_iteration(residual, jac, &mut st, opts)? {
+            termination = t;
+            break;
+        }
+    }
+    lm_result(jac, st, iterations, termination, opts)
+}
+
+/// At least one parameter, finite initial parameters, and (if given) one `(lower, upper)` pair
+/// per parameter with `lower ≤ upper`.
+fn check_lm_inputs(p0: &[f64], opts: &LmOptions) -> Result<(), FitError> {
     let np = p0.len();
     if np == 0 {
         return Err(FitError::InvalidInput("no parameters to fit".into()));
@@ -317,161 +334,268 @@ where
             ));
         }
     }
-    let mut p = DVector::from_column_slice(p0);
-    clamp_into(&mut p, &opts.bounds);
-    let mut r = residual(&p);
-    let n = r.len();
-    if n < np + 1 {
-        return Err(FitError::TooFewPoints {
-            needed: np + 1,
-            got: n,
-        });
-    }
-    if !r.iter().all(|v| v.is_finite()) {
-        return Err(FitError::NonFinite {
-            what: "residuals at the initial parameters".into(),
-        });
-    }
-    let mut ssr = r.norm_squared();
-    let mut evaluations = 1usize;
-    let mut lambda = opts.lambda0.max(1e-30);
-    let mut nu = 2.0;
-    let mut diag: Vec<f64> = Vec::new();
-    let mut iterations = 0usize;
-    let mut termination = Termination::MaxIterations;
-    let at_lower = |x: f64, k: usize| opts.bounds.as_ref().is_some_and(|b| x <= b[k].0);
-    let at_upper = |x: f64, k: usize| opts.bounds.as_ref().is_some_and(|b| x >= b[k].1);
+    Ok(())
+}
 
-    'outer: while iterations < opts.max_iter {
-        iterations += 1;
-        if ssr == 0.0 {
-            termination = Termination::ZeroResidual;
-            break;
-        }
-        let j = jac(&p, &r);
-        if j.nrows() != n || j.ncols() != np {
-            return Err(FitError::InvalidInput(format!(
-                "Jacobian is {}×{}, expected {}×{}",
-                j.nrows(),
-                j.ncols(),
-                n,
-                np
-            )));
-        }
-        if !j.iter().all(|v| v.is_finite()) {
-            return Err(FitError::NonFinite {
-                what: "Jacobian".into(),
+/// The iterate of the Levenberg–Marquardt solver, carried between iterations.
+struct LmState {
+    /// Parameters `p` (inside the bounds).
+    p: DVector<f64>,
+    /// Residuals `r(p)` (their count `n` is fixed).
+    r: DVector<f64>,
+    /// `SSR = ‖r‖²`.
+    ssr: f64,
+    /// Residual evaluations so far.
+    evaluations: usize,
+    /// Damping `λ`, relative to the column-scaled `JᵀJ`.
+    lambda: f64,
+    /// Growth factor of `λ` after a rejected step.
+    nu: f64,
+    /// Column scaling `D`: the largest norm met so far of each Jacobian column (empty before
+    /// the first Jacobian).
+    diag: Vec<f64>,
+}
+
+impl LmState {
+    /// The start: `p0` clamped into the bounds and its residuals, which must be finite and at
+    /// least `p + 1`.
+    fn start<R>(residual: &R, p0: &[f64], opts: &LmOptions) -> Result<LmState, FitError>
+    where
+        R: Fn(&DVector<f64>) -> DVector<f64>,
+    {
+        let np = p0.len();
+        let mut p = DVector::from_column_slice(p0);
+        clamp_into(&mut p, &opts.bounds);
+        let r = residual(&p);
+        let n = r.len();
+        if n < np + 1 {
+            return Err(FitError::TooFewPoints {
+                needed: np + 1,
+                got: n,
             });
         }
-        let g = j.tr_mul(&r);
-        let norms = column_norms(&j);
-        if diag.is_empty() {
-            diag = norms
-                .iter()
-                .map(|&c| if c > 0.0 { c } else { 1.0 })
-                .collect();
-        } else {
-            for (d, &c) in diag.iter_mut().zip(norms.iter()) {
-                *d = d.max(c);
-            }
+        if !r.iter().all(|v| v.is_finite()) {
+            return Err(FitError::NonFinite {
+                what: "residuals at the initial parameters".into(),
+            });
         }
-        // Free parameters: not pinned on a bound by an outward-pointing descent direction.
-        let free: Vec<usize> = (0..np)
-            .filter(|&k| {
-                !((at_lower(p[k], k) && g[k] >= 0.0) || (at_upper(p[k], k) && g[k] <= 0.0))
-            })
-            .collect();
-        if free.is_empty() {
-            termination = Termination::SmallGradient;
-            break;
-        }
-        let rnorm = ssr.sqrt();
-        let gcos = free
+        let ssr = r.norm_squared();
+        Ok(LmState {
+            p,
+            r,
+            ssr,
+            evaluations: 1,
+            lambda: opts.lambda0.max(1e-30),
+            nu: 2.0,
+            diag: Vec::new(),
+        })
+    }
+}
+
+/// One outer iteration: the Jacobian, the convergence tests on the residual and the gradient,
+/// the SVD of the scaled Jacobian of the free parameters, then damped steps until one is
+/// accepted. Returns the test that stops the solver, if one did.
+fn lm_iteration<R, J>(
+    residual: &R,
+    jac: &J,
+    st: &mut LmState,
+    opts: &LmOptions,
+) -> Result<Option<Termination>, FitError>
+where
+    R: Fn(&DVector<f64>) -> DVector<f64>,
+    J: Fn(&DVector<f64>, &DVector<f64>) -> DMatrix<f64>,
+{
+    if st.ssr == 0.0 {
+        return Ok(Some(Termination::ZeroResidual));
+    }
+    let (n, np) = (st.r.len(), st.p.len());
+    let j = jac(&st.p, &st.r);
+    if j.nrows() != n || j.ncols() != np {
+        return Err(FitError::InvalidInput(format!(
+            "Jacobian is {}×{}, expected {}×{}",
+            j.nrows(),
+            j.ncols(),
+            n,
+            np
+        )));
+    }
+    if !j.iter().all(|v| v.is_finite()) {
+        return Err(FitError::NonFinite {
+            what: "Jacobian".into(),
+        });
+    }
+    let g = j.tr_mul(&st.r);
+    let norms = column_norms(&j);
+    update_scaling(&mut st.diag, &norms);
+    let free = free_parameters(&st.p, &g, &opts.bounds);
+    if free.is_empty() {
+        return Ok(Some(Termination::SmallGradient));
+    }
+    if gradient_cosine(&free, &g, &norms, st.ssr.sqrt()) <= opts.gtol {
+        return Ok(Some(Termination::SmallGradient));
+    }
+    let mut js = DMatrix::zeros(n, free.len());
+    for (c, &k) in free.iter().enumerate() {
+        js.column_mut(c).copy_from(&j.column(k));
+        js.column_mut(c).scale_mut(1.0 / st.diag[k]);
+    }
+    let svd = js
+        .try_svd(true, true, f64::EPSILON, 10_000)
+        .ok_or_else(|| FitError::SingularJacobian {
+            reason: "SVD of the Jacobian did not converge".into(),
+        })?;
+    Ok(damped_steps(residual, &j, &free, &svd, st, opts))
+}
+
+/// `D ← max(D, ‖Jₖ‖)` column by column; the first Jacobian sets `D = ‖Jₖ‖` (1 for a zero
+/// column).
+fn update_scaling(diag: &mut Vec<f64>, norms: &[f64]) {
+    if diag.is_empty() {
+        *diag = norms
             .iter()
-            .map(|&k| {
-                if norms[k] > 0.0 {
-                    g[k].abs() / (norms[k] * rnorm)
-                } else {
-                    0.0
-                }
-            })
-            .fold(0.0, f64::max);
-        if gcos <= opts.gtol {
-            termination = Termination::SmallGradient;
-            break;
-        }
-        let mut js = DMatrix::zeros(n, free.len());
-        for (c, &k) in free.iter().enumerate() {
-            js.column_mut(c).copy_from(&j.column(k));
-            js.column_mut(c).scale_mut(1.0 / diag[k]);
-        }
-        let svd = js
-            .try_svd(true, true, f64::EPSILON, 10_000)
-            .ok_or_else(|| FitError::SingularJacobian {
-                reason: "SVD of the Jacobian did not converge".into(),
-            })?;
-        let u = svd.u.as_ref().expect("u requested");
-        let vt = svd.v_t.as_ref().expect("v_t requested");
-        let sv = &svd.singular_values;
-        let utr = u.tr_mul(&r);
-        let mut tries = 0usize;
-        loop {
-            tries += 1;
-            if tries > 500 {
-                break 'outer;
-            }
-            // Scaled step z = −V diag(s/(s²+λ)) Uᵀr, unscaled δ = z / D.
-            let mut delta = DVector::zeros(np);
-            for (c, &k) in free.iter().enumerate() {
-                let mut z = 0.0;
-                for (m, &s) in sv.iter().enumerate() {
-                    z -= vt[(m, c)] * s / (s * s + lambda) * utr[m];
-                }
-                delta[k] = z / diag[k];
-            }
-            let mut p_trial = &p + &delta;
-            clamp_into(&mut p_trial, &opts.bounds);
-            let step = &p_trial - &p;
-            let small_step = step
-                .iter()
-                .zip(p.iter())
-                .all(|(d, x)| d.abs() <= opts.xtol * (x.abs() + opts.xtol));
-            if small_step {
-                termination = Termination::SmallStep;
-                break 'outer;
-            }
-            let r_trial = residual(&p_trial);
-            evaluations += 1;
-            let ssr_trial = if r_trial.len() == n {
-                r_trial.norm_squared()
-            } else {
-                f64::NAN
-            };
-            let jd = &j * &step;
-            let pred = -(2.0 * jd.dot(&r) + jd.norm_squared());
-            let actual = ssr - ssr_trial;
-            if ssr_trial.is_finite() && actual > 0.0 {
-                let rho = if pred > 0.0 { actual / pred } else { 1.0 };
-                let small_red = actual <= opts.ftol * ssr && pred <= opts.ftol * ssr;
-                p = p_trial;
-                r = r_trial;
-                ssr = ssr_trial;
-                let f = 1.0 - (2.0 * rho - 1.0).powi(3);
-                lambda = (lambda * f.max(1.0 / 3.0)).max(1e-30);
-                nu = 2.0;
-                if small_red {
-                    termination = Termination::SmallReduction;
-                    break 'outer;
-                }
-                break;
-            }
-            lambda *= nu;
-            nu *= 2.0;
-            if !lambda.is_finite() {
-                break 'outer;
-            }
+            .map(|&c| if c > 0.0 { c } else { 1.0 })
+            .collect();
+    } else {
+        for (d, &c) in diag.iter_mut().zip(norms.iter()) {
+            *d = d.max(c);
         }
     }
+}
+
+/// Free parameters: not pinned on a bound by an outward-pointing descent direction (gradient
+/// `g = Jᵀr`).
+fn free_parameters(
+    p: &DVector<f64>,
+    g: &DVector<f64>,
+    bounds: &Option<Vec<(f64, f64)>>,
+) -> Vec<usize> {
+    let at_lower = |x: f64, k: usize| bounds.as_ref().is_some_and(|b| x <= b[k].0);
+    let at_upper = |x: f64, k: usize| bounds.as_ref().is_some_and(|b| x >= b[k].1);
+    (0..p.len())
+        .filter(|&k| !((at_lower(p[k], k) && g[k] >= 0.0) || (at_upper(p[k], k) && g[k] <= 0.0)))
+        .collect()
+}
+
+/// `maxₖ |gₖ| / (‖Jₖ‖ ‖r‖)` over the free parameters (0 for a zero column): the cosine of the
+/// angle between the residual and each Jacobian column.
+fn gradient_cosine(free: &[usize], g: &DVector<f64>, norms: &[f64], rnorm: f64) -> f64 {
+    free.iter()
+        .map(|&k| {
+            if norms[k] > 0.0 {
+                g[k].abs() / (norms[k] * rnorm)
+            } else {
+                0.0
+            }
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Trial steps at growing damping until one lowers the SSR (accepted into `st`, `λ` lowered by
+/// the gain ratio ρ: `λ ← λ max(1/3, 1 − (2ρ − 1)³)`), or a stop: the step below `xtol`, the
+/// SSR reduction below `ftol`, `λ` overflowing or 500 tries (these two as `MaxIterations`).
+fn damped_steps<R>(
+    residual: &R,
+    j: &DMatrix<f64>,
+    free: &[usize],
+    svd: &SVD<f64, Dyn, Dyn>,
+    st: &mut LmState,
+    opts: &LmOptions,
+) -> Option<Termination>
+where
+    R: Fn(&DVector<f64>) -> DVector<f64>,
+{
+    let n = st.r.len();
+    let u = svd.u.as_ref().expect("u requested");
+    let utr = u.tr_mul(&st.r);
+    let mut tries = 0usize;
+    loop {
+        tries += 1;
+        if tries > 500 {
+            return Some(Termination::MaxIterations);
+        }
+        let delta = lm_step(free, svd, &utr, st.lambda, &st.diag, st.p.len());
+        let mut p_trial = &st.p + &delta;
+        clamp_into(&mut p_trial, &opts.bounds);
+        let step = &p_trial - &st.p;
+        let small_step = step
+            .iter()
+            .zip(st.p.iter())
+            .all(|(d, x)| d.abs() <= opts.xtol * (x.abs() + opts.xtol));
+        if small_step {
+            return Some(Termination::SmallStep);
+        }
+        let r_trial = residual(&p_trial);
+        st.evaluations += 1;
+        let ssr_trial = if r_trial.len() == n {
+            r_trial.norm_squared()
+        } else {
+            f64::NAN
+        };
+        let jd = j * &step;
+        let pred = -(2.0 * jd.dot(&st.r) + jd.norm_squared());
+        let actual = st.ssr - ssr_trial;
+        if ssr_trial.is_finite() && actual > 0.0 {
+            let rho = if pred > 0.0 { actual / pred } else { 1.0 };
+            let small_red = actual <= opts.ftol * st.ssr && pred <= opts.ftol * st.ssr;
+            st.p = p_trial;
+            st.r = r_trial;
+            st.ssr = ssr_trial;
+            let f = 1.0 - (2.0 * rho - 1.0).powi(3);
+            st.lambda = (st.lambda * f.max(1.0 / 3.0)).max(1e-30);
+            st.nu = 2.0;
+            return small_red.then_some(Termination::SmallReduction);
+        }
+        st.lambda *= st.nu;
+        st.nu *= 2.0;
+        if !st.lambda.is_finite() {
+            return Some(Termination::MaxIterations);
+        }
+    }
+}
+
+/// The damped step of the free parameters from the SVD `J D⁻¹ = U S Vᵀ` of the scaled Jacobian:
+/// scaled `z = −V diag(s/(s² + λ)) Uᵀr`, unscaled `δ = z / D` (zero for the pinned parameters).
+fn lm_step(
+    free: &[usize],
+    svd: &SVD<f64, Dyn, Dyn>,
+    utr: &DVector<f64>,
+    lambda: f64,
+    diag: &[f64],
+    np: usize,
+) -> DVector<f64> {
+    let vt = svd.v_t.as_ref().expect("v_t requested");
+    let sv = &svd.singular_values;
+    let mut delta = DVector::zeros(np);
+    for (c, &k) in free.iter().enumerate() {
+        let mut z = 0.0;
+        for (m, &s) in sv.iter().enumerate() {
+            z -= vt[(m, c)] * s / (s * s + lambda) * utr[m];
+        }
+        delta[k] = z / diag[k];
+    }
+    delta
+}
+
+/// The result at the last iterate: with `fail_on_no_convergence`, an error if no test was met;
+/// the standard errors and covariance `s² (JᵀJ)⁻¹` (`s² = SSR/(n − p)`) from the Jacobian there.
+fn lm_result<J>(
+    jac: &J,
+    st: LmState,
+    iterations: usize,
+    termination: Termination,
+    opts: &LmOptions,
+) -> Result<LmResult, FitError>
+where
+    J: Fn(&DVector<f64>, &DVector<f64>) -> DMatrix<f64>,
+{
+    let LmState {
+        p,
+        r,
+        ssr,
+        evaluations,
+        ..
+    } = st;
+    let (n, np) = (r.len(), p.len());
     let converged = termination != Termination::MaxIterations;
     if !converged && opts.fail_on_no_convergence {
         return Err(FitError::NoConvergence { iterations, ssr });
@@ -657,17 +781,74 @@ pub fn centroid_model(t_prime: f64, y0: f64, yf: f64, tau_c: f64) -> f64 {
 pub fn fit_centroid(t_prime: &[f64], y_prime: &[f64]) -> Result<CentroidFit, FitError> {
     check_pair(t_prime, y_prime, 4)?;
     let n = t_prime.len();
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| t_prime[a].total_cmp(&t_prime[b]));
-    let ts: Vec<f64> = order.iter().map(|&k| t_prime[k]).collect();
-    let ys: Vec<f64> = order.iter().map(|&k| y_prime[k]).collect();
+    let (ts, ys) = sorted_by_time(t_prime, y_prime);
     let span = ts[n - 1] - ts[0];
     if span.is_nan() || span <= 0.0 {
         return Err(FitError::SingularJacobian {
             reason: "all times are equal".into(),
         });
     }
-    // Initial guesses.
+    let tau_min = 1e-9 * span;
+    let guess = centroid_guess(&ts, &ys, span, tau_min);
+    let model_res = |p: &DVector<f64>| {
+        DVector::from_iterator(
+            n,
+            ts.iter()
+                .zip(&ys)
+                .map(|(&t, &y)| centroid_model(t, p[0], p[1], p[2]) - y),
+        )
+    };
+    let model_jac = |p: &DVector<f64>| {
+        let mut j = DMatrix::zeros(n, 3);
+        for (k, &t) in ts.iter().enumerate() {
+            let e = (-t / p[2]).exp();
+            j[(k, 0)] = e;
+            j[(k, 1)] = 1.0 - e;
+            j[(k, 2)] = -(p[1] - p[0]) * e * t / (p[2] * p[2]);
+        }
+        j
+    };
+    let opts = LmOptions {
+        bounds: Some(vec![
+            (f64::NEG_INFINITY, f64::INFINITY),
+            (f64::NEG_INFINITY, f64::INFINITY),
+            (tau_min, f64::INFINITY),
+        ]),
+        ..LmOptions::default()
+    };
+    let res = lm_fit_with_jacobian(model_res, model_jac, &guess, &opts)?;
+    let c = &res.covariance;
+    let xi_var = c[0][0] + c[1][1] - 2.0 * c[0][1];
+    Ok(CentroidFit {
+        y0: res.params[0],
+        y0_err: res.std_errors[0],
+        yf: res.params[1],
+        yf_err: res.std_errors[1],
+        tau_c: res.params[2],
+        tau_c_err: res.std_errors[2],
+        xi_s: res.params[1] - res.params[0],
+        xi_s_err: xi_var.max(0.0).sqrt(),
+        ssr: res.ssr,
+        n_points: n,
+        iterations: res.iterations,
+    })
+}
+
+/// The points `(t′, y′)` sorted by time (a stable sort: equal times keep their order).
+fn sorted_by_time(t_prime: &[f64], y_prime: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let mut order: Vec<usize> = (0..t_prime.len()).collect();
+    order.sort_by(|&a, &b| t_prime[a].total_cmp(&t_prime[b]));
+    let ts: Vec<f64> = order.iter().map(|&k| t_prime[k]).collect();
+    let ys: Vec<f64> = order.iter().map(|&k| y_prime[k]).collect();
+    (ts, ys)
+}
+
+/// Start values `[y′₀, y′_f, τ_c]` of the centroid fit over time-sorted points spanning `span`:
+/// `y′₀` the earliest point, `y′_f` the mean of the last 10 %, `τ_c` the time at which a running
+/// mean (half-width n/25) first crosses `y′₀ + (1 − e⁻¹)(y′_f − y′₀)` (span/3 if it never does,
+/// span/10 if that is not above `tau_min`).
+fn centroid_guess(ts: &[f64], ys: &[f64], span: f64, tau_min: f64) -> [f64; 3] {
+    let n = ts.len();
     let y0g = ys[0];
     let tail = (n / 10).max(1);
     let yfg = ys[n - tail..].iter().sum::<f64>() / tail as f64;
@@ -695,52 +876,10 @@ pub fn fit_centroid(t_prime: &[f64], y_prime: &[f64]) -> Result<CentroidFit, Fit
             break;
         }
     }
-    let tau_min = 1e-9 * span;
     if tau_g.is_nan() || tau_g <= tau_min {
         tau_g = span / 10.0;
     }
-    let model_res = |p: &DVector<f64>| {
-        DVector::from_iterator(
-            n,
-            ts.iter()
-                .zip(&ys)
-                .map(|(&t, &y)| centroid_model(t, p[0], p[1], p[2]) - y),
-        )
-    };
-    let model_jac = |p: &DVector<f64>| {
-        let mut j = DMatrix::zeros(n, 3);
-        for (k, &t) in ts.iter().enumerate() {
-            let e = (-t / p[2]).exp();
-            j[(k, 0)] = e;
-            j[(k, 1)] = 1.0 - e;
-            j[(k, 2)] = -(p[1] - p[0]) * e * t / (p[2] * p[2]);
-        }
-        j
-    };
-    let opts = LmOptions {
-        bounds: Some(vec![
-            (f64::NEG_INFINITY, f64::INFINITY),
-            (f64::NEG_INFINITY, f64::INFINITY),
-            (tau_min, f64::INFINITY),
-        ]),
-        ..LmOptions::default()
-    };
-    let res = lm_fit_with_jacobian(model_res, model_jac, &[y0g, yfg, tau_g], &opts)?;
-    let c = &res.covariance;
-    let xi_var = c[0][0] + c[1][1] - 2.0 * c[0][1];
-    Ok(CentroidFit {
-        y0: res.params[0],
-        y0_err: res.std_errors[0],
-        yf: res.params[1],
-        yf_err: res.std_errors[1],
-        tau_c: res.params[2],
-        tau_c_err: res.std_errors[2],
-        xi_s: res.params[1] - res.params[0],
-        xi_s_err: xi_var.max(0.0).sqrt(),
-        ssr: res.ssr,
-        n_points: n,
-        iterations: res.iterations,
-    })
+    [y0g, yfg, tau_g]
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -949,28 +1088,8 @@ pub fn fit_peclet(
         )));
     }
     let n = y_star.len();
-    let model = |y: f64, pe: f64| {
-        if species_rises {
-            concentration_large(y, pe, fbar)
-        } else {
-            concentration_small(y, pe, fbar)
-        }
-    };
-    let ssr_at = |pe: f64| -> f64 {
-        y_star
-            .iter()
-            .zip(conc)
-            .map(|(&y, &c)| (model(y, pe) - c).powi(2))
-            .sum()
-    };
-    let mut best = (0.0, ssr_at(0.0));
-    for k in 0..=70 {
-        let pe = 10f64.powf(-2.0 + k as f64 * 0.1);
-        let s = ssr_at(pe);
-        if s < best.1 {
-            best = (pe, s);
-        }
-    }
+    let model = |y: f64, pe: f64| peclet_profile(y, pe, fbar, species_rises);
+    let pe_start = peclet_start(y_star, conc, &model);
     let res_fn = |p: &DVector<f64>| {
         DVector::from_iterator(
             n,
@@ -994,15 +1113,11 @@ pub fn fit_peclet(
         bounds: Some(vec![(0.0, 1e6)]),
         ..LmOptions::default()
     };
-    let res = lm_fit_with_jacobian(res_fn, jac_fn, &[best.0], &opts)?;
+    let res = lm_fit_with_jacobian(res_fn, jac_fn, &[pe_start], &opts)?;
     let pe = res.params[0];
     let pe_err = res.std_errors[0];
     let slope = profile_slope(0.5, pe, fbar, species_rises);
-    let h = 1e-6 * pe.max(1.0);
-    let lo = (pe - h).max(0.0);
-    let dslope = (profile_slope(0.5, pe + h, fbar, species_rises)
-        - profile_slope(0.5, lo, fbar, species_rises))
-        / (pe + h - lo);
+    let dslope = mid_slope_derivative(pe, fbar, species_rises);
     let fbar_rising = if species_rises { fbar } else { 1.0 - fbar };
     Ok(PecletFit {
         pe,
@@ -1016,6 +1131,46 @@ pub fn fit_peclet(
         n_points: n,
         iterations: res.iterations,
     })
+}
+
+/// The fitted species' steady profile `conc(y*; Pe, f̄)`: [`concentration_large`] for the rising
+/// species, [`concentration_small`] for the sinking one.
+fn peclet_profile(y: f64, pe: f64, fbar: f64, species_rises: bool) -> f64 {
+    if species_rises {
+        concentration_large(y, pe, fbar)
+    } else {
+        concentration_small(y, pe, fbar)
+    }
+}
+
+/// The start value of the Péclet fit: the `Pe` of least SSR among 0 and the logarithmic grid
+/// `10^(−2 + 0.1 k)`, k = 0..=70 (the first of equal SSRs).
+fn peclet_start(y_star: &[f64], conc: &[f64], model: &impl Fn(f64, f64) -> f64) -> f64 {
+    let ssr_at = |pe: f64| -> f64 {
+        y_star
+            .iter()
+            .zip(conc)
+            .map(|(&y, &c)| (model(y, pe) - c).powi(2))
+            .sum()
+    };
+    let mut best = (0.0, ssr_at(0.0));
+    for k in 0..=70 {
+        let pe = 10f64.powf(-2.0 + k as f64 * 0.1);
+        let s = ssr_at(pe);
+        if s < best.1 {
+            best = (pe, s);
+        }
+    }
+    best.0
+}
+
+/// `∂(d conc/dy*)/∂Pe` at `y* = ½` by a central difference of step `h = 10⁻⁶ max(Pe, 1)`
+/// (one-sided at `Pe = 0`), to propagate the error of `Pe` to the mid-layer slope.
+fn mid_slope_derivative(pe: f64, fbar: f64, species_rises: bool) -> f64 {
+    let h = 1e-6 * pe.max(1.0);
+    let lo = (pe - h).max(0.0);
+    (profile_slope(0.5, pe + h, fbar, species_rises) - profile_slope(0.5, lo, fbar, species_rises))
+        / (pe + h - lo)
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -107,6 +107,33 @@ struct Origin {
     slab: Vec<u32>,
 }
 
+/// Add each particle's squared displacement `(x − x₀)²` since origin `o` (finite ones only) to
+/// `sum`/`cnt` at `g·ns1` (its group at the origin) and at `g·ns1 + 1 + s` (its slab there, if
+/// any), in particle order.
+#[inline]
+fn sum_squared_displacements(
+    o: &Origin,
+    coord: &[f64],
+    ns1: usize,
+    sum: &mut [f64],
+    cnt: &mut [u64],
+) {
+    for ((&x, &x0), (&g, &s)) in coord.iter().zip(&o.coord).zip(o.group.iter().zip(&o.slab)) {
+        let d = x - x0;
+        if !d.is_finite() {
+            continue;
+        }
+        let d2 = d * d;
+        let base = g as usize * ns1;
+        sum[base] += d2;
+        cnt[base] += 1;
+        if s != NO_SLAB {
+            sum[base + 1 + s as usize] += d2;
+            cnt[base + 1 + s as usize] += 1;
+        }
+    }
+}
+
 /// Streaming MSD estimator; see the [module documentation](self).
 #[derive(Debug, Clone)]
 pub struct MsdEstimator {
@@ -253,6 +280,17 @@ impl MsdEstimator {
         );
         assert_eq!(group.len(), self.n, "MsdEstimator::push: group length");
         let k = self.pushes;
+        self.grow_groups(group);
+        self.accumulate_lags(k, t, coord);
+        self.retire_origins(k);
+        if self.taking_origins && k.is_multiple_of(self.origin_every as u64) {
+            self.take_origin(k, t, coord, slab_coord, group);
+        }
+        self.pushes += 1;
+    }
+
+    /// Cells for every group index up to the largest in `group`, and scratch sums for them all.
+    fn grow_groups(&mut self, group: &[u32]) {
         let ns1 = self.slabs.nslabs + 1;
         if let Some(&gmax) = group.iter().max() {
             let need = gmax as usize + 1;
@@ -264,27 +302,20 @@ impl MsdEstimator {
         let ng = self.groups.len();
         self.scratch_sum.resize(ng * ns1, 0.0);
         self.scratch_cnt.resize(ng * ns1, 0);
+    }
+
+    /// For each held origin, at the lag `k − k₀` of push `k` (time `t`): the lag time `t − t₀`,
+    /// and the squared displacements `(x − x₀)²` summed per (group, slab) at the origin, then
+    /// added to the compensated sums of the cells.
+    fn accumulate_lags(&mut self, k: u64, t: f64, coord: &[f64]) {
+        let ns1 = self.slabs.nslabs + 1;
         for o in self.origins.iter() {
             let lag = (k - o.push_index) as usize;
             self.lag_time[lag].add(t - o.t);
             self.lag_pairs[lag] += 1;
             self.scratch_sum.iter_mut().for_each(|v| *v = 0.0);
             self.scratch_cnt.iter_mut().for_each(|v| *v = 0);
-            for ((&x, &x0), (&g, &s)) in coord.iter().zip(&o.coord).zip(o.group.iter().zip(&o.slab))
-            {
-                let d = x - x0;
-                if !d.is_finite() {
-                    continue;
-                }
-                let d2 = d * d;
-                let base = g as usize * ns1;
-                self.scratch_sum[base] += d2;
-                self.scratch_cnt[base] += 1;
-                if s != NO_SLAB {
-                    self.scratch_sum[base + 1 + s as usize] += d2;
-                    self.scratch_cnt[base + 1 + s as usize] += 1;
-                }
-            }
+            sum_squared_displacements(o, coord, ns1, &mut self.scratch_sum, &mut self.scratch_cnt);
             for (g, cells) in self.groups.iter_mut().enumerate() {
                 for s in 0..ns1 {
                     let c = self.scratch_cnt[g * ns1 + s];
@@ -296,8 +327,12 @@ impl MsdEstimator {
                 }
             }
         }
-        // Drop origins that no future push can use (their next lag would exceed max_lag); the
-        // ring then holds at most ⌈max_lag/origin_every⌉ origins.
+    }
+
+    /// Drop origins that no future push can use (their next lag would exceed max_lag), keeping
+    /// the last one dropped for reuse while origins are still taken; the ring then holds at
+    /// most ⌈max_lag/origin_every⌉ origins.
+    fn retire_origins(&mut self, k: u64) {
         while let Some(front) = self.origins.front() {
             if k + 1 - front.push_index > self.max_lag as u64 {
                 self.spare = self.origins.pop_front();
@@ -308,30 +343,32 @@ impl MsdEstimator {
         if !self.taking_origins {
             self.spare = None;
         }
-        if self.taking_origins && k.is_multiple_of(self.origin_every as u64) {
-            let mut o = self.spare.take().unwrap_or_else(|| Origin {
-                push_index: 0,
-                t: 0.0,
-                coord: Vec::with_capacity(self.n),
-                group: Vec::with_capacity(self.n),
-                slab: Vec::with_capacity(self.n),
-            });
-            o.push_index = k;
-            o.t = t;
-            o.coord.clear();
-            o.coord.extend_from_slice(coord);
-            o.group.clear();
-            o.group.extend_from_slice(group);
-            o.slab.clear();
-            let slabs = self.slabs;
-            o.slab.extend(
-                slab_coord
-                    .iter()
-                    .map(|&y| slabs.slab_of(y).map_or(NO_SLAB, |s| s as u32)),
-            );
-            self.origins.push_back(o);
-        }
-        self.pushes += 1;
+    }
+
+    /// A new time origin at push `k` (time `t`): the coordinates, groups and slabs (from
+    /// `slab_coord`) of every particle, in a reused buffer when there is one.
+    fn take_origin(&mut self, k: u64, t: f64, coord: &[f64], slab_coord: &[f64], group: &[u32]) {
+        let mut o = self.spare.take().unwrap_or_else(|| Origin {
+            push_index: 0,
+            t: 0.0,
+            coord: Vec::with_capacity(self.n),
+            group: Vec::with_capacity(self.n),
+            slab: Vec::with_capacity(self.n),
+        });
+        o.push_index = k;
+        o.t = t;
+        o.coord.clear();
+        o.coord.extend_from_slice(coord);
+        o.group.clear();
+        o.group.extend_from_slice(group);
+        o.slab.clear();
+        let slabs = self.slabs;
+        o.slab.extend(
+            slab_coord
+                .iter()
+                .map(|&y| slabs.slab_of(y).map_or(NO_SLAB, |s| s as u32)),
+        );
+        self.origins.push_back(o);
     }
 
     /// `MSD(lag)` of `group`, over all its particles (`slab = None`) or those in slab `s` at the

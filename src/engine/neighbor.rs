@@ -104,7 +104,6 @@ impl NeighborList {
 
     /// Build the list from scratch. Pairs of the same body and pairs of two frozen spheres are
     /// excluded; a pair is listed when r < R_i + R_j + skin.
-    #[allow(clippy::needless_range_loop)] // i indexes several arrays
     pub fn build(&mut self, sp: &Spheres, sim_box: &SimBox) {
         let n = sp.pos.len();
         let skin = self.skin;
@@ -114,126 +113,32 @@ impl NeighborList {
         let grid = CellGrid::new(&xs, sim_box, cutoff);
         let (cell_start, cell_items, cell_of) = grid.bin(&xs);
         let frozen: Vec<bool> = sp.kin.iter().map(|k| k.frozen != 0).collect();
-        let (hx, hz) = (0.5 * sim_box.lx, 0.5 * sim_box.lz);
+        let search = PairSearch {
+            sp,
+            sim_box,
+            frozen: &frozen,
+            grid: &grid,
+            cell_start: &cell_start,
+            cell_items: &cell_items,
+            cell_of: &cell_of,
+            skin,
+            hx: 0.5 * sim_box.lx,
+            hz: 0.5 * sim_box.lz,
+        };
 
         const CHUNK: usize = 256;
-        let chunks: Vec<(Vec<u32>, Vec<u32>, Vec<u8>)> = (0..n.div_ceil(CHUNK))
+        let chunks: Vec<ChunkPairs> = (0..n.div_ceil(CHUNK))
             .into_par_iter()
-            .map(|c| {
-                let lo = c * CHUNK;
-                let hi = ((c + 1) * CHUNK).min(n);
-                let mut counts = Vec::with_capacity(hi - lo);
-                let mut js: Vec<u32> = Vec::with_capacity((hi - lo) * 8);
-                let mut shifts: Vec<u8> = Vec::with_capacity((hi - lo) * 8);
-                for i in lo..hi {
-                    let before = js.len();
-                    let ki = &sp.pos[i];
-                    let (xi, ri, fi) = (ki.x, ki.r, frozen[i]);
-                    let bi = sp.body[i];
-                    let (cx, cy, cz) = cell_of[i];
-                    for dy in -1i64..=1 {
-                        let y = cy as i64 + dy;
-                        if y < 0 || y >= grid.ny as i64 {
-                            continue;
-                        }
-                        for dz in -1i64..=1 {
-                            let z = wrap_cell(cz as i64 + dz, grid.nz);
-                            for dx in -1i64..=1 {
-                                let x = wrap_cell(cx as i64 + dx, grid.nx);
-                                let cell = grid.index(x, y as usize, z);
-                                // a cell's items ascend: those up to i are not its partners
-                                let items = &cell_items
-                                    [cell_start[cell] as usize..cell_start[cell + 1] as usize];
-                                // branch-free: every candidate is written, the count
-                                // advances only for a listed pair
-                                js.reserve(items.len());
-                                shifts.reserve(items.len());
-                                let (mut nj, jp, sp_) =
-                                    (js.len(), js.as_mut_ptr(), shifts.as_mut_ptr());
-                                for &j in items {
-                                    let ju = j as usize;
-                                    let kj = &sp.pos[ju];
-                                    let d = vec3::sub(xi, kj.x);
-                                    // the nearest image (|d| < 3/2 of the box here): the
-                                    // nearest integer to d/L, by comparisons
-                                    let kx = (d[0] > hx) as i32 - (d[0] < -hx) as i32;
-                                    let kz = (d[2] > hz) as i32 - (d[2] < -hz) as i32;
-                                    let d = [
-                                        d[0] - kx as f64 * sim_box.lx,
-                                        d[1],
-                                        d[2] - kz as f64 * sim_box.lz,
-                                    ];
-                                    let rc = ri + kj.r + skin;
-                                    let take = (ju > i)
-                                        & (sp.body[ju] != bi)
-                                        & !(fi & frozen[ju])
-                                        & (vec3::norm2(d) < rc * rc);
-                                    // SAFETY: capacity for every item was reserved above
-                                    unsafe {
-                                        *jp.add(nj) = j;
-                                        *sp_.add(nj) = (3 * (kx + 1) + kz + 1) as u8;
-                                    }
-                                    nj += take as usize;
-                                }
-                                // SAFETY: entries up to nj were written
-                                unsafe {
-                                    js.set_len(nj);
-                                    shifts.set_len(nj);
-                                }
-                            }
-                        }
-                    }
-                    counts.push((js.len() - before) as u32);
-                }
-                (counts, js, shifts)
-            })
+            .map(|c| search.chunk(c * CHUNK, ((c + 1) * CHUNK).min(n)))
             .collect();
 
-        let total: usize = chunks.iter().map(|c| c.1.len()).sum();
-        let mut pair_i = Vec::with_capacity(total);
-        let mut pair_j = Vec::with_capacity(total);
-        let mut image = Vec::with_capacity(total);
-        let mut row_start = Vec::with_capacity(n + 1);
-        row_start.push(0u32);
-        let mut i = 0u32;
-        for (counts, js, shifts) in chunks {
-            for c in counts {
-                for _ in 0..c {
-                    pair_i.push(i);
-                }
-                row_start.push(row_start.last().unwrap() + c);
-                i += 1;
-            }
-            pair_j.extend_from_slice(&js);
-            image.extend_from_slice(&shifts);
-        }
-        // transpose: pairs in which each sphere is the second partner, in pair order
-        let mut trans_start = vec![0u32; n + 1];
-        for &j in &pair_j {
-            trans_start[j as usize + 1] += 1;
-        }
-        for k in 0..n {
-            trans_start[k + 1] += trans_start[k];
-        }
-        let mut fill = trans_start.clone();
-        let mut trans_pair = vec![0u32; total];
-        for (k, &j) in pair_j.iter().enumerate() {
-            trans_pair[fill[j as usize] as usize] = k as u32;
-            fill[j as usize] += 1;
-        }
-        self.pair_i = pair_i;
-        self.pair_j = pair_j;
-        self.image = image;
-        for kx in 0..3 {
-            for kz in 0..3 {
-                self.shift_table[3 * kx + kz] = [
-                    (kx as f64 - 1.0) * sim_box.lx,
-                    0.0,
-                    (kz as f64 - 1.0) * sim_box.lz,
-                ];
-            }
-        }
-        self.row_start = row_start;
+        let rows = concatenate_rows(chunks, n);
+        let (trans_start, trans_pair) = transpose(&rows.pair_j, n);
+        self.pair_i = rows.pair_i;
+        self.pair_j = rows.pair_j;
+        self.image = rows.image;
+        self.shift_table = image_shift_table(sim_box);
+        self.row_start = rows.row_start;
         self.trans_start = trans_start;
         self.trans_pair = trans_pair;
         self.x_build = xs;
@@ -278,6 +183,202 @@ impl NeighborList {
         let (lo, hi) = (self.row_start[i] as usize, self.row_start[i + 1] as usize);
         (lo..hi).find(|&k| self.pair_j[k] as usize == j)
     }
+}
+
+/// The pairs found for one chunk of consecutive spheres: (pair count of each sphere, second
+/// partners, image codes), rows in sphere order.
+type ChunkPairs = (Vec<u32>, Vec<u32>, Vec<u8>);
+
+/// What the pair search of [`NeighborList::build`] reads: the spheres, the cell grid and its
+/// binning, and the cut-off terms.
+struct PairSearch<'a> {
+    sp: &'a Spheres,
+    sim_box: &'a SimBox,
+    /// Whether each sphere belongs to a frozen body.
+    frozen: &'a [bool],
+    grid: &'a CellGrid,
+    /// Spheres of cell c are `cell_items[cell_start[c]..cell_start[c+1]]`, ascending.
+    cell_start: &'a [u32],
+    cell_items: &'a [u32],
+    /// The (x, y, z) cell of each sphere.
+    cell_of: &'a [(u32, u32, u32)],
+    /// Verlet skin [d].
+    skin: f64,
+    /// Half box lengths lx/2, lz/2 [d] (the nearest-image thresholds).
+    hx: f64,
+    hz: f64,
+}
+
+impl PairSearch<'_> {
+    /// The rows of spheres `lo..hi`: each sphere's partners j > i in the 27 cells around its own
+    /// (periodic in x and z, bounded in y), cell by cell.
+    #[allow(clippy::needless_range_loop)] // i indexes several arrays
+    fn chunk(&self, lo: usize, hi: usize) -> ChunkPairs {
+        let mut counts = Vec::with_capacity(hi - lo);
+        let mut js: Vec<u32> = Vec::with_capacity((hi - lo) * 8);
+        let mut shifts: Vec<u8> = Vec::with_capacity((hi - lo) * 8);
+        let grid = self.grid;
+        for i in lo..hi {
+            let before = js.len();
+            let ki = &self.sp.pos[i];
+            let probe = Probe {
+                i,
+                x: ki.x,
+                r: ki.r,
+                frozen: self.frozen[i],
+                body: self.sp.body[i],
+            };
+            let (cx, cy, cz) = self.cell_of[i];
+            for dy in -1i64..=1 {
+                let y = cy as i64 + dy;
+                if y < 0 || y >= grid.ny as i64 {
+                    continue;
+                }
+                for dz in -1i64..=1 {
+                    let z = wrap_cell(cz as i64 + dz, grid.nz);
+                    for dx in -1i64..=1 {
+                        let x = wrap_cell(cx as i64 + dx, grid.nx);
+                        let cell = grid.index(x, y as usize, z);
+                        // a cell's items ascend: those up to i are not its partners
+                        let items = &self.cell_items
+                            [self.cell_start[cell] as usize..self.cell_start[cell + 1] as usize];
+                        self.scan_cell(probe, items, &mut js, &mut shifts);
+                    }
+                }
+            }
+            counts.push((js.len() - before) as u32);
+        }
+        (counts, js, shifts)
+    }
+
+    /// Append to `js`/`shifts` the partners of sphere i among `items` (one cell): j > i, of
+    /// another body, not both frozen, and |x_i − x_j − shift| < R_i + R_j + skin at the nearest
+    /// image.
+    #[inline(always)]
+    fn scan_cell(&self, probe: Probe, items: &[u32], js: &mut Vec<u32>, shifts: &mut Vec<u8>) {
+        let sp = self.sp;
+        let frozen = self.frozen;
+        let (hx, hz, skin) = (self.hx, self.hz, self.skin);
+        let (lx, lz) = (self.sim_box.lx, self.sim_box.lz);
+        let Probe {
+            i,
+            x: xi,
+            r: ri,
+            frozen: fi,
+            body: bi,
+        } = probe;
+        // branch-free: every candidate is written, the count
+        // advances only for a listed pair
+        js.reserve(items.len());
+        shifts.reserve(items.len());
+        let (mut nj, jp, sp_) = (js.len(), js.as_mut_ptr(), shifts.as_mut_ptr());
+        for &j in items {
+            let ju = j as usize;
+            let kj = &sp.pos[ju];
+            let d = vec3::sub(xi, kj.x);
+            // the nearest image (|d| < 3/2 of the box here): the
+            // nearest integer to d/L, by comparisons
+            let kx = (d[0] > hx) as i32 - (d[0] < -hx) as i32;
+            let kz = (d[2] > hz) as i32 - (d[2] < -hz) as i32;
+            let d = [d[0] - kx as f64 * lx, d[1], d[2] - kz as f64 * lz];
+            let rc = ri + kj.r + skin;
+            let take =
+                (ju > i) & (sp.body[ju] != bi) & !(fi & frozen[ju]) & (vec3::norm2(d) < rc * rc);
+            // SAFETY: capacity for every item was reserved above
+            unsafe {
+                *jp.add(nj) = j;
+                *sp_.add(nj) = (3 * (kx + 1) + kz + 1) as u8;
+            }
+            nj += take as usize;
+        }
+        // SAFETY: entries up to nj were written
+        unsafe {
+            js.set_len(nj);
+            shifts.set_len(nj);
+        }
+    }
+}
+
+/// The sphere whose partners [`PairSearch::scan_cell`] seeks: index, centre [d], radius [d],
+/// whether frozen, body.
+#[derive(Clone, Copy)]
+struct Probe {
+    i: usize,
+    x: V3,
+    r: f64,
+    frozen: bool,
+    body: u32,
+}
+
+/// The row-major pair arrays of a build: chunks joined in sphere order.
+struct PairRows {
+    pair_i: Vec<u32>,
+    pair_j: Vec<u32>,
+    image: Vec<u8>,
+    row_start: Vec<u32>,
+}
+
+/// Join the chunks' rows into the list's arrays (pair i of each pair, row starts), in sphere
+/// order.
+fn concatenate_rows(chunks: Vec<ChunkPairs>, n: usize) -> PairRows {
+    let total: usize = chunks.iter().map(|c| c.1.len()).sum();
+    let mut pair_i = Vec::with_capacity(total);
+    let mut pair_j = Vec::with_capacity(total);
+    let mut image = Vec::with_capacity(total);
+    let mut row_start = Vec::with_capacity(n + 1);
+    row_start.push(0u32);
+    let mut i = 0u32;
+    for (counts, js, shifts) in chunks {
+        for c in counts {
+            for _ in 0..c {
+                pair_i.push(i);
+            }
+            row_start.push(row_start.last().unwrap() + c);
+            i += 1;
+        }
+        pair_j.extend_from_slice(&js);
+        image.extend_from_slice(&shifts);
+    }
+    PairRows {
+        pair_i,
+        pair_j,
+        image,
+        row_start,
+    }
+}
+
+/// The transposed index (trans_start, trans_pair): the pairs in which each of the `n` spheres
+/// is the second partner, in pair order (a counting sort of `pair_j`).
+fn transpose(pair_j: &[u32], n: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut trans_start = vec![0u32; n + 1];
+    for &j in pair_j {
+        trans_start[j as usize + 1] += 1;
+    }
+    for k in 0..n {
+        trans_start[k + 1] += trans_start[k];
+    }
+    let mut fill = trans_start.clone();
+    let mut trans_pair = vec![0u32; pair_j.len()];
+    for (k, &j) in pair_j.iter().enumerate() {
+        trans_pair[fill[j as usize] as usize] = k as u32;
+        fill[j as usize] += 1;
+    }
+    (trans_start, trans_pair)
+}
+
+/// The nine image shifts (kx − 1, 0, kz − 1)·(lx, lz) [d], indexed by code 3·kx + kz.
+fn image_shift_table(sim_box: &SimBox) -> [V3; 9] {
+    let mut table = [[0.0; 3]; 9];
+    for kx in 0..3 {
+        for kz in 0..3 {
+            table[3 * kx + kz] = [
+                (kx as f64 - 1.0) * sim_box.lx,
+                0.0,
+                (kz as f64 - 1.0) * sim_box.lz,
+            ];
+        }
+    }
+    table
 }
 
 /// Cell index `c` ∈ [−1, n] wrapped into 0..n (no division).

@@ -12,12 +12,12 @@ use crate::config::Config;
 use crate::engine::contact::kernel::{self, Inputs, Outputs, PairStore, View};
 use crate::engine::contact::law::{plate_pair, DampingTable};
 use crate::engine::contact::ContactHistory;
-use crate::engine::fused::{Plate, StepFinish};
+use crate::engine::fused::{Acc, Plate, StepFinish};
 use crate::engine::integrate;
 use crate::engine::integrate::BodyPtrs;
 use crate::engine::neighbor::NeighborList;
 use crate::engine::params::{StepParams, TimeStepError};
-use crate::engine::state::System;
+use crate::engine::state::{Bodies, Kin, Pos, System};
 use crate::support::team::Team;
 use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
@@ -418,6 +418,22 @@ impl Solver {
     fn fused_pass(&mut self) -> Result<(), SolverError> {
         self.pair_forces_valid = false;
         let blocks = rayon::current_num_threads();
+        self.prepare_fused_pass(blocks);
+        // One block updates in place (a sphere's row is its last reader); several blocks read
+        // each other's boundary spheres, so the new state goes to the second buffer.
+        let in_place = blocks == 1;
+        let (excess, acc) = self.fused_accumulate(blocks, in_place);
+        if excess > 0.0 {
+            return Err(self.overlap_error(self.params.max_overlap));
+        }
+        self.finish_fused_pass(in_place, (acc.d2, acc.bad));
+        Ok(())
+    }
+
+    /// Before a fused pass on `blocks` threads: a worker team of that size, the live flags of
+    /// the contact springs, and second sphere buffers of the current length.
+    #[inline]
+    fn prepare_fused_pass(&mut self, blocks: usize) {
         if blocks > 1 && self.team.as_ref().map(Team::size) != Some(blocks) {
             self.team = Some(Team::new(blocks));
         }
@@ -429,13 +445,20 @@ impl Solver {
             self.kin_next.clone_from(&st.sys.spheres.kin);
         }
         assert!(st.nlist.x_build.len() == ns);
+    }
+
+    /// The fused pass itself ([`kernel::accumulate_with`] with a [`StepFinish`]), writing the new
+    /// sphere state in place or (`!in_place`) to the second buffers. Returns the largest overlap
+    /// excess over `run.max_overlap` and the accumulator (largest squared displacement since the
+    /// build, first non-finite sphere).
+    #[inline]
+    fn fused_accumulate(&mut self, blocks: usize, in_place: bool) -> (f64, Acc) {
+        let st = &mut self.st;
+        let ns = st.sys.n_spheres();
         let sys = &mut st.sys;
         let sp = &mut sys.spheres;
         let b = &mut sys.bodies;
         let wall_shear = sp.wall_shear.as_mut_ptr();
-        // One block updates in place (a sphere's row is its last reader); several blocks read
-        // each other's boundary spheres, so the new state goes to the second buffer.
-        let in_place = blocks == 1;
         let (pos, kin) = (sp.pos.as_mut_ptr(), sp.kin.as_mut_ptr());
         let (dst, kin_dst) = if in_place {
             (pos, kin)
@@ -444,6 +467,7 @@ impl Solver {
         };
         // SAFETY: both arrays hold `ns` entries and outlive the pass.
         let (pos_view, kin_view) = unsafe { (View::from_raw(pos, ns), View::from_raw(kin, ns)) };
+        let ptrs = body_ptrs(b, (pos, dst), (kin, kin_dst), st.nlist.x_build.as_ptr());
         let fin = StepFinish {
             species: &sys.species,
             body: &sp.body,
@@ -451,26 +475,13 @@ impl Solver {
             first_sphere: &b.first_sphere,
             pos: pos_view,
             kin: kin_view,
-            ptrs: BodyPtrs {
-                v: b.v.as_mut_ptr(),
-                l: b.l.as_mut_ptr(),
-                omega: b.omega.as_mut_ptr(),
-                x: b.x.as_mut_ptr(),
-                q: b.q.as_mut_ptr(),
-                src: pos,
-                dst,
-                kin: kin_dst,
-                kin_src: kin,
-                x_build: st.nlist.x_build.as_ptr(),
-            },
-            plate: self.params.wall.then(|| Plate {
-                law: self.params.law,
-                damping: &self.params.damping,
-                list: &self.wall_list,
-                force: self.wall_force.as_mut_ptr(),
-                shear: wall_shear,
-                update: true,
-            }),
+            ptrs,
+            plate: plate_contacts(
+                &self.params,
+                &self.wall_list,
+                &mut self.wall_force,
+                wall_shear,
+            ),
             dt: self.params.dt,
             gravity: self.params.gravity,
         };
@@ -492,26 +503,17 @@ impl Solver {
             store: None,
         };
         let team = if blocks > 1 { self.team.as_ref() } else { None };
-        if blocks > 1
-            && !self
-                .plan
-                .as_ref()
-                .is_some_and(|p| p.fits(&st.nlist, blocks))
-        {
-            self.plan = Some(kernel::BlockPlan::new(
-                &st.nlist,
-                ns,
-                blocks,
-                Some(&sp.body),
-                self.plan.as_ref(),
-            ));
-        }
+        refresh_block_plan(&mut self.plan, &st.nlist, ns, blocks, &sp.body);
         self.bodies_stale = true;
-        let (excess, acc) =
-            kernel::accumulate_with(&inp, out, &fin, blocks, team, self.plan.as_ref());
-        if excess > 0.0 {
-            return Err(self.overlap_error(self.params.max_overlap));
-        }
+        kernel::accumulate_with(&inp, out, &fin, blocks, team, self.plan.as_ref())
+    }
+
+    /// After a successful fused pass: the second buffers become the current sphere state (unless
+    /// `in_place`), the base force, zero contact forces on frozen spheres, and the next step's
+    /// first half recorded as done (`prestep`: largest squared displacement, first non-finite
+    /// sphere).
+    #[inline]
+    fn finish_fused_pass(&mut self, in_place: bool, prestep: (f64, Option<usize>)) {
         if !in_place {
             let sp = &mut self.st.sys.spheres;
             std::mem::swap(&mut sp.pos, &mut self.pos_next);
@@ -523,8 +525,7 @@ impl Solver {
             sp.f[k as usize] = [0.0; 3];
             sp.t[k as usize] = [0.0; 3];
         }
-        self.prestep = Some((acc.d2, acc.bad));
-        Ok(())
+        self.prestep = Some(prestep);
     }
 
     /// Copy the state of spherical bodies back from their spheres after fused passes (exact
@@ -707,6 +708,74 @@ impl Solver {
         let sys = &self.st.sys;
         let mobile_spheres = sys.spheres.kin.iter().filter(|k| k.frozen == 0).count();
         (sys.n_mobile(), mobile_spheres)
+    }
+}
+
+/// Raw pointers into the body arrays and the sphere buffers for the fused pass: positions read
+/// from `pos.0` and written to `pos.1`, velocities likewise (`kin`), displacements measured from
+/// `x_build`.
+#[inline]
+fn body_ptrs(
+    b: &mut Bodies,
+    pos: (*mut Pos, *mut Pos),
+    kin: (*mut Kin, *mut Kin),
+    x_build: *const V3,
+) -> BodyPtrs {
+    BodyPtrs {
+        v: b.v.as_mut_ptr(),
+        l: b.l.as_mut_ptr(),
+        omega: b.omega.as_mut_ptr(),
+        x: b.x.as_mut_ptr(),
+        q: b.q.as_mut_ptr(),
+        src: pos.0,
+        dst: pos.1,
+        kin: kin.1,
+        kin_src: kin.0,
+        x_build,
+    }
+}
+
+/// The plate contacts of the fused pass (when the plate is on): the candidates `list`, their
+/// plate forces [mg] and the per-sphere plate springs `shear` [d], springs updated.
+#[inline]
+fn plate_contacts<'a>(
+    params: &'a StepParams,
+    list: &'a [u32],
+    force: &mut [V3],
+    shear: *mut V3,
+) -> Option<Plate<'a>> {
+    if params.wall {
+        Some(Plate {
+            law: params.law,
+            damping: &params.damping,
+            list,
+            force: force.as_mut_ptr(),
+            shear,
+            update: true,
+        })
+    } else {
+        None
+    }
+}
+
+/// Keep the block cut of the fused pass if it fits the list and `blocks`, else cut again
+/// (from the old one, bodies kept whole).
+#[inline]
+fn refresh_block_plan(
+    plan: &mut Option<kernel::BlockPlan>,
+    nl: &NeighborList,
+    ns: usize,
+    blocks: usize,
+    body: &[u32],
+) {
+    if blocks > 1 && !plan.as_ref().is_some_and(|p| p.fits(nl, blocks)) {
+        *plan = Some(kernel::BlockPlan::new(
+            nl,
+            ns,
+            blocks,
+            Some(body),
+            plan.as_ref(),
+        ));
     }
 }
 

@@ -103,6 +103,24 @@ impl Spheres {
     }
 }
 
+/// Whether `v` is finite and positive (masses, volumes, inertias, radii, box lengths).
+fn positive_finite(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
+/// Every sphere id occurs once and lies in 0..ids.len().
+fn check_ids_unique(ids: &[u32]) -> Result<(), String> {
+    let ns = ids.len();
+    let mut seen = vec![false; ns];
+    for &id in ids {
+        match seen.get_mut(id as usize) {
+            Some(s) if !*s => *s = true,
+            _ => return Err(format!("sphere id {id} repeated or out of range 0..{ns}")),
+        }
+    }
+    Ok(())
+}
+
 /// All particle data of a simulation.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct System {
@@ -127,20 +145,38 @@ impl System {
     /// range, each body's spheres contiguous and of its species' template, and finite, positive
     /// masses, inertias, radii and box. Returns the first inconsistency found.
     pub fn check(&self) -> Result<(), String> {
-        let ok_pos = |v: f64| v.is_finite() && v > 0.0;
-        if !(ok_pos(self.sim_box.lx) && ok_pos(self.sim_box.lz)) {
+        if !(positive_finite(self.sim_box.lx) && positive_finite(self.sim_box.lz)) {
             return Err(format!("box {:?}", self.sim_box));
         }
+        self.check_species()?;
+        let (nb, ns) = self.check_array_lengths()?;
+        let mut next = 0usize;
+        for k in 0..nb {
+            next = self.check_body(k, next, ns)?;
+        }
+        if next != ns {
+            return Err(format!("{ns} spheres, the bodies have {next}"));
+        }
+        check_ids_unique(&self.spheres.id)
+    }
+
+    /// The species table is non-empty, indexable by `u16`, and every species has finite,
+    /// positive mass, volume, inertia and radii and a valid symmetry axis.
+    fn check_species(&self) -> Result<(), String> {
         if self.species.is_empty() || self.species.len() > u16::MAX as usize {
             return Err(format!("{} species", self.species.len()));
         }
         for (s, sp) in self.species.iter().enumerate() {
-            let good = ok_pos(sp.mass)
-                && ok_pos(sp.volume)
-                && sp.inertia.iter().chain(&sp.inv_inertia).all(|&v| ok_pos(v))
+            let good = positive_finite(sp.mass)
+                && positive_finite(sp.volume)
+                && sp
+                    .inertia
+                    .iter()
+                    .chain(&sp.inv_inertia)
+                    .all(|&v| positive_finite(v))
                 && !sp.radii.is_empty()
                 && sp.radii.len() == sp.offsets.len()
-                && sp.radii.iter().all(|&r| ok_pos(r))
+                && sp.radii.iter().all(|&r| positive_finite(r))
                 && sp.offsets.iter().flatten().all(|v| v.is_finite())
                 && sp.symmetry_axis.is_none_or(|k| k < 3);
             if !good {
@@ -150,6 +186,12 @@ impl System {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// Every body array has the length of `bodies.id` and every sphere array that of
+    /// `spheres.id` (at most `u32::MAX`); returns (bodies, spheres).
+    fn check_array_lengths(&self) -> Result<(usize, usize), String> {
         let b = &self.bodies;
         let nb = b.id.len();
         let lens = [
@@ -181,59 +223,54 @@ impl System {
         if lens.iter().any(|&n| n != ns) || ns > u32::MAX as usize {
             return Err(format!("sphere arrays of lengths {ns} and {lens:?}"));
         }
-        let mut next = 0usize;
-        for k in 0..nb {
-            let s = b.species[k] as usize;
-            let Some(species) = self.species.get(s) else {
-                return Err(format!(
-                    "body {k} has species {s} of {}",
-                    self.species.len()
-                ));
-            };
-            if b.first_sphere[k] as usize != next {
-                return Err(format!(
-                    "body {k} starts at sphere {}, not {next}",
-                    b.first_sphere[k]
-                ));
-            }
-            let finite = [b.x[k], b.v[k], b.l[k], b.omega[k]]
-                .iter()
-                .flatten()
-                .chain(&b.q[k])
-                .all(|v| v.is_finite());
-            if !finite {
-                return Err(format!(
-                    "body {k} has a non-finite position, velocity or rotation"
-                ));
-            }
-            for c in 0..species.radii.len() {
-                let i = next + c;
-                if i >= ns
-                    || sp.body[i] as usize != k
-                    || sp.comp[i] as usize != c
-                    || sp.kin[i].sp as usize != s
-                    || (sp.kin[i].frozen != 0) != species.frozen
-                    || sp.pos[i].r != species.radii[c]
-                    || !sp.pos[i].x.iter().all(|v| v.is_finite())
-                {
-                    return Err(format!(
-                        "sphere {i} does not match component {c} of body {k}"
-                    ));
-                }
-            }
-            next += species.radii.len();
+        Ok((nb, ns))
+    }
+
+    /// Body `k` (whose spheres should start at sphere `next` of `ns`): species in range, first
+    /// sphere at `next`, finite state, and its spheres those of its species' template. Returns
+    /// the first sphere after the body's.
+    fn check_body(&self, k: usize, next: usize, ns: usize) -> Result<usize, String> {
+        let b = &self.bodies;
+        let s = b.species[k] as usize;
+        let Some(species) = self.species.get(s) else {
+            return Err(format!(
+                "body {k} has species {s} of {}",
+                self.species.len()
+            ));
+        };
+        if b.first_sphere[k] as usize != next {
+            return Err(format!(
+                "body {k} starts at sphere {}, not {next}",
+                b.first_sphere[k]
+            ));
         }
-        if next != ns {
-            return Err(format!("{ns} spheres, the bodies have {next}"));
+        let finite = [b.x[k], b.v[k], b.l[k], b.omega[k]]
+            .iter()
+            .flatten()
+            .chain(&b.q[k])
+            .all(|v| v.is_finite());
+        if !finite {
+            return Err(format!(
+                "body {k} has a non-finite position, velocity or rotation"
+            ));
         }
-        let mut seen = vec![false; ns];
-        for &id in &sp.id {
-            match seen.get_mut(id as usize) {
-                Some(s) if !*s => *s = true,
-                _ => return Err(format!("sphere id {id} repeated or out of range 0..{ns}")),
+        let sp = &self.spheres;
+        for c in 0..species.radii.len() {
+            let i = next + c;
+            if i >= ns
+                || sp.body[i] as usize != k
+                || sp.comp[i] as usize != c
+                || sp.kin[i].sp as usize != s
+                || (sp.kin[i].frozen != 0) != species.frozen
+                || sp.pos[i].r != species.radii[c]
+                || !sp.pos[i].x.iter().all(|v| v.is_finite())
+            {
+                return Err(format!(
+                    "sphere {i} does not match component {c} of body {k}"
+                ));
             }
         }
-        Ok(())
+        Ok(next + species.radii.len())
     }
 
     pub fn n_bodies(&self) -> usize {

@@ -203,21 +203,31 @@ fn render(
     Ok(())
 }
 
-fn draw_panel<DB: DrawingBackend>(
-    area: &DrawingArea<DB, plotters::coord::Shift>,
-    p: &Panel,
-) -> Result<(), PlotError> {
-    let finite = |s: &Series, k: usize| {
-        let (x, y) = s.points[k];
-        x.is_finite() && y.is_finite()
-    };
-    let err_of = |s: &Series, k: usize| -> f64 {
-        s.y_err
-            .as_ref()
-            .and_then(|e| e.get(k).copied())
-            .filter(|e| e.is_finite())
-            .unwrap_or(0.0)
-    };
+/// A panel's chart: f64 data coordinates on both axes.
+type Chart<'a, DB> = ChartContext<
+    'a,
+    DB,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// Whether point k of a series has finite coordinates (the others are skipped).
+fn finite(s: &Series, k: usize) -> bool {
+    let (x, y) = s.points[k];
+    x.is_finite() && y.is_finite()
+}
+
+/// The y error of point k (0 where there is none or it is not finite).
+fn err_of(s: &Series, k: usize) -> f64 {
+    s.y_err
+        .as_ref()
+        .and_then(|e| e.get(k).copied())
+        .filter(|e| e.is_finite())
+        .unwrap_or(0.0)
+}
+
+/// The ranges of a panel's finite points: x, and y including the error bars (None: no data).
+#[allow(clippy::type_complexity)]
+fn data_ranges(p: &Panel) -> (Option<(f64, f64)>, Option<(f64, f64)>) {
     let xr = finite_range(p.series.iter().flat_map(|s| {
         (0..s.points.len())
             .filter(|&k| finite(s, k))
@@ -232,6 +242,16 @@ fn draw_panel<DB: DrawingBackend>(
                 [y - e, y + e]
             })
     }));
+    (xr, yr)
+}
+
+/// One panel: axes over the padded ranges of its finite data (unit axes and a "no data" note
+/// without any), its series, and a legend when a series has a name.
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    p: &Panel,
+) -> Result<(), PlotError> {
+    let (xr, yr) = data_ranges(p);
     let no_data = xr.is_none();
     let (x0, x1) = padded(xr);
     let (y0, y1) = padded(yr);
@@ -264,62 +284,7 @@ fn draw_panel<DB: DrawingBackend>(
     let mut any_legend = false;
     for (i, s) in p.series.iter().enumerate() {
         let color = PALETTE[i % PALETTE.len()];
-        let pts: Vec<(f64, f64)> = (0..s.points.len())
-            .filter(|&k| finite(s, k))
-            .map(|k| s.points[k])
-            .collect();
-        let legend_line = matches!(s.style, Style::Line | Style::LinePoints);
-        let mut labelled = false;
-        if legend_line {
-            let ann = chart
-                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
-                .map_err(draw_err)?;
-            if !s.name.is_empty() {
-                ann.label(s.name.as_str()).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-                });
-                labelled = true;
-            }
-        }
-        if matches!(s.style, Style::Points | Style::LinePoints) {
-            let ann = chart
-                .draw_series(pts.iter().map(|&q| Circle::new(q, 3, color.filled())))
-                .map_err(draw_err)?;
-            if !s.name.is_empty() && !labelled {
-                ann.label(s.name.as_str())
-                    .legend(move |(x, y)| Circle::new((x + 9, y), 3, color.filled()));
-                labelled = true;
-            }
-            if let Some(labels) = &s.labels {
-                let texts: Vec<((f64, f64), String)> = (0..s.points.len())
-                    .filter(|&k| finite(s, k))
-                    .filter_map(|k| {
-                        labels
-                            .get(k)
-                            .filter(|t| !t.is_empty())
-                            .map(|t| (s.points[k], t.clone()))
-                    })
-                    .collect();
-                chart
-                    .draw_series(texts.into_iter().map(|(q, t)| {
-                        EmptyElement::at(q)
-                            + Text::new(t, (5, -12), ("sans-serif", 11).into_font().color(&color))
-                    }))
-                    .map_err(draw_err)?;
-            }
-        }
-        any_legend |= labelled;
-        if s.y_err.is_some() {
-            let bars: Vec<((f64, f64), f64)> = (0..s.points.len())
-                .filter(|&k| finite(s, k) && err_of(s, k) > 0.0)
-                .map(|k| (s.points[k], err_of(s, k)))
-                .collect();
-            chart
-                .draw_series(bars.into_iter().map(|((x, y), e)| {
-                    PathElement::new(vec![(x, y - e), (x, y + e)], color.stroke_width(1))
-                }))
-                .map_err(draw_err)?;
-        }
+        any_legend |= draw_one_series(&mut chart, s, color)?;
     }
     if any_legend {
         chart
@@ -330,6 +295,92 @@ fn draw_panel<DB: DrawingBackend>(
             .draw()
             .map_err(draw_err)?;
     }
+    Ok(())
+}
+
+/// Draw one series' finite points in its style (line, points with their text labels) and its
+/// error bars; returns whether it got a legend entry.
+fn draw_one_series<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    s: &Series,
+    color: RGBColor,
+) -> Result<bool, PlotError> {
+    let pts: Vec<(f64, f64)> = (0..s.points.len())
+        .filter(|&k| finite(s, k))
+        .map(|k| s.points[k])
+        .collect();
+    let legend_line = matches!(s.style, Style::Line | Style::LinePoints);
+    let mut labelled = false;
+    if legend_line {
+        let ann = chart
+            .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+            .map_err(draw_err)?;
+        if !s.name.is_empty() {
+            ann.label(s.name.as_str()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
+            labelled = true;
+        }
+    }
+    if matches!(s.style, Style::Points | Style::LinePoints) {
+        let ann = chart
+            .draw_series(pts.iter().map(|&q| Circle::new(q, 3, color.filled())))
+            .map_err(draw_err)?;
+        if !s.name.is_empty() && !labelled {
+            ann.label(s.name.as_str())
+                .legend(move |(x, y)| Circle::new((x + 9, y), 3, color.filled()));
+            labelled = true;
+        }
+        if let Some(labels) = &s.labels {
+            draw_point_labels(chart, s, labels, color)?;
+        }
+    }
+    if s.y_err.is_some() {
+        draw_error_bars(chart, s, color)?;
+    }
+    Ok(labelled)
+}
+
+/// The non-empty text labels beside the finite points of a series, in its colour.
+fn draw_point_labels<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    s: &Series,
+    labels: &[String],
+    color: RGBColor,
+) -> Result<(), PlotError> {
+    let texts: Vec<((f64, f64), String)> = (0..s.points.len())
+        .filter(|&k| finite(s, k))
+        .filter_map(|k| {
+            labels
+                .get(k)
+                .filter(|t| !t.is_empty())
+                .map(|t| (s.points[k], t.clone()))
+        })
+        .collect();
+    chart
+        .draw_series(texts.into_iter().map(|(q, t)| {
+            EmptyElement::at(q)
+                + Text::new(t, (5, -12), ("sans-serif", 11).into_font().color(&color))
+        }))
+        .map_err(draw_err)?;
+    Ok(())
+}
+
+/// Vertical bars y ± e at the finite points of a series with a positive error.
+fn draw_error_bars<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    s: &Series,
+    color: RGBColor,
+) -> Result<(), PlotError> {
+    let bars: Vec<((f64, f64), f64)> = (0..s.points.len())
+        .filter(|&k| finite(s, k) && err_of(s, k) > 0.0)
+        .map(|k| (s.points[k], err_of(s, k)))
+        .collect();
+    chart
+        .draw_series(bars.into_iter().map(|((x, y), e)| {
+            PathElement::new(vec![(x, y - e), (x, y + e)], color.stroke_width(1))
+        }))
+        .map_err(draw_err)?;
     Ok(())
 }
 

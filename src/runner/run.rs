@@ -312,148 +312,81 @@ pub fn run_solver(
     let total = cfg.steps();
     let start_step = solver.step_count();
     let thermo_path = out.join("energy.csv");
-    let has_header = truncate_thermo(&thermo_path, start_step)?;
-    let mut thermo = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&thermo_path)
-        .map_err(|e| out_err(&thermo_path, e))?;
-    if !has_header {
-        if std::fs::metadata(&thermo_path).is_ok_and(|m| m.len() > 0) {
-            // rows without a header (a header torn by a kill): start the file again
-            thermo.set_len(0).map_err(|e| out_err(&thermo_path, e))?;
-        }
-        writeln!(thermo, "{THERMO_HEADER}").map_err(|e| out_err(&thermo_path, e))?;
-    }
+    let thermo = open_thermo(&thermo_path, start_step)?;
     let (n_bodies, n_spheres) = solver.counts();
-    let mut progress =
+    let progress =
         crate::support::progress::Progress::new(opts.progress, total, start_step, n_bodies);
     let t0 = Instant::now();
-    let mut interrupted = false;
-    let mut settled = false;
-    let mut ended_early = None;
     let mut result: Result<(), RunError> = observer.start(solver);
     let ck_dir = out.join("checkpoint");
     if result.is_ok() && !opts.resume {
         // a state to resume from, whenever the run is killed
         result = checkpoint::save(&ck_dir, &cfg, &solver.st).map_err(RunError::from);
     }
-    let mut last_ck = Instant::now();
-    let wall_ck = cfg.run.checkpoint_wall_s;
-    let mut step_failed = false;
-    if result.is_ok() {
-        while solver.step_count() < total {
-            if let Some(flag) = opts.interrupt.as_ref().filter(|_| solver.is_synced()) {
-                if flag.load(Ordering::Relaxed) {
-                    interrupted = true;
-                    break;
-                }
-            }
-            if let Some(n) = opts.stop_after.filter(|_| solver.is_synced()) {
-                if solver.step_count() - start_step >= n {
-                    interrupted = true;
-                    break;
-                }
-            }
-            observer.before_step(solver);
-            // Outputs read the state only at synchronised steps; between them the solver fuses
-            // each step's second half kick with the next step's first (same bits, less memory
-            // traffic).
-            let next = solver.step_count() + 1;
-            let ck = cfg.run.checkpoint_every;
-            let sync = next >= total
-                || next.is_multiple_of(cfg.run.thermo_every)
-                || (ck > 0 && next.is_multiple_of(ck))
-                || observer.needs_sync(next)
-                || opts.stop_after.is_some_and(|n| next - start_step >= n)
-                || opts
-                    .interrupt
-                    .as_ref()
-                    .is_some_and(|f| f.load(Ordering::Relaxed));
-            let stepped = if sync {
-                solver.step()
-            } else {
-                solver.step_fused()
-            };
-            if let Err(e) = stepped {
-                step_failed = true;
-                result = Err(e.into());
-                break;
-            }
-            if !solver.is_synced() {
-                continue;
-            }
-            let step = solver.step_count();
-            let mut thermo_ke = None;
-            let thermo_step = step.is_multiple_of(cfg.run.thermo_every);
-            // the wall clock is read at thermo steps only, not every step
-            let wall_due =
-                thermo_step && wall_ck > 0.0 && last_ck.elapsed().as_secs_f64() >= wall_ck;
-            if thermo_step {
-                let f = solver.st.base_force;
-                let ke = solver.sys().kinetic_energy();
-                thermo_ke = Some(ke);
-                let _ = writeln!(
-                    thermo,
-                    "{step},{:.6},{:.9e},{:.9e},{:.9e},{:.9e},{}",
-                    solver.time(),
-                    ke,
-                    f[0],
-                    f[1],
-                    f[2],
-                    solver.st.nlist.builds
-                );
-            }
-            if let Err(e) = observer.after_step(solver) {
-                result = Err(e);
-                break;
-            }
-            if let (Some(ke_max), Some(ke)) = (opts.stop_below_ke, thermo_ke) {
-                if ke < ke_max {
-                    settled = true;
-                    break;
-                }
-            }
-            if let Some(reason) = observer.stop() {
-                ended_early = Some(reason);
-                break;
-            }
-            if wall_due
-                || (cfg.run.checkpoint_every > 0 && step.is_multiple_of(cfg.run.checkpoint_every))
-            {
-                solver.sync_bodies();
-                // the rows up to the checkpoint reach the disk before it does
-                let _ = thermo.sync_data();
-                if let Err(e) = checkpoint::save(&ck_dir, &cfg, &solver.st) {
-                    result = Err(e.into());
-                    break;
-                }
-                last_ck = Instant::now();
-            }
-            if let Some(p) = progress.as_mut() {
-                p.update(step, solver.time(), || solver.sys().kinetic_energy());
-            }
-        }
-    }
-    if let Some(p) = progress.as_mut() {
-        p.finish(solver.step_count());
-    }
-    let wall = t0.elapsed().as_secs_f64();
-    // Always leave a restartable checkpoint and finalised outputs; after a failed step (a
-    // blow-up, an escaped body) the last good checkpoint stays, not the half-done state.
-    solver.sync_bodies();
-    let _ = thermo.sync_data();
-    let ck = if step_failed {
-        Ok(())
-    } else {
-        checkpoint::save(&ck_dir, &cfg, &solver.st)
+    let mut run = StepLoop {
+        opts,
+        cfg: &cfg,
+        ck_dir: &ck_dir,
+        thermo_path: &thermo_path,
+        total,
+        start_step,
+        thermo,
+        progress,
+        last_ck: Instant::now(),
     };
-    let fin = observer.finish(solver);
-    thermo.flush().map_err(|e| out_err(&thermo_path, e))?;
+    let (end, result) = if result.is_ok() {
+        run.step_loop(solver, observer)
+    } else {
+        (LoopEnd::default(), result)
+    };
+    let (wall, ck, fin) = run.close(solver, observer, t0, end.step_failed)?;
     result?;
     ck?;
     let lines = fin?;
     let steps_done = solver.step_count() - start_step;
+    write_status(opts, solver, total, wall, &end)?;
+    Ok(RunSummary {
+        steps_done,
+        final_step: solver.step_count(),
+        wall_s: wall,
+        timers: solver.timers,
+        interrupted: end.interrupted,
+        settled: end.settled,
+        body_steps_per_s: steps_done as f64 * n_bodies as f64 / wall.max(1e-12),
+        sphere_steps_per_s: steps_done as f64 * n_spheres as f64 / wall.max(1e-12),
+        lines,
+    })
+}
+
+/// Open `energy.csv` for appending after dropping its rows past `start_step` (see
+/// [`truncate_thermo`]); a file without its header line is started again with one.
+fn open_thermo(thermo_path: &Path, start_step: u64) -> Result<std::fs::File, RunError> {
+    let has_header = truncate_thermo(thermo_path, start_step)?;
+    let mut thermo = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(thermo_path)
+        .map_err(|e| out_err(thermo_path, e))?;
+    if !has_header {
+        if std::fs::metadata(thermo_path).is_ok_and(|m| m.len() > 0) {
+            // rows without a header (a header torn by a kill): start the file again
+            thermo.set_len(0).map_err(|e| out_err(thermo_path, e))?;
+        }
+        writeln!(thermo, "{THERMO_HEADER}").map_err(|e| out_err(thermo_path, e))?;
+    }
+    Ok(thermo)
+}
+
+/// Write `status.json` at the end of an invocation: the step and time reached, whether the run
+/// is complete, and the wall time of all invocations so far (this one took `wall` s).
+fn write_status(
+    opts: &RunOptions,
+    solver: &Solver,
+    total: u64,
+    wall: f64,
+    end: &LoopEnd,
+) -> Result<(), RunError> {
+    let out = &opts.out;
     let earlier_wall = if opts.resume {
         RunStatus::read(out).map_or(0.0, |s| s.wall_s)
     } else {
@@ -464,9 +397,9 @@ pub fn run_solver(
         final_step: solver.step_count(),
         total_steps: total,
         time: solver.time(),
-        complete: !interrupted,
-        settled,
-        ended_early,
+        complete: !end.interrupted,
+        settled: end.settled,
+        ended_early: end.ended_early.clone(),
         kinetic_energy: solver.sys().kinetic_energy(),
     };
     let status_path = out.join("status.json");
@@ -474,18 +407,219 @@ pub fn run_solver(
         &status_path,
         serde_json::to_string_pretty(&status).expect("plain struct") + "\n",
     )
-    .map_err(|e| out_err(&status_path, e))?;
-    Ok(RunSummary {
-        steps_done,
-        final_step: solver.step_count(),
-        wall_s: wall,
-        timers: solver.timers,
-        interrupted,
-        settled,
-        body_steps_per_s: steps_done as f64 * n_bodies as f64 / wall.max(1e-12),
-        sphere_steps_per_s: steps_done as f64 * n_spheres as f64 / wall.max(1e-12),
-        lines,
-    })
+    .map_err(|e| out_err(&status_path, e))
+}
+
+/// How the step loop of [`run_solver`] ended (besides an error).
+#[derive(Default)]
+struct LoopEnd {
+    /// Stopped before the duration by an interrupt or `stop_after`.
+    interrupted: bool,
+    /// Stopped because the kinetic energy fell below `stop_below_ke`.
+    settled: bool,
+    /// Stopped, as complete, because the observer asked (its reason).
+    ended_early: Option<String>,
+    /// A step failed (a blow-up, an escaped body): its half-done state is not checkpointed.
+    step_failed: bool,
+}
+
+/// What the step loop of [`run_solver`] works with.
+struct StepLoop<'a> {
+    opts: &'a RunOptions,
+    cfg: &'a Config,
+    ck_dir: &'a Path,
+    thermo_path: &'a Path,
+    /// Steps of the configured duration.
+    total: u64,
+    /// Step at the start of this invocation.
+    start_step: u64,
+    /// `energy.csv`, open for appending.
+    thermo: std::fs::File,
+    progress: Option<crate::support::progress::Progress>,
+    /// When the last checkpoint was written (for `run.checkpoint_wall_s`).
+    last_ck: Instant,
+}
+
+impl StepLoop<'_> {
+    /// Step until the duration, an interrupt, a stop or an error. Between the steps whose state
+    /// an output reads, the solver fuses each step's second half kick with the next one's first.
+    /// Returns how it ended and the first error (of a step, the observer or a checkpoint).
+    fn step_loop(
+        &mut self,
+        solver: &mut Solver,
+        observer: &mut dyn StepObserver,
+    ) -> (LoopEnd, Result<(), RunError>) {
+        let mut end = LoopEnd::default();
+        let mut result = Ok(());
+        while solver.step_count() < self.total {
+            if self.stop_requested(solver) {
+                end.interrupted = true;
+                break;
+            }
+            observer.before_step(solver);
+            // Outputs read the state only at synchronised steps; between them the solver fuses
+            // each step's second half kick with the next step's first (same bits, less memory
+            // traffic).
+            let sync = self.must_sync(solver.step_count() + 1, &*observer);
+            let stepped = if sync {
+                solver.step()
+            } else {
+                solver.step_fused()
+            };
+            if let Err(e) = stepped {
+                end.step_failed = true;
+                result = Err(e.into());
+                break;
+            }
+            if !solver.is_synced() {
+                continue;
+            }
+            match self.after_synced_step(solver, observer, &mut end) {
+                Ok(false) => {}
+                Ok(true) => break,
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
+        (end, result)
+    }
+
+    /// The end of an invocation, also after an error: finish the progress bar, read the wall
+    /// time since `t0` [s], then leave a restartable checkpoint (after a failed step (a blow-up,
+    /// an escaped body) the last good one stays, not the half-done state) and finalised outputs.
+    /// Returns the wall time, the checkpoint's result and the observer's summary lines, or the
+    /// error of flushing `energy.csv`.
+    #[allow(clippy::type_complexity)]
+    fn close(
+        mut self,
+        solver: &mut Solver,
+        observer: &mut dyn StepObserver,
+        t0: Instant,
+        step_failed: bool,
+    ) -> Result<
+        (
+            f64,
+            Result<(), CheckpointError>,
+            Result<Vec<String>, RunError>,
+        ),
+        RunError,
+    > {
+        if let Some(p) = self.progress.as_mut() {
+            p.finish(solver.step_count());
+        }
+        let wall = t0.elapsed().as_secs_f64();
+        solver.sync_bodies();
+        let _ = self.thermo.sync_data();
+        let ck = if step_failed {
+            Ok(())
+        } else {
+            checkpoint::save(self.ck_dir, self.cfg, &solver.st)
+        };
+        let fin = observer.finish(solver);
+        self.thermo
+            .flush()
+            .map_err(|e| out_err(self.thermo_path, e))?;
+        Ok((wall, ck, fin))
+    }
+
+    /// An interrupt or `stop_after` asks to stop before the next step (only at a synchronised
+    /// state).
+    fn stop_requested(&self, solver: &Solver) -> bool {
+        if let Some(flag) = self.opts.interrupt.as_ref().filter(|_| solver.is_synced()) {
+            if flag.load(Ordering::Relaxed) {
+                return true;
+            }
+        }
+        if let Some(n) = self.opts.stop_after.filter(|_| solver.is_synced()) {
+            if solver.step_count() - self.start_step >= n {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// Whether the state after step `next` must be synchronised: the last step, a thermo or
+    /// checkpoint step, one the observer reads, or one the run may stop after.
+    fn must_sync(&self, next: u64, observer: &dyn StepObserver) -> bool {
+        let cfg = self.cfg;
+        let opts = self.opts;
+        let ck = cfg.run.checkpoint_every;
+        next >= self.total
+            || next.is_multiple_of(cfg.run.thermo_every)
+            || (ck > 0 && next.is_multiple_of(ck))
+            || observer.needs_sync(next)
+            || opts.stop_after.is_some_and(|n| next - self.start_step >= n)
+            || opts
+                .interrupt
+                .as_ref()
+                .is_some_and(|f| f.load(Ordering::Relaxed))
+    }
+
+    /// The outputs of a synchronised step: the thermo row, the observer, the stops (kinetic
+    /// energy, observer), the checkpoint and the progress bar. Returns whether to stop, or the
+    /// error of the observer or the checkpoint.
+    fn after_synced_step(
+        &mut self,
+        solver: &mut Solver,
+        observer: &mut dyn StepObserver,
+        end: &mut LoopEnd,
+    ) -> Result<bool, RunError> {
+        let cfg = self.cfg;
+        let step = solver.step_count();
+        let mut thermo_ke = None;
+        let thermo_step = step.is_multiple_of(cfg.run.thermo_every);
+        // the wall clock is read at thermo steps only, not every step
+        let wall_ck = cfg.run.checkpoint_wall_s;
+        let wall_due =
+            thermo_step && wall_ck > 0.0 && self.last_ck.elapsed().as_secs_f64() >= wall_ck;
+        if thermo_step {
+            thermo_ke = Some(write_thermo_row(&mut self.thermo, solver, step));
+        }
+        observer.after_step(solver)?;
+        if let (Some(ke_max), Some(ke)) = (self.opts.stop_below_ke, thermo_ke) {
+            if ke < ke_max {
+                end.settled = true;
+                return Ok(true);
+            }
+        }
+        if let Some(reason) = observer.stop() {
+            end.ended_early = Some(reason);
+            return Ok(true);
+        }
+        if wall_due
+            || (cfg.run.checkpoint_every > 0 && step.is_multiple_of(cfg.run.checkpoint_every))
+        {
+            solver.sync_bodies();
+            // the rows up to the checkpoint reach the disk before it does
+            let _ = self.thermo.sync_data();
+            checkpoint::save(self.ck_dir, cfg, &solver.st)?;
+            self.last_ck = Instant::now();
+        }
+        if let Some(p) = self.progress.as_mut() {
+            p.update(step, solver.time(), || solver.sys().kinetic_energy());
+        }
+        Ok(false)
+    }
+}
+
+/// Append the thermo row of `step` to `energy.csv` (time, kinetic energy [mgd], base force
+/// [mg], neighbour builds); returns the kinetic energy.
+fn write_thermo_row(thermo: &mut std::fs::File, solver: &Solver, step: u64) -> f64 {
+    let f = solver.st.base_force;
+    let ke = solver.sys().kinetic_energy();
+    let _ = writeln!(
+        thermo,
+        "{step},{:.6},{:.9e},{:.9e},{:.9e},{:.9e},{}",
+        solver.time(),
+        ke,
+        f[0],
+        f[1],
+        f[2],
+        solver.st.nlist.builds
+    );
+    ke
 }
 
 /// An observer that does nothing.
