@@ -454,93 +454,27 @@ const VECTOR_KERNELS: &[&str] = &[
 /// The longest a function may be, outside the vector kernels.
 const MAX_FN_LINES: usize = 80;
 
-/// The functions still longer than [`MAX_FN_LINES`] (issue 13 item 6, in progress): each may only
-/// shrink. A new long function, a listed one that grew, and a listed one now short enough (to be
-/// taken off the list) each fail.
-const LONG_FUNCTIONS: &[(&str, &str, usize)] = &[
-    ("analysis/centroid.rs", "result", 208),
-    ("analysis/common.rs", "from_header", 131),
-    ("analysis/common.rs", "add_frame", 85),
-    ("analysis/common.rs", "derive", 114),
-    ("analysis/diffusivity.rs", "result", 303),
-    ("analysis/fit.rs", "lm_core", 211),
-    ("analysis/fit.rs", "fit_centroid", 88),
-    ("analysis/fit.rs", "fit_peclet", 81),
-    ("analysis/msd.rs", "push_with_slab_coord", 95),
-    ("analysis/profiles.rs", "compute_profiles", 194),
-    ("analysis/profiles.rs", "write_profiles", 85),
-    ("analysis/rotation.rs", "result", 90),
-    ("config/analysis.rs", "validate", 81),
-    ("config/mod.rs", "check_ranges", 228),
-    ("engine/neighbor.rs", "build", 135),
-    ("engine/solver.rs", "fused_pass", 111),
-    ("engine/state.rs", "check", 109),
-    ("record/reader.rs", "handle", 90),
-    ("record/reader.rs", "open", 91),
-    ("record/reader.rs", "info", 115),
-    ("record/reader.rs", "fmt", 94),
-    ("record/viz.rs", "new", 81),
-    ("record/writer.rs", "create", 90),
-    ("report/plot.rs", "draw_panel", 129),
-    ("runner/run.rs", "run_solver", 186),
-    ("setup/checkpoint.rs", "decode", 82),
-    ("setup/lammps_data.rs", "parse", 118),
-    ("study/case.rs", "case_config", 94),
-    ("study/case.rs", "run_study", 368),
-    ("study/case.rs", "summary_markdown", 145),
-    ("study/collect.rs", "collect", 97),
-    ("study/protocol.rs", "run_stages", 143),
-    ("study/rheology.rs", "collect_rheology", 191),
-    ("study/rheology.rs", "write_rheology", 110),
-    ("study/sweep.rs", "from_toml", 97),
-    ("study/sweep.rs", "expand_run", 95),
-    ("study/sweep.rs", "run_sweep", 103),
-    ("study/tune.rs", "find_angle_with", 93),
-    ("study/tune.rs", "run_trial", 83),
-];
-
+/// No function outside the vector kernels is longer than [`MAX_FN_LINES`] (issue 13 item 6).
 #[test]
-fn functions_fit_on_a_screen_or_are_listed_and_shrinking() {
-    let mut found = Vec::new();
+fn functions_fit_on_a_screen() {
+    let mut long = Vec::new();
+    let mut measured = 0;
     for (rel, text) in sources() {
         if rel == "main.rs" || VECTOR_KERNELS.contains(&rel.as_str()) {
             continue;
         }
         for (name, n) in function_lengths(&production_code(&text)) {
+            measured += 1;
             if n > MAX_FN_LINES {
-                found.push((rel.clone(), name, n));
+                long.push(format!("src/{rel} {name}: {n} lines"));
             }
         }
     }
-    let mut problems = Vec::new();
-    for (rel, name, n) in &found {
-        match LONG_FUNCTIONS
-            .iter()
-            .find(|(r, f, _)| r == rel && f == name)
-        {
-            None => problems.push(format!("new long function: src/{rel} {name}: {n} lines")),
-            Some((_, _, max)) if n > max => {
-                problems.push(format!("src/{rel} {name} grew: {n} lines, listed {max}"))
-            }
-            _ => {}
-        }
-    }
-    for (r, f, _) in LONG_FUNCTIONS {
-        if !found.iter().any(|(rel, name, _)| rel == r && name == f) {
-            problems.push(format!(
-                "src/{r} {f} is short now: take it off LONG_FUNCTIONS"
-            ));
-        }
-    }
-    let listing: Vec<String> = found
-        .iter()
-        .map(|(r, f, n)| format!("    (\"{r}\", \"{f}\", {n}),"))
-        .collect();
+    assert!(measured > 500, "{measured} functions measured");
     assert!(
-        problems.is_empty(),
-        "{}\n\ntoday's long functions:\n{}",
-        problems.join("\n"),
-        listing.join("\n")
+        long.is_empty(),
+        "longer than {MAX_FN_LINES} lines (split them):\n{}",
+        long.join("\n")
     );
     // the measure itself: a function of 3 lines, and one of 82 body lines
     let long = format!("fn a() {{\n{}}}\n", "    x();\n".repeat(81));
