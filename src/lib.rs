@@ -17,7 +17,7 @@
 //! | [`support`] | `vec3`, `rng`, `team` (worker threads), `progress` |
 //! | [`config`] | the serde schema of a run and its own ranges (a leaf) |
 //! | [`geometry`] | `shape` (clump templates, exact mass properties), `body` (species) |
-//! | [`engine`] | `state`, `neighbor`, `contact` (law, history, kernels), `integrate`, `solver` (with the fused and dumbbell-lane paths) |
+//! | [`engine`] | `state`, `neighbor`, `contact` (law, history, kernels), `integrate`, `params` (the step's own parameters), `solver` (with the fused and dumbbell-lane paths) |
 //! | [`setup`] | `chute` (base, lattice, pour, base cache), `lammps_data`, `checkpoint`, `validate` (the checks of a configuration that need bodies, law and lattice) |
 //! | [`stream`] | `proto` (the recording schema), the frame hub and its consumers' trait |
 //! | [`record`] | the MCAP writer, reader and Foxglove scene |
@@ -25,7 +25,7 @@
 //! | [`report`] | results as files, in one place: `files` (CSV, JSON), `plot` (SVG), one writer per analysis, `outputs` (an analysis with its files; the consumers a configuration asks for) |
 //! | [`runner`] | `run` (the step loop, checkpoints, clean stop), `publish` (header and frames to the consumers) |
 //! | [`study`] | the paper's cases: presets, protocols, study, sweep, tune, collect |
-//! | [`app`] | `bench` (the benchmark decks), `fuzzing` (readers' entry points); the commands are `main.rs` |
+//! | [`app`] | `cli` (commands, exit codes), `commands`, `signals`, `terminal` (progress bar, log lines), `sweep`, `bench` (the benchmark decks), `fuzzing` (readers' entry points); `main.rs` only parses the arguments and calls `app::cli` |
 
 // Every unsafe operation sits in its own `unsafe` block with a `SAFETY:` comment, also inside
 // `unsafe fn`s.
