@@ -19,6 +19,8 @@ Checks:
     lengths, unit quaternions, strictly increasing steps;
   * every channel: log_time non-decreasing in file order, publish_time == log_time, and for
     granflow messages log_time == round(step * dt * 1e9);
+  * thermo samples: log_time of their step, per-species arrays of one length, and at the step of
+    a frame its kinetic energy (translation + rotation) and mass-weighted mean v_x;
   * scene updates: one per ``viz_every`` frames (from the run_config metadata), at the time of a
     frame, frame_id "world", stable entity ids, opaque colours, positive sizes.
 
@@ -61,11 +63,13 @@ TOPIC_HEADER = "/granflow/header"
 TOPIC_FRAME = "/granflow/frame"
 TOPIC_CONTACTS = "/granflow/contacts"
 TOPIC_VIZ = "/viz/particles"
+TOPIC_THERMO = "/granflow/thermo"
 EXPECTED_SCHEMA = {
     TOPIC_HEADER: "granflow.v1.RunHeader",
     TOPIC_FRAME: "granflow.v1.Frame",
     TOPIC_CONTACTS: "granflow.v1.ContactRecord",
     TOPIC_VIZ: "foxglove.SceneUpdate",
+    TOPIC_THERMO: "granflow.v1.Thermo",
 }
 QUAT_TOL = 1e-6
 MAX_FAILURES_PER_KIND = 5
@@ -141,6 +145,31 @@ def check_scene(c, scene, static, log_time):
     return spheres
 
 
+def check_thermo(c, msg, header, log_time, frame, thermo):
+    """One thermo sample: its log time, array lengths, and against the frame of its step."""
+    where = f"thermo step {msg.step}"
+    c.check(log_time == sim_time_ns(msg.step, header.dt), "log_time", f"{where}: log_time {log_time}")
+    n = len(msg.species_id)
+    c.check(len(msg.mean_vx_species) == n and len(msg.centroid_height) == n, "layout",
+            f"{where}: per-species arrays of lengths {n}, {len(msg.mean_vx_species)}, {len(msg.centroid_height)}")
+    c.check(msg.kinetic_energy_translational >= 0 and msg.kinetic_energy_rotational >= 0, "thermo",
+            f"{where}: negative kinetic energy")
+    if frame is not None:
+        ke = msg.kinetic_energy_translational + msg.kinetic_energy_rotational
+        c.check(abs(ke - frame.kinetic_energy) <= 1e-9 * max(1.0, abs(frame.kinetic_energy)), "thermo",
+                f"{where}: kinetic energy {ke} != frame's {frame.kinetic_energy}")
+        mass = {s.id: s.mass for s in header.species}
+        m = [mass[s] for s in frame.species]
+        vx = sum(mk * frame.velocity[3 * k] for k, mk in enumerate(m)) / sum(m) if m else 0.0
+        c.check(abs(vx - msg.mean_vx) <= 1e-9 * max(1.0, abs(vx)), "thermo",
+                f"{where}: mean v_x {msg.mean_vx} != frame's {vx}")
+        thermo["matched_frames"] += 1
+    if thermo["count"] == 0:
+        thermo["first_step"] = msg.step
+    thermo["count"] += 1
+    thermo["last_step"] = msg.step
+
+
 def run(path, expect_frames, expect_bodies):
     c = Checker()
     out = {"file": path, "ok": False}
@@ -155,6 +184,8 @@ def run(path, expect_frames, expect_bodies):
     frame_times = []
     scenes = {"count": 0, "spheres_first": None, "times": []}
     contacts = {"count": 0, "contacts_total": 0}
+    thermo = {"count": 0, "matched_frames": 0, "first_step": None, "last_step": None}
+    frame_by_step = {}
     metadata, attachments = {}, {}
     stats = None
     last_step = None
@@ -237,6 +268,9 @@ def run(path, expect_frames, expect_bodies):
                     frames["min_bodies"] = n if frames["min_bodies"] is None else min(frames["min_bodies"], n)
                     frames["max_bodies"] = n if frames["max_bodies"] is None else max(frames["max_bodies"], n)
                     frame_times.append(rec.log_time)
+                    frame_by_step[msg.step] = msg
+                elif topic == TOPIC_THERMO:
+                    check_thermo(c, msg, header, rec.log_time, frame_by_step.get(msg.step), thermo)
                 elif topic == TOPIC_CONTACTS:
                     m = len(msg.body_i)
                     c.check(len(msg.body_j) == m and len(msg.force) == 3 * m and len(msg.branch) == 3 * m,
@@ -295,6 +329,7 @@ def run(path, expect_frames, expect_bodies):
     for topic in (TOPIC_HEADER, TOPIC_FRAME):
         c.check(counts[topic] > 0, "structure", f"no message on {topic}")
 
+    out["thermo"] = thermo
     del scenes["times"]
     out["topics"] = {
         ch.topic: {"messages": counts[ch.topic], "schema": schemas[ch.schema_id].name if ch.schema_id in schemas else ""}

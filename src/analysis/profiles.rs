@@ -585,6 +585,7 @@ impl Consumer for ProfilesConsumer {
         match msg {
             Message::Frame(f) => st.acc.add_frame(f, &st.info),
             Message::Contacts(c) => st.acc.add_contacts(c, &st.info),
+            Message::Thermo(_) => Ok(()),
         }
     }
 

@@ -278,7 +278,7 @@ impl Consumer for RotationConsumer {
             .ok_or_else(|| ConsumerError::Invalid("rotation: message before start".into()))?;
         match msg {
             Message::Frame(f) => st.acc.add_frame(f, &st.info),
-            Message::Contacts(_) => Ok(()),
+            Message::Contacts(_) | Message::Thermo(_) => Ok(()),
         }
     }
 

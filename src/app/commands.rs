@@ -215,9 +215,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         solver.step_count(),
         record.as_deref(),
     );
-    let mut publisher =
-        crate::runner::publish::FramePublisher::new(consumers, solver.cfg().run.sample_every)
-            .with_contacts(solver.cfg().record.contacts);
+    let mut publisher = crate::runner::publish::FramePublisher::for_config(consumers, solver.cfg());
     let summary = run::run_solver(&mut solver, &opts, &mut publisher)?;
     print_summary(&summary, &out);
     if summary.interrupted {
@@ -321,7 +319,8 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         Some(dir) => {
             run::prepare_out(dir, false)?;
             let consumers = crate::runner::publish::run_consumers(solver.cfg(), dir, 0);
-            let mut publisher = crate::runner::publish::FramePublisher::new(consumers, 100);
+            let mut publisher = crate::runner::publish::FramePublisher::new(consumers, 100)
+                .with_thermo_every(solver.cfg().run.thermo_every);
             crate::app::bench::bench(&deck, &mut solver, warmup, steps, Some(&mut publisher))?
         }
     };

@@ -401,6 +401,21 @@ impl System {
         ]
     }
 
+    /// The kinetic energy of the mobile bodies split into translation, Σ m v²/2, and rotation,
+    /// Σ L·ω/2 [mgd] (their sum is [`Self::kinetic_energy`] up to rounding).
+    pub fn kinetic_energy_parts(&self) -> (f64, f64) {
+        let (mut t, mut r) = (0.0, 0.0);
+        for b in 0..self.n_bodies() {
+            let s = &self.species[self.bodies.species[b] as usize];
+            if s.frozen {
+                continue;
+            }
+            t += 0.5 * s.mass * vec3::norm2(self.bodies.v[b]);
+            r += 0.5 * vec3::dot(self.bodies.l[b], self.bodies.omega[b]);
+        }
+        (t, r)
+    }
+
     /// Translational + rotational kinetic energy of the mobile bodies [mgd]; summed in index order.
     pub fn kinetic_energy(&self) -> f64 {
         let mut ke = 0.0;

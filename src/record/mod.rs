@@ -8,6 +8,7 @@
 //! | `/granflow/frame` | `granflow.v1.Frame` | every published frame |
 //! | `/granflow/contacts` | `granflow.v1.ContactRecord` | contact records (if enabled) |
 //! | `/viz/particles` | `foxglove.SceneUpdate` | every `viz_every`-th frame, for Foxglove's 3D panel |
+//! | `/granflow/thermo` | `granflow.v1.Thermo` | every `thermo_every` steps: KE, mean v_x, flow height, centroids, speed (for plots) |
 //!
 //! Schemas are binary `FileDescriptorSet`s ([`crate::stream::proto::FILE_DESCRIPTOR_SET`] and the one
 //! shipped by the `foxglove` crate). Message log time = publish time = simulation time in
@@ -36,6 +37,8 @@ pub const TOPIC_HEADER: &str = "/granflow/header";
 pub const TOPIC_FRAME: &str = "/granflow/frame";
 /// Topic of the [`crate::stream::proto::ContactRecord`] messages.
 pub const TOPIC_CONTACTS: &str = "/granflow/contacts";
+/// Topic of the [`crate::stream::proto::Thermo`] messages.
+pub const TOPIC_THERMO: &str = "/granflow/thermo";
 /// Topic of the `foxglove.SceneUpdate` messages.
 pub const TOPIC_VIZ: &str = "/viz/particles";
 /// Schema and message encoding of every topic.

@@ -1048,7 +1048,7 @@ impl Recording {
                 Ok(Message::Frame(f)) => {
                     return Some(Ok(Arc::try_unwrap(f).unwrap_or_else(|f| (*f).clone())))
                 }
-                Ok(Message::Contacts(_)) => continue,
+                Ok(Message::Contacts(_)) | Ok(Message::Thermo(_)) => continue,
                 Err(e) => return Some(Err(e)),
             }
         })

@@ -236,6 +236,7 @@ fn encoded(m: &Message) -> Vec<u8> {
     match m {
         Message::Frame(f) => f.encode_to_vec(),
         Message::Contacts(c) => c.encode_to_vec(),
+        Message::Thermo(t) => t.encode_to_vec(),
     }
 }
 

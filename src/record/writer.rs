@@ -11,7 +11,7 @@ use mcap::{Attachment, Compression, WriteOptions, Writer};
 use super::viz::SceneBuilder;
 use super::{
     sim_time_ns, CONFIG_ATTACHMENT, CONFIG_MEDIA_TYPE, ENCODING, METADATA_NAME, SCENE_UPDATE_NAME,
-    TOPIC_CONTACTS, TOPIC_FRAME, TOPIC_HEADER, TOPIC_VIZ,
+    TOPIC_CONTACTS, TOPIC_FRAME, TOPIC_HEADER, TOPIC_THERMO, TOPIC_VIZ,
 };
 use crate::stream::proto;
 use crate::stream::{Consumer, ConsumerError, Message};
@@ -98,10 +98,12 @@ struct Open {
     frame_channel: u16,
     contacts_channel: Option<u16>,
     viz_channel: Option<u16>,
+    thermo_channel: u16,
     scene: Option<SceneBuilder>,
     frame_seq: u32,
     contacts_seq: u32,
     viz_seq: u32,
+    thermo_seq: u32,
     frames: u64,
     contacts: u64,
     scenes: u64,
@@ -226,11 +228,13 @@ struct Channels {
     contacts: Option<u16>,
     /// The Foxglove scenes ([`TOPIC_VIZ`]), if drawn.
     viz: Option<u16>,
+    /// The thermo samples ([`TOPIC_THERMO`]).
+    thermo: u16,
 }
 
 impl Channels {
     /// Adds the schemas and channels, in this order: header, frame, then contacts (if
-    /// `contacts`) and the scene (if `viz`).
+    /// `contacts`), the scene (if `viz`) and thermo.
     fn add(
         writer: &mut Writer<BufWriter<File>>,
         contacts: bool,
@@ -257,11 +261,14 @@ impl Channels {
         } else {
             None
         };
+        let thermo_schema = writer.add_schema(proto::THERMO_NAME, ENCODING, fds)?;
+        let thermo = writer.add_channel(thermo_schema, TOPIC_THERMO, ENCODING, &none)?;
         Ok(Channels {
             header,
             frame,
             contacts,
             viz,
+            thermo,
         })
     }
 }
@@ -302,10 +309,12 @@ impl Open {
             frame_channel: channels.frame,
             contacts_channel: channels.contacts,
             viz_channel: channels.viz,
+            thermo_channel: channels.thermo,
             scene,
             frame_seq: 0,
             contacts_seq: 0,
             viz_seq: 0,
+            thermo_seq: 0,
             frames: 0,
             contacts: 0,
             scenes: 0,
@@ -395,6 +404,14 @@ impl Open {
         self.last_contacts_step = Some(rec.step);
         Ok(())
     }
+
+    /// Writes one thermo sample at its step's log time.
+    fn thermo(&mut self, th: &proto::Thermo) -> Result<(), ConsumerError> {
+        let t = self.log_time(th.step)?;
+        self.write(self.thermo_channel, self.thermo_seq, t, th)?;
+        self.thermo_seq = self.thermo_seq.wrapping_add(1);
+        Ok(())
+    }
 }
 
 impl Consumer for Recorder {
@@ -418,6 +435,7 @@ impl Consumer for Recorder {
         match msg {
             Message::Frame(f) => open.frame(f, &self.opts),
             Message::Contacts(c) => open.contact_record(c),
+            Message::Thermo(t) => open.thermo(t),
         }
     }
 

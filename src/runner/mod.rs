@@ -4,3 +4,4 @@
 
 pub mod publish;
 pub mod run;
+pub mod thermo;

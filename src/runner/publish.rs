@@ -6,6 +6,7 @@ use crate::config::Config;
 use crate::engine::solver::Solver;
 use crate::record::{estimate_size_bytes, Recorder, RecorderOptions};
 use crate::runner::run::{RunError, StepObserver};
+use crate::runner::thermo::ThermoMeter;
 use crate::stream::proto;
 use crate::stream::{Consumer, Hub, Message};
 use std::path::{Path, PathBuf};
@@ -283,6 +284,9 @@ pub struct FramePublisher {
     contacts_every: u64,
     header: Option<Arc<proto::RunHeader>>,
     last: Option<Arc<proto::Frame>>,
+    /// A [`proto::Thermo`] every this many steps (0: none).
+    thermo_every: u64,
+    thermo: Option<ThermoMeter>,
 }
 
 impl FramePublisher {
@@ -307,7 +311,15 @@ impl FramePublisher {
             contacts_every: 1,
             header: None,
             last: None,
+            thermo_every: 0,
+            thermo: None,
         }
+    }
+
+    /// Also publish a [`proto::Thermo`] every `k` steps (0: none).
+    pub fn with_thermo_every(mut self, k: u64) -> FramePublisher {
+        self.thermo_every = k;
+        self
     }
 
     /// Also publish a [`proto::ContactRecord`] after every frame.
@@ -328,6 +340,27 @@ impl FramePublisher {
         FramePublisher::new(consumers, cfg.run.sample_every)
             .with_contacts(cfg.record.contacts)
             .with_contacts_every(cfg.record.contacts_every)
+            .with_thermo_every(cfg.run.thermo_every)
+    }
+
+    /// Whether `step` is a thermo step.
+    fn is_thermo_step(&self, step: u64) -> bool {
+        self.thermo_every > 0 && step.is_multiple_of(self.thermo_every)
+    }
+
+    /// Publishes the thermo sample of this step (with the frame just published at a sample step,
+    /// else a frame made for it).
+    fn publish_thermo(&mut self, solver: &Solver) -> Result<(), RunError> {
+        let (Some(meter), Some(hub)) = (self.thermo.as_mut(), self.hub.as_mut()) else {
+            return Ok(());
+        };
+        let f = match &self.last {
+            Some(f) if f.step == solver.step_count() => f.clone(),
+            _ => Arc::new(frame(solver)),
+        };
+        let th = meter.sample(solver, &f);
+        hub.publish(Message::Thermo(Arc::new(th)))
+            .map_err(|e| RunError::Stream(e.to_string()))
     }
 
     fn publish(&mut self, solver: &Solver) -> Result<(), RunError> {
@@ -351,11 +384,16 @@ impl StepObserver for FramePublisher {
         let header = Arc::new(run_header(solver));
         self.header = Some(header.clone());
         let consumers = self.consumers.take().unwrap_or_default();
-        let hub = Hub::start(header, consumers, self.capacity)
+        let hub = Hub::start(header.clone(), consumers, self.capacity)
             .map_err(|e| RunError::Stream(e.to_string()))?;
         self.hub = Some(hub);
+        if self.thermo_every > 0 {
+            let meter = ThermoMeter::new(&header).map_err(|e| RunError::Stream(e.to_string()))?;
+            self.thermo = Some(meter);
+        }
         if solver.step_count() == 0 {
             self.publish(solver)?;
+            self.publish_thermo(solver)?;
         }
         Ok(())
     }
@@ -367,12 +405,16 @@ impl StepObserver for FramePublisher {
     }
 
     fn needs_sync(&self, step: u64) -> bool {
-        step.is_multiple_of(self.sample_every)
+        step.is_multiple_of(self.sample_every) || self.is_thermo_step(step)
     }
 
     fn after_step(&mut self, solver: &Solver) -> Result<(), RunError> {
-        if solver.step_count().is_multiple_of(self.sample_every) {
+        let step = solver.step_count();
+        if step.is_multiple_of(self.sample_every) {
             self.publish(solver)?;
+        }
+        if self.is_thermo_step(step) {
+            self.publish_thermo(solver)?;
         }
         Ok(())
     }

@@ -156,6 +156,7 @@ fn consumer_thread(
             Ok(()) => match msg {
                 Message::Frame(_) => frames += 1,
                 Message::Contacts(_) => contacts += 1,
+                Message::Thermo(_) => {}
             },
             Err(e) => {
                 let e = Arc::new(e);
@@ -298,6 +299,7 @@ impl Hub {
         match msg {
             Message::Frame(_) => self.published_frames += 1,
             Message::Contacts(_) => self.published_contacts += 1,
+            Message::Thermo(_) => {}
         }
         if let Some(e) = self.failure_error() {
             return Err(e);

@@ -28,6 +28,8 @@ pub enum Message {
     Frame(Arc<proto::Frame>),
     /// All contacts at one step (low rate, optional).
     Contacts(Arc<proto::ContactRecord>),
+    /// The run's scalar state, every `run.thermo_every` steps (for plots).
+    Thermo(Arc<proto::Thermo>),
 }
 
 impl Message {
@@ -36,6 +38,7 @@ impl Message {
         match self {
             Message::Frame(f) => f.step,
             Message::Contacts(c) => c.step,
+            Message::Thermo(t) => t.step,
         }
     }
 
@@ -44,6 +47,7 @@ impl Message {
         match self {
             Message::Frame(f) => f.time,
             Message::Contacts(c) => c.time,
+            Message::Thermo(t) => t.time,
         }
     }
 
@@ -51,7 +55,7 @@ impl Message {
     pub fn as_frame(&self) -> Option<&proto::Frame> {
         match self {
             Message::Frame(f) => Some(f),
-            Message::Contacts(_) => None,
+            Message::Contacts(_) | Message::Thermo(_) => None,
         }
     }
 }
@@ -59,6 +63,12 @@ impl Message {
 impl From<proto::Frame> for Message {
     fn from(f: proto::Frame) -> Self {
         Message::Frame(Arc::new(f))
+    }
+}
+
+impl From<proto::Thermo> for Message {
+    fn from(t: proto::Thermo) -> Self {
+        Message::Thermo(Arc::new(t))
     }
 }
 

@@ -36,6 +36,8 @@ pub const RUN_HEADER_NAME: &str = "granflow.v1.RunHeader";
 pub const FRAME_NAME: &str = "granflow.v1.Frame";
 /// Fully qualified protobuf name of [`ContactRecord`].
 pub const CONTACT_RECORD_NAME: &str = "granflow.v1.ContactRecord";
+/// Fully qualified protobuf name of [`Thermo`].
+pub const THERMO_NAME: &str = "granflow.v1.Thermo";
 
 /// A message whose packed arrays do not have consistent lengths.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -200,7 +202,8 @@ mod tests {
             [
                 "granflow/v1/contacts.proto",
                 "granflow/v1/frame.proto",
-                "granflow/v1/header.proto"
+                "granflow/v1/header.proto",
+                "granflow/v1/thermo.proto"
             ]
         );
         assert!(fds.file.iter().all(|f| f.source_code_info.is_none()));
@@ -213,7 +216,12 @@ mod tests {
                     .map(move |m| format!("{}.{}", f.package(), m.name()))
             })
             .collect();
-        for name in [RUN_HEADER_NAME, FRAME_NAME, CONTACT_RECORD_NAME] {
+        for name in [
+            RUN_HEADER_NAME,
+            FRAME_NAME,
+            CONTACT_RECORD_NAME,
+            THERMO_NAME,
+        ] {
             assert!(messages.iter().any(|m| m == name), "{name} missing");
         }
     }

@@ -758,8 +758,7 @@ impl TrialRun {
         let mut solver = run::make_solver(Some(self.cfg.clone()), &opts).map_err(rerr)?;
         run::prepare_out(dir, false).map_err(rerr)?;
         let consumers = publish::run_consumers(solver.cfg(), dir, 0);
-        let mut publisher = FramePublisher::new(consumers, solver.cfg().run.sample_every)
-            .with_contacts(solver.cfg().record.contacts);
+        let mut publisher = FramePublisher::for_config(consumers, solver.cfg());
         run::run_solver(&mut solver, &opts, &mut publisher).map_err(rerr)?;
         Ok(())
     }

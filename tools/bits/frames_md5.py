@@ -1,5 +1,6 @@
-"""md5 of every message of a recording except the header, in log order (the header's own
-fields may change between versions; the frames must not)."""
+"""md5 of every message of a recording except the header and the thermo samples, in log order
+(the header's own fields may change between versions, and a thermo sample carries the wall-clock
+speed; the frames, contact records and scenes must not change)."""
 import hashlib
 import sys
 
@@ -9,7 +10,7 @@ with open(sys.argv[1], "rb") as f:
     h = hashlib.md5()
     n = 0
     for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
-        if channel.topic == "/granflow/header":
+        if channel.topic in ("/granflow/header", "/granflow/thermo"):
             continue
         h.update(channel.topic.encode())
         h.update(message.log_time.to_bytes(8, "little"))
