@@ -32,6 +32,10 @@ pub struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Serve the run live to Foxglove (its WebSocket protocol) on ADDR, default 127.0.0.1:8765;
+    /// an address off the loopback is served with a warning (the stream has no authentication).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::record::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
 }
 
 /// The arguments of `granflow bench`.
@@ -54,6 +58,9 @@ pub struct BenchArgs {
     /// measure what the stream costs.
     #[arg(long)]
     pub record: Option<PathBuf>,
+    /// With --record: also serve the stream live (see `granflow run --live`).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::record::live::DEFAULT_ADDR, requires = "record")]
+    pub live: Option<String>,
     /// Verlet skin [d] (default: the peers' 0.2).
     #[arg(long)]
     pub skin: Option<f64>,
@@ -175,6 +182,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         resume,
         quiet,
         record,
+        live,
         ..
     } = args;
     if let Some(r) = &record {
@@ -209,12 +217,13 @@ pub fn run(args: RunArgs) -> Result<()> {
     let mut solver = run::make_solver(cfg, &opts)?;
     run::prepare_out(&out, is_resume)?;
     announce(&solver, &out, record.as_deref());
-    let consumers = crate::runner::publish::run_consumers_recording_to(
+    let mut consumers = crate::runner::publish::run_consumers_recording_to(
         solver.cfg(),
         &out,
         solver.step_count(),
         record.as_deref(),
     );
+    consumers.extend(live_view(live.as_deref())?);
     let mut publisher = crate::runner::publish::FramePublisher::for_config(consumers, solver.cfg());
     let summary = run::run_solver(&mut solver, &opts, &mut publisher)?;
     print_summary(&summary, &out);
@@ -225,6 +234,15 @@ pub fn run(args: RunArgs) -> Result<()> {
         .into());
     }
     Ok(())
+}
+
+/// The live-view consumer of `--live ADDR`, if asked for.
+pub fn live_view(addr: Option<&str>) -> Result<Option<Box<dyn crate::stream::Consumer>>> {
+    let Some(addr) = addr else {
+        return Ok(None);
+    };
+    let opts = crate::record::live::LiveOptions::bind(addr)?;
+    Ok(Some(Box::new(crate::record::live::LiveView::new(opts))))
 }
 
 /// The configuration of `--config FILE` or `--preset NAME`, validated; `None` for the built-in
@@ -309,6 +327,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         cache,
         skin,
         record,
+        live,
     } = args;
     let data = crate::app::bench::data_dir(data.as_deref(), &cache)?;
     // with --record, a frame every 100 steps
@@ -318,7 +337,8 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         None => crate::app::bench::bench(&deck, &mut solver, warmup, steps, None)?,
         Some(dir) => {
             run::prepare_out(dir, false)?;
-            let consumers = crate::runner::publish::run_consumers(solver.cfg(), dir, 0);
+            let mut consumers = crate::runner::publish::run_consumers(solver.cfg(), dir, 0);
+            consumers.extend(live_view(live.as_deref())?);
             let mut publisher = crate::runner::publish::FramePublisher::new(consumers, 100)
                 .with_thermo_every(solver.cfg().run.thermo_every);
             crate::app::bench::bench(&deck, &mut solver, warmup, steps, Some(&mut publisher))?

@@ -19,6 +19,7 @@
 //! - [`Recorder`] ([`writer`]) is the [`crate::stream::Consumer`] that writes recordings;
 //! - [`open`], [`replay`] and [`info`] ([`reader`]) read them back, streaming, with checks.
 
+pub mod live;
 pub mod reader;
 pub mod viz;
 pub mod writer;
