@@ -16,8 +16,11 @@
 //! `config.toml`.
 //!
 //! - [`Recorder`] ([`writer`]) is the [`crate::stream::Consumer`] that writes recordings;
-//! - [`open`], [`replay`] and [`info`] ([`reader`]) read them back, streaming, with checks.
+//! - [`open`], [`replay`] and [`info`] ([`reader`]) read them back, streaming, with checks;
+//! - [`placement`] places a body's component spheres, wrapped whole into the periodic box, for
+//!   the Foxglove scene of [`viz`].
 
+pub mod placement;
 pub mod reader;
 pub mod viz;
 pub mod writer;

@@ -7,7 +7,8 @@
 //!   `[0, lx)` along x (and `[0, lz)` along z) when that direction is periodic, and the
 //!   components keep their rigid offsets from it, so a body is never split across the boundary
 //!   (its spheres may stick out of the box by up to one body size). Frames keep unwrapped
-//!   positions; only the scene is wrapped.
+//!   positions; only the scene is wrapped. Both rules are [`super::placement`]'s, which the
+//!   file exports ([`super::export`]) share.
 //! - Entity ids are stable: `species-<id>` for the mobile species (colours from a fixed
 //!   palette, in species id order, alpha 1) and `base` for the frozen base (grey, redrawn in
 //!   every update). All entities use frame id `world`, timestamp = simulation time
@@ -18,6 +19,7 @@ use foxglove::messages::{
     Vector3,
 };
 
+use super::placement::{self, Component, Placement};
 use crate::stream::proto;
 use crate::stream::ConsumerError;
 
@@ -45,39 +47,7 @@ pub fn species_entity_id(id: u32) -> String {
     format!("species-{id}")
 }
 
-/// Rotates `v` by the quaternion `q = [x, y, z, w]` (normalised here; identity if zero).
-pub fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
-    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    if !(n > 0.0 && n.is_finite()) {
-        return v;
-    }
-    let (x, y, z, w) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
-    // v' = v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z)
-    let t = [
-        2.0 * (y * v[2] - z * v[1]),
-        2.0 * (z * v[0] - x * v[2]),
-        2.0 * (x * v[1] - y * v[0]),
-    ];
-    [
-        v[0] + w * t[0] + (y * t[2] - z * t[1]),
-        v[1] + w * t[1] + (z * t[0] - x * t[2]),
-        v[2] + w * t[2] + (x * t[1] - y * t[0]),
-    ]
-}
-
-fn wrap(x: f64, l: f64, periodic: bool) -> f64 {
-    if periodic && l > 0.0 && x.is_finite() {
-        let w = x - l * (x / l).floor();
-        // x slightly below a multiple of l can round to exactly l.
-        if w >= l {
-            0.0
-        } else {
-            w
-        }
-    } else {
-        x
-    }
-}
+pub use super::placement::rotate;
 
 /// Converts nanoseconds to a foxglove timestamp (`None` beyond year 2106 of the sim clock).
 pub fn timestamp(ns: u64) -> Option<Timestamp> {
@@ -90,7 +60,7 @@ struct Shape {
     id: u32,
     name: String,
     /// (offset in the body frame, diameter), units d.
-    components: Vec<([f64; 3], f64)>,
+    components: Vec<Component>,
     color: Color,
     frozen: bool,
 }
@@ -98,10 +68,7 @@ struct Shape {
 /// Builds scene updates for the frames of one run (built once from the run header).
 #[derive(Debug, Clone)]
 pub struct SceneBuilder {
-    lx: f64,
-    lz: f64,
-    periodic_x: bool,
-    periodic_z: bool,
+    placement: Placement,
     /// Sorted by species id.
     shapes: Vec<Shape>,
     /// Spheres of the frozen base (already placed and wrapped).
@@ -158,7 +125,7 @@ fn species_shapes(species: &[proto::Species]) -> Result<Vec<Shape>, ConsumerErro
         shapes.push(Shape {
             id: s.id,
             name: s.name.clone(),
-            components: drawn_components(s),
+            components: placement::components(s),
             color,
             frozen: s.frozen,
         });
@@ -166,37 +133,13 @@ fn species_shapes(species: &[proto::Species]) -> Result<Vec<Shape>, ConsumerErro
     Ok(shapes)
 }
 
-/// The component spheres of species `s` as (offset in the body frame, diameter) [d]; a species
-/// without a shape is one sphere of its geometric diameter (1 if it has none).
-fn drawn_components(s: &proto::Species) -> Vec<([f64; 3], f64)> {
-    let mut components: Vec<([f64; 3], f64)> = s
-        .components
-        .iter()
-        .map(|c| ([c.offset[0], c.offset[1], c.offset[2]], c.diameter))
-        .collect();
-    if components.is_empty() {
-        // A species without a shape is drawn as one sphere of its geometric diameter.
-        let d = if s.geometric_diameter > 0.0 {
-            s.geometric_diameter
-        } else {
-            1.0
-        };
-        components.push(([0.0; 3], d));
-    }
-    components
-}
-
 impl SceneBuilder {
     /// Prepares the species shapes and the base spheres. Fails if the header's arrays are
     /// inconsistent or a base body has a species missing from the species table.
     pub fn new(header: &proto::RunHeader) -> Result<SceneBuilder, ConsumerError> {
         header.validate()?;
-        let bx = header.r#box.unwrap_or_default();
         let mut builder = SceneBuilder {
-            lx: bx.lx,
-            lz: bx.lz,
-            periodic_x: bx.periodic_x,
-            periodic_z: bx.periodic_z,
+            placement: Placement::of_header(header),
             shapes: species_shapes(&header.species)?,
             base: Vec::new(),
         };
@@ -252,19 +195,9 @@ impl SceneBuilder {
         color: Color,
         out: &mut Vec<SpherePrimitive>,
     ) {
-        let c = [
-            wrap(x[0], self.lx, self.periodic_x),
-            x[1],
-            wrap(x[2], self.lz, self.periodic_z),
-        ];
-        for (offset, d) in &shape.components {
-            let r = if offset.iter().all(|&o| o == 0.0) {
-                [0.0; 3]
-            } else {
-                rotate(q, *offset)
-            };
-            out.push(sphere([c[0] + r[0], c[1] + r[1], c[2] + r[2]], *d, color));
-        }
+        self.placement.place(&shape.components, x, q, |c, d| {
+            out.push(sphere(c, d, color))
+        });
     }
 
     /// Number of spheres drawn for the base.
@@ -331,34 +264,5 @@ impl SceneBuilder {
             deletions: Vec::new(),
             entities,
         })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn rotation_matches_quaternion_convention() {
-        // 90 degrees about z: x axis -> y axis. q = (0, 0, sin 45, cos 45), x,y,z,w order.
-        let s = std::f64::consts::FRAC_1_SQRT_2;
-        let r = rotate([0.0, 0.0, s, s], [1.0, 0.0, 0.0]);
-        assert!(
-            (r[0]).abs() < 1e-12 && (r[1] - 1.0).abs() < 1e-12 && r[2].abs() < 1e-12,
-            "{r:?}"
-        );
-        // identity
-        assert_eq!(
-            rotate([0.0, 0.0, 0.0, 1.0], [0.3, -0.2, 0.1]),
-            [0.3, -0.2, 0.1]
-        );
-    }
-
-    #[test]
-    fn wrapping() {
-        assert_eq!(wrap(25.0, 20.0, true), 5.0);
-        assert_eq!(wrap(-1.0, 20.0, true), 19.0);
-        assert_eq!(wrap(-1.0, 20.0, false), -1.0);
-        assert!(wrap(-1e-18, 20.0, true) < 20.0);
     }
 }
