@@ -5,7 +5,7 @@
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
-use super::commands::{self, BenchArgs, ReplayArgs, RunArgs, StudyArgs, TuneArgs};
+use super::commands::{self, BenchArgs, ExportArgs, ReplayArgs, RunArgs, StudyArgs, TuneArgs};
 use super::signals::{exit, Interrupted};
 use crate::config::Config;
 use std::path::PathBuf;
@@ -36,6 +36,9 @@ enum Cmd {
     Shapes,
     /// Feed a recording through the analysis consumers again (offline), writing into --out.
     Replay(ReplayArgs),
+    /// Export a recording's frames for OVITO (extended XYZ) or ParaView (VTK), one row or point
+    /// per component sphere.
+    Export(ExportArgs),
     /// Describe a recording: duration, frames, bodies, species, topics, sizes, completeness.
     Info {
         /// The recording (.mcap) to summarise.
@@ -153,6 +156,8 @@ fn exit_code(e: &anyhow::Error) -> u8 {
         c.is::<crate::config::ConfigError>()
             || c.is::<crate::setup::checkpoint::CheckpointError>()
             || c.is::<crate::record::RecordError>()
+            || c.downcast_ref::<crate::record::ExportError>()
+                .is_some_and(|x| x.is_bad_input())
             || c.downcast_ref::<crate::runner::run::RunError>()
                 .is_some_and(|r| r.is_bad_input())
             || c.downcast_ref::<ProtocolError>()
@@ -174,6 +179,7 @@ fn command(cli: Cli) -> Result<()> {
         Cmd::Run(a) => commands::run(a)?,
         Cmd::Bench(a) => commands::bench(a)?,
         Cmd::Replay(a) => commands::replay(a)?,
+        Cmd::Export(a) => commands::export(a)?,
         Cmd::Info { recording } => {
             let info = crate::record::info(&recording)?;
             print!("{info}");

@@ -1,4 +1,5 @@
-//! The long commands: `run`, `bench`, `replay`, `study` and `tune`, each with its arguments.
+//! The long commands: `run`, `bench`, `replay`, `export`, `study` and `tune`, each with its
+//! arguments.
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -75,6 +76,36 @@ pub struct ReplayArgs {
     /// A TOML file whose [analysis] section replaces the recorded run's.
     #[arg(long)]
     pub analysis: Option<PathBuf>,
+}
+
+/// The arguments of `granflow export`.
+#[derive(Args)]
+pub struct ExportArgs {
+    /// The recording (.mcap) to export.
+    #[arg(value_name = "FILE.mcap")]
+    pub recording: PathBuf,
+    /// extxyz (one multi-frame trajectory.extxyz, for OVITO and ase) or vtk (one .vtu per frame
+    /// and trajectory.pvd, for ParaView).
+    #[arg(long)]
+    pub format: String,
+    /// Output directory (must be absent or empty).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Every K-th frame of the time window.
+    #[arg(long, value_name = "K", default_value_t = 1)]
+    pub every: u64,
+    /// Start of the time window, step x dt [sqrt(d/g)] (default: the first frame).
+    #[arg(long, value_name = "T", allow_negative_numbers = true)]
+    pub from: Option<f64>,
+    /// End of the time window, step x dt [sqrt(d/g)] (default: the last frame).
+    #[arg(long, value_name = "T", allow_negative_numbers = true)]
+    pub to: Option<f64>,
+    /// Also export the frozen base's spheres, in every frame (species "base").
+    #[arg(long)]
+    pub base: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// The arguments of `granflow study`.
@@ -383,6 +414,24 @@ pub fn replay(args: ReplayArgs) -> Result<()> {
         eprintln!("warning: {w}");
     }
     println!("{}", report.hub);
+    Ok(())
+}
+
+/// `granflow export`: the recording's frames as extended XYZ or VTK files; the summary (and
+/// the recording's warnings) on stdout.
+pub fn export(args: ExportArgs) -> Result<()> {
+    use crate::record::export::{ExportFormat, ExportOptions};
+    let format: ExportFormat = args.format.parse()?;
+    let opts = ExportOptions {
+        every: args.every,
+        from: args.from,
+        to: args.to,
+        base: args.base,
+        progress: !args.quiet,
+        ..ExportOptions::new(format, &args.out)
+    };
+    let summary = crate::record::export::export(&args.recording, &opts)?;
+    print!("{summary}");
     Ok(())
 }
 

@@ -17,14 +17,17 @@
 //!
 //! - [`Recorder`] ([`writer`]) is the [`crate::stream::Consumer`] that writes recordings;
 //! - [`open`], [`replay`] and [`info`] ([`reader`]) read them back, streaming, with checks;
-//! - [`placement`] places a body's component spheres, wrapped whole into the periodic box, for
-//!   the Foxglove scene of [`viz`].
+//! - [`export()`] ([`export`]) writes a recording's frames as files for OVITO (extended XYZ) and
+//!   ParaView (VTK), its bodies placed as their component spheres ([`placement`], shared with
+//!   the Foxglove scene of [`viz`]).
 
+pub mod export;
 pub mod placement;
 pub mod reader;
 pub mod viz;
 pub mod writer;
 
+pub use export::{export, ExportError, ExportFormat, ExportOptions, ExportSummary};
 pub use reader::{
     info, open, replay, replay_segments, Info, Recording, Recovered, ReplayReport, SpeciesCount,
     TopicInfo,

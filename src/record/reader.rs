@@ -907,6 +907,12 @@ impl Recording {
         self.scanner.total
     }
 
+    /// How far the pass has read: the end of the last complete top-level record (a chunk, for
+    /// the frames), for progress. Unit: bytes.
+    pub fn bytes_read(&self) -> u64 {
+        self.scanner.offset
+    }
+
     /// Warnings so far (incomplete file, how much was recovered, clock mismatches).
     pub fn warnings(&self) -> &[String] {
         &self.warnings

@@ -88,6 +88,97 @@ impl Progress {
     }
 }
 
+/// One reading of a task that works through a file (an export): bytes read of the file, items
+/// (frames) written, at most four a second.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskUpdate {
+    /// Bytes of the input read so far. Unit: bytes.
+    pub done: u64,
+    /// Bytes of the whole input. Unit: bytes.
+    pub total: u64,
+    /// Items written so far (frames, for an export).
+    pub items: u64,
+    /// Simulated time of the last item [√(d/g)].
+    pub time: f64,
+    /// Wall-clock seconds left at the average rate so far.
+    pub eta_s: f64,
+}
+
+/// What shows a task's progress (the application's terminal bar or log lines).
+pub trait TaskSink: Send {
+    /// A new reading.
+    fn update(&mut self, u: &TaskUpdate);
+    /// The task ended with this reading.
+    fn finish(&mut self, u: &TaskUpdate);
+}
+
+/// Makes the sink of a task named `what` (e.g. "export") over an input of `total` bytes.
+pub type TaskView = dyn Fn(&str, u64) -> Box<dyn TaskSink> + Send + Sync;
+
+static TASK_VIEW: OnceLock<Box<TaskView>> = OnceLock::new();
+
+/// Installs how task progress is shown, once per process (later calls are ignored and return
+/// false).
+pub fn set_task_view(view: Box<TaskView>) -> bool {
+    TASK_VIEW.set(view).is_ok()
+}
+
+/// Progress of a task through an input of `total` bytes, with an ETA from the average rate.
+pub struct TaskProgress {
+    sink: Box<dyn TaskSink>,
+    total: u64,
+    start: Instant,
+    last: Instant,
+}
+
+impl TaskProgress {
+    /// Progress of task `what` through `total` bytes, or `None` when it is off or no view is
+    /// installed.
+    pub fn new(enabled: bool, what: &str, total: u64) -> Option<TaskProgress> {
+        let view = TASK_VIEW.get().filter(|_| enabled)?;
+        let now = Instant::now();
+        Some(TaskProgress {
+            sink: view(what, total),
+            total,
+            start: now,
+            last: now,
+        })
+    }
+
+    fn reading(&self, done: u64, items: u64, time: f64) -> TaskUpdate {
+        let elapsed = self.start.elapsed().as_secs_f64();
+        let left = self.total.saturating_sub(done) as f64;
+        TaskUpdate {
+            done,
+            total: self.total,
+            items,
+            time,
+            eta_s: if done > 0 {
+                elapsed * left / done as f64
+            } else {
+                f64::INFINITY
+            },
+        }
+    }
+
+    /// After an item: `done` bytes read, `items` written, the last at simulated time `time`; a
+    /// reading at most four times a second.
+    pub fn update(&mut self, done: u64, items: u64, time: f64) {
+        if self.last.elapsed().as_secs_f64() < 0.25 {
+            return;
+        }
+        self.last = Instant::now();
+        let u = self.reading(done, items, time);
+        self.sink.update(&u);
+    }
+
+    /// At the end of the task.
+    pub fn finish(&mut self, done: u64, items: u64, time: f64) {
+        let u = self.reading(done, items, time);
+        self.sink.finish(&u);
+    }
+}
+
 /// A rate with an SI prefix: "13.45 M body-steps/s", "812 body-steps/s".
 pub fn format_rate(r: f64, unit: &str) -> String {
     if r >= 1e9 {
