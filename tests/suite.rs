@@ -12,6 +12,7 @@ mod config_errors;
 mod config_property;
 mod contact_physics;
 mod determinism;
+mod export;
 mod kill_resume;
 mod reader_mutation;
 mod record_roundtrip;

@@ -31,7 +31,7 @@ pub fn python_has(modules: &[&str]) -> bool {
         );
         eprintln!(
             "note: skipping the independent Python check (python3 cannot import {modules:?}; \
-             `pip install mcap mcap-protobuf-support foxglove-schemas-protobuf` to run it)"
+             the pip line of .ci/run installs them)"
         );
     }
     ok
