@@ -17,13 +17,19 @@
 //! `config.toml`.
 //!
 //! - [`Recorder`] ([`writer`]) is the [`crate::stream::Consumer`] that writes recordings;
-//! - [`open`], [`replay`] and [`info`] ([`reader`]) read them back, streaming, with checks.
+//! - [`open`], [`replay`] and [`info`] ([`reader`]) read them back, streaming, with checks;
+//! - [`export()`] ([`export`]) writes a recording's frames as files for OVITO (extended XYZ) and
+//!   ParaView (VTK), its bodies placed as their component spheres ([`placement`], shared with
+//!   the Foxglove scene of [`viz`]).
 
+pub mod export;
 pub mod live;
+pub mod placement;
 pub mod reader;
 pub mod viz;
 pub mod writer;
 
+pub use export::{export, ExportError, ExportFormat, ExportOptions, ExportSummary};
 pub use reader::{
     info, open, replay, replay_segments, Info, Recording, Recovered, ReplayReport, SpeciesCount,
     TopicInfo,
