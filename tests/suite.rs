@@ -14,6 +14,7 @@ mod contact_physics;
 mod determinism;
 mod export;
 mod kill_resume;
+mod live;
 mod reader_mutation;
 mod record_roundtrip;
 mod rigid_body;
