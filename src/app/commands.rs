@@ -161,6 +161,9 @@ pub struct StudyArgs {
     /// running stage up to its last complete frame) and write the report.
     #[arg(long)]
     pub report_only: bool,
+    /// Serve each stage live to Foxglove on ADDR, default 127.0.0.1:8765 (see `granflow run --live`).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::record::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
 }
 
 /// The arguments of `granflow tune`.
@@ -265,6 +268,18 @@ pub fn run(args: RunArgs) -> Result<()> {
         .into());
     }
     Ok(())
+}
+
+/// How the study's stages are driven: progress unless `quiet`, Ctrl-C, the live view.
+fn stage_control(quiet: bool, live: Option<&str>) -> Result<crate::study::protocol::StageControl> {
+    Ok(crate::study::protocol::StageControl {
+        progress: !quiet,
+        interrupt: Some(interrupt_flag()?),
+        stop_after: None,
+        live: live
+            .map(crate::record::live::LiveOptions::bind)
+            .transpose()?,
+    })
 }
 
 /// The live-view consumer of `--live ADDR`, if asked for.
@@ -470,6 +485,7 @@ pub fn study(args: StudyArgs) -> Result<()> {
         seed,
         quiet,
         report_only,
+        live,
         ..
     } = args;
     use crate::study::case::{run_study, Parts, StudyOptions};
@@ -506,11 +522,7 @@ pub fn study(args: StudyArgs) -> Result<()> {
         },
         Some(o) => bail!("--only {o}: allowed \"steady\" or \"dynamics\""),
     };
-    let ctl = crate::study::protocol::StageControl {
-        progress: !quiet,
-        interrupt: Some(interrupt_flag()?),
-        stop_after: None,
-    };
+    let ctl = stage_control(quiet, live.as_deref())?;
     eprintln!(
         "granflow: study {} in {}",
         case.to_ascii_uppercase(),

@@ -874,25 +874,28 @@ fn foxglove_layout_matches_the_topics() {
         .expect("a 3D panel");
     assert_eq!(three_d["followTf"], viz::FRAME_ID);
     assert_eq!(three_d["topics"][TOPIC_VIZ]["visible"], true);
-    // Every plotted path is a field of granflow.v1.Frame.
-    let fields = ["kinetic_energy", "base_force"];
+    // Every plotted path is a field of granflow.v1.Thermo, as the recording's schema has it.
+    let fds =
+        <prost_types::FileDescriptorSet as prost::Message>::decode(proto::FILE_DESCRIPTOR_SET)
+            .unwrap();
+    let thermo = fds
+        .file
+        .iter()
+        .flat_map(|f| &f.message_type)
+        .find(|m| m.name() == "Thermo")
+        .expect("granflow.v1.Thermo");
+    let fields: Vec<&str> = thermo.field.iter().map(|f| f.name()).collect();
     let mut plotted = 0;
     for (_, p) in panels.iter().filter(|(k, _)| k.starts_with("Plot!")) {
         for path in p["paths"].as_array().unwrap() {
             let value = path["value"].as_str().unwrap();
             let field = value
-                .strip_prefix(&format!("{TOPIC_FRAME}."))
-                .unwrap_or_else(|| panic!("{value} is not on {TOPIC_FRAME}"));
+                .strip_prefix(&format!("{TOPIC_THERMO}."))
+                .unwrap_or_else(|| panic!("{value} is not on {TOPIC_THERMO}"));
             let name = field.split('[').next().unwrap();
-            assert!(fields.contains(&name), "{value}");
+            assert!(fields.contains(&name), "{value}: Thermo has {fields:?}");
             plotted += 1;
         }
     }
-    assert!(plotted >= 1);
-    let f = proto::Frame {
-        kinetic_energy: 1.0,
-        base_force: vec![0.0; 3],
-        ..Default::default()
-    };
-    assert!(f.kinetic_energy > 0.0 && f.base_force.len() == 3);
+    assert!(plotted >= 8, "{plotted} plotted paths");
 }

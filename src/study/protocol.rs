@@ -257,6 +257,8 @@ pub struct StageControl {
     pub interrupt: Option<Arc<AtomicBool>>,
     /// Stop after this many steps of the invocation (tests: an interruption).
     pub stop_after: Option<u64>,
+    /// Serve every stage live to Foxglove (`--live`; one stage after the other on one address).
+    pub live: Option<crate::record::live::LiveOptions>,
 }
 
 /// Error of the stage runner.
@@ -478,7 +480,7 @@ fn run_stage(
         interrupt: ctl.interrupt.clone(),
         stop_below_ke: stage.until_ke_below,
     };
-    let summary = run_recorded(&mut solver, stage, sdir, &opts).map_err(err)?;
+    let summary = run_recorded(&mut solver, stage, sdir, &opts, ctl).map_err(err)?;
     let status = RunStatus::read(sdir).ok_or_else(|| {
         err(RunError::Output {
             path: sdir.display().to_string(),
@@ -550,16 +552,20 @@ fn continue_from_previous(stage: &Stage, cfg: Config, prev_dir: &Path) -> Result
     Solver::continue_with(cfg, st).map_err(RunError::from)
 }
 
-/// Run a stage's solver to its end with its recorder, behind the stage's flow guard if it
-/// has one.
+/// Run a stage's solver to its end with its recorder (and the live view, if asked for), behind
+/// the stage's flow guard if it has one.
 fn run_recorded(
     solver: &mut Solver,
     stage: &Stage,
     sdir: &Path,
     opts: &RunOptions,
+    ctl: &StageControl,
 ) -> Result<run::RunSummary, RunError> {
-    let consumers =
+    let mut consumers =
         crate::runner::publish::recorder_consumers(solver.cfg(), sdir, solver.step_count());
+    if let Some(live) = &ctl.live {
+        consumers.push(Box::new(crate::record::live::LiveView::new(live.clone())));
+    }
     let publisher = crate::runner::publish::FramePublisher::for_config(consumers, solver.cfg());
     match &stage.guard {
         Some(g) => {
