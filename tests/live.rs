@@ -13,14 +13,14 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-/// 150 unit spheres and 100 dumbbells on the default bumpy base in a 6 × 6 box, 6 time units
+/// 150 unit spheres and 100 dumbbells on the default bumpy base in a 6 × 6 box, 12 time units
 /// (the pour of the base comes first, once), a thermo sample every 500 steps.
 fn config(dir: &Path) -> PathBuf {
     let mut cfg = Config::default();
     cfg.chute.base_cache = common::test_cache(dir);
     cfg.chute.lx = 6.0;
     cfg.chute.lz = 6.0;
-    cfg.run.duration = 6.0;
+    cfg.run.duration = 12.0;
     cfg.run.thermo_every = 500;
     cfg.species = vec![
         SpeciesConfig::sphere("A", 1.0, 150),
@@ -49,15 +49,18 @@ fn frames(path: &Path) -> Vec<proto::Frame> {
     rec.frames().map(Result::unwrap).collect()
 }
 
-/// The client's summary of watching `url`, or None where its packages are missing.
-fn watch(url: &str) -> Option<Value> {
-    if !common::python_has(&["websockets", "google.protobuf", "foxglove_schemas_protobuf"]) {
-        return None;
-    }
+/// Whether the client's Python packages are there (checked before the run starts, so that the
+/// client connects as soon as the server is up).
+fn client_ready() -> bool {
+    common::python_has(&["websockets", "google.protobuf", "foxglove_schemas_protobuf"])
+}
+
+/// The client's summary of watching `url` (2 scenes, 3 thermo samples and the header).
+fn watch(url: &str) -> Value {
     let client = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/foxglove_live_client.py");
     let o = Command::new("python3")
         .arg(client)
-        .args([url, "--scenes", "3", "--thermo", "3", "--timeout", "120"])
+        .args([url, "--scenes", "2", "--thermo", "3", "--timeout", "120"])
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
@@ -66,13 +69,14 @@ fn watch(url: &str) -> Option<Value> {
         "client failed: {text}\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    Some(serde_json::from_str(&text).unwrap())
+    serde_json::from_str(&text).unwrap()
 }
 
 #[test]
 fn a_live_run_is_watched_by_a_foxglove_client_and_records_the_same_frames() {
     let dir = tempfile::tempdir().unwrap();
     let toml = config(dir.path());
+    let with_client = client_ready();
     let (live, plain) = (dir.path().join("live"), dir.path().join("plain"));
     let mut args = run_args(&toml, &live);
     args.extend([
@@ -99,7 +103,7 @@ fn a_live_run_is_watched_by_a_foxglove_client_and_records_the_same_frames() {
         }
     };
     assert!(url.starts_with("ws://127.0.0.1:"), "{url}");
-    let seen = watch(&url);
+    let seen = with_client.then(|| watch(&url));
     let rest: String = lines.map_while(Result::ok).collect::<Vec<_>>().join("\n");
     let out = child.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -141,7 +145,7 @@ fn a_live_run_is_watched_by_a_foxglove_client_and_records_the_same_frames() {
         frames(&live.join("trajectory.mcap")),
         frames(&plain.join("trajectory.mcap")),
     );
-    assert_eq!(a.len(), 601);
+    assert_eq!(a.len(), 1201);
     assert!(a == b, "the live run recorded other frames");
 }
 

@@ -15,6 +15,7 @@ import argparse
 import asyncio
 import base64
 import json
+import math
 import struct
 import sys
 
@@ -53,7 +54,7 @@ async def watch(url, want_scenes, want_thermo, timeout):
                 break
             try:
                 raw = await asyncio.wait_for(ws.recv(), left)
-            except asyncio.TimeoutError:
+            except (asyncio.TimeoutError, websockets.ConnectionClosed):
                 break
             if isinstance(raw, str):
                 msg = json.loads(raw)
@@ -87,7 +88,9 @@ async def watch(url, want_scenes, want_thermo, timeout):
                     "step": msg.step, "time": msg.time, "log_time_ns": log_time,
                     "kinetic_energy": msg.kinetic_energy_translational + msg.kinetic_energy_rotational,
                     "mean_vx": msg.mean_vx, "species": len(msg.species_id),
-                    "body_steps_per_second": msg.body_steps_per_second,
+                    # NaN at the first sample (no speed yet): JSON has no NaN
+                    "body_steps_per_second": msg.body_steps_per_second
+                    if math.isfinite(msg.body_steps_per_second) else None,
                 })
             elif topic == "/granflow/header":
                 out["headers"] += 1

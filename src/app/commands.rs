@@ -228,6 +228,8 @@ pub fn run(args: RunArgs) -> Result<()> {
         }
     }
     let cfg = run_config(config.as_deref(), preset.as_deref())?;
+    // checked before the base is poured: a typo in the address costs nothing
+    let live = live_view(live.as_deref())?;
     let (out, is_resume) = match resume {
         Some(d) => (d, true),
         None => (
@@ -257,7 +259,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         solver.step_count(),
         record.as_deref(),
     );
-    consumers.extend(live_view(live.as_deref())?);
+    consumers.extend(live);
     let mut publisher = crate::runner::publish::FramePublisher::for_config(consumers, solver.cfg());
     let summary = run::run_solver(&mut solver, &opts, &mut publisher)?;
     print_summary(&summary, &out);
@@ -375,6 +377,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         record,
         live,
     } = args;
+    let live = live_view(live.as_deref())?;
     let data = crate::app::bench::data_dir(data.as_deref(), &cache)?;
     // with --record, a frame every 100 steps
     let sample_every = record.as_ref().map(|_| 100);
@@ -384,7 +387,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         Some(dir) => {
             run::prepare_out(dir, false)?;
             let mut consumers = crate::runner::publish::run_consumers(solver.cfg(), dir, 0);
-            consumers.extend(live_view(live.as_deref())?);
+            consumers.extend(live);
             let mut publisher = crate::runner::publish::FramePublisher::new(consumers, 100)
                 .with_thermo_every(solver.cfg().run.thermo_every);
             crate::app::bench::bench(&deck, &mut solver, warmup, steps, Some(&mut publisher))?

@@ -62,6 +62,24 @@ impl LiveOptions {
     }
 }
 
+/// How long the end of a run waits for the server to close its connections.
+const STOP_WAIT: Duration = Duration::from_secs(2);
+
+/// Stops the server, waiting at most `limit` for it: a client that stopped reading (a suspended
+/// tab, a vanished peer) must not hold up the end of the run.
+fn stop_within(server: foxglove::WebSocketServerHandle, limit: Duration) {
+    let (tx, rx) = crossbeam_channel::bounded(1);
+    let spawned = std::thread::Builder::new()
+        .name("granflow-live-stop".into())
+        .spawn(move || {
+            server.stop().wait_blocking();
+            let _ = tx.send(());
+        });
+    if spawned.is_err() || rx.recv_timeout(limit).is_err() {
+        log::warn!("the live view's server did not close its connections within {limit:?}");
+    }
+}
+
 /// Notes that a client subscribed to the header, so that it is sent again.
 struct HeaderOnSubscribe(Arc<AtomicBool>);
 
@@ -146,6 +164,8 @@ impl Serving {
                 .bind(opts.addr.ip().to_string(), opts.addr.port())
                 .context(&ctx)
                 .listener(Arc::new(HeaderOnSubscribe(header_wanted.clone())))
+                // a slow client holds at most this many messages (full frames are MBs)
+                .message_backlog_size(64)
                 .start_blocking()
                 .map_err(|e| ConsumerError::Other(format!("live view on {}: {e}", opts.addr)))?,
             header_bytes: header.encode_to_vec(),
@@ -203,8 +223,8 @@ impl Consumer for LiveView {
         let port = serving.server.port();
         let _ = self.port.set(port);
         log::info!(
-            "live view on ws://{}:{port} (Foxglove: Open connection, Foxglove WebSocket)",
-            self.opts.addr.ip()
+            "live view on ws://{} (Foxglove: Open connection, Foxglove WebSocket)",
+            SocketAddr::new(self.opts.addr.ip(), port)
         );
         serving
             .header
@@ -237,8 +257,8 @@ impl Consumer for LiveView {
             return Ok("never started".into());
         };
         let clients = s.server.client_count();
-        let addr = format!("{}:{}", self.opts.addr.ip(), s.server.port());
-        s.server.stop().wait_blocking();
+        let addr = SocketAddr::new(self.opts.addr.ip(), s.server.port());
+        stop_within(s.server, STOP_WAIT);
         Ok(format!(
             "served on ws://{addr}: {} scenes drawn, {clients} client(s) at the end",
             s.scenes
