@@ -333,10 +333,9 @@ fn only_the_app_layer_prints_or_handles_signals() {
     assert!(app.contains("eprintln!"));
 }
 
-/// The analyses read the run's parameters from the header's typed fields, never from the
-/// configuration text embedded in it (issue 13: one way for parameters).
-#[test]
-fn the_analyses_parse_no_toml() {
+/// Fails if the production code of any analysis source contains one of `words` (`what` says
+/// why it must not); at least 10 analysis files must have been read.
+fn assert_no_analysis_mentions(words: &[&str], what: &str) {
     let mut read = 0;
     for (rel, text) in sources() {
         if !rel.starts_with("analysis/") {
@@ -344,28 +343,29 @@ fn the_analyses_parse_no_toml() {
         }
         read += 1;
         let code = production_code(&text);
-        for b in ["toml", "config_toml"] {
+        for b in words {
             assert!(
                 !code.contains(b),
-                "src/{rel} mentions `{b}` outside its tests"
+                "src/{rel} {what} (`{b}`) outside its tests"
             );
         }
     }
     assert!(read >= 10, "{read} analysis files");
 }
 
+/// The analyses read the run's parameters from the header's typed fields, never from the
+/// configuration text embedded in it (issue 13: one way for parameters).
+#[test]
+fn the_analyses_parse_no_toml() {
+    assert_no_analysis_mentions(&["toml", "config_toml"], "mentions TOML");
+}
+
 /// The analyses return data and write no file: the CSV, JSON and SVG writers are the report
 /// layer's (issue 13 item 4).
 #[test]
 fn the_analyses_write_no_files() {
-    let mut read = 0;
-    for (rel, text) in sources() {
-        if !rel.starts_with("analysis/") {
-            continue;
-        }
-        read += 1;
-        let code = production_code(&text);
-        for b in [
+    assert_no_analysis_mentions(
+        &[
             "write_csv",
             "write_json",
             "write_text",
@@ -375,14 +375,9 @@ fn the_analyses_write_no_files() {
             "create_dir",
             "report::",
             "svg",
-        ] {
-            assert!(
-                !code.contains(b),
-                "src/{rel} writes files (`{b}`) outside its tests"
-            );
-        }
-    }
-    assert!(read >= 10, "{read} analysis files");
+        ],
+        "writes files",
+    );
 }
 
 /// CSV is written and SVG drawn in one place, the report layer: no other module uses the `csv`

@@ -6,7 +6,6 @@
 
 use crate::common;
 
-use granflow::config::{Config, SpeciesConfig};
 use granflow::stream::proto;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::Value;
@@ -44,17 +43,7 @@ fn export(rec: &Path, format: &str, out: &Path, extra: &[&str]) -> String {
 /// d = 0.86) on the default bumpy base in a 6 × 6 box (the pour of the base, about 8 s of one
 /// core, is most of the time), through `granflow run`, into `dir`.
 fn recording(dir: &Path) -> PathBuf {
-    let mut cfg = Config::default();
-    cfg.chute.base_cache = common::test_cache(dir);
-    cfg.chute.lx = 6.0;
-    cfg.chute.lz = 6.0;
-    cfg.run.duration = 0.3;
-    cfg.species = vec![
-        SpeciesConfig::sphere("A", 1.0, 150),
-        SpeciesConfig::dumbbell("B", 0.86, 1.4, 100),
-    ];
-    let toml = dir.join("config.toml");
-    std::fs::write(&toml, cfg.to_toml()).unwrap();
+    let toml = common::write_config(dir, &common::small_mixture(dir, 0.3));
     let out = dir.join("run");
     let o = granflow(&[
         "run".as_ref(),

@@ -6,7 +6,6 @@
 
 use crate::common;
 
-use granflow::config::{Config, SpeciesConfig};
 use granflow::stream::proto;
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
@@ -16,19 +15,9 @@ use std::process::{Command, Stdio};
 /// 150 unit spheres and 100 dumbbells on the default bumpy base in a 6 × 6 box, 12 time units
 /// (the pour of the base comes first, once), a thermo sample every 500 steps.
 fn config(dir: &Path) -> PathBuf {
-    let mut cfg = Config::default();
-    cfg.chute.base_cache = common::test_cache(dir);
-    cfg.chute.lx = 6.0;
-    cfg.chute.lz = 6.0;
-    cfg.run.duration = 12.0;
+    let mut cfg = common::small_mixture(dir, 12.0);
     cfg.run.thermo_every = 500;
-    cfg.species = vec![
-        SpeciesConfig::sphere("A", 1.0, 150),
-        SpeciesConfig::dumbbell("B", 0.86, 1.4, 100),
-    ];
-    let toml = dir.join("config.toml");
-    std::fs::write(&toml, cfg.to_toml()).unwrap();
-    toml
+    common::write_config(dir, &cfg)
 }
 
 fn run_args<'a>(toml: &'a Path, out: &'a Path) -> Vec<&'a std::ffi::OsStr> {

@@ -37,6 +37,28 @@ pub fn python_has(modules: &[&str]) -> bool {
     ok
 }
 
+/// 150 unit spheres and 100 dumbbells (λ = 1.4, d = 0.86) on the default bumpy base in a
+/// 6 × 6 box, `duration` time units, the base cached in `dir` (poured cold by each test).
+pub fn small_mixture(dir: &std::path::Path, duration: f64) -> Config {
+    let mut cfg = Config::default();
+    cfg.chute.base_cache = test_cache(dir);
+    cfg.chute.lx = 6.0;
+    cfg.chute.lz = 6.0;
+    cfg.run.duration = duration;
+    cfg.species = vec![
+        SpeciesConfig::sphere("A", 1.0, 150),
+        SpeciesConfig::dumbbell("B", 0.86, 1.4, 100),
+    ];
+    cfg
+}
+
+/// `cfg` written as `dir/config.toml`; its path.
+pub fn write_config(dir: &std::path::Path, cfg: &Config) -> std::path::PathBuf {
+    let toml = dir.join("config.toml");
+    std::fs::write(&toml, cfg.to_toml()).unwrap();
+    toml
+}
+
 pub fn sphere_species(name: &str, d: f64) -> SpeciesConfig {
     SpeciesConfig::sphere(name, d, 0)
 }
