@@ -7,6 +7,7 @@ mod common;
 mod analysis_stream;
 mod architecture;
 mod base_cache;
+mod bench;
 mod chute_flow;
 mod config_errors;
 mod config_property;

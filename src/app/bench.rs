@@ -24,12 +24,26 @@ pub struct BenchResult {
     pub wall_s: f64,
     pub body_steps_per_s: f64,
     pub sphere_steps_per_s: f64,
+    /// Body-steps per second of the stepping alone, without [`BenchResult::finish_s`].
+    pub steady_body_steps_per_s: f64,
     pub neighbor_s: f64,
     /// The contact pass; in fused steps it includes the plate contacts and every body's time
     /// step (one pass over memory).
     pub contacts_s: f64,
     /// The separate integration passes of synchronised (unfused) steps.
     pub integrate_s: f64,
+    /// Bringing the bodies up to date with their spheres before a neighbour build or a
+    /// synchronised step.
+    pub sync_s: f64,
+    /// The frame publisher's time on the solver's thread (building frames, thermo and contact
+    /// records, handing them to the stream, and any wait for a full channel); 0 without
+    /// `--record`.
+    pub output_s: f64,
+    /// After the last step: the consumers draining the stream and writing their files.
+    pub finish_s: f64,
+    /// Of `output_s`: the solver blocked on a full channel (a consumer behind).
+    pub publish_wait_s: f64,
+    /// The rest of the stepping time (the loop itself, clocks).
     pub other_s: f64,
     /// What the stage timers cover.
     pub stages: String,
@@ -184,7 +198,9 @@ pub fn deck_solver(
 }
 
 /// Run `warmup` untimed then `steps` timed steps on the current rayon pool. With an observer
-/// (the frame publisher of a recorded run with analyses), it sees every step it asks to sync on.
+/// (the frame publisher of a recorded run with analyses), it sees every step it asks to sync on;
+/// its time on the solver's thread and the end of its stream are timed apart
+/// ([`BenchResult::output_s`], [`BenchResult::finish_s`]).
 pub fn bench(
     deck: &str,
     solver: &mut Solver,
@@ -198,29 +214,57 @@ pub fn bench(
     if let Some(o) = observer.as_deref_mut() {
         o.start(solver)?;
     }
-    let sample = solver.cfg().run.sample_every;
     solver.timers = Default::default();
     let builds0 = solver.st.nlist.builds;
+    let mut output = 0.0;
     let t0 = Instant::now();
     for k in 0..steps {
         let next = solver.step_count() + 1;
-        let sync = k + 1 == steps || (observer.is_some() && next.is_multiple_of(sample));
+        let sync = k + 1 == steps || observer.as_deref().is_some_and(|o| o.needs_sync(next));
         if let Some(o) = observer.as_deref_mut() {
+            let t = Instant::now();
             o.before_step(solver);
+            output += t.elapsed().as_secs_f64();
         }
         if sync {
             solver.step()?;
             if let Some(o) = observer.as_deref_mut() {
+                let t = Instant::now();
                 o.after_step(solver)?;
+                output += t.elapsed().as_secs_f64();
             }
         } else {
             solver.step_fused()?;
         }
     }
-    if let Some(o) = observer {
-        o.finish(solver)?;
-    }
-    let wall = t0.elapsed().as_secs_f64();
+    let stepping = t0.elapsed().as_secs_f64();
+    let wall = match observer {
+        Some(o) => {
+            o.finish(solver)?;
+            t0.elapsed().as_secs_f64()
+        }
+        None => stepping,
+    };
+    Ok(result(
+        deck,
+        solver,
+        steps,
+        warmup,
+        builds0,
+        [stepping, wall, output],
+    ))
+}
+
+/// The result of a bench of `steps` timed steps, from the solver's stage timers and the bench's
+/// own clocks `[stepping, wall, output]` [s].
+fn result(
+    deck: &str,
+    solver: &Solver,
+    steps: u64,
+    warmup: u64,
+    builds0: u64,
+    [stepping, wall, output]: [f64; 3],
+) -> BenchResult {
     let (bodies, spheres) = solver.counts();
     let contacts = solver
         .st
@@ -230,7 +274,8 @@ pub fn bench(
         .filter(|s| **s != [0.0; 3])
         .count();
     let tm = solver.timers;
-    Ok(BenchResult {
+    let timed = tm.neighbor + tm.contacts + tm.integrate + tm.other + output;
+    BenchResult {
         deck: deck.into(),
         threads: rayon::current_num_threads(),
         bodies,
@@ -240,16 +285,22 @@ pub fn bench(
         wall_s: wall,
         body_steps_per_s: bodies as f64 * steps as f64 / wall,
         sphere_steps_per_s: spheres as f64 * steps as f64 / wall,
+        steady_body_steps_per_s: bodies as f64 * steps as f64 / stepping,
         neighbor_s: tm.neighbor,
         contacts_s: tm.contacts,
         integrate_s: tm.integrate,
-        other_s: (wall - tm.neighbor - tm.contacts - tm.integrate).max(0.0),
+        sync_s: tm.other,
+        output_s: output,
+        finish_s: wall - stepping,
+        publish_wait_s: 0.0,
+        other_s: (stepping - timed).max(0.0),
         neighbor_builds: solver.st.nlist.builds - builds0,
         pairs: solver.st.nlist.n_pairs(),
         contacts,
         damping: solver.params().damping().description.clone(),
         stages: "fused steps: contacts_s includes the plate contacts and the body updates; \
-                 integrate_s counts the synchronised steps only"
+                 integrate_s counts the synchronised steps only; output_s is the frame \
+                 publisher's time on the solver's thread, finish_s the end of its stream"
             .into(),
-    })
+    }
 }

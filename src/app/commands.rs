@@ -390,7 +390,10 @@ pub fn bench(args: BenchArgs) -> Result<()> {
             consumers.extend(live);
             let mut publisher = crate::runner::publish::FramePublisher::new(consumers, 100)
                 .with_thermo_every(solver.cfg().run.thermo_every);
-            crate::app::bench::bench(&deck, &mut solver, warmup, steps, Some(&mut publisher))?
+            let mut r =
+                crate::app::bench::bench(&deck, &mut solver, warmup, steps, Some(&mut publisher))?;
+            r.publish_wait_s = publisher.publish_wait_s();
+            r
         }
     };
     eprintln!(

@@ -641,61 +641,69 @@ impl Solver {
         self.st.base_force = base;
     }
 
-    /// Each mobile body's share ½ Σ F_ij ⊗ x_ij of the contact virial (row-major 3×3, mg·d), with
+    /// Each body's share ½ Σ F_ij ⊗ x_ij of the contact virial (row-major 3×3, mg·d), with
     /// x_ij the centroid separation (minimum image), from the last force evaluation (call
-    /// [`Solver::request_pair_forces`] before the step on one thread).
+    /// [`Solver::request_pair_forces`] before the step on one thread). Indexed by body.
     pub fn body_contact_stress(&self) -> Vec<[f64; 9]> {
+        let mut out = Vec::with_capacity(self.st.sys.n_bodies());
+        self.for_each_body_contact_stress(|_, s| out.push(s));
+        out
+    }
+
+    /// Calls `visit(b, σ_b)` with each body's share of the contact virial (as
+    /// [`Solver::body_contact_stress`]), bodies in memory order, in one pass over the spheres
+    /// and their pairs: no per-sphere or per-body array is built. Each body sums its spheres'
+    /// shares in sphere order.
+    pub fn for_each_body_contact_stress(&self, mut visit: impl FnMut(usize, [f64; 9])) {
+        let sys = &self.st.sys;
+        for b in 0..sys.n_bodies() {
+            let mut s = [0.0; 9];
+            for p in sys.sphere_range(b) {
+                let sp = self.sphere_contact_stress(p);
+                for c in 0..9 {
+                    s[c] += sp[c];
+                }
+            }
+            visit(b, s);
+        }
+    }
+
+    /// Sphere `p`'s share ½ Σ_k F_k ⊗ x_k of the contact virial over its touching pairs (its
+    /// own row of the list, then the pairs that list it second) [mg·d].
+    fn sphere_contact_stress(&self, p: usize) -> [f64; 9] {
         let sys = &self.st.sys;
         let nl = &self.st.nlist;
         let sp = &sys.spheres;
-        let per_sphere: Vec<[f64; 9]> = (0..sys.n_spheres())
-            .into_par_iter()
-            .with_min_len(1024)
-            .map(|p| {
-                let mut s = [0.0; 9];
-                let bp = sp.body[p] as usize;
-                let mut add = |f: V3, xij: V3| {
-                    for a in 0..3 {
-                        for c in 0..3 {
-                            s[3 * a + c] += 0.5 * f[a] * xij[c];
-                        }
-                    }
-                };
-                for k in nl.row_start[p] as usize..nl.row_start[p + 1] as usize {
-                    if !self.pair_touch[k] {
-                        continue;
-                    }
-                    let f = self.pair_force[k];
-                    let bj = sp.body[nl.pair_j[k] as usize] as usize;
-                    let xij = vec3::sub(vec3::sub(sys.bodies.x[bp], sys.bodies.x[bj]), nl.shift(k));
-                    add(f, xij);
+        let mut s = [0.0; 9];
+        let bp = sp.body[p] as usize;
+        let mut add = |f: V3, xij: V3| {
+            for a in 0..3 {
+                for c in 0..3 {
+                    s[3 * a + c] += 0.5 * f[a] * xij[c];
                 }
-                for &k in &nl.trans_pair[nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize]
-                {
-                    let k = k as usize;
-                    if !self.pair_touch[k] {
-                        continue;
-                    }
-                    let f = self.pair_force[k];
-                    let bi = sp.body[nl.pair_i[k] as usize] as usize;
-                    // force on p is −f; branch x_p − x_i = −(x_i − x_p − shift) ...
-                    let xji = vec3::sub(vec3::sub(sys.bodies.x[bi], sys.bodies.x[bp]), nl.shift(k));
-                    add(f, xji); // (−f) ⊗ (−x) = f ⊗ x
-                }
-                s
-            })
-            .collect();
-        (0..sys.n_bodies())
-            .map(|b| {
-                let mut s = [0.0; 9];
-                for k in sys.sphere_range(b) {
-                    for c in 0..9 {
-                        s[c] += per_sphere[k][c];
-                    }
-                }
-                s
-            })
-            .collect()
+            }
+        };
+        for k in nl.row_start[p] as usize..nl.row_start[p + 1] as usize {
+            if !self.pair_touch[k] {
+                continue;
+            }
+            let f = self.pair_force[k];
+            let bj = sp.body[nl.pair_j[k] as usize] as usize;
+            let xij = vec3::sub(vec3::sub(sys.bodies.x[bp], sys.bodies.x[bj]), nl.shift(k));
+            add(f, xij);
+        }
+        for &k in &nl.trans_pair[nl.trans_start[p] as usize..nl.trans_start[p + 1] as usize] {
+            let k = k as usize;
+            if !self.pair_touch[k] {
+                continue;
+            }
+            let f = self.pair_force[k];
+            let bi = sp.body[nl.pair_i[k] as usize] as usize;
+            // force on p is −f; branch x_p − x_i = −(x_i − x_p − shift) ...
+            let xji = vec3::sub(vec3::sub(sys.bodies.x[bi], sys.bodies.x[bp]), nl.shift(k));
+            add(f, xji); // (−f) ⊗ (−x) = f ⊗ x
+        }
+        s
     }
 
     /// Keep the per-pair forces of the next step (needed for stresses on one thread).

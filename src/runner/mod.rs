@@ -2,6 +2,7 @@
 //! solver side of the stream, which builds the header and frames and sends them to the consumers
 //! ([`publish`]).
 
+pub mod frame;
 pub mod publish;
 pub mod run;
 pub mod thermo;

@@ -12,11 +12,6 @@ use crate::stream::{Consumer, Hub, Message};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// (w, x, y, z) → (x, y, z, w), the frame's quaternion order.
-fn xyzw(q: [f64; 4]) -> [f64; 4] {
-    [q[1], q[2], q[3], q[0]]
-}
-
 /// The run header: configuration, species table, box and frozen base.
 pub fn run_header(solver: &Solver) -> proto::RunHeader {
     let sys = solver.sys();
@@ -83,48 +78,8 @@ pub fn run_header(solver: &Solver) -> proto::RunHeader {
     }
 }
 
-/// The frame of the current state: mobile bodies in id order, centres unwrapped, each body's
-/// share of the contact virial (needs the pair forces of the last step, see
-/// [`Solver::request_pair_forces`]).
-pub fn frame(solver: &Solver) -> proto::Frame {
-    let sys = solver.sys();
-    let n = sys.n_mobile();
-    let mut order: Vec<usize> = (0..sys.n_bodies())
-        .filter(|&b| !sys.species[sys.bodies.species[b] as usize].frozen)
-        .collect();
-    order.sort_by_key(|&b| sys.bodies.id[b]);
-    let stress = if solver.pair_forces_valid {
-        Some(solver.body_contact_stress())
-    } else {
-        None
-    };
-    let mut f = proto::Frame {
-        step: solver.step_count(),
-        time: solver.time(),
-        id: Vec::with_capacity(n),
-        species: Vec::with_capacity(n),
-        position: Vec::with_capacity(3 * n),
-        orientation: Vec::with_capacity(4 * n),
-        velocity: Vec::with_capacity(3 * n),
-        angular_velocity: Vec::with_capacity(3 * n),
-        contact_stress: Vec::with_capacity(if stress.is_some() { 9 * n } else { 0 }),
-        kinetic_energy: sys.kinetic_energy(),
-        base_force: solver.st.base_force.to_vec(),
-    };
-    let b = &sys.bodies;
-    for &k in &order {
-        f.id.push(b.id[k]);
-        f.species.push(b.species[k] as u32);
-        f.position.extend_from_slice(&sys.unwrapped(k));
-        f.orientation.extend_from_slice(&xyzw(b.q[k]));
-        f.velocity.extend_from_slice(&b.v[k]);
-        f.angular_velocity.extend_from_slice(&b.omega[k]);
-        if let Some(s) = &stress {
-            f.contact_stress.extend_from_slice(&s[k]);
-        }
-    }
-    f
-}
+pub use crate::runner::frame::frame;
+use crate::runner::frame::{xyzw, FrameBuilder};
 
 /// The consumers of a run: the recorder (unless `record.enabled = false`) writing
 /// `trajectory.mcap` — or `trajectory-from-<step>.mcap` when a resumed run starts at `step` — into
@@ -287,6 +242,9 @@ pub struct FramePublisher {
     /// A [`proto::Thermo`] every this many steps (0: none).
     thermo_every: u64,
     thermo: Option<ThermoMeter>,
+    frames_of: FrameBuilder,
+    /// The solver's time blocked on full channels, once the stream has finished [s].
+    waited_s: f64,
 }
 
 impl FramePublisher {
@@ -313,7 +271,14 @@ impl FramePublisher {
             last: None,
             thermo_every: 0,
             thermo: None,
+            frames_of: FrameBuilder::default(),
+            waited_s: 0.0,
         }
+    }
+
+    /// How long the solver was blocked on full channels [s] (known once the stream finished).
+    pub fn publish_wait_s(&self) -> f64 {
+        self.waited_s
     }
 
     /// Also publish a [`proto::Thermo`] every `k` steps (0: none).
@@ -356,7 +321,7 @@ impl FramePublisher {
         };
         let f = match &self.last {
             Some(f) if f.step == solver.step_count() => f.clone(),
-            _ => Arc::new(frame(solver)),
+            _ => Arc::new(self.frames_of.frame(solver)),
         };
         let th = meter.sample(solver, &f);
         hub.publish(Message::Thermo(Arc::new(th)))
@@ -365,7 +330,7 @@ impl FramePublisher {
 
     fn publish(&mut self, solver: &Solver) -> Result<(), RunError> {
         let hub = self.hub.as_mut().expect("started");
-        let f = Arc::new(frame(solver));
+        let f = Arc::new(self.frames_of.frame(solver));
         self.last = Some(f.clone());
         hub.publish(Message::Frame(f))
             .map_err(|e| RunError::Stream(e.to_string()))?;
@@ -424,6 +389,7 @@ impl StepObserver for FramePublisher {
             return Ok(vec![]);
         };
         let report = hub.finish();
+        self.waited_s = report.publish_wait_s;
         let mut lines: Vec<String> = report.consumers.iter().map(|c| c.line()).collect();
         lines.push(format!(
             "stream: {} frames published; the solver waited {:.2} s for consumers",

@@ -1,0 +1,83 @@
+//! `granflow bench`: its JSON splits the time into phases that add up to the wall time, and with
+//! `--record` it times the stream apart (the frame publisher on the solver's thread, and the
+//! end of the stream) while recording every 100th step (issue 15 item 2, issue 14 item 6).
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+
+/// `granflow bench --deck spheres --threads 1 --steps 200 --warmup 0 EXTRA...` in `dir`; its JSON.
+fn bench(dir: &Path, extra: &[&str]) -> Value {
+    let o = Command::new(env!("CARGO_BIN_EXE_granflow"))
+        .args(["bench", "--deck", "spheres", "--threads", "1"])
+        .args(["--steps", "200", "--warmup", "0"])
+        .args(extra)
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "bench failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let out = String::from_utf8(o.stdout).unwrap();
+    serde_json::from_str(out.lines().last().unwrap()).unwrap()
+}
+
+fn secs(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+const PHASES: [&str; 7] = [
+    "neighbor_s",
+    "contacts_s",
+    "integrate_s",
+    "sync_s",
+    "output_s",
+    "finish_s",
+    "other_s",
+];
+
+/// The phases add up to the wall time (each is measured apart; `other_s` is the rest).
+fn assert_phases_add_up(v: &Value) {
+    let sum: f64 = PHASES.iter().map(|k| secs(v, k)).sum();
+    let wall = secs(v, "wall_s");
+    assert!(PHASES.iter().all(|k| secs(v, k) >= 0.0), "{v}");
+    assert!(
+        (sum - wall).abs() < 1e-6 * wall.max(1.0) + 1e-9,
+        "{sum} != {wall}: {v}"
+    );
+    let rate = v["bodies"].as_f64().unwrap() * 200.0 / wall;
+    assert!((secs(v, "body_steps_per_s") / rate - 1.0).abs() < 1e-9);
+}
+
+#[test]
+fn a_plain_bench_has_no_stream_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let v = bench(dir.path(), &[]);
+    assert_phases_add_up(&v);
+    assert_eq!(v["bodies"], 11760);
+    assert!(secs(&v, "contacts_s") > 0.5 * secs(&v, "wall_s"), "{v}");
+    assert_eq!(secs(&v, "output_s"), 0.0, "{v}");
+    assert_eq!(secs(&v, "finish_s"), 0.0, "{v}");
+    assert_eq!(
+        secs(&v, "steady_body_steps_per_s"),
+        secs(&v, "body_steps_per_s")
+    );
+}
+
+#[test]
+fn a_recorded_bench_times_its_stream_and_records_every_100th_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let v = bench(dir.path(), &["--record", "rec"]);
+    assert_phases_add_up(&v);
+    assert!(secs(&v, "output_s") > 0.0, "{v}");
+    assert!(secs(&v, "finish_s") > 0.0, "{v}");
+    assert!(secs(&v, "steady_body_steps_per_s") > secs(&v, "body_steps_per_s"));
+    let mut rec = granflow::record::open(dir.path().join("rec/trajectory.mcap")).unwrap();
+    let steps: Vec<u64> = rec.frames().map(|f| f.unwrap().step).collect();
+    assert_eq!(steps, vec![0, 100, 200]);
+    assert!(dir.path().join("rec/analysis").is_dir());
+}
