@@ -43,6 +43,11 @@ pub struct BenchResult {
     pub finish_s: f64,
     /// Of `output_s`: the solver blocked on a full channel (a consumer behind).
     pub publish_wait_s: f64,
+    /// The CPU time of the thread that ran the steps (the first worker) while stepping, and the
+    /// times the kernel took its core away (involuntary context switches); `stepping − cpu` is
+    /// the time it waited off the core. NaN and 0 where not known.
+    pub solver_cpu_s: f64,
+    pub solver_preemptions: u64,
     /// The rest of the stepping time (the loop itself, clocks).
     pub other_s: f64,
     /// What the stage timers cover.
@@ -217,6 +222,7 @@ pub fn bench(
     solver.timers = Default::default();
     let builds0 = solver.st.nlist.builds;
     let mut output = 0.0;
+    let usage0 = crate::support::priority::thread_cpu_and_preemptions();
     let t0 = Instant::now();
     for k in 0..steps {
         let next = solver.step_count() + 1;
@@ -238,6 +244,13 @@ pub fn bench(
         }
     }
     let stepping = t0.elapsed().as_secs_f64();
+    let usage = match (
+        usage0,
+        crate::support::priority::thread_cpu_and_preemptions(),
+    ) {
+        (Some((c0, p0)), Some((c1, p1))) => (c1 - c0, p1 - p0),
+        _ => (f64::NAN, 0),
+    };
     let wall = match observer {
         Some(o) => {
             o.finish(solver)?;
@@ -245,14 +258,16 @@ pub fn bench(
         }
         None => stepping,
     };
-    Ok(result(
+    let mut r = result(
         deck,
         solver,
         steps,
         warmup,
         builds0,
         [stepping, wall, output],
-    ))
+    );
+    (r.solver_cpu_s, r.solver_preemptions) = usage;
+    Ok(r)
 }
 
 /// The result of a bench of `steps` timed steps, from the solver's stage timers and the bench's
@@ -293,6 +308,8 @@ fn result(
         output_s: output,
         finish_s: wall - stepping,
         publish_wait_s: 0.0,
+        solver_cpu_s: f64::NAN,
+        solver_preemptions: 0,
         other_s: (stepping - timed).max(0.0),
         neighbor_builds: solver.st.nlist.builds - builds0,
         pairs: solver.st.nlist.n_pairs(),

@@ -148,6 +148,7 @@ fn consumer_thread(
     rx: Receiver<Message>,
     failure: FirstFailure,
 ) -> ConsumerReport {
+    crate::support::priority::yield_to_solver();
     let mut frames = 0;
     let mut contacts = 0;
     let mut error = None;
@@ -446,6 +447,49 @@ mod tests {
             self.finished.store(true, Ordering::SeqCst);
             Ok("failing finished".into())
         }
+    }
+
+    /// The consumers run as background threads (`SCHED_BATCH`, nicer than the solver), so that
+    /// waking at a frame they do not take the solver's core ([`crate::support::priority`]).
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn consumers_run_as_background_threads() {
+        struct Policy(Arc<std::sync::Mutex<Vec<(i32, i32)>>>);
+        impl Consumer for Policy {
+            fn name(&self) -> &str {
+                "policy"
+            }
+            fn start(&mut self, _: &proto::RunHeader) -> Result<(), ConsumerError> {
+                Ok(())
+            }
+            fn message(&mut self, _: &Message) -> Result<(), ConsumerError> {
+                // SAFETY: queries of the calling thread's own scheduling.
+                let seen = unsafe {
+                    let tid = libc::gettid() as libc::id_t;
+                    (
+                        libc::sched_getscheduler(0),
+                        libc::getpriority(libc::PRIO_PROCESS, tid),
+                    )
+                };
+                self.0.lock().unwrap().push(seen);
+                Ok(())
+            }
+            fn finish(&mut self) -> Result<String, ConsumerError> {
+                Ok(String::new())
+            }
+        }
+        // SAFETY: a query of this thread's nice value.
+        let nice = unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t) };
+        let seen = Arc::new(std::sync::Mutex::new(vec![]));
+        let c: Vec<Box<dyn Consumer>> = vec![Box::new(Policy(seen.clone()))];
+        let mut hub = Hub::start(Arc::new(proto::RunHeader::default()), c, 4).unwrap();
+        hub.publish(frame(1)).unwrap();
+        hub.finish().into_result().unwrap();
+        let want = (
+            libc::SCHED_BATCH,
+            (nice + crate::support::priority::BACKGROUND_NICE).min(19),
+        );
+        assert_eq!(*seen.lock().unwrap(), vec![want]);
     }
 
     /// A consumer that may skip (a live view) and is slow never holds up the publisher: it misses
