@@ -6,15 +6,19 @@ use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
 
-/// `granflow bench --deck spheres --threads 1 --steps 200 --warmup 0 EXTRA...` in `dir`; its JSON.
-fn bench(dir: &Path, extra: &[&str]) -> Value {
-    let o = Command::new(env!("CARGO_BIN_EXE_granflow"))
+fn granflow(dir: &Path, extra: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_granflow"))
         .args(["bench", "--deck", "spheres", "--threads", "1"])
         .args(["--steps", "200", "--warmup", "0"])
         .args(extra)
         .current_dir(dir)
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+/// `granflow bench --deck spheres --threads 1 --steps 200 --warmup 0 EXTRA...` in `dir`; its JSON.
+fn bench(dir: &Path, extra: &[&str]) -> Value {
+    let o = granflow(dir, extra);
     assert!(
         o.status.success(),
         "bench failed: {}",
@@ -49,7 +53,7 @@ fn assert_phases_add_up(v: &Value) {
         (sum - wall).abs() < 1e-6 * wall.max(1.0) + 1e-9,
         "{sum} != {wall}: {v}"
     );
-    let rate = v["bodies"].as_f64().unwrap() * 200.0 / wall;
+    let rate = v["bodies"].as_f64().unwrap() * v["steps"].as_f64().unwrap() / wall;
     assert!((secs(v, "body_steps_per_s") / rate - 1.0).abs() < 1e-9);
 }
 
@@ -80,4 +84,42 @@ fn a_recorded_bench_times_its_stream_and_records_every_100th_step() {
     let steps: Vec<u64> = rec.frames().map(|f| f.unwrap().step).collect();
     assert_eq!(steps, vec![0, 100, 200]);
     assert!(dir.path().join("rec/analysis").is_dir());
+}
+
+/// `--tile K` repeats the deck K × K times: K² times the bodies and spheres, the memory per
+/// sphere reported; a K out of range is refused by name.
+#[test]
+fn a_tiled_bench_has_k_squared_times_the_deck() {
+    let dir = tempfile::tempdir().unwrap();
+    let one = bench(dir.path(), &[]);
+    let two = bench(dir.path(), &["--tile", "2"]);
+    assert_phases_add_up(&two);
+    assert_eq!(
+        (one["tile"].as_u64(), two["tile"].as_u64()),
+        (Some(1), Some(2))
+    );
+    for key in ["bodies", "spheres", "all_spheres"] {
+        assert_eq!(
+            two[key].as_u64().unwrap(),
+            4 * one[key].as_u64().unwrap(),
+            "{key}"
+        );
+    }
+    assert!(
+        one["all_spheres"].as_u64() > one["spheres"].as_u64(),
+        "the base counts"
+    );
+    let (m1, m2) = (
+        secs(&one, "bytes_per_sphere"),
+        secs(&two, "bytes_per_sphere"),
+    );
+    assert!(m1 > 100.0 && m2 > 100.0 && m2 < 1e5, "{m1} {m2}");
+    assert_eq!(
+        two["peak_rss_bytes"].as_f64().unwrap(),
+        m2 * two["all_spheres"].as_f64().unwrap()
+    );
+    let o = granflow(dir.path(), &["--tile", "17"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("--tile") && err.contains("1..=16"), "{err}");
 }

@@ -26,6 +26,16 @@ pub struct BenchResult {
     pub sphere_steps_per_s: f64,
     /// Body-steps per second of the stepping alone, without [`BenchResult::finish_s`].
     pub steady_body_steps_per_s: f64,
+    /// The deck repeated `tile` × `tile` times along x and z (1: as it is).
+    pub tile: usize,
+    /// Every sphere of the system, the frozen base's included.
+    pub all_spheres: usize,
+    /// The peak resident memory of the process [bytes] (0 where not known), and that over
+    /// `all_spheres`.
+    pub peak_rss_bytes: u64,
+    pub bytes_per_sphere: f64,
+    /// `neighbor_s` over `neighbor_builds` (NaN without a build).
+    pub neighbor_s_per_build: f64,
     pub neighbor_s: f64,
     /// The contact pass; in fused steps it includes the plate contacts and every body's time
     /// step (one pass over memory).
@@ -156,8 +166,28 @@ pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
 }
 
 /// The starting solver of a deck; `ev2` is poured for 20 time units once and cached in `cache`.
-/// `skin` and `sample_every` replace the deck's values.
+/// `skin` and `sample_every` replace the deck's values; `tile` > 1 repeats the deck's state
+/// `tile` × `tile` times along x and z ([`crate::setup::tile::tile`]).
 pub fn deck_solver(
+    deck: &str,
+    data: &Path,
+    cache: &Path,
+    skin: Option<f64>,
+    sample_every: Option<u64>,
+    tile: usize,
+) -> Result<Solver, RunError> {
+    let s = untiled_deck_solver(deck, data, cache, skin, sample_every)?;
+    if tile <= 1 {
+        return Ok(s);
+    }
+    let mut cfg = s.cfg().clone();
+    cfg.chute.lx *= tile as f64;
+    cfg.chute.lz *= tile as f64;
+    let sys = crate::setup::tile::tile(s.sys(), tile);
+    Ok(Solver::new(cfg, sys)?)
+}
+
+fn untiled_deck_solver(
     deck: &str,
     data: &Path,
     cache: &Path,
@@ -222,7 +252,7 @@ pub fn bench(
     solver.timers = Default::default();
     let builds0 = solver.st.nlist.builds;
     let mut output = 0.0;
-    let usage0 = crate::support::priority::thread_cpu_and_preemptions();
+    let usage0 = crate::support::usage::thread_cpu_and_preemptions();
     let t0 = Instant::now();
     for k in 0..steps {
         let next = solver.step_count() + 1;
@@ -244,10 +274,7 @@ pub fn bench(
         }
     }
     let stepping = t0.elapsed().as_secs_f64();
-    let usage = match (
-        usage0,
-        crate::support::priority::thread_cpu_and_preemptions(),
-    ) {
+    let usage = match (usage0, crate::support::usage::thread_cpu_and_preemptions()) {
         (Some((c0, p0)), Some((c1, p1))) => (c1 - c0, p1 - p0),
         _ => (f64::NAN, 0),
     };
@@ -289,6 +316,7 @@ fn result(
         .filter(|s| **s != [0.0; 3])
         .count();
     let tm = solver.timers;
+    let peak = crate::support::usage::peak_rss_bytes().unwrap_or(0);
     let timed = tm.neighbor + tm.contacts + tm.integrate + tm.other + output;
     BenchResult {
         deck: deck.into(),
@@ -312,6 +340,11 @@ fn result(
         solver_preemptions: 0,
         other_s: (stepping - timed).max(0.0),
         neighbor_builds: solver.st.nlist.builds - builds0,
+        tile: 1,
+        all_spheres: solver.sys().n_spheres(),
+        peak_rss_bytes: peak,
+        bytes_per_sphere: peak as f64 / solver.sys().n_spheres().max(1) as f64,
+        neighbor_s_per_build: tm.neighbor / (solver.st.nlist.builds - builds0) as f64,
         pairs: solver.st.nlist.n_pairs(),
         contacts,
         damping: solver.params().damping().description.clone(),

@@ -68,6 +68,11 @@ pub struct BenchArgs {
     /// Where the poured ev2 deck is cached.
     #[arg(long, default_value = "runs/cache")]
     pub cache: PathBuf,
+    /// Repeat the deck's state K x K times along x and z (as LAMMPS's `replicate K 1 K`), to
+    /// measure how the cost grows with the system: K = 8 is about 750 000 spheres.
+    #[arg(long, value_name = "K", default_value_t = 1,
+          value_parser = clap::value_parser!(u64).range(1..=crate::setup::tile::MAX_TILE as u64))]
+    pub tile: u64,
 }
 
 /// The arguments of `granflow replay`.
@@ -376,12 +381,15 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         skin,
         record,
         live,
+        tile,
     } = args;
     let live = live_view(live.as_deref())?;
     let data = crate::app::bench::data_dir(data.as_deref(), &cache)?;
     // with --record, a frame every 100 steps
     let sample_every = record.as_ref().map(|_| 100);
-    let mut solver = crate::app::bench::deck_solver(&deck, &data, &cache, skin, sample_every)?;
+    let tile = tile as usize;
+    let mut solver =
+        crate::app::bench::deck_solver(&deck, &data, &cache, skin, sample_every, tile)?;
     let r = match &record {
         None => crate::app::bench::bench(&deck, &mut solver, warmup, steps, None)?,
         Some(dir) => {
@@ -396,6 +404,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
             r
         }
     };
+    let r = crate::app::bench::BenchResult { tile, ..r };
     eprintln!(
         "{}: {:.2} M body-steps/s, {:.2} M sphere-steps/s on {} thread(s)",
         deck,

@@ -1,9 +1,10 @@
 //! The lowest layer: small vectors and quaternions, the reproducible random generator, the
-//! worker team of the per-step passes, background threads that give way to it, and progress
-//! reporting. Depends on nothing of the crate.
+//! worker team of the per-step passes, background threads that give way to it, progress
+//! reporting and the resource use the benches report. Depends on nothing of the crate.
 
 pub mod priority;
 pub mod progress;
 pub mod rng;
 pub mod team;
+pub mod usage;
 pub mod vec3;

@@ -38,28 +38,6 @@ pub fn yield_to_solver() -> bool {
     }
 }
 
-/// The calling thread's CPU time [s] (user + system) and its involuntary context switches
-/// (times the kernel took the core from it) so far; `None` where not known (not Linux).
-pub fn thread_cpu_and_preemptions() -> Option<(f64, u64)> {
-    #[cfg(target_os = "linux")]
-    {
-        // SAFETY: `getrusage` writes one `rusage` into the zeroed value we own.
-        let ru = unsafe {
-            let mut ru: libc::rusage = std::mem::zeroed();
-            if libc::getrusage(libc::RUSAGE_THREAD, &mut ru) != 0 {
-                return None;
-            }
-            ru
-        };
-        let secs = |t: libc::timeval| t.tv_sec as f64 + 1e-6 * t.tv_usec as f64;
-        Some((secs(ru.ru_utime) + secs(ru.ru_stime), ru.ru_nivcsw as u64))
-    }
-    #[cfg(not(target_os = "linux"))]
-    {
-        None
-    }
-}
-
 #[cfg(all(test, target_os = "linux"))]
 mod tests {
     use super::*;
@@ -88,17 +66,5 @@ mod tests {
             (libc::SCHED_BATCH, (before.1 + BACKGROUND_NICE).min(19))
         );
         assert_eq!(own_policy_and_nice(), before, "the calling thread changed");
-    }
-
-    #[test]
-    fn a_busy_thread_counts_its_cpu_time() {
-        let (t0, _) = thread_cpu_and_preemptions().unwrap();
-        let start = std::time::Instant::now();
-        let mut x = 0u64;
-        while start.elapsed().as_secs_f64() < 0.05 {
-            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
-        }
-        let (t1, _) = thread_cpu_and_preemptions().unwrap();
-        assert!(t1 - t0 > 0.01 && t1 - t0 < 1.0, "{t0} -> {t1}");
     }
 }
