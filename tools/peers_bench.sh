@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 STEPS=${1:-5000}
 REPS=${2:-3}
-GF=./target/release/granflow
+GF=$(realpath "${GF:-target/release/granflow}")
 MPI="mpirun --allow-run-as-root --bind-to core"
 TMP=$(mktemp -d)
 DATA="$TMP/data"
