@@ -14,16 +14,16 @@
 //!
 //! | layer | what it holds |
 //! |---|---|
-//! | [`support`] | `vec3`, `rng`, `team` (worker threads), `progress` |
+//! | [`support`] | `vec3`, `rng`, `team` (worker threads), `priority` (background threads), `usage` (CPU time, memory), `progress` |
 //! | [`config`] | the serde schema of a run and its own ranges (a leaf) |
 //! | [`geometry`] | `shape` (clump templates, exact mass properties), `body` (species) |
 //! | [`engine`] | `state`, `neighbor`, `contact` (law, history, kernels), `integrate`, `params` (the step's own parameters), `solver` (with the fused and dumbbell-lane paths) |
-//! | [`setup`] | `chute` (base, lattice, pour, base cache), `lammps_data`, `checkpoint`, `validate` (the checks of a configuration that need bodies, law and lattice) |
+//! | [`setup`] | `chute` (base, lattice, pour, base cache), `lammps_data`, `checkpoint`, `tile` (a state repeated K × K), `validate` (the checks of a configuration that need bodies, law and lattice) |
 //! | [`stream`] | `proto` (the recording schema), the frame hub and its consumers' trait |
 //! | [`record`] | the MCAP writer, reader and Foxglove scene; `placement` (a body's spheres, wrapped whole), `export` (extended XYZ and VTK files), `live` (the live view over the Foxglove WebSocket protocol) |
 //! | [`analysis`] | estimators and consumers; each returns its outcome as data and writes no file |
 //! | [`report`] | results as files, in one place: `files` (CSV, JSON), `plot` (SVG), one writer per analysis, `outputs` (an analysis with its files; the consumers a configuration asks for) |
-//! | [`runner`] | `run` (the step loop, checkpoints, clean stop), `publish` (header and frames to the consumers) |
+//! | [`runner`] | `run` (the step loop, checkpoints, clean stop), `frame` (the frame of a state), `publish` (header and frames to the consumers) |
 //! | [`study`] | the paper's cases: presets, protocols, study, sweep, tune, collect |
 //! | [`app`] | `cli` (commands, exit codes), `commands`, `signals`, `terminal` (progress bar, log lines), `sweep`, `bench` (the benchmark decks), `fuzzing` (readers' entry points); `main.rs` only parses the arguments and calls `app::cli` |
 
