@@ -164,6 +164,37 @@ fn fused_steps_agree_for_one_two_and_three_threads() {
     assert!(states[0] == states[2], "1 and 3 threads differ");
 }
 
+/// The contact pass may change its block count at any rebuild ([`BlockChooser`], one block
+/// where another job holds a core): a run that alternates one and three blocks at every
+/// interval has the bits of a run on one thread.
+#[test]
+fn switching_the_block_count_between_rebuilds_keeps_the_bits() {
+    use granflow::engine::blocks::BlockChooser;
+    // plain steps (the separate passes), then fused ones (the one-pass kernel)
+    let steps = |threads: usize, alternate: bool| {
+        with_threads(threads, || {
+            let mut s = mixed_solver();
+            if alternate {
+                s.set_block_chooser(BlockChooser::alternating(threads));
+            }
+            run(&mut s, 4000);
+            for _ in 0..6000 {
+                s.step_fused().unwrap();
+            }
+            s.step().unwrap();
+            assert!(
+                s.st.nlist.builds > 6,
+                "the test must cross several rebuilds"
+            );
+            state_bytes(&s)
+        })
+    };
+    assert!(
+        steps(1, false) == steps(3, true),
+        "switching block counts changed the trajectory"
+    );
+}
+
 /// The block cut of the threaded pass: no body split; before `split` no row names a later
 /// block, and row `split` does; `cross` lists exactly the spheres with a partner in an earlier
 /// block; a plan made after timing a slow first block gives that block fewer pairs.

@@ -2,6 +2,7 @@
 //! tangential history, the integrator, and the solver that runs one time step (with the fused
 //! and vector paths of its hot loops).
 
+pub mod blocks;
 pub mod contact;
 mod dumbbell_lanes;
 mod fused;

@@ -9,6 +9,7 @@
 //! same bits.
 
 use crate::config::Config;
+use crate::engine::blocks::BlockChooser;
 use crate::engine::contact::kernel::{self, Inputs, Outputs, PairStore, View};
 use crate::engine::contact::law::{plate_pair, DampingTable};
 use crate::engine::contact::ContactHistory;
@@ -118,6 +119,9 @@ pub struct Solver {
     team: Option<Team>,
     /// The block cut of the fused pass for the current list and thread count.
     plan: Option<kernel::BlockPlan>,
+    /// How many blocks the contact pass runs on between rebuilds (all the pool's threads, or
+    /// one where one has been measured faster: another job holding a core).
+    chooser: BlockChooser,
     /// Whether spherical bodies' `x`, `v`, `omega` lag their spheres' (after fused passes).
     bodies_stale: bool,
     /// Keep per-pair forces in the next step even on one thread (for stresses and contact records).
@@ -187,6 +191,7 @@ impl Solver {
             kin_next,
             team: None,
             plan: None,
+            chooser: BlockChooser::new(rayon::current_num_threads()),
             bodies_stale: false,
             cfg,
             st,
@@ -313,8 +318,10 @@ impl Solver {
         let t2 = Instant::now();
         self.timers.other += (t2 - t1).as_secs_f64();
         if rebuild {
+            self.chooser.end_interval(self.st.step, t2);
             self.rebuild();
             self.check_escape(self.st.step + 1)?;
+            self.begin_block_interval();
         }
         let t3 = Instant::now();
         self.timers.neighbor += (t3 - t2).as_secs_f64();
@@ -377,7 +384,8 @@ impl Solver {
         let store = self.keep_pair_forces;
         self.keep_pair_forces = false;
         self.pair_forces_valid = store;
-        let excess = self.forces(update_history, store, rayon::current_num_threads());
+        let blocks = self.blocks();
+        let excess = self.forces(update_history, store, blocks);
         if excess > 0.0 {
             return Err(self.overlap_error(self.params.max_overlap));
         }
@@ -417,7 +425,7 @@ impl Solver {
     /// force. Bit-identical to `compute_forces` + `fused_final_initial`.
     fn fused_pass(&mut self) -> Result<(), SolverError> {
         self.pair_forces_valid = false;
-        let blocks = rayon::current_num_threads();
+        let blocks = self.blocks();
         self.prepare_fused_pass(blocks);
         // One block updates in place (a sphere's row is its last reader); several blocks read
         // each other's boundary spheres, so the new state goes to the second buffer.
@@ -428,6 +436,33 @@ impl Solver {
         }
         self.finish_fused_pass(in_place, (acc.d2, acc.bad));
         Ok(())
+    }
+
+    /// Replaces the chooser of the block count (e.g. [`BlockChooser::alternating`] in tests).
+    pub fn set_block_chooser(&mut self, chooser: BlockChooser) {
+        self.chooser = chooser;
+    }
+
+    /// The block count of the contact pass now ([`BlockChooser`]; a new chooser when the pool's
+    /// size changed, e.g. a solver moved to another pool).
+    fn blocks(&mut self) -> usize {
+        let pool = rayon::current_num_threads();
+        if self.chooser.pool() != pool {
+            self.chooser = BlockChooser::new(pool);
+        }
+        self.chooser.blocks()
+    }
+
+    /// After a rebuild: the next interval's block count; on one block the team's helpers park
+    /// rather than wait for a job.
+    fn begin_block_interval(&mut self) {
+        self.blocks();
+        self.chooser.begin_interval(self.st.step, Instant::now());
+        if self.chooser.blocks() == 1 {
+            if let Some(team) = &self.team {
+                team.rest();
+            }
+        }
     }
 
     /// Before a fused pass on `blocks` threads: a worker team of that size, the live flags of
