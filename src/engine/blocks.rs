@@ -104,9 +104,8 @@ impl BlockChooser {
         }
         let [one, all] = self.secs_per_step;
         let best_is_one = one < MARGIN * all; // false while either is NaN
-        let probe = self.intervals.is_multiple_of(PROBE_EVERY);
-        // the first probe of one block comes after the pool was timed once
-        let probe = probe || (one.is_nan() && !all.is_nan() && self.intervals > 2);
+                                              // probes at intervals 3, 3 + PROBE_EVERY, ...: the first after the pool was timed
+        let probe = self.intervals % PROBE_EVERY == 3;
         if best_is_one != probe {
             1
         } else {

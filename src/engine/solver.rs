@@ -676,17 +676,9 @@ impl Solver {
         self.st.base_force = base;
     }
 
-    /// Each body's share ½ Σ F_ij ⊗ x_ij of the contact virial (row-major 3×3, mg·d), with
-    /// x_ij the centroid separation (minimum image), from the last force evaluation (call
-    /// [`Solver::request_pair_forces`] before the step on one thread). Indexed by body.
-    pub fn body_contact_stress(&self) -> Vec<[f64; 9]> {
-        let mut out = Vec::with_capacity(self.st.sys.n_bodies());
-        self.for_each_body_contact_stress(|_, s| out.push(s));
-        out
-    }
-
-    /// Calls `visit(b, σ_b)` with each body's share of the contact virial (as
-    /// [`Solver::body_contact_stress`]), bodies in memory order, in one pass over the spheres
+    /// Calls `visit(b, σ_b)` with each body's share ½ Σ F_ij ⊗ x_ij of the contact virial
+    /// (row-major 3×3, mg·d; x_ij the centroid separation, minimum image), from the last force
+    /// evaluation (call [`Solver::request_pair_forces`] before the step), bodies in memory order, in one pass over the spheres
     /// and their pairs: no per-sphere or per-body array is built. Each body sums its spheres'
     /// shares in sphere order.
     pub fn for_each_body_contact_stress(&self, mut visit: impl FnMut(usize, [f64; 9])) {

@@ -107,6 +107,27 @@ mod tests {
     use super::*;
     use crate::config::Config;
 
+    /// Each body's ½ Σ F ⊗ x over the touching pairs, by one loop over the pairs (half to each
+    /// body): a reference that shares no code with the per-sphere pass.
+    fn pairwise_stress(solver: &Solver) -> Vec<[f64; 9]> {
+        let sys = solver.sys();
+        let nl = &solver.st.nlist;
+        let mut out = vec![[0.0; 9]; sys.n_bodies()];
+        for k in (0..nl.n_pairs()).filter(|&k| solver.pair_touch[k]) {
+            let bi = sys.spheres.body[nl.pair_i[k] as usize] as usize;
+            let bj = sys.spheres.body[nl.pair_j[k] as usize] as usize;
+            let (f, s) = (solver.pair_force[k], nl.shift(k));
+            for a in 0..3 {
+                for c in 0..3 {
+                    let x = sys.bodies.x[bi][c] - sys.bodies.x[bj][c] - s[c];
+                    out[bi][3 * a + c] += 0.5 * f[a] * x;
+                    out[bj][3 * a + c] += 0.5 * f[a] * x;
+                }
+            }
+        }
+        out
+    }
+
     /// The frame as it was built before the builder: a gather in id order.
     fn gathered(solver: &Solver) -> proto::Frame {
         let sys = solver.sys();
@@ -114,7 +135,7 @@ mod tests {
             .filter(|&b| !sys.species[sys.bodies.species[b] as usize].frozen)
             .collect();
         order.sort_by_key(|&b| sys.bodies.id[b]);
-        let stress = solver.body_contact_stress();
+        let stress = pairwise_stress(solver);
         let mut f = proto::Frame {
             step: solver.step_count(),
             time: solver.time(),
@@ -159,10 +180,26 @@ mod tests {
                 reorders += 1;
                 ids = s.sys().bodies.id.clone();
             }
-            let want = gathered(&s);
+            let mut want = gathered(&s);
             assert!(!want.contact_stress.is_empty());
-            assert_eq!(kept.frame(&s), want, "frame {k}");
-            assert_eq!(frame(&s), want, "frame {k}, fresh builder");
+            for mut got in [kept.frame(&s), frame(&s)] {
+                // the reference sums in pair order: equal to rounding
+                let scale = want
+                    .contact_stress
+                    .iter()
+                    .fold(0.0f64, |m, v| m.max(v.abs()));
+                for (g, w) in got.contact_stress.iter().zip(&want.contact_stress) {
+                    assert!(
+                        (g - w).abs() <= 1e-12 * scale,
+                        "frame {k}: stress {g} vs {w}"
+                    );
+                }
+                assert_eq!(got.contact_stress.len(), want.contact_stress.len());
+                got.contact_stress.clear();
+                want.contact_stress.clear();
+                assert_eq!(got, want, "frame {k}");
+                want = gathered(&s);
+            }
         }
         assert!(reorders > 0, "the bodies were never reordered");
     }

@@ -463,14 +463,7 @@ mod tests {
                 Ok(())
             }
             fn message(&mut self, _: &Message) -> Result<(), ConsumerError> {
-                // SAFETY: queries of the calling thread's own scheduling.
-                let seen = unsafe {
-                    let tid = libc::gettid() as libc::id_t;
-                    (
-                        libc::sched_getscheduler(0),
-                        libc::getpriority(libc::PRIO_PROCESS, tid),
-                    )
-                };
+                let seen = crate::support::priority::own_policy_and_nice();
                 self.0.lock().unwrap().push(seen);
                 Ok(())
             }
@@ -478,8 +471,7 @@ mod tests {
                 Ok(String::new())
             }
         }
-        // SAFETY: a query of this thread's nice value.
-        let nice = unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t) };
+        let nice = crate::support::priority::own_policy_and_nice().1;
         let seen = Arc::new(std::sync::Mutex::new(vec![]));
         let c: Vec<Box<dyn Consumer>> = vec![Box::new(Policy(seen.clone()))];
         let mut hub = Hub::start(Arc::new(proto::RunHeader::default()), c, 4).unwrap();

@@ -38,21 +38,22 @@ pub fn yield_to_solver() -> bool {
     }
 }
 
+/// The calling thread's scheduling policy (`libc::SCHED_*`) and nice value (Linux).
+#[cfg(target_os = "linux")]
+pub fn own_policy_and_nice() -> (i32, i32) {
+    // SAFETY: queries of the calling thread's own scheduling.
+    unsafe {
+        let tid = libc::gettid() as libc::id_t;
+        (
+            libc::sched_getscheduler(0),
+            libc::getpriority(libc::PRIO_PROCESS, tid),
+        )
+    }
+}
+
 #[cfg(all(test, target_os = "linux"))]
 mod tests {
     use super::*;
-
-    /// The calling thread's scheduling policy and nice value.
-    fn own_policy_and_nice() -> (i32, i32) {
-        // SAFETY: queries of the calling thread's own scheduling.
-        unsafe {
-            let tid = libc::gettid() as libc::id_t;
-            (
-                libc::sched_getscheduler(0),
-                libc::getpriority(libc::PRIO_PROCESS, tid),
-            )
-        }
-    }
 
     #[test]
     fn a_background_thread_is_batch_and_nicer_and_the_caller_is_untouched() {
