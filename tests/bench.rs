@@ -123,3 +123,65 @@ fn a_tiled_bench_has_k_squared_times_the_deck() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("--tile") && err.contains("1..=16"), "{err}");
 }
+
+/// Issue 15 item 4: with more threads than free cores the contact pass moves to one block, so
+/// the run costs about what one thread costs. Every core but one is kept busy by a spinning
+/// thread of this test, and the bench asks for two threads more than the one free core.
+/// Measured alone (README "Threads"): within 5 % of one thread; the bound here is loose because
+/// the suite's other tests share the machine.
+#[test]
+fn more_threads_than_free_cores_cost_little_more_than_one() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    let dir = tempfile::tempdir().unwrap();
+    bench(dir.path(), &[]); // the deck's cache, outside the timing
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let stop = Arc::new(AtomicBool::new(false));
+    let busy: Vec<_> = (1..cores)
+        .map(|_| {
+            let stop = Arc::clone(&stop);
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    std::hint::spin_loop();
+                }
+            })
+        })
+        .collect();
+    let run = |threads: usize| -> Value {
+        let o = Command::new(env!("CARGO_BIN_EXE_granflow"))
+            .args([
+                "bench", "--deck", "spheres", "--steps", "2000", "--warmup", "0",
+            ])
+            .args(["--threads", &threads.to_string()])
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_str(String::from_utf8(o.stdout).unwrap().lines().last().unwrap()).unwrap()
+    };
+    let many = 3;
+    let (mut one, mut more) = (f64::INFINITY, f64::INFINITY);
+    let mut pool_steps = vec![];
+    for _ in 0..2 {
+        one = one.min(secs(&run(1), "wall_s"));
+        let v = run(many);
+        more = more.min(secs(&v, "wall_s"));
+        pool_steps.push(v["steps_on_pool"].as_u64().unwrap());
+        assert_eq!(
+            v["steps_on_pool"].as_u64().unwrap() + v["steps_on_one_block"].as_u64().unwrap(),
+            1999,
+            "every fused step counted once (the last step is synchronised): {v}"
+        );
+    }
+    stop.store(true, Ordering::Relaxed);
+    busy.into_iter().for_each(|b| b.join().unwrap());
+    // the first 32 steps and probes of 16 steps at least 512 apart: at most 128 of 2000
+    assert!(
+        pool_steps.iter().all(|&p| p <= 128),
+        "steps on the pool: {pool_steps:?}"
+    );
+    assert!(
+        more <= 1.5 * one,
+        "{many} threads {more:.3} s against one {one:.3} s"
+    );
+}

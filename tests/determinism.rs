@@ -1,6 +1,7 @@
 //! The same config and seed give the same bits with 1 and 2 threads, and across a restart.
 
 use crate::common::*;
+use granflow::engine::blocks::BlockChooser;
 use granflow::engine::solver::Solver;
 use granflow::runner::run::{make_solver, run_solver, NoObserver, RunOptions};
 
@@ -23,11 +24,15 @@ fn state_bytes(s: &Solver) -> Vec<u8> {
     granflow::setup::checkpoint::state_bytes(&s.st)
 }
 
-/// The mixed chute's solver at t = 0.
+/// The mixed chute's solver at t = 0, its contact pass on every thread of the current pool at
+/// every step (by its size the chooser would run it on one block but for probes, and these
+/// tests are about the threaded pass).
 fn mixed_solver() -> Solver {
     let cfg = mixed_chute();
     let sys = granflow::setup::chute::build_system(&cfg).unwrap();
-    Solver::new(cfg, sys).unwrap()
+    let mut s = Solver::new(cfg, sys).unwrap();
+    s.set_block_chooser(BlockChooser::whole_pool(rayon::current_num_threads()));
+    s
 }
 
 /// `f` on a rayon pool of `n` threads.
@@ -164,12 +169,11 @@ fn fused_steps_agree_for_one_two_and_three_threads() {
     assert!(states[0] == states[2], "1 and 3 threads differ");
 }
 
-/// The contact pass may change its block count at any rebuild ([`BlockChooser`], one block
-/// where another job holds a core): a run that alternates one and three blocks at every
-/// interval has the bits of a run on one thread.
+/// The contact pass may change its block count at any step ([`BlockChooser`], one block
+/// where another job holds a core or the system is small): a run that alternates one and three
+/// blocks at every step has the bits of a run on one thread.
 #[test]
-fn switching_the_block_count_between_rebuilds_keeps_the_bits() {
-    use granflow::engine::blocks::BlockChooser;
+fn switching_the_block_count_at_every_step_keeps_the_bits() {
     // plain steps (the separate passes), then fused ones (the one-pass kernel)
     let steps = |threads: usize, alternate: bool| {
         with_threads(threads, || {

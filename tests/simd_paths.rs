@@ -16,7 +16,11 @@ fn mixed_solver() -> Solver {
     cfg.neighbor.sort_every = 2;
     cfg.run.checkpoint_every = 0;
     let sys = granflow::setup::chute::build_system(&cfg).unwrap();
-    Solver::new(cfg, sys).unwrap()
+    let mut s = Solver::new(cfg, sys).unwrap();
+    // every step on every thread of the pool (the threaded pass is under test too)
+    let pool = rayon::current_num_threads();
+    s.set_block_chooser(granflow::engine::blocks::BlockChooser::whole_pool(pool));
+    s
 }
 
 /// 4000 steps, plain and fused, on `threads` threads; the final state's bytes.

@@ -63,6 +63,10 @@ pub struct BenchResult {
     /// What the stage timers cover.
     pub stages: String,
     pub neighbor_builds: u64,
+    /// Timed fused steps whose contact pass ran on one block, and on every thread
+    /// (`engine::blocks::BlockChooser`).
+    pub steps_on_one_block: u64,
+    pub steps_on_pool: u64,
     /// Listed pairs and touching pairs at the end.
     pub pairs: usize,
     pub contacts: usize,
@@ -163,6 +167,22 @@ pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
         }
     }
     Ok(cfg)
+}
+
+/// The solver of a run's checkpoint: `dir` is the run directory or its `checkpoint/`.
+/// `sample_every` replaces the run's value.
+pub fn checkpoint_solver(dir: &Path, sample_every: Option<u64>) -> Result<Solver, RunError> {
+    let inner = dir.join("checkpoint");
+    let dir = if inner.join("state.bin").is_file() {
+        inner
+    } else {
+        dir.to_path_buf()
+    };
+    let (mut cfg, st) = checkpoint::load(&dir)?;
+    if let Some(n) = sample_every {
+        cfg.run.sample_every = n;
+    }
+    Ok(Solver::from_state(cfg, st)?)
 }
 
 /// The starting solver of a deck; `ev2` is poured for 20 time units once and cached in `cache`.
@@ -340,6 +360,8 @@ fn result(
         solver_preemptions: 0,
         other_s: (stepping - timed).max(0.0),
         neighbor_builds: solver.st.nlist.builds - builds0,
+        steps_on_one_block: tm.steps_on_one_block,
+        steps_on_pool: tm.steps_on_pool,
         tile: 1,
         all_spheres: solver.sys().n_spheres(),
         peak_rss_bytes: peak,

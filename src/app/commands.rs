@@ -73,6 +73,14 @@ pub struct BenchArgs {
     #[arg(long, value_name = "K", default_value_t = 1,
           value_parser = clap::value_parser!(u64).range(1..=crate::setup::tile::MAX_TILE as u64))]
     pub tile: u64,
+    /// Time the state of a run instead of a deck: the checkpoint of this run directory (or
+    /// checkpoint directory), with the run's own configuration.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["data", "tile", "skin"])]
+    pub from: Option<PathBuf>,
+    /// Run every step's contact pass on every thread, without the block chooser (which runs it
+    /// on one block where that was measured faster): to measure how the threads scale.
+    #[arg(long)]
+    pub whole_pool: bool,
 }
 
 /// The arguments of `granflow replay`.
@@ -350,13 +358,26 @@ fn announce(
     }
 }
 
+/// "; contact pass on one block in P % of steps" where the block chooser ran any step on one
+/// block with several threads (empty otherwise).
+fn one_block_share(t: &crate::engine::solver::StageTimers) -> String {
+    let all = t.steps_on_one_block + t.steps_on_pool;
+    if t.steps_on_pool == 0 || t.steps_on_one_block == 0 {
+        return String::new();
+    }
+    format!(
+        "; contact pass on one block in {:.0} % of steps",
+        100.0 * t.steps_on_one_block as f64 / all as f64
+    )
+}
+
 /// The run's closing lines, on stdout.
 fn print_summary(summary: &crate::runner::run::RunSummary, out: &std::path::Path) {
     for l in &summary.lines {
         println!("{l}");
     }
     println!(
-        "{} steps in {:.1} s: {:.2} M body-steps/s, {:.2} M sphere-steps/s (neighbour {:.1} s, contacts {:.1} s, integration {:.1} s){}",
+        "{} steps in {:.1} s: {:.2} M body-steps/s, {:.2} M sphere-steps/s (neighbour {:.1} s, contacts {:.1} s, integration {:.1} s){}{}",
         summary.steps_done,
         summary.wall_s,
         summary.body_steps_per_s / 1e6,
@@ -364,6 +385,7 @@ fn print_summary(summary: &crate::runner::run::RunSummary, out: &std::path::Path
         summary.timers.neighbor,
         summary.timers.contacts,
         summary.timers.integrate,
+        one_block_share(&summary.timers),
         if summary.interrupted { "; interrupted" } else { "" }
     );
     println!("outputs in {}", out.display());
@@ -382,14 +404,28 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         record,
         live,
         tile,
+        whole_pool,
+        from,
     } = args;
     let live = live_view(live.as_deref())?;
     let data = crate::app::bench::data_dir(data.as_deref(), &cache)?;
     // with --record, a frame every 100 steps
     let sample_every = record.as_ref().map(|_| 100);
     let tile = tile as usize;
-    let mut solver =
-        crate::app::bench::deck_solver(&deck, &data, &cache, skin, sample_every, tile)?;
+    let (deck, mut solver) = match &from {
+        Some(dir) => (
+            format!("from {}", dir.display()),
+            crate::app::bench::checkpoint_solver(dir, sample_every)?,
+        ),
+        None => {
+            let s = crate::app::bench::deck_solver(&deck, &data, &cache, skin, sample_every, tile)?;
+            (deck, s)
+        }
+    };
+    if whole_pool {
+        let pool = crate::engine::blocks::BlockChooser::whole_pool(threads);
+        solver.set_block_chooser(pool);
+    }
     let r = match &record {
         None => crate::app::bench::bench(&deck, &mut solver, warmup, steps, None)?,
         Some(dir) => {

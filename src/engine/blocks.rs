@@ -1,67 +1,105 @@
-//! How many blocks (team members) the contact pass runs on: every thread of the pool, unless
-//! one block has been measured faster.
+//! How many blocks (team members) the contact pass runs on at each step: one, or every thread
+//! of the pool, whichever has been measured faster.
 //!
-//! Where another job holds a core, a team of two waits at every step for a member the kernel
-//! has taken off its core: measured on the 2-core machine with one core busy, the default run
-//! took 7.98 s on two threads against 2.42 s on one. [`BlockChooser`] times the steps between
-//! neighbour rebuilds, now and then runs one such interval on the other count (a probe), and
-//! keeps the faster. The trajectory does not depend on the block count (the pair sums are in
-//! a fixed order for any count, `tests/determinism.rs`), so the choice changes only the speed.
+//! Where another job holds a core, a team waits at every step for a member the kernel has taken
+//! off its core: on the 2-core machine with one core busy, the default run (800 spheres) took
+//! 14 s on four threads against 2.7 s on one. And a small system gains nothing from a second
+//! thread even on a quiet machine. [`BlockChooser`] times the fused pass of every step, runs a
+//! short probe of [`PROBE_STEPS`] steps on the other count now and then, and keeps the faster.
+//! Probes are spaced so that their extra time is at most [`PROBE_BUDGET`] of the time between
+//! them: when the other count was measured `r` times slower per step, the next probe comes
+//! after `PROBE_STEPS · (r − 1) / PROBE_BUDGET` steps. The trajectory does not depend on the
+//! block count (the pair sums are in a fixed order for any count, `tests/determinism.rs`), so
+//! the choice changes only the speed.
+//!
+//! The first choice follows the system's size: below [`POOL_PAYS_FROM`] spheres the pass
+//! starts on one block (measured: a second thread does not pay there), above it on the pool;
+//! the first probe, after [`FIRST_PROBE_AFTER`] steps, corrects a wrong start.
 
-use std::time::Instant;
-
-/// One interval in this many runs on the other block count (at most 1/64 of the intervals on
-/// the slower count).
-pub const PROBE_EVERY: u64 = 64;
-/// One block is chosen only when its seconds per step are below this share of the pool's: a
-/// noisy interval does not flip the choice.
+/// Steps of a probe on the other block count.
+pub const PROBE_STEPS: u64 = 16;
+/// The most a probe may add, as a share of the time between probes.
+pub const PROBE_BUDGET: f64 = 0.02;
+/// Probes are at least this many steps apart (the other count was within noise) ...
+pub const MIN_SPACING: u64 = 512;
+/// ... and at most this many (the other count was much slower), so that a change of load on
+/// the machine is found within about this many steps.
+pub const MAX_SPACING: u64 = 65_536;
+/// Steps on the first choice before the first probe.
+pub const FIRST_PROBE_AFTER: u64 = 32;
+/// The other count is taken only when its seconds per step are below this share of the current
+/// choice's, so that a noisy probe does not flip the choice.
 pub const MARGIN: f64 = 0.9;
-/// Intervals shorter than this many steps are not timed (too noisy).
-pub const MIN_STEPS: u64 = 20;
+/// Spheres from which the first choice is the whole pool. Measured on the 2-core machine
+/// (README "Threads"): at 800 spheres two threads were slower than one, at 3 200 faster.
+pub const POOL_PAYS_FROM: usize = 2_000;
 
-/// Chooses the block count of each interval between neighbour rebuilds.
+/// Seconds and steps timed on one block ([0]) and on the pool ([1]) since the last decision.
+#[derive(Clone, Copy, Debug, Default)]
+struct Tally {
+    secs: [f64; 2],
+    steps: [u64; 2],
+}
+
+impl Tally {
+    fn per_step(&self, mode: usize) -> f64 {
+        self.secs[mode] / self.steps[mode].max(1) as f64
+    }
+}
+
+/// Chooses the block count of each fused step.
 #[derive(Clone, Debug)]
 pub struct BlockChooser {
     /// Threads of the pool.
     pool: usize,
-    /// Blocks of the current interval (1 or `pool`).
-    current: usize,
-    /// Wall clock and step at the start of the current interval.
-    start: Option<(Instant, u64)>,
-    /// The latest seconds per step measured on one block and on `pool` blocks (NaN: none yet).
-    secs_per_step: [f64; 2],
-    /// Intervals begun.
-    intervals: u64,
-    /// Alternate one block and the pool at every interval instead of timing (to test that the
-    /// trajectory does not depend on the count).
-    alternate: bool,
+    /// The count used outside probes: 0 for one block, 1 for the pool.
+    best: usize,
+    /// Steps the chooser has seen.
+    steps: u64,
+    /// The next probe starts at this many steps seen.
+    next_probe: u64,
+    tally: Tally,
+    /// Alternate one block and the pool at every step instead of timing (to test that the
+    /// trajectory does not depend on the count), or keep the pool always.
+    mode: Mode,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Mode {
+    Timed,
+    Alternate,
+    Pool,
 }
 
 impl BlockChooser {
-    /// For a pool of `pool` threads; the first interval runs on all of them.
-    pub fn new(pool: usize) -> BlockChooser {
+    /// For a pool of `pool` threads and a system of `spheres` spheres (the first choice:
+    /// [`POOL_PAYS_FROM`]).
+    pub fn new(pool: usize, spheres: usize) -> BlockChooser {
         BlockChooser {
             pool: pool.max(1),
-            current: pool.max(1),
-            start: None,
-            secs_per_step: [f64::NAN; 2],
-            intervals: 0,
-            alternate: false,
+            best: usize::from(spheres >= POOL_PAYS_FROM),
+            steps: 0,
+            next_probe: FIRST_PROBE_AFTER,
+            tally: Tally::default(),
+            mode: Mode::Timed,
         }
     }
 
-    /// A chooser that alternates one block and all `pool` at every interval, timing nothing:
-    /// for tests that the trajectory has the same bits whatever the count.
+    /// A chooser that alternates one block and all `pool` at every step, timing nothing: for
+    /// tests that the trajectory has the same bits whatever the count.
     pub fn alternating(pool: usize) -> BlockChooser {
         BlockChooser {
-            alternate: true,
-            ..BlockChooser::new(pool)
+            mode: Mode::Alternate,
+            ..BlockChooser::new(pool, 0)
         }
     }
 
-    /// The block count of the current interval.
-    pub fn blocks(&self) -> usize {
-        self.current
+    /// A chooser that runs every step on the whole pool (to measure how the pool scales).
+    pub fn whole_pool(pool: usize) -> BlockChooser {
+        BlockChooser {
+            mode: Mode::Pool,
+            ..BlockChooser::new(pool, 0)
+        }
     }
 
     /// The pool size this chooser was made for.
@@ -69,122 +107,131 @@ impl BlockChooser {
         self.pool
     }
 
-    /// Ends the current interval at `step` (a neighbour rebuild is about to start).
-    pub fn end_interval(&mut self, step: u64, now: Instant) {
-        if let Some((t0, s0)) = self.start.take() {
-            if step >= s0 + MIN_STEPS {
-                let per_step = now.duration_since(t0).as_secs_f64() / (step - s0) as f64;
-                self.secs_per_step[self.mode()] = per_step;
-            }
-        }
-    }
-
-    /// Begins the next interval at `step` (the rebuild is done) and chooses its block count.
-    pub fn begin_interval(&mut self, step: u64, now: Instant) {
-        self.intervals += 1;
-        self.current = self.choose();
-        self.start = Some((now, step));
-    }
-
-    /// 0 for one block, 1 for the pool.
-    fn mode(&self) -> usize {
-        usize::from(self.current > 1)
-    }
-
-    fn choose(&self) -> usize {
-        if self.pool == 1 {
-            return 1;
-        }
-        if self.alternate {
-            return if self.intervals % 2 == 1 {
-                1
-            } else {
-                self.pool
-            };
-        }
-        let [one, all] = self.secs_per_step;
-        let best_is_one = one < MARGIN * all; // false while either is NaN
-                                              // probes at intervals 3, 3 + PROBE_EVERY, ...: the first after the pool was timed
-        let probe = self.intervals % PROBE_EVERY == 3;
-        if best_is_one != probe {
-            1
-        } else {
+    /// The block count of the next step.
+    pub fn blocks(&self) -> usize {
+        let on_pool = match self.mode {
+            _ if self.pool == 1 => false,
+            Mode::Pool => true,
+            Mode::Alternate => self.steps % 2 == 1,
+            Mode::Timed => (self.best == 1) != self.probing(),
+        };
+        if on_pool {
             self.pool
+        } else {
+            1
         }
+    }
+
+    /// Whether the next step is part of a probe.
+    fn probing(&self) -> bool {
+        self.steps >= self.next_probe
+    }
+
+    /// Records that the step just chosen by [`BlockChooser::blocks`] ran on `blocks` blocks in
+    /// `secs` seconds (its fused pass).
+    pub fn record(&mut self, blocks: usize, secs: f64) {
+        let mode = usize::from(blocks > 1);
+        self.tally.secs[mode] += secs;
+        self.tally.steps[mode] += 1;
+        self.steps += 1;
+        if self.mode == Mode::Timed && self.steps >= self.next_probe + PROBE_STEPS {
+            self.decide();
+        }
+    }
+
+    /// At the end of a probe: keep or flip the choice, and space the next probe by the measured
+    /// ratio of the two counts' seconds per step.
+    fn decide(&mut self) {
+        let (mine, other) = (self.best, 1 - self.best);
+        let (t_mine, t_other) = (self.tally.per_step(mine), self.tally.per_step(other));
+        if t_other < MARGIN * t_mine {
+            self.best = other;
+        }
+        let (fast, slow) = if t_other < t_mine {
+            (t_other, t_mine)
+        } else {
+            (t_mine, t_other)
+        };
+        let ratio = if fast > 0.0 { slow / fast } else { 1.0 };
+        let spacing = (PROBE_STEPS as f64 * (ratio - 1.0) / PROBE_BUDGET) as u64;
+        self.next_probe = self.steps + spacing.clamp(MIN_SPACING, MAX_SPACING);
+        self.tally = Tally::default();
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::time::Duration;
 
-    /// Drives a chooser through `n` intervals of 100 steps in which one block takes `one` and
-    /// the pool `all` seconds per step; returns the block count of each interval.
+    /// Drives a chooser through `n` steps in which one block takes `one` and the pool `all`
+    /// seconds; returns the block count of each step.
     fn drive(c: &mut BlockChooser, n: usize, one: f64, all: f64) -> Vec<usize> {
-        let mut now = Instant::now();
-        let mut step = 0;
-        let mut seen = vec![];
-        for _ in 0..n {
-            c.begin_interval(step, now);
-            seen.push(c.blocks());
-            let per = if c.blocks() == 1 { one } else { all };
-            step += 100;
-            now += Duration::from_secs_f64(100.0 * per);
-            c.end_interval(step, now);
-        }
-        seen
+        (0..n)
+            .map(|_| {
+                let b = c.blocks();
+                c.record(b, if b == 1 { one } else { all });
+                b
+            })
+            .collect()
+    }
+
+    /// Seconds of `seen` at these costs per step.
+    fn cost(seen: &[usize], one: f64, all: f64) -> f64 {
+        seen.iter().map(|&b| if b == 1 { one } else { all }).sum()
     }
 
     #[test]
-    fn the_alternating_chooser_alternates() {
+    fn the_alternating_chooser_alternates_and_the_whole_pool_stays() {
         let mut c = BlockChooser::alternating(3);
         assert_eq!(drive(&mut c, 4, 1.0, 1.0), vec![1, 3, 1, 3]);
+        let mut c = BlockChooser::whole_pool(3);
+        assert!(drive(&mut c, 5000, 1.0, 9.0).iter().all(|&b| b == 3));
     }
 
     #[test]
-    fn a_quiet_machine_keeps_the_pool_but_for_rare_probes() {
-        let mut c = BlockChooser::new(2);
-        let seen = drive(&mut c, 640, 1.0e-3, 0.6e-3);
-        let ones = seen.iter().filter(|&&b| b == 1).count();
-        assert_eq!(seen[0], 2);
-        assert!(
-            ones >= 1 && ones <= 640 / PROBE_EVERY as usize + 1,
-            "{ones} intervals on one block"
-        );
+    fn the_first_choice_follows_the_size() {
+        assert_eq!(BlockChooser::new(2, POOL_PAYS_FROM - 1).blocks(), 1);
+        assert_eq!(BlockChooser::new(2, POOL_PAYS_FROM).blocks(), 2);
     }
 
     #[test]
-    fn a_busy_machine_goes_to_one_block_and_probes_back_rarely() {
-        let mut c = BlockChooser::new(2);
-        let seen = drive(&mut c, 640, 1.0e-3, 3.0e-3);
-        let pools = seen.iter().filter(|&&b| b == 2).count();
-        assert!(
-            pools <= 640 / PROBE_EVERY as usize + 4,
-            "{pools} intervals on the pool"
-        );
-        assert!(seen[10..].iter().filter(|&&b| b == 2).count() <= 640 / PROBE_EVERY as usize);
+    fn a_quiet_machine_keeps_the_pool_and_probes_cost_at_most_the_budget() {
+        let (one, all) = (1.0e-3, 0.6e-3);
+        let mut c = BlockChooser::new(2, 10_000);
+        let seen = drive(&mut c, 100_000, one, all);
+        let extra = cost(&seen, one, all) / (all * seen.len() as f64) - 1.0;
+        assert!(extra <= PROBE_BUDGET, "probes cost {extra}");
+        assert!(seen.iter().any(|&b| b == 1), "it probes");
+    }
+
+    #[test]
+    fn a_busy_machine_goes_to_one_block_within_the_budget() {
+        // four threads on one free core: the pool 60 times slower per step
+        let (one, all) = (50e-6, 3e-3);
+        let mut c = BlockChooser::new(4, 10_000);
+        let seen = drive(&mut c, 400_000, one, all);
+        let ideal = one * seen.len() as f64;
+        let extra = cost(&seen, one, all) / ideal - 1.0;
+        assert!(extra <= 0.10, "{extra} slower than one thread");
+        assert!(seen[100..].iter().filter(|&&b| b == 4).count() < seen.len() / 1000);
     }
 
     #[test]
     fn it_follows_the_machine_when_the_other_job_ends() {
-        let mut c = BlockChooser::new(2);
-        drive(&mut c, 200, 1.0e-3, 3.0e-3);
+        let mut c = BlockChooser::new(2, 10_000);
+        drive(&mut c, 50_000, 1.0e-3, 3.0e-3);
         assert_eq!(c.blocks(), 1);
-        let seen = drive(&mut c, 200, 1.0e-3, 0.6e-3);
-        assert_eq!(
-            *seen.last().unwrap(),
-            2,
-            "back on the pool once a probe saw it faster"
-        );
+        let seen = drive(&mut c, 2 * MAX_SPACING as usize, 1.0e-3, 0.6e-3);
+        assert_eq!(*seen.last().unwrap(), 2, "back on the pool after a probe");
     }
 
     #[test]
     fn a_small_gain_does_not_flip_the_choice_and_one_thread_never_changes() {
-        let mut c = BlockChooser::new(2);
-        let seen = drive(&mut c, 300, 1.0e-3, 1.05e-3);
-        assert!(seen.iter().filter(|&&b| b == 1).count() <= 300 / PROBE_EVERY as usize + 1);
-        let mut one = BlockChooser::new(1);
-        assert!(drive(&mut one, 100, 1.0, 2.0).iter().all(|&b| b == 1));
+        let mut c = BlockChooser::new(2, 10_000);
+        let seen = drive(&mut c, 30_000, 1.0e-3, 1.05e-3);
+        let ones = seen.iter().filter(|&&b| b == 1).count();
+        assert!(ones <= 30_000 / MIN_SPACING as usize * PROBE_STEPS as usize + 16);
+        let mut one = BlockChooser::new(1, 10_000);
+        assert!(drive(&mut one, 1000, 1.0, 2.0).iter().all(|&b| b == 1));
     }
 }

@@ -58,6 +58,12 @@ pub struct StageTimers {
     pub contacts: f64,
     pub integrate: f64,
     pub other: f64,
+    /// Fused steps whose contact pass ran on one block, and on the whole pool
+    /// ([`BlockChooser`]).
+    #[serde(default)]
+    pub steps_on_one_block: u64,
+    #[serde(default)]
+    pub steps_on_pool: u64,
 }
 
 /// Everything the solver carries from step to step (what a checkpoint holds).
@@ -191,7 +197,7 @@ impl Solver {
             kin_next,
             team: None,
             plan: None,
-            chooser: BlockChooser::new(rayon::current_num_threads()),
+            chooser: BlockChooser::new(rayon::current_num_threads(), n_spheres),
             bodies_stale: false,
             cfg,
             st,
@@ -318,10 +324,8 @@ impl Solver {
         let t2 = Instant::now();
         self.timers.other += (t2 - t1).as_secs_f64();
         if rebuild {
-            self.chooser.end_interval(self.st.step, t2);
             self.rebuild();
             self.check_escape(self.st.step + 1)?;
-            self.begin_block_interval();
         }
         let t3 = Instant::now();
         self.timers.neighbor += (t3 - t2).as_secs_f64();
@@ -426,11 +430,18 @@ impl Solver {
     fn fused_pass(&mut self) -> Result<(), SolverError> {
         self.pair_forces_valid = false;
         let blocks = self.blocks();
+        if blocks == 1 {
+            self.timers.steps_on_one_block += 1;
+        } else {
+            self.timers.steps_on_pool += 1;
+        }
+        let t0 = Instant::now();
         self.prepare_fused_pass(blocks);
         // One block updates in place (a sphere's row is its last reader); several blocks read
         // each other's boundary spheres, so the new state goes to the second buffer.
         let in_place = blocks == 1;
         let (excess, acc) = self.fused_accumulate(blocks, in_place);
+        self.chooser.record(blocks, t0.elapsed().as_secs_f64());
         if excess > 0.0 {
             return Err(self.overlap_error(self.params.max_overlap));
         }
@@ -443,26 +454,21 @@ impl Solver {
         self.chooser = chooser;
     }
 
-    /// The block count of the contact pass now ([`BlockChooser`]; a new chooser when the pool's
-    /// size changed, e.g. a solver moved to another pool).
+    /// The block count of this step's contact pass ([`BlockChooser`]; a new chooser when the
+    /// pool's size changed, e.g. a solver moved to another pool). On one block the team's
+    /// helpers park rather than wait for a job.
     fn blocks(&mut self) -> usize {
         let pool = rayon::current_num_threads();
         if self.chooser.pool() != pool {
-            self.chooser = BlockChooser::new(pool);
+            self.chooser = BlockChooser::new(pool, self.st.sys.n_spheres());
         }
-        self.chooser.blocks()
-    }
-
-    /// After a rebuild: the next interval's block count; on one block the team's helpers park
-    /// rather than wait for a job.
-    fn begin_block_interval(&mut self) {
-        self.blocks();
-        self.chooser.begin_interval(self.st.step, Instant::now());
-        if self.chooser.blocks() == 1 {
+        let blocks = self.chooser.blocks();
+        if blocks == 1 {
             if let Some(team) = &self.team {
                 team.rest();
             }
         }
+        blocks
     }
 
     /// Before a fused pass on `blocks` threads: a worker team of that size, the live flags of

@@ -37,6 +37,8 @@ struct Inner {
     running: AtomicBool,
     /// Set by [`Team::rest`]: idle helpers park at once instead of spinning and yielding.
     rest: AtomicBool,
+    /// Times an idle helper woke from its park with no new job (spurious wake-ups only).
+    idle_wakeups: AtomicU64,
     /// Barrier: arrivals, and the generation that releases them.
     arrived: AtomicUsize,
     generation: AtomicU64,
@@ -63,20 +65,30 @@ impl std::fmt::Debug for Team {
 /// Wait until `cond` holds: spin, then yield, then park in short naps.
 #[inline]
 fn wait_until(cond: impl Fn() -> bool) {
+    if !wait_briefly(&cond) {
+        while !cond() {
+            std::thread::park_timeout(Duration::from_micros(200));
+        }
+    }
+}
+
+/// Spin, then yield for up to [`YIELD_FOR`], until `cond` holds; whether it did.
+#[inline]
+fn wait_briefly(cond: impl Fn() -> bool) -> bool {
     for _ in 0..SPINS {
         if cond() {
-            return;
+            return true;
         }
         std::hint::spin_loop();
     }
     let t0 = Instant::now();
-    while !cond() {
-        if t0.elapsed() < YIELD_FOR {
-            std::thread::yield_now();
-        } else {
-            std::thread::park_timeout(Duration::from_micros(200));
+    while t0.elapsed() < YIELD_FOR {
+        if cond() {
+            return true;
         }
+        std::thread::yield_now();
     }
+    cond()
 }
 
 impl Team {
@@ -92,6 +104,7 @@ impl Team {
             panicked: AtomicBool::new(false),
             running: AtomicBool::new(false),
             rest: AtomicBool::new(false),
+            idle_wakeups: AtomicU64::new(0),
             arrived: AtomicUsize::new(0),
             generation: AtomicU64::new(0),
         });
@@ -117,6 +130,11 @@ impl Team {
     /// The number of members.
     pub fn size(&self) -> usize {
         self.inner.size
+    }
+
+    /// Times the idle helpers woke with no job to run (they should sleep until the next job).
+    pub fn idle_wakeups(&self) -> u64 {
+        self.inner.idle_wakeups.load(Ordering::Relaxed)
     }
 
     /// Run `f(i)` on member i for every i in 0..size (member 0 is the caller); return when all
@@ -202,12 +220,19 @@ impl Team {
 fn helper(inner: &Inner, index: usize) {
     let mut seen = 0u64;
     loop {
-        // idle: spin, yield, then park; told to rest (other parallel work comes), park at once
-        wait_until(|| {
+        // idle: spin and yield for a while, then park until `run` (or drop) unparks it; told
+        // to rest (other parallel work comes, or the pass runs on one block), park at once.
+        // The park has no timeout: a helper woken every few hundred microseconds takes the
+        // core from the solver's thread on a busy machine (measured: a 2-thread bench 7 %
+        // slower than 1 thread with one core busy). `unpark` before `park` is not lost.
+        wait_briefly(|| {
             inner.epoch.load(Ordering::Acquire) != seen || inner.rest.load(Ordering::Acquire)
         });
         while inner.epoch.load(Ordering::Acquire) == seen {
-            std::thread::park_timeout(Duration::from_micros(200));
+            std::thread::park();
+            if inner.epoch.load(Ordering::Acquire) == seen {
+                inner.idle_wakeups.fetch_add(1, Ordering::Relaxed);
+            }
         }
         seen = inner.epoch.load(Ordering::Acquire);
         if inner.quit.load(Ordering::Acquire) {
@@ -291,6 +316,30 @@ mod tests {
             });
             assert_eq!(done.load(Ordering::Relaxed), 3, "round {round}");
         }
+    }
+
+    /// Resting helpers sleep until the next job: they do not wake every few hundred
+    /// microseconds (which takes the core from the solver's thread on a busy machine).
+    #[test]
+    fn resting_helpers_sleep_until_the_next_job() {
+        let team = Team::new(3);
+        team.run(&|_| {});
+        team.rest();
+        std::thread::sleep(Duration::from_millis(20)); // let them park
+        let before = team.idle_wakeups();
+        std::thread::sleep(Duration::from_millis(100));
+        let woke = team.idle_wakeups() - before;
+        // one spurious wake-up each at most (the unpark token of the last job)
+        assert!(woke <= 2, "{woke} idle wake-ups in 100 ms");
+        let n = AtomicUsize::new(0);
+        team.run(&|_| {
+            n.fetch_add(1, Ordering::Relaxed);
+        });
+        assert_eq!(
+            n.load(Ordering::Relaxed),
+            3,
+            "and they still take the next job"
+        );
     }
 
     #[test]
