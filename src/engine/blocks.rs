@@ -201,7 +201,7 @@ mod tests {
         let seen = drive(&mut c, 100_000, one, all);
         let extra = cost(&seen, one, all) / (all * seen.len() as f64) - 1.0;
         assert!(extra <= PROBE_BUDGET, "probes cost {extra}");
-        assert!(seen.iter().any(|&b| b == 1), "it probes");
+        assert!(seen.contains(&1), "it probes");
     }
 
     #[test]
