@@ -197,6 +197,12 @@ pub fn deck_solver(
     tile: usize,
 ) -> Result<Solver, RunError> {
     let s = untiled_deck_solver(deck, data, cache, skin, sample_every)?;
+    tiled(s, tile)
+}
+
+/// `s`'s state repeated `tile` × `tile` times along x and z ([`crate::setup::tile::tile`]);
+/// `s` itself for `tile` ≤ 1.
+pub fn tiled(s: Solver, tile: usize) -> Result<Solver, RunError> {
     if tile <= 1 {
         return Ok(s);
     }

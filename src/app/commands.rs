@@ -74,8 +74,8 @@ pub struct BenchArgs {
           value_parser = clap::value_parser!(u64).range(1..=crate::setup::tile::MAX_TILE as u64))]
     pub tile: u64,
     /// Time the state of a run instead of a deck: the checkpoint of this run directory (or
-    /// checkpoint directory), with the run's own configuration.
-    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["data", "tile", "skin"])]
+    /// checkpoint directory), with the run's own configuration (and --tile).
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["data", "skin"])]
     pub from: Option<PathBuf>,
     /// Run every step's contact pass on every thread, without the block chooser (which runs it
     /// on one block where that was measured faster): to measure how the threads scale.
@@ -415,7 +415,10 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     let (deck, mut solver) = match &from {
         Some(dir) => (
             format!("from {}", dir.display()),
-            crate::app::bench::checkpoint_solver(dir, sample_every)?,
+            crate::app::bench::tiled(
+                crate::app::bench::checkpoint_solver(dir, sample_every)?,
+                tile,
+            )?,
         ),
         None => {
             let s = crate::app::bench::deck_solver(&deck, &data, &cache, skin, sample_every, tile)?;

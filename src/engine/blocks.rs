@@ -5,10 +5,14 @@
 //! off its core: on the 2-core machine with one core busy, the default run (800 spheres) took
 //! 14 s on four threads against 2.7 s on one. And a small system gains nothing from a second
 //! thread even on a quiet machine. [`BlockChooser`] times the fused pass of every step, runs a
-//! short probe of [`PROBE_STEPS`] steps on the other count now and then, and keeps the faster.
-//! Probes are spaced so that their extra time is at most [`PROBE_BUDGET`] of the time between
-//! them: when the other count was measured `r` times slower per step, the next probe comes
-//! after `PROBE_STEPS · (r − 1) / PROBE_BUDGET` steps. The trajectory does not depend on the
+//! short probe of n ≥ [`PROBE_STEPS`] steps (and ≥ [`PROBE_SECS`]; a slow probe ends at
+//! [`PROBE_SECS`]) on the other count now and then, and keeps the faster by the medians of the
+//! probe's steps and of the n steps before it (a median, because a step on which the kernel
+//! took a thread off its core is far slower). The first step after a switch is not timed (it
+//! wakes the team's helpers, or makes the block plan). Probes are spaced so that their extra time is at most
+//! [`PROBE_BUDGET`] of the time between them: when the other count was measured `r` times
+//! slower per step, the next probe comes after `(n + 1) · (r − 1) / PROBE_BUDGET` steps. The
+//! trajectory does not depend on the
 //! block count (the pair sums are in a fixed order for any count, `tests/determinism.rs`), so
 //! the choice changes only the speed.
 //!
@@ -16,34 +20,71 @@
 //! starts on one block (measured: a second thread does not pay there), above it on the pool;
 //! the first probe, after [`FIRST_PROBE_AFTER`] steps, corrects a wrong start.
 
-/// Steps of a probe on the other block count.
+/// Timed steps of a probe on the other block count, at least ...
 pub const PROBE_STEPS: u64 = 16;
+/// ... and enough for about this many seconds (small systems: 16 steps of 50 µs are too few
+/// to time), but at most [`PROBE_STEPS_MAX`].
+pub const PROBE_SECS: f64 = 2e-3;
+pub const PROBE_STEPS_MAX: u64 = 128;
+/// A probe whose steps are slow (the other count on a busy machine) ends after
+/// [`PROBE_SECS`] once it has this many timed steps.
+pub const PROBE_STEPS_MIN: u64 = 4;
 /// The most a probe may add, as a share of the time between probes.
 pub const PROBE_BUDGET: f64 = 0.02;
 /// Probes are at least this many steps apart (the other count was within noise) ...
 pub const MIN_SPACING: u64 = 512;
 /// ... and at most this many (the other count was much slower), so that a change of load on
 /// the machine is found within about this many steps.
-pub const MAX_SPACING: u64 = 65_536;
+pub const MAX_SPACING: u64 = 131_072;
 /// Steps on the first choice before the first probe.
 pub const FIRST_PROBE_AFTER: u64 = 32;
 /// The other count is taken only when its seconds per step are below this share of the current
 /// choice's, so that a noisy probe does not flip the choice.
 pub const MARGIN: f64 = 0.9;
 /// Spheres from which the first choice is the whole pool. Measured on the 2-core machine
-/// (README "Threads"): at 800 spheres two threads were slower than one, at 3 200 faster.
-pub const POOL_PAYS_FROM: usize = 2_000;
+/// (`tools/threads_bench.sh`, README "Threads"): two threads on every step tied with one at
+/// 200 spheres (+133 base spheres) and were 17 % faster at 392.
+pub const POOL_PAYS_FROM: usize = 500;
 
-/// Seconds and steps timed on one block ([0]) and on the pool ([1]) since the last decision.
-#[derive(Clone, Copy, Debug, Default)]
-struct Tally {
-    secs: [f64; 2],
-    steps: [u64; 2],
+/// The latest timed steps of one block count [s], at most [`PROBE_STEPS_MAX`] (a ring).
+#[derive(Clone, Debug, Default)]
+struct Recent {
+    secs: Vec<f64>,
+    /// Where the next time goes once the ring is full.
+    at: usize,
 }
 
-impl Tally {
-    fn per_step(&self, mode: usize) -> f64 {
-        self.secs[mode] / self.steps[mode].max(1) as f64
+impl Recent {
+    fn push(&mut self, t: f64) {
+        if self.secs.len() < PROBE_STEPS_MAX as usize {
+            self.secs.push(t);
+        } else {
+            self.secs[self.at] = t;
+            self.at = (self.at + 1) % self.secs.len();
+        }
+    }
+
+    /// The median of the latest `n` times (NaN when there are none): robust against a step on
+    /// which the kernel took a thread off its core.
+    fn median_of_latest(&self, n: usize) -> f64 {
+        let len = self.secs.len();
+        let n = n.min(len);
+        if n == 0 {
+            return f64::NAN;
+        }
+        // the ring's newest entry is just before `at` once full, else the last pushed
+        let newest = if len < PROBE_STEPS_MAX as usize {
+            len
+        } else {
+            self.at + len
+        };
+        let mut v: Vec<f64> = (1..=n).map(|k| self.secs[(newest - k) % len]).collect();
+        v.sort_by(f64::total_cmp);
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        }
     }
 }
 
@@ -56,9 +97,16 @@ pub struct BlockChooser {
     best: usize,
     /// Steps the chooser has seen.
     steps: u64,
-    /// The next probe starts at this many steps seen.
+    /// The next probe starts at this many steps seen, and times this many steps (fewer when
+    /// they take [`PROBE_SECS`] first).
     next_probe: u64,
-    tally: Tally,
+    probe_len: u64,
+    /// Timed steps and seconds of the current probe.
+    probed: (u64, f64),
+    /// The latest timed steps of one block ([0]) and of the pool ([1]).
+    recent: [Recent; 2],
+    /// The block mode (0, 1) of the last step seen: the first step after a switch is not timed.
+    last_mode: Option<usize>,
     /// Alternate one block and the pool at every step instead of timing (to test that the
     /// trajectory does not depend on the count), or keep the pool always.
     mode: Mode,
@@ -80,7 +128,10 @@ impl BlockChooser {
             best: usize::from(spheres >= POOL_PAYS_FROM),
             steps: 0,
             next_probe: FIRST_PROBE_AFTER,
-            tally: Tally::default(),
+            probe_len: PROBE_STEPS,
+            probed: (0, 0.0),
+            recent: Default::default(),
+            last_mode: None,
             mode: Mode::Timed,
         }
     }
@@ -131,19 +182,53 @@ impl BlockChooser {
     /// `secs` seconds (its fused pass).
     pub fn record(&mut self, blocks: usize, secs: f64) {
         let mode = usize::from(blocks > 1);
-        self.tally.secs[mode] += secs;
-        self.tally.steps[mode] += 1;
+        let probe = self.probing();
+        if self.last_mode == Some(mode) {
+            self.recent[mode].push(secs);
+            if probe {
+                self.probed = (self.probed.0 + 1, self.probed.1 + secs);
+            }
+        }
+        self.last_mode = Some(mode);
         self.steps += 1;
-        if self.mode == Mode::Timed && self.steps >= self.next_probe + PROBE_STEPS {
+        if self.mode != Mode::Timed {
+            return;
+        }
+        if self.steps == self.next_probe {
+            self.probe_len = self.probe_length();
+            self.probed = (0, 0.0);
+        }
+        let (n, t) = self.probed;
+        let enough = n >= self.probe_len || (n >= PROBE_STEPS_MIN && t >= PROBE_SECS);
+        if probe && enough {
             self.decide();
         }
     }
 
-    /// At the end of a probe: keep or flip the choice, and space the next probe by the measured
-    /// ratio of the two counts' seconds per step.
+    /// Timed steps of the probe about to start: enough of the other count for [`PROBE_SECS`]
+    /// by its latest seconds per step (by the current count's before the first probe).
+    fn probe_length(&self) -> u64 {
+        let other = self.recent[1 - self.best].median_of_latest(PROBE_STEPS as usize);
+        let per_step = if other.is_finite() {
+            other
+        } else {
+            self.recent[self.best].median_of_latest(PROBE_STEPS as usize)
+        };
+        let len = (PROBE_SECS / per_step).ceil();
+        if len.is_finite() {
+            (len as u64).clamp(PROBE_STEPS, PROBE_STEPS_MAX)
+        } else {
+            PROBE_STEPS
+        }
+    }
+
+    /// At the end of a probe of n steps: keep or flip the choice by the medians of the probe's
+    /// steps and of the n steps before it, and space the next probe by their ratio.
     fn decide(&mut self) {
         let (mine, other) = (self.best, 1 - self.best);
-        let (t_mine, t_other) = (self.tally.per_step(mine), self.tally.per_step(other));
+        let n = self.probed.0 as usize;
+        let t_other = self.recent[other].median_of_latest(n);
+        let t_mine = self.recent[mine].median_of_latest(n);
         if t_other < MARGIN * t_mine {
             self.best = other;
         }
@@ -153,9 +238,8 @@ impl BlockChooser {
             (t_mine, t_other)
         };
         let ratio = if fast > 0.0 { slow / fast } else { 1.0 };
-        let spacing = (PROBE_STEPS as f64 * (ratio - 1.0) / PROBE_BUDGET) as u64;
+        let spacing = ((n + 1) as f64 * (ratio - 1.0) / PROBE_BUDGET) as u64;
         self.next_probe = self.steps + spacing.clamp(MIN_SPACING, MAX_SPACING);
-        self.tally = Tally::default();
     }
 }
 
@@ -191,6 +275,7 @@ mod tests {
     #[test]
     fn the_first_choice_follows_the_size() {
         assert_eq!(BlockChooser::new(2, POOL_PAYS_FROM - 1).blocks(), 1);
+        assert_eq!(BlockChooser::new(1, POOL_PAYS_FROM).blocks(), 1);
         assert_eq!(BlockChooser::new(2, POOL_PAYS_FROM).blocks(), 2);
     }
 
@@ -216,13 +301,62 @@ mod tests {
         assert!(seen[100..].iter().filter(|&&b| b == 4).count() < seen.len() / 1000);
     }
 
+    /// The first step after a switch (waking the helpers, making the block plan) is not what a
+    /// count costs per step: a small system whose pool is faster finds the pool although that
+    /// step is 30 times slower.
+    #[test]
+    fn the_first_step_after_a_switch_is_not_timed() {
+        let (one, all) = (60e-6, 45e-6);
+        let mut c = BlockChooser::new(2, 800);
+        let mut last = 1;
+        let seen: Vec<usize> = (0..20_000)
+            .map(|_| {
+                let b = c.blocks();
+                let t = if b == 1 { one } else { all };
+                c.record(b, if b != last { 30.0 * t } else { t });
+                last = b;
+                b
+            })
+            .collect();
+        let on_pool = seen[10_000..].iter().filter(|&&b| b == 2).count();
+        assert!(
+            on_pool > 9_000,
+            "{on_pool} of the last 10 000 steps on the pool"
+        );
+    }
+
+    /// A pool step now and then far slower (the kernel took a helper off its core) does not
+    /// send a quiet machine's faster pool to one block: the medians decide, not the means.
+    #[test]
+    fn rare_slow_steps_do_not_flip_the_choice() {
+        let mut c = BlockChooser::new(2, 10_000);
+        let mut k = 0;
+        let seen: Vec<usize> = (0..50_000)
+            .map(|_| {
+                let b = c.blocks();
+                k += 1;
+                let t = match b {
+                    1 => 1.0e-3,
+                    _ if k % 7 == 0 => 20e-3,
+                    _ => 0.7e-3,
+                };
+                c.record(b, t);
+                b
+            })
+            .collect();
+        let on_pool = seen.iter().filter(|&&b| b == 2).count();
+        assert!(on_pool > 45_000, "{on_pool} of 50 000 steps on the pool");
+    }
+
     #[test]
     fn it_follows_the_machine_when_the_other_job_ends() {
         let mut c = BlockChooser::new(2, 10_000);
         drive(&mut c, 50_000, 1.0e-3, 3.0e-3);
         assert_eq!(c.blocks(), 1);
         let seen = drive(&mut c, 2 * MAX_SPACING as usize, 1.0e-3, 0.6e-3);
-        assert_eq!(*seen.last().unwrap(), 2, "back on the pool after a probe");
+        let late = &seen[seen.len() - 10_000..];
+        let on_pool = late.iter().filter(|&&b| b == 2).count();
+        assert!(on_pool > 9_000, "back on the pool after a probe: {on_pool}");
     }
 
     #[test]
@@ -230,7 +364,8 @@ mod tests {
         let mut c = BlockChooser::new(2, 10_000);
         let seen = drive(&mut c, 30_000, 1.0e-3, 1.05e-3);
         let ones = seen.iter().filter(|&&b| b == 1).count();
-        assert!(ones <= 30_000 / MIN_SPACING as usize * PROBE_STEPS as usize + 16);
+        let probe = PROBE_STEPS as usize + 1; // the first step after a switch is not timed
+        assert!(ones <= 30_000 / MIN_SPACING as usize * probe + probe);
         let mut one = BlockChooser::new(1, 10_000);
         assert!(drive(&mut one, 1000, 1.0, 2.0).iter().all(|&b| b == 1));
     }
