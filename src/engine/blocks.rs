@@ -18,7 +18,8 @@
 //!
 //! The first choice follows the system's size: below [`POOL_PAYS_FROM`] spheres the pass
 //! starts on one block (measured: a second thread does not pay there), above it on the pool;
-//! the first probe, after [`FIRST_PROBE_AFTER`] steps, corrects a wrong start.
+//! the first probe, after [`FIRST_PROBE_AFTER`] steps (or [`PROBE_SECS`] of them, at least
+//! [`PROBE_STEPS_MIN`]), corrects a wrong start.
 
 /// Timed steps of a probe on the other block count, at least ...
 pub const PROBE_STEPS: u64 = 16;
@@ -41,10 +42,10 @@ pub const FIRST_PROBE_AFTER: u64 = 32;
 /// The other count is taken only when its seconds per step are below this share of the current
 /// choice's, so that a noisy probe does not flip the choice.
 pub const MARGIN: f64 = 0.9;
-/// Spheres from which the first choice is the whole pool. Measured on the 2-core machine
-/// (`tools/threads_bench.sh`, README "Threads"): two threads on every step tied with one at
-/// 200 spheres (+133 base spheres) and were 17 % faster at 392.
-pub const POOL_PAYS_FROM: usize = 500;
+/// Spheres (the base's included) from which the first choice is the whole pool. Measured on
+/// the 2-core machine (`tools/threads_bench.sh`, README "Threads"), two threads on every step
+/// against one: 233 spheres −1 % and +36 % in two sittings, 457 spheres +17 % and +19 %.
+pub const POOL_PAYS_FROM: usize = 300;
 
 /// The latest timed steps of one block count [s], at most [`PROBE_STEPS_MAX`] (a ring).
 #[derive(Clone, Debug, Default)]
@@ -194,6 +195,12 @@ impl BlockChooser {
         if self.mode != Mode::Timed {
             return;
         }
+        let first = self.next_probe == FIRST_PROBE_AFTER && self.steps < FIRST_PROBE_AFTER;
+        let timed = &self.recent[self.best].secs;
+        if first && timed.len() as u64 >= PROBE_STEPS_MIN && timed.iter().sum::<f64>() >= PROBE_SECS
+        {
+            self.next_probe = self.steps; // a slow start: probe now
+        }
         if self.steps == self.next_probe {
             self.probe_len = self.probe_length();
             self.probed = (0, 0.0);
@@ -327,6 +334,20 @@ mod tests {
 
     /// A pool step now and then far slower (the kernel took a helper off its core) does not
     /// send a quiet machine's faster pool to one block: the medians decide, not the means.
+    /// Where the first choice is very slow (the pool on a busy machine), the first probe comes
+    /// after PROBE_SECS, not after FIRST_PROBE_AFTER slow steps.
+    #[test]
+    fn a_slow_start_probes_early() {
+        let mut c = BlockChooser::new(4, 10_000);
+        let seen = drive(&mut c, 100, 50e-6, 1e-3);
+        let first = seen.iter().take_while(|&&b| b == 4).count() as u64;
+        assert!(
+            first <= PROBE_STEPS_MIN + 2,
+            "{first} steps on the pool first"
+        );
+        assert_eq!(seen[99], 1);
+    }
+
     #[test]
     fn rare_slow_steps_do_not_flip_the_choice() {
         let mut c = BlockChooser::new(2, 10_000);
