@@ -185,3 +185,33 @@ fn more_threads_than_free_cores_cost_little_more_than_one() {
         "{many} threads {more:.3} s against one {one:.3} s"
     );
 }
+
+/// `bench --from RUN_DIR` times the state a run left (its checkpoint and configuration), as
+/// it is or tiled; a directory without a checkpoint is refused with its path.
+#[test]
+fn a_bench_from_a_run_times_its_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    // the default chute, smaller and shorter to keep the suite fast: a flat base (no base to
+    // pour into the cache), 120 spheres, 0.05 time units
+    let mut cfg = granflow::config::Config::default();
+    cfg.chute.base = granflow::config::BaseKind::Flat;
+    cfg.species[0].count = 120;
+    cfg.run.duration = 0.05;
+    std::fs::write(dir.path().join("small.toml"), cfg.to_toml()).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_granflow"))
+        .args(["run", "--config", "small.toml", "--out", "r", "--quiet"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let one = bench(dir.path(), &["--from", "r"]);
+    assert_phases_add_up(&one);
+    assert_eq!(one["bodies"], 120);
+    assert_eq!(one["deck"], "from r");
+    let four = bench(dir.path(), &["--from", "r/checkpoint", "--tile", "2"]);
+    assert_eq!(four["bodies"], 480);
+    let o = granflow(dir.path(), &["--from", "nowhere"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("nowhere"), "{err}");
+}
