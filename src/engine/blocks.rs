@@ -11,7 +11,8 @@
 //! took a thread off its core is far slower). The first step after a switch is not timed (it
 //! wakes the team's helpers, or makes the block plan). Probes are spaced so that their extra time is at most
 //! [`PROBE_BUDGET`] of the time between them: when the other count was measured `r` times
-//! slower per step, the next probe comes after `(n + 1) · (r − 1) / PROBE_BUDGET` steps. The
+//! slower per step, the next probe comes after `(n + 1) · (r − 1) / PROBE_BUDGET` steps, but at
+//! most twice as long after the last one as the one before (and soon after a flip). The
 //! trajectory does not depend on the
 //! block count (the pair sums are in a fixed order for any count, `tests/determinism.rs`), so
 //! the choice changes only the speed.
@@ -102,6 +103,8 @@ pub struct BlockChooser {
     /// they take [`PROBE_SECS`] first).
     next_probe: u64,
     probe_len: u64,
+    /// Steps from the end of the last probe to the next.
+    spacing: u64,
     /// Timed steps and seconds of the current probe.
     probed: (u64, f64),
     /// The latest timed steps of one block ([0]) and of the pool ([1]).
@@ -130,6 +133,7 @@ impl BlockChooser {
             steps: 0,
             next_probe: FIRST_PROBE_AFTER,
             probe_len: PROBE_STEPS,
+            spacing: MIN_SPACING / 2,
             probed: (0, 0.0),
             recent: Default::default(),
             last_mode: None,
@@ -245,8 +249,16 @@ impl BlockChooser {
             (t_mine, t_other)
         };
         let ratio = if fast > 0.0 { slow / fast } else { 1.0 };
-        let spacing = ((n + 1) as f64 * (ratio - 1.0) / PROBE_BUDGET) as u64;
-        self.next_probe = self.steps + spacing.clamp(MIN_SPACING, MAX_SPACING);
+        let budget = ((n + 1) as f64 * (ratio - 1.0) / PROBE_BUDGET) as u64;
+        // at most twice the last spacing, and back to the least after a flip: a start that
+        // misjudged (cold caches, threads being spawned) is corrected soon
+        let grown = if self.best == mine {
+            2 * self.spacing
+        } else {
+            MIN_SPACING
+        };
+        self.spacing = budget.min(grown).clamp(MIN_SPACING, MAX_SPACING);
+        self.next_probe = self.steps + self.spacing;
     }
 }
 
@@ -346,6 +358,34 @@ mod tests {
             "{first} steps on the pool first"
         );
         assert_eq!(seen[99], 1);
+    }
+
+    /// A start that misjudged (the pool's first steps slow while its threads are spawned) is
+    /// corrected within a few thousand steps, not after the longest spacing.
+    #[test]
+    fn a_misjudged_start_is_corrected_soon() {
+        let mut c = BlockChooser::new(2, 10_000);
+        let mut k = 0;
+        let seen: Vec<usize> = (0..5_000)
+            .map(|_| {
+                let b = c.blocks();
+                k += 1;
+                c.record(
+                    b,
+                    if b == 1 {
+                        60e-6
+                    } else if k < 40 {
+                        2e-3
+                    } else {
+                        40e-6
+                    },
+                );
+                b
+            })
+            .collect();
+        assert_eq!(seen[40], 1, "one block after the slow start");
+        let late = seen[2_500..].iter().filter(|&&b| b == 2).count();
+        assert!(late > 2_300, "{late} of the last 2 500 steps on the pool");
     }
 
     #[test]
