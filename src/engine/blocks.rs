@@ -8,10 +8,14 @@
 //! short probe of n ≥ [`PROBE_STEPS`] steps (and ≥ [`PROBE_SECS`]; a slow probe ends at
 //! [`PROBE_SECS`]) on the other count now and then, and keeps the faster by the medians of the
 //! probe's steps and of the n steps before it (a median, because a step on which the kernel
-//! took a thread off its core is far slower). The first step after a switch is not timed (it
-//! wakes the team's helpers, or makes the block plan). Probes are spaced so that their extra time is at most
+//! took a thread off its core is far slower). The first step after a switch and the first
+//! quarter of a probe are not timed (waking the team's helpers and their cores, making the
+//! block plan: on the 2-core VM a pool probe right after steps on one block was measured
+//! slower than the pool runs, and a 457-sphere system stayed on one block at 14.4 M
+//! body-steps/s where the pool gave 23.7 M). Probes are spaced so that their extra time is at most
 //! [`PROBE_BUDGET`] of the time between them: when the other count was measured `r` times
-//! slower per step, the next probe comes after `(n + 1) · (r − 1) / PROBE_BUDGET` steps, but at
+//! slower per step, the next probe comes after `m · (r − 1) / PROBE_BUDGET` steps (m: the probe's
+//! steps, its warm-up included), but at
 //! most twice as long after the last one as the one before (and soon after a flip). The
 //! trajectory does not depend on the
 //! block count (the pair sums are in a fixed order for any count, `tests/determinism.rs`), so
@@ -188,7 +192,9 @@ impl BlockChooser {
     pub fn record(&mut self, blocks: usize, secs: f64) {
         let mode = usize::from(blocks > 1);
         let probe = self.probing();
-        if self.last_mode == Some(mode) {
+        // the first quarter of a probe warms up (an idle core of a VM wakes slowly)
+        let warming = probe && self.steps - self.next_probe < (self.probe_len / 4).max(1);
+        if self.last_mode == Some(mode) && !warming {
             self.recent[mode].push(secs);
             if probe {
                 self.probed = (self.probed.0 + 1, self.probed.1 + secs);
@@ -249,7 +255,8 @@ impl BlockChooser {
             (t_mine, t_other)
         };
         let ratio = if fast > 0.0 { slow / fast } else { 1.0 };
-        let budget = ((n + 1) as f64 * (ratio - 1.0) / PROBE_BUDGET) as u64;
+        let probe_steps = self.steps - self.next_probe; // the warm-up's included
+        let budget = (probe_steps as f64 * (ratio - 1.0) / PROBE_BUDGET) as u64;
         // at most twice the last spacing, and back to the least after a flip: a start that
         // misjudged (cold caches, threads being spawned) is corrected soon
         let grown = if self.best == mine {
