@@ -215,3 +215,51 @@ fn a_bench_from_a_run_times_its_checkpoint() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("nowhere"), "{err}");
 }
+
+/// Issue 15 item 1: on two threads with every step on both, the JSON splits the team's time:
+/// each block's busy time and its waits (at the cross springs, at the end of the pass) add up
+/// to the passes' wall time; the passes are part of the contact time.
+#[test]
+fn a_threaded_bench_splits_the_team_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_granflow"))
+        .args([
+            "bench", "--deck", "spheres", "--steps", "200", "--warmup", "0",
+        ])
+        .args(["--threads", "2", "--whole-pool"])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value =
+        serde_json::from_str(String::from_utf8(o.stdout).unwrap().lines().last().unwrap()).unwrap();
+    assert_phases_add_up(&v);
+    assert_eq!(v["steps_on_pool"], 199, "{v}");
+    let pass = secs(&v, "team_pass_s");
+    assert!(pass > 0.0 && pass <= secs(&v, "contacts_s"), "{v}");
+    let list = |k: &str| -> Vec<f64> {
+        v[k].as_array()
+            .unwrap_or_else(|| panic!("{k} missing in {v}"))
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let (busy, cross, end) = (
+        list("block_busy_s"),
+        list("cross_wait_s"),
+        list("end_wait_s"),
+    );
+    assert_eq!((busy.len(), cross.len(), end.len()), (2, 2, 2));
+    for b in 0..2 {
+        assert!(busy[b] > 0.0 && cross[b] >= 0.0 && end[b] >= 0.0, "{v}");
+        let sum = busy[b] + cross[b] + end[b];
+        assert!(
+            (sum - pass).abs() <= 1e-6 + 1e-3 * pass,
+            "block {b}: {sum} != {pass}"
+        );
+    }
+    // one thread: no team
+    let one = bench(dir.path(), &[]);
+    assert_eq!(secs(&one, "team_pass_s"), 0.0);
+    assert!(one["block_busy_s"].as_array().unwrap().is_empty());
+}

@@ -67,6 +67,13 @@ pub struct BenchResult {
     /// (`engine::blocks::BlockChooser`).
     pub steps_on_one_block: u64,
     pub steps_on_pool: u64,
+    /// Of the steps on the pool: the threaded passes' wall time, and per block (team member)
+    /// its busy time, its wait for the later blocks to read their cross springs, and its wait
+    /// at the end of the pass for the slowest block (`team_pass_s − busy − cross wait`) [s].
+    pub team_pass_s: f64,
+    pub block_busy_s: Vec<f64>,
+    pub cross_wait_s: Vec<f64>,
+    pub end_wait_s: Vec<f64>,
     /// Listed pairs and touching pairs at the end.
     pub pairs: usize,
     pub contacts: usize,
@@ -276,6 +283,7 @@ pub fn bench(
         o.start(solver)?;
     }
     solver.timers = Default::default();
+    let team0 = solver.team_seconds();
     let builds0 = solver.st.nlist.builds;
     let mut output = 0.0;
     let usage0 = crate::support::usage::thread_cpu_and_preemptions();
@@ -320,7 +328,32 @@ pub fn bench(
         [stepping, wall, output],
     );
     (r.solver_cpu_s, r.solver_preemptions) = usage;
+    (r.team_pass_s, r.block_busy_s, r.cross_wait_s, r.end_wait_s) =
+        team_split(team0, solver.team_seconds());
     Ok(r)
+}
+
+/// The team's times between two snapshots ([`Solver::team_seconds`]): the passes' wall time
+/// and, per block, busy, cross wait and end wait [s]; zeros without a threaded pass.
+fn team_split(
+    before: Option<(u64, f64, Vec<f64>, Vec<f64>)>,
+    after: Option<(u64, f64, Vec<f64>, Vec<f64>)>,
+) -> (f64, Vec<f64>, Vec<f64>, Vec<f64>) {
+    let Some((_, pass1, busy1, wait1)) = after else {
+        return (0.0, vec![], vec![], vec![]);
+    };
+    let blocks = busy1.len();
+    let (pass0, busy0, wait0) = match before {
+        Some((_, p, b, w)) if b.len() == blocks => (p, b, w),
+        _ => (0.0, vec![0.0; blocks], vec![0.0; blocks]),
+    };
+    let pass = pass1 - pass0;
+    let busy: Vec<f64> = (0..blocks).map(|b| busy1[b] - busy0[b]).collect();
+    let wait: Vec<f64> = (0..blocks).map(|b| wait1[b] - wait0[b]).collect();
+    let end = (0..blocks)
+        .map(|b| (pass - busy[b] - wait[b]).max(0.0))
+        .collect();
+    (pass, busy, wait, end)
 }
 
 /// The result of a bench of `steps` timed steps, from the solver's stage timers and the bench's
@@ -368,6 +401,10 @@ fn result(
         neighbor_builds: solver.st.nlist.builds - builds0,
         steps_on_one_block: tm.steps_on_one_block,
         steps_on_pool: tm.steps_on_pool,
+        team_pass_s: 0.0,
+        block_busy_s: vec![],
+        cross_wait_s: vec![],
+        end_wait_s: vec![],
         tile: 1,
         all_spheres: solver.sys().n_spheres(),
         peak_rss_bytes: peak,

@@ -435,18 +435,28 @@ impl Solver {
         } else {
             self.timers.steps_on_pool += 1;
         }
-        let t0 = Instant::now();
+        // timed for the chooser only where there is a choice
+        let t0 = (self.chooser.pool() > 1).then(Instant::now);
         self.prepare_fused_pass(blocks);
         // One block updates in place (a sphere's row is its last reader); several blocks read
         // each other's boundary spheres, so the new state goes to the second buffer.
         let in_place = blocks == 1;
         let (excess, acc) = self.fused_accumulate(blocks, in_place);
-        self.chooser.record(blocks, t0.elapsed().as_secs_f64());
+        if let Some(t0) = t0 {
+            self.chooser.record(blocks, t0.elapsed().as_secs_f64());
+        }
         if excess > 0.0 {
             return Err(self.overlap_error(self.params.max_overlap));
         }
         self.finish_fused_pass(in_place, (acc.d2, acc.bad));
         Ok(())
+    }
+
+    /// Where the worker team's time went in the threaded contact passes so far: (passes, their
+    /// wall time, busy time per block, cross-spring wait per block) [s]
+    /// ([`kernel::TeamTotals`]); `None` before any threaded pass.
+    pub fn team_seconds(&self) -> Option<(u64, f64, Vec<f64>, Vec<f64>)> {
+        self.plan.as_ref().map(|p| p.totals().seconds())
     }
 
     /// Replaces the chooser of the block count (e.g. [`BlockChooser::alternating`] in tests).

@@ -513,6 +513,53 @@ pub struct BlockPlan {
     /// Busy time of each block so far [ns], and the steps timed.
     busy_ns: Vec<AtomicU64>,
     steps: AtomicU64,
+    /// Where the team's time went, over every plan since the first (carried from plan to plan).
+    totals: TeamTotals,
+}
+
+/// Where a worker team's time went in the threaded contact passes [ns], summed over steps:
+/// the passes' wall time, and per block its busy time and its wait at the cross springs (for the
+/// later blocks to have read theirs). A block's wait at the end of the pass, for the slowest
+/// block, is the rest: `pass − busy − cross_wait`.
+#[derive(Debug, Default)]
+pub struct TeamTotals {
+    pub passes: AtomicU64,
+    pub pass_ns: AtomicU64,
+    pub busy_ns: Vec<AtomicU64>,
+    pub cross_wait_ns: Vec<AtomicU64>,
+}
+
+impl TeamTotals {
+    fn new(blocks: usize, prev: Option<&TeamTotals>) -> TeamTotals {
+        let take = |v: Option<&Vec<AtomicU64>>, b: usize| {
+            AtomicU64::new(
+                v.and_then(|v| v.get(b))
+                    .map_or(0, |a| a.load(Ordering::Relaxed)),
+            )
+        };
+        let same = prev.filter(|p| p.busy_ns.len() == blocks);
+        TeamTotals {
+            passes: AtomicU64::new(same.map_or(0, |p| p.passes.load(Ordering::Relaxed))),
+            pass_ns: AtomicU64::new(same.map_or(0, |p| p.pass_ns.load(Ordering::Relaxed))),
+            busy_ns: (0..blocks)
+                .map(|b| take(same.map(|p| &p.busy_ns), b))
+                .collect(),
+            cross_wait_ns: (0..blocks)
+                .map(|b| take(same.map(|p| &p.cross_wait_ns), b))
+                .collect(),
+        }
+    }
+
+    /// The totals in seconds: (passes, pass wall, busy per block, cross wait per block).
+    pub fn seconds(&self) -> (u64, f64, Vec<f64>, Vec<f64>) {
+        let s = |a: &AtomicU64| a.load(Ordering::Relaxed) as f64 * 1e-9;
+        (
+            self.passes.load(Ordering::Relaxed),
+            s(&self.pass_ns),
+            self.busy_ns.iter().map(s).collect(),
+            self.cross_wait_ns.iter().map(s).collect(),
+        )
+    }
 }
 
 impl BlockPlan {
@@ -602,7 +649,13 @@ impl BlockPlan {
             blocks,
             busy_ns: (0..blocks).map(|_| AtomicU64::new(0)).collect(),
             steps: AtomicU64::new(0),
+            totals: TeamTotals::new(blocks, prev.map(|p| &p.totals)),
         }
+    }
+
+    /// Where the team's time went so far ([`TeamTotals`]).
+    pub fn totals(&self) -> &TeamTotals {
+        &self.totals
     }
 
     /// Count `ns` nanoseconds of busy time for block `b`, and `steps` timed steps.
@@ -723,6 +776,7 @@ pub fn accumulate_with<F: Finish>(
             type Slot<A> = Mutex<Option<(f64, A)>>;
             let slots: Vec<Slot<F::Acc>> = (0..blocks).map(|_| Mutex::new(None)).collect();
             let crossed: Vec<AtomicBool> = (0..blocks).map(|_| AtomicBool::new(false)).collect();
+            let t_pass = Instant::now();
             team.run(&|b| {
                 let (lo, hi) = (bounds[b], bounds[b + 1]);
                 let split = plan.split[b].clamp(lo, hi);
@@ -744,9 +798,17 @@ pub fn accumulate_with<F: Finish>(
                 let r = unsafe { rows(inp, p, fin, split, hi, hi) };
                 let busy = (t1 - t0) + t2.elapsed();
                 plan.add_busy(b, busy.as_nanos() as u64, (b == 0) as u64);
+                let totals = &plan.totals;
+                totals.busy_ns[b].fetch_add(busy.as_nanos() as u64, Ordering::Relaxed);
+                let wait = (t2 - t1).as_nanos() as u64;
+                totals.cross_wait_ns[b].fetch_add(wait, Ordering::Relaxed);
                 let r = (a.0.max(r.0), F::merge(a.1, r.1));
                 *slots[b].lock().unwrap() = Some(r);
             });
+            let totals = &plan.totals;
+            totals.passes.fetch_add(1, Ordering::Relaxed);
+            let pass = t_pass.elapsed().as_nanos() as u64;
+            totals.pass_ns.fetch_add(pass, Ordering::Relaxed);
             slots
                 .into_iter()
                 .map(|m| m.into_inner().unwrap().expect("every block ran"))
