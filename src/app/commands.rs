@@ -18,7 +18,8 @@ pub struct RunArgs {
     /// One of the paper's cases (see `granflow presets`), e.g. EV2.
     #[arg(long)]
     pub preset: Option<String>,
-    /// Worker threads (default: all cores).
+    /// Worker threads (default: all cores; a step runs its contact pass on one of them where
+    /// that was measured faster: small systems, or other jobs holding cores).
     #[arg(long)]
     pub threads: Option<usize>,
     /// Output directory (default: the next free runs/run-NNNN).
@@ -154,7 +155,8 @@ pub struct StudyArgs {
     /// Study directory (default runs/study-CASE[-sSCALE]).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Worker threads (default: all cores).
+    /// Worker threads (default: all cores; a step runs its contact pass on one of them where
+    /// that was measured faster: small systems, or other jobs holding cores).
     #[arg(long)]
     pub threads: Option<usize>,
     /// Only one part: "steady" (homogeneous protocol and steady run) or "dynamics" (graded
@@ -212,7 +214,8 @@ pub struct TuneArgs {
     /// Output directory (default: the next free runs/tune-NNNN; a previous tune resumes).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Worker threads (default: all cores).
+    /// Worker threads (default: all cores; a step runs its contact pass on one of them where
+    /// that was measured faster: small systems, or other jobs holding cores).
     #[arg(long)]
     pub threads: Option<usize>,
     /// No progress bars.
