@@ -273,7 +273,7 @@ unsafe fn rows<F: Finish>(
         let mut excess = f64::NEG_INFINITY;
         let mut hit = [0u32; BATCH];
         let isa = Isa::detect();
-        let simd = touch::simd_available();
+        let kind = touch::pass_kind();
         let pairs = PairArrays {
             pair_i: nl.pair_i.as_ptr(),
             pair_j: nl.pair_j.as_ptr(),
@@ -296,7 +296,7 @@ unsafe fn rows<F: Finish>(
         loop {
             let c1 = (c0 + BATCH).min(k_hi);
             // pass 1: distance test, touching pairs packed into `hit`
-            let nh = touch::pass(&pairs, c0, c1, &mut hit, simd);
+            let nh = touch::pass(&pairs, c0, c1, &mut hit, kind);
             // pass 2: the contact law for the touching pairs, in lanes: gather, law, then add in
             // pair order (the separation is computed again: keeping it from pass 1 measured slower)
             let mut h0 = 0;

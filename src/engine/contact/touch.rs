@@ -24,21 +24,39 @@ pub(crate) struct PairArrays<'a> {
     pub touch: *mut bool,
 }
 
-/// Whether the AVX-512 pass can run here.
-pub(crate) fn simd_available() -> bool {
+/// Which distance pass runs: all three decide every pair alike.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum PassKind {
+    Scalar,
+    /// Four pairs at a time: positions loaded as rows and transposed, a compare mask, the
+    /// touching indices from a 16-entry table.
+    Avx2,
+    /// Eight pairs at a time: gathers, a compare mask, a compress-store.
+    Avx512,
+}
+
+/// The widest pass this CPU runs (scalar when `GRANFLOW_SCALAR=1` or `force_scalar`).
+pub(crate) fn pass_kind() -> PassKind {
     if crate::engine::contact::lanes::scalar_only() {
-        return false;
+        return PassKind::Scalar;
     }
+    available().pop().unwrap_or(PassKind::Scalar)
+}
+
+/// Every pass this CPU can run, narrowest first (for tests).
+pub(crate) fn available() -> Vec<PassKind> {
+    let mut v = vec![PassKind::Scalar];
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-            && std::arch::is_x86_feature_detected!("bmi2")
+        use std::arch::is_x86_feature_detected as has;
+        if has!("avx2") && has!("popcnt") {
+            v.push(PassKind::Avx2);
+        }
+        if has!("avx512f") && has!("avx512vl") && has!("bmi2") {
+            v.push(PassKind::Avx512);
+        }
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    v
 }
 
 /// Test pairs `c0..c1`: the indices of the touching ones go to `hit[..n]` in increasing order;
@@ -46,24 +64,25 @@ pub(crate) fn simd_available() -> bool {
 ///
 /// # Safety
 /// The arrays must hold every pair of `c0..c1` and every sphere they name; `hit` must hold
-/// `c1 − c0` entries; `simd` only where [`simd_available`].
+/// `c1 − c0` entries; `kind` must be one of [`available`].
 #[inline(always)]
 pub(crate) unsafe fn pass(
     a: &PairArrays,
     c0: usize,
     c1: usize,
     hit: &mut [u32],
-    simd: bool,
+    kind: PassKind,
 ) -> usize {
     // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
     // operation below relies.
     unsafe {
-        #[cfg(target_arch = "x86_64")]
-        if simd {
-            return pass_avx512(a, c0, c1, hit);
+        match kind {
+            #[cfg(target_arch = "x86_64")]
+            PassKind::Avx512 => pass_avx512(a, c0, c1, hit),
+            #[cfg(target_arch = "x86_64")]
+            PassKind::Avx2 => pass_avx2(a, c0, c1, hit),
+            _ => pass_scalar(a, c0, c1, hit, 0),
         }
-        let _ = simd;
-        pass_scalar(a, c0, c1, hit, 0)
     }
 }
 
@@ -177,18 +196,117 @@ unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> 
     }
 }
 
+/// For each 4-bit touch mask, the lanes of its set bits in order (the rest 0): added to the
+/// batch's first pair index, the touching pair indices, packed.
+#[cfg(target_arch = "x86_64")]
+const PACK4: [[u32; 4]; 16] = {
+    let mut t = [[0u32; 4]; 16];
+    let mut m = 0;
+    while m < 16 {
+        let (mut n, mut l) = (0, 0);
+        while l < 4 {
+            if m >> l & 1 == 1 {
+                t[m][n] = l as u32;
+                n += 1;
+            }
+            l += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// The distance test of four pairs with AVX2. The spheres' `Pos` rows (x, y, z, r) are loaded
+/// whole and transposed into component vectors, which costs fewer micro-operations than gathers
+/// on the AMD cores of the development machine; the image shifts come from three small gathers.
+/// The arithmetic is the scalar pass's, operation for operation.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,popcnt")]
+unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> usize {
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
+    unsafe {
+        use std::arch::x86_64::*;
+        let comp = |c: usize| {
+            let mut t = [0.0f64; 9];
+            for (e, s) in t.iter_mut().zip(a.shift) {
+                *e = s[c];
+            }
+            t
+        };
+        let (tx, ty, tz) = (comp(0), comp(1), comp(2));
+        let base = a.pos as *const f64;
+        // the four rows (x, y, z, r) of spheres at `idx` as (X, Y, Z, R) vectors
+        let rows = |idx: &[u32; 4]| {
+            let p = |l: usize| _mm256_loadu_pd(base.add(4 * idx[l] as usize));
+            let (p0, p1, p2, p3) = (p(0), p(1), p(2), p(3));
+            let (t0, t1) = (_mm256_unpacklo_pd(p0, p1), _mm256_unpackhi_pd(p0, p1));
+            let (t2, t3) = (_mm256_unpacklo_pd(p2, p3), _mm256_unpackhi_pd(p2, p3));
+            (
+                _mm256_permute2f128_pd::<0x20>(t0, t2),
+                _mm256_permute2f128_pd::<0x20>(t1, t3),
+                _mm256_permute2f128_pd::<0x31>(t0, t2),
+                _mm256_permute2f128_pd::<0x31>(t1, t3),
+            )
+        };
+        let mut nh = 0usize;
+        let mut k = c0;
+        while k + 4 <= c1 {
+            let ii = (a.pair_i.add(k) as *const [u32; 4]).read_unaligned();
+            let jj = (a.pair_j.add(k) as *const [u32; 4]).read_unaligned();
+            let (xi, yi, zi, ri) = rows(&ii);
+            let (xj, yj, zj, rj) = rows(&jj);
+            let img = _mm_cvtepu8_epi32(_mm_cvtsi32_si128(
+                (a.image.add(k) as *const i32).read_unaligned(),
+            ));
+            let shx = _mm256_i32gather_pd::<8>(tx.as_ptr(), img);
+            let shy = _mm256_i32gather_pd::<8>(ty.as_ptr(), img);
+            let shz = _mm256_i32gather_pd::<8>(tz.as_ptr(), img);
+            let dx = _mm256_sub_pd(_mm256_sub_pd(xi, xj), shx);
+            let dy = _mm256_sub_pd(_mm256_sub_pd(yi, yj), shy);
+            let dz = _mm256_sub_pd(_mm256_sub_pd(zi, zj), shz);
+            let rsq = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            let rs = _mm256_add_pd(ri, rj);
+            let m =
+                _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(rsq, _mm256_mul_pd(rs, rs))) as u32;
+            let lanes = _mm_loadu_si128(PACK4[m as usize].as_ptr() as *const __m128i);
+            let ks = _mm_add_epi32(_mm_set1_epi32(k as i32), lanes);
+            _mm_storeu_si128(hit.as_mut_ptr().add(nh) as *mut __m128i, ks);
+            nh += m.count_ones() as usize;
+            // live flags, one byte per pair: bit l of m to bit 8l
+            let now = (m.wrapping_mul(0x0020_4081)) & 0x0101_0101;
+            let lp = a.live.add(k) as *mut u32;
+            let was = lp.read_unaligned();
+            lp.write_unaligned(now);
+            let stopped = was & !now;
+            if stopped != 0 {
+                for b in 0..4 {
+                    if (stopped >> (8 * b)) & 1 != 0 {
+                        *a.shear.add(k + b) = [0.0; 3];
+                    }
+                }
+            }
+            if !a.touch.is_null() {
+                (a.touch.add(k) as *mut u32).write_unaligned(now);
+            }
+            k += 4;
+        }
+        pass_scalar(a, k, c1, hit, nh)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::support::rng::Rng;
 
-    /// Random pairs (some at NaN positions, some whose springs must be cleared): the vector pass
-    /// gives the scalar pass's hits, flags and springs.
+    /// Random pairs (some at NaN positions, some whose springs must be cleared): each vector
+    /// pass this CPU has gives the scalar pass's hits, flags and springs.
     #[test]
     fn vector_and_scalar_passes_agree() {
-        if !simd_available() {
-            return;
-        }
         let mut rng = Rng::new(3);
         let n = 300;
         let mut pos: Vec<Pos> = (0..n)
@@ -212,7 +330,7 @@ mod tests {
         }
         let live0: Vec<u8> = (0..np).map(|_| rng.below(2) as u8).collect();
         let shear0: Vec<V3> = (0..np).map(|k| [k as f64, 1.0, 2.0]).collect();
-        let run = |simd: bool| {
+        let run = |kind: PassKind| {
             let mut live = live0.clone();
             let mut shear = shear0.clone();
             let mut touch = vec![false; np];
@@ -233,23 +351,25 @@ mod tests {
                 let c1 = (c0 + len).min(np);
                 let mut hit = vec![0u32; c1 - c0];
                 // SAFETY: the arrays hold np pairs of in-range spheres and c1 <= np.
-                let nh = unsafe { pass(&a, c0, c1, &mut hit, simd) };
+                let nh = unsafe { pass(&a, c0, c1, &mut hit, kind) };
                 hits.extend_from_slice(&hit[..nh]);
                 c0 = c1;
             }
             assert_eq!(c0, np);
             (hits, live, shear, touch)
         };
-        let s = run(false);
-        let v = run(true);
+        let s = run(PassKind::Scalar);
         assert!(s.0.len() > 50 && s.0.len() < 900, "{} touching", s.0.len());
         assert!(
             s.2.iter().zip(&shear0).any(|(a, b)| a != b),
             "no spring cleared"
         );
-        assert_eq!(s.0, v.0);
-        assert_eq!(s.1, v.1);
-        assert_eq!(s.2, v.2);
-        assert_eq!(s.3, v.3);
+        for kind in available() {
+            let v = run(kind);
+            assert_eq!(s.0, v.0, "{kind:?}");
+            assert_eq!(s.1, v.1, "{kind:?}");
+            assert_eq!(s.2, v.2, "{kind:?}");
+            assert_eq!(s.3, v.3, "{kind:?}");
+        }
     }
 }
