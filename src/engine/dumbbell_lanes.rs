@@ -346,14 +346,43 @@ pub(crate) unsafe fn steps(
 ) -> (f64, Option<usize>) {
     // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
     // operation below relies.
+    unsafe { PADDED.with_borrow_mut(|b| steps_in(b, a, sf, st, species, items, axis, dt, gravity)) }
+}
+
+thread_local! {
+    /// The lanes of this thread, kept between calls: zeroing a fresh 8 kB buffer for every
+    /// call cost more instructions than the bodies' steps (callgrind, dumbbell deck). The lanes a
+    /// call does not fill keep an earlier call's finite values (at first: unit masses, inertias
+    /// and quaternions), and their results are not read.
+    static PADDED: std::cell::RefCell<Box<Buf>> = std::cell::RefCell::new(Box::new(Buf {
+        mass: [1.0; LANES],
+        ii: [[1.0; LANES]; 3],
+        q: [[1.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]],
+        ..Buf::default()
+    }));
+}
+
+/// [`steps`] with the lanes `b`.
+///
+/// # Safety
+/// As for [`steps`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn steps_in(
+    b: &mut Buf,
+    a: &BodyPtrs,
+    sf: *mut V3,
+    st: *mut V3,
+    species: &[&Species],
+    items: &[(usize, usize)],
+    axis: usize,
+    dt: f64,
+    gravity: V3,
+) -> (f64, Option<usize>) {
+    // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+    // operation below relies.
     unsafe {
         let n = items.len().min(LANES);
-        let mut b = Buf {
-            mass: [1.0; LANES],
-            ii: [[1.0; LANES]; 3],
-            ..Buf::default()
-        };
-        b.q[0] = [1.0; LANES];
         for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {
             b.mass[l] = sp.mass;
             for d in 0..3 {
@@ -382,9 +411,9 @@ pub(crate) unsafe fn steps(
         }
         let isa = crate::engine::contact::lanes::Isa::detect();
         match axis {
-            0 => step_isa::<0>(isa, &mut b, dt, gravity),
-            1 => step_isa::<1>(isa, &mut b, dt, gravity),
-            _ => step_isa::<2>(isa, &mut b, dt, gravity),
+            0 => step_isa::<0>(isa, b, dt, gravity),
+            1 => step_isa::<1>(isa, b, dt, gravity),
+            _ => step_isa::<2>(isa, b, dt, gravity),
         }
         let mut moved = (0.0, None);
         for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {
