@@ -239,10 +239,12 @@ impl PairSearch<'_> {
                     for dx in -1i64..=1 {
                         let x = wrap_cell(cx as i64 + dx, grid.nx);
                         let cell = grid.index(x, y as usize, z);
-                        // a cell's items ascend: those up to i are not its partners
+                        // a cell's items ascend: those up to i are not its partners, and
+                        // are skipped unread (the list is the same, in the same order)
                         let items = &self.cell_items
                             [self.cell_start[cell] as usize..self.cell_start[cell + 1] as usize];
-                        self.scan_cell(probe, items, &mut js, &mut shifts);
+                        let later = items.partition_point(|&j| j as usize <= i);
+                        self.scan_cell(probe, &items[later..], &mut js, &mut shifts);
                     }
                 }
             }
@@ -251,9 +253,9 @@ impl PairSearch<'_> {
         (counts, js, shifts)
     }
 
-    /// Append to `js`/`shifts` the partners of sphere i among `items` (one cell): j > i, of
-    /// another body, not both frozen, and |x_i − x_j − shift| < R_i + R_j + skin at the nearest
-    /// image.
+    /// Append to `js`/`shifts` the partners of sphere i among `items` (one cell, every item
+    /// j > i): of another body, not both frozen, and |x_i − x_j − shift| < R_i + R_j + skin at
+    /// the nearest image.
     #[inline(always)]
     fn scan_cell(&self, probe: Probe, items: &[u32], js: &mut Vec<u32>, shifts: &mut Vec<u8>) {
         let sp = self.sp;
@@ -282,8 +284,8 @@ impl PairSearch<'_> {
             let kz = (d[2] > hz) as i32 - (d[2] < -hz) as i32;
             let d = [d[0] - kx as f64 * lx, d[1], d[2] - kz as f64 * lz];
             let rc = ri + kj.r + skin;
-            let take =
-                (ju > i) & (sp.body[ju] != bi) & !(fi & frozen[ju]) & (vec3::norm2(d) < rc * rc);
+            debug_assert!(ju > i);
+            let take = (sp.body[ju] != bi) & !(fi & frozen[ju]) & (vec3::norm2(d) < rc * rc);
             // SAFETY: capacity for every item was reserved above
             unsafe {
                 *jp.add(nj) = j;
