@@ -485,3 +485,72 @@ impl CellGrid {
         (start, items, cells)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::state::{Kin, Pos};
+    use crate::support::rng::Rng;
+
+    /// Random spheres of two sizes in a periodic box (so a cell's spheres are far apart in
+    /// index), some in pairs of one body, some frozen: the list holds, row by row, exactly the
+    /// pairs j > i that a search over every pair at the nearest image finds, each with the image
+    /// shift that brings it there.
+    #[test]
+    fn the_list_is_every_pair_within_the_cutoff() {
+        let mut rng = Rng::new(7);
+        let n = 900;
+        let sim_box = SimBox { lx: 9.0, lz: 7.5 };
+        let mut sp = Spheres::default();
+        for k in 0..n {
+            let r = if rng.below(3) == 0 { 0.581 } else { 0.5 };
+            sp.pos.push(Pos {
+                x: [
+                    rng.range(0.0, sim_box.lx),
+                    rng.range(0.0, 6.0),
+                    rng.range(0.0, sim_box.lz),
+                ],
+                r,
+            });
+            sp.kin.push(Kin {
+                frozen: (k % 11 == 0) as u32,
+                ..Kin::default()
+            });
+            // the first 200 spheres in bodies of two (2m, 2m + 1), the rest alone
+            let body = if k < 200 { k / 2 } else { 1000 + k };
+            sp.body.push(body as u32);
+            sp.id.push(k as u32);
+        }
+        let skin = 0.2;
+        let mut nl = NeighborList::new(skin);
+        nl.build(&sp, &sim_box);
+        let mut brute = vec![Vec::new(); n];
+        for (i, row) in brute.iter_mut().enumerate() {
+            for j in i + 1..n {
+                if sp.body[i] == sp.body[j] || (sp.frozen(i) && sp.frozen(j)) {
+                    continue;
+                }
+                let d = vec3::sub(sp.pos[i].x, sp.pos[j].x);
+                let s = sim_box.min_image_shift(d);
+                let rc = sp.pos[i].r + sp.pos[j].r + skin;
+                if vec3::norm2(vec3::sub(d, s)) < rc * rc {
+                    row.push((j as u32, s));
+                }
+            }
+        }
+        let total: usize = brute.iter().map(Vec::len).sum();
+        assert!(total > 2 * n, "{total} pairs: too few to test");
+        for (i, want) in brute.iter_mut().enumerate() {
+            let (lo, hi) = (nl.row_start[i] as usize, nl.row_start[i + 1] as usize);
+            let mut got: Vec<(u32, V3)> = (lo..hi)
+                .map(|k| {
+                    assert_eq!(nl.pair_i[k] as usize, i);
+                    (nl.pair_j[k], nl.shift_table[nl.image[k] as usize])
+                })
+                .collect();
+            got.sort_by_key(|p| p.0);
+            want.sort_by_key(|p| p.0);
+            assert_eq!(&got, want, "row {i}");
+        }
+    }
+}
