@@ -10,7 +10,7 @@
 //! is the second partner, in increasing pair order, so forces can be gathered per sphere without
 //! locks and in a fixed order.
 
-use crate::engine::state::{SimBox, Spheres};
+use crate::engine::state::{Pos, SimBox, Spheres};
 use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -113,6 +113,8 @@ impl NeighborList {
         let grid = CellGrid::new(&xs, sim_box, cutoff);
         let (cell_start, cell_items, cell_of) = grid.bin(&xs);
         let frozen: Vec<bool> = sp.kin.iter().map(|k| k.frozen != 0).collect();
+        let cand = Candidates::in_cell_order(sp, &frozen, &cell_items);
+        let stencils = grid.stencils(&cell_start);
         let search = PairSearch {
             sp,
             sim_box,
@@ -121,6 +123,8 @@ impl NeighborList {
             cell_start: &cell_start,
             cell_items: &cell_items,
             cell_of: &cell_of,
+            cand: &cand,
+            stencils: &stencils,
             skin,
             hx: 0.5 * sim_box.lx,
             hz: 0.5 * sim_box.lz,
@@ -202,6 +206,10 @@ struct PairSearch<'a> {
     cell_items: &'a [u32],
     /// The (x, y, z) cell of each sphere.
     cell_of: &'a [(u32, u32, u32)],
+    /// What the search reads of each sphere, in `cell_items` order.
+    cand: &'a Candidates,
+    /// Each cell's neighbourhood, in search order.
+    stencils: &'a [Stencil],
     /// Verlet skin [d].
     skin: f64,
     /// Half box lengths lx/2, lz/2 [d] (the nearest-image thresholds).
@@ -211,8 +219,7 @@ struct PairSearch<'a> {
 
 impl PairSearch<'_> {
     /// The rows of spheres `lo..hi`: each sphere's partners j > i in the 27 cells around its own
-    /// (periodic in x and z, bounded in y), cell by cell.
-    #[allow(clippy::needless_range_loop)] // i indexes several arrays
+    /// (periodic in x and z, bounded in y), cell by cell in the order of [`CellGrid::stencils`].
     fn chunk(&self, lo: usize, hi: usize) -> ChunkPairs {
         let mut counts = Vec::with_capacity(hi - lo);
         let mut js: Vec<u32> = Vec::with_capacity((hi - lo) * 8);
@@ -229,37 +236,38 @@ impl PairSearch<'_> {
                 body: self.sp.body[i],
             };
             let (cx, cy, cz) = self.cell_of[i];
-            for dy in -1i64..=1 {
-                let y = cy as i64 + dy;
-                if y < 0 || y >= grid.ny as i64 {
-                    continue;
-                }
-                for dz in -1i64..=1 {
-                    let z = wrap_cell(cz as i64 + dz, grid.nz);
-                    for dx in -1i64..=1 {
-                        let x = wrap_cell(cx as i64 + dx, grid.nx);
-                        let cell = grid.index(x, y as usize, z);
-                        // a cell's items ascend: those up to i are not its partners, and
-                        // are skipped unread (the list is the same, in the same order)
-                        let items = &self.cell_items
-                            [self.cell_start[cell] as usize..self.cell_start[cell + 1] as usize];
-                        let later = items.partition_point(|&j| j as usize <= i);
-                        self.scan_cell(probe, &items[later..], &mut js, &mut shifts);
-                    }
-                }
+            let st = &self.stencils[grid.index(cx as usize, cy as usize, cz as usize)];
+            // room for every candidate of the neighbourhood, so the scans need not check
+            js.reserve(st.items as usize);
+            shifts.reserve(st.items as usize);
+            for &cell in &st.cells[..st.n as usize] {
+                let cell = cell as usize;
+                let (a, b) = (
+                    self.cell_start[cell] as usize,
+                    self.cell_start[cell + 1] as usize,
+                );
+                // a cell's items ascend: those up to i are not its partners, and are skipped
+                // unread (the list is the same, in the same order)
+                let later = a + self.cell_items[a..b].partition_point(|&j| j as usize <= i);
+                self.scan_cell(probe, later..b, &mut js, &mut shifts);
             }
             counts.push((js.len() - before) as u32);
         }
         (counts, js, shifts)
     }
 
-    /// Append to `js`/`shifts` the partners of sphere i among `items` (one cell, every item
-    /// j > i): of another body, not both frozen, and |x_i − x_j − shift| < R_i + R_j + skin at
-    /// the nearest image.
+    /// Append to `js`/`shifts` the partners of sphere i among the items `range` of
+    /// `cell_items` (one cell, every item j > i): of another body, not both frozen, and
+    /// |x_i − x_j − shift| < R_i + R_j + skin at the nearest image. The caller reserved room
+    /// for every item.
     #[inline(always)]
-    fn scan_cell(&self, probe: Probe, items: &[u32], js: &mut Vec<u32>, shifts: &mut Vec<u8>) {
-        let sp = self.sp;
-        let frozen = self.frozen;
+    fn scan_cell(
+        &self,
+        probe: Probe,
+        range: std::ops::Range<usize>,
+        js: &mut Vec<u32>,
+        shifts: &mut Vec<u8>,
+    ) {
         let (hx, hz, skin) = (self.hx, self.hz, self.skin);
         let (lx, lz) = (self.sim_box.lx, self.sim_box.lz);
         let Probe {
@@ -269,14 +277,17 @@ impl PairSearch<'_> {
             frozen: fi,
             body: bi,
         } = probe;
-        // branch-free: every candidate is written, the count
-        // advances only for a listed pair
-        js.reserve(items.len());
-        shifts.reserve(items.len());
+        let c = self.cand;
+        assert!(js.capacity() - js.len() >= range.len());
+        assert!(shifts.capacity() - shifts.len() >= range.len());
+        // branch-free: every candidate is written, the count advances only for a listed pair
         let (mut nj, jp, sp_) = (js.len(), js.as_mut_ptr(), shifts.as_mut_ptr());
-        for &j in items {
-            let ju = j as usize;
-            let kj = &sp.pos[ju];
+        let items = &self.cell_items[range.clone()];
+        let pos = &c.pos[range.clone()];
+        let body = &c.body[range.clone()];
+        let frozen = &c.frozen[range];
+        for (((&j, kj), &bj), &fj) in items.iter().zip(pos).zip(body).zip(frozen) {
+            debug_assert!(j as usize > i);
             let d = vec3::sub(xi, kj.x);
             // the nearest image (|d| < 3/2 of the box here): the
             // nearest integer to d/L, by comparisons
@@ -284,9 +295,8 @@ impl PairSearch<'_> {
             let kz = (d[2] > hz) as i32 - (d[2] < -hz) as i32;
             let d = [d[0] - kx as f64 * lx, d[1], d[2] - kz as f64 * lz];
             let rc = ri + kj.r + skin;
-            debug_assert!(ju > i);
-            let take = (sp.body[ju] != bi) & !(fi & frozen[ju]) & (vec3::norm2(d) < rc * rc);
-            // SAFETY: capacity for every item was reserved above
+            let take = (bj != bi) & !(fi & fj) & (vec3::norm2(d) < rc * rc);
+            // SAFETY: room for every item of the range was checked above
             unsafe {
                 *jp.add(nj) = j;
                 *sp_.add(nj) = (3 * (kx + 1) + kz + 1) as u8;
@@ -299,6 +309,33 @@ impl PairSearch<'_> {
             shifts.set_len(nj);
         }
     }
+}
+
+/// What the pair search reads of each candidate sphere, copied in `cell_items` order, so that a
+/// cell's candidates lie side by side in memory.
+struct Candidates {
+    pos: Vec<Pos>,
+    body: Vec<u32>,
+    frozen: Vec<bool>,
+}
+
+impl Candidates {
+    fn in_cell_order(sp: &Spheres, frozen: &[bool], cell_items: &[u32]) -> Candidates {
+        Candidates {
+            pos: cell_items.iter().map(|&j| sp.pos[j as usize]).collect(),
+            body: cell_items.iter().map(|&j| sp.body[j as usize]).collect(),
+            frozen: cell_items.iter().map(|&j| frozen[j as usize]).collect(),
+        }
+    }
+}
+
+/// A cell's neighbourhood: the cells `cells[..n]` (27, fewer at the top and bottom), in the
+/// order y, then z, then x, each from −1 to +1, and how many spheres they hold.
+#[derive(Clone, Copy)]
+struct Stencil {
+    n: u8,
+    cells: [u32; 27],
+    items: u32,
 }
 
 /// The sphere whose partners [`PairSearch::scan_cell`] seeks: index, centre [d], radius [d],
@@ -455,6 +492,47 @@ impl CellGrid {
         let cz = ((zw / self.wz) as usize).min(self.nz - 1);
         let cy = (((p[1] - self.y0) / self.wy).max(0.0) as usize).min(self.ny - 1);
         (cx, cy, cz)
+    }
+
+    /// Every cell's neighbourhood (periodic in x and z, bounded in y), indexed like the cells;
+    /// `cell_start` (from [`CellGrid::bin`]) gives the spheres each holds.
+    fn stencils(&self, cell_start: &[u32]) -> Vec<Stencil> {
+        let mut out = Vec::with_capacity(self.n_cells());
+        for cy in 0..self.ny {
+            for cz in 0..self.nz {
+                for cx in 0..self.nx {
+                    let mut st = Stencil {
+                        n: 0,
+                        cells: [0; 27],
+                        items: 0,
+                    };
+                    for dy in -1i64..=1 {
+                        let y = cy as i64 + dy;
+                        if y < 0 || y >= self.ny as i64 {
+                            continue;
+                        }
+                        for dz in -1i64..=1 {
+                            let z = wrap_cell(cz as i64 + dz, self.nz);
+                            for dx in -1i64..=1 {
+                                let x = wrap_cell(cx as i64 + dx, self.nx);
+                                let c = self.index(x, y as usize, z);
+                                st.cells[st.n as usize] = c as u32;
+                                st.n += 1;
+                                st.items += cell_start[c + 1] - cell_start[c];
+                            }
+                        }
+                    }
+                    out.push(st);
+                }
+            }
+        }
+        debug_assert!((0..out.len()).all(|c| {
+            let x = c % self.nx;
+            let z = (c / self.nx) % self.nz;
+            let y = c / (self.nx * self.nz);
+            self.index(x, y, z) == c
+        }));
+        out
     }
 
     /// Counting sort of the spheres into cells: (cell_start, items, cell of each sphere).
