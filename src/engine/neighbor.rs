@@ -10,6 +10,7 @@
 //! is the second partner, in increasing pair order, so forces can be gathered per sphere without
 //! locks and in a fixed order.
 
+use crate::engine::contact::touch::PassKind;
 use crate::engine::state::{Pos, SimBox, Spheres};
 use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
@@ -105,6 +106,12 @@ impl NeighborList {
     /// Build the list from scratch. Pairs of the same body and pairs of two frozen spheres are
     /// excluded; a pair is listed when r < R_i + R_j + skin.
     pub fn build(&mut self, sp: &Spheres, sim_box: &SimBox) {
+        self.build_with(sp, sim_box, true)
+    }
+
+    /// [`NeighborList::build`], with the vector candidate scan where `simd` and the CPU has it
+    /// (the list is the same either way).
+    pub(crate) fn build_with(&mut self, sp: &Spheres, sim_box: &SimBox, simd: bool) {
         let n = sp.pos.len();
         let skin = self.skin;
         let rmax = sp.pos.iter().map(|k| k.r).fold(0.0, f64::max);
@@ -116,6 +123,7 @@ impl NeighborList {
         let cand = Candidates::in_cell_order(sp, &frozen, &cell_items);
         let stencils = grid.stencils(&cell_start);
         let search = PairSearch {
+            simd: simd && crate::engine::contact::touch::pass_kind() != PassKind::Scalar,
             sp,
             sim_box,
             frozen: &frozen,
@@ -196,6 +204,8 @@ type ChunkPairs = (Vec<u32>, Vec<u32>, Vec<u8>);
 /// What the pair search of [`NeighborList::build`] reads: the spheres, the cell grid and its
 /// binning, and the cut-off terms.
 struct PairSearch<'a> {
+    /// Scan candidates four at a time with AVX2.
+    simd: bool,
     sp: &'a Spheres,
     sim_box: &'a SimBox,
     /// Whether each sphere belongs to a frozen body.
@@ -224,6 +234,7 @@ impl PairSearch<'_> {
         let mut counts = Vec::with_capacity(hi - lo);
         let mut js: Vec<u32> = Vec::with_capacity((hi - lo) * 8);
         let mut shifts: Vec<u8> = Vec::with_capacity((hi - lo) * 8);
+        let mut qs: Vec<u32> = Vec::new();
         let grid = self.grid;
         for i in lo..hi {
             let before = js.len();
@@ -237,76 +248,204 @@ impl PairSearch<'_> {
             };
             let (cx, cy, cz) = self.cell_of[i];
             let st = &self.stencils[grid.index(cx as usize, cy as usize, cz as usize)];
-            // room for every candidate of the neighbourhood, so the scans need not check
-            js.reserve(st.items as usize);
-            shifts.reserve(st.items as usize);
+            // the candidates (places in `cell_items`), cell by cell: a cell's items ascend, so
+            // those up to i, which are not partners, are skipped unread
+            qs.clear();
             for &cell in &st.cells[..st.n as usize] {
                 let cell = cell as usize;
                 let (a, b) = (
                     self.cell_start[cell] as usize,
                     self.cell_start[cell + 1] as usize,
                 );
-                // a cell's items ascend: those up to i are not its partners, and are skipped
-                // unread (the list is the same, in the same order)
                 let later = a + self.cell_items[a..b].partition_point(|&j| j as usize <= i);
-                self.scan_cell(probe, later..b, &mut js, &mut shifts);
+                qs.extend(later as u32..b as u32);
             }
+            // room for every candidate, so the scans write without checks
+            js.reserve(qs.len());
+            shifts.reserve(qs.len());
+            self.scan(probe, &qs, &mut js, &mut shifts);
             counts.push((js.len() - before) as u32);
         }
         (counts, js, shifts)
     }
 
-    /// Append to `js`/`shifts` the partners of sphere i among the items `range` of
-    /// `cell_items` (one cell, every item j > i): of another body, not both frozen, and
+    /// Append to `js`/`shifts` the partners of sphere i among the candidates `qs` (places in
+    /// `cell_items`, every item j > i): of another body, not both frozen, and
     /// |x_i − x_j − shift| < R_i + R_j + skin at the nearest image. The caller reserved room
-    /// for every item.
+    /// for every candidate.
+    fn scan(&self, probe: Probe, qs: &[u32], js: &mut Vec<u32>, shifts: &mut Vec<u8>) {
+        assert!(js.capacity() - js.len() >= qs.len());
+        assert!(shifts.capacity() - shifts.len() >= qs.len());
+        assert!(qs.iter().all(|&q| (q as usize) < self.cell_items.len()));
+        let (jp, sp_) = (js.as_mut_ptr(), shifts.as_mut_ptr());
+        let mut done = 0;
+        let mut nj = js.len();
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: the CPU has AVX2 (`pass_kind`), every q is in range and there is room for
+            // every candidate (checked above)
+            (done, nj) = unsafe { self.scan_avx2(probe, qs, jp, sp_, nj) };
+        }
+        // SAFETY: as above
+        nj = unsafe { self.scan_scalar(probe, &qs[done..], jp, sp_, nj) };
+        // SAFETY: entries up to nj were written
+        unsafe {
+            js.set_len(nj);
+            shifts.set_len(nj);
+        }
+    }
+
+    /// The scalar scan, branch-free: every candidate is written at `nj`, which advances only
+    /// for a listed pair. Returns the new count.
+    ///
+    /// # Safety
+    /// Every q in range of `cell_items`; room for `qs.len()` entries at `jp + nj`, `sp_ + nj`.
     #[inline(always)]
-    fn scan_cell(
+    unsafe fn scan_scalar(
         &self,
         probe: Probe,
-        range: std::ops::Range<usize>,
-        js: &mut Vec<u32>,
-        shifts: &mut Vec<u8>,
-    ) {
+        qs: &[u32],
+        jp: *mut u32,
+        sp_: *mut u8,
+        mut nj: usize,
+    ) -> usize {
         let (hx, hz, skin) = (self.hx, self.hz, self.skin);
         let (lx, lz) = (self.sim_box.lx, self.sim_box.lz);
-        let Probe {
-            i,
-            x: xi,
-            r: ri,
-            frozen: fi,
-            body: bi,
-        } = probe;
         let c = self.cand;
-        assert!(js.capacity() - js.len() >= range.len());
-        assert!(shifts.capacity() - shifts.len() >= range.len());
-        // branch-free: every candidate is written, the count advances only for a listed pair
-        let (mut nj, jp, sp_) = (js.len(), js.as_mut_ptr(), shifts.as_mut_ptr());
-        let items = &self.cell_items[range.clone()];
-        let pos = &c.pos[range.clone()];
-        let body = &c.body[range.clone()];
-        let frozen = &c.frozen[range];
-        for (((&j, kj), &bj), &fj) in items.iter().zip(pos).zip(body).zip(frozen) {
-            debug_assert!(j as usize > i);
-            let d = vec3::sub(xi, kj.x);
+        for &q in qs {
+            let q = q as usize;
+            // SAFETY: q is in range (the caller's contract), the arrays have cell_items' length
+            let (j, kj, bj, fj) = unsafe {
+                (
+                    *self.cell_items.get_unchecked(q),
+                    c.pos.get_unchecked(q),
+                    *c.body.get_unchecked(q),
+                    *c.frozen.get_unchecked(q),
+                )
+            };
+            debug_assert!(j as usize > probe.i);
+            let d = vec3::sub(probe.x, kj.x);
             // the nearest image (|d| < 3/2 of the box here): the
             // nearest integer to d/L, by comparisons
             let kx = (d[0] > hx) as i32 - (d[0] < -hx) as i32;
             let kz = (d[2] > hz) as i32 - (d[2] < -hz) as i32;
             let d = [d[0] - kx as f64 * lx, d[1], d[2] - kz as f64 * lz];
-            let rc = ri + kj.r + skin;
-            let take = (bj != bi) & !(fi & fj) & (vec3::norm2(d) < rc * rc);
-            // SAFETY: room for every item of the range was checked above
+            let rc = probe.r + kj.r + skin;
+            let take = (bj != probe.body) & !(probe.frozen & fj) & (vec3::norm2(d) < rc * rc);
+            // SAFETY: room for every candidate (the caller's contract)
             unsafe {
                 *jp.add(nj) = j;
                 *sp_.add(nj) = (3 * (kx + 1) + kz + 1) as u8;
             }
             nj += take as usize;
         }
-        // SAFETY: entries up to nj were written
+        nj
+    }
+
+    /// The scan of [`PairSearch::scan_scalar`] four candidates at a time, with the same IEEE
+    /// operations in the same order: the candidates' rows are loaded whole and transposed, the
+    /// image and the test are compare masks, and the listed ones are packed with the
+    /// compaction table of the contact loop's distance pass. Returns (candidates done, count).
+    ///
+    /// # Safety
+    /// As for `scan_scalar`, and the CPU has AVX2 and POPCNT.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,popcnt")]
+    unsafe fn scan_avx2(
+        &self,
+        probe: Probe,
+        qs: &[u32],
+        jp: *mut u32,
+        sp_: *mut u8,
+        mut nj: usize,
+    ) -> (usize, usize) {
+        use crate::engine::contact::touch::PACK4;
+        use std::arch::x86_64::*;
+        // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
+        // operation below relies.
         unsafe {
-            js.set_len(nj);
-            shifts.set_len(nj);
+            let c = self.cand;
+            let base = c.pos.as_ptr() as *const f64;
+            let (hx, nhx) = (_mm256_set1_pd(self.hx), _mm256_set1_pd(-self.hx));
+            let (hz, nhz) = (_mm256_set1_pd(self.hz), _mm256_set1_pd(-self.hz));
+            let (lx, lz) = (
+                _mm256_set1_pd(self.sim_box.lx),
+                _mm256_set1_pd(self.sim_box.lz),
+            );
+            let (one, three) = (_mm256_set1_pd(1.0), _mm256_set1_pd(3.0));
+            let (xi, yi, zi) = (
+                _mm256_set1_pd(probe.x[0]),
+                _mm256_set1_pd(probe.x[1]),
+                _mm256_set1_pd(probe.x[2]),
+            );
+            let (ri, skin) = (_mm256_set1_pd(probe.r), _mm256_set1_pd(self.skin));
+            // the low byte of each 32-bit lane, packed into the low 4 bytes
+            let bytes = _mm_setr_epi8(0, 4, 8, 12, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1);
+            let mut k = 0;
+            while k + 4 <= qs.len() {
+                let q = [
+                    qs[k] as usize,
+                    qs[k + 1] as usize,
+                    qs[k + 2] as usize,
+                    qs[k + 3] as usize,
+                ];
+                let p = |l: usize| _mm256_loadu_pd(base.add(4 * q[l]));
+                let (p0, p1, p2, p3) = (p(0), p(1), p(2), p(3));
+                let (t0, t1) = (_mm256_unpacklo_pd(p0, p1), _mm256_unpackhi_pd(p0, p1));
+                let (t2, t3) = (_mm256_unpacklo_pd(p2, p3), _mm256_unpackhi_pd(p2, p3));
+                let xj = _mm256_permute2f128_pd::<0x20>(t0, t2);
+                let yj = _mm256_permute2f128_pd::<0x20>(t1, t3);
+                let zj = _mm256_permute2f128_pd::<0x31>(t0, t2);
+                let rj = _mm256_permute2f128_pd::<0x31>(t1, t3);
+                let dx = _mm256_sub_pd(xi, xj);
+                let dy = _mm256_sub_pd(yi, yj);
+                let dz = _mm256_sub_pd(zi, zj);
+                // kx = (d > hx) − (d < −hx), as ±1.0 or 0.0
+                let kx = _mm256_sub_pd(
+                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(dx, hx), one),
+                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(dx, nhx), one),
+                );
+                let kz = _mm256_sub_pd(
+                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(dz, hz), one),
+                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(dz, nhz), one),
+                );
+                let dx = _mm256_sub_pd(dx, _mm256_mul_pd(kx, lx));
+                let dz = _mm256_sub_pd(dz, _mm256_mul_pd(kz, lz));
+                let n2 = _mm256_add_pd(
+                    _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                    _mm256_mul_pd(dz, dz),
+                );
+                let rc = _mm256_add_pd(_mm256_add_pd(ri, rj), skin);
+                let mut m =
+                    _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(n2, _mm256_mul_pd(rc, rc)))
+                        as u32;
+                for (l, &ql) in q.iter().enumerate() {
+                    let other = (*c.body.get_unchecked(ql) != probe.body)
+                        & !(probe.frozen & *c.frozen.get_unchecked(ql));
+                    m &= !((!other as u32) << l);
+                }
+                let lanes = _mm_loadu_si128(PACK4[m as usize].as_ptr() as *const __m128i);
+                let jv = _mm_setr_epi32(
+                    *self.cell_items.get_unchecked(q[0]) as i32,
+                    *self.cell_items.get_unchecked(q[1]) as i32,
+                    *self.cell_items.get_unchecked(q[2]) as i32,
+                    *self.cell_items.get_unchecked(q[3]) as i32,
+                );
+                let jpk = _mm_castps_si128(_mm_permutevar_ps(_mm_castsi128_ps(jv), lanes));
+                _mm_storeu_si128(jp.add(nj) as *mut __m128i, jpk);
+                // image code 3 (kx + 1) + kz + 1, exact small integers
+                let code = _mm256_add_pd(
+                    _mm256_add_pd(_mm256_mul_pd(three, _mm256_add_pd(kx, one)), kz),
+                    one,
+                );
+                let ci = _mm256_cvtpd_epi32(code);
+                let cpk = _mm_castps_si128(_mm_permutevar_ps(_mm_castsi128_ps(ci), lanes));
+                let cb = _mm_cvtsi128_si32(_mm_shuffle_epi8(cpk, bytes));
+                (sp_.add(nj) as *mut i32).write_unaligned(cb);
+                nj += m.count_ones() as usize;
+                k += 4;
+            }
+            (k, nj)
         }
     }
 }
@@ -573,7 +712,7 @@ mod tests {
     /// Random spheres of two sizes in a periodic box (so a cell's spheres are far apart in
     /// index), some in pairs of one body, some frozen: the list holds, row by row, exactly the
     /// pairs j > i that a search over every pair at the nearest image finds, each with the image
-    /// shift that brings it there.
+    /// shift that brings it there, and the scalar and vector scans agree pair for pair.
     #[test]
     fn the_list_is_every_pair_within_the_cutoff() {
         let mut rng = Rng::new(7);
@@ -602,6 +741,13 @@ mod tests {
         let skin = 0.2;
         let mut nl = NeighborList::new(skin);
         nl.build(&sp, &sim_box);
+        // the scalar scan gives the very same list as the vector one (where the CPU has it)
+        let mut scalar = NeighborList::new(skin);
+        scalar.build_with(&sp, &sim_box, false);
+        assert_eq!(nl.pair_i, scalar.pair_i);
+        assert_eq!(nl.pair_j, scalar.pair_j);
+        assert_eq!(nl.image, scalar.image);
+        assert_eq!(nl.row_start, scalar.row_start);
         let mut brute = vec![Vec::new(); n];
         for (i, row) in brute.iter_mut().enumerate() {
             for j in i + 1..n {

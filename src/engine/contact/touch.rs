@@ -197,9 +197,10 @@ unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> 
 }
 
 /// For each 4-bit touch mask, the lanes of its set bits in order (the rest 0): added to the
-/// batch's first pair index, the touching pair indices, packed.
+/// batch's first pair index, the touching pair indices, packed (also the neighbour build's
+/// compaction table).
 #[cfg(target_arch = "x86_64")]
-const PACK4: [[u32; 4]; 16] = {
+pub(crate) const PACK4: [[u32; 4]; 16] = {
     let mut t = [[0u32; 4]; 16];
     let mut m = 0;
     while m < 16 {
