@@ -2,6 +2,7 @@
 # Carry a long study (hours to days of computing) from one machine or session to the next.
 #
 #   tools/longrun.sh save    STUDY_DIR CARRY_DIR   # after the study stopped (SIGTERM or Ctrl-C)
+#   WROTE=<commit> tools/longrun.sh save ...       # when another build wrote the checkpoint
 #   tools/longrun.sh restore CARRY_DIR STUDY_DIR   # then run the same `granflow study` command
 #
 # `save` keeps what a resume and the report need and is small enough to commit: the study's
@@ -34,7 +35,8 @@ save)
     done
     {
         echo "saved $(date -u +%FT%TZ) from $src"
-        echo "granflow $(git -C "$(dirname "$0")/.." rev-parse --short HEAD 2>/dev/null || echo '?')"
+        # the build that wrote the checkpoint: WROTE=<commit> when it is not this checkout's
+        echo "granflow ${WROTE:-$(git -C "$(dirname "$0")/.." rev-parse --short HEAD 2>/dev/null || echo '?')}"
     } >> "$dst/MANIFEST"
     du -sh "$dst"
     ;;
