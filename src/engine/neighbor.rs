@@ -10,7 +10,6 @@
 //! is the second partner, in increasing pair order, so forces can be gathered per sphere without
 //! locks and in a fixed order.
 
-use crate::engine::contact::touch::PassKind;
 use crate::engine::state::{Pos, SimBox, Spheres};
 use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
@@ -123,7 +122,7 @@ impl NeighborList {
         let cand = Candidates::in_cell_order(sp, &frozen, &cell_items);
         let stencils = grid.stencils(&cell_start);
         let search = PairSearch {
-            simd: simd && crate::engine::contact::touch::pass_kind() != PassKind::Scalar,
+            simd: simd && crate::support::simd::avx2_allowed(),
             sp,
             sim_box,
             frozen: &frozen,
@@ -344,8 +343,8 @@ impl PairSearch<'_> {
 
     /// The scan of [`PairSearch::scan_scalar`] four candidates at a time, with the same IEEE
     /// operations in the same order: the candidates' rows are loaded whole and transposed, the
-    /// image and the test are compare masks, and the listed ones are packed with the
-    /// compaction table of the contact loop's distance pass. Returns (candidates done, count).
+    /// image and the test are compare masks, and the listed ones are packed with
+    /// [`PACK4`](crate::support::simd::PACK4). Returns (candidates done, count).
     ///
     /// # Safety
     /// As for `scan_scalar`, and the CPU has AVX2 and POPCNT.
@@ -359,66 +358,18 @@ impl PairSearch<'_> {
         sp_: *mut u8,
         mut nj: usize,
     ) -> (usize, usize) {
-        use crate::engine::contact::touch::PACK4;
+        use crate::support::simd::PACK4;
         use std::arch::x86_64::*;
         // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
         // operation below relies.
         unsafe {
             let c = self.cand;
-            let base = c.pos.as_ptr() as *const f64;
-            let (hx, nhx) = (_mm256_set1_pd(self.hx), _mm256_set1_pd(-self.hx));
-            let (hz, nhz) = (_mm256_set1_pd(self.hz), _mm256_set1_pd(-self.hz));
-            let (lx, lz) = (
-                _mm256_set1_pd(self.sim_box.lx),
-                _mm256_set1_pd(self.sim_box.lz),
-            );
-            let (one, three) = (_mm256_set1_pd(1.0), _mm256_set1_pd(3.0));
-            let (xi, yi, zi) = (
-                _mm256_set1_pd(probe.x[0]),
-                _mm256_set1_pd(probe.x[1]),
-                _mm256_set1_pd(probe.x[2]),
-            );
-            let (ri, skin) = (_mm256_set1_pd(probe.r), _mm256_set1_pd(self.skin));
             // the low byte of each 32-bit lane, packed into the low 4 bytes
             let bytes = _mm_setr_epi8(0, 4, 8, 12, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1);
             let mut k = 0;
             while k + 4 <= qs.len() {
-                let q = [
-                    qs[k] as usize,
-                    qs[k + 1] as usize,
-                    qs[k + 2] as usize,
-                    qs[k + 3] as usize,
-                ];
-                let p = |l: usize| _mm256_loadu_pd(base.add(4 * q[l]));
-                let (p0, p1, p2, p3) = (p(0), p(1), p(2), p(3));
-                let (t0, t1) = (_mm256_unpacklo_pd(p0, p1), _mm256_unpackhi_pd(p0, p1));
-                let (t2, t3) = (_mm256_unpacklo_pd(p2, p3), _mm256_unpackhi_pd(p2, p3));
-                let xj = _mm256_permute2f128_pd::<0x20>(t0, t2);
-                let yj = _mm256_permute2f128_pd::<0x20>(t1, t3);
-                let zj = _mm256_permute2f128_pd::<0x31>(t0, t2);
-                let rj = _mm256_permute2f128_pd::<0x31>(t1, t3);
-                let dx = _mm256_sub_pd(xi, xj);
-                let dy = _mm256_sub_pd(yi, yj);
-                let dz = _mm256_sub_pd(zi, zj);
-                // kx = (d > hx) − (d < −hx), as ±1.0 or 0.0
-                let kx = _mm256_sub_pd(
-                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(dx, hx), one),
-                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(dx, nhx), one),
-                );
-                let kz = _mm256_sub_pd(
-                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(dz, hz), one),
-                    _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(dz, nhz), one),
-                );
-                let dx = _mm256_sub_pd(dx, _mm256_mul_pd(kx, lx));
-                let dz = _mm256_sub_pd(dz, _mm256_mul_pd(kz, lz));
-                let n2 = _mm256_add_pd(
-                    _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
-                    _mm256_mul_pd(dz, dz),
-                );
-                let rc = _mm256_add_pd(_mm256_add_pd(ri, rj), skin);
-                let mut m =
-                    _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(n2, _mm256_mul_pd(rc, rc)))
-                        as u32;
+                let q = [0, 1, 2, 3].map(|l| qs[k + l] as usize);
+                let (mut m, code) = self.test4(&probe, q);
                 for (l, &ql) in q.iter().enumerate() {
                     let other = (*c.body.get_unchecked(ql) != probe.body)
                         & !(probe.frozen & *c.frozen.get_unchecked(ql));
@@ -433,19 +384,61 @@ impl PairSearch<'_> {
                 );
                 let jpk = _mm_castps_si128(_mm_permutevar_ps(_mm_castsi128_ps(jv), lanes));
                 _mm_storeu_si128(jp.add(nj) as *mut __m128i, jpk);
-                // image code 3 (kx + 1) + kz + 1, exact small integers
-                let code = _mm256_add_pd(
-                    _mm256_add_pd(_mm256_mul_pd(three, _mm256_add_pd(kx, one)), kz),
-                    one,
-                );
-                let ci = _mm256_cvtpd_epi32(code);
-                let cpk = _mm_castps_si128(_mm_permutevar_ps(_mm_castsi128_ps(ci), lanes));
+                let cpk = _mm_castps_si128(_mm_permutevar_ps(_mm_castsi128_ps(code), lanes));
                 let cb = _mm_cvtsi128_si32(_mm_shuffle_epi8(cpk, bytes));
                 (sp_.add(nj) as *mut i32).write_unaligned(cb);
                 nj += m.count_ones() as usize;
                 k += 4;
             }
             (k, nj)
+        }
+    }
+
+    /// The distance test of `scan_scalar` for the candidates at places `q`: the mask of those
+    /// within the cut-off at their nearest image, and their image codes 3 (kx + 1) + kz + 1.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; every q in range of `cell_items`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn test4(&self, probe: &Probe, q: [usize; 4]) -> (u32, std::arch::x86_64::__m128i) {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller upholds this function's `# Safety` contract.
+        unsafe {
+            let splat = _mm256_set1_pd;
+            let (xj, yj, zj, rj) = crate::support::simd::rows4(self.cand.pos.as_ptr().cast(), q);
+            let one = splat(1.0);
+            // the nearest image: k = (d > h) − (d < −h), as ±1.0 or 0.0, then d − k L
+            let image = |d: __m256d, h: f64, l: f64| {
+                let gt = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(d, splat(h)), one);
+                let lt = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(d, splat(-h)), one);
+                let k = _mm256_sub_pd(gt, lt);
+                (k, _mm256_sub_pd(d, _mm256_mul_pd(k, splat(l))))
+            };
+            let (kx, dx) = image(
+                _mm256_sub_pd(splat(probe.x[0]), xj),
+                self.hx,
+                self.sim_box.lx,
+            );
+            let dy = _mm256_sub_pd(splat(probe.x[1]), yj);
+            let (kz, dz) = image(
+                _mm256_sub_pd(splat(probe.x[2]), zj),
+                self.hz,
+                self.sim_box.lz,
+            );
+            let n2 = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            let rc = _mm256_add_pd(_mm256_add_pd(splat(probe.r), rj), splat(self.skin));
+            let m = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(n2, _mm256_mul_pd(rc, rc)));
+            // exact small integers
+            let code = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(splat(3.0), _mm256_add_pd(kx, one)), kz),
+                one,
+            );
+            (m as u32, _mm256_cvtpd_epi32(code))
         }
     }
 }

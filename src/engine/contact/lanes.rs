@@ -182,23 +182,7 @@ pub enum Isa {
     Baseline,
 }
 
-/// Set (by [`force_scalar`]) to keep the contact loop off explicit vector instructions.
-static SCALAR_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Make every later contact loop of this process use the baseline law and the scalar distance
-/// pass (`on` = true), as on a CPU without AVX2/AVX-512; the results have the same bits either
-/// way (checked by `tests/simd_paths.rs`). Also set by the environment variable
-/// `GRANFLOW_SCALAR=1` at the first use.
-pub fn force_scalar(on: bool) {
-    SCALAR_ONLY.store(on, std::sync::atomic::Ordering::Relaxed);
-}
-
-/// Whether explicit vector code is off ([`force_scalar`] or `GRANFLOW_SCALAR=1`).
-pub fn scalar_only() -> bool {
-    static ENV: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    SCALAR_ONLY.load(std::sync::atomic::Ordering::Relaxed)
-        || *ENV.get_or_init(|| std::env::var("GRANFLOW_SCALAR").is_ok_and(|v| v == "1"))
-}
+pub use crate::support::simd::{force_scalar, scalar_only};
 
 impl Isa {
     /// The widest the CPU has (the baseline when [`scalar_only`]).

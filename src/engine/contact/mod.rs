@@ -5,7 +5,7 @@ pub mod history;
 pub mod kernel;
 pub mod lanes;
 pub mod law;
-pub(crate) mod touch;
+mod touch;
 
 pub use history::ContactHistory;
 pub use law::{DampingTable, LawParams};

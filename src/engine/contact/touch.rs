@@ -37,7 +37,7 @@ pub(crate) enum PassKind {
 
 /// The widest pass this CPU runs (scalar when `GRANFLOW_SCALAR=1` or `force_scalar`).
 pub(crate) fn pass_kind() -> PassKind {
-    if crate::engine::contact::lanes::scalar_only() {
+    if crate::support::simd::scalar_only() {
         return PassKind::Scalar;
     }
     available().pop().unwrap_or(PassKind::Scalar)
@@ -196,27 +196,6 @@ unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> 
     }
 }
 
-/// For each 4-bit touch mask, the lanes of its set bits in order (the rest 0): added to the
-/// batch's first pair index, the touching pair indices, packed (also the neighbour build's
-/// compaction table).
-#[cfg(target_arch = "x86_64")]
-pub(crate) const PACK4: [[u32; 4]; 16] = {
-    let mut t = [[0u32; 4]; 16];
-    let mut m = 0;
-    while m < 16 {
-        let (mut n, mut l) = (0, 0);
-        while l < 4 {
-            if m >> l & 1 == 1 {
-                t[m][n] = l as u32;
-                n += 1;
-            }
-            l += 1;
-        }
-        m += 1;
-    }
-    t
-};
-
 /// The distance test of four pairs with AVX2. The spheres' `Pos` rows (x, y, z, r) are loaded
 /// whole and transposed into component vectors, which costs fewer micro-operations than gathers
 /// on the AMD cores of the development machine; the image shifts come from three small gathers.
@@ -227,6 +206,7 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
     // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
     // operation below relies.
     unsafe {
+        use crate::support::simd::{rows4, PACK4};
         use std::arch::x86_64::*;
         let comp = |c: usize| {
             let mut t = [0.0f64; 9];
@@ -237,19 +217,7 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
         };
         let (tx, ty, tz) = (comp(0), comp(1), comp(2));
         let base = a.pos as *const f64;
-        // the four rows (x, y, z, r) of spheres at `idx` as (X, Y, Z, R) vectors
-        let rows = |idx: &[u32; 4]| {
-            let p = |l: usize| _mm256_loadu_pd(base.add(4 * idx[l] as usize));
-            let (p0, p1, p2, p3) = (p(0), p(1), p(2), p(3));
-            let (t0, t1) = (_mm256_unpacklo_pd(p0, p1), _mm256_unpackhi_pd(p0, p1));
-            let (t2, t3) = (_mm256_unpacklo_pd(p2, p3), _mm256_unpackhi_pd(p2, p3));
-            (
-                _mm256_permute2f128_pd::<0x20>(t0, t2),
-                _mm256_permute2f128_pd::<0x20>(t1, t3),
-                _mm256_permute2f128_pd::<0x31>(t0, t2),
-                _mm256_permute2f128_pd::<0x31>(t1, t3),
-            )
-        };
+        let rows = |idx: &[u32; 4]| rows4(base, idx.map(|i| i as usize));
         let mut nh = 0usize;
         let mut k = c0;
         while k + 4 <= c1 {
