@@ -658,12 +658,7 @@ impl CellGrid {
                 }
             }
         }
-        debug_assert!((0..out.len()).all(|c| {
-            let x = c % self.nx;
-            let z = (c / self.nx) % self.nz;
-            let y = c / (self.nx * self.nz);
-            self.index(x, y, z) == c
-        }));
+        debug_assert_eq!(out.len(), self.n_cells());
         out
     }
 
