@@ -439,6 +439,7 @@ fn function_lengths(production: &str) -> Vec<(String, usize)> {
 
 /// The vector kernels, whose hot loops are kept whole on purpose (README "How a step is done").
 const VECTOR_KERNELS: &[&str] = &[
+    "engine/contact/gather.rs",
     "engine/contact/kernel.rs",
     "engine/contact/lanes.rs",
     "engine/contact/touch.rs",

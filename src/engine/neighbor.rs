@@ -407,7 +407,7 @@ impl PairSearch<'_> {
         // SAFETY: the caller upholds this function's `# Safety` contract.
         unsafe {
             let splat = _mm256_set1_pd;
-            let (xj, yj, zj, rj) = crate::support::simd::rows4(self.cand.pos.as_ptr().cast(), q);
+            let [xj, yj, zj, rj] = crate::support::simd::rows4(self.cand.pos.as_ptr().cast(), q);
             let one = splat(1.0);
             // the nearest image: k = (d > h) − (d < −h), as ±1.0 or 0.0, then d − k L
             let image = |d: __m256d, h: f64, l: f64| {

@@ -66,29 +66,51 @@ pub const PACK4: [[u32; 4]; 16] = {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
-pub unsafe fn rows4(
-    base: *const f64,
-    idx: [usize; 4],
-) -> (
-    std::arch::x86_64::__m256d,
-    std::arch::x86_64::__m256d,
-    std::arch::x86_64::__m256d,
-    std::arch::x86_64::__m256d,
-) {
+pub unsafe fn rows4(base: *const f64, idx: [usize; 4]) -> [std::arch::x86_64::__m256d; 4] {
+    // SAFETY: the rows are in the allocation (the caller's contract).
+    unsafe { rows4_at(idx.map(|i| base.add(4 * i))) }
+}
+
+/// The four f64 at each of four addresses, loaded whole (unaligned) and transposed: component c
+/// of the result holds `*row[l].add(c)` in lane l.
+///
+/// # Safety
+/// The CPU has AVX2; each `row[l] .. row[l] + 4` is readable.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub unsafe fn rows4_at(row: [*const f64; 4]) -> [std::arch::x86_64::__m256d; 4] {
     use std::arch::x86_64::*;
-    // SAFETY: the rows are in the allocation (the caller's contract); unaligned loads.
+    // SAFETY: the rows are readable (the caller's contract); unaligned loads.
     unsafe {
-        let p = |l: usize| _mm256_loadu_pd(base.add(4 * idx[l]));
-        let (p0, p1, p2, p3) = (p(0), p(1), p(2), p(3));
-        let (t0, t1) = (_mm256_unpacklo_pd(p0, p1), _mm256_unpackhi_pd(p0, p1));
-        let (t2, t3) = (_mm256_unpacklo_pd(p2, p3), _mm256_unpackhi_pd(p2, p3));
-        (
-            _mm256_permute2f128_pd::<0x20>(t0, t2),
-            _mm256_permute2f128_pd::<0x20>(t1, t3),
-            _mm256_permute2f128_pd::<0x31>(t0, t2),
-            _mm256_permute2f128_pd::<0x31>(t1, t3),
-        )
+        let p = |l: usize| _mm256_loadu_pd(row[l]);
+        transpose4([p(0), p(1), p(2), p(3)])
     }
+}
+
+/// The 4 × 4 transpose of four vectors (row l, lane c → component c, lane l).
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub unsafe fn transpose4(p: [std::arch::x86_64::__m256d; 4]) -> [std::arch::x86_64::__m256d; 4] {
+    use std::arch::x86_64::*;
+    let (t0, t1) = (
+        _mm256_unpacklo_pd(p[0], p[1]),
+        _mm256_unpackhi_pd(p[0], p[1]),
+    );
+    let (t2, t3) = (
+        _mm256_unpacklo_pd(p[2], p[3]),
+        _mm256_unpackhi_pd(p[2], p[3]),
+    );
+    [
+        _mm256_permute2f128_pd::<0x20>(t0, t2),
+        _mm256_permute2f128_pd::<0x20>(t1, t3),
+        _mm256_permute2f128_pd::<0x31>(t0, t2),
+        _mm256_permute2f128_pd::<0x31>(t1, t3),
+    ]
 }
 
 #[cfg(test)]
@@ -118,7 +140,7 @@ mod tests {
             unsafe { std::arch::x86_64::_mm256_storeu_pd(o.as_mut_ptr(), x) };
             o
         };
-        for (c, comp) in [v.0, v.1, v.2, v.3].into_iter().enumerate() {
+        for (c, comp) in v.into_iter().enumerate() {
             let want = [7usize, 2, 9, 0].map(|i| (4 * i + c) as f64);
             assert_eq!(get(comp), want, "component {c}");
         }

@@ -26,6 +26,7 @@
 //! block's rows that name no later block run before that wait, [`BlockPlan`]); force slots of a
 //! block are written only by that block.
 
+use crate::engine::contact::gather;
 use crate::engine::contact::lanes::{self, Isa, LaneBuf, LANES};
 use crate::engine::contact::law::{l3_pair, DampingTable, LawParams};
 use crate::engine::contact::touch::{self, PairArrays};
@@ -288,6 +289,17 @@ unsafe fn rows<F: Finish>(
                 std::ptr::null_mut()
             },
         };
+        let src = gather::Sources {
+            pair_i: nl.pair_i.as_ptr(),
+            pair_j: nl.pair_j.as_ptr(),
+            image: nl.image.as_ptr(),
+            shift: &nl.shift_table,
+            pos: inp.pos.as_ptr(),
+            kin: inp.kin.as_ptr(),
+            shear: p.shear,
+            damping: inp.damping,
+        };
+        let vector = crate::support::simd::avx2_allowed();
         let mut buf = LaneBuf::new_boxed();
         let rs = |i: usize| *nl.row_start.get_unchecked(i) as usize;
         let (k_lo, k_hi) = (rs(lo), rs(hi));
@@ -302,45 +314,7 @@ unsafe fn rows<F: Finish>(
             let mut h0 = 0;
             while h0 < nh {
                 let m = (nh - h0).min(LANES);
-                for l in 0..m {
-                    let k = *hit.get_unchecked(h0 + l) as usize;
-                    let i = *nl.pair_i.get_unchecked(k) as usize;
-                    let j = *nl.pair_j.get_unchecked(k) as usize;
-                    let pi = inp.pos.get_unchecked(i);
-                    let pj = inp.pos.get_unchecked(j);
-                    let del = vec3::sub(
-                        vec3::sub(pi.x, pj.x),
-                        *nl.shift_table
-                            .get_unchecked(*nl.image.get_unchecked(k) as usize),
-                    );
-                    let ki = inp.kin.get_unchecked(i);
-                    let kj = inp.kin.get_unchecked(j);
-                    let pidx = ki.sp as usize * inp.damping.n_species + kj.sp as usize;
-                    let s = *p.shear.add(k);
-                    let b = &mut *buf;
-                    *b.dx.get_unchecked_mut(l) = del[0];
-                    *b.dy.get_unchecked_mut(l) = del[1];
-                    *b.dz.get_unchecked_mut(l) = del[2];
-                    *b.ri.get_unchecked_mut(l) = pi.r;
-                    *b.rj.get_unchecked_mut(l) = pj.r;
-                    *b.vix.get_unchecked_mut(l) = ki.v[0];
-                    *b.viy.get_unchecked_mut(l) = ki.v[1];
-                    *b.viz.get_unchecked_mut(l) = ki.v[2];
-                    *b.vjx.get_unchecked_mut(l) = kj.v[0];
-                    *b.vjy.get_unchecked_mut(l) = kj.v[1];
-                    *b.vjz.get_unchecked_mut(l) = kj.v[2];
-                    *b.wix.get_unchecked_mut(l) = ki.w[0];
-                    *b.wiy.get_unchecked_mut(l) = ki.w[1];
-                    *b.wiz.get_unchecked_mut(l) = ki.w[2];
-                    *b.wjx.get_unchecked_mut(l) = kj.w[0];
-                    *b.wjy.get_unchecked_mut(l) = kj.w[1];
-                    *b.wjz.get_unchecked_mut(l) = kj.w[2];
-                    *b.cn.get_unchecked_mut(l) = inp.damping.cn[pidx];
-                    *b.ct.get_unchecked_mut(l) = inp.damping.ct[pidx];
-                    *b.sx.get_unchecked_mut(l) = s[0];
-                    *b.sy.get_unchecked_mut(l) = s[1];
-                    *b.sz.get_unchecked_mut(l) = s[2];
-                }
+                gather::gather(&src, hit.get_unchecked(h0..h0 + m), &mut buf, vector);
                 lanes::law(isa, &inp.law, &mut buf, m, inp.dt, inp.update);
                 let b = &*buf;
                 for l in 0..m {

@@ -1,6 +1,7 @@
 //! Contact mechanics: the pure L3 force law ([`law`]) and the one owner of tangential history
 //! ([`history`]).
 
+mod gather;
 pub mod history;
 pub mod kernel;
 pub mod lanes;

@@ -223,8 +223,8 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
         while k + 4 <= c1 {
             let ii = (a.pair_i.add(k) as *const [u32; 4]).read_unaligned();
             let jj = (a.pair_j.add(k) as *const [u32; 4]).read_unaligned();
-            let (xi, yi, zi, ri) = rows(&ii);
-            let (xj, yj, zj, rj) = rows(&jj);
+            let [xi, yi, zi, ri] = rows(&ii);
+            let [xj, yj, zj, rj] = rows(&jj);
             let img = _mm_cvtepu8_epi32(_mm_cvtsi32_si128(
                 (a.image.add(k) as *const i32).read_unaligned(),
             ));
