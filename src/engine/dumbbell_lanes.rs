@@ -24,10 +24,6 @@ type L = [f64; LANES];
 
 #[derive(Default)]
 struct Buf {
-    // per-body constants
-    mass: L,
-    ii: [L; 3],
-    off: [[L; 3]; 2],
     // inputs
     f: [[L; 3]; 2],
     t: [[L; 3]; 2],
@@ -201,8 +197,8 @@ fn sinc_cos_sq(t: F) -> (F, F) {
 /// The arithmetic of `body_step` for two-sphere bodies with symmetry axis `K`, on every lane
 /// (unused lanes hold a resting unit body; their results are dropped).
 #[inline(always)]
-fn step_lanes<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
-    let m = F(b.mass);
+fn step_lanes<const K: usize>(b: &mut Buf, sp: &Species, dt: f64, g: V3) {
+    let m = F::splat(sp.mass);
     let ld3 = |a: &[L; 3]| [F(a[0]), F(a[1]), F(a[2])];
     let x0 = ld3(&b.x);
     // totals: gravity, then the spheres in order (force, then torque + arm × force)
@@ -228,7 +224,7 @@ fn step_lanes<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
     let x = [x0[0] + dtv * v[0], x0[1] + dtv * v[1], x0[2] + dtv * v[2]];
     // symmetric top (integrate::symmetric_top_rotation, small-angle branch)
     let q = [F(b.q[0]), F(b.q[1]), F(b.q[2]), F(b.q[3])];
-    let ii = ld3(&b.ii);
+    let ii = sp.inv_inertia.map(F::splat);
     let r0 = qmat(q);
     let lk = dot3([r0[0][K], r0[1][K], r0[2][K]], lm);
     let ip = ii[(K + 1) % 3];
@@ -267,7 +263,7 @@ fn step_lanes<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
     let cc = (ii[K] - ip) * dot3(lm, ax);
     let om = add3(scale3(lm, ip), scale3(ax, cc));
     for c in 0..2 {
-        let offs = ld3(&b.off[c]);
+        let offs = sp.offsets[c].map(F::splat);
         let arm = [dot3(r[0], offs), dot3(r[1], offs), dot3(r[2], offs)];
         let px = add3(x, arm);
         let pv = add3(v, cross3(om, arm));
@@ -291,34 +287,40 @@ fn step_lanes<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn step_avx512<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
-    step_lanes::<K>(b, dt, g)
+unsafe fn step_avx512<const K: usize>(b: &mut Buf, sp: &Species, dt: f64, g: V3) {
+    step_lanes::<K>(b, sp, dt, g)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn step_avx2<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
-    step_lanes::<K>(b, dt, g)
+unsafe fn step_avx2<const K: usize>(b: &mut Buf, sp: &Species, dt: f64, g: V3) {
+    step_lanes::<K>(b, sp, dt, g)
 }
 
-fn step_baseline<const K: usize>(b: &mut Buf, dt: f64, g: V3) {
-    step_lanes::<K>(b, dt, g)
+fn step_baseline<const K: usize>(b: &mut Buf, sp: &Species, dt: f64, g: V3) {
+    step_lanes::<K>(b, sp, dt, g)
 }
 
-fn step_isa<const K: usize>(isa: crate::engine::contact::lanes::Isa, b: &mut Buf, dt: f64, g: V3) {
+fn step_isa<const K: usize>(
+    isa: crate::engine::contact::lanes::Isa,
+    b: &mut Buf,
+    sp: &Species,
+    dt: f64,
+    g: V3,
+) {
     use crate::engine::contact::lanes::Isa;
     match isa {
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => {
             // SAFETY: the CPU has AVX-512F (checked above).
-            unsafe { step_avx512::<K>(b, dt, g) }
+            unsafe { step_avx512::<K>(b, sp, dt, g) }
         }
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 if std::arch::is_x86_feature_detected!("avx2") => {
             // SAFETY: the CPU has AVX2 (checked above).
-            unsafe { step_avx2::<K>(b, dt, g) }
+            unsafe { step_avx2::<K>(b, sp, dt, g) }
         }
-        _ => step_baseline::<K>(b, dt, g),
+        _ => step_baseline::<K>(b, sp, dt, g),
     }
 }
 
@@ -328,35 +330,32 @@ pub(crate) fn fits(sp: &Species) -> bool {
     !sp.frozen && !sp.spherical && sp.radii.len() == 2 && sp.symmetry_axis.is_some()
 }
 
-/// `body_step` for the bodies `(body, first sphere)` of `items` (at most [`LANES`]), all of one
-/// symmetry axis `axis` and of species that [`fits`]; returns the merged displacement result.
+/// `body_step` for the bodies `(body, first sphere)` of `items` (at most [`LANES`]), all of
+/// species `sp` (which [`fits`]); returns the merged displacement result. One species per call:
+/// its mass, inertia and sphere offsets are the same in every lane, so they are not copied.
 ///
 /// # Safety
 /// As for `body_step`, for every listed body.
-#[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn steps(
     a: &BodyPtrs,
     sf: *mut V3,
     st: *mut V3,
-    species: &[&Species],
+    sp: &Species,
     items: &[(usize, usize)],
-    axis: usize,
     dt: f64,
     gravity: V3,
 ) -> (f64, Option<usize>) {
     // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
     // operation below relies.
-    unsafe { PADDED.with_borrow_mut(|b| steps_in(b, a, sf, st, species, items, axis, dt, gravity)) }
+    unsafe { PADDED.with_borrow_mut(|b| steps_in(b, a, sf, st, sp, items, dt, gravity)) }
 }
 
 thread_local! {
     /// The lanes of this thread, kept between calls: zeroing a fresh 8 kB buffer for every
     /// call cost more instructions than the bodies' steps (callgrind, dumbbell deck). The lanes a
-    /// call does not fill keep an earlier call's finite values (at first: unit masses, inertias
-    /// and quaternions), and their results are not read.
+    /// call does not fill keep an earlier call's finite values (at first: unit quaternions), and
+    /// their results are not read.
     static PADDED: std::cell::RefCell<Box<Buf>> = std::cell::RefCell::new(Box::new(Buf {
-        mass: [1.0; LANES],
-        ii: [[1.0; LANES]; 3],
         q: [[1.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]],
         ..Buf::default()
     }));
@@ -373,9 +372,8 @@ unsafe fn steps_in(
     a: &BodyPtrs,
     sf: *mut V3,
     st: *mut V3,
-    species: &[&Species],
+    sp: &Species,
     items: &[(usize, usize)],
-    axis: usize,
     dt: f64,
     gravity: V3,
 ) -> (f64, Option<usize>) {
@@ -383,40 +381,15 @@ unsafe fn steps_in(
     // operation below relies.
     unsafe {
         let n = items.len().min(LANES);
-        for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {
-            b.mass[l] = sp.mass;
-            for d in 0..3 {
-                b.ii[d][l] = sp.inv_inertia[d];
-            }
-            for c in 0..2 {
-                let k = f0 + c;
-                let (f, t, p, xb) = (*sf.add(k), *st.add(k), (*a.src.add(k)).x, *a.x_build.add(k));
-                for d in 0..3 {
-                    b.off[c][d][l] = sp.offsets[c][d];
-                    b.f[c][d][l] = f[d];
-                    b.t[c][d][l] = t[d];
-                    b.sx[c][d][l] = p[d];
-                    b.xb[c][d][l] = xb[d];
-                }
-            }
-            let (x, v, lm, q) = (*a.x.add(bi), *a.v.add(bi), *a.l.add(bi), *a.q.add(bi));
-            for d in 0..3 {
-                b.x[d][l] = x[d];
-                b.v[d][l] = v[d];
-                b.l[d][l] = lm[d];
-            }
-            for d in 0..4 {
-                b.q[d][l] = q[d];
-            }
-        }
+        load_lanes(b, a, sf, st, &items[..n]);
         let isa = crate::engine::contact::lanes::Isa::detect();
-        match axis {
-            0 => step_isa::<0>(isa, b, dt, gravity),
-            1 => step_isa::<1>(isa, b, dt, gravity),
-            _ => step_isa::<2>(isa, b, dt, gravity),
+        match sp.symmetry_axis.unwrap_or(0) {
+            0 => step_isa::<0>(isa, b, sp, dt, gravity),
+            1 => step_isa::<1>(isa, b, sp, dt, gravity),
+            _ => step_isa::<2>(isa, b, sp, dt, gravity),
         }
         let mut moved = (0.0, None);
-        for (l, (&(bi, f0), sp)) in items.iter().zip(species).take(n).enumerate() {
+        for (l, &(bi, f0)) in items.iter().take(n).enumerate() {
             if b.scalar[l] {
                 moved = merge_displacements(moved, body_step(a, sf, st, sp, bi, f0, dt, gravity));
                 continue;
@@ -442,6 +415,46 @@ unsafe fn steps_in(
     }
 }
 
+/// The inputs of the bodies `items` into lanes `0..items.len()`: their spheres' forces,
+/// torques, positions and positions at the last build, and their centre, velocity, angular
+/// momentum and orientation.
+///
+/// # Safety
+/// As for [`steps`].
+#[inline(always)]
+unsafe fn load_lanes(
+    b: &mut Buf,
+    a: &BodyPtrs,
+    sf: *mut V3,
+    st: *mut V3,
+    items: &[(usize, usize)],
+) {
+    // SAFETY: the caller upholds this function's `# Safety` contract.
+    unsafe {
+        for (l, &(bi, f0)) in items.iter().enumerate() {
+            for c in 0..2 {
+                let k = f0 + c;
+                let (f, t, p, xb) = (*sf.add(k), *st.add(k), (*a.src.add(k)).x, *a.x_build.add(k));
+                for d in 0..3 {
+                    b.f[c][d][l] = f[d];
+                    b.t[c][d][l] = t[d];
+                    b.sx[c][d][l] = p[d];
+                    b.xb[c][d][l] = xb[d];
+                }
+            }
+            let (x, v, lm, q) = (*a.x.add(bi), *a.v.add(bi), *a.l.add(bi), *a.q.add(bi));
+            for d in 0..3 {
+                b.x[d][l] = x[d];
+                b.v[d][l] = v[d];
+                b.l[d][l] = lm[d];
+            }
+            for d in 0..4 {
+                b.q[d][l] = q[d];
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -454,17 +467,19 @@ mod tests {
     /// scalar step, one with a NaN force: every result has the bits of `body_step`.
     #[test]
     fn lanes_give_the_bits_of_body_step() {
-        let a =
+        let a_sp =
             Species::from_template("a", ClumpTemplate::dumbbell(1.0, 1.4), 6.0 / PI, false, 1.0)
                 .unwrap();
-        let b =
+        let b_sp =
             Species::from_template("b", ClumpTemplate::dumbbell(0.8, 1.8), 6.0 / PI, false, 1.0)
                 .unwrap();
-        assert!(fits(&a) && fits(&b) && a.symmetry_axis == b.symmetry_axis);
+        assert!(fits(&a_sp) && fits(&b_sp));
         let nb = 20;
         let mut rng = crate::support::rng::Rng::new(11);
         let mut u = |s: f64| s * rng.range(-1.0, 1.0);
-        let sp: Vec<&Species> = (0..nb).map(|k| if k % 3 == 0 { &b } else { &a }).collect();
+        let sp: Vec<&Species> = (0..nb)
+            .map(|k| if k % 3 == 0 { &b_sp } else { &a_sp })
+            .collect();
         let x: Vec<V3> = (0..nb).map(|_| [u(5.0), u(5.0), u(5.0)]).collect();
         let v: Vec<V3> = (0..nb).map(|_| [u(2.0), u(2.0), u(2.0)]).collect();
         let mut l: Vec<V3> = (0..nb).map(|_| [u(1.0), u(1.0), u(1.0)]).collect();
@@ -511,27 +526,21 @@ mod tests {
             // each item names a distinct body.
             let moved = unsafe {
                 if lanes {
-                    let m1 = steps(
-                        &a,
-                        f.as_mut_ptr(),
-                        t.as_mut_ptr(),
-                        &sp[..LANES],
-                        &items[..LANES],
-                        sp[0].symmetry_axis.unwrap(),
-                        1e-4,
-                        g,
-                    );
-                    let m2 = steps(
-                        &a,
-                        f.as_mut_ptr(),
-                        t.as_mut_ptr(),
-                        &sp[LANES..],
-                        &items[LANES..],
-                        sp[0].symmetry_axis.unwrap(),
-                        1e-4,
-                        g,
-                    );
-                    merge_displacements(m1, m2)
+                    // one call per species and at most LANES bodies, in body order
+                    let mut m = (0.0, None);
+                    for which in [&a_sp, &b_sp] {
+                        let mine: Vec<(usize, usize)> = items
+                            .iter()
+                            .copied()
+                            .filter(|&(bi, _)| std::ptr::eq(sp[bi], which))
+                            .collect();
+                        for chunk in mine.chunks(LANES) {
+                            let r =
+                                steps(&a, f.as_mut_ptr(), t.as_mut_ptr(), which, chunk, 1e-4, g);
+                            m = merge_displacements(m, r);
+                        }
+                    }
+                    m
                 } else {
                     let mut m = (0.0, None);
                     for &(bi, f0) in &items {

@@ -60,11 +60,32 @@ pub(crate) struct StepFinish<'a> {
 unsafe impl Sync for StepFinish<'_> {}
 
 /// Per-block accumulator: largest squared displacement since the last build, first non-finite
-/// sphere, and the block's position in the plate list.
+/// sphere, the block's position in the plate list, and the dumbbells waiting for their lanes.
 pub(crate) struct Acc {
     pub d2: f64,
     pub bad: Option<usize>,
     plate_at: usize,
+    lanes: Waiting,
+}
+
+/// Final dumbbells of one species, gathered across batches of the contact loop until
+/// [`dumbbell_lanes::LANES`] of them fill the lanes (a batch of 128 pairs finishes about twelve
+/// bodies). A final body's spheres are read by no later pair, so its step may wait until the
+/// lanes are full or the block's rows end; each body's step is the same either way.
+struct Waiting {
+    items: [(usize, usize); dumbbell_lanes::LANES],
+    n: usize,
+    species: usize,
+}
+
+impl Waiting {
+    fn new() -> Waiting {
+        Waiting {
+            items: [(0, 0); dumbbell_lanes::LANES],
+            n: 0,
+            species: 0,
+        }
+    }
 }
 
 impl<'a> StepFinish<'a> {
@@ -102,6 +123,21 @@ impl<'a> StepFinish<'a> {
         }
     }
 
+    /// The steps of the waiting dumbbells, in lanes; none wait after it.
+    ///
+    /// # Safety
+    /// As for [`Finish::done`], for each waiting body (final, of this block).
+    #[inline(always)]
+    unsafe fn flush(&self, w: &mut Waiting, sf: *mut V3, st: *mut V3) -> (f64, Option<usize>) {
+        if w.n == 0 {
+            return (0.0, None);
+        }
+        let (sp, items) = (&self.species[w.species], &w.items[..w.n]);
+        w.n = 0;
+        // SAFETY: as above (the caller's contract).
+        unsafe { dumbbell_lanes::steps(&self.ptrs, sf, st, sp, items, self.dt, self.gravity) }
+    }
+
     /// (body, first sphere, species) when sphere i is the last of a mobile body.
     #[inline(always)]
     unsafe fn last_of_body(&self, i: usize) -> Option<(usize, usize, &'a Species)> {
@@ -136,6 +172,7 @@ impl Finish for StepFinish<'_> {
             d2: 0.0,
             bad: None,
             plate_at,
+            lanes: Waiting::new(),
         }
     }
 
@@ -166,15 +203,7 @@ impl Finish for StepFinish<'_> {
             for i in lo..hi {
                 self.plate(i, acc, sf, st);
             }
-            let mut items = [(0usize, 0usize); dumbbell_lanes::LANES];
-            let mut sps: [&Species; dumbbell_lanes::LANES] =
-                [&self.species[0]; dumbbell_lanes::LANES];
-            let (mut n, mut axis) = (0usize, 0usize);
             let mut moved = (acc.d2, acc.bad);
-            // SAFETY: as for `done`: the bodies are this block's, each listed once
-            let flush = |sps: &[&Species], items: &[(usize, usize)], axis: usize| {
-                dumbbell_lanes::steps(&self.ptrs, sf, st, sps, items, axis, self.dt, self.gravity)
-            };
             for i in lo..hi {
                 let Some((b, f0, sp)) = self.last_of_body(i) else {
                     continue;
@@ -183,33 +212,42 @@ impl Finish for StepFinish<'_> {
                     let r = sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
                     moved = merge_displacements(moved, r);
                 } else if dumbbell_lanes::fits(sp) {
-                    let k = sp.symmetry_axis.unwrap_or(0);
-                    if n == dumbbell_lanes::LANES || (n > 0 && k != axis) {
-                        moved = merge_displacements(moved, flush(&sps[..n], &items[..n], axis));
-                        n = 0;
+                    let s = *self.body_species.get_unchecked(b) as usize;
+                    let w = &mut acc.lanes;
+                    if w.n == dumbbell_lanes::LANES || (w.n > 0 && s != w.species) {
+                        moved = merge_displacements(moved, self.flush(w, sf, st));
                     }
-                    axis = k;
-                    items[n] = (b, f0);
-                    sps[n] = sp;
-                    n += 1;
+                    w.species = s;
+                    w.items[w.n] = (b, f0);
+                    w.n += 1;
                 } else {
                     let r = body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
                     moved = merge_displacements(moved, r);
                 }
             }
-            if n > 0 {
-                moved = merge_displacements(moved, flush(&sps[..n], &items[..n], axis));
-            }
             (acc.d2, acc.bad) = moved;
+        }
+    }
+
+    unsafe fn end(&self, acc: &mut Acc, sf: *mut V3, st: *mut V3) {
+        // SAFETY: the waiting bodies are final and this block's (the caller's contract).
+        unsafe {
+            let r = self.flush(&mut acc.lanes, sf, st);
+            (acc.d2, acc.bad) = merge_displacements((acc.d2, acc.bad), r);
         }
     }
 
     fn merge(a: Acc, b: Acc) -> Acc {
         let (d2, bad) = merge_displacements((a.d2, a.bad), (b.d2, b.bad));
+        debug_assert!(
+            a.lanes.n == 0 && b.lanes.n == 0,
+            "a block ended with bodies waiting"
+        );
         Acc {
             d2,
             bad,
             plate_at: 0,
+            lanes: Waiting::new(),
         }
     }
 

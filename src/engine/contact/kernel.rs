@@ -170,6 +170,12 @@ pub trait Finish: Sync {
             }
         }
     }
+    /// The rows of a run of [`rows`] are all done: finish whatever `done_range` left waiting.
+    ///
+    /// # Safety
+    /// As for [`Finish::done`], for the spheres of the rows just run.
+    #[inline(always)]
+    unsafe fn end(&self, _acc: &mut Self::Acc, _f: *mut V3, _t: *mut V3) {}
     /// Combine two blocks' accumulators (exact and order-independent).
     fn merge(a: Self::Acc, b: Self::Acc) -> Self::Acc;
     /// Whether block bounds must fall between bodies.
@@ -380,6 +386,7 @@ unsafe fn rows<F: Finish>(
             c0 = c1;
         }
         debug_assert!(next == hi);
+        fin.end(&mut acc, p.f, p.t);
         (excess, acc)
     }
 }
