@@ -13,7 +13,7 @@
 
 use crate::engine::contact::lanes::select;
 use crate::engine::integrate::{body_step, BodyPtrs};
-use crate::engine::state::{displacement, merge_displacements};
+use crate::engine::state::merge_displacements;
 use crate::geometry::body::Species;
 use crate::support::vec3::{SMALL_ANGLE_SQ, V3};
 
@@ -381,46 +381,95 @@ unsafe fn steps_in(
     // operation below relies.
     unsafe {
         let n = items.len().min(LANES);
-        load_lanes(b, a, sf, st, &items[..n]);
+        let vector = crate::support::simd::avx2_allowed();
+        load_lanes(b, a, sf, st, &items[..n], vector);
         let isa = crate::engine::contact::lanes::Isa::detect();
         match sp.symmetry_axis.unwrap_or(0) {
             0 => step_isa::<0>(isa, b, sp, dt, gravity),
             1 => step_isa::<1>(isa, b, sp, dt, gravity),
             _ => step_isa::<2>(isa, b, sp, dt, gravity),
         }
+        // groups of four lanes without a scalar one by AVX2, the rest lane by lane
         let mut moved = (0.0, None);
-        for (l, &(bi, f0)) in items.iter().take(n).enumerate() {
-            if b.scalar[l] {
-                moved = merge_displacements(moved, body_step(a, sf, st, sp, bi, f0, dt, gravity));
+        let mut l = 0;
+        while l < n {
+            let group = if vector && l + 4 <= n { 4 } else { 1 };
+            #[cfg(target_arch = "x86_64")]
+            if group == 4 && !b.scalar[l..l + 4].iter().any(|&s| s) {
+                store_four_avx2(b, a, sf, st, &items[l..l + 4], l);
+                l += 4;
                 continue;
             }
-            *a.x.add(bi) = [b.x[0][l], b.x[1][l], b.x[2][l]];
-            *a.v.add(bi) = [b.v[0][l], b.v[1][l], b.v[2][l]];
-            *a.l.add(bi) = [b.l[0][l], b.l[1][l], b.l[2][l]];
-            *a.q.add(bi) = [b.q[0][l], b.q[1][l], b.q[2][l], b.q[3][l]];
-            let om = [b.om[0][l], b.om[1][l], b.om[2][l]];
-            *a.omega.add(bi) = om;
+            for (l, &(bi, f0)) in items.iter().enumerate().skip(l).take(group) {
+                if b.scalar[l] {
+                    let r = body_step(a, sf, st, sp, bi, f0, dt, gravity);
+                    moved = merge_displacements(moved, r);
+                } else {
+                    store_one(b, a, sf, st, l, bi, f0);
+                }
+            }
+            l += group;
+        }
+        // the displacements of every lane done in lanes (non-finite ones name their sphere)
+        let (mut d2, mut bad) = (0.0f64, None::<usize>);
+        for (l, &(_, f0)) in items.iter().enumerate().take(n) {
+            if b.scalar[l] {
+                continue;
+            }
             for c in 0..2 {
-                let k = f0 + c;
-                *sf.add(k) = [0.0; 3];
-                *st.add(k) = [0.0; 3];
-                (*a.dst.add(k)).x = [b.px[c][0][l], b.px[c][1][l], b.px[c][2][l]];
-                let kk = &mut *a.kin.add(k);
-                kk.v = [b.pv[c][0][l], b.pv[c][1][l], b.pv[c][2][l]];
-                kk.w = om;
-                moved = merge_displacements(moved, displacement(b.d2[c][l], k));
+                let d = b.d2[c][l];
+                if d.is_finite() {
+                    d2 = d2.max(d);
+                } else {
+                    bad = Some(bad.map_or(f0 + c, |x| x.min(f0 + c)));
+                }
             }
         }
-        moved
+        merge_displacements(moved, (d2, bad))
+    }
+}
+
+/// The results of lane `l` (body `bi`, spheres `f0`, `f0 + 1`) back to the arrays: the body's
+/// state, its spheres' new positions and velocities, and their force slots cleared.
+///
+/// # Safety
+/// As for [`steps`].
+#[inline(always)]
+unsafe fn store_one(
+    b: &Buf,
+    a: &BodyPtrs,
+    sf: *mut V3,
+    st: *mut V3,
+    l: usize,
+    bi: usize,
+    f0: usize,
+) {
+    // SAFETY: the caller upholds this function's `# Safety` contract.
+    unsafe {
+        *a.x.add(bi) = [b.x[0][l], b.x[1][l], b.x[2][l]];
+        *a.v.add(bi) = [b.v[0][l], b.v[1][l], b.v[2][l]];
+        *a.l.add(bi) = [b.l[0][l], b.l[1][l], b.l[2][l]];
+        *a.q.add(bi) = [b.q[0][l], b.q[1][l], b.q[2][l], b.q[3][l]];
+        let om = [b.om[0][l], b.om[1][l], b.om[2][l]];
+        *a.omega.add(bi) = om;
+        for c in 0..2 {
+            let k = f0 + c;
+            *sf.add(k) = [0.0; 3];
+            *st.add(k) = [0.0; 3];
+            (*a.dst.add(k)).x = [b.px[c][0][l], b.px[c][1][l], b.px[c][2][l]];
+            let kk = &mut *a.kin.add(k);
+            kk.v = [b.pv[c][0][l], b.pv[c][1][l], b.pv[c][2][l]];
+            kk.w = om;
+        }
     }
 }
 
 /// The inputs of the bodies `items` into lanes `0..items.len()`: their spheres' forces,
 /// torques, positions and positions at the last build, and their centre, velocity, angular
-/// momentum and orientation.
+/// momentum and orientation. With `vector`, four bodies at a time by AVX2 transposes.
 ///
 /// # Safety
-/// As for [`steps`].
+/// As for [`steps`]; `vector` only where the CPU has AVX2.
 #[inline(always)]
 unsafe fn load_lanes(
     b: &mut Buf,
@@ -428,10 +477,21 @@ unsafe fn load_lanes(
     sf: *mut V3,
     st: *mut V3,
     items: &[(usize, usize)],
+    vector: bool,
 ) {
     // SAFETY: the caller upholds this function's `# Safety` contract.
     unsafe {
-        for (l, &(bi, f0)) in items.iter().enumerate() {
+        let mut from = 0;
+        #[cfg(target_arch = "x86_64")]
+        if vector {
+            while from + 4 <= items.len() {
+                load_four_avx2(b, a, sf, st, &items[from..from + 4], from);
+                from += 4;
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = vector;
+        for (l, &(bi, f0)) in items.iter().enumerate().skip(from) {
             for c in 0..2 {
                 let k = f0 + c;
                 let (f, t, p, xb) = (*sf.add(k), *st.add(k), (*a.src.add(k)).x, *a.x_build.add(k));
@@ -442,14 +502,146 @@ unsafe fn load_lanes(
                     b.xb[c][d][l] = xb[d];
                 }
             }
-            let (x, v, lm, q) = (*a.x.add(bi), *a.v.add(bi), *a.l.add(bi), *a.q.add(bi));
-            for d in 0..3 {
-                b.x[d][l] = x[d];
-                b.v[d][l] = v[d];
-                b.l[d][l] = lm[d];
+            load_body(b, a, l, bi);
+        }
+    }
+}
+
+/// Lane `l`'s body state: centre, velocity, angular momentum and orientation of body `bi`.
+///
+/// # Safety
+/// As for [`steps`].
+#[inline(always)]
+unsafe fn load_body(b: &mut Buf, a: &BodyPtrs, l: usize, bi: usize) {
+    // SAFETY: the caller upholds this function's `# Safety` contract.
+    unsafe {
+        let (x, v, lm, q) = (*a.x.add(bi), *a.v.add(bi), *a.l.add(bi), *a.q.add(bi));
+        for d in 0..3 {
+            b.x[d][l] = x[d];
+            b.v[d][l] = v[d];
+            b.l[d][l] = lm[d];
+        }
+        for d in 0..4 {
+            b.q[d][l] = q[d];
+        }
+    }
+}
+
+/// Lanes `l0..l0 + 4` from the four bodies `items`. A body's two spheres are consecutive, so
+/// each per-sphere `V3` array gives six `f64` in a row: one 32-byte row and one 16-byte pair.
+/// The transposes only move values (the bits are those of the scalar copy).
+///
+/// # Safety
+/// As for [`steps`], on a CPU with AVX2; `l0 + 4 ≤ LANES`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn load_four_avx2(
+    b: &mut Buf,
+    a: &BodyPtrs,
+    sf: *const V3,
+    st: *const V3,
+    items: &[(usize, usize)],
+    l0: usize,
+) {
+    use crate::support::simd::rows4_at;
+    use std::arch::x86_64::*;
+    // SAFETY: every row read lies inside the two spheres' entries (six f64 from 3 f0) or the
+    // sphere's `Pos` (four f64) or the body's quaternion; lanes l0..l0 + 4 exist.
+    unsafe {
+        let f0 = [0, 1, 2, 3].map(|q| items[q].1);
+        let put = |dst: &mut L, v: __m256d| _mm256_storeu_pd(dst.as_mut_ptr().add(l0), v);
+        let six = |base: *const f64, dst: &mut [[L; 3]; 2]| {
+            let [x0, y0, z0, x1] = rows4_at(f0.map(|f| base.add(3 * f)));
+            let t = f0.map(|f| _mm_loadu_pd(base.add(3 * f + 4)));
+            let lo = |u: __m128d, w: __m128d| _mm_unpacklo_pd(u, w);
+            let hi = |u: __m128d, w: __m128d| _mm_unpackhi_pd(u, w);
+            let y1 = _mm256_set_m128d(lo(t[2], t[3]), lo(t[0], t[1]));
+            let z1 = _mm256_set_m128d(hi(t[2], t[3]), hi(t[0], t[1]));
+            for (d, v) in [(0, x0), (1, y0), (2, z0)] {
+                put(&mut dst[0][d], v);
             }
-            for d in 0..4 {
-                b.q[d][l] = q[d];
+            for (d, v) in [(0, x1), (1, y1), (2, z1)] {
+                put(&mut dst[1][d], v);
+            }
+        };
+        six(sf as *const f64, &mut b.f);
+        six(st as *const f64, &mut b.t);
+        six(a.x_build as *const f64, &mut b.xb);
+        for c in 0..2 {
+            let [x, y, z, _] = rows4_at(f0.map(|f| a.src.add(f + c) as *const f64));
+            for (d, v) in [(0, x), (1, y), (2, z)] {
+                put(&mut b.sx[c][d], v);
+            }
+        }
+        for (q, &(bi, _)) in items.iter().enumerate().take(4) {
+            load_body(b, a, l0 + q, bi);
+        }
+    }
+}
+
+/// [`store_one`] for lanes `l0..l0 + 4` (none of them scalar) and the bodies `items`: the
+/// spheres' positions, velocities and angular velocities and the bodies' orientations by AVX2
+/// transposes, the rest as in [`store_one`].
+///
+/// # Safety
+/// As for [`steps`], on a CPU with AVX2; `l0 + 4 ≤ LANES`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn store_four_avx2(
+    b: &Buf,
+    a: &BodyPtrs,
+    sf: *mut V3,
+    st: *mut V3,
+    items: &[(usize, usize)],
+    l0: usize,
+) {
+    use crate::support::simd::transpose4;
+    use std::arch::x86_64::*;
+    // SAFETY: every store lies inside the entries of the four bodies and of their spheres: a
+    // `Pos` gets its three coordinates (not its radius), a `Kin` its v and w (the first six f64).
+    unsafe {
+        let get = |src: &L| _mm256_loadu_pd(src.as_ptr().add(l0));
+        let zero = _mm256_setzero_pd();
+        let q = transpose4([get(&b.q[0]), get(&b.q[1]), get(&b.q[2]), get(&b.q[3])]);
+        let (omy, omz) = (get(&b.om[1]), get(&b.om[2]));
+        // (ω_y, ω_z) of lanes 0 and 2 in `yz02`, of lanes 1 and 3 in `yz13`
+        let (yz02, yz13) = (_mm256_unpacklo_pd(omy, omz), _mm256_unpackhi_pd(omy, omz));
+        let yz = [
+            _mm256_castpd256_pd128(yz02),
+            _mm256_castpd256_pd128(yz13),
+            _mm256_extractf128_pd::<1>(yz02),
+            _mm256_extractf128_pd::<1>(yz13),
+        ];
+        let mut px = [[zero; 4]; 2];
+        let mut vw = [[zero; 4]; 2];
+        for c in 0..2 {
+            px[c] = transpose4([get(&b.px[c][0]), get(&b.px[c][1]), get(&b.px[c][2]), zero]);
+            vw[c] = transpose4([
+                get(&b.pv[c][0]),
+                get(&b.pv[c][1]),
+                get(&b.pv[c][2]),
+                get(&b.om[0]),
+            ]);
+        }
+        for (u, &(bi, f0)) in items.iter().enumerate().take(4) {
+            let l = l0 + u;
+            *a.x.add(bi) = [b.x[0][l], b.x[1][l], b.x[2][l]];
+            *a.v.add(bi) = [b.v[0][l], b.v[1][l], b.v[2][l]];
+            *a.l.add(bi) = [b.l[0][l], b.l[1][l], b.l[2][l]];
+            _mm256_storeu_pd(a.q.add(bi) as *mut f64, q[u]);
+            *a.omega.add(bi) = [b.om[0][l], b.om[1][l], b.om[2][l]];
+            let (f, t) = (sf.add(f0) as *mut f64, st.add(f0) as *mut f64);
+            _mm256_storeu_pd(f, zero);
+            _mm_storeu_pd(f.add(4), _mm256_castpd256_pd128(zero));
+            _mm256_storeu_pd(t, zero);
+            _mm_storeu_pd(t.add(4), _mm256_castpd256_pd128(zero));
+            for c in 0..2 {
+                let p = a.dst.add(f0 + c) as *mut f64;
+                _mm_storeu_pd(p, _mm256_castpd256_pd128(px[c][u]));
+                _mm_store_sd(p.add(2), _mm256_extractf128_pd::<1>(px[c][u]));
+                let k = a.kin.add(f0 + c) as *mut f64;
+                _mm256_storeu_pd(k, vw[c][u]);
+                _mm_storeu_pd(k.add(4), yz[u]);
             }
         }
     }
@@ -464,7 +656,9 @@ mod tests {
     use std::f64::consts::PI;
 
     /// Twenty dumbbells of two species, one spinning so fast that its lane falls back to the
-    /// scalar step, one with a NaN force: every result has the bits of `body_step`.
+    /// scalar step, one with a NaN force: every result has the bits of `body_step`. The calls of
+    /// thirteen and seven bodies take the four-lane copies (AVX2 CPUs), groups with a scalar
+    /// lane and the lane-by-lane tails; swapping two components in either copy fails here.
     #[test]
     fn lanes_give_the_bits_of_body_step() {
         let a_sp =
