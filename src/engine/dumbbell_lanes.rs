@@ -13,7 +13,7 @@
 
 use crate::engine::contact::lanes::select;
 use crate::engine::integrate::{body_step, BodyPtrs};
-use crate::engine::state::merge_displacements;
+use crate::engine::state::{displacement, merge_displacements};
 use crate::geometry::body::Species;
 use crate::support::vec3::{SMALL_ANGLE_SQ, V3};
 
@@ -410,23 +410,40 @@ unsafe fn steps_in(
             }
             l += group;
         }
-        // the displacements of every lane done in lanes (non-finite ones name their sphere)
-        let (mut d2, mut bad) = (0.0f64, None::<usize>);
-        for (l, &(_, f0)) in items.iter().enumerate().take(n) {
-            if b.scalar[l] {
-                continue;
-            }
+        merge_displacements(moved, lane_displacements(b, items, n))
+    }
+}
+
+/// The displacement result (largest d² since the last build, first non-finite sphere) of the
+/// spheres of lanes `0..n` that were done in lanes. When every one is finite (the rule) this is
+/// a branch-free maximum over the lanes, which the compiler vectorises; it equals the ordered
+/// merge because the maximum of finite numbers does not depend on the order. Otherwise the
+/// spheres are merged one by one.
+#[inline(always)]
+fn lane_displacements(b: &Buf, items: &[(usize, usize)], n: usize) -> (f64, Option<usize>) {
+    let mut m = [0.0f64; LANES];
+    let mut finite = true;
+    for l in 0..LANES {
+        let used = l < n && !b.scalar[l];
+        for c in 0..2 {
+            let d = b.d2[c][l];
+            finite &= !used | d.is_finite();
+            let d = if used { d } else { 0.0 };
+            m[l] = if d > m[l] { d } else { m[l] };
+        }
+    }
+    if finite {
+        return (m.iter().fold(0.0, |a, &x| if x > a { x } else { a }), None);
+    }
+    let mut r = (0.0, None);
+    for (l, &(_, f0)) in items.iter().enumerate().take(n) {
+        if !b.scalar[l] {
             for c in 0..2 {
-                let d = b.d2[c][l];
-                if d.is_finite() {
-                    d2 = d2.max(d);
-                } else {
-                    bad = Some(bad.map_or(f0 + c, |x| x.min(f0 + c)));
-                }
+                r = merge_displacements(r, displacement(b.d2[c][l], f0 + c));
             }
         }
-        merge_displacements(moved, (d2, bad))
     }
+    r
 }
 
 /// The results of lane `l` (body `bi`, spheres `f0`, `f0 + 1`) back to the arrays: the body's
@@ -656,7 +673,8 @@ mod tests {
     use std::f64::consts::PI;
 
     /// Twenty dumbbells of two species, one spinning so fast that its lane falls back to the
-    /// scalar step, one with a NaN force: every result has the bits of `body_step`. The calls of
+    /// scalar step, one with a NaN force, one whose sphere has a NaN position at the last build:
+    /// every result has the bits of `body_step`, and the displacement result is the same. The calls of
     /// thirteen and seven bodies take the four-lane copies (AVX2 CPUs), groups with a scalar
     /// lane and the lane-by-lane tails; swapping two components in either copy fails here.
     #[test]
@@ -697,6 +715,8 @@ mod tests {
             .iter()
             .map(|p| vec3::add(p.x, [0.01, 0.0, -0.02]))
             .collect();
+        let mut xb = xb;
+        xb[2][1] = f64::NAN; // a lane done in lanes with a non-finite displacement
         let run = |lanes: bool| {
             let (mut x, mut v, mut l, mut q, mut om) =
                 (x.clone(), v.clone(), l.clone(), q.clone(), omega.clone());
@@ -765,7 +785,7 @@ mod tests {
             (all, moved.0.to_bits(), moved.1)
         };
         let scalar = run(false);
-        assert_eq!(scalar.2, Some(12), "the NaN body is reported");
+        assert_eq!(scalar.2, Some(2), "the first non-finite sphere is reported");
         assert_eq!(run(true), scalar);
     }
 }
