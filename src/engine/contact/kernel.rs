@@ -374,11 +374,14 @@ unsafe fn rows<F: Finish>(
                 }
                 h0 += m;
             }
-            // every sphere whose row ended in this batch is final (no later pair names it)
+            // every sphere whose row ended in this batch is final (no later pair names it): the
+            // rows ending by c1, found by a binary search of the row starts (a walk sphere by
+            // sphere cost about 11 instructions per sphere, callgrind)
             let first = next;
-            while next < hi && rs(next + 1) <= c1 {
-                next += 1;
-            }
+            next += nl
+                .row_start
+                .get_unchecked(next + 1..=hi)
+                .partition_point(|&s| s as usize <= c1);
             fin.done_range(first, next, &mut acc, p.f, p.t);
             if c1 == k_hi {
                 break;
