@@ -369,9 +369,8 @@ unsafe fn rows<F: Finish>(
                             *b.wz.get_unchecked(l),
                         ];
                     }
-                    let (ri, rj) = (*b.ri.get_unchecked(l), *b.rj.get_unchecked(l));
-                    excess = excess.max(*b.overlap.get_unchecked(l) - lim2 * ri.min(rj));
                 }
+                excess = excess.max(lanes::overlap_excess(b, m, lim2, vector));
                 h0 += m;
             }
             // every sphere whose row ended in this batch is final (no later pair names it): the

@@ -90,6 +90,53 @@ pub(crate) fn select(c: bool, a: f64, b: f64) -> f64 {
     f64::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
 }
 
+/// The largest overlap excess δ − `lim2` min(R_i, R_j) over lanes `0..n` (−∞ for none): what
+/// the contact loop reports against `run.max_overlap`. With `vector` (the CPU has AVX2), four
+/// lanes at a time. Maximum and minimum are exact and ignore a NaN lane either way, so both give
+/// the same value.
+#[inline(always)]
+pub(crate) fn overlap_excess(b: &LaneBuf, n: usize, lim2: f64, vector: bool) -> f64 {
+    let n = n.min(LANES);
+    let (mut e, mut l) = (f64::NEG_INFINITY, 0);
+    #[cfg(target_arch = "x86_64")]
+    if vector {
+        // SAFETY: `vector` only where the CPU has AVX2 (the caller's check).
+        (e, l) = unsafe { overlap_excess_avx2(b, n, lim2) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = vector;
+    for l in l..n {
+        e = e.max(b.overlap[l] - lim2 * b.ri[l].min(b.rj[l]));
+    }
+    e
+}
+
+/// [`overlap_excess`] over the whole groups of four lanes of `0..n`: (the maximum, lanes done).
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn overlap_excess_avx2(b: &LaneBuf, n: usize, lim2: f64) -> (f64, usize) {
+    use std::arch::x86_64::*;
+    // SAFETY: the loads read lanes below n ≤ LANES.
+    unsafe {
+        let ld = |c: &L, l: usize| _mm256_loadu_pd(c.as_ptr().add(l));
+        let lim = _mm256_set1_pd(lim2);
+        let mut acc = _mm256_set1_pd(f64::NEG_INFINITY);
+        let mut l = 0;
+        while l + 4 <= n {
+            let rmin = _mm256_min_pd(ld(&b.ri, l), ld(&b.rj, l));
+            let x = _mm256_sub_pd(ld(&b.overlap, l), _mm256_mul_pd(lim, rmin));
+            acc = _mm256_max_pd(x, acc); // a NaN x gives acc
+            l += 4;
+        }
+        let mut a = [0.0; 4];
+        _mm256_storeu_pd(a.as_mut_ptr(), acc);
+        (a.iter().fold(f64::NEG_INFINITY, |m, &v| m.max(v)), l)
+    }
+}
+
 /// The law over lanes `0..n` (n ≤ [`LANES`]); see `l3_pair` for the equations. `update`: add
 /// v_t' dt to the springs (else they are only projected and truncated).
 #[inline(always)]
@@ -259,6 +306,39 @@ mod tests {
     use super::*;
     use crate::engine::contact::law::l3_pair;
     use crate::support::rng::Rng;
+
+    /// The overlap excess of the vector and scalar paths is the same, for any lane count, with
+    /// a NaN overlap in a lane (ignored by both), and is the maximum taken pair by pair.
+    #[test]
+    fn the_overlap_excess_is_the_same_on_both_paths() {
+        let mut rng = Rng::new(3);
+        let mut b = LaneBuf::new_boxed();
+        for l in 0..LANES {
+            b.ri[l] = rng.range(0.4, 0.6);
+            b.rj[l] = rng.range(0.4, 0.6);
+            b.overlap[l] = rng.range(0.0, 0.2);
+        }
+        b.overlap[9] = f64::NAN;
+        b.overlap[37] = 0.5; // the largest excess, in a group of four
+        let vector = crate::support::simd::avx2_allowed();
+        for n in [0, 1, 3, 4, 7, 10, 33, LANES] {
+            let mut want = f64::NEG_INFINITY;
+            for l in 0..n {
+                want = want.max(b.overlap[l] - 0.04 * b.ri[l].min(b.rj[l]));
+            }
+            assert_eq!(
+                overlap_excess(&b, n, 0.04, false).to_bits(),
+                want.to_bits(),
+                "{n}"
+            );
+            assert_eq!(
+                overlap_excess(&b, n, 0.04, vector).to_bits(),
+                want.to_bits(),
+                "{n}"
+            );
+        }
+        assert!(overlap_excess(&b, LANES, 0.04, vector) > 0.47);
+    }
 
     /// Random contacts, sticking and sliding, with and without tangential damping and update:
     /// every lane variant gives the bits of the scalar law.
