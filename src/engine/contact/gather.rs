@@ -118,6 +118,9 @@ unsafe fn gather_avx2(s: &Sources, hit: &[u32], b: &mut LaneBuf) -> usize {
         assert!(s.damping.cn.len() >= ns * ns && s.damping.ct.len() >= ns * ns);
         let comp = |c: usize| s.shift.map(|v| v[c]);
         let (tx, ty, tz) = (comp(0), comp(1), comp(2));
+        if ty.iter().any(|v| v.to_bits() != 0) {
+            return 0; // all to `gather_one`; see `dy` below
+        }
         let (pos, kin) = (s.pos as *const f64, s.kin as *const f64);
         let three = _mm256_set_epi64x(0, -1, -1, -1);
         let low32 = _mm256_set1_epi64x(u32::MAX as i64);
@@ -139,12 +142,13 @@ unsafe fn gather_avx2(s: &Sources, hit: &[u32], b: &mut LaneBuf) -> usize {
                 *s.image.add(k[0]) as i32,
             );
             let shx = _mm256_i32gather_pd::<8>(tx.as_ptr(), img);
-            let shy = _mm256_i32gather_pd::<8>(ty.as_ptr(), img);
             let shz = _mm256_i32gather_pd::<8>(tz.as_ptr(), img);
             let put =
                 |dst: &mut [f64; LANES], v: __m256d| _mm256_storeu_pd(dst.as_mut_ptr().add(l), v);
             put(&mut b.dx, _mm256_sub_pd(_mm256_sub_pd(xi, xj), shx));
-            put(&mut b.dy, _mm256_sub_pd(_mm256_sub_pd(yi, yj), shy));
+            // periodic in x and z only: the shift's y is +0.0 (checked above), and
+            // d − (+0.0) is d bit for bit
+            put(&mut b.dy, _mm256_sub_pd(yi, yj));
             put(&mut b.dz, _mm256_sub_pd(_mm256_sub_pd(zi, zj), shz));
             put(&mut b.ri, ri);
             put(&mut b.rj, rj);
@@ -273,5 +277,23 @@ mod tests {
             );
             assert_eq!(a.wjz[m - 1], kin[j].w[2]);
         }
+        // a shift table with y components (not a chute's) takes the scalar gather, alike
+        let tilted: [V3; 9] = std::array::from_fn(|c| [c as f64, 0.5, -(c as f64)]);
+        let s2 = Sources {
+            shift: &tilted,
+            ..s
+        };
+        let hit: Vec<u32> = (0..LANES as u32).map(|q| q % np as u32).collect();
+        let (mut a, mut b) = (LaneBuf::new_boxed(), LaneBuf::new_boxed());
+        // SAFETY: as above
+        unsafe {
+            gather(&s2, &hit, &mut a, false);
+            gather(&s2, &hit, &mut b, vector);
+        }
+        assert_eq!(a.dy.map(f64::to_bits), b.dy.map(f64::to_bits));
+        assert_eq!(
+            a.dy[3],
+            pos[pair_i[3] as usize].x[1] - pos[pair_j[3] as usize].x[1] - 0.5
+        );
     }
 }

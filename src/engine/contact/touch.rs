@@ -216,6 +216,9 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
             t
         };
         let (tx, ty, tz) = (comp(0), comp(1), comp(2));
+        if ty.iter().any(|v| v.to_bits() != 0) {
+            return pass_scalar(a, c0, c1, hit, 0); // see `dy` below
+        }
         let base = a.pos as *const f64;
         let rows = |idx: &[u32; 4]| rows4(base, idx.map(|i| i as usize));
         let mut nh = 0usize;
@@ -229,10 +232,11 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
                 (a.image.add(k) as *const i32).read_unaligned(),
             ));
             let shx = _mm256_i32gather_pd::<8>(tx.as_ptr(), img);
-            let shy = _mm256_i32gather_pd::<8>(ty.as_ptr(), img);
             let shz = _mm256_i32gather_pd::<8>(tz.as_ptr(), img);
             let dx = _mm256_sub_pd(_mm256_sub_pd(xi, xj), shx);
-            let dy = _mm256_sub_pd(_mm256_sub_pd(yi, yj), shy);
+            // the box is periodic in x and z only: every image shift has y = +0.0 (checked
+            // above), and d − (+0.0) is d bit for bit (NaN and −0.0 included)
+            let dy = _mm256_sub_pd(yi, yj);
             let dz = _mm256_sub_pd(_mm256_sub_pd(zi, zj), shz);
             let rsq = _mm256_add_pd(
                 _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
