@@ -281,3 +281,35 @@ fn force_loop_trusts_only_lists_it_built_or_validated() {
     let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.step()));
     assert!(r.is_err(), "a step ran with an unvalidated list");
 }
+
+/// A sphere whose state turns non-finite during fused steps stops the run with an error that
+/// names its body, on one block and on two (the fused pass merges the spheres' displacements as
+/// one maximum and names a non-finite sphere apart).
+#[test]
+fn a_non_finite_sphere_in_fused_steps_is_named() {
+    for threads in [1, 2] {
+        let (err, want) = with_threads(threads, || {
+            let mut s = mixed_solver();
+            for _ in 0..200 {
+                s.step_fused().unwrap();
+            }
+            let sys = &s.st.sys;
+            let k = (0..sys.n_spheres())
+                .rev()
+                .find(|&k| {
+                    sys.species[sys.bodies.species[sys.spheres.body[k] as usize] as usize].spherical
+                })
+                .unwrap();
+            let want = sys.bodies.id[sys.spheres.body[k] as usize];
+            s.st.sys.spheres.kin[k].v[1] = f64::NAN;
+            let err = (0..3).find_map(|_| s.step_fused().err());
+            (err, want)
+        });
+        match err {
+            Some(granflow::engine::solver::SolverError::NonFinite { body, .. }) => {
+                assert_eq!(body, want, "{threads} threads")
+            }
+            other => panic!("{threads} threads: expected a non-finite error, got {other:?}"),
+        }
+    }
+}

@@ -21,7 +21,7 @@ use crate::engine::contact::kernel::{Finish, View};
 use crate::engine::contact::law::{plate_pair, DampingTable, LawParams};
 use crate::engine::dumbbell_lanes;
 use crate::engine::integrate::{body_step, sphere_step, BodyPtrs};
-use crate::engine::state::{merge_displacements, Kin, Pos};
+use crate::engine::state::{displacement, merge_displacements, Kin, Pos};
 use crate::geometry::body::Species;
 use crate::support::vec3::{self, V3};
 
@@ -184,7 +184,10 @@ impl Finish for StepFinish<'_> {
             self.plate(i, acc, sf, st);
             if let Some((b, f0, sp)) = self.last_of_body(i) {
                 let (d2, bad) = if sp.spherical {
-                    sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
+                    displacement(
+                        sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity),
+                        f0,
+                    )
                 } else {
                     body_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity)
                 };
@@ -204,13 +207,20 @@ impl Finish for StepFinish<'_> {
                 self.plate(i, acc, sf, st);
             }
             let mut moved = (acc.d2, acc.bad);
+            // the spheres' finite displacements, as one maximum (exact in any order; a
+            // non-finite one is merged with its sphere's index at once)
+            let mut d2_spheres = 0.0f64;
             for i in lo..hi {
                 let Some((b, f0, sp)) = self.last_of_body(i) else {
                     continue;
                 };
                 if sp.spherical {
-                    let r = sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
-                    moved = merge_displacements(moved, r);
+                    let d2 = sphere_step(&self.ptrs, sf, st, sp, b, f0, self.dt, self.gravity);
+                    if d2.is_finite() {
+                        d2_spheres = if d2 > d2_spheres { d2 } else { d2_spheres };
+                    } else {
+                        moved = merge_displacements(moved, displacement(d2, f0));
+                    }
                 } else if dumbbell_lanes::fits(sp) {
                     let s = *self.body_species.get_unchecked(b) as usize;
                     let w = &mut acc.lanes;
@@ -225,7 +235,7 @@ impl Finish for StepFinish<'_> {
                     moved = merge_displacements(moved, r);
                 }
             }
-            (acc.d2, acc.bad) = moved;
+            (acc.d2, acc.bad) = merge_displacements(moved, (d2_spheres, None));
         }
     }
 

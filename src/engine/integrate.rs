@@ -304,7 +304,9 @@ pub(crate) unsafe fn body_step(
 /// [`body_step`] for a spherical body (sphere k), reading its position and velocity from the
 /// sphere arrays and writing them only there: the body's own `x`, `v` and `omega` are left
 /// behind (equal, bit for bit, to the sphere's until then; [`crate::engine::solver`] copies them back
-/// before anything reads them). Only the angular momentum L is kept in the body arrays.
+/// before anything reads them). Only the angular momentum L is kept in the body arrays. Returns
+/// the sphere's squared displacement since the last build [d²] (non-finite when its state is:
+/// [`displacement`] makes the result of it).
 ///
 /// # Safety
 /// As [`body_step`].
@@ -319,7 +321,7 @@ pub(crate) unsafe fn sphere_step(
     k: usize,
     dt: f64,
     gravity: V3,
-) -> (f64, Option<usize>) {
+) -> f64 {
     // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
     // operation below relies.
     unsafe {
@@ -340,7 +342,7 @@ pub(crate) unsafe fn sphere_step(
         let kk = &mut *a.kin.add(k);
         kk.v = v;
         kk.w = om;
-        displacement(vec3::norm2(vec3::sub(x, *a.x_build.add(k))), k)
+        vec3::norm2(vec3::sub(x, *a.x_build.add(k)))
     }
 }
 
