@@ -24,6 +24,10 @@ pub struct NeighborList {
     pub(crate) image: Vec<u8>,
     /// The nine image shifts (kx, 0, kz)·(lx, lz) for kx, kz ∈ {−1, 0, 1}; code = 3(kx+1) + kz+1.
     pub(crate) shift_table: [V3; 9],
+    /// `shift_table` by component for the vector passes, made with it (not serialized: a list
+    /// read from a checkpoint gets it from [`NeighborList::validate`]).
+    #[serde(skip)]
+    pub(crate) shift_columns: ShiftColumns,
     pub(crate) row_start: Vec<u32>,
     pub(crate) trans_start: Vec<u32>,
     pub(crate) trans_pair: Vec<u32>,
@@ -90,6 +94,7 @@ impl NeighborList {
     pub fn validate(&mut self, n: usize) -> bool {
         let ok = self.is_consistent(n);
         self.valid_for = ok.then_some(n);
+        self.shift_columns = ShiftColumns::of(&self.shift_table);
         ok
     }
 
@@ -149,6 +154,7 @@ impl NeighborList {
         self.pair_j = rows.pair_j;
         self.image = rows.image;
         self.shift_table = image_shift_table(sim_box);
+        self.shift_columns = ShiftColumns::of(&self.shift_table);
         self.row_start = rows.row_start;
         self.trans_start = trans_start;
         self.trans_pair = trans_pair;
@@ -552,6 +558,31 @@ fn image_shift_table(sim_box: &SimBox) -> [V3; 9] {
     table
 }
 
+/// The nine image shifts by component, for the vector distance pass and gather
+/// ([`crate::engine::contact::touch`], [`crate::engine::contact::gather`]), made once per build
+/// rather than in each of their calls.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct ShiftColumns {
+    /// The shifts' x components [d], by image code.
+    pub x: [f64; 9],
+    /// The shifts' z components [d], by image code.
+    pub z: [f64; 9],
+    /// Every shift's y is +0.0, as in a box periodic in x and z only (every chute), so the
+    /// vector passes leave it out: d − (+0.0) is d bit for bit, NaN and −0.0 included. When
+    /// false (the default, and any other box) they take the scalar path.
+    pub y_zero: bool,
+}
+
+impl ShiftColumns {
+    pub(crate) fn of(table: &[V3; 9]) -> ShiftColumns {
+        ShiftColumns {
+            x: table.map(|s| s[0]),
+            z: table.map(|s| s[2]),
+            y_zero: table.iter().all(|s| s[1].to_bits() == 0),
+        }
+    }
+}
+
 /// Cell index `c` ∈ [−1, n] wrapped into 0..n (no division).
 #[inline(always)]
 fn wrap_cell(c: i64, n: usize) -> usize {
@@ -764,5 +795,15 @@ mod tests {
             want.sort_by_key(|p| p.0);
             assert_eq!(&got, want, "row {i}");
         }
+        // the shifts by component, made by the build and again for a list read back from a
+        // checkpoint (without them the vector passes would fall back to the scalar path)
+        let cols = ShiftColumns::of(&nl.shift_table);
+        assert!(cols.y_zero && cols.x[0] == -sim_box.lx && cols.z[8] == sim_box.lz);
+        assert_eq!(nl.shift_columns, cols);
+        let bytes = postcard::to_stdvec(&nl).unwrap();
+        let mut back: NeighborList = postcard::from_bytes(&bytes).unwrap();
+        assert!(!back.shift_columns.y_zero, "not serialized");
+        assert!(back.validate(n));
+        assert_eq!(back.shift_columns, cols);
     }
 }

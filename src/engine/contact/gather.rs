@@ -12,6 +12,7 @@
 
 use crate::engine::contact::lanes::{LaneBuf, LANES};
 use crate::engine::contact::law::DampingTable;
+use crate::engine::neighbor::ShiftColumns;
 use crate::engine::state::{Kin, Pos};
 use crate::support::vec3::{self, V3};
 
@@ -23,6 +24,8 @@ pub(crate) struct Sources<'a> {
     /// Image code of each pair (index into `shift`).
     pub image: *const u8,
     pub shift: &'a [V3; 9],
+    /// `shift` by component (the vector gather's).
+    pub columns: &'a ShiftColumns,
     pub pos: *const Pos,
     pub kin: *const Kin,
     pub shear: *const V3,
@@ -116,9 +119,9 @@ unsafe fn gather_avx2(s: &Sources, hit: &[u32], b: &mut LaneBuf) -> usize {
     unsafe {
         let ns = s.damping.n_species;
         assert!(s.damping.cn.len() >= ns * ns && s.damping.ct.len() >= ns * ns);
-        let comp = |c: usize| s.shift.map(|v| v[c]);
-        let (tx, ty, tz) = (comp(0), comp(1), comp(2));
-        if ty.iter().any(|v| v.to_bits() != 0) {
+        debug_assert_eq!(*s.columns, ShiftColumns::of(s.shift));
+        let (tx, tz) = (&s.columns.x, &s.columns.z);
+        if !s.columns.y_zero {
             return 0; // all to `gather_one`; see `dy` below
         }
         let (pos, kin) = (s.pos as *const f64, s.kin as *const f64);
@@ -243,6 +246,7 @@ mod tests {
             pair_j: pair_j.as_ptr(),
             image: image.as_ptr(),
             shift: &shift,
+            columns: &ShiftColumns::of(&shift),
             pos: pos.as_ptr(),
             kin: kin.as_ptr(),
             shear: shear.as_ptr(),
@@ -281,6 +285,7 @@ mod tests {
         let tilted: [V3; 9] = std::array::from_fn(|c| [c as f64, 0.5, -(c as f64)]);
         let s2 = Sources {
             shift: &tilted,
+            columns: &ShiftColumns::of(&tilted),
             ..s
         };
         let hit: Vec<u32> = (0..LANES as u32).map(|q| q % np as u32).collect();

@@ -7,6 +7,7 @@
 //! the touching indices). Both compute |x_i − x_j − shift|² and (R_i + R_j)² with the same IEEE
 //! operations in the same order, so they decide every pair alike.
 
+use crate::engine::neighbor::ShiftColumns;
 use crate::engine::state::Pos;
 use crate::support::vec3::V3;
 
@@ -17,6 +18,8 @@ pub(crate) struct PairArrays<'a> {
     pub pair_j: *const u32,
     pub image: *const u8,
     pub shift: &'a [V3; 9],
+    /// `shift` by component (the vector passes').
+    pub columns: &'a ShiftColumns,
     pub pos: *const Pos,
     pub live: *mut u8,
     pub shear: *mut V3,
@@ -208,15 +211,9 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
     unsafe {
         use crate::support::simd::{rows4, PACK4};
         use std::arch::x86_64::*;
-        let comp = |c: usize| {
-            let mut t = [0.0f64; 9];
-            for (e, s) in t.iter_mut().zip(a.shift) {
-                *e = s[c];
-            }
-            t
-        };
-        let (tx, ty, tz) = (comp(0), comp(1), comp(2));
-        if ty.iter().any(|v| v.to_bits() != 0) {
+        debug_assert_eq!(*a.columns, ShiftColumns::of(a.shift));
+        let (tx, tz) = (&a.columns.x, &a.columns.z);
+        if !a.columns.y_zero {
             return pass_scalar(a, c0, c1, hit, 0); // see `dy` below
         }
         let base = a.pos as *const f64;
@@ -234,8 +231,7 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
             let shx = _mm256_i32gather_pd::<8>(tx.as_ptr(), img);
             let shz = _mm256_i32gather_pd::<8>(tz.as_ptr(), img);
             let dx = _mm256_sub_pd(_mm256_sub_pd(xi, xj), shx);
-            // the box is periodic in x and z only: every image shift has y = +0.0 (checked
-            // above), and d − (+0.0) is d bit for bit (NaN and −0.0 included)
+            // every image shift has y = +0.0 (`ShiftColumns::y_zero`, checked above)
             let dy = _mm256_sub_pd(yi, yj);
             let dz = _mm256_sub_pd(_mm256_sub_pd(zi, zj), shz);
             let rsq = _mm256_add_pd(
@@ -313,6 +309,7 @@ mod tests {
                 pair_j: pair_j.as_ptr(),
                 image: image.as_ptr(),
                 shift: &shift,
+                columns: &ShiftColumns::of(&shift),
                 pos: pos.as_ptr(),
                 live: live.as_mut_ptr(),
                 shear: shear.as_mut_ptr(),
