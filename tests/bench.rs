@@ -217,8 +217,8 @@ fn a_bench_from_a_run_times_its_checkpoint() {
 }
 
 /// Issue 15 item 1: on two threads with every step on both, the JSON splits the team's time:
-/// each block's busy time and its waits (at the cross springs, at the end of the pass) add up
-/// to the passes' wall time; the passes are part of the contact time.
+/// each block's start (from the pass's), busy time and waits (at the cross springs, at the end of
+/// the pass) add up to the passes' wall time; the passes are part of the contact time.
 #[test]
 fn a_threaded_bench_splits_the_team_time() {
     let dir = tempfile::tempdir().unwrap();
@@ -244,15 +244,24 @@ fn a_threaded_bench_splits_the_team_time() {
             .map(|x| x.as_f64().unwrap())
             .collect()
     };
-    let (busy, cross, end) = (
+    let (start, busy, cross, end) = (
+        list("block_start_s"),
         list("block_busy_s"),
         list("cross_wait_s"),
         list("end_wait_s"),
     );
-    assert_eq!((busy.len(), cross.len(), end.len()), (2, 2, 2));
+    assert_eq!(
+        (start.len(), busy.len(), cross.len(), end.len()),
+        (2, 2, 2, 2)
+    );
+    // the caller starts its block at once; the helper a little later
+    assert!(
+        start[0] >= 0.0 && start[0] < 0.1 * pass && start[1] > 0.0,
+        "{v}"
+    );
     for b in 0..2 {
         assert!(busy[b] > 0.0 && cross[b] >= 0.0 && end[b] >= 0.0, "{v}");
-        let sum = busy[b] + cross[b] + end[b];
+        let sum = start[b] + busy[b] + cross[b] + end[b];
         assert!(
             (sum - pass).abs() <= 1e-6 + 1e-3 * pass,
             "block {b}: {sum} != {pass}"

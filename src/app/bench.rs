@@ -2,6 +2,7 @@
 //! binary), with the peers' fixed γ_n, and a poured mixture (`ev2`), built once and cached.
 
 use crate::config::{BaseKind, Config, DampingMode, InitMode, SpeciesConfig};
+use crate::engine::contact::kernel::TeamSeconds;
 use crate::engine::solver::Solver;
 use crate::runner::run::RunError;
 use crate::setup::checkpoint;
@@ -68,9 +69,11 @@ pub struct BenchResult {
     pub steps_on_one_block: u64,
     pub steps_on_pool: u64,
     /// Of the steps on the pool: the threaded passes' wall time, and per block (team member)
-    /// its busy time, its wait for the later blocks to read their cross springs, and its wait
-    /// at the end of the pass for the slowest block (`team_pass_s − busy − cross wait`) [s].
+    /// the time from the pass's start to its own (a helper taking up the job), its busy time,
+    /// its wait for the later blocks to read their cross springs, and its wait at the end of
+    /// the pass for the slowest block (`team_pass_s − start − busy − cross wait`) [s].
     pub team_pass_s: f64,
+    pub block_start_s: Vec<f64>,
     pub block_busy_s: Vec<f64>,
     pub cross_wait_s: Vec<f64>,
     pub end_wait_s: Vec<f64>,
@@ -328,32 +331,38 @@ pub fn bench(
         [stepping, wall, output],
     );
     (r.solver_cpu_s, r.solver_preemptions) = usage;
-    (r.team_pass_s, r.block_busy_s, r.cross_wait_s, r.end_wait_s) =
-        team_split(team0, solver.team_seconds());
+    let t = team_split(team0, solver.team_seconds());
+    r.team_pass_s = t.pass;
+    r.end_wait_s = (0..t.busy.len())
+        .map(|b| (t.pass - t.start[b] - t.busy[b] - t.cross_wait[b]).max(0.0))
+        .collect();
+    (r.block_start_s, r.block_busy_s, r.cross_wait_s) = (t.start, t.busy, t.cross_wait);
     Ok(r)
 }
 
-/// The team's times between two snapshots ([`Solver::team_seconds`]): the passes' wall time
-/// and, per block, busy, cross wait and end wait [s]; zeros without a threaded pass.
-fn team_split(
-    before: Option<(u64, f64, Vec<f64>, Vec<f64>)>,
-    after: Option<(u64, f64, Vec<f64>, Vec<f64>)>,
-) -> (f64, Vec<f64>, Vec<f64>, Vec<f64>) {
-    let Some((_, pass1, busy1, wait1)) = after else {
-        return (0.0, vec![], vec![], vec![]);
+/// The team's times between two snapshots ([`Solver::team_seconds`]) [s]; empty without a
+/// threaded pass.
+fn team_split(before: Option<TeamSeconds>, after: Option<TeamSeconds>) -> TeamSeconds {
+    let Some(after) = after else {
+        return TeamSeconds::default();
     };
-    let blocks = busy1.len();
-    let (pass0, busy0, wait0) = match before {
-        Some((_, p, b, w)) if b.len() == blocks => (p, b, w),
-        _ => (0.0, vec![0.0; blocks], vec![0.0; blocks]),
-    };
-    let pass = pass1 - pass0;
-    let busy: Vec<f64> = (0..blocks).map(|b| busy1[b] - busy0[b]).collect();
-    let wait: Vec<f64> = (0..blocks).map(|b| wait1[b] - wait0[b]).collect();
-    let end = (0..blocks)
-        .map(|b| (pass - busy[b] - wait[b]).max(0.0))
-        .collect();
-    (pass, busy, wait, end)
+    let blocks = after.busy.len();
+    let before = before
+        .filter(|b| b.busy.len() == blocks)
+        .unwrap_or_else(|| TeamSeconds {
+            start: vec![0.0; blocks],
+            busy: vec![0.0; blocks],
+            cross_wait: vec![0.0; blocks],
+            ..TeamSeconds::default()
+        });
+    let minus = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(a, b)| a - b).collect();
+    TeamSeconds {
+        passes: after.passes - before.passes,
+        pass: after.pass - before.pass,
+        start: minus(&after.start, &before.start),
+        busy: minus(&after.busy, &before.busy),
+        cross_wait: minus(&after.cross_wait, &before.cross_wait),
+    }
 }
 
 /// The result of a bench of `steps` timed steps, from the solver's stage timers and the bench's
@@ -402,6 +411,7 @@ fn result(
         steps_on_one_block: tm.steps_on_one_block,
         steps_on_pool: tm.steps_on_pool,
         team_pass_s: 0.0,
+        block_start_s: vec![],
         block_busy_s: vec![],
         cross_wait_s: vec![],
         end_wait_s: vec![],

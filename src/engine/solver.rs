@@ -452,10 +452,9 @@ impl Solver {
         Ok(())
     }
 
-    /// Where the worker team's time went in the threaded contact passes so far: (passes, their
-    /// wall time, busy time per block, cross-spring wait per block) [s]
+    /// Where the worker team's time went in the threaded contact passes so far
     /// ([`kernel::TeamTotals`]); `None` before any threaded pass.
-    pub fn team_seconds(&self) -> Option<(u64, f64, Vec<f64>, Vec<f64>)> {
+    pub fn team_seconds(&self) -> Option<kernel::TeamSeconds> {
         self.plan.as_ref().map(|p| p.totals().seconds())
     }
 

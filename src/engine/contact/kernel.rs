@@ -503,15 +503,27 @@ pub struct BlockPlan {
 }
 
 /// Where a worker team's time went in the threaded contact passes [ns], summed over steps:
-/// the passes' wall time, and per block its busy time and its wait at the cross springs (for the
-/// later blocks to have read theirs). A block's wait at the end of the pass, for the slowest
-/// block, is the rest: `pass − busy − cross_wait`.
+/// the passes' wall time, and per block the time from the pass's start to the block's start
+/// (for a helper, the time it took to take up the job), its busy time and its wait at the cross
+/// springs (for the later blocks to have read theirs). A block's wait at the end of the pass,
+/// for the slowest block, is the rest: `pass − start − busy − cross_wait`.
 #[derive(Debug, Default)]
 pub struct TeamTotals {
     pub passes: AtomicU64,
     pub pass_ns: AtomicU64,
+    pub start_ns: Vec<AtomicU64>,
     pub busy_ns: Vec<AtomicU64>,
     pub cross_wait_ns: Vec<AtomicU64>,
+}
+
+/// [`TeamTotals`] in seconds.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TeamSeconds {
+    pub passes: u64,
+    pub pass: f64,
+    pub start: Vec<f64>,
+    pub busy: Vec<f64>,
+    pub cross_wait: Vec<f64>,
 }
 
 impl TeamTotals {
@@ -526,6 +538,9 @@ impl TeamTotals {
         TeamTotals {
             passes: AtomicU64::new(same.map_or(0, |p| p.passes.load(Ordering::Relaxed))),
             pass_ns: AtomicU64::new(same.map_or(0, |p| p.pass_ns.load(Ordering::Relaxed))),
+            start_ns: (0..blocks)
+                .map(|b| take(same.map(|p| &p.start_ns), b))
+                .collect(),
             busy_ns: (0..blocks)
                 .map(|b| take(same.map(|p| &p.busy_ns), b))
                 .collect(),
@@ -535,15 +550,16 @@ impl TeamTotals {
         }
     }
 
-    /// The totals in seconds: (passes, pass wall, busy per block, cross wait per block).
-    pub fn seconds(&self) -> (u64, f64, Vec<f64>, Vec<f64>) {
+    /// The totals in seconds.
+    pub fn seconds(&self) -> TeamSeconds {
         let s = |a: &AtomicU64| a.load(Ordering::Relaxed) as f64 * 1e-9;
-        (
-            self.passes.load(Ordering::Relaxed),
-            s(&self.pass_ns),
-            self.busy_ns.iter().map(s).collect(),
-            self.cross_wait_ns.iter().map(s).collect(),
-        )
+        TeamSeconds {
+            passes: self.passes.load(Ordering::Relaxed),
+            pass: s(&self.pass_ns),
+            start: self.start_ns.iter().map(s).collect(),
+            busy: self.busy_ns.iter().map(s).collect(),
+            cross_wait: self.cross_wait_ns.iter().map(s).collect(),
+        }
     }
 }
 
@@ -769,6 +785,8 @@ pub fn accumulate_with<F: Finish>(
                 // block (their springs are no other block's cross pairs); the rest once every
                 // later block has read its cross springs
                 let t0 = Instant::now();
+                let start = t0.saturating_duration_since(t_pass).as_nanos() as u64;
+                plan.totals.start_ns[b].fetch_add(start, Ordering::Relaxed);
                 // SAFETY: phase 1 of block b writes only the force slots of its own spheres
                 // (see above).
                 unsafe { cross(inp, p, lo, &plan.cross[b]) };
