@@ -254,11 +254,8 @@ fn a_threaded_bench_splits_the_team_time() {
         (start.len(), busy.len(), cross.len(), end.len()),
         (2, 2, 2, 2)
     );
-    // the caller starts its block at once; the helper a little later
-    assert!(
-        start[0] >= 0.0 && start[0] < 0.1 * pass && start[1] > 0.0,
-        "{v}"
-    );
+    // the helper takes up its block after the caller has handed the job out
+    assert!(start[0] >= 0.0 && start[1] > 0.0, "{v}");
     for b in 0..2 {
         assert!(busy[b] > 0.0 && cross[b] >= 0.0 && end[b] >= 0.0, "{v}");
         let sum = start[b] + busy[b] + cross[b] + end[b];

@@ -246,9 +246,14 @@ fn untiled_deck_solver(
             if let Some(s) = skin {
                 c.neighbor.skin = s;
                 st.nlist.skin = s;
-                st.nlist.x_build.clear(); // rebuild with the new skin at the first step
             }
-            return Ok(Solver::from_state(c, st)?);
+            let mut solver = Solver::from_state(c, st)?;
+            if skin.is_some() {
+                // rebuild with the new skin at the first step, the springs carried over (done
+                // before `from_state`, the list failed its check and the springs were dropped)
+                solver.st.nlist.invalidate();
+            }
+            return Ok(solver);
         }
         log::info!(
             "bench: pouring the ev2 deck for 20 time units (once; cached in {})",

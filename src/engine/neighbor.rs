@@ -23,11 +23,12 @@ pub struct NeighborList {
     /// Image code of j (index into `shift_table`): the separation is x_i − x_j − shift [d].
     pub(crate) image: Vec<u8>,
     /// The nine image shifts (kx, 0, kz)·(lx, lz) for kx, kz ∈ {−1, 0, 1}; code = 3(kx+1) + kz+1.
-    pub(crate) shift_table: [V3; 9],
+    /// Private: only `build` sets it, always with `shift_columns`.
+    shift_table: [V3; 9],
     /// `shift_table` by component for the vector passes, made with it (not serialized: a list
     /// read from a checkpoint gets it from [`NeighborList::validate`]).
     #[serde(skip)]
-    pub(crate) shift_columns: ShiftColumns,
+    shift_columns: ShiftColumns,
     pub(crate) row_start: Vec<u32>,
     pub(crate) trans_start: Vec<u32>,
     pub(crate) trans_pair: Vec<u32>,
@@ -96,6 +97,17 @@ impl NeighborList {
         self.valid_for = ok.then_some(n);
         self.shift_columns = ShiftColumns::of(&self.shift_table);
         ok
+    }
+
+    /// The nine image shifts by code [d].
+    pub(crate) fn shift_table(&self) -> &[V3; 9] {
+        &self.shift_table
+    }
+
+    /// [`NeighborList::shift_table`] by component (set by `build` and `validate`; a list that
+    /// went through neither has the default, which sends the vector passes to the scalar one).
+    pub(crate) fn shift_columns(&self) -> &ShiftColumns {
+        &self.shift_columns
     }
 
     pub fn n_pairs(&self) -> usize {
@@ -561,7 +573,7 @@ fn image_shift_table(sim_box: &SimBox) -> [V3; 9] {
 /// The nine image shifts by component, for the vector distance pass and gather
 /// ([`crate::engine::contact::touch`], [`crate::engine::contact::gather`]), made once per build
 /// rather than in each of their calls.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct ShiftColumns {
     /// The shifts' x components [d], by image code.
     pub x: [f64; 9],
@@ -571,6 +583,14 @@ pub(crate) struct ShiftColumns {
     /// vector passes leave it out: d − (+0.0) is d bit for bit, NaN and −0.0 included. When
     /// false (the default, and any other box) they take the scalar path.
     pub y_zero: bool,
+}
+
+/// Equal bit for bit (so −0.0 ≠ +0.0 and a NaN equals itself): what the vector passes need.
+impl PartialEq for ShiftColumns {
+    fn eq(&self, o: &ShiftColumns) -> bool {
+        let bits = |a: &[f64; 9]| a.map(f64::to_bits);
+        bits(&self.x) == bits(&o.x) && bits(&self.z) == bits(&o.z) && self.y_zero == o.y_zero
+    }
 }
 
 impl ShiftColumns {

@@ -452,7 +452,7 @@ impl Solver {
         Ok(())
     }
 
-    /// Where the worker team's time went in the threaded contact passes so far
+    /// Where the worker team's time went in the threaded contact passes so far [s]
     /// ([`kernel::TeamTotals`]); `None` before any threaded pass.
     pub fn team_seconds(&self) -> Option<kernel::TeamSeconds> {
         self.plan.as_ref().map(|p| p.totals().seconds())

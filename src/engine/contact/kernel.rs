@@ -285,8 +285,8 @@ unsafe fn rows<F: Finish>(
             pair_i: nl.pair_i.as_ptr(),
             pair_j: nl.pair_j.as_ptr(),
             image: nl.image.as_ptr(),
-            shift: &nl.shift_table,
-            columns: &nl.shift_columns,
+            shift: nl.shift_table(),
+            columns: nl.shift_columns(),
             pos: inp.pos.as_ptr(),
             live: p.live,
             shear: p.shear,
@@ -300,8 +300,8 @@ unsafe fn rows<F: Finish>(
             pair_i: nl.pair_i.as_ptr(),
             pair_j: nl.pair_j.as_ptr(),
             image: nl.image.as_ptr(),
-            shift: &nl.shift_table,
-            columns: &nl.shift_columns,
+            shift: nl.shift_table(),
+            columns: nl.shift_columns(),
             pos: inp.pos.as_ptr(),
             kin: inp.kin.as_ptr(),
             shear: p.shear,
@@ -424,7 +424,7 @@ unsafe fn cross(inp: &Inputs, p: Ptrs, lo: usize, js: &[u32]) {
                 let pi = inp.pos.get_unchecked(i);
                 let del = vec3::sub(
                     vec3::sub(pi.x, pj.x),
-                    *nl.shift_table
+                    *nl.shift_table()
                         .get_unchecked(*nl.image.get_unchecked(k) as usize),
                 );
                 let rsq = vec3::norm2(del);
@@ -504,9 +504,10 @@ pub struct BlockPlan {
 
 /// Where a worker team's time went in the threaded contact passes [ns], summed over steps:
 /// the passes' wall time, and per block the time from the pass's start to the block's start
-/// (for a helper, the time it took to take up the job), its busy time and its wait at the cross
-/// springs (for the later blocks to have read theirs). A block's wait at the end of the pass,
-/// for the slowest block, is the rest: `pass − start − busy − cross_wait`.
+/// (for a helper, the time it took to take up the job; for member 0, the caller, the time it
+/// took to hand the job out), its busy time and its wait at the cross springs (for the later
+/// blocks to have read theirs). The rest, `pass − start − busy − cross_wait`, is the block's
+/// wait at the end of the pass, for the slowest block and for the team's join.
 #[derive(Debug, Default)]
 pub struct TeamTotals {
     pub passes: AtomicU64,

@@ -201,7 +201,8 @@ unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> 
 
 /// The distance test of four pairs with AVX2. The spheres' `Pos` rows (x, y, z, r) are loaded
 /// whole and transposed into component vectors, which costs fewer micro-operations than gathers
-/// on the AMD cores of the development machine; the image shifts come from three small gathers.
+/// on the AMD cores of the development machine; the image shifts' x and z come from two small
+/// gathers (their y is +0.0 in every chute, [`ShiftColumns::y_zero`]).
 /// The arithmetic is the scalar pass's, operation for operation.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,popcnt")]
