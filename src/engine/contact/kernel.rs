@@ -529,25 +529,22 @@ pub struct TeamSeconds {
 
 impl TeamTotals {
     fn new(blocks: usize, prev: Option<&TeamTotals>) -> TeamTotals {
-        let take = |v: Option<&Vec<AtomicU64>>, b: usize| {
-            AtomicU64::new(
-                v.and_then(|v| v.get(b))
-                    .map_or(0, |a| a.load(Ordering::Relaxed)),
-            )
-        };
         let same = prev.filter(|p| p.busy_ns.len() == blocks);
+        // per block, the previous plan's counter (same block count) or zero
+        let per_block = |field: fn(&TeamTotals) -> &Vec<AtomicU64>| -> Vec<AtomicU64> {
+            (0..blocks)
+                .map(|b| {
+                    let v = same.and_then(|p| field(p).get(b));
+                    AtomicU64::new(v.map_or(0, |a| a.load(Ordering::Relaxed)))
+                })
+                .collect()
+        };
         TeamTotals {
             passes: AtomicU64::new(same.map_or(0, |p| p.passes.load(Ordering::Relaxed))),
             pass_ns: AtomicU64::new(same.map_or(0, |p| p.pass_ns.load(Ordering::Relaxed))),
-            start_ns: (0..blocks)
-                .map(|b| take(same.map(|p| &p.start_ns), b))
-                .collect(),
-            busy_ns: (0..blocks)
-                .map(|b| take(same.map(|p| &p.busy_ns), b))
-                .collect(),
-            cross_wait_ns: (0..blocks)
-                .map(|b| take(same.map(|p| &p.cross_wait_ns), b))
-                .collect(),
+            start_ns: per_block(|p| &p.start_ns),
+            busy_ns: per_block(|p| &p.busy_ns),
+            cross_wait_ns: per_block(|p| &p.cross_wait_ns),
         }
     }
 
