@@ -318,6 +318,111 @@ fn study_end_to_end_states_and_resume() {
         .unwrap_err()
         .to_string()
         .contains("another study"));
+
+    // a directory started with another steadiness window (an older default) is the same
+    // study: it goes on with today's window and tests its complete stages again. With 2w = 6
+    // nothing in a 6-time-unit stage can pass.
+    let steady = a.join("homogeneous/04-steady");
+    let mut wider = tiny(&a);
+    wider.times.steady_window = 3.0;
+    let sw = run_study(&wider, &ctl).unwrap();
+    let id = std::fs::read_to_string(a.join("study.toml")).unwrap();
+    assert!(id.contains("steady_window = 3.0"), "{id}");
+    assert!(
+        sw.notes
+            .iter()
+            .any(|n| n.contains("steadiness window of 0.5")),
+        "{:?}",
+        sw.notes
+    );
+    let flow = granflow::study::guard::FlowStateReport::read(&steady).unwrap();
+    assert!(
+        flow.criterion.contains("windows of 3 time units"),
+        "{}",
+        flow.criterion
+    );
+    assert!(flow.steady.is_none());
+    let after = RunStatus::read(&steady).unwrap();
+    assert_eq!(flow.average_from, Some(after.time - 4.0));
+    assert_eq!(sw.steady_reached_at, None);
+    let graded =
+        granflow::study::guard::FlowStateReport::read(&a.join("graded/01-graded-dynamics"))
+            .unwrap();
+    assert!(graded.steady.is_none() && graded.criterion.contains("windows of 3"));
+    // the next run of the same command finds nothing to change
+    run_study(&wider, &ctl).unwrap();
+    assert_eq!(
+        granflow::study::guard::FlowStateReport::read(&steady),
+        Some(flow)
+    );
+    assert_eq!(RunStatus::read(&steady), Some(after));
+}
+
+/// A steady stage that an older criterion ended early (steady by it, averaged, complete) is
+/// re-opened by today's criterion when its journal does not meet it: the run-in goes on from
+/// the stage's checkpoint, and the study ends with the report of the run that never stopped.
+#[test]
+fn a_steady_stage_ended_by_an_older_criterion_is_reopened_and_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, c) = (dir.path().join("a"), dir.path().join("c"));
+    run_study(&tiny(&a), &StageControl::default()).unwrap();
+    // c: stopped at step 45 000 of its steady stage (t = 4.5), then made to look as an older
+    // granflow left it when its test called the flow steady at t = 0.5 and averaged 4
+    let stop = StageControl {
+        stop_after: Some(45_000),
+        ..Default::default()
+    };
+    let e = run_study(&tiny(&c), &stop).unwrap_err();
+    assert!(e.to_string().contains("interrupted at t = 4.5"), "{e}");
+    let steady = c.join("homogeneous/04-steady");
+    let mut st = RunStatus::read(&steady).unwrap();
+    assert_eq!(st.final_step, 45_000);
+    st.complete = true;
+    st.ended_early = Some("steady, averaged to t = 4.50".into());
+    st.write(&steady).unwrap();
+    let mut flow = granflow::study::guard::FlowStateReport::read(&steady).unwrap();
+    flow.criterion = "an older criterion".into();
+    flow.average_from = Some(0.5);
+    flow.end_at = Some(4.5);
+    flow.write(&steady).unwrap();
+
+    let sc = run_study(&tiny(&c), &StageControl::default()).unwrap();
+    let flow = granflow::study::guard::FlowStateReport::read(&steady).unwrap();
+    assert!(
+        flow.notes
+            .iter()
+            .any(|n| n.contains("re-opened at t = 4.5")),
+        "{:?}",
+        flow.notes
+    );
+    assert!(steady.join("trajectory-from-45000.mcap").exists());
+    let (ra, rc) = (
+        RunStatus::read(&a.join("homogeneous/04-steady")).unwrap(),
+        RunStatus::read(&steady).unwrap(),
+    );
+    assert_eq!((rc.final_step, rc.complete), (ra.final_step, true));
+    assert_eq!(
+        granflow::study::guard::FlowStateReport::read(&a.join("homogeneous/04-steady"))
+            .unwrap()
+            .average_from,
+        flow.average_from
+    );
+    assert!(
+        sc.notes.iter().any(|n| n.contains("re-opened")),
+        "{:?}",
+        sc.notes
+    );
+    for f in [
+        "steady_profiles.csv",
+        "steady_diffusivity.csv",
+        "dynamics_centroids.csv",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join("report").join(f)).unwrap(),
+            std::fs::read(c.join("report").join(f)).unwrap(),
+            "{f}"
+        );
+    }
 }
 
 /// A long run carried to another machine without its early recording (`tools/longrun.sh`

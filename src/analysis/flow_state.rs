@@ -181,13 +181,23 @@ pub fn block_mean_se(v: &[f64], blocks: usize) -> Option<(f64, f64)> {
 
 /// The first time at which the series is steady (see the module doc), or `None`.
 pub fn steady_time(series: &Series, s: &SteadinessSettings) -> Option<SteadyVerdict> {
+    steady_time_after(series, s, f64::NEG_INFINITY)
+}
+
+/// The first time t ≥ `t_min` at which the series is steady: what a steady stage's guard,
+/// which checks from its shortest run-in `t_min` on, finds in its journal.
+pub fn steady_time_after(
+    series: &Series,
+    s: &SteadinessSettings,
+    t_min: f64,
+) -> Option<SteadyVerdict> {
     let t = &series.t;
     let first_t = *t.first()?;
     let mut a = 0; // first sample of window 1
     let mut b = 0; // first sample of window 2
     for end in 0..t.len() {
         let t_end = t[end];
-        if t_end - first_t < 2.0 * s.window {
+        if t_end - first_t < 2.0 * s.window || t_end < t_min {
             continue;
         }
         while t[a] < t_end - 2.0 * s.window {

@@ -141,6 +141,12 @@ impl RunStatus {
         let text = std::fs::read_to_string(dir.join("status.json")).ok()?;
         serde_json::from_str(&text).ok()
     }
+
+    /// Writes `dir/status.json`.
+    pub fn write(&self, dir: &Path) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(self).expect("plain struct") + "\n";
+        std::fs::write(dir.join("status.json"), text)
+    }
 }
 
 /// The next free `runs/run-NNNN` directory.
@@ -402,12 +408,9 @@ fn write_status(
         ended_early: end.ended_early.clone(),
         kinetic_energy: solver.sys().kinetic_energy(),
     };
-    let status_path = out.join("status.json");
-    std::fs::write(
-        &status_path,
-        serde_json::to_string_pretty(&status).expect("plain struct") + "\n",
-    )
-    .map_err(|e| out_err(&status_path, e))
+    status
+        .write(out)
+        .map_err(|e| out_err(&out.join("status.json"), e))
 }
 
 /// How the step loop of [`run_solver`] ended (besides an error).

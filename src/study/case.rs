@@ -369,11 +369,12 @@ fn stat(s: &crate::analysis::common::Stat) -> Value {
 /// Run (or resume) the study and write its report; returns the summary.
 pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary, StudyError> {
     let (cfg, changes) = case_config(opts)?;
-    claim_study_dir(opts)?;
+    let claim_note = claim_study_dir(opts)?;
     let study = Study::new(opts, ctl, cfg);
     let report = opts.out.join("report");
     std::fs::create_dir_all(&report).map_err(|e| io_err(&report, e))?;
     let mut found = Findings::default();
+    found.notes.extend(claim_note);
     if opts.parts.steady {
         steady_flow(&study, &mut found)?;
     }
@@ -474,25 +475,42 @@ impl Findings {
 }
 
 /// Claims the study directory for this study (`study.toml`), or checks that it holds this
-/// study already.
-fn claim_study_dir(opts: &StudyOptions) -> Result<(), StudyError> {
+/// study already. A directory written with another steadiness window (an older default) is
+/// this study: `study.toml` takes today's window, and its complete stages are re-checked
+/// with it when they are reached (`super::recheck`); the note says so.
+fn claim_study_dir(opts: &StudyOptions) -> Result<Option<String>, StudyError> {
+    use super::identity::IdentityMatch;
     let out = &opts.out;
     let id_path = out.join("study.toml");
     let id = super::identity::StudyIdentity::of(opts);
-    if id_path.exists() {
-        let found = std::fs::read_to_string(&id_path).map_err(|e| io_err(&id_path, e))?;
-        if !id.matches(&found) {
-            return Err(StudyError::Mismatch {
-                dir: out.display().to_string(),
-                found: found.replace('\n', "; "),
-            });
-        }
-    } else {
+    if !id_path.exists() {
         crate::runner::run::check_out(out, false).map_err(|e| io_err(out, e))?;
         std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
         std::fs::write(&id_path, id.to_toml()).map_err(|e| io_err(&id_path, e))?;
+        return Ok(None);
     }
-    Ok(())
+    let found = std::fs::read_to_string(&id_path).map_err(|e| io_err(&id_path, e))?;
+    match id.compare(&found) {
+        IdentityMatch::Same => Ok(None),
+        IdentityMatch::Window(old) => {
+            // a report of a directory that an older granflow may still be running leaves its
+            // identity as it is (that granflow would refuse it otherwise)
+            if !opts.report_only {
+                std::fs::write(&id_path, id.to_toml()).map_err(|e| io_err(&id_path, e))?;
+            }
+            let note = format!(
+                "the study was started with a steadiness window of {old} time units; {} with {} (its complete stages were tested again with it)",
+                if opts.report_only { "this report is made" } else { "it goes on" },
+                id.times.steady_window
+            );
+            log::info!("granflow: {note}");
+            Ok(Some(note))
+        }
+        IdentityMatch::Other => Err(StudyError::Mismatch {
+            dir: out.display().to_string(),
+            found: found.replace('\n', "; "),
+        }),
+    }
 }
 
 /// The homogeneous protocol (mix, settle, initial period) and the steady run at the case's

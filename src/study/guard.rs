@@ -72,6 +72,53 @@ impl FlowStateReport {
     pub fn read(dir: &Path) -> Option<FlowStateReport> {
         serde_json::from_str(&std::fs::read_to_string(dir.join("flow_state.json")).ok()?).ok()
     }
+
+    /// Writes `dir/flow_state.json` (through a temporary file, so a crash leaves the old one).
+    pub fn write(&self, dir: &Path) -> std::io::Result<()> {
+        let tmp = dir.join("flow_state.json.tmp");
+        let text = serde_json::to_string_pretty(self).expect("plain struct") + "\n";
+        std::fs::write(&tmp, text).and_then(|_| std::fs::rename(&tmp, dir.join("flow_state.json")))
+    }
+}
+
+/// The guard's tests in words, as `flow_state.json` records them: a stage whose record names
+/// another criterion is tested again (`super::recheck`).
+pub fn criterion(settings: &GuardSettings) -> String {
+    let mut c = flow_state::describe(&settings.arrest, &settings.steady);
+    if let GuardMode::RunInUntilSteady {
+        run_in_min,
+        average,
+    } = settings.mode
+    {
+        c.push_str(&format!(
+            "; the run-in ends at the first such time from t = {run_in_min} on, then {average} time units are averaged"
+        ));
+    }
+    c
+}
+
+/// One complete row of `flow_state.csv` (step, time, then `n` signals), or `None` for a cut
+/// or malformed line.
+fn journal_row(line: &str, n: usize) -> Option<Vec<f64>> {
+    let f: Vec<f64> = line
+        .trim()
+        .split(',')
+        .map(|v| v.parse().unwrap_or(f64::NAN))
+        .collect();
+    (line.ends_with('\n') && f.len() == 2 + n && f[0].is_finite()).then_some(f)
+}
+
+/// The journal `flow_state.csv` of a stage as a series of the signals `names`.
+pub fn read_journal(path: &Path, names: &[String]) -> std::io::Result<Series> {
+    let text = std::fs::read_to_string(path)?;
+    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+    let mut series = Series::new(&refs);
+    for line in text.split_inclusive('\n').filter(|l| !l.starts_with('#')) {
+        if let Some(f) = journal_row(line, names.len()) {
+            series.push(f[1], &f[2..]);
+        }
+    }
+    Ok(series)
 }
 
 /// The guard's state.
@@ -103,20 +150,6 @@ impl FlowGuard {
         }
     }
 
-    fn criterion(&self) -> String {
-        let mut c = flow_state::describe(&self.settings.arrest, &self.settings.steady);
-        if let GuardMode::RunInUntilSteady {
-            run_in_min,
-            average,
-        } = self.settings.mode
-        {
-            c.push_str(&format!(
-                "; the run-in ends at the first such time from t = {run_in_min} on, then {average} time units are averaged"
-            ));
-        }
-        c
-    }
-
     /// Reads back the samples of an interrupted invocation up to `step` (the checkpoint).
     fn load_csv(&mut self, path: &Path, step: u64) -> std::io::Result<String> {
         let Ok(text) = std::fs::read_to_string(path) else {
@@ -128,16 +161,9 @@ impl FlowGuard {
                 keep.push_str(line);
                 continue;
             }
-            let f: Vec<f64> = line
-                .trim()
-                .split(',')
-                .map(|v| v.parse().unwrap_or(f64::NAN))
-                .collect();
-            let ok = line.ends_with('\n')
-                && f.len() == 2 + self.series.names.len()
-                && f[0].is_finite()
-                && f[0] as u64 <= step;
-            if ok {
+            if let Some(f) =
+                journal_row(line, self.series.names.len()).filter(|f| f[0] as u64 <= step)
+            {
                 self.series.push(f[1], &f[2..]);
                 keep.push_str(line);
             }
@@ -203,7 +229,7 @@ impl FlowGuard {
         }
         self.report.arrested_at = None;
         self.report.signals = names;
-        self.report.criterion = self.criterion();
+        self.report.criterion = criterion(&self.settings);
         if let (0, Some(f)) = (step, first) {
             self.observe(f)?;
         }
@@ -211,15 +237,10 @@ impl FlowGuard {
     }
 
     fn write_report(&self) -> Result<(), RunError> {
-        let p = self.dir.join("flow_state.json");
-        let tmp = self.dir.join("flow_state.json.tmp");
-        let text = serde_json::to_string_pretty(&self.report).expect("plain struct") + "\n";
-        std::fs::write(&tmp, text)
-            .and_then(|_| std::fs::rename(&tmp, &p))
-            .map_err(|e| RunError::Output {
-                path: p.display().to_string(),
-                msg: e.to_string(),
-            })
+        self.report.write(&self.dir).map_err(|e| RunError::Output {
+            path: self.dir.join("flow_state.json").display().to_string(),
+            msg: e.to_string(),
+        })
     }
 
     fn observe(&mut self, f: &crate::stream::proto::Frame) -> Result<(), RunError> {

@@ -52,9 +52,30 @@ impl StudyIdentity {
     /// Whether `text` (a `study.toml` found on disk) names this identity, in today's TOML or in
     /// one of the two earlier debug-text forms.
     pub fn matches(&self, text: &str) -> bool {
+        self.compare(text) == IdentityMatch::Same
+    }
+
+    /// How `text` (a `study.toml` found on disk) stands to this identity: the same study, the
+    /// same study with another steadiness window (an older default), or another study.
+    pub fn compare(&self, text: &str) -> IdentityMatch {
+        let same_but_window = |w: f64| {
+            let mut other = self.clone();
+            other.times.steady_window = w;
+            other
+        };
         match toml::from_str::<StudyIdentity>(text) {
-            Ok(found) => found == *self,
-            Err(_) => text == self.debug_text() || text == self.debug_text_before_guard(),
+            Ok(found) if found == *self => IdentityMatch::Same,
+            Ok(found) if found == same_but_window(found.times.steady_window) => {
+                IdentityMatch::Window(found.times.steady_window)
+            }
+            Ok(_) => IdentityMatch::Other,
+            Err(_) if text == self.debug_text() || text == self.debug_text_before_guard() => {
+                IdentityMatch::Same
+            }
+            Err(_) => match debug_window(text) {
+                Some(w) if text == same_but_window(w).debug_text() => IdentityMatch::Window(w),
+                _ => IdentityMatch::Other,
+            },
         }
     }
 
@@ -79,6 +100,25 @@ impl StudyIdentity {
             self.case, self.scale, self.box_side, self.time_scale, self.sample_every, self.seed, times
         )
     }
+}
+
+/// How a `study.toml` found on disk stands to the study asked for ([`StudyIdentity::compare`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum IdentityMatch {
+    /// The same study.
+    Same,
+    /// The same study, written with this other steadiness window [√(d/g)]: its stages keep
+    /// their numbers, and the steadiness test is applied again with today's window
+    /// (`super::recheck`).
+    Window(f64),
+    /// Another study.
+    Other,
+}
+
+/// The steadiness window written in the debug-text form of the times, if it has one.
+fn debug_window(text: &str) -> Option<f64> {
+    let rest = &text[text.find("steady_window: ")? + "steady_window: ".len()..];
+    rest[..rest.find([',', ' '])?].parse().ok()
 }
 
 #[cfg(test)]
@@ -109,6 +149,17 @@ mod tests {
             ..id.clone()
         };
         assert!(!other.matches(&text));
+        assert_eq!(other.compare(&text), IdentityMatch::Other);
+        // another steadiness window only: the same study, re-checked
+        let mut wider = id.clone();
+        wider.times.steady_window *= 2.0;
+        assert_eq!(
+            wider.compare(&text),
+            IdentityMatch::Window(id.times.steady_window)
+        );
+        // another window and another duration: another study
+        wider.times.dynamics += 1.0;
+        assert_eq!(wider.compare(&text), IdentityMatch::Other);
         // no box: the key is left out and reads back as None
         let no_box = StudyIdentity {
             box_side: None,
@@ -144,8 +195,13 @@ mod tests {
             ..StudyOptions::new("EV2", "unused".as_ref())
         };
         let carried = read("longruns/EV2-full/study.toml");
-        assert!(carried.contains("steady_window"), "{carried}");
-        assert!(StudyIdentity::of(&full).matches(&carried));
+        assert!(carried.contains("steady_window: 250.0"), "{carried}");
+        // written with the older window: the same study, to be re-checked with today's
+        assert_eq!(
+            StudyIdentity::of(&full).compare(&carried),
+            IdentityMatch::Window(250.0)
+        );
+        assert!(!StudyIdentity::of(&full).matches(&carried));
         // another seed is another study, in either form
         let other = StudyOptions { seed: 2, ..full };
         assert!(!StudyIdentity::of(&other).matches(&carried));

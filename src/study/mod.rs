@@ -7,6 +7,7 @@ pub mod guard;
 pub mod identity;
 pub mod presets;
 pub mod protocol;
+pub mod recheck;
 pub mod rheology;
 pub mod summary;
 pub mod sweep;

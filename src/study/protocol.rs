@@ -90,7 +90,15 @@ impl Default for ProtocolTimes {
     /// chosen from the measured segregation time: τ_c ≈ 900 time units at δ ≈ 12 d, growing as
     /// δ² (segregation is diffusive across the depth), is ≈ 4 000 at the paper's δ ≈ 26 d. The
     /// graded run lasts 3 τ_c ≈ 12 000 (95 % of the rise); the steady run's run-in may last as
-    /// long (at most 12 000, at least 500) and ends as soon as two 250-time-unit windows agree.
+    /// long (at most 12 000, at least 500) and ends as soon as two 500-time-unit windows agree.
+    ///
+    /// The window is τ_c / 8 (blocks of 100 time units). The centroids wander on time scales
+    /// of hundreds of time units at full depth, so shorter blocks are not independent: with
+    /// windows of 250 the full-depth SS4 run from the homogeneous start passed the test at
+    /// t = 3 800 while B − A still rose by 0.7 d over the next 1 000 time units; with 500 that
+    /// journal (to t = 4 800) is not steady (`flow_state` tests). The test cannot see an
+    /// exponential approach once its change over the two windows, 1 − e^(−2w/τ_c) ≈ 22 % of
+    /// what is left of it, is within its noise; the report gives the windows' means.
     /// A reduced-scale study multiplies them by its time scale (default s²).
     fn default() -> Self {
         ProtocolTimes {
@@ -100,7 +108,7 @@ impl Default for ProtocolTimes {
             initial: 20.0,
             steady_run_in: 12000.0,
             steady_run_in_min: 500.0,
-            steady_window: 250.0,
+            steady_window: 500.0,
             steady_average: 1000.0,
             dynamics: 12000.0,
         }
@@ -379,10 +387,20 @@ pub fn recorded_stages(base: &Config, stages: &[Stage], dir: &Path) -> Vec<Stage
             status.kinetic_energy = ke;
             status.complete = false;
         }
+        // today's steadiness test on a stage complete under another, in this report only
+        let flow = match status
+            .complete
+            .then(|| super::recheck::recheck(stage, &sdir, &status))
+        {
+            Some(super::recheck::Recheck::Updated(r) | super::recheck::Recheck::Reopen(r)) => {
+                Some(r)
+            }
+            _ => FlowStateReport::read(&sdir),
+        };
         out.push(StageOutcome {
             name: stage.name.clone(),
             recordings: recording_segments(&sdir),
-            flow: FlowStateReport::read(&sdir),
+            flow,
             dir: sdir,
             wall_s: status.wall_s,
             status,
@@ -419,7 +437,20 @@ pub fn run_stages(
     let mut prev_dir: Option<PathBuf> = None;
     for (k, stage) in stages.iter().enumerate() {
         let sdir = stage_dir(dir, k, stage);
-        let outcome = match RunStatus::read(&sdir).filter(|s| s.complete) {
+        let complete = RunStatus::read(&sdir).filter(|s| s.complete);
+        let reopened = match &complete {
+            Some(status) => {
+                super::recheck::apply(stage, &sdir, status).map_err(|e| ProtocolError::Run {
+                    stage: stage.name.clone(),
+                    source: RunError::Output {
+                        path: sdir.display().to_string(),
+                        msg: e.to_string(),
+                    },
+                })?
+            }
+            None => false,
+        };
+        let outcome = match complete.filter(|_| !reopened) {
             Some(status) => complete_stage(stage, &sdir, status),
             None => {
                 let place = (k, stages.len());

@@ -1,0 +1,251 @@
+//! A changed steadiness criterion applied again to the stages that were complete under the old
+//! one (a study directory started with an older default window, `super::identity`).
+//!
+//! Every guarded stage keeps its journal (`flow_state.csv`: KE, mean v_x, δ and the species'
+//! y_G at every frame) and names its criterion in `flow_state.json`. When that name is not
+//! today's, the test is run again over the journal:
+//!
+//! - a graded run (arrest guard only) gets a new end verdict (steady from when, if at all);
+//! - a steady run that the new test finds steady within its journal, early enough that the
+//!   averaging fits before the stage's end, keeps its end and is averaged from the new time;
+//! - a steady run that the new test does not find steady there is **re-opened**: its run-in goes
+//!   on from the stage's checkpoint until the new test holds (or the longest run-in is reached),
+//!   then it averages, as if it had never stopped. A run already at its longest run-in is
+//!   averaged over its last `average` time units and marked not shown steady.
+//!
+//! An arrested stage stays as it is (the window does not change the arrest test).
+
+use super::guard::{self, FlowStateReport, GuardMode};
+use super::protocol::Stage;
+use crate::analysis::flow_state;
+use crate::runner::run::RunStatus;
+use std::path::Path;
+
+/// What the new test makes of a complete stage.
+#[derive(Debug, PartialEq)]
+pub enum Recheck {
+    /// Same criterion, no guard, no journal, or arrested: nothing changes.
+    Unchanged,
+    /// The stage stays complete with this report.
+    Updated(FlowStateReport),
+    /// The stage's run-in must go on (from its checkpoint), with this report.
+    Reopen(FlowStateReport),
+}
+
+/// The new test on the complete stage `stage` in `sdir` (status `status`).
+pub fn recheck(stage: &Stage, sdir: &Path, status: &RunStatus) -> Recheck {
+    let (Some(g), Some(old)) = (&stage.guard, FlowStateReport::read(sdir)) else {
+        return Recheck::Unchanged;
+    };
+    let now = guard::criterion(g);
+    if old.criterion == now || old.arrested_at.is_some() {
+        return Recheck::Unchanged;
+    }
+    let Ok(series) = guard::read_journal(&sdir.join("flow_state.csv"), &old.signals) else {
+        return Recheck::Unchanged;
+    };
+    let mut rep = FlowStateReport {
+        criterion: now,
+        ..old
+    };
+    let mode = g.mode.clone();
+    let GuardMode::RunInUntilSteady {
+        run_in_min,
+        average,
+    } = mode
+    else {
+        rep.steady = flow_state::steady_time(&series, &g.steady);
+        rep.notes.push(format!(
+            "the steadiness test was applied again to the journal with a window of {} time units: {}",
+            g.steady.window,
+            rep.steady.as_ref().map_or("not steady by the end".into(), |v| format!(
+                "steady from t = {:.1}",
+                v.steady_from
+            ))
+        ));
+        return Recheck::Updated(rep);
+    };
+    let verdict = flow_state::steady_time_after(&series, &g.steady, run_in_min);
+    rep.steady = None;
+    rep.average_from = None;
+    rep.end_at = None;
+    match verdict {
+        Some(v) if v.reached_at + average <= status.time + 1e-9 => {
+            rep.notes.push(format!(
+                "the steadiness test was applied again to the journal with a window of {} time units: steady at t = {:.1}, averaged from there to the stage's end at t = {:.1}",
+                g.steady.window, v.reached_at, status.time
+            ));
+            rep.average_from = Some(v.reached_at);
+            rep.end_at = Some(v.reached_at + average);
+            rep.steady = Some(v);
+            Recheck::Updated(rep)
+        }
+        _ if status.final_step < status.total_steps => {
+            rep.notes.push(format!(
+                "re-opened at t = {:.1}: with a window of {} time units the journal is not steady early enough to average {average} time units before that; the run-in went on from the checkpoint",
+                status.time, g.steady.window
+            ));
+            Recheck::Reopen(rep)
+        }
+        _ => {
+            let from = (status.time - average).max(0.0);
+            rep.average_from = Some(from);
+            rep.notes.push(format!(
+                "warning: with a window of {} time units the steadiness criterion is not met by the longest run-in; the last {average} time units (from t = {from:.2}) were averaged, not shown steady",
+                g.steady.window
+            ));
+            Recheck::Updated(rep)
+        }
+    }
+}
+
+/// Applies [`recheck`] on disk: writes the new report, and for a re-opened stage marks its
+/// status not complete (the stage runner then resumes it). Returns whether it was re-opened.
+pub fn apply(stage: &Stage, sdir: &Path, status: &RunStatus) -> std::io::Result<bool> {
+    match recheck(stage, sdir, status) {
+        Recheck::Unchanged => Ok(false),
+        Recheck::Updated(rep) => rep.write(sdir).map(|_| false),
+        Recheck::Reopen(rep) => {
+            rep.write(sdir)?;
+            RunStatus {
+                complete: false,
+                ended_early: None,
+                ..status.clone()
+            }
+            .write(sdir)?;
+            Ok(true)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::flow_state::SteadinessSettings;
+    use crate::study::protocol::{homogeneous, ProtocolTimes};
+
+    /// The full-depth SS4 steady run from the homogeneous start (`examples/study-SS4-full/`):
+    /// with windows of 250 time units (the default before) its journal passes the test at
+    /// t ≈ 3 800, although B − A rose by another 0.7 d over the next 1 000; with today's
+    /// default window it is not steady by its end (t = 4 800.5).
+    #[test]
+    fn the_full_depth_ss4_journal_is_steady_only_with_the_old_window() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/examples/study-SS4-full/steady-homogeneous/steady_flow_state.csv"
+        );
+        let names: Vec<String> = ["kinetic_energy", "vx", "delta", "yG_A", "yG_B"]
+            .map(String::from)
+            .into();
+        let series = guard::read_journal(Path::new(path), &names).unwrap();
+        assert!(series.t.len() > 900 && *series.t.last().unwrap() > 4800.0);
+        let t = ProtocolTimes::default();
+        let with = |window| SteadinessSettings {
+            window,
+            ..Default::default()
+        };
+        let old = flow_state::steady_time_after(&series, &with(250.0), t.steady_run_in_min)
+            .expect("steady with the old window");
+        assert!(
+            (3700.0..3900.0).contains(&old.reached_at),
+            "{}",
+            old.reached_at
+        );
+        assert_eq!(
+            flow_state::steady_time_after(&series, &with(t.steady_window), t.steady_run_in_min),
+            None
+        );
+    }
+
+    /// A steady stage of window `w` in a temporary directory with a journal of `f(t)` (plus
+    /// noise) to `t_end`, recorded under another criterion; returns the dir and the stage.
+    fn stage_dir(f: impl Fn(f64) -> f64, t_end: f64, w: f64) -> (tempfile::TempDir, Stage) {
+        let times = ProtocolTimes {
+            steady_run_in: 60.0,
+            steady_run_in_min: 10.0,
+            steady_window: w,
+            steady_average: 20.0,
+            ..ProtocolTimes::default()
+        };
+        let stage = homogeneous(25.0, &times).pop().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut csv = String::from("# step, time, kinetic_energy, vx, delta, yG_A, yG_B\n");
+        let mut rng = crate::support::rng::Rng::new(5);
+        let mut t = 0.0;
+        while t <= t_end + 1e-9 {
+            let n = 0.01 * rng.range(-1.0, 1.0);
+            csv += &format!("{},{t},1000,5,27,{},20\n", (t * 1e4) as u64, f(t) + n);
+            t += 0.5;
+        }
+        std::fs::write(dir.path().join("flow_state.csv"), csv).unwrap();
+        let rep = FlowStateReport {
+            signals: ["kinetic_energy", "vx", "delta", "yG_A", "yG_B"]
+                .map(String::from)
+                .into(),
+            criterion: "an older criterion".into(),
+            ..Default::default()
+        };
+        rep.write(dir.path()).unwrap();
+        (dir, stage)
+    }
+
+    fn status(time: f64, total_time: f64) -> RunStatus {
+        RunStatus {
+            final_step: (time * 1e4) as u64,
+            total_steps: (total_time * 1e4) as u64,
+            time,
+            complete: true,
+            settled: false,
+            ended_early: Some("steady".into()),
+            kinetic_energy: 1000.0,
+            wall_s: 1.0,
+        }
+    }
+
+    #[test]
+    fn a_journal_steady_by_the_new_window_is_averaged_from_the_new_time() {
+        let (dir, stage) = stage_dir(|_| 10.0, 50.0, 5.0);
+        let Recheck::Updated(rep) = recheck(&stage, dir.path(), &status(50.0, 80.0)) else {
+            panic!("updated")
+        };
+        let v = rep.steady.as_ref().expect("steady");
+        // from the shortest run-in on (10), two windows of 5 agree at once
+        assert!((10.0..=11.0).contains(&v.reached_at), "{}", v.reached_at);
+        assert_eq!(rep.average_from, Some(v.reached_at));
+        assert_eq!(
+            rep.criterion,
+            guard::criterion(stage.guard.as_ref().unwrap())
+        );
+        // applied once: the same criterion is left alone
+        assert!(apply(&stage, dir.path(), &status(50.0, 80.0)).is_ok());
+        assert_eq!(
+            recheck(&stage, dir.path(), &status(50.0, 80.0)),
+            Recheck::Unchanged
+        );
+    }
+
+    #[test]
+    fn a_journal_that_drifts_reopens_the_stage_until_its_longest_run_in() {
+        let (dir, stage) = stage_dir(|t| 10.0 + 0.1 * t, 50.0, 5.0);
+        let st = status(50.0, 80.0);
+        let Recheck::Reopen(rep) = recheck(&stage, dir.path(), &st) else {
+            panic!("re-opened")
+        };
+        assert!(rep.steady.is_none() && rep.average_from.is_none() && rep.end_at.is_none());
+        assert!(
+            rep.notes.iter().any(|n| n.contains("re-opened")),
+            "{:?}",
+            rep.notes
+        );
+        assert!(apply(&stage, dir.path(), &st).unwrap());
+        let now = RunStatus::read(dir.path()).unwrap();
+        assert!(!now.complete && now.ended_early.is_none() && now.final_step == st.final_step);
+        // at its longest run-in already: averaged over its end, not shown steady
+        let (dir, stage) = stage_dir(|t| 10.0 + 0.1 * t, 80.0, 5.0);
+        let Recheck::Updated(rep) = recheck(&stage, dir.path(), &status(80.0, 80.0)) else {
+            panic!("updated")
+        };
+        assert_eq!(rep.average_from, Some(60.0));
+        assert!(rep.notes.iter().any(|n| n.contains("not shown steady")));
+    }
+}
