@@ -331,7 +331,7 @@ fn study_end_to_end_states_and_resume() {
     assert!(
         sw.notes
             .iter()
-            .any(|n| n.contains("steadiness window of 0.5")),
+            .any(|n| n.contains("steadiness window, 0.5 time units")),
         "{:?}",
         sw.notes
     );
@@ -423,6 +423,45 @@ fn a_steady_stage_ended_by_an_older_criterion_is_reopened_and_goes_on() {
             "{f}"
         );
     }
+
+    // a longer graded run asked of a complete study: the graded run goes on from its end, to
+    // the bits of a study that ran that long from the start
+    let longer = |out: &Path| {
+        let mut o = tiny(out);
+        o.times.dynamics = 8.0;
+        o
+    };
+    let sl = run_study(&longer(&c), &StageControl::default()).unwrap();
+    assert!(
+        sl.notes
+            .iter()
+            .any(|n| n.contains("lengthened from 6 to 8")),
+        "{:?}",
+        sl.notes
+    );
+    let graded = c.join("graded/01-graded-dynamics");
+    assert!(graded.join("trajectory-from-60000.mcap").exists());
+    let st = RunStatus::read(&graded).unwrap();
+    assert_eq!(
+        (st.final_step, st.total_steps, st.complete),
+        (80_000, 80_000, true)
+    );
+    let d = dir.path().join("d");
+    run_study(&longer(&d), &StageControl::default()).unwrap();
+    for f in ["dynamics_centroids.csv", "steady_profiles.csv"] {
+        assert_eq!(
+            std::fs::read(d.join("report").join(f)).unwrap(),
+            std::fs::read(c.join("report").join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    // a shorter one is another study
+    let mut shorter = tiny(&c);
+    shorter.times.dynamics = 4.0;
+    assert!(run_study(&shorter, &StageControl::default())
+        .unwrap_err()
+        .to_string()
+        .contains("another study"));
 }
 
 /// A long run carried to another machine without its early recording (`tools/longrun.sh`

@@ -475,10 +475,11 @@ impl Findings {
 }
 
 /// Claims the study directory for this study (`study.toml`), or checks that it holds this
-/// study already. A directory written with another steadiness window (an older default) is
-/// this study: `study.toml` takes today's window, and its complete stages are re-checked
-/// with it when they are reached (`super::recheck`); the note says so.
-fn claim_study_dir(opts: &StudyOptions) -> Result<Option<String>, StudyError> {
+/// study already. A directory written with another steadiness window (an older default), or
+/// with a shorter graded run or longest run-in, is this study revised: `study.toml` takes
+/// today's times, and its complete stages are tested again, or lengthened, when they are
+/// reached (`super::recheck`); the notes say so.
+fn claim_study_dir(opts: &StudyOptions) -> Result<Vec<String>, StudyError> {
     use super::identity::IdentityMatch;
     let out = &opts.out;
     let id_path = out.join("study.toml");
@@ -487,24 +488,21 @@ fn claim_study_dir(opts: &StudyOptions) -> Result<Option<String>, StudyError> {
         crate::runner::run::check_out(out, false).map_err(|e| io_err(out, e))?;
         std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
         std::fs::write(&id_path, id.to_toml()).map_err(|e| io_err(&id_path, e))?;
-        return Ok(None);
+        return Ok(Vec::new());
     }
     let found = std::fs::read_to_string(&id_path).map_err(|e| io_err(&id_path, e))?;
     match id.compare(&found) {
-        IdentityMatch::Same => Ok(None),
-        IdentityMatch::Window(old) => {
+        IdentityMatch::Same => Ok(Vec::new()),
+        IdentityMatch::Revised(notes) => {
             // a report of a directory that an older granflow may still be running leaves its
             // identity as it is (that granflow would refuse it otherwise)
             if !opts.report_only {
                 std::fs::write(&id_path, id.to_toml()).map_err(|e| io_err(&id_path, e))?;
             }
-            let note = format!(
-                "the study was started with a steadiness window of {old} time units; {} with {} (its complete stages were tested again with it)",
-                if opts.report_only { "this report is made" } else { "it goes on" },
-                id.times.steady_window
-            );
-            log::info!("granflow: {note}");
-            Ok(Some(note))
+            for n in &notes {
+                log::info!("granflow: {n}");
+            }
+            Ok(notes)
         }
         IdentityMatch::Other => Err(StudyError::Mismatch {
             dir: out.display().to_string(),

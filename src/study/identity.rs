@@ -56,27 +56,62 @@ impl StudyIdentity {
     }
 
     /// How `text` (a `study.toml` found on disk) stands to this identity: the same study, the
-    /// same study with another steadiness window (an older default), or another study.
+    /// same study revised (another steadiness window, a longer graded run or longest run-in), or
+    /// another study.
     pub fn compare(&self, text: &str) -> IdentityMatch {
-        let same_but_window = |w: f64| {
-            let mut other = self.clone();
-            other.times.steady_window = w;
-            other
-        };
         match toml::from_str::<StudyIdentity>(text) {
             Ok(found) if found == *self => IdentityMatch::Same,
-            Ok(found) if found == same_but_window(found.times.steady_window) => {
-                IdentityMatch::Window(found.times.steady_window)
-            }
-            Ok(_) => IdentityMatch::Other,
+            Ok(found) => match self.revised_from(&found.times) {
+                Some((adjusted, notes)) if adjusted == found => IdentityMatch::Revised(notes),
+                _ => IdentityMatch::Other,
+            },
             Err(_) if text == self.debug_text() || text == self.debug_text_before_guard() => {
                 IdentityMatch::Same
             }
-            Err(_) => match debug_window(text) {
-                Some(w) if text == same_but_window(w).debug_text() => IdentityMatch::Window(w),
+            Err(_) => match debug_times(text).and_then(|t| self.revised_from(&t)) {
+                Some((adjusted, notes)) if adjusted.debug_text() == text => {
+                    IdentityMatch::Revised(notes)
+                }
                 _ => IdentityMatch::Other,
             },
         }
+    }
+
+    /// This identity with the revisable durations of `found` put back (see
+    /// [`IdentityMatch::Revised`]), and what was revised in words; `None` when `found` has a
+    /// longer graded run or run-in than asked (a run is lengthened, never cut).
+    fn revised_from(&self, found: &ProtocolTimes) -> Option<(StudyIdentity, Vec<String>)> {
+        let (mut adj, mut notes) = (self.clone(), Vec::new());
+        let (t, a) = (&self.times, &mut adj.times);
+        if found.steady_window != t.steady_window {
+            notes.push(format!(
+                "the steadiness window, {} time units when the study started, is now {}: the complete stages were tested again with it",
+                found.steady_window, t.steady_window
+            ));
+            a.steady_window = found.steady_window;
+        }
+        if found.dynamics != t.dynamics {
+            if found.dynamics > t.dynamics {
+                return None;
+            }
+            notes.push(format!(
+                "the graded run was lengthened from {} to {} time units",
+                found.dynamics, t.dynamics
+            ));
+            a.dynamics = found.dynamics;
+        }
+        if found.steady_run_in != t.steady_run_in {
+            if found.steady_run_in > t.steady_run_in {
+                return None;
+            }
+            notes.push(format!(
+                "the steady run's longest run-in was lengthened from {} to {} time units",
+                found.steady_run_in, t.steady_run_in
+            ));
+            a.steady_run_in = found.steady_run_in;
+            a.steady_run_in_min = found.steady_run_in_min;
+        }
+        Some((adj, notes))
     }
 
     /// The debug-text form written before `study.toml` was TOML.
@@ -103,22 +138,28 @@ impl StudyIdentity {
 }
 
 /// How a `study.toml` found on disk stands to the study asked for ([`StudyIdentity::compare`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum IdentityMatch {
     /// The same study.
     Same,
-    /// The same study, written with this other steadiness window [√(d/g)]: its stages keep
-    /// their numbers, and the steadiness test is applied again with today's window
-    /// (`super::recheck`).
-    Window(f64),
+    /// The same study, revised: another steadiness window (an older default; the test is
+    /// applied again to the complete stages), or a longer graded run or longest run-in (the
+    /// stages that ran to their old end go on from their checkpoints), `super::recheck`. The
+    /// revisions in words.
+    Revised(Vec<String>),
     /// Another study.
     Other,
 }
 
-/// The steadiness window written in the debug-text form of the times, if it has one.
-fn debug_window(text: &str) -> Option<f64> {
-    let rest = &text[text.find("steady_window: ")? + "steady_window: ".len()..];
-    rest[..rest.find([',', ' '])?].parse().ok()
+/// The times written in the debug-text form (`times = "ProtocolTimes { mix: 100.0, … }"`),
+/// if they have every field of today's.
+fn debug_times(text: &str) -> Option<ProtocolTimes> {
+    let inner = text.split_once("ProtocolTimes { ")?.1.split_once(" }")?.0;
+    let fields: String = inner
+        .split(", ")
+        .map(|kv| kv.split_once(": ").map(|(k, v)| format!("{k} = {v}\n")))
+        .collect::<Option<_>>()?;
+    toml::from_str(&fields).ok()
 }
 
 #[cfg(test)]
@@ -150,16 +191,22 @@ mod tests {
         };
         assert!(!other.matches(&text));
         assert_eq!(other.compare(&text), IdentityMatch::Other);
-        // another steadiness window only: the same study, re-checked
+        // another steadiness window, a longer graded run or run-in: the same study, revised
         let mut wider = id.clone();
         wider.times.steady_window *= 2.0;
-        assert_eq!(
-            wider.compare(&text),
-            IdentityMatch::Window(id.times.steady_window)
-        );
-        // another window and another duration: another study
         wider.times.dynamics += 1.0;
-        assert_eq!(wider.compare(&text), IdentityMatch::Other);
+        wider.times.steady_run_in += 1.0;
+        let IdentityMatch::Revised(notes) = wider.compare(&text) else {
+            panic!("revised")
+        };
+        assert_eq!(notes.len(), 3, "{notes:?}");
+        // a shorter graded run, or another angle-free duration: another study
+        let mut shorter = id.clone();
+        shorter.times.dynamics -= 1.0;
+        assert_eq!(shorter.compare(&text), IdentityMatch::Other);
+        let mut other_mix = wider.clone();
+        other_mix.times.mix += 1.0;
+        assert_eq!(other_mix.compare(&text), IdentityMatch::Other);
         // no box: the key is left out and reads back as None
         let no_box = StudyIdentity {
             box_side: None,
@@ -197,9 +244,26 @@ mod tests {
         let carried = read("longruns/EV2-full/study.toml");
         assert!(carried.contains("steady_window: 250.0"), "{carried}");
         // written with the older window: the same study, to be re-checked with today's
+        let IdentityMatch::Revised(notes) = StudyIdentity::of(&full).compare(&carried) else {
+            panic!("revised")
+        };
+        assert!(notes.len() == 1 && notes[0].contains("250"), "{notes:?}");
+        // and it may be lengthened, not cut
+        let longer = StudyOptions {
+            dynamics: Some(20000.0),
+            ..full.clone()
+        };
+        assert!(matches!(
+            StudyIdentity::of(&longer).compare(&carried),
+            IdentityMatch::Revised(n) if n.len() == 2
+        ));
+        let cut = StudyOptions {
+            dynamics: Some(10000.0),
+            ..full.clone()
+        };
         assert_eq!(
-            StudyIdentity::of(&full).compare(&carried),
-            IdentityMatch::Window(250.0)
+            StudyIdentity::of(&cut).compare(&carried),
+            IdentityMatch::Other
         );
         assert!(!StudyIdentity::of(&full).matches(&carried));
         // another seed is another study, in either form

@@ -388,9 +388,10 @@ pub fn recorded_stages(base: &Config, stages: &[Stage], dir: &Path) -> Vec<Stage
             status.complete = false;
         }
         // today's steadiness test on a stage complete under another, in this report only
+        let total = stage_config(base, stage).steps();
         let flow = match status
             .complete
-            .then(|| super::recheck::recheck(stage, &sdir, &status))
+            .then(|| super::recheck::recheck(stage, &sdir, &status, total))
         {
             Some(super::recheck::Recheck::Updated(r) | super::recheck::Recheck::Reopen(r)) => {
                 Some(r)
@@ -440,13 +441,14 @@ pub fn run_stages(
         let complete = RunStatus::read(&sdir).filter(|s| s.complete);
         let reopened = match &complete {
             Some(status) => {
-                super::recheck::apply(stage, &sdir, status).map_err(|e| ProtocolError::Run {
-                    stage: stage.name.clone(),
-                    source: RunError::Output {
-                        path: sdir.display().to_string(),
-                        msg: e.to_string(),
-                    },
-                })?
+                super::recheck::apply(stage, &sdir, status, stage_config(base, stage).steps())
+                    .map_err(|e| ProtocolError::Run {
+                        stage: stage.name.clone(),
+                        source: RunError::Output {
+                            path: sdir.display().to_string(),
+                            msg: e.to_string(),
+                        },
+                    })?
             }
             None => false,
         };
@@ -548,7 +550,11 @@ fn stage_solver(
     resume: bool,
 ) -> Result<Solver, RunError> {
     if resume {
-        let (c, st) = checkpoint::load(&sdir.join("checkpoint")).map_err(RunError::Checkpoint)?;
+        let (mut c, st) =
+            checkpoint::load(&sdir.join("checkpoint")).map_err(RunError::Checkpoint)?;
+        // a stage the study lengthened (`super::recheck`) goes on to its new end; nothing
+        // else of the checkpoint's configuration changes
+        c.run.duration = c.run.duration.max(cfg.run.duration);
         return Solver::from_state(c, st).map_err(RunError::from);
     }
     std::fs::create_dir_all(sdir).map_err(|e| RunError::Output {

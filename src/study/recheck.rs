@@ -1,5 +1,7 @@
-//! A changed steadiness criterion applied again to the stages that were complete under the old
-//! one (a study directory started with an older default window, `super::identity`).
+//! A study revised (`super::identity`): a changed steadiness criterion applied again to the
+//! stages that were complete under the old one (a directory started with an older default
+//! window), and stages lengthened (a longer graded run or longest run-in) that ran to their old
+//! end, re-opened to go on from their checkpoints to the new one.
 //!
 //! Every guarded stage keeps its journal (`flow_state.csv`: KE, mean v_x, δ and the species'
 //! y_G at every frame) and names its criterion in `flow_state.json`. When that name is not
@@ -13,7 +15,11 @@
 //!   then it averages, as if it had never stopped. A run already at its longest run-in is
 //!   averaged over its last `average` time units and marked not shown steady.
 //!
-//! An arrested stage stays as it is (the window does not change the arrest test).
+//! - a stage lengthened that ran to its old end (a graded run; a steady run not steady by its
+//!   old longest run-in) is re-opened in the same way and goes on to its new end (a steady run:
+//!   until the test holds, then it averages).
+//!
+//! An arrested stage stays as it is (neither the window nor the length changes the arrest).
 
 use super::guard::{self, FlowStateReport, GuardMode};
 use super::protocol::Stage;
@@ -32,77 +38,118 @@ pub enum Recheck {
     Reopen(FlowStateReport),
 }
 
-/// The new test on the complete stage `stage` in `sdir` (status `status`).
-pub fn recheck(stage: &Stage, sdir: &Path, status: &RunStatus) -> Recheck {
+/// Today's test and length on the complete stage `stage` in `sdir` (status `status`), which
+/// is now `total_steps` long.
+pub fn recheck(stage: &Stage, sdir: &Path, status: &RunStatus, total_steps: u64) -> Recheck {
     let (Some(g), Some(old)) = (&stage.guard, FlowStateReport::read(sdir)) else {
         return Recheck::Unchanged;
     };
     let now = guard::criterion(g);
-    if old.criterion == now || old.arrested_at.is_some() {
+    let lengthened = total_steps > status.total_steps && status.final_step >= status.total_steps;
+    if (old.criterion == now && !lengthened) || old.arrested_at.is_some() {
         return Recheck::Unchanged;
     }
     let Ok(series) = guard::read_journal(&sdir.join("flow_state.csv"), &old.signals) else {
         return Recheck::Unchanged;
     };
-    let mut rep = FlowStateReport {
+    let rep = FlowStateReport {
         criterion: now,
         ..old
     };
-    let mode = g.mode.clone();
-    let GuardMode::RunInUntilSteady {
-        run_in_min,
-        average,
-    } = mode
-    else {
-        rep.steady = flow_state::steady_time(&series, &g.steady);
-        rep.notes.push(format!(
-            "the steadiness test was applied again to the journal with a window of {} time units: {}",
-            g.steady.window,
-            rep.steady.as_ref().map_or("not steady by the end".into(), |v| format!(
-                "steady from t = {:.1}",
-                v.steady_from
-            ))
-        ));
-        return Recheck::Updated(rep);
-    };
-    let verdict = flow_state::steady_time_after(&series, &g.steady, run_in_min);
-    rep.steady = None;
-    rep.average_from = None;
-    rep.end_at = None;
+    match g.mode {
+        GuardMode::ArrestOnly if lengthened => reopen(
+            rep,
+            format!(
+                "lengthened: the run went on from its old end at t = {:.1}",
+                status.time
+            ),
+        ),
+        GuardMode::ArrestOnly => {
+            let mut rep = rep;
+            rep.steady = flow_state::steady_time(&series, &g.steady);
+            rep.notes.push(format!(
+                "the steadiness test was applied again to the journal with a window of {} time units: {}",
+                g.steady.window,
+                rep.steady.as_ref().map_or("not steady by the end".into(), |v| format!(
+                    "steady from t = {:.1}",
+                    v.steady_from
+                ))
+            ));
+            Recheck::Updated(rep)
+        }
+        GuardMode::RunInUntilSteady {
+            run_in_min,
+            average,
+        } => {
+            let verdict = flow_state::steady_time_after(&series, &g.steady, run_in_min);
+            steady_stage(
+                rep,
+                verdict,
+                status,
+                total_steps,
+                (g.steady.window, average),
+            )
+        }
+    }
+}
+
+/// A steady stage's new state from the verdict of today's test over its journal.
+fn steady_stage(
+    mut rep: FlowStateReport,
+    verdict: Option<flow_state::SteadyVerdict>,
+    status: &RunStatus,
+    total_steps: u64,
+    (window, average): (f64, f64),
+) -> Recheck {
     match verdict {
         Some(v) if v.reached_at + average <= status.time + 1e-9 => {
             rep.notes.push(format!(
-                "the steadiness test was applied again to the journal with a window of {} time units: steady at t = {:.1}, averaged from there to the stage's end at t = {:.1}",
-                g.steady.window, v.reached_at, status.time
+                "the steadiness test was applied again to the journal with a window of {window} time units: steady at t = {:.1}, averaged from there to the stage's end at t = {:.1}",
+                v.reached_at, status.time
             ));
             rep.average_from = Some(v.reached_at);
             rep.end_at = Some(v.reached_at + average);
             rep.steady = Some(v);
             Recheck::Updated(rep)
         }
-        _ if status.final_step < status.total_steps => {
-            rep.notes.push(format!(
-                "re-opened at t = {:.1}: with a window of {} time units the journal is not steady early enough to average {average} time units before that; the run-in went on from the checkpoint",
-                status.time, g.steady.window
-            ));
-            Recheck::Reopen(rep)
-        }
+        _ if status.final_step < total_steps => reopen(
+            rep,
+            format!(
+                "re-opened at t = {:.1}: with a window of {window} time units the journal is not steady early enough to average {average} time units before that; the run-in went on from the checkpoint",
+                status.time
+            ),
+        ),
         _ => {
             let from = (status.time - average).max(0.0);
+            rep.steady = None;
+            rep.end_at = None;
             rep.average_from = Some(from);
             rep.notes.push(format!(
-                "warning: with a window of {} time units the steadiness criterion is not met by the longest run-in; the last {average} time units (from t = {from:.2}) were averaged, not shown steady",
-                g.steady.window
+                "warning: with a window of {window} time units the steadiness criterion is not met by the longest run-in; the last {average} time units (from t = {from:.2}) were averaged, not shown steady"
             ));
             Recheck::Updated(rep)
         }
     }
 }
 
+/// A re-opened stage's report: no verdict, no averaging yet, and why.
+fn reopen(mut rep: FlowStateReport, why: String) -> Recheck {
+    rep.steady = None;
+    rep.average_from = None;
+    rep.end_at = None;
+    rep.notes.push(why);
+    Recheck::Reopen(rep)
+}
+
 /// Applies [`recheck`] on disk: writes the new report, and for a re-opened stage marks its
 /// status not complete (the stage runner then resumes it). Returns whether it was re-opened.
-pub fn apply(stage: &Stage, sdir: &Path, status: &RunStatus) -> std::io::Result<bool> {
-    match recheck(stage, sdir, status) {
+pub fn apply(
+    stage: &Stage,
+    sdir: &Path,
+    status: &RunStatus,
+    total_steps: u64,
+) -> std::io::Result<bool> {
+    match recheck(stage, sdir, status, total_steps) {
         Recheck::Unchanged => Ok(false),
         Recheck::Updated(rep) => rep.write(sdir).map(|_| false),
         Recheck::Reopen(rep) => {
@@ -205,7 +252,8 @@ mod tests {
     #[test]
     fn a_journal_steady_by_the_new_window_is_averaged_from_the_new_time() {
         let (dir, stage) = stage_dir(|_| 10.0, 50.0, 5.0);
-        let Recheck::Updated(rep) = recheck(&stage, dir.path(), &status(50.0, 80.0)) else {
+        let Recheck::Updated(rep) = recheck(&stage, dir.path(), &status(50.0, 80.0), 800_000)
+        else {
             panic!("updated")
         };
         let v = rep.steady.as_ref().expect("steady");
@@ -217,9 +265,9 @@ mod tests {
             guard::criterion(stage.guard.as_ref().unwrap())
         );
         // applied once: the same criterion is left alone
-        assert!(apply(&stage, dir.path(), &status(50.0, 80.0)).is_ok());
+        assert!(apply(&stage, dir.path(), &status(50.0, 80.0), 800_000).is_ok());
         assert_eq!(
-            recheck(&stage, dir.path(), &status(50.0, 80.0)),
+            recheck(&stage, dir.path(), &status(50.0, 80.0), 800_000),
             Recheck::Unchanged
         );
     }
@@ -228,7 +276,7 @@ mod tests {
     fn a_journal_that_drifts_reopens_the_stage_until_its_longest_run_in() {
         let (dir, stage) = stage_dir(|t| 10.0 + 0.1 * t, 50.0, 5.0);
         let st = status(50.0, 80.0);
-        let Recheck::Reopen(rep) = recheck(&stage, dir.path(), &st) else {
+        let Recheck::Reopen(rep) = recheck(&stage, dir.path(), &st, 800_000) else {
             panic!("re-opened")
         };
         assert!(rep.steady.is_none() && rep.average_from.is_none() && rep.end_at.is_none());
@@ -237,15 +285,62 @@ mod tests {
             "{:?}",
             rep.notes
         );
-        assert!(apply(&stage, dir.path(), &st).unwrap());
+        assert!(apply(&stage, dir.path(), &st, 800_000).unwrap());
         let now = RunStatus::read(dir.path()).unwrap();
         assert!(!now.complete && now.ended_early.is_none() && now.final_step == st.final_step);
         // at its longest run-in already: averaged over its end, not shown steady
         let (dir, stage) = stage_dir(|t| 10.0 + 0.1 * t, 80.0, 5.0);
-        let Recheck::Updated(rep) = recheck(&stage, dir.path(), &status(80.0, 80.0)) else {
+        let Recheck::Updated(rep) = recheck(&stage, dir.path(), &status(80.0, 80.0), 800_000)
+        else {
             panic!("updated")
         };
         assert_eq!(rep.average_from, Some(60.0));
         assert!(rep.notes.iter().any(|n| n.contains("not shown steady")));
+        // lengthened: the same journal goes on
+        assert!(matches!(
+            recheck(&stage, dir.path(), &status(80.0, 80.0), 1_000_000),
+            Recheck::Reopen(_)
+        ));
+    }
+
+    /// A graded run that ran to its end is re-opened when the study lengthens it, whatever its
+    /// criterion; a stage that stopped early or arrested is not.
+    #[test]
+    fn a_lengthened_graded_run_goes_on_from_its_end() {
+        let (dir, _) = stage_dir(|_| 10.0, 50.0, 5.0);
+        let times = ProtocolTimes {
+            steady_window: 5.0,
+            ..ProtocolTimes::default()
+        };
+        let stage = crate::study::protocol::graded(25.0, false, &times)
+            .pop()
+            .unwrap();
+        let mut rep = FlowStateReport::read(dir.path()).unwrap();
+        rep.criterion = guard::criterion(stage.guard.as_ref().unwrap());
+        rep.write(dir.path()).unwrap();
+        let end = status(50.0, 50.0);
+        assert_eq!(
+            recheck(&stage, dir.path(), &end, 500_000),
+            Recheck::Unchanged
+        );
+        let Recheck::Reopen(r) = recheck(&stage, dir.path(), &end, 800_000) else {
+            panic!("re-opened")
+        };
+        assert!(
+            r.notes.iter().any(|n| n.contains("lengthened")),
+            "{:?}",
+            r.notes
+        );
+        // stopped before its old end (an arrest ends a stage early): not lengthened
+        assert_eq!(
+            recheck(&stage, dir.path(), &status(40.0, 50.0), 800_000),
+            Recheck::Unchanged
+        );
+        rep.arrested_at = Some(40.0);
+        rep.write(dir.path()).unwrap();
+        assert_eq!(
+            recheck(&stage, dir.path(), &end, 800_000),
+            Recheck::Unchanged
+        );
     }
 }
