@@ -320,8 +320,8 @@ fn study_end_to_end_states_and_resume() {
         .contains("another study"));
 
     // a directory started with another steadiness window (an older default) is the same
-    // study: it goes on with today's window and tests its complete stages again. With 2w = 6
-    // nothing in a 6-time-unit stage can pass.
+    // study: it goes on with today's window and tests its complete stages again. Two windows
+    // of 3 need the whole 6-time-unit stage, and the tiny flow still speeds up: not steady.
     let steady = a.join("homogeneous/04-steady");
     let mut wider = tiny(&a);
     wider.times.steady_window = 3.0;

@@ -121,6 +121,44 @@ pub fn read_journal(path: &Path, names: &[String]) -> std::io::Result<Series> {
     Ok(series)
 }
 
+/// The report a resumed guard goes on with, from the one `found` on disk, the journal `series`
+/// read back to the checkpoint (time `t_now`) and today's settings: findings after the
+/// checkpoint are forgotten with the samples that made them, and a verdict made under another
+/// criterion is dropped; a steady stage without a verdict then gets the one today's test finds
+/// in the journal (what the guard would have found had it run with today's settings from the
+/// start).
+fn resumed_report(
+    found: FlowStateReport,
+    series: &Series,
+    settings: &GuardSettings,
+    t_now: f64,
+) -> FlowStateReport {
+    let today = criterion(settings);
+    let mut r = found;
+    let late = r.steady.as_ref().is_some_and(|v| v.reached_at > t_now);
+    if late || r.criterion != today {
+        r.steady = None;
+        r.average_from = None;
+        r.end_at = None;
+    }
+    if let GuardMode::RunInUntilSteady {
+        run_in_min,
+        average,
+    } = settings.mode
+    {
+        if r.steady.is_none() && r.criterion != today {
+            if let Some(v) = flow_state::steady_time_after(series, &settings.steady, run_in_min) {
+                r.average_from = Some(v.reached_at);
+                r.end_at = Some(v.reached_at + average);
+                r.steady = Some(v);
+            }
+        }
+    }
+    r.arrested_at = None;
+    r.criterion = today;
+    r
+}
+
 /// The guard's state.
 pub struct FlowGuard {
     settings: GuardSettings,
@@ -212,24 +250,11 @@ impl FlowGuard {
                 .open(&path)
                 .map_err(err)?,
         );
-        self.report = FlowStateReport::read(&self.dir)
+        let found = FlowStateReport::read(&self.dir)
             .filter(|r| r.signals == names)
             .unwrap_or_default();
-        // findings after the checkpoint are forgotten with the samples that made them
-        let t_now = solver.time();
-        if self
-            .report
-            .steady
-            .as_ref()
-            .is_some_and(|v| v.reached_at > t_now)
-        {
-            self.report.steady = None;
-            self.report.average_from = None;
-            self.report.end_at = None;
-        }
-        self.report.arrested_at = None;
+        self.report = resumed_report(found, &self.series, &self.settings, solver.time());
         self.report.signals = names;
-        self.report.criterion = criterion(&self.settings);
         if let (0, Some(f)) = (step, first) {
             self.observe(f)?;
         }
@@ -495,5 +520,55 @@ mod tests {
             g.check(k as f64 * 0.5, &[1.0, 0.05, 20.0, 8.0, 12.0]);
         }
         assert!(g.stop_reason().is_none());
+    }
+    /// A resumed guard drops a verdict made under another criterion and tests the journal
+    /// read back with today's; a verdict of today's criterion up to the checkpoint is kept, a
+    /// later one forgotten.
+    #[test]
+    fn a_resumed_guard_tests_its_journal_with_todays_criterion() {
+        let g = settings(GuardMode::RunInUntilSteady {
+            run_in_min: 10.0,
+            average: 30.0,
+        });
+        let mut series = Series::new(&NAMES);
+        let mut rng = Rng::new(9);
+        let mut t = 0.0_f64;
+        while t <= 100.0 {
+            let y = 10.0 + 0.1 * t.min(60.0) + 0.01 * rng.range(-1.0, 1.0);
+            series.push(t, &[1000.0, 5.0, 27.0, y, 20.0]);
+            t += 0.5;
+        }
+        // an old verdict (drifting still): dropped, today's test finds one after the drift
+        let old = FlowStateReport {
+            // as an older, laxer criterion found it, during the drift
+            steady: Some(SteadyVerdict {
+                steady_from: 20.0,
+                reached_at: 30.0,
+                signals: Vec::new(),
+            }),
+            average_from: Some(30.0),
+            end_at: Some(60.0),
+            criterion: "an older criterion".into(),
+            ..Default::default()
+        };
+        let t_old = old
+            .steady
+            .as_ref()
+            .expect("steady by the old windows")
+            .reached_at;
+        assert!(t_old < 70.0, "{t_old}");
+        let r = resumed_report(old.clone(), &series, &g, 100.0);
+        let v = r.steady.as_ref().expect("steady by today's test");
+        assert!(v.reached_at > 80.0, "{}", v.reached_at);
+        assert_eq!(r.average_from, Some(v.reached_at));
+        assert_eq!(r.criterion, criterion(&g));
+        // the same criterion: kept up to the checkpoint, forgotten after it
+        let today = FlowStateReport {
+            criterion: criterion(&g),
+            ..r.clone()
+        };
+        assert_eq!(resumed_report(today.clone(), &series, &g, 100.0), today);
+        let forgotten = resumed_report(today, &series, &g, v.reached_at - 1.0);
+        assert!(forgotten.steady.is_none() && forgotten.average_from.is_none());
     }
 }

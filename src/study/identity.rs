@@ -109,7 +109,18 @@ impl StudyIdentity {
                 found.steady_run_in, t.steady_run_in
             ));
             a.steady_run_in = found.steady_run_in;
-            a.steady_run_in_min = found.steady_run_in_min;
+            // the shortest run-in follows a longest one cut below it (`final_times`); any other
+            // change of it is another study
+            if found.steady_run_in_min != t.steady_run_in_min {
+                if found.steady_run_in_min != found.steady_run_in {
+                    return None;
+                }
+                notes.push(format!(
+                    "the steady run's shortest run-in went from {} to {} time units with it",
+                    found.steady_run_in_min, t.steady_run_in_min
+                ));
+                a.steady_run_in_min = found.steady_run_in_min;
+            }
         }
         Some((adj, notes))
     }

@@ -96,7 +96,7 @@ impl Default for ProtocolTimes {
     /// of hundreds of time units at full depth, so shorter blocks are not independent: with
     /// windows of 250 the full-depth SS4 run from the homogeneous start passed the test at
     /// t = 3 800 while B − A still rose by 0.7 d over the next 1 000 time units; with 500 that
-    /// journal (to t = 4 800) is not steady (`flow_state` tests). The test cannot see an
+    /// journal (to t = 4 800) is not steady (`study::recheck` tests). The test cannot see an
     /// exponential approach once its change over the two windows, 1 − e^(−2w/τ_c) ≈ 22 % of
     /// what is left of it, is within its noise; the report gives the windows' means.
     /// A reduced-scale study multiplies them by its time scale (default s²).
@@ -387,13 +387,19 @@ pub fn recorded_stages(base: &Config, stages: &[Stage], dir: &Path) -> Vec<Stage
             status.kinetic_energy = ke;
             status.complete = false;
         }
-        // today's steadiness test on a stage complete under another, in this report only
-        let total = stage_config(base, stage).steps();
+        // today's steadiness test on a stage complete under another, in this report only (its
+        // length as it ran: nothing is run)
+        use super::recheck::Recheck;
         let flow = match status
             .complete
-            .then(|| super::recheck::recheck(stage, &sdir, &status, total))
+            .then(|| super::recheck::recheck(stage, &sdir, &status, status.total_steps))
         {
-            Some(super::recheck::Recheck::Updated(r) | super::recheck::Recheck::Reopen(r)) => {
+            Some(Recheck::Updated(r)) => Some(r),
+            Some(Recheck::Reopen(mut r)) => {
+                status.complete = false;
+                r.notes.push(
+                    "--report-only: nothing was run; the study would re-open this stage".into(),
+                );
                 Some(r)
             }
             _ => FlowStateReport::read(&sdir),

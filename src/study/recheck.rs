@@ -41,31 +41,37 @@ pub enum Recheck {
 /// Today's test and length on the complete stage `stage` in `sdir` (status `status`), which
 /// is now `total_steps` long.
 pub fn recheck(stage: &Stage, sdir: &Path, status: &RunStatus, total_steps: u64) -> Recheck {
-    let (Some(g), Some(old)) = (&stage.guard, FlowStateReport::read(sdir)) else {
-        return Recheck::Unchanged;
-    };
-    let now = guard::criterion(g);
+    let arrested = status
+        .ended_early
+        .as_deref()
+        .is_some_and(|r| r.starts_with("arrested"));
     let lengthened = total_steps > status.total_steps && status.final_step >= status.total_steps;
-    if (old.criterion == now && !lengthened) || old.arrested_at.is_some() {
+    let found = FlowStateReport::read(sdir);
+    if arrested || found.as_ref().is_some_and(|r| r.arrested_at.is_some()) {
         return Recheck::Unchanged;
     }
-    let Ok(series) = guard::read_journal(&sdir.join("flow_state.csv"), &old.signals) else {
-        return Recheck::Unchanged;
+    let (Some(g), Some(old)) = (&stage.guard, found) else {
+        // no guard or no record of one (an older granflow): only the length can change
+        return if lengthened {
+            reopen(FlowStateReport::default(), lengthened_note(status))
+        } else {
+            Recheck::Unchanged
+        };
     };
-    let rep = FlowStateReport {
+    let now = guard::criterion(g);
+    if old.criterion == now && !lengthened {
+        return Recheck::Unchanged;
+    }
+    let mut rep = FlowStateReport {
         criterion: now,
         ..old
     };
-    match g.mode {
-        GuardMode::ArrestOnly if lengthened => reopen(
-            rep,
-            format!(
-                "lengthened: the run went on from its old end at t = {:.1}",
-                status.time
-            ),
-        ),
-        GuardMode::ArrestOnly => {
-            let mut rep = rep;
+    // the verdicts and warnings of the old test go with it
+    rep.notes.retain(|n| !n.contains("not shown steady"));
+    let series = guard::read_journal(&sdir.join("flow_state.csv"), &rep.signals);
+    match (g.mode.clone(), series) {
+        (GuardMode::ArrestOnly, _) if lengthened => reopen(rep, lengthened_note(status)),
+        (GuardMode::ArrestOnly, Ok(series)) => {
             rep.steady = flow_state::steady_time(&series, &g.steady);
             rep.notes.push(format!(
                 "the steadiness test was applied again to the journal with a window of {} time units: {}",
@@ -77,10 +83,13 @@ pub fn recheck(stage: &Stage, sdir: &Path, status: &RunStatus, total_steps: u64)
             ));
             Recheck::Updated(rep)
         }
-        GuardMode::RunInUntilSteady {
-            run_in_min,
-            average,
-        } => {
+        (
+            GuardMode::RunInUntilSteady {
+                run_in_min,
+                average,
+            },
+            Ok(series),
+        ) => {
             let verdict = flow_state::steady_time_after(&series, &g.steady, run_in_min);
             steady_stage(
                 rep,
@@ -90,10 +99,25 @@ pub fn recheck(stage: &Stage, sdir: &Path, status: &RunStatus, total_steps: u64)
                 (g.steady.window, average),
             )
         }
+        // a journal that cannot be read: the old findings stand, with a note
+        (_, Err(e)) if lengthened => reopen(
+            rep,
+            lengthened_note(status) + &format!(" (its journal could not be read: {e})"),
+        ),
+        (_, Err(_)) => Recheck::Unchanged,
     }
 }
 
-/// A steady stage's new state from the verdict of today's test over its journal.
+fn lengthened_note(status: &RunStatus) -> String {
+    format!(
+        "lengthened: the run went on from its old end at t = {:.1}",
+        status.time
+    )
+}
+
+/// A steady stage's new state from the verdict of today's test over its journal: averaged from
+/// the verdict (within the stage, or, when the averaging does not fit, re-opened to finish it),
+/// re-opened without one while it may run on, else averaged over its end and marked.
 fn steady_stage(
     mut rep: FlowStateReport,
     verdict: Option<flow_state::SteadyVerdict>,
@@ -101,25 +125,35 @@ fn steady_stage(
     total_steps: u64,
     (window, average): (f64, f64),
 ) -> Recheck {
+    let can_run_on = status.final_step < total_steps;
     match verdict {
-        Some(v) if v.reached_at + average <= status.time + 1e-9 => {
+        Some(v) => {
+            let (t_s, fits) = (v.reached_at, v.reached_at + average <= status.time + 1e-9);
             rep.notes.push(format!(
-                "the steadiness test was applied again to the journal with a window of {window} time units: steady at t = {:.1}, averaged from there to the stage's end at t = {:.1}",
-                v.reached_at, status.time
+                "the steadiness test was applied again to the journal with a window of {window} time units: steady at t = {t_s:.1}, averaged from there{}",
+                if fits || !can_run_on {
+                    format!(" to the stage's end at t = {:.1}", status.time)
+                } else {
+                    format!(" to t = {:.1} (re-opened at t = {:.1} to get there)", t_s + average, status.time)
+                }
             ));
-            rep.average_from = Some(v.reached_at);
-            rep.end_at = Some(v.reached_at + average);
+            rep.average_from = Some(t_s);
+            rep.end_at = Some(t_s + average);
             rep.steady = Some(v);
-            Recheck::Updated(rep)
+            if fits || !can_run_on {
+                Recheck::Updated(rep)
+            } else {
+                Recheck::Reopen(rep)
+            }
         }
-        _ if status.final_step < total_steps => reopen(
+        None if can_run_on => reopen(
             rep,
             format!(
-                "re-opened at t = {:.1}: with a window of {window} time units the journal is not steady early enough to average {average} time units before that; the run-in went on from the checkpoint",
+                "re-opened at t = {:.1}: with a window of {window} time units its journal is not steady, so the run-in goes on from the checkpoint",
                 status.time
             ),
         ),
-        _ => {
+        None => {
             let from = (status.time - average).max(0.0);
             rep.steady = None;
             rep.end_at = None;
@@ -153,13 +187,21 @@ pub fn apply(
         Recheck::Unchanged => Ok(false),
         Recheck::Updated(rep) => rep.write(sdir).map(|_| false),
         Recheck::Reopen(rep) => {
-            rep.write(sdir)?;
+            if !sdir.join("checkpoint").join("state.bin").exists() {
+                return Err(std::io::Error::other(format!(
+                    "{}: cannot go on, no checkpoint/state.bin (restore a carried run first)",
+                    sdir.display()
+                )));
+            }
+            // the status first: a crash between the two leaves a stage that resumes, and its
+            // guard tests the journal again with today's criterion
             RunStatus {
                 complete: false,
                 ended_early: None,
                 ..status.clone()
             }
             .write(sdir)?;
+            rep.write(sdir)?;
             Ok(true)
         }
     }
@@ -233,6 +275,8 @@ mod tests {
             ..Default::default()
         };
         rep.write(dir.path()).unwrap();
+        std::fs::create_dir(dir.path().join("checkpoint")).unwrap();
+        std::fs::write(dir.path().join("checkpoint/state.bin"), b"a state").unwrap();
         (dir, stage)
     }
 
@@ -285,6 +329,11 @@ mod tests {
             "{:?}",
             rep.notes
         );
+        // no checkpoint to go on from: refused, nothing written
+        std::fs::rename(dir.path().join("checkpoint"), dir.path().join("away")).unwrap();
+        assert!(apply(&stage, dir.path(), &st, 800_000).is_err());
+        assert!(RunStatus::read(dir.path()).is_none());
+        std::fs::rename(dir.path().join("away"), dir.path().join("checkpoint")).unwrap();
         assert!(apply(&stage, dir.path(), &st, 800_000).unwrap());
         let now = RunStatus::read(dir.path()).unwrap();
         assert!(!now.complete && now.ended_early.is_none() && now.final_step == st.final_step);
@@ -301,6 +350,27 @@ mod tests {
             recheck(&stage, dir.path(), &status(80.0, 80.0), 1_000_000),
             Recheck::Reopen(_)
         ));
+    }
+
+    /// A journal steady by the new test too late for its averaging to fit before the stage's
+    /// end keeps that verdict and is re-opened to finish the averaging (as a run that never
+    /// stopped would have averaged from it); at its longest run-in it is averaged to its end.
+    #[test]
+    fn a_late_verdict_is_kept_and_the_stage_reopened_to_finish_its_averaging() {
+        // drifts until t = 30, then constant: steady by windows of 5 at about t = 40
+        let (dir, stage) = stage_dir(|t| 10.0 + 0.1 * t.min(30.0), 50.0, 5.0);
+        let Recheck::Reopen(rep) = recheck(&stage, dir.path(), &status(50.0, 80.0), 800_000) else {
+            panic!("re-opened")
+        };
+        let v = rep.steady.as_ref().expect("the verdict is kept");
+        assert!((38.0..=42.0).contains(&v.reached_at), "{}", v.reached_at);
+        assert_eq!(rep.average_from, Some(v.reached_at));
+        assert_eq!(rep.end_at, Some(v.reached_at + 20.0));
+        let Recheck::Updated(rep) = recheck(&stage, dir.path(), &status(50.0, 50.0), 500_000)
+        else {
+            panic!("updated")
+        };
+        assert!(rep.steady.is_some() && !rep.notes.iter().any(|n| n.contains("not shown")));
     }
 
     /// A graded run that ran to its end is re-opened when the study lengthens it, whatever its
