@@ -135,7 +135,8 @@ impl Default for SteadinessSettings {
     }
 }
 
-/// One signal's two windows at the verdict.
+/// One signal's two windows at a check: their means and standard errors, and the change over
+/// both of the line through their block means with its standard error.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WindowPair {
     pub name: String,
@@ -143,6 +144,35 @@ pub struct WindowPair {
     pub se_first: f64,
     pub mean_second: f64,
     pub se_second: f64,
+    /// Change of the trend line over the two windows (recorded since session 15).
+    #[serde(default)]
+    pub trend_change: f64,
+    #[serde(default)]
+    pub trend_change_se: f64,
+    /// Both tests pass for this signal.
+    #[serde(default = "yes")]
+    pub agrees: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl WindowPair {
+    /// The comparison in words, e.g. `yG_B 18.01 ± 0.02 → 18.21 ± 0.02, trend +0.30 ± 0.05`.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} {:.4} ± {:.2e} → {:.4} ± {:.2e}, trend {:+.3e} ± {:.2e}{}",
+            self.name,
+            self.mean_first,
+            self.se_first,
+            self.mean_second,
+            self.se_second,
+            self.trend_change,
+            self.trend_change_se,
+            if self.agrees { "" } else { " (differs)" }
+        )
+    }
 }
 
 /// When the series became steady, and the windows that showed it.
@@ -264,47 +294,77 @@ fn line_change(x: &[f64], y: &[f64]) -> (f64, f64) {
     (slope * span, se * span)
 }
 
-/// Every signal's windows `[a, b)` and `[b, c)` agree: their pairs, else `None`.
+/// Every signal's windows `[a, b)` and `[b, c)` agree: their pairs, else `None` (at the first
+/// signal that does not).
 fn compare_windows(
     series: &Series,
     (a, b, c): (usize, usize, usize),
     s: &SteadinessSettings,
 ) -> Option<Vec<WindowPair>> {
     let mut out = Vec::with_capacity(series.names.len());
-    for (name, v) in series.names.iter().zip(&series.values) {
-        let (m1, e1) = block_mean_se(&v[a..b], s.blocks)?;
-        let (m2, e2) = block_mean_se(&v[b..c], s.blocks)?;
-        if !(m1.is_finite() && m2.is_finite()) {
+    for k in 0..series.names.len() {
+        let pair = compare_signal(series, k, (a, b, c), s)?;
+        if !pair.agrees {
             return None;
         }
-        let floor = s.rel_floor * m1.abs().max(m2.abs());
-        if (m2 - m1).abs() > (s.z * (e1 * e1 + e2 * e2).sqrt()).max(floor) {
-            return None;
-        }
-        // the trend through both windows' block means
-        let (mut x, mut y) = (Vec::new(), Vec::new());
-        for (lo, hi) in [(a, b), (b, c)] {
-            let means = block_means(&v[lo..hi], s.blocks)?;
-            let n = hi - lo;
-            for (k, m) in means.into_iter().enumerate() {
-                let (l, h) = (lo + k * n / s.blocks, lo + (k + 1) * n / s.blocks);
-                x.push(0.5 * (series.t[l] + series.t[h - 1]));
-                y.push(m);
-            }
-        }
-        let (change, se) = line_change(&x, &y);
-        if !(change.is_finite() && se.is_finite()) || change.abs() > (s.z * se).max(floor) {
-            return None;
-        }
-        out.push(WindowPair {
-            name: name.clone(),
-            mean_first: m1,
-            se_first: e1,
-            mean_second: m2,
-            se_second: e2,
-        });
+        out.push(pair);
     }
     Some(out)
+}
+
+/// The steadiness test of the two windows that end at the latest sample, signal by signal,
+/// whether they agree or not: how far from steady a run still is. `None` while the series is
+/// shorter than two windows (or a window has fewer samples than blocks).
+pub fn window_check(series: &Series, s: &SteadinessSettings) -> Option<Vec<WindowPair>> {
+    let t = &series.t;
+    let (&first_t, &t_end) = (t.first()?, t.last()?);
+    if t_end - first_t < 2.0 * s.window {
+        return None;
+    }
+    let a = t.partition_point(|&x| x < t_end - 2.0 * s.window);
+    let b = t.partition_point(|&x| x < t_end - s.window);
+    (0..series.names.len())
+        .map(|k| compare_signal(series, k, (a, b, t.len()), s))
+        .collect()
+}
+
+/// Signal `k`'s windows `[a, b)` and `[b, c)`: the two tests of the module doc.
+fn compare_signal(
+    series: &Series,
+    k: usize,
+    (a, b, c): (usize, usize, usize),
+    s: &SteadinessSettings,
+) -> Option<WindowPair> {
+    let v = &series.values[k];
+    let (m1, e1) = block_mean_se(&v[a..b], s.blocks)?;
+    let (m2, e2) = block_mean_se(&v[b..c], s.blocks)?;
+    // the trend through both windows' block means
+    let (mut x, mut y) = (Vec::new(), Vec::new());
+    for (lo, hi) in [(a, b), (b, c)] {
+        let means = block_means(&v[lo..hi], s.blocks)?;
+        let n = hi - lo;
+        for (q, m) in means.into_iter().enumerate() {
+            let (l, h) = (lo + q * n / s.blocks, lo + (q + 1) * n / s.blocks);
+            x.push(0.5 * (series.t[l] + series.t[h - 1]));
+            y.push(m);
+        }
+    }
+    let (change, se) = line_change(&x, &y);
+    let floor = s.rel_floor * m1.abs().max(m2.abs());
+    let finite = m1.is_finite() && m2.is_finite() && change.is_finite() && se.is_finite();
+    let agrees = finite
+        && (m2 - m1).abs() <= (s.z * (e1 * e1 + e2 * e2).sqrt()).max(floor)
+        && change.abs() <= (s.z * se).max(floor);
+    Some(WindowPair {
+        name: series.names[k].clone(),
+        mean_first: m1,
+        se_first: e1,
+        mean_second: m2,
+        se_second: e2,
+        trend_change: change,
+        trend_change_se: se,
+        agrees,
+    })
 }
 
 #[cfg(test)]
@@ -358,6 +418,36 @@ mod tests {
         let s = synthetic(|t| 3.0 + 0.002 * t, 0.3, 0.5, 3000.0, 7);
         let v = steady_time(&s, &SteadinessSettings::default());
         assert!(v.is_none(), "{v:?}");
+    }
+
+    /// The check of the last two windows says how far from steady a drifting series is: the
+    /// trend over both windows is the drift, and the signal is marked as differing; a steady
+    /// series' check is the verdict's windows.
+    #[test]
+    fn the_last_check_measures_the_drift() {
+        let st = SteadinessSettings::default();
+        let s = synthetic(|t| 3.0 + 0.002 * t, 0.3, 0.5, 3000.0, 7);
+        let c = window_check(&s, &st).expect("two windows");
+        assert!(!c[0].agrees);
+        // 0.002 per time unit over 2w = 200 (the line runs between the first and last block
+        // centres, 180 apart)
+        assert!((c[0].trend_change - 0.36).abs() < 0.1, "{:?}", c[0]);
+        assert!(
+            (c[0].mean_second - c[0].mean_first - 0.2).abs() < 0.08,
+            "{:?}",
+            c[0]
+        );
+        assert!(c[0].describe().contains("(differs)"));
+        // (a 3-SE test now and then calls a flat realisation unsteady: take the first steady)
+        let flat = (1..10)
+            .map(|seed| synthetic(|_| 3.0, 0.3, 0.5, 3000.0, seed))
+            .find(|f| steady_at_end(f, &st).is_some())
+            .expect("a steady realisation");
+        let c = window_check(&flat, &st).expect("two windows");
+        assert!(c[0].agrees, "{:?}", c[0]);
+        assert_eq!(steady_at_end(&flat, &st).map(|v| v.signals), Some(c));
+        let short = synthetic(|_| 3.0, 0.3, 0.5, 150.0, 7);
+        assert_eq!(window_check(&short, &st), None);
     }
 
     #[test]

@@ -959,6 +959,20 @@ fn note_flow_states(
                 o.status.ended_early.as_deref().unwrap_or("")
             ));
         }
+        // how far from steady a stage without a verdict still was at its last check
+        if let Some(c) = o
+            .flow
+            .as_ref()
+            .filter(|f| f.steady.is_none() && f.arrested_at.is_none())
+            .and_then(|f| f.last_check.as_ref())
+        {
+            notes.push(format!(
+                "stage {}: at t = {:.1} its two last windows still differ: {}",
+                o.name,
+                c.at,
+                c.describe_differing()
+            ));
+        }
     }
 }
 

@@ -48,6 +48,42 @@ pub struct GuardSettings {
     pub steady: SteadinessSettings,
 }
 
+/// A run-in records its windows' test every this many samples while it is not steady.
+pub const CHECK_EVERY: usize = 200;
+
+/// The windows' test at one time, signal by signal ([`flow_state::window_check`]).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LastCheck {
+    /// End of the second window [√(d/g)].
+    pub at: f64,
+    pub signals: Vec<flow_state::WindowPair>,
+}
+
+impl LastCheck {
+    /// The check at the series' last sample, if the series spans two windows.
+    pub fn of(series: &Series, s: &SteadinessSettings) -> Option<LastCheck> {
+        Some(LastCheck {
+            at: *series.t.last()?,
+            signals: flow_state::window_check(series, s)?,
+        })
+    }
+
+    /// The signals that do not agree yet, in words.
+    pub fn describe_differing(&self) -> String {
+        let d: Vec<String> = self
+            .signals
+            .iter()
+            .filter(|p| !p.agrees)
+            .map(flow_state::WindowPair::describe)
+            .collect();
+        if d.is_empty() {
+            "every signal agrees".into()
+        } else {
+            d.join("; ")
+        }
+    }
+}
+
 /// `flow_state.json`: the guard's findings for one stage.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FlowStateReport {
@@ -63,6 +99,10 @@ pub struct FlowStateReport {
     pub end_at: Option<f64>,
     /// The criterion, in words.
     pub criterion: String,
+    /// The test of the two windows ending at the latest check while not yet steady (every
+    /// [`CHECK_EVERY`] samples of a run-in, and at a stage's end): how far from steady.
+    #[serde(default)]
+    pub last_check: Option<LastCheck>,
     /// Notes for the report.
     pub notes: Vec<String>,
 }
@@ -317,6 +357,10 @@ impl FlowGuard {
                     self.report.average_from = Some(verdict.reached_at);
                     self.report.end_at = Some(verdict.reached_at + average);
                     self.report.steady = Some(verdict);
+                    self.report.last_check = None;
+                    changed = true;
+                } else if self.series.t.len().is_multiple_of(CHECK_EVERY) {
+                    self.report.last_check = LastCheck::of(&self.series, &self.settings.steady);
                     changed = true;
                 }
             }
@@ -362,6 +406,9 @@ impl FlowGuard {
             }
         } else if self.report.arrested_at.is_none() {
             self.report.steady = flow_state::steady_time(&self.series, &self.settings.steady);
+        }
+        if self.report.arrested_at.is_none() {
+            self.report.last_check = LastCheck::of(&self.series, &self.settings.steady);
         }
         self.write_report()
     }
@@ -493,6 +540,17 @@ mod tests {
         }
         assert!(g.report().steady.is_none());
         assert!(g.stop_reason().is_none());
+        // the run-in's last check (every CHECK_EVERY samples) names the drifting centroids only
+        let c = g.report().last_check.as_ref().expect("a check");
+        assert_eq!(c.at, 1999.5); // 4 000 samples: the last one is a check
+        let differ: Vec<&str> = c
+            .signals
+            .iter()
+            .filter(|p| !p.agrees)
+            .map(|p| p.name.as_str())
+            .collect();
+        assert_eq!(differ, ["yG_A", "yG_B"]);
+        assert!(c.describe_differing().starts_with("yG_A"));
     }
 
     /// A layer whose kinetic energy and mean velocity collapse is stopped as arrested, from the

@@ -69,6 +69,9 @@ pub fn recheck(stage: &Stage, sdir: &Path, status: &RunStatus, total_steps: u64)
     // the verdicts and warnings of the old test go with it
     rep.notes.retain(|n| !n.contains("not shown steady"));
     let series = guard::read_journal(&sdir.join("flow_state.csv"), &rep.signals);
+    if let Ok(series) = &series {
+        rep.last_check = guard::LastCheck::of(series, &g.steady);
+    }
     match (g.mode.clone(), series) {
         (GuardMode::ArrestOnly, _) if lengthened => reopen(rep, lengthened_note(status)),
         (GuardMode::ArrestOnly, Ok(series)) => {
