@@ -140,14 +140,21 @@ impl Default for SteadinessSettings {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WindowPair {
     pub name: String,
+    // a signal with no value (δ of an empty layer, y_G of an absent species) is NaN, which
+    // JSON writes as null: read back as NaN
+    #[serde(deserialize_with = "nan_if_null")]
     pub mean_first: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub se_first: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub mean_second: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub se_second: f64,
-    /// Change of the trend line over the two windows (recorded since session 15).
-    #[serde(default)]
+    /// Change of the trend line over the two windows (recorded since session 15; NaN in a
+    /// verdict written before).
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub trend_change: f64,
-    #[serde(default)]
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub trend_change_se: f64,
     /// Both tests pass for this signal.
     #[serde(default = "yes")]
@@ -158,8 +165,19 @@ fn yes() -> bool {
     true
 }
 
+fn nan() -> f64 {
+    f64::NAN
+}
+
+/// A number, or null (how serde_json writes NaN) as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    use serde::Deserialize;
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 impl WindowPair {
-    /// The comparison in words, e.g. `yG_B 18.01 ± 0.02 → 18.21 ± 0.02, trend +0.30 ± 0.05`.
+    /// The comparison in words, e.g. `yG_B 18.0100 ± 2.00e-2 → 18.2100 ± 2.00e-2, trend
+    /// +3.000e-1 ± 5.00e-2 (differs)`.
     pub fn describe(&self) -> String {
         format!(
             "{} {:.4} ± {:.2e} → {:.4} ± {:.2e}, trend {:+.3e} ± {:.2e}{}",
@@ -418,6 +436,30 @@ mod tests {
         let s = synthetic(|t| 3.0 + 0.002 * t, 0.3, 0.5, 3000.0, 7);
         let v = steady_time(&s, &SteadinessSettings::default());
         assert!(v.is_none(), "{v:?}");
+    }
+
+    /// A check with a signal that has no value (NaN, written as null) reads back, and a
+    /// verdict written before the trend was recorded reads with NaN trends.
+    #[test]
+    fn window_pairs_read_back_with_nan_and_from_old_files() {
+        let p = WindowPair {
+            name: "delta".into(),
+            mean_first: f64::NAN,
+            se_first: 0.1,
+            mean_second: 1.0,
+            se_second: f64::NAN,
+            trend_change: f64::NAN,
+            trend_change_se: 0.2,
+            agrees: false,
+        };
+        let text = serde_json::to_string(&p).unwrap();
+        assert!(text.contains("null"), "{text}");
+        let q: WindowPair = serde_json::from_str(&text).unwrap();
+        assert!(q.mean_first.is_nan() && q.se_second.is_nan() && q.trend_change.is_nan());
+        assert_eq!((q.se_first, q.trend_change_se, q.agrees), (0.1, 0.2, false));
+        let old = r#"{"name": "vx", "mean_first": 5.5, "se_first": 0.01, "mean_second": 5.51, "se_second": 0.01}"#;
+        let o: WindowPair = serde_json::from_str(old).unwrap();
+        assert!(o.agrees && o.trend_change.is_nan() && o.mean_second == 5.51);
     }
 
     /// The check of the last two windows says how far from steady a drifting series is: the

@@ -965,6 +965,7 @@ fn note_flow_states(
             .as_ref()
             .filter(|f| f.steady.is_none() && f.arrested_at.is_none())
             .and_then(|f| f.last_check.as_ref())
+            .filter(|c| c.signals.iter().any(|p| !p.agrees))
         {
             notes.push(format!(
                 "stage {}: at t = {:.1} its two last windows still differ: {}",

@@ -99,8 +99,8 @@ pub struct FlowStateReport {
     pub end_at: Option<f64>,
     /// The criterion, in words.
     pub criterion: String,
-    /// The test of the two windows ending at the latest check while not yet steady (every
-    /// [`CHECK_EVERY`] samples of a run-in, and at a stage's end): how far from steady.
+    /// The test of the two windows ending at the latest check (every [`CHECK_EVERY`] samples
+    /// of a run-in while it is not steady, and at every stage's end): how far from steady.
     #[serde(default)]
     pub last_check: Option<LastCheck>,
     /// Notes for the report.
@@ -181,6 +181,9 @@ fn resumed_report(
         r.average_from = None;
         r.end_at = None;
     }
+    if r.criterion != today || r.last_check.as_ref().is_some_and(|c| c.at > t_now) {
+        r.last_check = None;
+    }
     if let GuardMode::RunInUntilSteady {
         run_in_min,
         average,
@@ -210,6 +213,8 @@ pub struct FlowGuard {
     info: Option<RunInfo>,
     n_mobile: usize,
     stop: Option<String>,
+    /// A new progress check waits to be written.
+    check_pending: bool,
 }
 
 impl FlowGuard {
@@ -225,6 +230,7 @@ impl FlowGuard {
             info: None,
             n_mobile: 0,
             stop: None,
+            check_pending: false,
         }
     }
 
@@ -320,12 +326,18 @@ impl FlowGuard {
         }
         if self.check(t, &v) {
             self.write_report()?;
+        } else if std::mem::take(&mut self.check_pending) {
+            // a progress record only: a failed write must not end the run
+            if let Err(e) = self.write_report() {
+                log::warn!("granflow: {e}");
+            }
         }
         Ok(())
     }
 
     /// Takes one sample (KE, mean v_x, δ, y_G…) at time `t` and applies the tests; true when
-    /// the report changed (an arrest, or steadiness reached). Sets the stop reason.
+    /// a finding changed (an arrest, or steadiness reached). Sets the stop reason. A new
+    /// [`LastCheck`] alone marks the report for a best-effort write (`check_pending`).
     pub fn check(&mut self, t: f64, v: &[f64]) -> bool {
         self.series.push(t, v);
         if self.stop.is_some() {
@@ -360,8 +372,10 @@ impl FlowGuard {
                     self.report.last_check = None;
                     changed = true;
                 } else if self.series.t.len().is_multiple_of(CHECK_EVERY) {
-                    self.report.last_check = LastCheck::of(&self.series, &self.settings.steady);
-                    changed = true;
+                    if let Some(c) = LastCheck::of(&self.series, &self.settings.steady) {
+                        self.report.last_check = Some(c);
+                        self.check_pending = true;
+                    }
                 }
             }
             if let Some(end) = self.report.end_at {
@@ -512,6 +526,10 @@ mod tests {
         let stop = stopped_at.expect("stopped");
         assert!((stop - (reached + 50.0)).abs() <= 0.5, "{stop} {reached}");
         assert!(r.arrested_at.is_none());
+        assert!(
+            r.last_check.is_none(),
+            "a steady run-in keeps no progress check"
+        );
         assert!(g.stop_reason().unwrap().starts_with("steady"));
     }
 
@@ -628,5 +646,23 @@ mod tests {
         assert_eq!(resumed_report(today.clone(), &series, &g, 100.0), today);
         let forgotten = resumed_report(today, &series, &g, v.reached_at - 1.0);
         assert!(forgotten.steady.is_none() && forgotten.average_from.is_none());
+    }
+    /// A `flow_state.json` written before the per-signal checks (the full-depth SS4 steady
+    /// run's, session 14) still reads: its verdict's pairs agree, their trends are unknown.
+    #[test]
+    fn an_older_flow_state_json_reads() {
+        let dir = std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/examples/study-SS4-full/steady-homogeneous"
+        ));
+        let text = std::fs::read_to_string(dir.join("steady_flow_state.json")).unwrap();
+        let r: FlowStateReport = serde_json::from_str(&text).unwrap();
+        let v = r.steady.expect("the old verdict");
+        assert_eq!(v.reached_at, 3800.5);
+        assert!(v
+            .signals
+            .iter()
+            .all(|p| p.agrees && p.trend_change.is_nan()));
+        assert!(r.last_check.is_none());
     }
 }
