@@ -277,6 +277,17 @@ pub fn describe(a: &ArrestSettings, s: &SteadinessSettings) -> String {
 /// [`steady_time`] finds when it is called after every new sample, at O(window) cost (a run
 /// checks it as it goes).
 pub fn steady_at_end(series: &Series, s: &SteadinessSettings) -> Option<SteadyVerdict> {
+    let (a, b, c) = last_windows(series, s)?;
+    compare_windows(series, (a, b, c), s).map(|v| SteadyVerdict {
+        steady_from: series.t[a],
+        reached_at: series.t[c - 1],
+        signals: v,
+    })
+}
+
+/// The sample ranges `[a, b)` and `[b, c)` of the two windows that end at the latest sample,
+/// or `None` while the series spans less than two windows.
+fn last_windows(series: &Series, s: &SteadinessSettings) -> Option<(usize, usize, usize)> {
     let t = &series.t;
     let (&first_t, &t_end) = (t.first()?, t.last()?);
     if t_end - first_t < 2.0 * s.window {
@@ -284,11 +295,7 @@ pub fn steady_at_end(series: &Series, s: &SteadinessSettings) -> Option<SteadyVe
     }
     let a = t.partition_point(|&x| x < t_end - 2.0 * s.window);
     let b = t.partition_point(|&x| x < t_end - s.window);
-    compare_windows(series, (a, b, t.len()), s).map(|v| SteadyVerdict {
-        steady_from: t[a],
-        reached_at: t_end,
-        signals: v,
-    })
+    Some((a, b, t.len()))
 }
 
 /// The change over the span of the straight line through the block means `y` at times `x`, and
@@ -334,15 +341,9 @@ fn compare_windows(
 /// whether they agree or not: how far from steady a run still is. `None` while the series is
 /// shorter than two windows (or a window has fewer samples than blocks).
 pub fn window_check(series: &Series, s: &SteadinessSettings) -> Option<Vec<WindowPair>> {
-    let t = &series.t;
-    let (&first_t, &t_end) = (t.first()?, t.last()?);
-    if t_end - first_t < 2.0 * s.window {
-        return None;
-    }
-    let a = t.partition_point(|&x| x < t_end - 2.0 * s.window);
-    let b = t.partition_point(|&x| x < t_end - s.window);
+    let w = last_windows(series, s)?;
     (0..series.names.len())
-        .map(|k| compare_signal(series, k, (a, b, t.len()), s))
+        .map(|k| compare_signal(series, k, w, s))
         .collect()
 }
 

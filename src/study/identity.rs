@@ -90,24 +90,22 @@ impl StudyIdentity {
             ));
             a.steady_window = found.steady_window;
         }
-        if found.dynamics != t.dynamics {
-            if found.dynamics > t.dynamics {
+        // a graded run or longest run-in may be lengthened, never cut
+        let lengthened = |old: f64, new: f64, what: &str, notes: &mut Vec<String>| {
+            if old > new {
                 return None;
             }
-            notes.push(format!(
-                "the graded run was lengthened from {} to {} time units",
-                found.dynamics, t.dynamics
-            ));
-            a.dynamics = found.dynamics;
-        }
-        if found.steady_run_in != t.steady_run_in {
-            if found.steady_run_in > t.steady_run_in {
-                return None;
+            if old < new {
+                notes.push(format!(
+                    "{what} was lengthened from {old} to {new} time units"
+                ));
             }
-            notes.push(format!(
-                "the steady run's longest run-in was lengthened from {} to {} time units",
-                found.steady_run_in, t.steady_run_in
-            ));
+            Some(old < new)
+        };
+        lengthened(found.dynamics, t.dynamics, "the graded run", &mut notes)?;
+        a.dynamics = found.dynamics;
+        let run_in = "the steady run's longest run-in";
+        if lengthened(found.steady_run_in, t.steady_run_in, run_in, &mut notes)? {
             a.steady_run_in = found.steady_run_in;
             // the shortest run-in follows a longest one cut below it (`final_times`); any other
             // change of it is another study
