@@ -227,7 +227,8 @@ mod tests {
 
     /// Directories written in the two debug-text forms are still recognised: the reduced-scale
     /// EV2 of `examples/` (before the steadiness guard) and the full-depth EV2 carried in
-    /// `examples/longruns/` (after it), each with the options it was run with.
+    /// `examples/longruns/` (after it; a copy in `testdata/`), each with the options it was run
+    /// with.
     #[test]
     fn directories_written_in_the_debug_text_forms_are_recognised() {
         let read = |rel: &str| {
@@ -250,7 +251,9 @@ mod tests {
             dynamics: Some(12000.0),
             ..StudyOptions::new("EV2", "unused".as_ref())
         };
-        let carried = read("longruns/EV2-full/study.toml");
+        // the EV2 carry's study.toml as session 8's build wrote it (the carry itself is
+        // rewritten in the current form once a newer build resumes it)
+        let carried = include_str!("testdata/ev2-full-debug-text.toml");
         assert!(carried.contains("steady_window: 250.0"), "{carried}");
         // written with the older window: the same study, to be re-checked with today's
         let IdentityMatch::Revised(notes) = StudyIdentity::of(&full).compare(&carried) else {
