@@ -149,7 +149,7 @@ pub struct StudyArgs {
     /// Averaging time of the steady run, in 4 sets [sqrt(d/g)] (replaces the scaled 1000).
     #[arg(long)]
     pub average: Option<f64>,
-    /// Duration of the graded run [sqrt(d/g)] (replaces the scaled 12000). A longer one on an existing study continues its graded run from where it ended; a shorter one is refused.
+    /// Duration of the graded run [sqrt(d/g)] (replaces the scaled 12000 for SS, 30000 for EV and VV). A longer one on an existing study continues its graded run from where it ended; a shorter one is refused.
     #[arg(long)]
     pub dynamics: Option<f64>,
     /// Study directory (default runs/study-CASE[-sSCALE]).

@@ -76,7 +76,7 @@ impl StudyOptions {
             out: out.to_path_buf(),
             sample_every: 1000,
             seed: 1,
-            times: ProtocolTimes::default(),
+            times: ProtocolTimes::for_case(case),
             parts: Parts {
                 steady: true,
                 dynamics: true,
@@ -1207,6 +1207,44 @@ fn md_stages_and_notes(m: &mut String, s: &StudySummary) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The graded run of a study lasts about 3 τ_c of its family as measured at full depth
+    /// (`protocol::graded_duration`): 12 000 for SS, 30 000 for EV and VV (the EV2 run's τ
+    /// of ≈ 10 000; 12 000, the SS value, was the default for every case before), scaled by
+    /// s² at reduced scale, and `--dynamics` still replaces it.
+    #[test]
+    fn the_graded_run_lasts_three_measured_segregation_times_of_its_family() {
+        let dynamics = |case: &str| {
+            StudyOptions::new(case, "unused".as_ref())
+                .final_times()
+                .dynamics
+        };
+        assert_eq!(dynamics("SS4"), 12000.0);
+        assert_eq!(dynamics("SS1"), 12000.0);
+        for case in ["EV1", "EV2", "ev4", "VV1", "VV4"] {
+            assert_eq!(dynamics(case), 30000.0, "{case}");
+        }
+        let mut reduced = StudyOptions::new("EV2", "unused".as_ref());
+        reduced.scale = 0.4;
+        assert!((reduced.final_times().dynamics - 30000.0 * 0.16).abs() < 1e-9);
+        reduced.dynamics = Some(3000.0);
+        assert_eq!(reduced.final_times().dynamics, 3000.0);
+        // the other durations are the same for every family
+        let (ss, ev) = (
+            ProtocolTimes::for_case("SS4"),
+            ProtocolTimes::for_case("EV2"),
+        );
+        assert_eq!(
+            ProtocolTimes {
+                dynamics: 0.0,
+                ..ss
+            },
+            ProtocolTimes {
+                dynamics: 0.0,
+                ..ev
+            }
+        );
+    }
 
     /// Every row of every table in the report has as many cells as its header (a column added
     /// to the rows but not the header shifted every value one column over).

@@ -89,7 +89,8 @@ impl Default for ProtocolTimes {
     /// 4 × 250), 20 for the initial period (not given), and durations for the paper's depth
     /// chosen from the measured segregation time: τ_c ≈ 900 time units at δ ≈ 12 d, growing as
     /// δ² (segregation is diffusive across the depth), is ≈ 4 000 at the paper's δ ≈ 26 d. The
-    /// graded run lasts 3 τ_c ≈ 12 000 (95 % of the rise); the steady run's run-in may last as
+    /// graded run lasts 3 τ_c ≈ 12 000 (95 % of the rise; SS, see [`graded_duration`] for EV
+    /// and VV, whose measured τ_c is longer); the steady run's run-in may last as
     /// long (at most 12 000, at least 500) and ends as soon as two 500-time-unit windows agree.
     ///
     /// The window is τ_c / 8 (blocks of 100 time units). The centroids wander on time scales
@@ -116,6 +117,15 @@ impl Default for ProtocolTimes {
 }
 
 impl ProtocolTimes {
+    /// The full-depth durations of `case` (`EV2`, `VV4`, `SS1`, …): the [`Default`] ones with
+    /// the graded run of its family, [`graded_duration`].
+    pub fn for_case(case: &str) -> ProtocolTimes {
+        ProtocolTimes {
+            dynamics: graded_duration(case),
+            ..ProtocolTimes::default()
+        }
+    }
+
     /// Every duration × `f` (the threshold unchanged).
     pub fn scaled(&self, f: f64) -> ProtocolTimes {
         ProtocolTimes {
@@ -129,6 +139,23 @@ impl ProtocolTimes {
             steady_average: self.steady_average * f,
             dynamics: self.dynamics * f,
         }
+    }
+}
+
+/// The graded run's duration at full depth for `case` [√(d/g)]: about 3 τ_c (95 % of an
+/// exponential approach), with τ_c as measured at full depth (box 10 × 10):
+/// - SS: 12 000. The SS4 graded run (t = 0 → 8 000) fitted τ_c = 4 505 / 4 547 time units.
+/// - EV and VV: 30 000. The EV2 graded run's journal (t = 50 → 5 664) fits τ = 10 148 (spheres)
+///   and 14 292 (dumbbells), and that fit has grown as the run went on, so 3 × 10 148 is a
+///   lower bound; the VV4 graded run showed no saturation by t = 7 400, and the paper orders
+///   τ_c VV > EV > SS, so VV gets at least EV's.
+///
+/// `examples/longruns/README.md` carries those runs; `tools/longrun_progress.py` fits them.
+pub fn graded_duration(case: &str) -> f64 {
+    let family = case.get(..2).map(|f| f.to_ascii_uppercase());
+    match family.as_deref() {
+        Some("EV") | Some("VV") => 30000.0,
+        _ => ProtocolTimes::default().dynamics,
     }
 }
 
