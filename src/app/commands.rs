@@ -586,12 +586,10 @@ pub fn study(args: StudyArgs) -> Result<()> {
         out.display()
     );
     if let Ok((cfg, _)) = crate::study::case::case_config(&opts) {
-        let t = opts.final_times();
-        let longest =
-            t.mix + t.settle_max + t.initial + t.steady_run_in + t.steady_average + t.dynamics;
+        let longest = opts.longest_time();
         let n: usize = cfg.species.iter().map(|s| s.count).sum();
         eprintln!(
-            "granflow: {n} bodies in a {} x {} box; at most {longest:.0} time units ({:.2e} steps) in all stages",
+            "granflow: {n} bodies in a {} x {} box; at most {longest:.0} time units ({:.2e} steps) in the stages it runs",
             cfg.chute.lx,
             cfg.chute.lz,
             longest / cfg.run.dt

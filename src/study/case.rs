@@ -103,6 +103,15 @@ impl StudyOptions {
             ..t
         }
     }
+    /// The longest simulated time of the stages this study runs [√(d/g)]: the homogeneous
+    /// protocol with its longest settling and run-in and the averaging (`steady`), and the
+    /// graded run (`dynamics`).
+    pub fn longest_time(&self) -> f64 {
+        let t = self.final_times();
+        let steady = t.mix + t.settle_max + t.initial + t.steady_run_in + t.steady_average;
+        let part = |run: bool, x: f64| if run { x } else { 0.0 };
+        part(self.parts.steady, steady) + part(self.parts.dynamics, t.dynamics)
+    }
     /// The time scale in use.
     pub fn time_factor(&self) -> f64 {
         self.time_scale.unwrap_or(self.scale * self.scale)
@@ -1229,6 +1238,19 @@ mod tests {
         assert!((reduced.final_times().dynamics - 30000.0 * 0.16).abs() < 1e-9);
         reduced.dynamics = Some(3000.0);
         assert_eq!(reduced.final_times().dynamics, 3000.0);
+        // what `granflow study` announces counts only the parts it runs
+        let mut full = StudyOptions::new("EV2", "unused".as_ref());
+        assert_eq!(
+            full.longest_time(),
+            100.0 + 400.0 + 20.0 + 12000.0 + 1000.0 + 30000.0
+        );
+        full.parts.dynamics = false;
+        assert_eq!(full.longest_time(), 13520.0);
+        full.parts = Parts {
+            steady: false,
+            dynamics: true,
+        };
+        assert_eq!(full.longest_time(), 30000.0);
         // the other durations are the same for every family
         let (ss, ev) = (
             ProtocolTimes::for_case("SS4"),
