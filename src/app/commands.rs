@@ -586,7 +586,7 @@ pub fn study(args: StudyArgs) -> Result<()> {
         out.display()
     );
     if let Ok((cfg, _)) = crate::study::case::case_config(&opts) {
-        let longest = opts.longest_time();
+        let longest = crate::study::case::with_recorded_durations(&opts).longest_time();
         let n: usize = cfg.species.iter().map(|s| s.count).sum();
         eprintln!(
             "granflow: {n} bodies in a {} x {} box; at most {longest:.0} time units ({:.2e} steps) in the stages it runs",

@@ -318,7 +318,7 @@ fn durations_change(opts: &StudyOptions, t: &ProtocolTimes) -> String {
         t.steady_average,
         t.dynamics,
         if opts.steady_run_in.is_some() || opts.steady_average.is_some() || opts.dynamics.is_some() {
-            ", with --run-in/--average/--dynamics as given"
+            ", with --run-in/--average/--dynamics as given or as the study recorded them"
         } else {
             ""
         }
@@ -375,8 +375,25 @@ fn stat(s: &crate::analysis::common::Stat) -> Value {
     Value::with_err(s.mean, s.err)
 }
 
+/// `opts` with the graded run and the longest run-in that its directory's `study.toml` records,
+/// where `opts` leaves them to the defaults (`--dynamics`, `--run-in` not given). A study begun
+/// under older defaults keeps its durations (session 16 lengthened EV's and VV's); only the
+/// options lengthen it.
+pub fn with_recorded_durations(opts: &StudyOptions) -> StudyOptions {
+    let mut o = opts.clone();
+    let recorded = std::fs::read_to_string(opts.out.join("study.toml"))
+        .ok()
+        .and_then(|text| super::identity::recorded_times(&text));
+    if let Some(t) = recorded {
+        o.dynamics = o.dynamics.or(Some(t.dynamics));
+        o.steady_run_in = o.steady_run_in.or(Some(t.steady_run_in));
+    }
+    o
+}
+
 /// Run (or resume) the study and write its report; returns the summary.
 pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary, StudyError> {
+    let opts = &with_recorded_durations(opts);
     let (cfg, changes) = case_config(opts)?;
     let claim_note = claim_study_dir(opts)?;
     let study = Study::new(opts, ctl, cfg);
@@ -1217,10 +1234,58 @@ fn md_stages_and_notes(m: &mut String, s: &StudySummary) {
 mod tests {
     use super::*;
 
-    /// The graded run of a study lasts about 3 τ_c of its family as measured at full depth
-    /// (`protocol::graded_duration`): 12 000 for SS, 30 000 for EV and VV (the EV2 run's τ
-    /// of ≈ 10 000; 12 000, the SS value, was the default for every case before), scaled by
-    /// s² at reduced scale, and `--dynamics` still replaces it.
+    /// A study begun under the older defaults (the full-depth EV2 carried since session 8,
+    /// graded run and longest run-in 12 000, window 250) resumed with no `--dynamics` or
+    /// `--run-in` keeps its durations: only the window is revised. Without the record's
+    /// durations, today's EV defaults (30 000) would lengthen both.
+    #[test]
+    fn a_study_keeps_the_durations_it_recorded_unless_an_option_lengthens_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let carried = include_str!("testdata/ev2-full-debug-text.toml");
+        std::fs::write(dir.path().join("study.toml"), carried).unwrap();
+        let opts = StudyOptions {
+            box_side: Some(10.0),
+            sample_every: 5000,
+            ..StudyOptions::new("EV2", dir.path())
+        };
+        use super::super::identity::{IdentityMatch, StudyIdentity};
+        let revised = |o: &StudyOptions| match StudyIdentity::of(o).compare(carried) {
+            IdentityMatch::Revised(notes) => notes,
+            other => panic!("{other:?}"),
+        };
+        let kept = with_recorded_durations(&opts);
+        assert_eq!(kept.final_times().dynamics, 12000.0);
+        assert_eq!(kept.final_times().steady_run_in, 12000.0);
+        let notes = revised(&kept);
+        assert!(notes.len() == 1 && notes[0].contains("window"), "{notes:?}");
+        assert_eq!(
+            revised(&opts).len(),
+            3,
+            "today's defaults would lengthen both"
+        );
+        // an option still lengthens
+        let longer = StudyOptions {
+            dynamics: Some(30000.0),
+            ..opts.clone()
+        };
+        let notes = revised(&with_recorded_durations(&longer));
+        assert!(
+            notes.len() == 2 && notes[1].contains("graded run"),
+            "{notes:?}"
+        );
+        // no record: the defaults
+        let fresh = StudyOptions::new("EV2", &dir.path().join("new"));
+        assert_eq!(
+            with_recorded_durations(&fresh).final_times().dynamics,
+            30000.0
+        );
+    }
+
+    /// The graded run of a study follows τ_c of its family as measured at full depth
+    /// (`protocol::graded_duration`): 12 000 for SS, 30 000 for EV and VV (the EV2 run's fitted
+    /// τ of ≈ 10 000 and more; 12 000 was the default for every case before), with the
+    /// longest run-in of the steady run as long, scaled by s² at reduced scale; `--dynamics`
+    /// still replaces it.
     #[test]
     fn the_graded_run_lasts_three_measured_segregation_times_of_its_family() {
         let dynamics = |case: &str| {
@@ -1240,32 +1305,31 @@ mod tests {
         assert_eq!(reduced.final_times().dynamics, 3000.0);
         // what `granflow study` announces counts only the parts it runs
         let mut full = StudyOptions::new("EV2", "unused".as_ref());
-        assert_eq!(
-            full.longest_time(),
-            100.0 + 400.0 + 20.0 + 12000.0 + 1000.0 + 30000.0
-        );
+        let steady_part = 100.0 + 400.0 + 20.0 + 30000.0 + 1000.0;
+        assert_eq!(full.longest_time(), steady_part + 30000.0);
         full.parts.dynamics = false;
-        assert_eq!(full.longest_time(), 13520.0);
+        assert_eq!(full.longest_time(), steady_part);
         full.parts = Parts {
             steady: false,
             dynamics: true,
         };
         assert_eq!(full.longest_time(), 30000.0);
-        // the other durations are the same for every family
+        // the longest run-in follows; the other durations are the same for every family
         let (ss, ev) = (
             ProtocolTimes::for_case("SS4"),
             ProtocolTimes::for_case("EV2"),
         );
-        assert_eq!(
-            ProtocolTimes {
-                dynamics: 0.0,
-                ..ss
-            },
-            ProtocolTimes {
-                dynamics: 0.0,
-                ..ev
-            }
-        );
+        assert_eq!((ss.steady_run_in, ev.steady_run_in), (12000.0, 30000.0));
+        let rest = |t: ProtocolTimes| ProtocolTimes {
+            dynamics: 0.0,
+            steady_run_in: 0.0,
+            ..t
+        };
+        assert_eq!(rest(ss), rest(ev));
+        // names too short for a family are not EV or VV (and never panic)
+        for name in ["", "E", "é"] {
+            assert_eq!(protocol::graded_duration(name), 12000.0, "{name:?}");
+        }
     }
 
     /// Every row of every table in the report has as many cells as its header (a column added

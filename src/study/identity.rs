@@ -162,6 +162,15 @@ pub enum IdentityMatch {
 
 /// The times written in the debug-text form (`times = "ProtocolTimes { mix: 100.0, … }"`),
 /// if they have every field of today's.
+/// The durations recorded in `text` (a `study.toml`: today's TOML, or the debug text with
+/// every duration of session 15's granflow); `None` when neither reads.
+pub fn recorded_times(text: &str) -> Option<ProtocolTimes> {
+    toml::from_str::<StudyIdentity>(text)
+        .ok()
+        .map(|i| i.times)
+        .or_else(|| debug_times(text))
+}
+
 fn debug_times(text: &str) -> Option<ProtocolTimes> {
     let inner = text.split_once("ProtocolTimes { ")?.1.split_once(" }")?.0;
     let fields: String = inner
@@ -249,6 +258,8 @@ mod tests {
             box_side: Some(10.0),
             sample_every: 5000,
             dynamics: Some(12000.0),
+            // the longest run-in of the time (EV's is 30 000 since session 16)
+            steady_run_in: Some(12000.0),
             ..StudyOptions::new("EV2", "unused".as_ref())
         };
         // the EV2 carry's study.toml as session 8's build wrote it (the carry itself is

@@ -118,11 +118,15 @@ impl Default for ProtocolTimes {
 
 impl ProtocolTimes {
     /// The full-depth durations of `case` (`EV2`, `VV4`, `SS1`, …): the [`Default`] ones with
-    /// the graded run of its family, [`graded_duration`].
+    /// the graded run of its family, [`graded_duration`], and a longest run-in of the steady
+    /// run as long (the run-in ends as soon as the flow is steady).
     pub fn for_case(case: &str) -> ProtocolTimes {
+        let d = ProtocolTimes::default();
+        let slower = graded_duration(case) / d.dynamics;
         ProtocolTimes {
-            dynamics: graded_duration(case),
-            ..ProtocolTimes::default()
+            dynamics: d.dynamics * slower,
+            steady_run_in: d.steady_run_in * slower,
+            ..d
         }
     }
 
@@ -142,13 +146,17 @@ impl ProtocolTimes {
     }
 }
 
-/// The graded run's duration at full depth for `case` [√(d/g)]: about 3 τ_c (95 % of an
-/// exponential approach), with τ_c as measured at full depth (box 10 × 10):
-/// - SS: 12 000. The SS4 graded run (t = 0 → 8 000) fitted τ_c = 4 505 / 4 547 time units.
-/// - EV and VV: 30 000. The EV2 graded run's journal (t = 50 → 5 664) fits τ = 10 148 (spheres)
-///   and 14 292 (dumbbells), and that fit has grown as the run went on, so 3 × 10 148 is a
-///   lower bound; the VV4 graded run showed no saturation by t = 7 400, and the paper orders
-///   τ_c VV > EV > SS, so VV gets at least EV's.
+/// The graded run's duration at full depth for `case` [√(d/g)], from τ_c as measured at full
+/// depth (box 10 × 10; fits of y_G(t) = y_f − (y_f − y_0) e^(−t/τ)):
+/// - SS: 12 000, 2.6 τ_c (93 % of the approach): the SS4 graded run (t = 0 → 8 000) fitted
+///   τ_c = 4 505 / 4 547 time units (B / A).
+/// - EV and VV: 30 000. The EV2 graded run's journal to t = 5 664 fits τ = 10 148 (spheres)
+///   and 14 292 (dumbbells), both beyond the span fitted, so extrapolated, and the fit has grown
+///   as the run went on: 30 000 is 3 τ of the spheres' fit and 2.1 τ (88 %) of the dumbbells',
+///   a lower bound. The VV4 graded run showed no saturation by t = 7 400, and the paper orders
+///   τ_c VV > EV > SS, so VV's is at least as long and likely longer.
+/// A study begun under shorter defaults keeps them ([`crate::study::case::with_recorded_durations`]);
+/// `--dynamics` lengthens a graded run in place.
 ///
 /// `examples/longruns/README.md` carries those runs; `tools/longrun_progress.py` fits them.
 pub fn graded_duration(case: &str) -> f64 {
