@@ -267,7 +267,7 @@ mod tests {
         let carried = include_str!("testdata/ev2-full-debug-text.toml");
         assert!(carried.contains("steady_window: 250.0"), "{carried}");
         // written with the older window: the same study, to be re-checked with today's
-        let IdentityMatch::Revised(notes) = StudyIdentity::of(&full).compare(&carried) else {
+        let IdentityMatch::Revised(notes) = StudyIdentity::of(&full).compare(carried) else {
             panic!("revised")
         };
         assert!(notes.len() == 1 && notes[0].contains("250"), "{notes:?}");
@@ -277,7 +277,7 @@ mod tests {
             ..full.clone()
         };
         assert!(matches!(
-            StudyIdentity::of(&longer).compare(&carried),
+            StudyIdentity::of(&longer).compare(carried),
             IdentityMatch::Revised(n) if n.len() == 2
         ));
         let cut = StudyOptions {
@@ -285,13 +285,13 @@ mod tests {
             ..full.clone()
         };
         assert_eq!(
-            StudyIdentity::of(&cut).compare(&carried),
+            StudyIdentity::of(&cut).compare(carried),
             IdentityMatch::Other
         );
-        assert!(!StudyIdentity::of(&full).matches(&carried));
+        assert!(!StudyIdentity::of(&full).matches(carried));
         // another seed is another study, in either form
         let other = StudyOptions { seed: 2, ..full };
-        assert!(!StudyIdentity::of(&other).matches(&carried));
+        assert!(!StudyIdentity::of(&other).matches(carried));
         let id = StudyIdentity::of(&thin);
         assert!(!id.matches(&id.debug_text().replace("seed = 1", "seed = 2")));
     }

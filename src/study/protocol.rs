@@ -155,6 +155,7 @@ impl ProtocolTimes {
 ///   as the run went on: 30 000 is 3 τ of the spheres' fit and 2.1 τ (88 %) of the dumbbells',
 ///   a lower bound. The VV4 graded run showed no saturation by t = 7 400, and the paper orders
 ///   τ_c VV > EV > SS, so VV's is at least as long and likely longer.
+///
 /// A study begun under shorter defaults keeps them ([`crate::study::case::with_recorded_durations`]);
 /// `--dynamics` lengthens a graded run in place.
 ///
