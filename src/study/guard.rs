@@ -651,11 +651,7 @@ mod tests {
     /// run's, session 14) still reads: its verdict's pairs agree, their trends are unknown.
     #[test]
     fn an_older_flow_state_json_reads() {
-        let dir = std::path::Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/examples/study-SS4-full/steady-homogeneous"
-        ));
-        let text = std::fs::read_to_string(dir.join("steady_flow_state.json")).unwrap();
+        let text = include_str!("testdata/ss4-full-steady-session14.flow_state.json");
         let r: FlowStateReport = serde_json::from_str(&text).unwrap();
         let v = r.steady.expect("the old verdict");
         assert_eq!(v.reached_at, 3800.5);

@@ -216,20 +216,22 @@ mod tests {
     use crate::analysis::flow_state::SteadinessSettings;
     use crate::study::protocol::{homogeneous, ProtocolTimes};
 
-    /// The full-depth SS4 steady run from the homogeneous start (`examples/study-SS4-full/`):
-    /// with windows of 250 time units (the default before) its journal passes the test at
-    /// t ≈ 3 800, although B − A rose by another 0.7 d over the next 1 000; with today's
-    /// default window it is not steady by its end (t = 4 800.5).
+    /// The full-depth SS4 steady run from the homogeneous start, its report's journal as it
+    /// was at t = 4 800.5 (session 14; `testdata/`): with windows of 250 time units (the
+    /// default before) it passes the test at t ≈ 3 800, although B − A rose by another 0.7 d
+    /// over the next 1 000; with today's default window it is not steady by then. The run,
+    /// re-opened, met today's test at t = 7 774.5 (its report in
+    /// `examples/study-SS4-full/steady-homogeneous/`), and its whole journal gives that time.
     #[test]
     fn the_full_depth_ss4_journal_is_steady_only_with_the_old_window() {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/examples/study-SS4-full/steady-homogeneous/steady_flow_state.csv"
-        );
         let names: Vec<String> = ["kinetic_energy", "vx", "delta", "yG_A", "yG_B"]
             .map(String::from)
             .into();
-        let series = guard::read_journal(Path::new(path), &names).unwrap();
+        let read = |path: &str| guard::read_journal(Path::new(path), &names).unwrap();
+        let series = read(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/src/study/testdata/ss4-full-steady-to-4800.flow_state.csv"
+        ));
         assert!(series.t.len() > 900 && *series.t.last().unwrap() > 4800.0);
         let t = ProtocolTimes::default();
         let with = |window| SteadinessSettings {
@@ -247,6 +249,14 @@ mod tests {
             flow_state::steady_time_after(&series, &with(t.steady_window), t.steady_run_in_min),
             None
         );
+        let whole = read(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/examples/study-SS4-full/steady-homogeneous/steady_flow_state.csv"
+        ));
+        assert!(*whole.t.last().unwrap() > 8700.0);
+        let v = flow_state::steady_time_after(&whole, &with(t.steady_window), t.steady_run_in_min)
+            .expect("steady by the end");
+        assert!((7000.0..8000.0).contains(&v.reached_at), "{}", v.reached_at);
     }
 
     /// A steady stage of window `w` in a temporary directory with a journal of `f(t)` (plus
