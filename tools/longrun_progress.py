@@ -3,6 +3,7 @@
 examples/longruns/README.md and examples/README.md quote for runs in progress.
 
     python3 tools/longrun_progress.py STAGE_DIR [--window 250] [--last 8] [--fit-from 50]
+                                                [--until T]
 
 STAGE_DIR is a stage of a study (`runs/study-EV2-full/graded/01-graded-dynamics`) or of a
 carry (`examples/longruns/EV2-full/graded/01-graded-dynamics`): it reads `flow_state.csv`
@@ -14,8 +15,11 @@ reference, the number mean of all bodies' heights in the window,
 so that a species is above the fully mixed state only where its y_G - y_mix > 0. Then, for
 each species, the fit y_G(t) = y_f - (y_f - y_0) exp(-t / tau) over t >= --fit-from: tau by a
 golden-section search of the residual, y_f and y_0 by linear least squares at each tau
-(pure Python, so that it runs on a fresh machine without numpy). The fit is a description
-of the journal so far, not a result: it moves while the run goes on.
+(pure Python, so that it runs on a fresh machine without numpy). As the study's own fit, it
+is refused when tau is beyond 3 times the span fitted and marked extrapolated beyond the span.
+The fit is a description of the journal so far, not a result: it moves while the run goes on;
+`--until T` uses the journal up to T only, so that a number quoted at T can be reproduced from a
+later carry. Only complete rows count (a live journal may end in a partial line).
 """
 import argparse
 import math
@@ -32,13 +36,29 @@ def read_journal(stage):
     if plain.exists():
         text = plain.read_text()
     elif packed.exists():
-        text = subprocess.run(["zstd", "-q", "-d", "-c", str(packed)], check=True,
-                              capture_output=True, text=True).stdout
+        try:
+            out = subprocess.run(["zstd", "-q", "-d", "-c", str(packed)],
+                                 capture_output=True, text=True)
+        except FileNotFoundError:
+            sys.exit(f"{packed}: the zstd command is needed to read it (apt-get install zstd)")
+        if out.returncode != 0:
+            sys.exit(f"{packed}: zstd failed: {out.stderr.strip()}")
+        text = out.stdout
     else:
         sys.exit(f"no flow_state.csv(.zst) in {stage}")
-    # columns: step, time, kinetic_energy, vx, delta, yG_A, yG_B
-    rows = [[float(x) for x in ln.split(",")] for ln in text.splitlines()
-            if ln.strip() and not ln.startswith("#")]
+    # columns: step, time, kinetic_energy, vx, delta, yG_A, yG_B; complete rows only
+    rows = []
+    for ln in text.split("\n")[:-1]:  # the text after the last newline may be partial
+        if ln.startswith("#"):
+            continue
+        try:
+            row = [float(x) for x in ln.split(",")]
+        except ValueError:
+            continue
+        if len(row) == 7:
+            rows.append(row)
+    if not rows:
+        sys.exit(f"{stage}: no complete samples in its journal yet")
     return [list(c) for c in zip(*rows)]
 
 
@@ -57,10 +77,13 @@ def species_counts(stage):
 
 
 def fit_exp(t, y):
-    """(y_f, y_0, tau, rms) of y = y_f - (y_f - y_0) exp(-t/tau), least squares."""
+    """(y_f, y_0, tau, rms) of y = y_f - (y_f - y_0) exp(-(t - t_0)/tau), least squares, with
+    t_0 the first time (so y_0 is the fitted start)."""
+    t0 = t[0]
+
     def solve(tau):
-        # y = y_f (1 - e) + y_0 e, e = exp(-t/tau): the 2 x 2 normal equations
-        e = [math.exp(-ti / tau) for ti in t]
+        # y = y_f (1 - e) + y_0 e, e = exp(-(t - t_0)/tau): the 2 x 2 normal equations
+        e = [math.exp(-(ti - t0) / tau) for ti in t]
         s11 = sum((1 - x) ** 2 for x in e)
         s12 = sum((1 - x) * x for x in e)
         s22 = sum(x * x for x in e)
@@ -93,11 +116,18 @@ def main():
     ap.add_argument("--window", type=float, default=250.0)
     ap.add_argument("--last", type=int, default=8)
     ap.add_argument("--fit-from", type=float, default=50.0)
+    ap.add_argument("--until", type=float, default=math.inf)
     a = ap.parse_args()
     j = read_journal(a.stage)
     n = species_counts(a.stage)
     na, nb = n.get("A", 0), n.get("B", 0)
-    t, ke, vx, delta, ya, yb = j[1], j[2], j[3], j[4], j[5], j[6]
+    if na + nb == 0:
+        sys.exit(f"{a.stage}/config.toml: no species named A and B with counts")
+    keep = [k for k, ti in enumerate(j[1]) if ti <= a.until
+            and all(math.isfinite(c[k]) for c in j)]
+    if not keep:
+        sys.exit(f"{a.stage}: no finite samples up to t = {a.until:g}")
+    t, ke, vx, delta, ya, yb = ([c[k] for k in keep] for c in j[1:7])
 
     def mean(col, lo, hi):
         v = [c for c, ti in zip(col, t) if lo <= ti < hi]
@@ -108,6 +138,9 @@ def main():
     w_end = math.floor(t[-1] / a.window) * a.window
     starts = [w_end - a.window * (k + 1) for k in range(a.last)][::-1]
     for s in starts:
+        # windows from --fit-from on (the lattice's collapse is not a flow state)
+        if s < a.fit_from - 1e-9 and s + a.window <= a.fit_from:
+            continue
         if s < 0 or mean(ya, s, s + a.window) is None:
             continue
         hi = s + a.window
@@ -117,15 +150,21 @@ def main():
               f"{mya:.3f} | {myb:.3f} | {myb - mya:+.3f} | {mix:.3f} | {mya - mix:+.3f} | "
               f"{myb - mix:+.3f} | {mean(ke, s, hi):.4g}")
     tf = [ti for ti in t if ti >= a.fit_from]
+    span = tf[-1] - tf[0] if tf else 0.0
+    what = f"t = {a.fit_from:g} to {tf[-1]:g}" if tf else ""
     for name, y in (("A", ya), ("B", yb)):
         yy = [yi for yi, ti in zip(y, t) if ti >= a.fit_from]
-        yf, y0, tau, rms = fit_exp(tf, yy)
-        if tau > 0.99 * TAU_MAX:
-            print(f"fit {name} (t >= {a.fit_from:g}): no saturation in the journal "
-                  f"(tau at the search's bound, {TAU_MAX:g}); rms {rms:.3f} d")
+        if len(yy) < 4:
+            print(f"fit {name}: fewer than 4 samples from t = {a.fit_from:g}; not fitted")
             continue
-        print(f"fit {name} (t >= {a.fit_from:g}): y_f = {yf:.3f} d, y_0 = {y0:.3f} d, "
-              f"tau = {tau:.0f}, rms {rms:.3f} d")
+        yf, y0, tau, rms = fit_exp(tf, yy)
+        if tau > 3 * span:
+            print(f"fit {name} ({what}): refused, tau = {tau:.3g} is beyond 3 x the span "
+                  f"fitted ({span:g}): no saturation seen; rms {rms:.3f} d")
+            continue
+        flag = ", extrapolated (tau beyond the span fitted)" if tau > span else ""
+        print(f"fit {name} ({what}): y_f = {yf:.3f} d, y_0 = {y0:.3f} d, "
+              f"tau = {tau:.0f}{flag}, rms {rms:.3f} d")
 
 
 if __name__ == "__main__":

@@ -150,8 +150,8 @@ impl ProtocolTimes {
 /// depth (box 10 × 10; fits of y_G(t) = y_f − (y_f − y_0) e^(−t/τ)):
 /// - SS: 12 000, 2.6 τ_c (93 % of the approach): the SS4 graded run (t = 0 → 8 000) fitted
 ///   τ_c = 4 505 / 4 547 time units (B / A).
-/// - EV and VV: 30 000. The EV2 graded run's journal to t = 5 664 fits τ = 10 148 (spheres)
-///   and 14 292 (dumbbells), both beyond the span fitted, so extrapolated, and the fit has grown
+/// - EV and VV: 30 000. The EV2 graded run's journal to t = 5 664 fits τ ≈ 10 150 (spheres)
+///   and 14 300 (dumbbells), both beyond the span fitted, so extrapolated, and the fit has grown
 ///   as the run went on: 30 000 is 3 τ of the spheres' fit and 2.1 τ (88 %) of the dumbbells',
 ///   a lower bound. The VV4 graded run showed no saturation by t = 7 400, and the paper orders
 ///   τ_c VV > EV > SS, so VV's is at least as long and likely longer.
