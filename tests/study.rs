@@ -428,7 +428,7 @@ fn a_steady_stage_ended_by_an_older_criterion_is_reopened_and_goes_on() {
     // the bits of a study that ran that long from the start
     let longer = |out: &Path| {
         let mut o = tiny(out);
-        o.times.dynamics = 8.0;
+        o.dynamics = Some(8.0); // `--dynamics 8`
         o
     };
     let sl = run_study(&longer(&c), &StageControl::default()).unwrap();
@@ -457,7 +457,7 @@ fn a_steady_stage_ended_by_an_older_criterion_is_reopened_and_goes_on() {
     }
     // a shorter one is another study
     let mut shorter = tiny(&c);
-    shorter.times.dynamics = 4.0;
+    shorter.dynamics = Some(4.0);
     assert!(run_study(&shorter, &StageControl::default())
         .unwrap_err()
         .to_string()
@@ -468,6 +468,40 @@ fn a_steady_stage_ended_by_an_older_criterion_is_reopened_and_goes_on() {
 /// keeps the checkpoint and the journals, not the GBs of frames): resumed there, its report's
 /// centroid series still starts at t = 0, from the flow guard's journal, with the same centroids
 /// as the uninterrupted run, and says where the recording starts.
+/// `--report-only` on a study whose preparation stages kept their status and journals but not
+/// their recordings (a study carried between machines, `tools/longrun.sh`) reports its steady
+/// run as the study did: the same profiles, and the steadiness time.
+#[test]
+fn a_report_only_of_a_carried_study_without_early_recordings_is_the_studys_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("a");
+    let mut o = tiny(&a);
+    o.parts.dynamics = false;
+    let full = run_study(&o, &StageControl::default()).unwrap();
+    let profiles = std::fs::read(a.join("report/steady_profiles.csv")).unwrap();
+    for stage in [
+        "homogeneous/01-homogeneous-mix",
+        "homogeneous/02-homogeneous-settle",
+        "homogeneous/03-homogeneous-initial",
+    ] {
+        std::fs::remove_file(a.join(stage).join("trajectory.mcap")).unwrap();
+    }
+    std::fs::remove_dir_all(a.join("report")).unwrap();
+    o.report_only = true;
+    let s = run_study(&o, &StageControl::default()).unwrap();
+    assert!(
+        !s.notes.iter().any(|n| n.contains("not recorded yet")),
+        "{:?}",
+        s.notes
+    );
+    assert_eq!(
+        std::fs::read(a.join("report/steady_profiles.csv")).unwrap(),
+        profiles
+    );
+    assert_eq!(s.steady_reached_at, full.steady_reached_at);
+    assert_eq!(s.pe, full.pe);
+}
+
 #[test]
 fn a_run_resumed_without_its_early_recording_keeps_its_centroid_series() {
     let dir = tempfile::tempdir().unwrap();

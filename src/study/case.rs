@@ -985,22 +985,31 @@ fn note_flow_states(
                 o.status.ended_early.as_deref().unwrap_or("")
             ));
         }
-        // how far from steady a stage without a verdict still was at its last check
-        if let Some(c) = o
-            .flow
-            .as_ref()
-            .filter(|f| f.steady.is_none() && f.arrested_at.is_none())
-            .and_then(|f| f.last_check.as_ref())
-            .filter(|c| c.signals.iter().any(|p| !p.agrees))
-        {
-            notes.push(format!(
-                "stage {}: at t = {:.1} its two last windows still differ: {}",
-                o.name,
-                c.at,
-                c.describe_differing()
-            ));
+        if let Some(n) = o.flow.as_ref().and_then(|f| drift_note(&o.name, f)) {
+            notes.push(n);
         }
     }
+}
+
+/// What the last windows' test of a flowing stage still resolves, if any signal differs: how
+/// far from steady a stage without a verdict still was; for a stage steady by the test, the
+/// drift left over its averaging (the test at its end), which the averaged profiles include.
+fn drift_note(stage: &str, f: &super::guard::FlowStateReport) -> Option<String> {
+    let c = f.last_check.as_ref().filter(|_| f.arrested_at.is_none())?;
+    if c.signals.iter().all(|p| p.agrees) {
+        return None;
+    }
+    let what = c.describe_differing();
+    Some(match &f.steady {
+        None => format!(
+            "stage {stage}: at t = {:.1} its two last windows still differ: {what}",
+            c.at
+        ),
+        Some(v) => format!(
+            "stage {stage}: steady by the test at t = {:.1}, but the same test at t = {:.1}, over its last two windows, still resolves a drift: {what}",
+            v.reached_at, c.at
+        ),
+    })
 }
 
 /// Time series in the report (energy, centroids) keep at most this many rows; the stage
@@ -1233,6 +1242,59 @@ fn md_stages_and_notes(m: &mut String, s: &StudySummary) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The report says what the last windows' test still resolves: for a stage without a
+    /// verdict how far from steady it was, for a steady one the drift left over its averaging
+    /// (the full-depth SS4 steady run: steady at t = 7 774.5, its centroids still drifting by
+    /// ≈ 0.05 d per 1 000 time units at the end), and nothing when every signal agrees.
+    #[test]
+    fn the_report_notes_the_drift_the_last_test_still_resolves() {
+        use crate::analysis::flow_state::{SteadyVerdict, WindowPair};
+        use crate::study::guard::{FlowStateReport, LastCheck};
+        let pair = |name: &str, agrees: bool| WindowPair {
+            name: name.into(),
+            mean_first: 10.54,
+            se_first: 0.01,
+            mean_second: 10.51,
+            se_second: 0.01,
+            trend_change: if agrees { 0.001 } else { -0.047 },
+            trend_change_se: 0.009,
+            agrees,
+        };
+        let check = |agrees: bool| LastCheck {
+            at: 8774.5,
+            signals: vec![pair("delta", true), pair("yG_A", agrees)],
+        };
+        let mut f = FlowStateReport {
+            last_check: Some(check(false)),
+            ..Default::default()
+        };
+        let n = drift_note("steady", &f).unwrap();
+        assert!(
+            n.contains("still differ") && n.contains("yG_A") && !n.contains("delta"),
+            "{n}"
+        );
+        f.steady = Some(SteadyVerdict {
+            steady_from: 6774.5,
+            reached_at: 7774.5,
+            signals: vec![],
+        });
+        let n = drift_note("steady", &f).unwrap();
+        assert!(
+            n.contains("steady by the test at t = 7774.5") && n.contains("t = 8774.5"),
+            "{n}"
+        );
+        assert!(n.contains("yG_A"), "{n}");
+        f.last_check = Some(check(true));
+        assert_eq!(drift_note("steady", &f), None);
+        f.last_check = Some(check(false));
+        f.arrested_at = Some(100.0);
+        assert_eq!(
+            drift_note("steady", &f),
+            None,
+            "an arrested stage has its own note"
+        );
+    }
 
     /// A study begun under the older defaults (the full-depth EV2 carried since session 8,
     /// graded run and longest run-in 12 000, window 250) resumed with no `--dynamics` or

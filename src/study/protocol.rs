@@ -387,15 +387,16 @@ fn has_recording(dir: &Path) -> bool {
     recording_segments(dir).0.iter().any(|p| p.exists())
 }
 
-/// The stages of `stages` in `dir` that have a recording, in order, as they stand (complete,
+/// The stages of `stages` in `dir` that were run, in order, as they stand (complete,
 /// interrupted or still running), without running anything: `granflow study --report-only`.
-/// A stage without `status.json` gets one from its `energy.csv` (last row, not complete).
-/// Stops at the first stage with no recording.
+/// A stage was run when it has a recording or a `status.json` (a stage carried between
+/// machines keeps its status and journals, not its recording); one without `status.json` gets
+/// one from its `energy.csv` (last row, not complete). Stops at the first stage with neither.
 pub fn recorded_stages(base: &Config, stages: &[Stage], dir: &Path) -> Vec<StageOutcome> {
     let mut out = Vec::new();
     for (k, stage) in stages.iter().enumerate() {
         let sdir = stage_dir(dir, k, stage);
-        if !has_recording(&sdir) {
+        if !has_recording(&sdir) && RunStatus::read(&sdir).is_none() {
             break;
         }
         let last_row = crate::analysis::common::CsvTable::read_rows(&sdir.join("energy.csv"))
