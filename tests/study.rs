@@ -464,10 +464,6 @@ fn a_steady_stage_ended_by_an_older_criterion_is_reopened_and_goes_on() {
         .contains("another study"));
 }
 
-/// A long run carried to another machine without its early recording (`tools/longrun.sh`
-/// keeps the checkpoint and the journals, not the GBs of frames): resumed there, its report's
-/// centroid series still starts at t = 0, from the flow guard's journal, with the same centroids
-/// as the uninterrupted run, and says where the recording starts.
 /// `--report-only` on a study whose preparation stages kept their status and journals but not
 /// their recordings (a study carried between machines, `tools/longrun.sh`) reports its steady
 /// run as the study did: the same profiles, and the steadiness time.
@@ -500,8 +496,27 @@ fn a_report_only_of_a_carried_study_without_early_recordings_is_the_studys_repor
     );
     assert_eq!(s.steady_reached_at, full.steady_reached_at);
     assert_eq!(s.pe, full.pe);
+    // the analysed stage without its recording (a carry as `tools/longrun.sh` keeps it): a
+    // report that says so, not an error
+    let steady = a.join("homogeneous/04-steady");
+    for e in std::fs::read_dir(&steady).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "mcap") {
+            std::fs::remove_file(p).unwrap();
+        }
+    }
+    let s = run_study(&o, &StageControl::default()).unwrap();
+    assert!(
+        s.notes.iter().any(|n| n.contains("not recorded yet")),
+        "{:?}",
+        s.notes
+    );
 }
 
+/// A long run carried to another machine without its early recording (`tools/longrun.sh`
+/// keeps the checkpoint and the journals, not the GBs of frames): resumed there, its report's
+/// centroid series still starts at t = 0, from the flow guard's journal, with the same centroids
+/// as the uninterrupted run, and says where the recording starts.
 #[test]
 fn a_run_resumed_without_its_early_recording_keeps_its_centroid_series() {
     let dir = tempfile::tempdir().unwrap();

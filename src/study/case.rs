@@ -375,10 +375,11 @@ fn stat(s: &crate::analysis::common::Stat) -> Value {
     Value::with_err(s.mean, s.err)
 }
 
-/// `opts` with the graded run and the longest run-in that its directory's `study.toml` records,
-/// where `opts` leaves them to the defaults (`--dynamics`, `--run-in` not given). A study begun
-/// under older defaults keeps its durations (session 16 lengthened EV's and VV's); only the
-/// options lengthen it.
+/// `opts` with the graded run, the longest run-in and the averaging that its directory's
+/// `study.toml` records, where `opts` leaves them to the defaults (`--dynamics`, `--run-in`,
+/// `--average` not given). A study begun under older defaults keeps its durations (session 16
+/// lengthened EV's and VV's); only the options lengthen it. (So `times`, the defaults, does not
+/// change these three for an existing study; set the options.)
 pub fn with_recorded_durations(opts: &StudyOptions) -> StudyOptions {
     let mut o = opts.clone();
     let recorded = std::fs::read_to_string(opts.out.join("study.toml"))
@@ -387,6 +388,7 @@ pub fn with_recorded_durations(opts: &StudyOptions) -> StudyOptions {
     if let Some(t) = recorded {
         o.dynamics = o.dynamics.or(Some(t.dynamics));
         o.steady_run_in = o.steady_run_in.or(Some(t.steady_run_in));
+        o.steady_average = o.steady_average.or(Some(t.steady_average));
     }
     o
 }
@@ -993,7 +995,8 @@ fn note_flow_states(
 
 /// What the last windows' test of a flowing stage still resolves, if any signal differs: how
 /// far from steady a stage without a verdict still was; for a stage steady by the test, the
-/// drift left over its averaging (the test at its end), which the averaged profiles include.
+/// drift its last two windows still show at its end (over the averaging where that is two
+/// windows long, as at full depth), which the averaged profiles include.
 fn drift_note(stage: &str, f: &super::guard::FlowStateReport) -> Option<String> {
     let c = f.last_check.as_ref().filter(|_| f.arrested_at.is_none())?;
     if c.signals.iter().all(|p| p.agrees) {

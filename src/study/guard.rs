@@ -652,7 +652,7 @@ mod tests {
     #[test]
     fn an_older_flow_state_json_reads() {
         let text = include_str!("testdata/ss4-full-steady-session14.flow_state.json");
-        let r: FlowStateReport = serde_json::from_str(&text).unwrap();
+        let r: FlowStateReport = serde_json::from_str(text).unwrap();
         let v = r.steady.expect("the old verdict");
         assert_eq!(v.reached_at, 3800.5);
         assert!(v

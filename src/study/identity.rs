@@ -160,8 +160,6 @@ pub enum IdentityMatch {
     Other,
 }
 
-/// The times written in the debug-text form (`times = "ProtocolTimes { mix: 100.0, … }"`),
-/// if they have every field of today's.
 /// The durations recorded in `text` (a `study.toml`: today's TOML, or the debug text with
 /// every duration of session 15's granflow); `None` when neither reads.
 pub fn recorded_times(text: &str) -> Option<ProtocolTimes> {
@@ -171,6 +169,8 @@ pub fn recorded_times(text: &str) -> Option<ProtocolTimes> {
         .or_else(|| debug_times(text))
 }
 
+/// The times written in the debug-text form (`times = "ProtocolTimes { mix: 100.0, … }"`),
+/// if they have every field of today's.
 fn debug_times(text: &str) -> Option<ProtocolTimes> {
     let inner = text.split_once("ProtocolTimes { ")?.1.split_once(" }")?.0;
     let fields: String = inner

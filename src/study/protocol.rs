@@ -153,7 +153,7 @@ impl ProtocolTimes {
 /// - EV and VV: 30 000. The EV2 graded run's journal to t = 5 664 fits τ ≈ 10 150 (spheres)
 ///   and 14 300 (dumbbells), both beyond the span fitted, so extrapolated, and the fit has grown
 ///   as the run went on: 30 000 is 3 τ of the spheres' fit and 2.1 τ (88 %) of the dumbbells',
-///   a lower bound. The VV4 graded run showed no saturation by t = 7 400, and the paper orders
+///   a lower bound. The VV4 graded run showed no saturation by t = 7 500, and the paper orders
 ///   τ_c VV > EV > SS, so VV's is at least as long and likely longer.
 ///
 /// A study begun under shorter defaults keeps them ([`crate::study::case::with_recorded_durations`]);
@@ -389,14 +389,17 @@ fn has_recording(dir: &Path) -> bool {
 
 /// The stages of `stages` in `dir` that were run, in order, as they stand (complete,
 /// interrupted or still running), without running anything: `granflow study --report-only`.
-/// A stage was run when it has a recording or a `status.json` (a stage carried between
-/// machines keeps its status and journals, not its recording); one without `status.json` gets
-/// one from its `energy.csv` (last row, not complete). Stops at the first stage with neither.
+/// A stage was run when it has a recording, or, for a stage that is not analysed (the
+/// preparation stages), a `status.json` (a stage carried between machines keeps its status and
+/// journals, not its recording); one without `status.json` gets one from its `energy.csv`
+/// (last row, not complete). Stops at the first stage with neither: an analysed stage without
+/// a recording is reported as not recorded, not analysed.
 pub fn recorded_stages(base: &Config, stages: &[Stage], dir: &Path) -> Vec<StageOutcome> {
     let mut out = Vec::new();
     for (k, stage) in stages.iter().enumerate() {
         let sdir = stage_dir(dir, k, stage);
-        if !has_recording(&sdir) && RunStatus::read(&sdir).is_none() {
+        let carried = stage.analyse_from.is_none() && RunStatus::read(&sdir).is_some();
+        if !has_recording(&sdir) && !carried {
             break;
         }
         let last_row = crate::analysis::common::CsvTable::read_rows(&sdir.join("energy.csv"))

@@ -221,7 +221,8 @@ mod tests {
     /// default before) it passes the test at t ≈ 3 800, although B − A rose by another 0.7 d
     /// over the next 1 000; with today's default window it is not steady by then. The run,
     /// re-opened, met today's test at t = 7 774.5 (its report in
-    /// `examples/study-SS4-full/steady-homogeneous/`), and its whole journal gives that time.
+    /// `examples/study-SS4-full/steady-homogeneous/`); the report's copy of its journal
+    /// (thinned to 1 000 rows) gives a time near it.
     #[test]
     fn the_full_depth_ss4_journal_is_steady_only_with_the_old_window() {
         let names: Vec<String> = ["kinetic_energy", "vx", "delta", "yG_A", "yG_B"]
