@@ -455,13 +455,16 @@ fn a_steady_stage_ended_by_an_older_criterion_is_reopened_and_goes_on() {
             "{f}"
         );
     }
-    // a shorter one is another study
+    // a shorter one is refused: a study is lengthened, never cut
     let mut shorter = tiny(&c);
     shorter.dynamics = Some(4.0);
-    assert!(run_study(&shorter, &StageControl::default())
+    let e = run_study(&shorter, &StageControl::default())
         .unwrap_err()
-        .to_string()
-        .contains("another study"));
+        .to_string();
+    assert!(
+        e.contains("--dynamics of 4 is shorter than the 8 this study recorded"),
+        "{e}"
+    );
 }
 
 /// `--report-only` on a study whose preparation stages kept their status and journals but not
