@@ -539,41 +539,17 @@ fn claim_study_dir(opts: &StudyOptions) -> Result<Vec<String>, StudyError> {
             }
             Ok(notes)
         }
-        IdentityMatch::Other => Err(shortened(opts, &found).unwrap_or(StudyError::Mismatch {
+        IdentityMatch::Shortened(c) => Err(StudyError::Shortened {
+            dir: out.display().to_string(),
+            what: c.option,
+            asked: c.asked,
+            recorded: c.recorded,
+        }),
+        IdentityMatch::Other => Err(StudyError::Mismatch {
             dir: out.display().to_string(),
             found: found.replace('\n', "; "),
-        })),
+        }),
     }
-}
-
-/// The error for `opts` asking a shorter graded run, longest run-in or averaging than the
-/// study in `opts.out` recorded (its `study.toml`, `found`), if that is all that differs.
-fn shortened(opts: &StudyOptions, found: &str) -> Option<StudyError> {
-    use super::identity::{recorded_times, IdentityMatch, StudyIdentity};
-    let rec = recorded_times(found)?;
-    let asked = opts.final_times();
-    let cut = [
-        ("--dynamics", asked.dynamics, rec.dynamics),
-        ("--run-in", asked.steady_run_in, rec.steady_run_in),
-        ("--average", asked.steady_average, rec.steady_average),
-    ]
-    .into_iter()
-    .find(|&(_, a, r)| a < r)?;
-    let recorded = StudyOptions {
-        dynamics: Some(rec.dynamics),
-        steady_run_in: Some(rec.steady_run_in),
-        steady_average: Some(rec.steady_average),
-        ..opts.clone()
-    };
-    // only when the recorded durations would make it this study
-    (StudyIdentity::of(&recorded).compare(found) != IdentityMatch::Other).then(|| {
-        StudyError::Shortened {
-            dir: opts.out.display().to_string(),
-            what: cut.0,
-            asked: cut.1,
-            recorded: cut.2,
-        }
-    })
 }
 
 /// The homogeneous protocol (mix, settle, initial period) and the steady run at the case's

@@ -56,32 +56,39 @@ impl StudyIdentity {
     }
 
     /// How `text` (a `study.toml` found on disk) stands to this identity: the same study, the
-    /// same study revised (another steadiness window, a longer graded run or longest run-in), or
-    /// another study.
+    /// same study revised (another steadiness window, a longer graded run or longest run-in),
+    /// the same study cut short (refused), or another study.
     pub fn compare(&self, text: &str) -> IdentityMatch {
+        let revised = |(notes, cut): (Vec<String>, Option<Cut>)| match cut {
+            Some(c) => IdentityMatch::Shortened(c),
+            None => IdentityMatch::Revised(notes),
+        };
         match toml::from_str::<StudyIdentity>(text) {
             Ok(found) if found == *self => IdentityMatch::Same,
             Ok(found) => match self.revised_from(&found.times) {
-                Some((adjusted, notes)) if adjusted == found => IdentityMatch::Revised(notes),
+                Some((adjusted, r)) if adjusted == found => revised(r),
                 _ => IdentityMatch::Other,
             },
             Err(_) if text == self.debug_text() || text == self.debug_text_before_guard() => {
                 IdentityMatch::Same
             }
             Err(_) => match debug_times(text).and_then(|t| self.revised_from(&t)) {
-                Some((adjusted, notes)) if adjusted.debug_text() == text => {
-                    IdentityMatch::Revised(notes)
-                }
+                Some((adjusted, r)) if adjusted.debug_text() == text => revised(r),
                 _ => IdentityMatch::Other,
             },
         }
     }
 
     /// This identity with the revisable durations of `found` put back (see
-    /// [`IdentityMatch::Revised`]), and what was revised in words; `None` when `found` has a
-    /// longer graded run or run-in than asked (a run is lengthened, never cut).
-    fn revised_from(&self, found: &ProtocolTimes) -> Option<(StudyIdentity, Vec<String>)> {
-        let (mut adj, mut notes) = (self.clone(), Vec::new());
+    /// [`IdentityMatch::Revised`]), what was revised in words, and the first duration asked
+    /// shorter than `found`'s (a run is lengthened, never cut); `None` for a change of the
+    /// shortest run-in that is not the one a cut longest run-in makes.
+    #[allow(clippy::type_complexity)]
+    fn revised_from(
+        &self,
+        found: &ProtocolTimes,
+    ) -> Option<(StudyIdentity, (Vec<String>, Option<Cut>))> {
+        let (mut adj, mut notes, mut cut) = (self.clone(), Vec::new(), None);
         let (t, a) = (&self.times, &mut adj.times);
         if found.steady_window != t.steady_window {
             notes.push(format!(
@@ -90,37 +97,44 @@ impl StudyIdentity {
             ));
             a.steady_window = found.steady_window;
         }
-        // a graded run or longest run-in may be lengthened, never cut
-        let lengthened = |old: f64, new: f64, what: &str, notes: &mut Vec<String>| {
+        // whether `new` lengthens `old` (noted), and the first cut
+        let mut lengthened = |old: f64, new: f64, what: &str, option: &'static str| {
             if old > new {
-                return None;
-            }
-            if old < new {
+                cut.get_or_insert(Cut {
+                    option,
+                    asked: new,
+                    recorded: old,
+                });
+            } else if old < new {
                 notes.push(format!(
                     "{what} was lengthened from {old} to {new} time units"
                 ));
             }
-            Some(old < new)
+            old < new
         };
-        lengthened(found.dynamics, t.dynamics, "the graded run", &mut notes)?;
+        lengthened(found.dynamics, t.dynamics, "the graded run", "--dynamics");
         a.dynamics = found.dynamics;
         let run_in = "the steady run's longest run-in";
-        if lengthened(found.steady_run_in, t.steady_run_in, run_in, &mut notes)? {
-            a.steady_run_in = found.steady_run_in;
-            // the shortest run-in follows a longest one cut below it (`final_times`); any other
-            // change of it is another study
-            if found.steady_run_in_min != t.steady_run_in_min {
-                if found.steady_run_in_min != found.steady_run_in {
-                    return None;
-                }
+        let longer = lengthened(found.steady_run_in, t.steady_run_in, run_in, "--run-in");
+        a.steady_run_in = found.steady_run_in;
+        // the shortest run-in follows a longest one cut below it (`final_times`); any other
+        // change of it is another study
+        if found.steady_run_in_min != t.steady_run_in_min {
+            let cut_run_in = found.steady_run_in > t.steady_run_in;
+            let follows = (longer && found.steady_run_in_min == found.steady_run_in)
+                || (cut_run_in && t.steady_run_in_min == t.steady_run_in);
+            if !follows {
+                return None;
+            }
+            if longer {
                 notes.push(format!(
                     "the steady run's shortest run-in went from {} to {} time units with it",
                     found.steady_run_in_min, t.steady_run_in_min
                 ));
-                a.steady_run_in_min = found.steady_run_in_min;
             }
+            a.steady_run_in_min = found.steady_run_in_min;
         }
-        Some((adj, notes))
+        Some((adj, (notes, cut)))
     }
 
     /// The debug-text form written before `study.toml` was TOML.
@@ -156,8 +170,21 @@ pub enum IdentityMatch {
     /// stages that ran to their old end go on from their checkpoints), `super::recheck`. The
     /// revisions in words.
     Revised(Vec<String>),
+    /// The same study with a graded run or longest run-in shorter than it recorded: refused
+    /// (a study is lengthened, never cut).
+    Shortened(Cut),
     /// Another study.
     Other,
+}
+
+/// A duration asked shorter than the study recorded ([`IdentityMatch::Shortened`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Cut {
+    /// The option that asked it.
+    pub option: &'static str,
+    /// Asked and recorded [√(d/g)].
+    pub asked: f64,
+    pub recorded: f64,
 }
 
 /// The durations recorded in `text` (a `study.toml`: today's TOML, or the debug text with
@@ -218,10 +245,25 @@ mod tests {
             panic!("revised")
         };
         assert_eq!(notes.len(), 3, "{notes:?}");
-        // a shorter graded run, or another angle-free duration: another study
+        // a shorter graded run or longest run-in: the same study cut short, refused by name
         let mut shorter = id.clone();
         shorter.times.dynamics -= 1.0;
+        assert!(matches!(
+            shorter.compare(&text),
+            IdentityMatch::Shortened(c)
+                if c.option == "--dynamics" && c.asked == id.times.dynamics - 1.0
+                    && c.recorded == id.times.dynamics
+        ));
+        let mut shorter = id.clone();
+        shorter.times.steady_run_in -= 1.0;
+        assert!(matches!(
+            shorter.compare(&text),
+            IdentityMatch::Shortened(c) if c.option == "--run-in"
+        ));
+        // and a shorter one beside another change is another study
+        shorter.seed = 2;
         assert_eq!(shorter.compare(&text), IdentityMatch::Other);
+        // another angle-free duration: another study
         let mut other_mix = wider.clone();
         other_mix.times.mix += 1.0;
         assert_eq!(other_mix.compare(&text), IdentityMatch::Other);
@@ -286,7 +328,11 @@ mod tests {
         };
         assert_eq!(
             StudyIdentity::of(&cut).compare(carried),
-            IdentityMatch::Other
+            IdentityMatch::Shortened(Cut {
+                option: "--dynamics",
+                asked: 10000.0,
+                recorded: 12000.0
+            })
         );
         assert!(!StudyIdentity::of(&full).matches(carried));
         // another seed is another study, in either form

@@ -121,12 +121,11 @@ impl ProtocolTimes {
     /// the graded run of its family, [`graded_duration`], and a longest run-in of the steady
     /// run as long (the run-in ends as soon as the flow is steady).
     pub fn for_case(case: &str) -> ProtocolTimes {
-        let d = ProtocolTimes::default();
-        let slower = graded_duration(case) / d.dynamics;
+        let graded = graded_duration(case);
         ProtocolTimes {
-            dynamics: d.dynamics * slower,
-            steady_run_in: d.steady_run_in * slower,
-            ..d
+            dynamics: graded,
+            steady_run_in: graded,
+            ..ProtocolTimes::default()
         }
     }
 
@@ -398,8 +397,9 @@ pub fn recorded_stages(base: &Config, stages: &[Stage], dir: &Path) -> Vec<Stage
     let mut out = Vec::new();
     for (k, stage) in stages.iter().enumerate() {
         let sdir = stage_dir(dir, k, stage);
-        let carried = stage.analyse_from.is_none() && RunStatus::read(&sdir).is_some();
-        if !has_recording(&sdir) && !carried {
+        // a preparation stage carried without its recording still counts
+        let carried = || stage.analyse_from.is_none() && RunStatus::read(&sdir).is_some();
+        if !has_recording(&sdir) && !carried() {
             break;
         }
         let last_row = crate::analysis::common::CsvTable::read_rows(&sdir.join("energy.csv"))
