@@ -12,6 +12,44 @@ use granflow::study::protocol::{self, ProtocolTimes, StageControl, StageStart};
 use granflow::support::rng::Rng;
 use std::path::Path;
 
+/// `tools/species_profiles.py` (which examples/README.md's findings 5 and 8 quote) reads a
+/// study's report as the study writes it: the dense v_x of each species it prints is the one of
+/// `steady_profiles.json`, and its rotation ratios are those of `steady_rotation.json`.
+fn species_profiles_reads_the_report(rep: &Path, prof: &serde_json::Value) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/species_profiles.py");
+    let o = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(rep)
+        .args(["--prefix", "steady_"])
+        .output()
+        .expect("python3 runs");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for s in prof["species"].as_array().unwrap() {
+        let letter = s["species"]["letter"].as_str().unwrap();
+        let v = &s["vx_dense"];
+        let line = format!(
+            "v_x {letter} (dense): {:.3} ± {:.3}",
+            v["mean"].as_f64().unwrap(),
+            v["err"].as_f64().unwrap()
+        );
+        assert!(text.contains(&line), "{line} not in\n{text}");
+    }
+    let rot: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rep.join("steady_rotation.json")).unwrap())
+            .unwrap();
+    for s in rot["species"].as_array().unwrap() {
+        let r = s["ratio_to_half_shear"]["mean"].as_f64().unwrap();
+        let line = format!("ω_z,{}| / (½|γ̇|): {r:.3}", s["letter"].as_str().unwrap());
+        assert!(text.contains(&line), "{line} not in\n{text}");
+    }
+    assert!(text.contains("combined SE over"), "{text}");
+}
+
 /// The first frame of a stage's recording.
 fn first_frame(stage: &Path) -> proto::Frame {
     let mut rec = granflow::record::open(stage.join("trajectory.mcap")).unwrap();
@@ -272,6 +310,7 @@ fn study_end_to_end_states_and_resume() {
         ),
     }
     assert!(sa.arrested.is_empty(), "{:?}", sa.arrested);
+    species_profiles_reads_the_report(&rep, &prof);
 
     // interrupted every 25 000 steps of a stage (the analysed stages have 60 000), resumed by
     // running the same study again until it completes

@@ -1,0 +1,89 @@
+#!/usr/bin/env python3
+"""The two species side by side, from one analysis: the numbers that examples/README.md's
+findings 5 (equal v_x of A and B) and 8 (rotation against the continuum's ½ γ̇) quote.
+
+    python3 tools/species_profiles.py DIR [--prefix steady_]
+
+DIR is an analysis directory (`granflow replay --out OUT` writes OUT/analysis/) or a study's
+report directory (then `--prefix steady_`, for steady_profiles.csv/json and
+steady_rotation.json). It reads profiles.csv, profiles.json and rotation.json and prints:
+
+- v_x of A and of B, number means over the dense region [sqrt(gd)], with their standard
+  errors over the averaging sets (as the profiles consumer made them);
+- slab by slab in the dense region, |v_x,A - v_x,B| / sqrt(err_A^2 + err_B^2) (the combined
+  standard error; A and B share the flow's fluctuations, so this over-states the error of the
+  difference: it is a lenient test), its largest and its mean value, and the largest
+  |v_x,A - v_x,B| as a fraction of the slab's v_x;
+- each species' |mean omega_z| / (½|γ̇|) over the dense region with its error, and where it lies
+  against 1 (the continuum value) in standard errors.
+
+Pure Python, so that it runs on a fresh machine without numpy.
+"""
+import argparse
+import csv
+import json
+import math
+import pathlib
+import sys
+
+
+def load(dir_, prefix):
+    prof = json.loads((dir_ / f"{prefix}profiles.json").read_text())
+    rot = json.loads((dir_ / f"{prefix}rotation.json").read_text())
+    with open(dir_ / f"{prefix}profiles.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    names = [h.split(" [")[0] for h in rows[0]]
+    slabs = [dict(zip(names, (float(x) if x not in ("", "NaN") else math.nan for x in r)))
+             for r in rows[1:] if r]
+    return prof, rot, slabs
+
+
+def slab_differences(slabs, lo, hi):
+    """Per slab centred in [lo, hi]: |v_x,A - v_x,B| over its combined standard error, and
+    |v_x,A - v_x,B| / v_x (the mass-weighted mean of the slab)."""
+    z, rel = [], []
+    for s in slabs:
+        if not lo <= s["y_mid"] <= hi:
+            continue
+        se = math.hypot(s["vx_A_err"], s["vx_B_err"])
+        dv = abs(s["vx_A"] - s["vx_B"])
+        if se > 0 and math.isfinite(se):
+            z.append(dv / se)
+        if s["vx"] != 0 and math.isfinite(dv):
+            rel.append(dv / abs(s["vx"]))
+    return z, rel
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("dir", type=pathlib.Path)
+    ap.add_argument("--prefix", default="")
+    a = ap.parse_args()
+    try:
+        prof, rot, slabs = load(a.dir, a.prefix)
+    except (OSError, ValueError, KeyError) as e:
+        sys.exit(f"species_profiles: {a.dir}: {e}")
+    lo, hi = prof["dense_region"]
+    print(f"{prof.get('label', '')}: t = {prof['t_first']:.1f} .. {prof['t_last']:.1f}, "
+          f"{prof['n_sets']} sets, delta = {prof['delta']['mean']:.2f} d, "
+          f"dense region y = {lo:.2f} .. {hi:.2f} d")
+    for s in prof["species"]:
+        v = s["vx_dense"]
+        print(f"  v_x {s['species']['letter']} (dense): {v['mean']:.3f} ± {v['err']:.3f} sqrt(gd)")
+    z, rel = slab_differences(slabs, lo, hi)
+    if z:
+        print(f"  |v_x,A - v_x,B| / combined SE over {len(z)} dense slabs: "
+              f"largest {max(z):.2f}, mean {sum(z) / len(z):.2f}; "
+              f"|v_x,A - v_x,B| / v_x: largest {100 * max(rel):.2f} %")
+    g = rot["half_abs_gamma_dot"]
+    print(f"  ½|γ̇| (dense): {g['mean']:.4f} ± {g['err']:.4f} sqrt(g/d)")
+    for s in rot["species"]:
+        r = s["ratio_to_half_shear"]
+        off = (r["mean"] - 1.0) / r["err"] if r["err"] > 0 else math.nan
+        side = "above" if r["mean"] > 1 else "below"
+        print(f"  |mean ω_z,{s['letter']}| / (½|γ̇|): {r['mean']:.3f} ± {r['err']:.3f} "
+              f"({side} 1 by {abs(off):.1f} SE)")
+
+
+if __name__ == "__main__":
+    main()
