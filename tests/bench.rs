@@ -187,7 +187,7 @@ fn more_threads_than_free_cores_cost_little_more_than_one() {
 }
 
 /// `bench --from RUN_DIR` times the state a run left (its checkpoint and configuration), as
-/// it is or tiled; a directory without a checkpoint is refused with its path.
+/// it is, tiled or with another skin; a directory without a checkpoint is refused with its path.
 #[test]
 fn a_bench_from_a_run_times_its_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
@@ -210,6 +210,20 @@ fn a_bench_from_a_run_times_its_checkpoint() {
     assert_eq!(one["deck"], "from r");
     let four = bench(dir.path(), &["--from", "r/checkpoint", "--tile", "2"]);
     assert_eq!(four["bodies"], 480);
+    // another skin: the run's list is rebuilt with it at the first step (it panicked before),
+    // and a smaller skin needs more builds over the same steps
+    let (thin, thick) = (
+        bench(dir.path(), &["--from", "r", "--skin", "0.02"]),
+        bench(dir.path(), &["--from", "r", "--skin", "0.4"]),
+    );
+    assert_phases_add_up(&thin);
+    let builds = |v: &Value| v["neighbor_builds"].as_u64().unwrap();
+    assert!(builds(&thin) >= 1 && builds(&thick) >= 1, "{thin} {thick}");
+    assert!(builds(&thin) > builds(&thick), "{thin} {thick}");
+    assert!(
+        thin["pairs"].as_u64() < thick["pairs"].as_u64(),
+        "{thin} {thick}"
+    );
     let o = granflow(dir.path(), &["--from", "nowhere"]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);

@@ -180,19 +180,45 @@ pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
 }
 
 /// The solver of a run's checkpoint: `dir` is the run directory or its `checkpoint/`.
-/// `sample_every` replaces the run's value.
-pub fn checkpoint_solver(dir: &Path, sample_every: Option<u64>) -> Result<Solver, RunError> {
+/// `skin` and `sample_every` replace the run's values (a new skin: the list is rebuilt at the
+/// first step, the springs carried over, as for a deck).
+pub fn checkpoint_solver(
+    dir: &Path,
+    skin: Option<f64>,
+    sample_every: Option<u64>,
+) -> Result<Solver, RunError> {
     let inner = dir.join("checkpoint");
     let dir = if inner.join("state.bin").is_file() {
         inner
     } else {
         dir.to_path_buf()
     };
-    let (mut cfg, st) = checkpoint::load(&dir)?;
+    let (cfg, st) = checkpoint::load(&dir)?;
+    with_skin_and_sampling(cfg, st, skin, sample_every)
+}
+
+/// The solver of a loaded state with `skin` and `sample_every` in place of its own.
+fn with_skin_and_sampling(
+    mut cfg: Config,
+    mut st: crate::engine::solver::SolverState,
+    skin: Option<f64>,
+    sample_every: Option<u64>,
+) -> Result<Solver, RunError> {
     if let Some(n) = sample_every {
         cfg.run.sample_every = n;
     }
-    Ok(Solver::from_state(cfg, st)?)
+    if let Some(s) = skin {
+        cfg.neighbor.skin = s;
+        st.nlist.skin = s;
+        cfg.validate()?;
+    }
+    let mut solver = Solver::from_state(cfg, st)?;
+    if skin.is_some() {
+        // rebuild with the new skin at the first step, the springs carried over (done
+        // before `from_state`, the list failed its check and the springs were dropped)
+        solver.st.nlist.invalidate();
+    }
+    Ok(solver)
 }
 
 /// The starting solver of a deck; `ev2` is poured for 20 time units once and cached in `cache`.
@@ -241,19 +267,8 @@ fn untiled_deck_solver(
     if deck == "ev2" {
         let dir = cache.join("bench-ev2");
         // a cached deck of another checkpoint format or engine version is poured again
-        if let Ok((mut c, mut st)) = checkpoint::load(&dir) {
-            c.run.sample_every = cfg.run.sample_every;
-            if let Some(s) = skin {
-                c.neighbor.skin = s;
-                st.nlist.skin = s;
-            }
-            let mut solver = Solver::from_state(c, st)?;
-            if skin.is_some() {
-                // rebuild with the new skin at the first step, the springs carried over (done
-                // before `from_state`, the list failed its check and the springs were dropped)
-                solver.st.nlist.invalidate();
-            }
-            return Ok(solver);
+        if let Ok((c, st)) = checkpoint::load(&dir) {
+            return with_skin_and_sampling(c, st, skin, Some(cfg.run.sample_every));
         }
         log::info!(
             "bench: pouring the ev2 deck for 20 time units (once; cached in {})",

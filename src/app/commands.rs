@@ -63,7 +63,7 @@ pub struct BenchArgs {
     /// With --record: also serve the stream live (see `granflow run --live`).
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::record::live::DEFAULT_ADDR, requires = "record")]
     pub live: Option<String>,
-    /// Verlet skin [d] (default: the peers' 0.2).
+    /// Verlet skin [d] (default: the peers' 0.2; with --from, the run's own).
     #[arg(long)]
     pub skin: Option<f64>,
     /// Where the poured ev2 deck is cached.
@@ -75,8 +75,8 @@ pub struct BenchArgs {
           value_parser = clap::value_parser!(u64).range(1..=crate::setup::tile::MAX_TILE as u64))]
     pub tile: u64,
     /// Time the state of a run instead of a deck: the checkpoint of this run directory (or
-    /// checkpoint directory), with the run's own configuration (and --tile).
-    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["data", "skin"])]
+    /// checkpoint directory), with the run's own configuration (and --tile, --skin).
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "data")]
     pub from: Option<PathBuf>,
     /// Run every step's contact pass on every thread, without the block chooser (which runs it
     /// on one block where that was measured faster): to measure how the threads scale.
@@ -419,7 +419,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         Some(dir) => (
             format!("from {}", dir.display()),
             crate::app::bench::tiled(
-                crate::app::bench::checkpoint_solver(dir, sample_every)?,
+                crate::app::bench::checkpoint_solver(dir, skin, sample_every)?,
                 tile,
             )?,
         ),

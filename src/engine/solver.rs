@@ -305,7 +305,11 @@ impl Solver {
             Some(p) => p,
             None => {
                 integrate::initial_integrate(&mut self.st.sys, self.params.dt);
-                self.st.sys.update_spheres(Some(&self.st.nlist.x_build))
+                // an invalidated list (no build positions) is rebuilt below in any case
+                let xb = &self.st.nlist.x_build;
+                self.st
+                    .sys
+                    .update_spheres((!xb.is_empty()).then_some(&xb[..]))
             }
         };
         let t1 = Instant::now();
