@@ -47,7 +47,12 @@ fn species_profiles_reads_the_report(rep: &Path, prof: &serde_json::Value) {
         let line = format!("ω_z,{}| / (½|γ̇|): {r:.3}", s["letter"].as_str().unwrap());
         assert!(text.contains(&line), "{line} not in\n{text}");
     }
-    assert!(text.contains("combined SE over"), "{text}");
+    // the slab comparison covers the dense slabs the profiles consumer counted
+    let dense = prof["dense_slabs"].as_u64().unwrap();
+    assert!(
+        dense > 0 && text.contains(&format!("over {dense} dense slabs")),
+        "{text}"
+    );
 }
 
 /// The first frame of a stage's recording.

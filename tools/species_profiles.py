@@ -27,6 +27,11 @@ import pathlib
 import sys
 
 
+def num(x):
+    """A JSON number, or NaN where the analysis wrote null (an error of one set, no frame)."""
+    return math.nan if x is None else float(x)
+
+
 def load(dir_, prefix):
     prof = json.loads((dir_ / f"{prefix}profiles.json").read_text())
     rot = json.loads((dir_ / f"{prefix}rotation.json").read_text())
@@ -49,7 +54,7 @@ def slab_differences(slabs, lo, hi):
         dv = abs(s["vx_A"] - s["vx_B"])
         if se > 0 and math.isfinite(se):
             z.append(dv / se)
-        if s["vx"] != 0 and math.isfinite(dv):
+        if math.isfinite(s["vx"]) and s["vx"] != 0 and math.isfinite(dv):
             rel.append(dv / abs(s["vx"]))
     return z, rel
 
@@ -64,26 +69,29 @@ def main():
     except (OSError, ValueError, KeyError) as e:
         sys.exit(f"species_profiles: {a.dir}: {e}")
     lo, hi = prof["dense_region"]
-    print(f"{prof.get('label', '')}: t = {prof['t_first']:.1f} .. {prof['t_last']:.1f}, "
-          f"{prof['n_sets']} sets, delta = {prof['delta']['mean']:.2f} d, "
+    print(f"{prof.get('label', '')}: t = {num(prof['t_first']):.1f} .. {num(prof['t_last']):.1f}, "
+          f"{prof['n_sets']} sets, delta = {num(prof['delta']['mean']):.2f} d, "
           f"dense region y = {lo:.2f} .. {hi:.2f} d")
     for s in prof["species"]:
         v = s["vx_dense"]
-        print(f"  v_x {s['species']['letter']} (dense): {v['mean']:.3f} ± {v['err']:.3f} sqrt(gd)")
+        print(f"  v_x {s['species']['letter']} (dense): {num(v['mean']):.3f} ± {num(v['err']):.3f} "
+              "sqrt(gd)")
     z, rel = slab_differences(slabs, lo, hi)
-    if z:
+    if z and rel:
         print(f"  |v_x,A - v_x,B| / combined SE over {len(z)} dense slabs: "
               f"largest {max(z):.2f}, mean {sum(z) / len(z):.2f}; "
               f"|v_x,A - v_x,B| / v_x: largest {100 * max(rel):.2f} %")
+    else:
+        print("  |v_x,A - v_x,B| per slab: no dense slab with finite errors")
     g = rot["half_abs_gamma_dot"]
-    print(f"  ½|γ̇| (dense): {g['mean']:.4f} ± {g['err']:.4f} sqrt(g/d)")
+    print(f"  ½|γ̇| (dense): {num(g['mean']):.4f} ± {num(g['err']):.4f} sqrt(g/d)")
     for s in rot["species"]:
         r = s["ratio_to_half_shear"]
-        off = (r["mean"] - 1.0) / r["err"] if r["err"] > 0 else math.nan
-        side = "above" if r["mean"] > 1 else "below"
-        print(f"  |mean ω_z,{s['letter']}| / (½|γ̇|): {r['mean']:.3f} ± {r['err']:.3f} "
+        mean, err = num(r["mean"]), num(r["err"])
+        off = (mean - 1.0) / err if err > 0 else math.nan
+        side = "above" if mean > 1 else "below"
+        print(f"  |mean ω_z,{s['letter']}| / (½|γ̇|): {mean:.3f} ± {err:.3f} "
               f"({side} 1 by {abs(off):.1f} SE)")
-
 
 if __name__ == "__main__":
     main()

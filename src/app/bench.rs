@@ -3,7 +3,7 @@
 
 use crate::config::{BaseKind, Config, DampingMode, InitMode, SpeciesConfig};
 use crate::engine::contact::kernel::TeamSeconds;
-use crate::engine::solver::Solver;
+use crate::engine::solver::{Solver, SolverState};
 use crate::runner::run::RunError;
 use crate::setup::checkpoint;
 use serde::Serialize;
@@ -197,10 +197,11 @@ pub fn checkpoint_solver(
     with_skin_and_sampling(cfg, st, skin, sample_every)
 }
 
-/// The solver of a loaded state with `skin` and `sample_every` in place of its own.
+/// The solver of a loaded state with the Verlet `skin` [d] and `sample_every` [steps] in place
+/// of its own (only the new skin is checked: the rest is the state's own configuration).
 fn with_skin_and_sampling(
     mut cfg: Config,
-    mut st: crate::engine::solver::SolverState,
+    mut st: SolverState,
     skin: Option<f64>,
     sample_every: Option<u64>,
 ) -> Result<Solver, RunError> {
@@ -209,13 +210,13 @@ fn with_skin_and_sampling(
     }
     if let Some(s) = skin {
         cfg.neighbor.skin = s;
+        cfg.neighbor.check()?;
         st.nlist.skin = s;
-        cfg.validate()?;
     }
     let mut solver = Solver::from_state(cfg, st)?;
     if skin.is_some() {
-        // rebuild with the new skin at the first step, the springs carried over (done
-        // before `from_state`, the list failed its check and the springs were dropped)
+        // The list of the old skin passes `from_state`'s check, so its springs are kept; it is
+        // marked for a rebuild with the new skin at the first step, which carries them over.
         solver.st.nlist.invalidate();
     }
     Ok(solver)

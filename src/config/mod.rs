@@ -333,6 +333,13 @@ impl Default for NeighborConfig {
     }
 }
 
+impl NeighborConfig {
+    /// `[neighbor]` on its own: the skin in (0, 10] d.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        within("neighbor.skin", self.skin, 1e-6, 10.0, "(0, 10] d")
+    }
+}
+
 /// `[record]`: the MCAP trajectory recorder.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -490,7 +497,7 @@ impl Config {
         }
         self.contact.check()?;
         self.chute.check()?;
-        within("neighbor.skin", self.neighbor.skin, 1e-6, 10.0, "(0, 10] d")?;
+        self.neighbor.check()?;
         self.check_init(files)?;
         self.check_species()?;
         self.check_box_and_bodies()
