@@ -53,6 +53,15 @@ fn species_profiles_reads_the_report(rep: &Path, prof: &serde_json::Value) {
         dense > 0 && text.contains(&format!("over {dense} dense slabs")),
         "{text}"
     );
+    // the paired difference, from the column the profiles write
+    let d = &prof["species"][1]["vx_dense_minus_first"];
+    let line = format!(
+        "v_x B - v_x A (dense, the difference set by set): {:+.4} ± {:.4}",
+        d["mean"].as_f64().unwrap(),
+        d["err"].as_f64().unwrap()
+    );
+    assert!(text.contains(&line), "{line} not in\n{text}");
+    assert!(text.contains("/ SE of the difference over"), "{text}");
 }
 
 /// The first frame of a stage's recording.

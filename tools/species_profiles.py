@@ -10,10 +10,13 @@ steady_rotation.json). It reads profiles.csv, profiles.json and rotation.json an
 
 - v_x of A and of B, number means over the dense region [sqrt(gd)], with their standard
   errors over the averaging sets (as the profiles consumer made them);
-- slab by slab in the dense region, |v_x,A - v_x,B| / sqrt(err_A^2 + err_B^2) (the combined
-  standard error; A and B share the flow's fluctuations, so this over-states the error of the
-  difference: it is a lenient test), its largest and its mean value, and the largest
-  |v_x,A - v_x,B| as a fraction of the slab's v_x;
+- the difference v_x,B - v_x,A over the dense region, taken set by set (`vx_dense_minus_first`),
+  with its standard error over the sets: A and B share the flow's drift and fluctuations, which
+  this error leaves out;
+- slab by slab in the dense region, |v_x,A - v_x,B| over the standard error of the difference
+  (column vx_B_minus_A; in a report written before that column, the combined error
+  sqrt(err_A^2 + err_B^2), which counts the shared drift twice: a lenient test), its largest
+  and its mean value, and the largest |v_x,A - v_x,B| as a fraction of the slab's v_x;
 - each species' |mean omega_z| / (½|γ̇|) over the dense region with its error, and where it lies
   against 1 (the continuum value) in standard errors.
 
@@ -43,15 +46,18 @@ def load(dir_, prefix):
     return prof, rot, slabs
 
 
-def slab_differences(slabs, lo, hi):
-    """Per slab centred in [lo, hi]: |v_x,A - v_x,B| over its combined standard error, and
-    |v_x,A - v_x,B| / v_x (the mass-weighted mean of the slab)."""
+def slab_differences(slabs, lo, hi, paired):
+    """Per slab centred in [lo, hi]: |v_x,A - v_x,B| over its standard error (with `paired`,
+    the error over sets of the difference itself, column vx_B_minus_A; else the combined error
+    of the two means), and |v_x,A - v_x,B| / v_x (the mass-weighted mean of the slab)."""
     z, rel = [], []
     for s in slabs:
         if not lo <= s["y_mid"] <= hi:
             continue
-        se = math.hypot(s["vx_A_err"], s["vx_B_err"])
-        dv = abs(s["vx_A"] - s["vx_B"])
+        if paired:
+            se, dv = s["vx_B_minus_A_err"], abs(s["vx_B_minus_A"])
+        else:
+            se, dv = math.hypot(s["vx_A_err"], s["vx_B_err"]), abs(s["vx_A"] - s["vx_B"])
         if se > 0 and math.isfinite(se):
             z.append(dv / se)
         if math.isfinite(s["vx"]) and s["vx"] != 0 and math.isfinite(dv):
@@ -76,9 +82,16 @@ def main():
         v = s["vx_dense"]
         print(f"  v_x {s['species']['letter']} (dense): {num(v['mean']):.3f} ± {num(v['err']):.3f} "
               "sqrt(gd)")
-    z, rel = slab_differences(slabs, lo, hi)
+    paired = bool(slabs) and "vx_B_minus_A" in slabs[0]
+    for s in prof["species"][1:]:
+        d = s.get("vx_dense_minus_first")
+        if d is not None:
+            print(f"  v_x {s['species']['letter']} - v_x A (dense, the difference set by set): "
+                  f"{num(d['mean']):+.4f} ± {num(d['err']):.4f} sqrt(gd)")
+    z, rel = slab_differences(slabs, lo, hi, paired)
+    kind = "SE of the difference" if paired else "combined SE"
     if z and rel:
-        print(f"  |v_x,A - v_x,B| / combined SE over {len(z)} dense slabs: "
+        print(f"  |v_x,A - v_x,B| / {kind} over {len(z)} dense slabs: "
               f"largest {max(z):.2f}, mean {sum(z) / len(z):.2f}; "
               f"|v_x,A - v_x,B| / v_x: largest {100 * max(rel):.2f} %")
     else:

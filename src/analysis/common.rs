@@ -69,6 +69,11 @@ impl Stat {
         err: f64::NAN,
     };
 
+    /// [`Stat::NAN`], as a function (serde's `default = "..."` needs one).
+    pub fn nan() -> Stat {
+        Stat::NAN
+    }
+
     /// Mean ± standard error of the finite values of `v` (in order).
     pub fn of(v: &[f64]) -> Stat {
         let (m, e) = mean_err(v);

@@ -49,6 +49,11 @@ pub struct SpeciesSummary {
     pub conc_dense: Stat,
     /// Depth-averaged v_x of the species over the dense region [√(gd)].
     pub vx_dense: Stat,
+    /// The same for v_x of this species minus that of the first species (A), set by set [√(gd)]:
+    /// the paired difference, whose error leaves out what the two share (0 ± 0 for A itself;
+    /// NaN in a summary written before it existed).
+    #[serde(default = "Stat::nan")]
+    pub vx_dense_minus_first: Stat,
 }
 
 /// The summary of a profiles run (`profiles.json`); deserialisable, for
@@ -221,6 +226,14 @@ pub fn set_columns(p: &SlabProfile, info: &RunInfo) -> Vec<(String, &'static str
             ));
         }
     }
+    // the paired difference v_x,X − v_x,A of each set: A and B see the same flow, so its error
+    // over sets leaves out the drift and the fluctuations they share (finding 5 of the paper)
+    for s in 1..ns {
+        let d = (p.species[s].v.iter().zip(&p.species[0].v))
+            .map(|(x, a)| x[0] - a[0])
+            .collect();
+        v.push((format!("vx_{}_minus_{}", l(s), l(0)), "sqrt(gd)", d));
+    }
     for s in 0..ns {
         v.push((
             format!("omega_z_{}", l(s)),
@@ -377,6 +390,11 @@ fn species_summaries(info: &RunInfo, sets: &[SlabProfile], dense: &[usize]) -> V
             phi_dense: dstat(&|p| p.species[s].phi.clone()),
             conc_dense: dstat(&|p| p.species[s].conc.clone()),
             vx_dense: dstat(&|p| p.species[s].v.iter().map(|v| v[0]).collect()),
+            vx_dense_minus_first: dstat(&|p| {
+                (p.species[s].v.iter().zip(&p.species[0].v))
+                    .map(|(x, a)| x[0] - a[0])
+                    .collect()
+            }),
         })
         .collect()
 }
@@ -705,6 +723,53 @@ mod tests {
         assert!(head.contains("vx [sqrt(gd)]") && head.contains("P [mg/d^2]"));
         assert!(head.contains("gamma_dot_err [sqrt(g/d)]") && head.contains("I_err [-]"));
         assert_eq!(csv.lines().count(), 13);
+    }
+
+    /// The paired difference v_x,B − v_x,A: a drift of the whole flow from frame to frame (which
+    /// both species share) leaves it exact, where each species' own v_x carries the drift in
+    /// its error over sets.
+    #[test]
+    fn the_paired_velocity_difference_leaves_out_the_shared_drift() {
+        let (a, offset) = (0.37, 0.01);
+        let dir = tempfile::tempdir().unwrap();
+        let frames: Vec<proto::Frame> = (0..8)
+            .map(|s| {
+                let drift = 0.5 * s as f64;
+                let bodies = lattice(12, 16, |id, p| {
+                    let mut b = Body::at(id, id % 2, p);
+                    let extra = if id % 2 == 1 { offset } else { 0.0 };
+                    b.v = [a * p[1] + drift + extra, 0.0, 0.0];
+                    b
+                });
+                tu::frame(s, &bodies, 1.0)
+            })
+            .collect();
+        let res = run(&AnalysisConfig::default(), frames, dir.path());
+        let d = res.table.get("vx_B_minus_A").unwrap();
+        for k in 0..12 {
+            assert!(
+                (d.mean[k] - offset).abs() < 1e-12,
+                "slab {k}: {}",
+                d.mean[k]
+            );
+            assert!(d.err[k].abs() < 1e-12, "slab {k}: {}", d.err[k]);
+        }
+        assert!(res.table.get("vx_A_minus_A").is_none());
+        let sp = &res.summary.species;
+        assert!(
+            sp[1].vx_dense.err > 0.1,
+            "the drift is in v_x's error: {:?}",
+            sp[1]
+        );
+        assert!((sp[1].vx_dense_minus_first.mean - offset).abs() < 1e-12);
+        assert!(sp[1].vx_dense_minus_first.err < 1e-12);
+        assert_eq!(sp[0].vx_dense_minus_first.mean, 0.0);
+        let csv = std::fs::read_to_string(dir.path().join("profiles.csv")).unwrap();
+        assert!(csv
+            .lines()
+            .next()
+            .unwrap()
+            .contains("vx_B_minus_A [sqrt(gd)]"));
     }
 
     fn random_packing(

@@ -416,6 +416,7 @@ pub fn study_as_profile(label: &str, s: &StudySummary) -> ProfileSummary {
                     },
                     conc_dense: nan_stat(&x.concentration),
                     vx_dense: nan,
+                    vx_dense_minus_first: nan,
                 }
             })
             .collect(),
@@ -726,6 +727,7 @@ mod tests {
             phi_dense: st(phi),
             conc_dense: st(1.0),
             vx_dense: st(1.0),
+            vx_dense_minus_first: st(0.0),
         }];
         p
     }

@@ -672,6 +672,7 @@ mod tests {
                     phi_dense: st(*p),
                     conc_dense: st(p / phi),
                     vx_dense: st(1.0),
+                    vx_dense_minus_first: st(0.0),
                 })
                 .collect(),
             mid_slope: None,
