@@ -22,4 +22,5 @@ mod rigid_body;
 mod simd_paths;
 mod study;
 mod sweep;
+mod tools;
 mod tune;

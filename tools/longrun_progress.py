@@ -12,7 +12,9 @@ carry (`examples/longruns/EV2-full/graded/01-graded-dynamics`): it reads `flow_s
 mean v_x [sqrt(gd)], delta [d], y_G of A and B [d], B - A, and A and B against the mixed
 reference, the number mean of all bodies' heights in the window,
     y_mix = (N_A y_G,A + N_B y_G,B) / (N_A + N_B),
-so that a species is above the fully mixed state only where its y_G - y_mix > 0. Then, for
+so that a species is above the fully mixed state only where its y_G - y_mix > 0, with the
+standard error of y_G - y_mix from 5 consecutive blocks of the window (a window that still
+drifts has the drift in its error). Then, for
 each species, the fit y_G(t) = y_f - (y_f - y_0) exp(-t / tau) over t >= --fit-from: tau by a
 golden-section search of the residual, y_f and y_0 by linear least squares at each tau
 (pure Python, so that it runs on a fresh machine without numpy). As the study's own fit, it
@@ -29,6 +31,7 @@ import subprocess
 import sys
 
 TAU_MAX = 1e7  # the upper end of the search for tau [sqrt(d/g)]
+BLOCKS = 5  # blocks per window for the errors of A - mix and B - mix
 
 
 def read_journal(stage):
@@ -133,6 +136,20 @@ def main():
         v = [c for c, ti in zip(col, t) if lo <= ti < hi]
         return sum(v) / len(v) if v else None
 
+    def block_se(col, lo, hi):
+        """Standard error of the mean of `col` over [lo, hi) from BLOCKS consecutive blocks (the
+        study's steadiness test cuts its windows alike); None with fewer than 2 filled blocks."""
+        w = (hi - lo) / BLOCKS
+        m = [x for x in (mean(col, lo + b * w, lo + (b + 1) * w) for b in range(BLOCKS))
+             if x is not None]
+        if len(m) < 2:
+            return None
+        mu = sum(m) / len(m)
+        return math.sqrt(sum((x - mu) ** 2 for x in m) / (len(m) - 1) / len(m))
+
+    # A - y_mix = N_B (y_A - y_B) / (N_A + N_B), so its error is that of y_B - y_A, scaled
+    diff = [b - a_ for a_, b in zip(ya, yb)]
+
     print(f"{a.stage}: t = {t[0]:g} to {t[-1]:g}, {len(t)} samples; N_A = {na}, N_B = {nb}")
     print("window | mean v_x | delta | y_G,A | y_G,B | B - A | y_mix | A - mix | B - mix | KE")
     w_end = math.floor(t[-1] / a.window) * a.window
@@ -146,9 +163,12 @@ def main():
         hi = s + a.window
         mya, myb = mean(ya, s, hi), mean(yb, s, hi)
         mix = (na * mya + nb * myb) / (na + nb)
+        se = block_se(diff, s, hi)
+        ea = f" ± {nb * se / (na + nb):.3f}" if se is not None else ""
+        eb = f" ± {na * se / (na + nb):.3f}" if se is not None else ""
         print(f"{s:g}-{hi:g} | {mean(vx, s, hi):.3f} | {mean(delta, s, hi):.2f} | "
-              f"{mya:.3f} | {myb:.3f} | {myb - mya:+.3f} | {mix:.3f} | {mya - mix:+.3f} | "
-              f"{myb - mix:+.3f} | {mean(ke, s, hi):.4g}")
+              f"{mya:.3f} | {myb:.3f} | {myb - mya:+.3f} | {mix:.3f} | {mya - mix:+.3f}{ea} | "
+              f"{myb - mix:+.3f}{eb} | {mean(ke, s, hi):.4g}")
     tf = [ti for ti in t if ti >= a.fit_from]
     span = tf[-1] - tf[0] if tf else 0.0
     what = f"t = {a.fit_from:g} to {tf[-1]:g}" if tf else ""
