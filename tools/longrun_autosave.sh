@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Keep long studies safe while they run: every PERIOD seconds, stop each (SIGTERM: it writes its
+# checkpoint and closes its recording), save its carry into examples/longruns/NAME with
+# tools/longrun.sh, start it again with the same command, and commit only examples/longruns.
+#
+#   bash tools/longrun_autosave.sh RUNS_FILE [PERIOD_S]       # PERIOD_S: default 3000
+#   bash tools/longrun_autosave.sh RUNS_FILE 0                # one save-and-restart, now
+#
+# RUNS_FILE has one run per line (blank lines and lines from # on are skipped):
+#   NAME  BINARY  COMMIT  granflow-arguments...
+# NAME is the carry's name (examples/longruns/NAME); the arguments must hold `--out STUDY_DIR`;
+# BINARY is a copy of the release binary outside target/ (a rebuild must not replace it under a
+# running study); COMMIT is the commit it was built from (the carry's MANIFEST names it). For
+# example:
+#   EV2-full  /work/longruns/bin/granflow-1b9b197  1b9b197  study EV2 --box 10 --only dynamics --sample-every 5000 --threads 1 --out /work/longruns/study-EV2-full --quiet
+# The runs start at nice 19, each with its log in the binary's parent directory (NAME.log).
+# Stop this script (kill it) before stopping the runs for the last save of a session.
+set -euo pipefail
+runs=${1:?RUNS_FILE}; period=${2:-3000}
+# the checkout whose examples/longruns receives the carries (run a copy of this script from
+# elsewhere, so that editing the checkout does not change it under bash, with GRANFLOW_REPO set)
+repo=${GRANFLOW_REPO:-$(cd "$(dirname "$0")/.." && pwd)}
+
+# the process of the study that writes into `dir` (none: empty)
+pid_of() { pgrep -f -- "--out $1( |\$)" || true; }
+
+cycle() {
+    while read -r name bin commit args; do
+        [ -z "$name" ] || [ "${name:0:1}" = "#" ] && continue
+        out=$(sed -nE 's/.*--out ([^ ]+).*/\1/p' <<< "$args")
+        if [ -z "$out" ]; then
+            echo "autosave: $name has no --out STUDY_DIR; left alone" >&2
+            continue
+        fi
+        pid=$(pid_of "$out")
+        if [ -n "$pid" ]; then
+            kill -TERM $pid
+            while kill -0 $pid 2>/dev/null; do sleep 1; done
+        fi
+        (cd "$repo" && WROTE=$commit bash tools/longrun.sh save "$out" "examples/longruns/$name") \
+            || echo "autosave: the save of $name failed; it is started again all the same" >&2
+        log="$(dirname "$(dirname "$bin")")/$name.log"
+        # shellcheck disable=SC2086  # the arguments are meant to split
+        (cd "$(dirname "$(dirname "$bin")")" && nohup nice -n 19 "$bin" $args >> "$log" 2>&1 &)
+    done < "$runs"
+    (cd "$repo" && git add examples/longruns \
+        && git commit -q -m "longruns: autosave $(date -u +%H:%M) UTC" -- examples/longruns) || true
+    echo "autosave $(date -u +%FT%TZ)"
+}
+
+if [ "$period" = 0 ]; then
+    cycle
+    exit 0
+fi
+while true; do
+    sleep "$period"
+    cycle
+done
