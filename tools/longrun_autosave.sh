@@ -41,7 +41,7 @@ cycle() {
             || echo "autosave: the save of $name failed; it is started again all the same" >&2
         log="$(dirname "$(dirname "$bin")")/$name.log"
         # shellcheck disable=SC2086  # the arguments are meant to split
-        (cd "$(dirname "$(dirname "$bin")")" && nohup nice -n 19 "$bin" $args >> "$log" 2>&1 &)
+        (cd "$(dirname "$(dirname "$bin")")" && exec nohup nice -n 19 "$bin" $args >> "$log" 2>&1 < /dev/null) &
     done < "$runs"
     (cd "$repo" && git add examples/longruns \
         && git commit -q -m "longruns: autosave $(date -u +%H:%M) UTC" -- examples/longruns) || true
