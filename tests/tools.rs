@@ -1,5 +1,6 @@
 //! The pure-Python tools whose numbers README and `examples/` quote for runs in progress:
-//! `tools/longrun_progress.py` on a journal with known centroids.
+//! `tools/longrun_progress.py` on a journal with known centroids, and `tools/longrun.sh`, which
+//! carries long studies between machines.
 
 use std::path::Path;
 use std::process::Command;
@@ -89,4 +90,76 @@ fn longrun_progress_measures_against_the_mixed_reference() {
     );
     let fit = out.lines().find(|l| l.starts_with("fit B")).unwrap();
     assert!(fit.contains("refused"), "{fit}");
+}
+
+/// `tools/longrun.sh`: a carry saved from a study directory restores into an empty one with the
+/// same files; a study directory that has gone further than the carry (its journal ends later)
+/// is not rolled back unless FORCE=1.
+#[test]
+fn a_carry_restores_but_never_over_a_study_that_went_further() {
+    let dir = tempfile::tempdir().unwrap();
+    let study = dir.path().join("study");
+    let stage = study.join("graded/01-graded-dynamics");
+    std::fs::create_dir_all(stage.join("checkpoint")).unwrap();
+    std::fs::write(study.join("study.toml"), "case = \"EV2\"\n").unwrap();
+    std::fs::write(stage.join("checkpoint/state.bin"), [7u8; 64]).unwrap();
+    std::fs::write(stage.join("config.toml"), "[run]\n").unwrap();
+    let energy = "# step, time\n0,0.0,1\n1000,0.1,1\n";
+    std::fs::write(stage.join("energy.csv"), energy).unwrap();
+    let tool = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/longrun.sh");
+    let sh = |args: &[&Path], force: bool| {
+        let mut c = Command::new("bash");
+        c.arg(&tool).args(args).current_dir(dir.path());
+        if force {
+            c.env("FORCE", "1");
+        }
+        c.output().unwrap()
+    };
+    let carry = dir.path().join("carry");
+    let o = sh(&[Path::new("save"), &study, &carry], false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let manifest = std::fs::read_to_string(carry.join("MANIFEST")).unwrap();
+    assert!(
+        manifest.contains("graded/01-graded-dynamics: t = 0.1"),
+        "{manifest}"
+    );
+
+    let back = dir.path().join("back");
+    let o = sh(&[Path::new("restore"), &carry, &back], false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let b = back.join("graded/01-graded-dynamics");
+    assert_eq!(
+        std::fs::read(b.join("checkpoint/state.bin")).unwrap(),
+        [7u8; 64]
+    );
+    assert_eq!(
+        std::fs::read_to_string(b.join("energy.csv")).unwrap(),
+        energy
+    );
+    // the same time again is not further: restored
+    assert!(sh(&[Path::new("restore"), &carry, &back], false)
+        .status
+        .success());
+
+    // the restored study ran on: refused (exit 3, naming the stage), unless FORCE=1
+    let further = format!("{energy}2000,0.2,1\n");
+    std::fs::write(b.join("energy.csv"), &further).unwrap();
+    let o = sh(&[Path::new("restore"), &carry, &back], false);
+    assert_eq!(o.status.code(), Some(3));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("01-graded-dynamics") && err.contains("t = 0.2"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(b.join("energy.csv")).unwrap(),
+        further
+    );
+    assert!(sh(&[Path::new("restore"), &carry, &back], true)
+        .status
+        .success());
+    assert_eq!(
+        std::fs::read_to_string(b.join("energy.csv")).unwrap(),
+        energy
+    );
 }

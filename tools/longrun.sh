@@ -4,6 +4,8 @@
 #   tools/longrun.sh save    STUDY_DIR CARRY_DIR   # after the study stopped (SIGTERM or Ctrl-C)
 #   WROTE=<commit> tools/longrun.sh save ...       # when another build wrote the checkpoint
 #   tools/longrun.sh restore CARRY_DIR STUDY_DIR   # then run the same `granflow study` command
+#                                                   # (refused where STUDY_DIR has gone further;
+#                                                   # FORCE=1 restores over it)
 #
 # `save` keeps what a resume and the report need and is small enough to commit: the study's
 # identity (study.toml) and, per stage, the checkpoint (zstd), the configuration, the status, the
@@ -42,6 +44,20 @@ save)
     ;;
 restore)
     [ -f "$src/study.toml" ] || { echo "no study.toml in $src" >&2; exit 2; }
+    # a study directory that has gone further than the carry (the machine kept it, and its runs
+    # went on after the save) is not rolled back, unless FORCE=1
+    if [ -f "$src/MANIFEST" ] && [ "${FORCE:-0}" != 1 ]; then
+        while read -r rel _ _ carried; do
+            rel=${rel%:}
+            [ -f "$dst/$rel/energy.csv" ] || continue
+            here=$(tail -n 1 "$dst/$rel/energy.csv" | cut -d, -f2)
+            if awk -v a="$here" -v b="$carried" 'BEGIN { exit !(a + 0 > b + 0) }'; then
+                echo "$dst/$rel has reached t = $here, beyond the carry's t = $carried:" \
+                    "continue it as it is (or FORCE=1 to restore over it)" >&2
+                exit 3
+            fi
+        done < <(grep -E '^[^ ]+: t = ' "$src/MANIFEST")
+    fi
     mkdir -p "$dst"
     cp "$src/study.toml" "$dst/"
     (cd "$src" && find . -type f ! -name MANIFEST) | while read -r f; do
