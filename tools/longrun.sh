@@ -50,7 +50,9 @@ restore)
         while read -r rel _ _ carried; do
             rel=${rel%:}
             [ -f "$dst/$rel/energy.csv" ] || continue
-            here=$(tail -n 1 "$dst/$rel/energy.csv" | cut -d, -f2)
+            # the time of the last whole row (a live journal may end in a partial line)
+            here=$(awk -F, 'NF >= 3 && $2 ~ /^[0-9.eE+-]+$/ { t = $2 } END { print t + 0 }' \
+                "$dst/$rel/energy.csv")
             if awk -v a="$here" -v b="$carried" 'BEGIN { exit !(a + 0 > b + 0) }'; then
                 echo "$dst/$rel has reached t = $here, beyond the carry's t = $carried:" \
                     "continue it as it is (or FORCE=1 to restore over it)" >&2

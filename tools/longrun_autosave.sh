@@ -6,9 +6,12 @@
 #   bash tools/longrun_autosave.sh RUNS_FILE [PERIOD_S]       # PERIOD_S: default 3000
 #   bash tools/longrun_autosave.sh RUNS_FILE 0                # one save-and-restart, now
 #
-# RUNS_FILE has one run per line (blank lines and lines from # on are skipped):
+# RUNS_FILE has one run per line (blank lines, and lines whose first word starts with #, are
+# skipped; a # later in a line is not a comment):
 #   NAME  BINARY  COMMIT  granflow-arguments...
-# NAME is the carry's name (examples/longruns/NAME); the arguments must hold `--out STUDY_DIR`;
+# NAME is the carry's name (examples/longruns/NAME); the arguments must hold `--out STUDY_DIR`,
+# an absolute path (the save runs in the checkout, the run in BINARY's parent's parent, where it
+# was first started: a study's base cache path is relative to it);
 # BINARY is a copy of the release binary outside target/ (a rebuild must not replace it under a
 # running study); COMMIT is the commit it was built from (the carry's MANIFEST names it). For
 # example:
@@ -34,11 +37,18 @@ cycle() {
         fi
         pid=$(pid_of "$out")
         if [ -n "$pid" ]; then
-            kill -TERM $pid
+            kill -TERM $pid 2>/dev/null || true # it may have ended since pgrep
             while kill -0 $pid 2>/dev/null; do sleep 1; done
         fi
-        (cd "$repo" && WROTE=$commit bash tools/longrun.sh save "$out" "examples/longruns/$name") \
-            || echo "autosave: the save of $name failed; it is started again all the same" >&2
+        # into a new folder first: a save that fails (no zstd, a full disk) leaves the carry
+        # as it was, and nothing of it is committed
+        if (cd "$repo" && WROTE=$commit bash tools/longrun.sh save "$out" "examples/longruns/.$name.new" \
+            && rm -rf "examples/longruns/$name" && mv "examples/longruns/.$name.new" "examples/longruns/$name"); then
+            :
+        else
+            rm -rf "$repo/examples/longruns/.$name.new"
+            echo "autosave: the save of $name failed; its carry is left as it was, the run restarted" >&2
+        fi
         log="$(dirname "$(dirname "$bin")")/$name.log"
         # shellcheck disable=SC2086  # the arguments are meant to split
         (cd "$(dirname "$(dirname "$bin")")" && exec nohup nice -n 19 "$bin" $args >> "$log" 2>&1 < /dev/null) &

@@ -50,8 +50,10 @@ pub struct SpeciesSummary {
     /// Depth-averaged v_x of the species over the dense region [√(gd)].
     pub vx_dense: Stat,
     /// The same for v_x of this species minus that of the first species (A), set by set [√(gd)]:
-    /// the paired difference, whose error leaves out what the two share (0 ± 0 for A itself;
-    /// NaN in a summary written before it existed).
+    /// the paired difference, whose error leaves out what the two share. Per set it averages
+    /// the dense slabs where both species have a v_x (a slab without B in a set is left out of
+    /// that set's difference, where `vx_dense` of A keeps it). 0 ± 0 for A itself (NaN without
+    /// dense slabs); NaN in a summary written before it existed.
     #[serde(default = "Stat::nan")]
     pub vx_dense_minus_first: Stat,
 }
@@ -770,6 +772,15 @@ mod tests {
             .next()
             .unwrap()
             .contains("vx_B_minus_A [sqrt(gd)]"));
+        // a summary written before the field existed still reads, with NaN there
+        let text = std::fs::read_to_string(dir.path().join("profiles.json")).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        for sp in v["species"].as_array_mut().unwrap() {
+            sp.as_object_mut().unwrap().remove("vx_dense_minus_first");
+        }
+        let old: ProfileSummary = serde_json::from_value(v).unwrap();
+        assert!(old.species[1].vx_dense_minus_first.mean.is_nan());
+        assert_eq!(old.species[1].vx_dense, sp[1].vx_dense);
     }
 
     fn random_packing(
