@@ -163,3 +163,130 @@ fn a_carry_restores_but_never_over_a_study_that_went_further() {
         energy
     );
 }
+
+/// `tools/longrun_autosave.sh RUNS_FILE 0`: the running study (a stand-in that writes a
+/// checkpoint and its journal when stopped, as granflow does) is stopped by SIGTERM, its carry
+/// saved into the checkout and committed there, and the study started again with the same
+/// arguments, in the directory above its binary.
+#[test]
+fn autosave_stops_saves_commits_and_restarts_a_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let git = |args: &[&str]| {
+        let o = Command::new("git")
+            .args(["-c", "user.name=t", "-c", "user.email=t@t"])
+            .args(args)
+            .current_dir(root.join("repo"))
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "git {args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    std::fs::create_dir_all(root.join("repo/tools")).unwrap();
+    std::fs::create_dir_all(root.join("repo/examples/longruns")).unwrap();
+    let here = Path::new(env!("CARGO_MANIFEST_DIR"));
+    std::fs::copy(
+        here.join("tools/longrun.sh"),
+        root.join("repo/tools/longrun.sh"),
+    )
+    .unwrap();
+    std::fs::write(root.join("repo/examples/longruns/README.md"), "carries\n").unwrap();
+    git(&["init", "-q"]);
+    git(&["add", "."]);
+    git(&["commit", "-q", "-m", "start"]);
+    // the stand-in study: on SIGTERM it writes its stage and ends; it counts its starts
+    let bin = root.join("runs/bin/fake");
+    std::fs::create_dir_all(bin.parent().unwrap()).unwrap();
+    let script = r#"#!/usr/bin/env bash
+out=${@: -1}
+echo start >> starts.log
+stop() {
+    mkdir -p "$out/graded/01-graded-dynamics/checkpoint"
+    echo 'case = "EV2"' > "$out/study.toml"
+    echo state > "$out/graded/01-graded-dynamics/checkpoint/state.bin"
+    printf '# step, time\n0,0.0,1\n1000,0.1,1\n' > "$out/graded/01-graded-dynamics/energy.csv"
+    exit 0
+}
+trap stop TERM
+while true; do sleep 0.1; done
+"#;
+    std::fs::write(&bin, script).unwrap();
+    Command::new("chmod").arg("+x").arg(&bin).status().unwrap();
+    let out = root.join("runs/study-X");
+    let runs = root.join("runs.txt");
+    std::fs::write(
+        &runs,
+        format!(
+            "# a comment\n\nX {} abc1234 study --out {}\n",
+            bin.display(),
+            out.display()
+        ),
+    )
+    .unwrap();
+    let pattern = format!("--out {}$", out.display());
+    let running = || {
+        let o = Command::new("pgrep")
+            .args(["-f", "--", &pattern])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&o.stdout)
+            .split_whitespace()
+            .count()
+    };
+    let first = Command::new(&bin)
+        .args(["study", "--out"])
+        .arg(&out)
+        .current_dir(root.join("runs"))
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    assert_eq!(running(), 1);
+
+    // (under `timeout`: a cycle that never ends fails the test instead of hanging the suite)
+    let o = Command::new("timeout")
+        .args(["60", "bash"])
+        .arg(here.join("tools/longrun_autosave.sh"))
+        .arg(&runs)
+        .arg("0")
+        .env("GRANFLOW_REPO", root.join("repo"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut first = first;
+    assert!(
+        first.wait().unwrap().success(),
+        "stopped by SIGTERM, its stage written"
+    );
+    let manifest = std::fs::read_to_string(root.join("repo/examples/longruns/X/MANIFEST")).unwrap();
+    assert!(
+        manifest.contains("graded/01-graded-dynamics: t = 0.1")
+            && manifest.contains("granflow abc1234"),
+        "{manifest}"
+    );
+    assert!(git(&["log", "--oneline", "-1"]).contains("longruns: autosave"));
+    assert!(
+        git(&["status", "--porcelain"]).trim().is_empty(),
+        "everything committed"
+    );
+    // started again, in the directory above its binary
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    assert_eq!(running(), 1, "restarted");
+    let starts = std::fs::read_to_string(root.join("runs/starts.log")).unwrap();
+    assert_eq!(starts.lines().count(), 2, "{starts}");
+    // the restarted stand-in ends before the directory goes
+    Command::new("pkill")
+        .args(["-TERM", "-f", "--", &pattern])
+        .status()
+        .unwrap();
+    for _ in 0..50 {
+        if running() == 0 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    assert_eq!(running(), 0);
+}

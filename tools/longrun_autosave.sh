@@ -27,6 +27,10 @@ repo=${GRANFLOW_REPO:-$(cd "$(dirname "$0")/.." && pwd)}
 # the process of the study that writes into `dir` (none: empty)
 pid_of() { pgrep -f -- "--out $1( |\$)" || true; }
 
+# whether process `pid` still runs (an ended one whose parent has not reaped it yet, a zombie,
+# does not)
+alive() { kill -0 "$1" 2>/dev/null && ! grep -qE '^[0-9]+ \(.*\) Z' "/proc/$1/stat" 2>/dev/null; }
+
 cycle() {
     while read -r name bin commit args; do
         [ -z "$name" ] || [ "${name:0:1}" = "#" ] && continue
@@ -38,7 +42,7 @@ cycle() {
         pid=$(pid_of "$out")
         if [ -n "$pid" ]; then
             kill -TERM $pid 2>/dev/null || true # it may have ended since pgrep
-            while kill -0 $pid 2>/dev/null; do sleep 1; done
+            while alive "$pid"; do sleep 1; done
         fi
         # into a new folder first: a save that fails (no zstd, a full disk) leaves the carry
         # as it was, and nothing of it is committed
