@@ -53,6 +53,35 @@ fn species_profiles_reads_the_report(rep: &Path, prof: &serde_json::Value) {
         dense > 0 && text.contains(&format!("over {dense} dense slabs")),
         "{text}"
     );
+    // the largest per-slab difference relative to v_x, recomputed from the profile table
+    let csv = std::fs::read_to_string(rep.join("steady_profiles.csv")).unwrap();
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(|h| h.split(" [").next().unwrap())
+        .collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let (cy, ca, cb, cv) = (col("y_mid"), col("vx_A"), col("vx_B"), col("vx"));
+    let lo_hi: Vec<f64> = prof["dense_region"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    let largest = lines
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse::<f64>().unwrap_or(f64::NAN))
+                .collect::<Vec<_>>()
+        })
+        .filter(|r| r[cy] >= lo_hi[0] && r[cy] <= lo_hi[1] && r[cv] != 0.0)
+        .map(|r| (r[ca] - r[cb]).abs() / r[cv].abs())
+        .filter(|x| x.is_finite())
+        .fold(0.0, f64::max);
+    let line = format!("|v_x,A - v_x,B| / v_x: largest {:.2} %", 100.0 * largest);
+    assert!(text.contains(&line), "{line} not in\n{text}");
     // the paired difference, from the column the profiles write
     let d = &prof["species"][1]["vx_dense_minus_first"];
     let line = format!(

@@ -23,21 +23,21 @@ fn stage(dir: &Path, n: usize, na: u32, nb: u32, y: impl Fn(f64) -> (f64, f64)) 
     std::fs::write(dir.join("config.toml"), cfg).unwrap();
 }
 
-fn progress(dir: &Path, extra: &[&str]) -> String {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/longrun_progress.py");
-    let o = Command::new("python3")
-        .arg(&script)
-        .arg(dir)
-        .args(extra)
-        .output()
-        .expect("python3 runs");
+/// Run `c`; it must succeed. Its standard output.
+fn succeed(c: &mut Command) -> String {
+    let o = c.output().unwrap_or_else(|e| panic!("{c:?}: {e}"));
     let text = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(
         o.status.success(),
-        "{text}\n{}",
+        "{c:?}: {text}\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
     text
+}
+
+fn progress(dir: &Path, extra: &[&str]) -> String {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/longrun_progress.py");
+    succeed(Command::new("python3").arg(&script).arg(dir).args(extra))
 }
 
 /// The windows against the mixed reference: with y_A and y_B constant over a window, A − mix is
@@ -113,11 +113,10 @@ fn a_carry_restores_but_never_over_a_study_that_went_further() {
         if force {
             c.env("FORCE", "1");
         }
-        c.output().unwrap()
+        c
     };
     let carry = dir.path().join("carry");
-    let o = sh(&[Path::new("save"), &study, &carry], false);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    succeed(&mut sh(&[Path::new("save"), &study, &carry], false));
     let manifest = std::fs::read_to_string(carry.join("MANIFEST")).unwrap();
     assert!(
         manifest.contains("graded/01-graded-dynamics: t = 0.1"),
@@ -125,43 +124,31 @@ fn a_carry_restores_but_never_over_a_study_that_went_further() {
     );
 
     let back = dir.path().join("back");
-    let o = sh(&[Path::new("restore"), &carry, &back], false);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let restore = |force: bool| sh(&[Path::new("restore"), &carry, &back], force);
     let b = back.join("graded/01-graded-dynamics");
+    let journal = || std::fs::read_to_string(b.join("energy.csv")).unwrap();
+    succeed(&mut restore(false));
     assert_eq!(
         std::fs::read(b.join("checkpoint/state.bin")).unwrap(),
         [7u8; 64]
     );
-    assert_eq!(
-        std::fs::read_to_string(b.join("energy.csv")).unwrap(),
-        energy
-    );
+    assert_eq!(journal(), energy);
     // the same time again is not further: restored
-    assert!(sh(&[Path::new("restore"), &carry, &back], false)
-        .status
-        .success());
+    succeed(&mut restore(false));
 
     // the restored study ran on: refused (exit 3, naming the stage), unless FORCE=1
     let further = format!("{energy}2000,0.2,1\n");
     std::fs::write(b.join("energy.csv"), &further).unwrap();
-    let o = sh(&[Path::new("restore"), &carry, &back], false);
+    let o = restore(false).output().unwrap();
     assert_eq!(o.status.code(), Some(3));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains("01-graded-dynamics") && err.contains("t = 0.2"),
         "{err}"
     );
-    assert_eq!(
-        std::fs::read_to_string(b.join("energy.csv")).unwrap(),
-        further
-    );
-    assert!(sh(&[Path::new("restore"), &carry, &back], true)
-        .status
-        .success());
-    assert_eq!(
-        std::fs::read_to_string(b.join("energy.csv")).unwrap(),
-        energy
-    );
+    assert_eq!(journal(), further);
+    succeed(&mut restore(true));
+    assert_eq!(journal(), energy);
 }
 
 /// `tools/longrun_autosave.sh RUNS_FILE 0`: the running study (a stand-in that writes a
@@ -173,18 +160,12 @@ fn autosave_stops_saves_commits_and_restarts_a_run() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
     let git = |args: &[&str]| {
-        let o = Command::new("git")
-            .args(["-c", "user.name=t", "-c", "user.email=t@t"])
-            .args(args)
-            .current_dir(root.join("repo"))
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "git {args:?}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        String::from_utf8_lossy(&o.stdout).into_owned()
+        succeed(
+            Command::new("git")
+                .args(["-c", "user.name=t", "-c", "user.email=t@t"])
+                .args(args)
+                .current_dir(root.join("repo")),
+        )
     };
     std::fs::create_dir_all(root.join("repo/tools")).unwrap();
     std::fs::create_dir_all(root.join("repo/examples/longruns")).unwrap();
@@ -247,15 +228,14 @@ while true; do sleep 0.1; done
     assert_eq!(running(), 1);
 
     // (under `timeout`: a cycle that never ends fails the test instead of hanging the suite)
-    let o = Command::new("timeout")
-        .args(["60", "bash"])
-        .arg(here.join("tools/longrun_autosave.sh"))
-        .arg(&runs)
-        .arg("0")
-        .env("GRANFLOW_REPO", root.join("repo"))
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    succeed(
+        Command::new("timeout")
+            .args(["60", "bash"])
+            .arg(here.join("tools/longrun_autosave.sh"))
+            .arg(&runs)
+            .arg("0")
+            .env("GRANFLOW_REPO", root.join("repo")),
+    );
     let mut first = first;
     assert!(
         first.wait().unwrap().success(),

@@ -1335,6 +1335,14 @@ pub struct SlabProfile {
 }
 
 impl SlabProfile {
+    /// Per slab, v_x of species `s` minus that of the first species [√(gd)] (NaN where either
+    /// has no body): the paired difference of one set.
+    pub fn vx_minus_first(&self, s: usize) -> Vec<f64> {
+        (self.species[s].v.iter().zip(&self.species[0].v))
+            .map(|(x, a)| x[0] - a[0])
+            .collect()
+    }
+
     fn empty(ns: usize, n: usize, set: &Block, source: ContactStressSource) -> Self {
         let nan = vec![f64::NAN; n];
         let nan3 = vec![[f64::NAN; 3]; n];

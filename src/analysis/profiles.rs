@@ -231,9 +231,7 @@ pub fn set_columns(p: &SlabProfile, info: &RunInfo) -> Vec<(String, &'static str
     // the paired difference v_x,X − v_x,A of each set: A and B see the same flow, so its error
     // over sets leaves out the drift and the fluctuations they share (finding 5 of the paper)
     for s in 1..ns {
-        let d = (p.species[s].v.iter().zip(&p.species[0].v))
-            .map(|(x, a)| x[0] - a[0])
-            .collect();
+        let d = p.vx_minus_first(s);
         v.push((format!("vx_{}_minus_{}", l(s), l(0)), "sqrt(gd)", d));
     }
     for s in 0..ns {
@@ -392,11 +390,7 @@ fn species_summaries(info: &RunInfo, sets: &[SlabProfile], dense: &[usize]) -> V
             phi_dense: dstat(&|p| p.species[s].phi.clone()),
             conc_dense: dstat(&|p| p.species[s].conc.clone()),
             vx_dense: dstat(&|p| p.species[s].v.iter().map(|v| v[0]).collect()),
-            vx_dense_minus_first: dstat(&|p| {
-                (p.species[s].v.iter().zip(&p.species[0].v))
-                    .map(|(x, a)| x[0] - a[0])
-                    .collect()
-            }),
+            vx_dense_minus_first: dstat(&|p| p.vx_minus_first(s)),
         })
         .collect()
 }

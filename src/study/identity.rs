@@ -59,35 +59,28 @@ impl StudyIdentity {
     /// same study revised (another steadiness window, a longer graded run or longest run-in),
     /// the same study cut short (refused), or another study.
     pub fn compare(&self, text: &str) -> IdentityMatch {
-        let revised = |(notes, cut): (Vec<String>, Option<Cut>)| match cut {
-            Some(c) => IdentityMatch::Shortened(c),
-            None => IdentityMatch::Revised(notes),
-        };
         match toml::from_str::<StudyIdentity>(text) {
             Ok(found) if found == *self => IdentityMatch::Same,
             Ok(found) => match self.revised_from(&found.times) {
-                Some((adjusted, r)) if adjusted == found => revised(r),
+                Some((adjusted, m)) if adjusted == found => m,
                 _ => IdentityMatch::Other,
             },
             Err(_) if text == self.debug_text() || text == self.debug_text_before_guard() => {
                 IdentityMatch::Same
             }
             Err(_) => match debug_times(text).and_then(|t| self.revised_from(&t)) {
-                Some((adjusted, r)) if adjusted.debug_text() == text => revised(r),
+                Some((adjusted, m)) if adjusted.debug_text() == text => m,
                 _ => IdentityMatch::Other,
             },
         }
     }
 
     /// This identity with the revisable durations of `found` put back (see
-    /// [`IdentityMatch::Revised`]), what was revised in words, and the first duration asked
-    /// shorter than `found`'s (a run is lengthened, never cut); `None` for a change of the
+    /// [`IdentityMatch::Revised`]), and how it stands to `found` if the rest is the same:
+    /// `Shortened` with the first duration asked shorter than `found`'s (a run is lengthened,
+    /// never cut), else `Revised` with what was revised in words; `None` for a change of the
     /// shortest run-in that is not the one a cut longest run-in makes.
-    #[allow(clippy::type_complexity)]
-    fn revised_from(
-        &self,
-        found: &ProtocolTimes,
-    ) -> Option<(StudyIdentity, (Vec<String>, Option<Cut>))> {
+    fn revised_from(&self, found: &ProtocolTimes) -> Option<(StudyIdentity, IdentityMatch)> {
         let (mut adj, mut notes, mut cut) = (self.clone(), Vec::new(), None);
         let (t, a) = (&self.times, &mut adj.times);
         if found.steady_window != t.steady_window {
@@ -134,7 +127,11 @@ impl StudyIdentity {
             }
             a.steady_run_in_min = found.steady_run_in_min;
         }
-        Some((adj, (notes, cut)))
+        let m = match cut {
+            Some(c) => IdentityMatch::Shortened(c),
+            None => IdentityMatch::Revised(notes),
+        };
+        Some((adj, m))
     }
 
     /// The debug-text form written before `study.toml` was TOML.
