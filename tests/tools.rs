@@ -154,7 +154,7 @@ fn a_carry_restores_but_never_over_a_study_that_went_further() {
 /// `tools/longrun_autosave.sh RUNS_FILE 0`: the running study (a stand-in that writes a
 /// checkpoint and its journal when stopped, as granflow does) is stopped by SIGTERM, its carry
 /// saved into the checkout and committed there, and the study started again with the same
-/// arguments, in the directory above its binary.
+/// arguments, in the directory above its binary, pinned to the cores its `cpu=` field names.
 #[test]
 fn autosave_stops_saves_commits_and_restarts_a_run() {
     let dir = tempfile::tempdir().unwrap();
@@ -184,7 +184,7 @@ fn autosave_stops_saves_commits_and_restarts_a_run() {
     std::fs::create_dir_all(bin.parent().unwrap()).unwrap();
     let script = r#"#!/usr/bin/env bash
 out=${@: -1}
-echo start >> starts.log
+echo "start $*" >> starts.log
 stop() {
     mkdir -p "$out/graded/01-graded-dynamics/checkpoint"
     echo 'case = "EV2"' > "$out/study.toml"
@@ -202,7 +202,7 @@ while true; do sleep 0.1; done
     std::fs::write(
         &runs,
         format!(
-            "# a comment\n\nX {} abc1234 study --out {}\n",
+            "# a comment\n\nX {} abc1234 cpu=0 study --out {}\n",
             bin.display(),
             out.display()
         ),
@@ -257,6 +257,25 @@ while true; do sleep 0.1; done
     assert_eq!(running(), 1, "restarted");
     let starts = std::fs::read_to_string(root.join("runs/starts.log")).unwrap();
     assert_eq!(starts.lines().count(), 2, "{starts}");
+    // with the same arguments (`cpu=0` is the script's, not the study's), pinned to core 0
+    assert_eq!(
+        starts.lines().nth(1).unwrap(),
+        format!("start study --out {}", out.display())
+    );
+    let pid = String::from_utf8_lossy(
+        &Command::new("pgrep")
+            .args(["-f", "--", &pattern])
+            .output()
+            .unwrap()
+            .stdout,
+    )
+    .trim()
+    .to_string();
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    assert!(
+        status.contains("Cpus_allowed_list:\t0\n"),
+        "{pid}: {status}"
+    );
     // the restarted stand-in ends before the directory goes
     Command::new("pkill")
         .args(["-TERM", "-f", "--", &pattern])

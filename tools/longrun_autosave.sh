@@ -8,7 +8,7 @@
 #
 # RUNS_FILE has one run per line (blank lines, and lines whose first word starts with #, are
 # skipped; a # later in a line is not a comment):
-#   NAME  BINARY  COMMIT  granflow-arguments...
+#   NAME  BINARY  COMMIT  [cpu=LIST]  granflow-arguments...
 # NAME is the carry's name (examples/longruns/NAME); the arguments must hold `--out STUDY_DIR`,
 # an absolute path (the save runs in the checkout, the run in BINARY's parent's parent, where it
 # was first started: a study's base cache path is relative to it);
@@ -17,6 +17,8 @@
 # example:
 #   EV2-full  /work/longruns/bin/granflow-1b9b197  1b9b197  study EV2 --box 10 --only dynamics --sample-every 5000 --threads 1 --out /work/longruns/study-EV2-full --quiet
 # The runs start at nice 19, each with its log in the binary's parent directory (NAME.log).
+# `cpu=LIST` (taskset's list, e.g. `cpu=0` or `cpu=1`) pins a run to those cores: three runs on
+# two cores then share as chosen (the longest alone on one core) instead of a third each.
 # Stop this script (kill it) before stopping the runs for the last save of a session.
 set -euo pipefail
 runs=${1:?RUNS_FILE}; period=${2:-3000}
@@ -34,6 +36,11 @@ alive() { kill -0 "$1" 2>/dev/null && ! grep -qE '^[0-9]+ \(.*\) Z' "/proc/$1/st
 cycle() {
     while read -r name bin commit args; do
         [ -z "$name" ] || [ "${name:0:1}" = "#" ] && continue
+        pin=()
+        if [[ $args =~ ^cpu=([0-9,-]+)[[:space:]]+(.*)$ ]]; then
+            pin=(taskset -c "${BASH_REMATCH[1]}")
+            args=${BASH_REMATCH[2]}
+        fi
         out=$(sed -nE 's/.*--out ([^ ]+).*/\1/p' <<< "$args")
         if [ -z "$out" ]; then
             echo "autosave: $name has no --out STUDY_DIR; left alone" >&2
@@ -55,7 +62,7 @@ cycle() {
         fi
         log="$(dirname "$(dirname "$bin")")/$name.log"
         # shellcheck disable=SC2086  # the arguments are meant to split
-        (cd "$(dirname "$(dirname "$bin")")" && exec nohup nice -n 19 "$bin" $args >> "$log" 2>&1 < /dev/null) &
+        (cd "$(dirname "$(dirname "$bin")")" && exec nohup nice -n 19 "${pin[@]}" "$bin" $args >> "$log" 2>&1 < /dev/null) &
     done < "$runs"
     (cd "$repo" && git add examples/longruns \
         && git commit -q -m "longruns: autosave $(date -u +%H:%M) UTC" -- examples/longruns) || true
