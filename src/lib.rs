@@ -24,7 +24,7 @@
 //! | [`analysis`] | estimators and consumers; each returns its outcome as data and writes no file |
 //! | [`report`] | results as files, in one place: `files` (CSV, JSON), `plot` (SVG), one writer per analysis, `outputs` (an analysis with its files; the consumers a configuration asks for) |
 //! | [`runner`] | `run` (the step loop, checkpoints, clean stop), `frame` (the frame of a state), `publish` (header and frames to the consumers) |
-//! | [`study`] | the paper's cases: presets, protocols, study, sweep, tune, collect |
+//! | [`study`] | the paper's cases: presets, protocols, study (with `both_starts`, the two starts' steady profiles compared), sweep, tune, collect |
 //! | [`app`] | `cli` (commands, exit codes), `commands`, `signals`, `terminal` (progress bar, log lines), `sweep`, `bench` (the benchmark decks), `fuzzing` (readers' entry points); `main.rs` only parses the arguments and calls `app::cli` |
 
 // Every unsafe operation sits in its own `unsafe` block with a `SAFETY:` comment, also inside

@@ -190,6 +190,38 @@ fn kinetic_energy_stop() {
     );
 }
 
+/// Finding 7 in the report: where the graded run became steady, its end's steady profiles are
+/// compared with the steady run's (`both_starts.csv`, the summary's section), from the two
+/// runs' own averaging starts; where it did not, the notes say why there is no comparison.
+fn both_starts_in_the_report(sa: &granflow::study::summary::StudySummary, rep: &Path, from: f64) {
+    match sa.graded_steady_from {
+        Some(t) => {
+            let b = sa.both_starts.as_ref().expect("both starts compared");
+            assert_eq!((b.homogeneous_from, b.graded_from), (from, t));
+            assert!(!b.slabs.is_empty() && b.same.is_some(), "{b:?}");
+            let csv = std::fs::read_to_string(rep.join("both_starts.csv")).unwrap();
+            assert_eq!(csv.lines().count(), b.slabs.len() + 1);
+            assert!(std::fs::read_to_string(rep.join("summary.md"))
+                .unwrap()
+                .contains("## Both starts"));
+            assert!(rep.join("graded_end_profiles.csv").exists());
+        }
+        None => {
+            assert!(sa.both_starts.is_none() && !rep.join("both_starts.csv").exists());
+            assert!(
+                sa.notes
+                    .iter()
+                    .any(|n| n.contains("not compared (finding 7)")),
+                "{:?}",
+                sa.notes
+            );
+        }
+    }
+}
+
+/// A graded run this long (time units) in the tiny study becomes steady by the flow-state test.
+const DYNAMICS_UNTIL_STEADY: f64 = 20.0;
+
 /// A tiny SS4 study into `out`, with its base cache beside it (`out`/../base-cache).
 fn tiny(out: &Path) -> StudyOptions {
     let mut o = StudyOptions::new("SS4", out);
@@ -354,6 +386,7 @@ fn study_end_to_end_states_and_resume() {
     }
     assert!(sa.arrested.is_empty(), "{:?}", sa.arrested);
     species_profiles_reads_the_report(&rep, &prof);
+    both_starts_in_the_report(&sa, &rep, from);
 
     // interrupted every 25 000 steps of a stage (the analysed stages have 60 000), resumed by
     // running the same study again until it completes
@@ -438,6 +471,21 @@ fn study_end_to_end_states_and_resume() {
         Some(flow)
     );
     assert_eq!(RunStatus::read(&steady), Some(after));
+}
+
+/// Finding 7 end to end: a tiny study whose graded run runs long enough to become steady by
+/// the flow-state test compares the steady profiles of its two starts in its report.
+#[test]
+fn a_steady_graded_end_is_compared_with_the_steady_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = dir.path().join("a");
+    let mut o = tiny(&a);
+    o.times.dynamics = DYNAMICS_UNTIL_STEADY;
+    let s = run_study(&o, &StageControl::default()).unwrap();
+    let flow = granflow::study::guard::FlowStateReport::read(&a.join("homogeneous/04-steady"))
+        .expect("flow_state.json");
+    assert!(s.graded_steady_from.is_some(), "{:?}", s.notes);
+    both_starts_in_the_report(&s, &a.join("report"), flow.average_from.unwrap());
 }
 
 /// A steady stage that an older criterion ended early (steady by it, averaged, complete) is

@@ -497,6 +497,10 @@ struct Findings {
     arrested: Vec<(String, f64)>,
     steady_reached_at: Option<f64>,
     graded_steady_from: Option<f64>,
+    /// The steady run's analysis directory, where it was analysed.
+    steady_dir: Option<PathBuf>,
+    /// The two starts' steady profiles compared (finding 7), where both exist.
+    both_starts: Option<super::both_starts::BothStarts>,
 }
 
 impl Findings {
@@ -591,6 +595,7 @@ fn steady_flow(study: &Study, found: &mut Findings) -> Result<(), StudyError> {
     let dir = if flow.arrested_at.is_none() {
         let dir = analyse(last, &scfg)?;
         read_steady_analyses(last, &dir, found)?;
+        found.steady_dir = Some(dir.clone());
         dir
     } else {
         last.dir.join("analysis")
@@ -736,19 +741,30 @@ fn flow_state_from_replay(last: &StageOutcome, dir: &Path, found: &mut Findings)
 }
 
 /// Steady profiles from the end of the graded run, once it is steady (the paper found both
-/// starts give the same steady profiles), when no steady run gave them.
+/// starts give the same steady profiles): the case's steady profiles when no steady run gave
+/// them, and otherwise compared with the steady run's (finding 7, [`super::both_starts`]).
 fn steady_profiles_from_graded_end(
     study: &Study,
     stage: &protocol::Stage,
     last: &StageOutcome,
     found: &mut Findings,
 ) -> Result<(), StudyError> {
-    match found.graded_steady_from {
-        Some(t_s) if found.steady_summary.is_none() => {
-            let mut ecfg = protocol::stage_config(&study.cfg, stage);
-            ecfg.analysis.averaging.t_start = t_s;
-            ecfg.analysis.consumers.centroids = false;
-            let edir = analyse_into(last, &ecfg, "analysis-steady-end")?;
+    let Some(t_s) = found.graded_steady_from else {
+        found.notes.push(match found.steady_summary {
+            None => "the graded run is not steady by the flow-state test: no steady profiles from its end".into(),
+            Some(_) => "the graded run is not steady by the flow-state test: the two starts' steady profiles are not compared (finding 7)".into(),
+        });
+        return Ok(());
+    };
+    let mut ecfg = protocol::stage_config(&study.cfg, stage);
+    ecfg.analysis.averaging.t_start = t_s;
+    ecfg.analysis.consumers.centroids = false;
+    let edir = analyse_into(last, &ecfg, "analysis-steady-end")?;
+    for f in STEADY_ANALYSIS_FILES {
+        found.copies.push((edir.join(f), format!("graded_end_{f}")));
+    }
+    match &found.steady_dir {
+        None => {
             let p = edir.join("profiles.json");
             found.steady_summary = read_json(&p).and_then(|v| serde_json::from_value(v).ok());
             found.diffusivity = read_json(&edir.join("diffusivity.json"));
@@ -756,15 +772,19 @@ fn steady_profiles_from_graded_end(
             found.notes.push(format!(
                 "steady profiles from the end of the graded run, averaged from t = {t_s:.1} where it became steady by the flow-state test (no steady run from the homogeneous start)"
             ));
-            for f in STEADY_ANALYSIS_FILES {
-                found.copies.push((edir.join(f), format!("graded_end_{f}")));
-            }
         }
-        None if found.steady_summary.is_none() => found.notes.push(
-            "the graded run is not steady by the flow-state test: no steady profiles from its end"
-                .into(),
-        ),
-        _ => {}
+        Some(sdir) => match super::both_starts::compare_dirs(sdir, &edir, "B") {
+            Ok(b) => {
+                found.notes.push(format!(
+                    "both starts (finding 7): the graded run's end, steady from t = {t_s:.1}, against the steady run: {} (both_starts.csv)",
+                    b.verdict()
+                ));
+                found.both_starts = Some(b);
+            }
+            Err(e) => found
+                .notes
+                .push(format!("both starts (finding 7) not compared: {e}")),
+        },
     }
     Ok(())
 }
@@ -792,6 +812,7 @@ fn study_summary(study: &Study, changes: Vec<String>, mut found: Findings) -> St
         steady_reached_at: found.steady_reached_at,
         graded_steady_from: found.graded_steady_from,
         arrested: std::mem::take(&mut found.arrested),
+        both_starts: found.both_starts.take(),
         ..Default::default()
     };
     if let Some(p) = &found.steady_summary {
@@ -962,6 +983,10 @@ fn write_report(
     std::fs::write(&p, json).map_err(|e| io_err(&p, e))?;
     let p = report.join("summary.md");
     std::fs::write(&p, summary_markdown(summary)).map_err(|e| io_err(&p, e))?;
+    if let Some(b) = &summary.both_starts {
+        let p = report.join("both_starts.csv");
+        std::fs::write(&p, b.csv()).map_err(|e| io_err(&p, e))?;
+    }
     Ok(())
 }
 
@@ -1079,6 +1104,9 @@ pub fn summary_markdown(s: &StudySummary) -> String {
     md_scale(&mut m, s);
     md_species_table(&mut m, s);
     md_paper_table(&mut m, s);
+    if let Some(b) = &s.both_starts {
+        m.push_str(&b.markdown());
+    }
     md_stages_and_notes(&mut m, s);
     let _ = writeln!(
         m,

@@ -1,6 +1,7 @@
 //! The paper's study: presets of its cases, preparation protocols, study cases with their
 //! reports, angle tuning, sweeps and the cross-run collection.
 
+pub mod both_starts;
 pub mod case;
 pub mod collect;
 pub mod guard;

@@ -152,6 +152,10 @@ pub struct StudySummary {
     /// Stages whose flow arrested, with the time of arrest [√(d/g)]. Their parts are in no fit.
     #[serde(default)]
     pub arrested: Vec<(String, f64)>,
+    /// The steady profiles of the two starts compared (the paper's finding 7), where the steady
+    /// run and a graded run that became steady both exist.
+    #[serde(default)]
+    pub both_starts: Option<super::both_starts::BothStarts>,
     /// Wall time of each stage [s], in stage order: (stage, seconds, steps).
     pub stages: Vec<(String, f64, u64)>,
     /// Failed fits, skipped stages, warnings.
