@@ -199,10 +199,20 @@ while true; do sleep 0.1; done
     Command::new("chmod").arg("+x").arg(&bin).status().unwrap();
     let out = root.join("runs/study-X");
     let runs = root.join("runs.txt");
+    // the first core this test may run on (a CI runner may not allow core 0)
+    let own = std::fs::read_to_string("/proc/self/status").unwrap();
+    let cpu: String = own
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .unwrap()
+        .trim()
+        .chars()
+        .take_while(|c| c.is_ascii_digit())
+        .collect();
     std::fs::write(
         &runs,
         format!(
-            "# a comment\n\nX {} abc1234 cpu=0 study --out {}\n",
+            "# a comment\n\nX {} abc1234 cpu={cpu} study --out {}\n",
             bin.display(),
             out.display()
         ),
@@ -257,7 +267,7 @@ while true; do sleep 0.1; done
     assert_eq!(running(), 1, "restarted");
     let starts = std::fs::read_to_string(root.join("runs/starts.log")).unwrap();
     assert_eq!(starts.lines().count(), 2, "{starts}");
-    // with the same arguments (`cpu=0` is the script's, not the study's), pinned to core 0
+    // with the same arguments (`cpu=` is the script's, not the study's), pinned to that core
     assert_eq!(
         starts.lines().nth(1).unwrap(),
         format!("start study --out {}", out.display())
@@ -273,7 +283,7 @@ while true; do sleep 0.1; done
     .to_string();
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
     assert!(
-        status.contains("Cpus_allowed_list:\t0\n"),
+        status.contains(&format!("Cpus_allowed_list:\t{cpu}\n")),
         "{pid}: {status}"
     );
     // the restarted stand-in ends before the directory goes

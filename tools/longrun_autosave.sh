@@ -37,9 +37,14 @@ cycle() {
     while read -r name bin commit args; do
         [ -z "$name" ] || [ "${name:0:1}" = "#" ] && continue
         pin=()
-        if [[ $args =~ ^cpu=([0-9,-]+)[[:space:]]+(.*)$ ]]; then
+        if [[ $args =~ ^cpu=([0-9,:-]+)[[:space:]]+(.*)$ ]]; then
             pin=(taskset -c "${BASH_REMATCH[1]}")
             args=${BASH_REMATCH[2]}
+            # a list this machine cannot pin to would leave the run stopped: leave it running
+            if ! "${pin[@]}" true 2>/dev/null; then
+                echo "autosave: $name: taskset -c ${BASH_REMATCH[1]} fails here; left alone" >&2
+                continue
+            fi
         fi
         out=$(sed -nE 's/.*--out ([^ ]+).*/\1/p' <<< "$args")
         if [ -z "$out" ]; then
@@ -62,7 +67,7 @@ cycle() {
         fi
         log="$(dirname "$(dirname "$bin")")/$name.log"
         # shellcheck disable=SC2086  # the arguments are meant to split
-        (cd "$(dirname "$(dirname "$bin")")" && exec nohup nice -n 19 "${pin[@]}" "$bin" $args >> "$log" 2>&1 < /dev/null) &
+        (cd "$(dirname "$(dirname "$bin")")" && exec nohup nice -n 19 ${pin[@]+"${pin[@]}"} "$bin" $args >> "$log" 2>&1 < /dev/null) &
     done < "$runs"
     (cd "$repo" && git add examples/longruns \
         && git commit -q -m "longruns: autosave $(date -u +%H:%M) UTC" -- examples/longruns) || true

@@ -22,7 +22,7 @@ pub fn interrupt_flag() -> Result<Arc<AtomicBool>> {
     Ok(interrupt)
 }
 
-/// Exit codes (README "Exit codes"): 0 done, 1 a failure while running, 2 a usage error (from
+/// Exit codes (README "Crashes, checkpoints and exit codes"): 0 done, 1 a failure while running, 2 a usage error (from
 /// clap), 3 bad input (a configuration, recording, checkpoint or run directory refused), 130
 /// interrupted by SIGINT, SIGTERM or SIGHUP after finishing the outputs and writing a checkpoint.
 pub mod exit {

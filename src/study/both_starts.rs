@@ -4,15 +4,20 @@
 //! steady) compared number by number and slab by slab, with the errors the analyses give
 //! (standard errors over their sets).
 //!
-//! The verdict rests on two numbers: the mid-layer slope d(φ_B/φ)/dy, and the concentration
-//! profile φ_B/φ over the dense slabs both runs share, by
-//! χ² = Σ (c_g − c_h)² / (e_g² + e_h²). The profiles are **the same within their errors** when
-//! the slopes differ by at most 3 combined standard errors and χ² is at most
-//! n + 3√(2n) (its mean plus three standard deviations for n slabs with Gaussian errors), and
-//! **differ** otherwise. The other numbers (δ, φ, μ, I, v_x, the dense-region concentrations,
-//! Pe) are given with their differences in combined errors, and do not enter the verdict. With 4
-//! sets per run each error is itself uncertain (3 degrees of freedom), which this rule does not
-//! correct for: a borderline verdict is worth a longer averaging.
+//! The verdict rests on two statistics: z of the mid-layer slopes d(φ_B/φ)/dy, and
+//! χ² = Σ z² of the concentration φ_B/φ over the dense slabs both runs share, with
+//! z = (c_g − c_h) / √(e_g² + e_h²). Each error comes from few sets (4 by default), so z is
+//! far from Gaussian (about a Student t with 6 degrees of freedom: E[z²] ≈ 1.5), and a bound
+//! taken from the normal distribution would call identical profiles different one time in
+//! ten. The bounds are therefore the 99.73 % points (the two-sided 3σ level) of the same
+//! statistics for two runs of the same flow, simulated: each run's set values drawn from one
+//! normal distribution per slab, with the runs' numbers of sets and the ratio of their
+//! errors as measured, slabs independent ([`null_bound`]; a fixed seed, so the same inputs
+//! give the same verdict). The profiles are **the same within their errors** when both
+//! statistics are within their bounds, and **differ** otherwise, or when a slab without errors
+//! differs. The other numbers (δ, φ, μ, I, v_x, the dense-region concentrations, Pe) are given
+//! with their z and do not enter the verdict. Neighbouring slabs share their sets, so their
+//! errors are correlated, which this null leaves out.
 
 use crate::analysis::common::{nan_null, CsvTable, Stat};
 use crate::analysis::profiles::ProfileSummary;
@@ -38,8 +43,10 @@ pub struct Pair {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SlabPair {
     /// Slab centre, absolute [d].
+    #[serde(with = "nan_null")]
     pub y_mid: f64,
     /// Slab centre above the homogeneous run's base surface [d].
+    #[serde(with = "nan_null")]
     pub y_above_base: f64,
     /// φ_X/φ of the compared species, homogeneous start.
     pub homogeneous: Stat,
@@ -49,29 +56,42 @@ pub struct SlabPair {
     pub z: f64,
 }
 
-/// The comparison of the two starts' steady profiles (`report/both_starts.json`, `.csv`).
+/// The comparison of the two starts' steady profiles (`both_starts` of the report's
+/// `summary.json`; its slabs in `both_starts.csv`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BothStarts {
     /// Letter of the species whose concentration φ_X/φ is compared (the case's B).
     pub species: String,
     /// Start of the homogeneous steady run's averaging [√(d/g)].
+    #[serde(with = "nan_null")]
     pub homogeneous_from: f64,
     /// Start of the graded run's steady end, where the flow-state test found it steady.
+    #[serde(with = "nan_null")]
     pub graded_from: f64,
+    /// Sets of each run (homogeneous, graded).
+    pub sets: [usize; 2],
     pub quantities: Vec<Pair>,
     pub slabs: Vec<SlabPair>,
-    /// χ² of the concentration profile over `slabs`.
+    /// Slabs in χ² (with a finite z); the others have no error or no value.
+    pub slabs_used: usize,
+    /// Slabs without errors in both runs whose values differ (an infinite z): each one makes
+    /// the profiles differ.
+    pub slabs_differing_without_error: usize,
+    /// χ² of the concentration profile over the slabs used.
     #[serde(with = "nan_null")]
     pub chi2: f64,
-    /// The verdict's bound on χ², n + 3√(2n).
+    /// The verdict's bound on χ² ([`null_bound`]).
     #[serde(with = "nan_null")]
     pub chi2_limit: f64,
-    /// The largest |z| of a slab.
+    /// The largest finite |z| of a slab.
     #[serde(with = "nan_null")]
     pub max_abs_z: f64,
     /// z of the mid-layer slopes.
     #[serde(with = "nan_null")]
     pub slope_z: f64,
+    /// The verdict's bound on |z| of the slopes ([`null_bound`] of one value).
+    #[serde(with = "nan_null")]
+    pub slope_limit: f64,
     /// Whether the profiles are the same within their errors (None: not decidable, e.g.
     /// without errors or without shared dense slabs).
     pub same: Option<bool>,
@@ -80,7 +100,43 @@ pub struct BothStarts {
 }
 
 /// The rule of the verdict, as the report states it.
-pub const RULE: &str = "the same within errors when the mid-layer slopes differ by at most 3 combined standard errors and the concentration profile's chi2 over the shared dense slabs is at most n + 3 sqrt(2n); errors are standard errors over each run's sets";
+pub const RULE: &str = "the same within errors when |z| of the mid-layer slopes and the chi2 of the concentration profile over the shared dense slabs are both within the 99.73 % points of the same statistics for two runs of one flow with these numbers of sets and these error ratios (simulated, slabs independent)";
+
+/// Trials of the simulated null distribution, and the level of its bound.
+const NULL_TRIALS: usize = 40_000;
+const NULL_LEVEL: f64 = 0.9973;
+
+/// The `NULL_LEVEL` point of Σ z_k² for two runs of the same flow: per slab k, `sets[0]` and
+/// `sets[1]` normal set values of spreads in the ratio of the measured errors (`ratios[k]` =
+/// e_g / e_h, per set: e · √sets), z_k from their means and standard errors as the analyses
+/// make them. For one slab, its square root is the bound on |z|. NaN with fewer than two sets.
+pub fn null_bound(ratios: &[f64], sets: [usize; 2]) -> f64 {
+    let [nh, ng] = sets;
+    if nh < 2 || ng < 2 || ratios.is_empty() {
+        return f64::NAN;
+    }
+    let mut rng = crate::support::rng::Rng::new(0x6f7_5e7);
+    let mut draw = |n: usize, sd: f64| {
+        let v: Vec<f64> = (0..n).map(|_| sd * rng.normal()).collect();
+        crate::analysis::common::mean_err(&v)
+    };
+    let mut sums: Vec<f64> = (0..NULL_TRIALS)
+        .map(|_| {
+            ratios
+                .iter()
+                .map(|&r| {
+                    // per-set spreads: e_h √nh for the homogeneous run, r e_h √ng for the graded
+                    let (mh, eh) = draw(nh, (nh as f64).sqrt());
+                    let (mg, eg) = draw(ng, r * (ng as f64).sqrt());
+                    let z = (mg - mh) / (eh * eh + eg * eg).sqrt();
+                    z * z
+                })
+                .sum()
+        })
+        .collect();
+    sums.sort_by(f64::total_cmp);
+    sums[((NULL_LEVEL * NULL_TRIALS as f64) as usize).min(NULL_TRIALS - 1)]
+}
 
 /// z of a pair of numbers with standard errors.
 fn z_of(h: Stat, g: Stat) -> f64 {
@@ -203,32 +259,42 @@ pub fn compare(
     letter: &str,
 ) -> Result<BothStarts, String> {
     let slabs = slab_pairs(h, ht, g, gt, letter)?;
-    let zs: Vec<f64> = slabs
-        .iter()
-        .map(|s| s.z)
-        .filter(|z| z.is_finite())
-        .collect();
-    let n = zs.len();
-    let chi2 = if n > 0 {
-        zs.iter().map(|z| z * z).sum()
-    } else {
+    let used: Vec<&SlabPair> = slabs.iter().filter(|s| s.z.is_finite()).collect();
+    let without_error = slabs.iter().filter(|s| s.z.is_infinite()).count();
+    let chi2 = if used.is_empty() {
         f64::NAN
+    } else {
+        used.iter().map(|s| s.z * s.z).sum()
     };
-    let chi2_limit = n as f64 + 3.0 * (2.0 * n as f64).sqrt();
-    let max_abs_z = zs.iter().fold(f64::NAN, |m, z| z.abs().max(m));
+    let max_abs_z = used.iter().fold(f64::NAN, |m, s| s.z.abs().max(m));
+    let slabs_used = used.len();
+    let sets = [h.n_sets, g.n_sets];
+    let ratios: Vec<f64> = used
+        .iter()
+        .map(|s| s.graded.err / s.homogeneous.err)
+        .collect();
+    let chi2_limit = null_bound(&ratios, sets);
     let quantities = quantities(h, g);
-    let slope_z = quantities[0].z;
-    let same = (n > 0 && slope_z.is_finite()).then(|| slope_z.abs() <= 3.0 && chi2 <= chi2_limit);
+    let slope = &quantities[0];
+    let slope_z = slope.z;
+    let slope_limit = null_bound(&[slope.graded.err / slope.homogeneous.err], sets).sqrt();
+    let decidable = !used.is_empty() && slope_z.is_finite() && chi2_limit.is_finite();
+    let same = (decidable || without_error > 0)
+        .then(|| without_error == 0 && slope_z.abs() <= slope_limit && chi2 <= chi2_limit);
     Ok(BothStarts {
         species: letter.into(),
         homogeneous_from: h.t_start,
         graded_from: g.t_start,
+        sets,
         quantities,
+        slabs_used,
+        slabs_differing_without_error: without_error,
         slabs,
         chi2,
         chi2_limit,
         max_abs_z,
         slope_z,
+        slope_limit,
         same,
         rule: RULE.into(),
     })
@@ -322,12 +388,18 @@ impl BothStarts {
         }
         let _ = writeln!(
             m,
-            "\nφ_{}/φ over {} shared dense slabs (both_starts.csv): χ² = {:.1} against the bound {:.1}; the largest slab difference {:.2} combined SE.",
+            "\nMid-layer slopes: |z| = {:.2} against the bound {:.2}. φ_{}/φ over {} of {} shared dense slabs (both_starts.csv; the others without a finite z, {} of them differing without errors): χ² = {:.1} against the bound {:.1}; the largest slab |z| {:.2}. Sets: {} (homogeneous), {} (graded).",
+            self.slope_z.abs(),
+            self.slope_limit,
             self.species,
+            self.slabs_used,
             self.slabs.len(),
+            self.slabs_differing_without_error,
             self.chi2,
             self.chi2_limit,
-            self.max_abs_z
+            self.max_abs_z,
+            self.sets[0],
+            self.sets[1]
         );
         m
     }
@@ -337,6 +409,7 @@ impl BothStarts {
 mod tests {
     use super::*;
     use crate::analysis::mid_slope::MidSlope;
+    use crate::support::rng::Rng;
 
     /// A profiles table of 10 slabs of 1 d from y = 0 with φ_B/φ = c(y) ± e.
     fn table(c: impl Fn(f64) -> f64, e: f64) -> CsvTable {
@@ -426,9 +499,9 @@ mod tests {
         assert!((b.chi2 - 6.0 * 25.0).abs() < 1e-6 && b.chi2 > b.chi2_limit);
         assert_eq!(b.same, Some(false));
 
-        let steeper = summary(0.037 + 5.0 * 2.0f64.sqrt() * 0.004, 0.004, 9000.0);
+        let steeper = summary(0.037 + 10.0 * 2.0f64.sqrt() * 0.004, 0.004, 9000.0);
         let b = compare(&h, &table(lin, 0.002), &steeper, &table(lin, 0.002), "B").unwrap();
-        assert!((b.slope_z - 5.0).abs() < 1e-9);
+        assert!((b.slope_z - 10.0).abs() < 1e-9 && b.slope_limit < 10.0);
         assert_eq!(b.same, Some(false));
         assert!(b.csv().lines().count() == 7 && b.markdown().contains("different"));
 
@@ -442,6 +515,83 @@ mod tests {
         )
         .unwrap();
         assert_eq!(b.same, None);
+    }
+
+    /// The simulated bound: with many sets it is the normal one (|z| ≤ 3 for one value), with
+    /// 4 sets per run far wider (z is then close to a Student t of 6 degrees of freedom).
+    #[test]
+    fn the_null_bound_widens_with_few_sets() {
+        let many = null_bound(&[1.0], [2000, 2000]).sqrt();
+        assert!((many - 3.0).abs() < 0.2, "{many}");
+        let few = null_bound(&[1.0], [4, 4]).sqrt();
+        assert!(few > 4.0 && few < 8.0, "{few}");
+        let six = null_bound(&[1.0; 6], [4, 4]);
+        assert!(
+            six > 6.0 + 3.0 * 12f64.sqrt(),
+            "{six}: above the normal bound"
+        );
+        assert!(null_bound(&[1.0], [1, 4]).is_nan());
+    }
+
+    /// Two runs of one flow, 4 sets each, 6 dense slabs and the slope: "the same" in all but
+    /// about 0.5 % of comparisons (two tests at 0.27 %; at most 3 of 60 allowed). The normal
+    /// bound n + 3√(2n) with |z| ≤ 3 calls about one in ten of them different.
+    #[test]
+    fn two_runs_of_one_flow_are_called_the_same() {
+        let mut rng = Rng::new(21);
+        let mut run = |t_start: f64| {
+            let sets: Vec<[f64; 7]> = (0..4)
+                .map(|_| std::array::from_fn(|_| 0.01 * rng.normal()))
+                .collect();
+            let col = |k: usize| Stat::of(&sets.iter().map(|v| v[k]).collect::<Vec<_>>());
+            let slope = col(6);
+            let mut csv = String::from("y_mid [d],conc_B [-],conc_B_err [-]\n");
+            for k in 0..10 {
+                let c = if (2..8).contains(&k) {
+                    col(k - 2)
+                } else {
+                    Stat {
+                        mean: 0.4,
+                        err: 0.01,
+                    }
+                };
+                let _ = writeln!(csv, "{},{},{}", 0.5 + k as f64, 0.4 + c.mean, c.err);
+            }
+            (
+                summary(0.03 + slope.mean, slope.err, t_start),
+                CsvTable::parse(&csv).unwrap(),
+            )
+        };
+        let mut different = 0;
+        for _ in 0..60 {
+            let (h, ht) = run(0.0);
+            let (g, gt) = run(9000.0);
+            let b = compare(&h, &ht, &g, &gt, "B").unwrap();
+            assert_eq!(b.slabs_used, 6);
+            if b.same == Some(false) {
+                different += 1;
+            }
+        }
+        assert!(different <= 3, "{different} of 60 called different");
+    }
+
+    /// A slab without errors whose values differ makes the profiles differ; one whose values
+    /// agree is left out of χ².
+    #[test]
+    fn a_slab_without_errors_that_differs_is_a_difference() {
+        let h = summary(0.03, 0.01, 0.0);
+        let exact = |c: f64| {
+            CsvTable::parse(&format!(
+                "y_mid [d],conc_B [-],conc_B_err [-]\n2.5,0.4,0.01\n3.5,{c},0\n4.5,0.5,0.01\n"
+            ))
+            .unwrap()
+        };
+        let b = compare(&h, &exact(0.45), &h, &exact(0.46), "B").unwrap();
+        assert_eq!((b.slabs_used, b.slabs_differing_without_error), (2, 1));
+        assert_eq!(b.same, Some(false));
+        let b = compare(&h, &exact(0.45), &h, &exact(0.45), "B").unwrap();
+        assert_eq!((b.slabs_used, b.slabs_differing_without_error), (2, 0));
+        assert_eq!(b.same, Some(true));
     }
 
     /// Profiles binned differently are not compared slab by slab.

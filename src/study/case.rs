@@ -983,9 +983,12 @@ fn write_report(
     std::fs::write(&p, json).map_err(|e| io_err(&p, e))?;
     let p = report.join("summary.md");
     std::fs::write(&p, summary_markdown(summary)).map_err(|e| io_err(&p, e))?;
-    if let Some(b) = &summary.both_starts {
-        let p = report.join("both_starts.csv");
-        std::fs::write(&p, b.csv()).map_err(|e| io_err(&p, e))?;
+    let p = report.join("both_starts.csv");
+    match &summary.both_starts {
+        Some(b) => std::fs::write(&p, b.csv()).map_err(|e| io_err(&p, e))?,
+        // an earlier report's comparison does not stay beside this one
+        None if p.exists() => std::fs::remove_file(&p).map_err(|e| io_err(&p, e))?,
+        None => {}
     }
     Ok(())
 }
