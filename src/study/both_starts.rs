@@ -473,14 +473,11 @@ mod tests {
         let lin = |y: f64| 0.3 + 0.037 * y;
         // alternating ±0.5 SE (combined SE = √2 · 0.002)
         let wiggle = |y: f64| lin(y) + if (y as i64) % 2 == 0 { 1e-3 } else { -1e-3 };
-        let b = compare(
-            &h,
-            &table(lin, 0.002),
-            &summary(0.036, 0.004, 9000.0),
-            &table(wiggle, 0.002),
-            "B",
-        )
-        .unwrap();
+        // against the straight profile of the homogeneous start
+        let cmp = |g: &ProfileSummary, gt: &CsvTable| {
+            compare(&h, &table(lin, 0.002), g, gt, "B").unwrap()
+        };
+        let b = cmp(&summary(0.036, 0.004, 9000.0), &table(wiggle, 0.002));
         assert_eq!(b.slabs.len(), 6, "centres 2.5 … 7.5 lie in [2, 8]");
         assert_eq!(b.slabs[0].y_above_base, 1.5);
         assert!((b.slabs[0].z.abs() - 1e-3 / (2.0f64.sqrt() * 0.002)).abs() < 1e-9);
@@ -488,19 +485,12 @@ mod tests {
         assert_eq!((b.homogeneous_from, b.graded_from), (7774.5, 9000.0));
 
         let shifted = |y: f64| lin(y) + 5.0 * 2.0f64.sqrt() * 0.002;
-        let b = compare(
-            &h,
-            &table(lin, 0.002),
-            &summary(0.037, 0.004, 9000.0),
-            &table(shifted, 0.002),
-            "B",
-        )
-        .unwrap();
+        let b = cmp(&summary(0.037, 0.004, 9000.0), &table(shifted, 0.002));
         assert!((b.chi2 - 6.0 * 25.0).abs() < 1e-6 && b.chi2 > b.chi2_limit);
         assert_eq!(b.same, Some(false));
 
         let steeper = summary(0.037 + 10.0 * 2.0f64.sqrt() * 0.004, 0.004, 9000.0);
-        let b = compare(&h, &table(lin, 0.002), &steeper, &table(lin, 0.002), "B").unwrap();
+        let b = cmp(&steeper, &table(lin, 0.002));
         assert!((b.slope_z - 10.0).abs() < 1e-9 && b.slope_limit < 10.0);
         assert_eq!(b.same, Some(false));
         assert!(b.csv().lines().count() == 7 && b.markdown().contains("different"));
