@@ -1643,6 +1643,18 @@ impl CsvTable {
             .and_then(|v| v.trim().parse().ok())
             .unwrap_or(f64::NAN)
     }
+
+    /// The named columns as numbers, row by row ([`CsvTable::column`], [`CsvTable::number`]);
+    /// the message names a missing column.
+    pub fn numeric_columns(&self, names: &[&str]) -> Result<Vec<Vec<f64>>, String> {
+        names
+            .iter()
+            .map(|n| {
+                let c = self.column(n).ok_or_else(|| format!("no column {n}"))?;
+                Ok((0..self.rows.len()).map(|r| self.number(r, c)).collect())
+            })
+            .collect()
+    }
 }
 
 /// Points `(x[k], y[k])` with both finite.
@@ -1657,6 +1669,18 @@ pub fn finite_points(x: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Columns by name less their unit, as numbers (NaN for a cell that is not one); a missing
+    /// column is named.
+    #[test]
+    fn numeric_columns_by_name() {
+        let t = CsvTable::parse("y_mid [d],conc_B [-]\n0.5,0.25\n1.5,x\n").unwrap();
+        let c = t.numeric_columns(&["conc_B", "y_mid"]).unwrap();
+        assert_eq!(c[0][0], 0.25);
+        assert!(c[0][1].is_nan());
+        assert_eq!(c[1], [0.5, 1.5]);
+        assert_eq!(t.numeric_columns(&["phi"]).unwrap_err(), "no column phi");
+    }
 
     /// The base surface is the mean top of the base's component spheres, with each component
     /// placed by its body's orientation; a flat plate (no base bodies) gives 0.

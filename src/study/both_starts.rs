@@ -155,19 +155,20 @@ fn pair(name: &str, unit: &str, h: Stat, g: Stat) -> Pair {
 
 /// The per-slab φ_X/φ (mean, error) of a profiles table, by slab centre.
 fn concentration(table: &CsvTable, letter: &str) -> Result<Vec<(f64, Stat)>, String> {
-    let col = |n: &str| table.column(n).ok_or_else(|| format!("no column {n}"));
-    let (cy, cm, ce) = (
-        col("y_mid")?,
-        col(&format!("conc_{letter}"))?,
-        col(&format!("conc_{letter}_err"))?,
-    );
-    Ok((0..table.rows.len())
+    let c = table.numeric_columns(&[
+        "y_mid",
+        &format!("conc_{letter}"),
+        &format!("conc_{letter}_err"),
+    ])?;
+    Ok((0..c[0].len())
         .map(|r| {
-            let s = Stat {
-                mean: table.number(r, cm),
-                err: table.number(r, ce),
-            };
-            (table.number(r, cy), s)
+            (
+                c[0][r],
+                Stat {
+                    mean: c[1][r],
+                    err: c[2][r],
+                },
+            )
         })
         .collect())
 }

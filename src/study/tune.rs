@@ -588,19 +588,10 @@ pub fn trial_config(base: &Config, s: &TuneSettings, k: usize, angle_deg: f64) -
 /// `csv` crate reads a quoted cell with commas as one cell).
 fn read_csv_columns(path: &Path, names: &[&str]) -> Result<(Vec<f64>, Vec<Vec<f64>>), String> {
     let table = crate::analysis::common::CsvTable::read(path)?;
-    let col = |n: &str| {
-        table
-            .column(n)
-            .ok_or_else(|| format!("{}: no column {n}", path.display()))
-    };
-    let cy = col("y_mid")?;
-    let idx: Vec<usize> = names.iter().map(|n| col(n)).collect::<Result<_, _>>()?;
-    let rows = 0..table.rows.len();
-    let y = rows.clone().map(|r| table.number(r, cy)).collect();
-    let cols = idx
-        .iter()
-        .map(|&i| rows.clone().map(|r| table.number(r, i)).collect())
-        .collect();
+    let mut cols = table
+        .numeric_columns(&[&["y_mid"], names].concat())
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let y = cols.remove(0);
     Ok((y, cols))
 }
 
