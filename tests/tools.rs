@@ -193,7 +193,10 @@ stop() {
     exit 0
 }
 trap stop TERM
-while true; do sleep 0.1; done
+# wait without forking: a child between fork and exec carries this script's command line, and
+# `pgrep -f` would count it as a second run (CI saw two pids once)
+exec 9<> <(:)
+while true; do read -t 0.1 -u 9 || true; done
 "#;
     std::fs::write(&bin, script).unwrap();
     Command::new("chmod").arg("+x").arg(&bin).status().unwrap();
@@ -274,7 +277,7 @@ while true; do sleep 0.1; done
     );
     let pid = String::from_utf8_lossy(
         &Command::new("pgrep")
-            .args(["-f", "--", &pattern])
+            .args(["-o", "-f", "--", &pattern])
             .output()
             .unwrap()
             .stdout,
