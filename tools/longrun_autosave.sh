@@ -26,8 +26,9 @@ runs=${1:?RUNS_FILE}; period=${2:-3000}
 # elsewhere, so that editing the checkout does not change it under bash, with GRANFLOW_REPO set)
 repo=${GRANFLOW_REPO:-$(cd "$(dirname "$0")/.." && pwd)}
 
-# the process of the study that writes into `dir` (none: empty)
-pid_of() { pgrep -f -- "--out $1( |\$)" || true; }
+# the processes whose command line writes into `dir` (none: empty); usually one study, but a
+# child of it between fork and exec carries the same line, so each is stopped and waited for
+pids_of() { pgrep -f -- "--out $1( |\$)" || true; }
 
 # whether process `pid` still runs (an ended one whose parent has not reaped it yet, a zombie,
 # does not)
@@ -51,11 +52,10 @@ cycle() {
             echo "autosave: $name has no --out STUDY_DIR; left alone" >&2
             continue
         fi
-        pid=$(pid_of "$out")
-        if [ -n "$pid" ]; then
-            kill -TERM $pid 2>/dev/null || true # it may have ended since pgrep
+        for pid in $(pids_of "$out"); do
+            kill -TERM "$pid" 2>/dev/null || true # it may have ended since pgrep
             while alive "$pid"; do sleep 1; done
-        fi
+        done
         # into a new folder first: a save that fails (no zstd, a full disk) leaves the carry
         # as it was, and nothing of it is committed
         if (cd "$repo" && WROTE=$commit bash tools/longrun.sh save "$out" "examples/longruns/.$name.new" \
