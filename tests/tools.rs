@@ -154,7 +154,8 @@ fn a_carry_restores_but_never_over_a_study_that_went_further() {
 /// `tools/longrun_autosave.sh RUNS_FILE 0`: the running study (a stand-in that writes a
 /// checkpoint and its journal when stopped, as granflow does) is stopped by SIGTERM, its carry
 /// saved into the checkout and committed there, and the study started again with the same
-/// arguments, in the directory above its binary, pinned to the cores its `cpu=` field names.
+/// arguments, in the directory above its binary, pinned to the cores its `cpu=` field names, at
+/// nice 19 in an autogroup of its own (`tools/lowprio.sh`).
 #[test]
 fn autosave_stops_saves_commits_and_restarts_a_run() {
     let dir = tempfile::tempdir().unwrap();
@@ -289,6 +290,16 @@ while true; do read -t 0.1 -u 9 || true; done
         status.contains(&format!("Cpus_allowed_list:\t{cpu}\n")),
         "{pid}: {status}"
     );
+    // at nice 19, in an autogroup of its own at nice 19 where the kernel has autogroups
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    let after_name = &stat[stat.rfind(')').unwrap() + 2..];
+    let nice = after_name.split_whitespace().nth(16).unwrap();
+    assert_eq!(nice, "19", "{stat}");
+    if let Ok(group) = std::fs::read_to_string(format!("/proc/{pid}/autogroup")) {
+        let own = std::fs::read_to_string("/proc/self/autogroup").unwrap();
+        assert!(group.trim_end().ends_with("nice 19"), "{group}");
+        assert_ne!(group, own, "a session of its own");
+    }
     // the restarted stand-in ends before the directory goes
     Command::new("pkill")
         .args(["-TERM", "-f", "--", &pattern])

@@ -16,7 +16,8 @@
 # running study); COMMIT is the commit it was built from (the carry's MANIFEST names it). For
 # example:
 #   EV2-full  /work/longruns/bin/granflow-1b9b197  1b9b197  study EV2 --box 10 --only dynamics --sample-every 5000 --threads 1 --out /work/longruns/study-EV2-full --quiet
-# The runs start at nice 19, each with its log in the binary's parent directory (NAME.log).
+# The runs start at nice 19 (tools/lowprio.sh, which must lie beside this script), each with
+# its log in the binary's parent directory (NAME.log).
 # `cpu=LIST` (taskset's list, e.g. `cpu=0` or `cpu=1`) pins a run to those cores: three runs on
 # two cores then share as chosen (the longest alone on one core) instead of a third each.
 # Stop this script (kill it) before stopping the runs for the last save of a session.
@@ -25,6 +26,10 @@ runs=${1:?RUNS_FILE}; period=${2:-3000}
 # the checkout whose examples/longruns receives the carries (run a copy of this script from
 # elsewhere, so that editing the checkout does not change it under bash, with GRANFLOW_REPO set)
 repo=${GRANFLOW_REPO:-$(cd "$(dirname "$0")/.." && pwd)}
+# the runs start through lowprio.sh beside this script (nice 19 in an autogroup of their own at
+# nice 19: plain nice does not yield the cores to another session's builds)
+lowprio=$(cd "$(dirname "$0")" && pwd)/lowprio.sh
+[ -f "$lowprio" ] || { echo "autosave: no $lowprio (copy it beside this script)" >&2; exit 2; }
 
 # the processes whose command line writes into `dir` (none: empty); usually one study, but a
 # child of it between fork and exec carries the same line, so each is stopped and waited for
@@ -67,7 +72,7 @@ cycle() {
         fi
         log="$(dirname "$(dirname "$bin")")/$name.log"
         # shellcheck disable=SC2086  # the arguments are meant to split
-        (cd "$(dirname "$(dirname "$bin")")" && exec nohup nice -n 19 ${pin[@]+"${pin[@]}"} "$bin" $args >> "$log" 2>&1 < /dev/null) &
+        (cd "$(dirname "$(dirname "$bin")")" && exec nohup bash "$lowprio" ${pin[@]+"${pin[@]}"} "$bin" $args >> "$log" 2>&1 < /dev/null) &
     done < "$runs"
     (cd "$repo" && git add examples/longruns \
         && git commit -q -m "longruns: autosave $(date -u +%H:%M) UTC" -- examples/longruns) || true
