@@ -295,7 +295,15 @@ while true; do read -t 0.1 -u 9 || true; done
     let after_name = &stat[stat.rfind(')').unwrap() + 2..];
     let nice = after_name.split_whitespace().nth(16).unwrap();
     assert_eq!(nice, "19", "{stat}");
-    if let Ok(group) = std::fs::read_to_string(format!("/proc/{pid}/autogroup")) {
+    // (where this machine lets a new session set its autogroup's nice at all: a container may not)
+    let settable = Command::new("setsid")
+        .args(["-w", "bash", "-c", "echo 19 > /proc/self/autogroup"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if let (true, Ok(group)) = (
+        settable,
+        std::fs::read_to_string(format!("/proc/{pid}/autogroup")),
+    ) {
         let own = std::fs::read_to_string("/proc/self/autogroup").unwrap();
         assert!(group.trim_end().ends_with("nice 19"), "{group}");
         assert_ne!(group, own, "a session of its own");
