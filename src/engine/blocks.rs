@@ -12,9 +12,10 @@
 //! quiet machine and a few wait a whole time slice for a helper the kernel took off its core
 //! (measured, session 19, the default run's 800 spheres on two threads with one core busy:
 //! pool steps with a median of 43 µs and a mean of 168 µs, one block 36 µs), so medians kept
-//! the pool and probed it every 512 steps, 1.3× slower than one thread; the long window of the
-//! current count keeps one preempted step from flipping the choice. The first step after a switch and the first
-//! quarter of a probe are not timed (waking the team's helpers and their cores, making the
+//! the pool and probed it every 512 steps (the default run took 2.84 and 3.04 s on two threads
+//! against 2.09 and 2.25 s on one); the long window of the current count keeps one preempted
+//! step from flipping the choice. The first step after a switch and the first quarter of a
+//! probe are not timed (waking the team's helpers and their cores, making the
 //! block plan: on the 2-core VM a pool probe right after steps on one block was measured
 //! slower than the pool runs, and a 457-sphere system stayed on one block at 14.4 M
 //! body-steps/s where the pool gave 23.7 M). Probes are spaced so that their extra time is at most
