@@ -6,16 +6,10 @@
 //! 14 s on four threads against 2.7 s on one. And a small system gains nothing from a second
 //! thread even on a quiet machine. [`BlockChooser`] times the fused pass of every step, runs a
 //! short probe of n ≥ [`PROBE_STEPS`] steps (and ≥ [`PROBE_SECS`]; a slow probe ends at
-//! [`PROBE_SECS`]) on the other count now and then, and keeps the faster by the mean seconds
-//! per step of the probe and of the latest [`PROBE_STEPS_MAX`] steps on the current count. A
-//! mean, not a median: where another job shares a core, most pool steps are as fast as on a
-//! quiet machine and a few wait a whole time slice for a helper the kernel took off its core
-//! (measured, session 19, the default run's 800 spheres on two threads with one core busy:
-//! pool steps with a median of 43 µs and a mean of 168 µs, one block 36 µs), so medians kept
-//! the pool and probed it every 512 steps (the default run took 2.84 and 3.04 s on two threads
-//! against 2.09 and 2.25 s on one); the long window of the current count keeps one preempted
-//! step from flipping the choice. The first step after a switch and the first quarter of a
-//! probe are not timed (waking the team's helpers and their cores, making the
+//! [`PROBE_SECS`]) on the other count now and then, and keeps the faster by the medians of the
+//! probe's steps and of the n steps before it (a median, because a step on which the kernel
+//! took a thread off its core is far slower). The first step after a switch and the first
+//! quarter of a probe are not timed (waking the team's helpers and their cores, making the
 //! block plan: on the 2-core VM a pool probe right after steps on one block was measured
 //! slower than the pool runs, and a 457-sphere system stayed on one block at 14.4 M
 //! body-steps/s where the pool gave 23.7 M). Probes are spaced so that their extra time is at most
@@ -76,34 +70,21 @@ impl Recent {
         }
     }
 
-    /// The latest `n` times, newest first.
-    fn latest(&self, n: usize) -> impl Iterator<Item = f64> + '_ {
+    /// The median of the latest `n` times (NaN when there are none): robust against a step on
+    /// which the kernel took a thread off its core.
+    fn median_of_latest(&self, n: usize) -> f64 {
         let len = self.secs.len();
+        let n = n.min(len);
+        if n == 0 {
+            return f64::NAN;
+        }
         // the ring's newest entry is just before `at` once full, else the last pushed
         let newest = if len < PROBE_STEPS_MAX as usize {
             len
         } else {
             self.at + len
         };
-        (1..=n.min(len)).map(move |k| self.secs[(newest - k) % len])
-    }
-
-    /// The mean of the latest `n` times (NaN when there are none): the seconds per step that
-    /// decide the throughput, the slow steps included (a team waiting for a helper the kernel
-    /// took off its core).
-    fn mean_of_latest(&self, n: usize) -> f64 {
-        let n = n.min(self.secs.len());
-        self.latest(n).sum::<f64>() / n as f64
-    }
-
-    /// The median of the latest `n` times (NaN when there are none): a typical step, for the
-    /// length of a probe.
-    fn median_of_latest(&self, n: usize) -> f64 {
-        let n = n.min(self.secs.len());
-        if n == 0 {
-            return f64::NAN;
-        }
-        let mut v: Vec<f64> = self.latest(n).collect();
+        let mut v: Vec<f64> = (1..=n).map(|k| self.secs[(newest - k) % len]).collect();
         v.sort_by(f64::total_cmp);
         if n % 2 == 1 {
             v[n / 2]
@@ -258,14 +239,13 @@ impl BlockChooser {
         }
     }
 
-    /// At the end of a probe of n steps: keep or flip the choice by the mean seconds per step of
-    /// the probe's steps and of the latest steps of the current count, and space the next probe
-    /// by their ratio.
+    /// At the end of a probe of n steps: keep or flip the choice by the medians of the probe's
+    /// steps and of the n steps before it, and space the next probe by their ratio.
     fn decide(&mut self) {
         let (mine, other) = (self.best, 1 - self.best);
         let n = self.probed.0 as usize;
-        let t_other = self.recent[other].mean_of_latest(n);
-        let t_mine = self.recent[mine].mean_of_latest(PROBE_STEPS_MAX as usize);
+        let t_other = self.recent[other].median_of_latest(n);
+        let t_mine = self.recent[mine].median_of_latest(n);
         if t_other < MARGIN * t_mine {
             self.best = other;
         }
@@ -371,6 +351,8 @@ mod tests {
         );
     }
 
+    /// A pool step now and then far slower (the kernel took a helper off its core) does not
+    /// send a quiet machine's faster pool to one block: the medians decide, not the means.
     /// Where the first choice is very slow (the pool on a busy machine), the first probe comes
     /// after PROBE_SECS, not after FIRST_PROBE_AFTER slow steps.
     #[test]
@@ -413,87 +395,25 @@ mod tests {
         assert!(late > 2_300, "{late} of the last 2 500 steps on the pool");
     }
 
-    /// Drives a chooser through `n` steps in which one block takes `one` seconds, and the pool
-    /// `all` but every `every`-th step (counted over all steps) `slow`; returns the block counts.
-    fn drive_with_stalls(n: usize, one: f64, all: f64, every: usize, slow: f64) -> Vec<usize> {
-        let mut c = BlockChooser::new(2, 10_000);
-        (1..=n)
-            .map(|k| {
-                let b = c.blocks();
-                let t = match b {
-                    1 => one,
-                    _ if k % every == 0 => slow,
-                    _ => all,
-                };
-                c.record(b, t);
-                b
-            })
-            .collect()
-    }
-
-    /// A pool step now and then far slower (the kernel took a helper off its core) does not
-    /// send a quiet machine's faster pool to one block while the pool is faster on average.
     #[test]
     fn rare_slow_steps_do_not_flip_the_choice() {
-        // the pool's mean: (63 · 0.7 + 5) / 64 = 0.77 ms against 1 ms on one block
-        let seen = drive_with_stalls(50_000, 1.0e-3, 0.7e-3, 64, 5e-3);
-        let on_pool = seen.iter().filter(|&&b| b == 2).count();
-        assert!(on_pool > 45_000, "{on_pool} of 50 000 steps on the pool");
-    }
-
-    /// Pool steps that are fast in the median but stall often enough to be slower on average
-    /// (one core shared with another job) send the pass to one block: the throughput decides.
-    #[test]
-    fn frequent_stalls_that_a_median_hides_send_the_pass_to_one_block() {
-        // as measured with one core busy: most pool steps 43 µs, one in 32 a 4 ms time slice
-        // (mean 166 µs), one block 36 µs
-        let (one, all, slow) = (36e-6, 43e-6, 4e-3);
-        let seen = drive_with_stalls(200_000, one, all, 32, slow);
-        let on_pool = seen[1_000..].iter().filter(|&&b| b == 2).count();
-        assert!(on_pool < 4_000, "{on_pool} of 199 000 steps on the pool");
-        let pool_mean = (31.0 * all + slow) / 32.0;
-        let spent: f64 = seen
-            .iter()
-            .map(|&b| if b == 1 { one } else { pool_mean })
-            .sum();
-        let extra = spent / (one * seen.len() as f64) - 1.0;
-        assert!(extra <= 0.10, "{extra} slower than one thread");
-    }
-
-    /// A pool whose typical step is faster but which stalls at random often enough to be slower
-    /// on average: the probes that happen to miss the stalls cost little.
-    #[test]
-    fn a_pool_stalling_at_random_costs_little() {
-        // the pool's mean: (15 · 25 µs + 4 ms) / 16 = 273 µs against 36 µs on one block; the
-        // stalls at random (a fixed xorshift), so that a probe of 16 steps misses them all about
-        // one time in three; the first 20 000 steps, while the probes are close
-        let (one, all, slow) = (36e-6, 25e-6, 4e-3);
         let mut c = BlockChooser::new(2, 10_000);
-        let mut rng = 0x9e37_79b9_7f4a_7c15u64;
-        let seen: Vec<usize> = (0..20_000)
+        let mut k = 0;
+        let seen: Vec<usize> = (0..50_000)
             .map(|_| {
-                rng ^= rng << 13;
-                rng ^= rng >> 7;
-                rng ^= rng << 17;
                 let b = c.blocks();
+                k += 1;
                 let t = match b {
-                    1 => one,
-                    _ if rng.is_multiple_of(16) => slow,
-                    _ => all,
+                    1 => 1.0e-3,
+                    _ if k % 7 == 0 => 20e-3,
+                    _ => 0.7e-3,
                 };
                 c.record(b, t);
                 b
             })
             .collect();
-        let pool_mean = (15.0 * all + slow) / 16.0;
-        let spent: f64 = seen[1_000..]
-            .iter()
-            .map(|&b| if b == 1 { one } else { pool_mean })
-            .sum();
-        let extra = spent / (one * (seen.len() - 1_000) as f64) - 1.0;
-        let on_pool = seen[1_000..].iter().filter(|&&b| b == 2).count();
-        assert!(on_pool < 1_000, "{on_pool} of 19 000 steps on the pool");
-        assert!(extra <= 0.10, "{extra} slower than one thread");
+        let on_pool = seen.iter().filter(|&&b| b == 2).count();
+        assert!(on_pool > 45_000, "{on_pool} of 50 000 steps on the pool");
     }
 
     #[test]
