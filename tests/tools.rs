@@ -223,15 +223,19 @@ while true; do read -t 0.1 -u 9 || true; done
     )
     .unwrap();
     let pattern = format!("--out {}$", out.display());
-    let running = || {
-        let o = Command::new("pgrep")
-            .args(["-f", "--", &pattern])
-            .output()
-            .unwrap();
+    // the pids of the stand-in's command line (`-o`: the oldest only)
+    let pgrep = |oldest: bool| -> Vec<String> {
+        let mut c = Command::new("pgrep");
+        if oldest {
+            c.arg("-o");
+        }
+        let o = c.args(["-f", "--", &pattern]).output().unwrap();
         String::from_utf8_lossy(&o.stdout)
             .split_whitespace()
-            .count()
+            .map(str::to_string)
+            .collect()
     };
+    let running = || pgrep(false).len();
     let first = Command::new(&bin)
         .args(["study", "--out"])
         .arg(&out)
@@ -276,15 +280,7 @@ while true; do read -t 0.1 -u 9 || true; done
         starts.lines().nth(1).unwrap(),
         format!("start study --out {}", out.display())
     );
-    let pid = String::from_utf8_lossy(
-        &Command::new("pgrep")
-            .args(["-o", "-f", "--", &pattern])
-            .output()
-            .unwrap()
-            .stdout,
-    )
-    .trim()
-    .to_string();
+    let pid = pgrep(true).pop().expect("the restarted stand-in");
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
     assert!(
         status.contains(&format!("Cpus_allowed_list:\t{cpu}\n")),
