@@ -488,6 +488,85 @@ fn a_steady_graded_end_is_compared_with_the_steady_run() {
     both_starts_in_the_report(&s, &a.join("report"), flow.average_from.unwrap());
 }
 
+/// A longer averaging asked of a complete study (`--average`): its steady run goes on from
+/// where it ended (a new recording segment) and averages that long, from where it became steady
+/// or, when it was not steady by its longest run-in, over its end, to the bits of a study that
+/// averaged that long from the start; a shorter one is refused. Both paths: the tiny study is
+/// not steady by its run-in of 2, and steady by one of 20.
+#[test]
+fn a_longer_averaging_continues_the_steady_run_from_its_end() {
+    use granflow::study::guard::FlowStateReport;
+    let dir = tempfile::tempdir().unwrap();
+    let steady_only = |out: &Path, run_in: f64, average: Option<f64>| {
+        let mut o = tiny(out);
+        o.parts.dynamics = false;
+        o.times.steady_run_in = run_in;
+        o.steady_average = average;
+        o
+    };
+    let mut verdicts = Vec::new();
+    for run_in in [2.0, 20.0] {
+        let (a, b) = (
+            dir.path().join(format!("a{run_in}")),
+            dir.path().join(format!("b{run_in}")),
+        );
+        run_study(&steady_only(&a, run_in, None), &StageControl::default()).unwrap();
+        let steady = a.join("homogeneous/04-steady");
+        let before = RunStatus::read(&steady).unwrap();
+        let first = FlowStateReport::read(&steady).unwrap();
+        let near = |a: Option<f64>, b: f64| a.is_some_and(|a| (a - b).abs() < 1e-9);
+        assert!(near(first.average_from, before.time - 4.0), "{first:?}");
+
+        let s = run_study(
+            &steady_only(&a, run_in, Some(6.0)),
+            &StageControl::default(),
+        )
+        .unwrap();
+        assert!(
+            s.notes
+                .iter()
+                .any(|n| n.contains("averaging was lengthened from 4 to 6")),
+            "{:?}",
+            s.notes
+        );
+        let segment = format!("trajectory-from-{}.mcap", before.final_step);
+        assert!(steady.join(&segment).exists(), "{segment}");
+        let after = RunStatus::read(&steady).unwrap();
+        let flow = FlowStateReport::read(&steady).unwrap();
+        assert!(after.complete, "{after:?}");
+        assert_eq!(after.final_step, before.final_step + 20_000, "{flow:?}");
+        assert!(near(flow.average_from, after.time - 6.0), "{flow:?}");
+        verdicts.push(first.steady.map(|v| v.reached_at));
+        assert_eq!(flow.steady.map(|v| v.reached_at), *verdicts.last().unwrap());
+
+        run_study(
+            &steady_only(&b, run_in, Some(6.0)),
+            &StageControl::default(),
+        )
+        .unwrap();
+        let rb = RunStatus::read(&b.join("homogeneous/04-steady")).unwrap();
+        assert_eq!(rb.final_step, after.final_step);
+        for f in ["steady_profiles.csv", "steady_diffusivity.csv"] {
+            assert_eq!(
+                std::fs::read(a.join("report").join(f)).unwrap(),
+                std::fs::read(b.join("report").join(f)).unwrap(),
+                "{f}"
+            );
+        }
+        let e = run_study(
+            &steady_only(&a, run_in, Some(5.0)),
+            &StageControl::default(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--average of 5 is shorter than the 6"), "{e}");
+    }
+    assert!(
+        verdicts[0].is_none() && verdicts[1].is_some(),
+        "{verdicts:?}"
+    );
+}
+
 /// A steady stage that an older criterion ended early (steady by it, averaged, complete) is
 /// re-opened by today's criterion when its journal does not meet it: the run-in goes on from
 /// the stage's checkpoint, and the study ends with the report of the run that never stopped.

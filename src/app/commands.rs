@@ -146,7 +146,7 @@ pub struct StudyArgs {
     /// Longest run-in of the steady run before averaging [sqrt(d/g)] (replaces the scaled 12000 for SS, 30000 for EV and VV; an existing study keeps the one it recorded); the run-in ends earlier once the flow is steady. A longer one on an existing study continues its steady run if it was not steady by the old one; a shorter one is refused.
     #[arg(long)]
     pub run_in: Option<f64>,
-    /// Averaging time of the steady run, in 4 sets [sqrt(d/g)] (replaces the scaled 1000; an existing study keeps the one it recorded).
+    /// Averaging time of the steady run, in 4 sets [sqrt(d/g)] (replaces the scaled 1000; an existing study keeps the one it recorded). A longer one on an existing study continues its steady run from where it ended, to average that long; a shorter one is refused.
     #[arg(long)]
     pub average: Option<f64>,
     /// Duration of the graded run [sqrt(d/g)] (replaces the scaled 12000 for SS, 30000 for EV and VV; an existing study keeps the one it recorded). A longer one on an existing study continues its graded run from where it ended; a shorter one is refused.

@@ -12,8 +12,9 @@
 //! - **run-in until steady** (steady stages only): from `run_in_min` on, the two windows ending at
 //!   the latest frame are compared ([`flow_state::steady_at_end`]) for all the signals above. The
 //!   first time they agree, `t_s`, averaging starts; the stage ends at `t_s + average`. If no
-//!   steadiness is found by the longest run-in, the stage runs to its end and averages its last
-//!   `average` time units, and `flow_state.json` says it was not shown steady.
+//!   steadiness is found by the longest run-in, the test stops there (the averaging has begun),
+//!   the stage runs to its end and averages its last `average` time units, and
+//!   `flow_state.json` says it was not shown steady.
 //!
 //! `flow_state.json` ([`FlowStateReport`]) is what the study reads: when averaging starts, whether
 //! the stage arrested, and the verdict with its windows.
@@ -35,9 +36,15 @@ use std::path::{Path, PathBuf};
 pub enum GuardMode {
     /// Stop on arrest only (preparation stages, the graded run).
     ArrestOnly,
-    /// A steady run: run in until steady (not before `run_in_min`), then average for
-    /// `average`; the stage's duration is the longest run-in plus `average` [√(d/g)].
-    RunInUntilSteady { run_in_min: f64, average: f64 },
+    /// A steady run: run in until steady (not before `run_in_min`, not after the longest
+    /// run-in `run_in_max`), then average for `average`; the stage's duration is `run_in_max`
+    /// plus `average` [√(d/g)]. A run not steady by `run_in_max` averages its last `average`
+    /// (the averaging has begun: a verdict found during it would leave less than `average`).
+    RunInUntilSteady {
+        run_in_min: f64,
+        run_in_max: f64,
+        average: f64,
+    },
 }
 
 /// The guard's settings.
@@ -122,12 +129,14 @@ impl FlowStateReport {
 }
 
 /// The guard's tests in words, as `flow_state.json` records them: a stage whose record names
-/// another criterion is tested again (`super::recheck`).
+/// another criterion is tested again (`super::recheck`). The longest run-in is not in it: the
+/// study's identity records it, and a longer one re-opens the stage as a lengthening.
 pub fn criterion(settings: &GuardSettings) -> String {
     let mut c = flow_state::describe(&settings.arrest, &settings.steady);
     if let GuardMode::RunInUntilSteady {
         run_in_min,
         average,
+        ..
     } = settings.mode
     {
         c.push_str(&format!(
@@ -186,11 +195,12 @@ fn resumed_report(
     }
     if let GuardMode::RunInUntilSteady {
         run_in_min,
+        run_in_max,
         average,
     } = settings.mode
     {
         if r.steady.is_none() && r.criterion != today {
-            if let Some(v) = flow_state::steady_time_after(series, &settings.steady, run_in_min) {
+            if let Some(v) = steady_in_run_in(series, &settings.steady, (run_in_min, run_in_max)) {
                 r.average_from = Some(v.reached_at);
                 r.end_at = Some(v.reached_at + average);
                 r.steady = Some(v);
@@ -200,6 +210,16 @@ fn resumed_report(
     r.arrested_at = None;
     r.criterion = today;
     r
+}
+
+/// The first time in `series` from which the test holds within the run-in `[min, max]`
+/// [√(d/g)], if any (a verdict after the longest run-in does not count).
+pub fn steady_in_run_in(
+    series: &Series,
+    s: &SteadinessSettings,
+    (min, max): (f64, f64),
+) -> Option<SteadyVerdict> {
+    flow_state::steady_time_after(series, s, min).filter(|v| v.reached_at <= max + 1e-9)
 }
 
 /// The guard's state.
@@ -359,10 +379,12 @@ impl FlowGuard {
         let mut changed = false;
         if let GuardMode::RunInUntilSteady {
             run_in_min,
+            run_in_max,
             average,
         } = self.settings.mode
         {
-            if self.report.steady.is_none() && t >= run_in_min {
+            let in_run_in = t >= run_in_min && t <= run_in_max + 1e-9;
+            if self.report.steady.is_none() && in_run_in {
                 if let Some(verdict) =
                     flow_state::steady_at_end(&self.series, &self.settings.steady)
                 {
@@ -492,6 +514,7 @@ mod tests {
         let mut g = FlowGuard::detached(
             settings(GuardMode::RunInUntilSteady {
                 run_in_min: 30.0,
+                run_in_max: 1000.0,
                 average: 50.0,
             }),
             1000,
@@ -533,12 +556,49 @@ mod tests {
         assert!(g.stop_reason().unwrap().starts_with("steady"));
     }
 
+    /// The test stops at the longest run-in: a flow that becomes steady only during the
+    /// averaging after it gets no verdict (it would leave less than the averaging time).
+    #[test]
+    fn no_verdict_after_the_longest_run_in() {
+        let guard = |run_in_max: f64| {
+            let mut g = FlowGuard::detached(
+                settings(GuardMode::RunInUntilSteady {
+                    run_in_min: 30.0,
+                    run_in_max,
+                    average: 50.0,
+                }),
+                1000,
+                &NAMES,
+            );
+            let mut rng = Rng::new(3);
+            for k in 0..1000 {
+                let t = k as f64 * 0.5;
+                let relax = (-t / 15.0).exp();
+                let n = |a: f64, rng: &mut Rng| a * rng.range(-1.0, 1.0);
+                let v = [
+                    3000.0 * (1.0 + relax) + n(30.0, &mut rng),
+                    2.0 * (1.0 + relax) + n(0.02, &mut rng),
+                    20.0 + n(0.1, &mut rng),
+                    8.0 - relax + n(0.05, &mut rng),
+                    12.0 + relax + n(0.05, &mut rng),
+                ];
+                g.check(t, &v);
+            }
+            g.report().steady.as_ref().map(|v| v.reached_at)
+        };
+        let reached = guard(1000.0).expect("steady with a long run-in");
+        assert!(reached > 40.0, "{reached}");
+        assert_eq!(guard(reached - 5.0), None);
+        assert_eq!(guard(reached), Some(reached));
+    }
+
     /// A drift that never ends (a centroid still rising linearly) is never called steady.
     #[test]
     fn a_drifting_centroid_is_not_steady() {
         let mut g = FlowGuard::detached(
             settings(GuardMode::RunInUntilSteady {
                 run_in_min: 0.0,
+                run_in_max: 2000.0,
                 average: 50.0,
             }),
             1000,
@@ -604,6 +664,7 @@ mod tests {
     fn a_resumed_guard_tests_its_journal_with_todays_criterion() {
         let g = settings(GuardMode::RunInUntilSteady {
             run_in_min: 10.0,
+            run_in_max: 100.0,
             average: 30.0,
         });
         let mut series = Series::new(&NAMES);

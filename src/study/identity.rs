@@ -107,6 +107,9 @@ impl StudyIdentity {
         };
         lengthened(found.dynamics, t.dynamics, "the graded run", "--dynamics");
         a.dynamics = found.dynamics;
+        let average = "the steady run's averaging";
+        lengthened(found.steady_average, t.steady_average, average, "--average");
+        a.steady_average = found.steady_average;
         let run_in = "the steady run's longest run-in";
         let longer = lengthened(found.steady_run_in, t.steady_run_in, run_in, "--run-in");
         a.steady_run_in = found.steady_run_in;
@@ -163,12 +166,13 @@ pub enum IdentityMatch {
     /// The same study.
     Same,
     /// The same study, revised: another steadiness window (an older default; the test is
-    /// applied again to the complete stages), or a longer graded run or longest run-in (the
-    /// stages that ran to their old end go on from their checkpoints), `super::recheck`. The
+    /// applied again to the complete stages), or a longer graded run, longest run-in or
+    /// averaging (the stages that ran to their old end go on from their checkpoints; a steady
+    /// run averages the longer time from where it became steady), `super::recheck`. The
     /// revisions in words.
     Revised(Vec<String>),
-    /// The same study with a graded run or longest run-in shorter than it recorded: refused
-    /// (a study is lengthened, never cut).
+    /// The same study with a graded run, longest run-in or averaging shorter than it
+    /// recorded: refused (a study is lengthened, never cut).
     Shortened(Cut),
     /// Another study.
     Other,
@@ -238,10 +242,15 @@ mod tests {
         wider.times.steady_window *= 2.0;
         wider.times.dynamics += 1.0;
         wider.times.steady_run_in += 1.0;
+        wider.times.steady_average += 1.0;
         let IdentityMatch::Revised(notes) = wider.compare(&text) else {
             panic!("revised")
         };
-        assert_eq!(notes.len(), 3, "{notes:?}");
+        assert_eq!(notes.len(), 4, "{notes:?}");
+        assert!(
+            notes.iter().any(|n| n.contains("averaging was lengthened")),
+            "{notes:?}"
+        );
         // a shorter graded run or longest run-in: the same study cut short, refused by name
         let mut shorter = id.clone();
         shorter.times.dynamics -= 1.0;
@@ -256,6 +265,12 @@ mod tests {
         assert!(matches!(
             shorter.compare(&text),
             IdentityMatch::Shortened(c) if c.option == "--run-in"
+        ));
+        let mut shorter = id.clone();
+        shorter.times.steady_average -= 1.0;
+        assert!(matches!(
+            shorter.compare(&text),
+            IdentityMatch::Shortened(c) if c.option == "--average"
         ));
         // and a shorter one beside another change is another study
         shorter.seed = 2;

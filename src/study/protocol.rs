@@ -228,6 +228,7 @@ pub fn homogeneous(angle_deg: f64, t: &ProtocolTimes) -> Vec<Stage> {
             guard: Some(GuardSettings {
                 mode: GuardMode::RunInUntilSteady {
                     run_in_min: t.steady_run_in_min,
+                    run_in_max: t.steady_run_in,
                     average: t.steady_average,
                 },
                 ..arrest_guard(t)

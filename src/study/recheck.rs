@@ -12,12 +12,14 @@
 //!   averaging fits before the stage's end, keeps its end and is averaged from the new time;
 //! - a steady run that the new test does not find steady there is **re-opened**: its run-in goes
 //!   on from the stage's checkpoint until the new test holds (or the longest run-in is reached),
-//!   then it averages, as if it had never stopped. A run already at its longest run-in is
-//!   averaged over its last `average` time units and marked not shown steady.
+//!   then it averages, as if it had never stopped. A run already past its longest run-in is
+//!   averaged over the `average` time units after it and marked not shown steady.
 //!
 //! - a stage lengthened that ran to its old end (a graded run; a steady run not steady by its
 //!   old longest run-in) is re-opened in the same way and goes on to its new end (a steady run:
-//!   until the test holds, then it averages).
+//!   until the test holds, then it averages);
+//! - a steady run asked to average longer (`--average`) keeps its verdict and is re-opened to
+//!   average that long from it (or, not steady by its longest run-in, from there).
 //!
 //! An arrested stage stays as it is (neither the window nor the length changes the arrest).
 
@@ -89,18 +91,18 @@ pub fn recheck(stage: &Stage, sdir: &Path, status: &RunStatus, total_steps: u64)
         (
             GuardMode::RunInUntilSteady {
                 run_in_min,
+                run_in_max,
                 average,
             },
             Ok(series),
         ) => {
-            let verdict = flow_state::steady_time_after(&series, &g.steady, run_in_min);
-            steady_stage(
-                rep,
-                verdict,
-                status,
-                total_steps,
-                (g.steady.window, average),
-            )
+            let verdict = guard::steady_in_run_in(&series, &g.steady, (run_in_min, run_in_max));
+            let times = SteadyTimes {
+                window: g.steady.window,
+                run_in_max,
+                average,
+            };
+            steady_stage(rep, verdict, status, total_steps, times)
         }
         // a journal that cannot be read: the old findings stand, with a note
         (_, Err(e)) if lengthened => reopen(
@@ -118,16 +120,29 @@ fn lengthened_note(status: &RunStatus) -> String {
     )
 }
 
+/// The times of a steady stage's test [√(d/g)]: its window, longest run-in and averaging.
+struct SteadyTimes {
+    window: f64,
+    run_in_max: f64,
+    average: f64,
+}
+
 /// A steady stage's new state from the verdict of today's test over its journal: averaged from
-/// the verdict (within the stage, or, when the averaging does not fit, re-opened to finish it),
-/// re-opened without one while it may run on, else averaged over its end and marked.
+/// the verdict (within the stage, or, when the averaging does not fit, re-opened to finish it);
+/// without one, re-opened while its run-in may go on, else averaged over the `average` after
+/// its longest run-in (re-opened to get there when the stage has been lengthened) and marked.
 fn steady_stage(
     mut rep: FlowStateReport,
     verdict: Option<flow_state::SteadyVerdict>,
     status: &RunStatus,
     total_steps: u64,
-    (window, average): (f64, f64),
+    times: SteadyTimes,
 ) -> Recheck {
+    let SteadyTimes {
+        window,
+        run_in_max,
+        average,
+    } = times;
     let can_run_on = status.final_step < total_steps;
     match verdict {
         Some(v) => {
@@ -149,7 +164,7 @@ fn steady_stage(
                 Recheck::Reopen(rep)
             }
         }
-        None if can_run_on => reopen(
+        None if can_run_on && status.time < run_in_max - 1e-9 => reopen(
             rep,
             format!(
                 "re-opened at t = {:.1}: with a window of {window} time units its journal is not steady, so the run-in goes on from the checkpoint",
@@ -157,14 +172,21 @@ fn steady_stage(
             ),
         ),
         None => {
-            let from = (status.time - average).max(0.0);
+            // as the guard averages a run not steady by its longest run-in: the `average`
+            // after it (the stage's last `average`, or more of it once lengthened)
+            let from = run_in_max.min(status.time).max(0.0);
             rep.steady = None;
             rep.end_at = None;
             rep.average_from = Some(from);
             rep.notes.push(format!(
-                "warning: with a window of {window} time units the steadiness criterion is not met by the longest run-in; the last {average} time units (from t = {from:.2}) were averaged, not shown steady"
+                "warning: with a window of {window} time units the steadiness criterion is not met by the longest run-in; {average} time units from t = {from:.2} were averaged, not shown steady{}",
+                if can_run_on { format!(" (re-opened at t = {:.1} to get there)", status.time) } else { String::new() }
             ));
-            Recheck::Updated(rep)
+            if can_run_on {
+                Recheck::Reopen(rep)
+            } else {
+                Recheck::Updated(rep)
+            }
         }
     }
 }
