@@ -560,6 +560,17 @@ fn a_longer_averaging_continues_the_steady_run_from_its_end() {
         .unwrap_err()
         .to_string();
         assert!(e.contains("--average of 5 is shorter than the 6"), "{e}");
+        // the recording before the lengthening not carried: the report averages the frames
+        // recorded since and says so
+        std::fs::remove_file(steady.join("trajectory.mcap")).unwrap();
+        let mut ro = steady_only(&a, run_in, Some(6.0));
+        ro.report_only = true;
+        let s = run_study(&ro, &StageControl::default()).unwrap();
+        let note = format!(
+            "the steady run's recording starts at t = {:.1}",
+            before.time
+        );
+        assert!(s.notes.iter().any(|n| n.contains(&note)), "{:?}", s.notes);
     }
     assert!(
         verdicts[0].is_none() && verdicts[1].is_some(),

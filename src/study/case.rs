@@ -595,6 +595,7 @@ fn steady_flow(study: &Study, found: &mut Findings) -> Result<(), StudyError> {
     let dir = if flow.arrested_at.is_none() {
         let dir = analyse(last, &scfg)?;
         read_steady_analyses(last, &dir, found)?;
+        note_recorded_span(scfg.analysis.averaging.t_start, found);
         found.steady_dir = Some(dir.clone());
         dir
     } else {
@@ -605,6 +606,21 @@ fn steady_flow(study: &Study, found: &mut Findings) -> Result<(), StudyError> {
     }
     stage_files(&mut found.copies, &last.dir, "steady");
     Ok(())
+}
+
+/// The note on a steady run whose recording starts after its averaging does (the early segments
+/// of a run carried between machines, then averaged longer with `--average`): the profiles
+/// average the recorded frames only.
+fn note_recorded_span(t_start: f64, found: &mut Findings) {
+    let Some(p) = found.steady_summary.as_ref() else {
+        return;
+    };
+    if p.t_first > t_start + 1e-6 {
+        found.notes.push(format!(
+            "the steady run's recording starts at t = {:.1}, after its averaging does (t = {t_start:.1}; the earlier segments were not carried): the steady profiles average the frames of t = {:.1}–{:.1} only",
+            p.t_first, p.t_first, p.t_last
+        ));
+    }
 }
 
 /// The note on the settling at 0°: where the kinetic energy ended against the threshold.
