@@ -507,6 +507,20 @@ mod tests {
         }
     }
 
+    /// A sample (KE, v_x, δ, y_G,A, y_G,B) at `t` of a flowing layer that relaxes as e^(−t/15)
+    /// to a steady state, with uniform noise.
+    fn relaxing_sample(t: f64, rng: &mut Rng) -> [f64; 5] {
+        let relax = (-t / 15.0).exp();
+        let mut n = |a: f64| a * rng.range(-1.0, 1.0);
+        [
+            3000.0 * (1.0 + relax) + n(30.0),
+            2.0 * (1.0 + relax) + n(0.02),
+            20.0 + n(0.1),
+            8.0 - relax + n(0.05),
+            12.0 + relax + n(0.05),
+        ]
+    }
+
     /// A flowing layer that relaxes to a steady state: the run-in ends once the windows agree
     /// (not before `run_in_min`), averaging starts there and the stage stops `average` later.
     #[test]
@@ -524,16 +538,7 @@ mod tests {
         let mut t: f64 = 0.0;
         let mut stopped_at = None;
         while t < 1000.0 {
-            let relax = (-t / 15.0).exp();
-            let n = |a: f64, rng: &mut Rng| a * rng.range(-1.0, 1.0);
-            let v = [
-                3000.0 * (1.0 + relax) + n(30.0, &mut rng),
-                2.0 * (1.0 + relax) + n(0.02, &mut rng),
-                20.0 + n(0.1, &mut rng),
-                8.0 - relax + n(0.05, &mut rng),
-                12.0 + relax + n(0.05, &mut rng),
-            ];
-            g.check(t, &v);
+            g.check(t, &relaxing_sample(t, &mut rng));
             if g.stop_reason().is_some() {
                 stopped_at = Some(t);
                 break;
@@ -573,16 +578,7 @@ mod tests {
             let mut rng = Rng::new(3);
             for k in 0..1000 {
                 let t = k as f64 * 0.5;
-                let relax = (-t / 15.0).exp();
-                let n = |a: f64, rng: &mut Rng| a * rng.range(-1.0, 1.0);
-                let v = [
-                    3000.0 * (1.0 + relax) + n(30.0, &mut rng),
-                    2.0 * (1.0 + relax) + n(0.02, &mut rng),
-                    20.0 + n(0.1, &mut rng),
-                    8.0 - relax + n(0.05, &mut rng),
-                    12.0 + relax + n(0.05, &mut rng),
-                ];
-                g.check(t, &v);
+                g.check(t, &relaxing_sample(t, &mut rng));
             }
             g.report().steady.as_ref().map(|v| v.reached_at)
         };
