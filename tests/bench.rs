@@ -175,7 +175,9 @@ fn more_threads_than_free_cores_cost_little_more_than_one() {
     }
     stop.store(true, Ordering::Relaxed);
     busy.into_iter().for_each(|b| b.join().unwrap());
-    // the first 32 steps and probes of 16 steps at least 512 apart: at most 128 of 2000
+    // the start (about 13 steps), probes of about 8 steps at about twice the steps seen and
+    // then 512 apart, and a flip checked 32 steps later: 45 to 85 in 60 benches (beside a
+    // shell loop, src/engine/blocks.rs); before the check, 533 or more in 4 of 50
     assert!(
         pool_steps.iter().all(|&p| p <= 128),
         "steps on the pool: {pool_steps:?}"

@@ -7,7 +7,7 @@
 //! thread even on a quiet machine. [`BlockChooser`] times the fused pass of every step, runs a
 //! short probe of n ≥ [`PROBE_STEPS`] steps (and ≥ [`PROBE_SECS`]; a slow probe ends at
 //! [`PROBE_SECS`]) on the other count now and then, and keeps the faster by the medians of the
-//! probe's steps and of the n steps before it (a median, because a step on which the kernel
+//! probe's steps and of the latest max(n, [`PROBE_STEPS`]) steps before it (a median, because a step on which the kernel
 //! took a thread off its core is far slower). The first step after a switch and the first
 //! quarter of a probe are not timed (waking the team's helpers and their cores, making the
 //! block plan: on the 2-core VM a pool probe right after steps on one block was measured
@@ -15,8 +15,12 @@
 //! body-steps/s where the pool gave 23.7 M). Probes are spaced so that their extra time is at most
 //! [`PROBE_BUDGET`] of the time between them: when the other count was measured `r` times
 //! slower per step, the next probe comes after `m · (r − 1) / PROBE_BUDGET` steps (m: the probe's
-//! steps, its warm-up included), but at
-//! most twice as long after the last one as the one before (and soon after a flip). The
+//! steps, its warm-up included), but at most twice as long after the last one as the one
+//! before, and at least the steps seen up to [`MIN_SPACING`] (the start is probed at about
+//! twice its steps each time: its steps are not what the counts cost later). A flip is checked
+//! by a probe [`CONFIRM_AFTER`] steps later and undone unless the new count is still the
+//! faster, so that one probe the kernel made unrepresentative costs few steps on the slower
+//! count. The
 //! trajectory does not depend on the
 //! block count (the pair sums are in a fixed order for any count, `tests/determinism.rs`), so
 //! the choice changes only the speed.
@@ -44,6 +48,12 @@ pub const MIN_SPACING: u64 = 512;
 pub const MAX_SPACING: u64 = 131_072;
 /// Steps on the first choice before the first probe.
 pub const FIRST_PROBE_AFTER: u64 = 32;
+/// Steps after a flip before the probe that checks it: a flip on a probe that the kernel made
+/// unrepresentative (a few steps while another job was off its core) costs at most these.
+/// Measured (2-core VM, a shell loop on one core, `bench --deck spheres --steps 2000
+/// --threads 3`): the pool and one block traded places within a few hundred steps in 2 of 60
+/// runs, and a flip kept until the next regular probe put 294 and 533 steps on the slower count.
+pub const CONFIRM_AFTER: u64 = 32;
 /// The other count is taken only when its seconds per step are below this share of the current
 /// choice's, so that a noisy probe does not flip the choice.
 pub const MARGIN: f64 = 0.9;
@@ -113,6 +123,8 @@ pub struct BlockChooser {
     probed: (u64, f64),
     /// The latest timed steps of one block ([0]) and of the pool ([1]).
     recent: [Recent; 2],
+    /// Whether the next probe checks a flip (see [`BlockChooser::decide`]).
+    checking: bool,
     /// The block mode (0, 1) of the last step seen: the first step after a switch is not timed.
     last_mode: Option<usize>,
     /// Alternate one block and the pool at every step instead of timing (to test that the
@@ -137,9 +149,10 @@ impl BlockChooser {
             steps: 0,
             next_probe: FIRST_PROBE_AFTER,
             probe_len: PROBE_STEPS,
-            spacing: MIN_SPACING / 2,
+            spacing: FIRST_PROBE_AFTER / 2,
             probed: (0, 0.0),
             recent: Default::default(),
+            checking: false,
             last_mode: None,
             mode: Mode::Timed,
         }
@@ -239,33 +252,41 @@ impl BlockChooser {
         }
     }
 
-    /// At the end of a probe of n steps: keep or flip the choice by the medians of the probe's
-    /// steps and of the n steps before it, and space the next probe by their ratio.
+    /// At the end of a probe of n steps: keep or flip the choice by the median of the probe's
+    /// steps against that of the latest ≥ [`PROBE_STEPS`] steps of the current count, and space
+    /// the next probe by their ratio. A flip is checked [`CONFIRM_AFTER`] steps later, and
+    /// undone there unless the new count is still the faster (no [`MARGIN`] in its favour).
     fn decide(&mut self) {
         let (mine, other) = (self.best, 1 - self.best);
         let n = self.probed.0 as usize;
         let t_other = self.recent[other].median_of_latest(n);
-        let t_mine = self.recent[mine].median_of_latest(n);
-        if t_other < MARGIN * t_mine {
+        let t_mine = self.recent[mine].median_of_latest(n.max(PROBE_STEPS as usize));
+        let checked = std::mem::take(&mut self.checking);
+        let flip = t_other < if checked { t_mine } else { MARGIN * t_mine };
+        if flip {
             self.best = other;
         }
-        let (fast, slow) = if t_other < t_mine {
-            (t_other, t_mine)
+        self.checking = flip && !checked;
+        self.spacing = if self.checking {
+            CONFIRM_AFTER
         } else {
-            (t_mine, t_other)
+            let ratio = t_other.max(t_mine) / t_other.min(t_mine);
+            let ratio = if ratio.is_finite() { ratio } else { 1.0 };
+            let probe_steps = self.steps - self.next_probe; // the warm-up's included
+            let budget = (probe_steps as f64 * (ratio - 1.0) / PROBE_BUDGET) as u64;
+            budget
+                .min(2 * self.spacing)
+                .clamp(self.least_spacing(), MAX_SPACING)
         };
-        let ratio = if fast > 0.0 { slow / fast } else { 1.0 };
-        let probe_steps = self.steps - self.next_probe; // the warm-up's included
-        let budget = (probe_steps as f64 * (ratio - 1.0) / PROBE_BUDGET) as u64;
-        // at most twice the last spacing, and back to the least after a flip: a start that
-        // misjudged (cold caches, threads being spawned) is corrected soon
-        let grown = if self.best == mine {
-            2 * self.spacing
-        } else {
-            MIN_SPACING
-        };
-        self.spacing = budget.min(grown).clamp(MIN_SPACING, MAX_SPACING);
         self.next_probe = self.steps + self.spacing;
+    }
+
+    /// The least spacing of probes: the steps seen (at least [`FIRST_PROBE_AFTER`]) up to
+    /// [`MIN_SPACING`]. The first steps of a run are not what the counts cost later (threads
+    /// just spawned, the kernel placing them beside another job), so the start is probed at
+    /// about twice its steps each time, and a choice made on it is soon checked again.
+    fn least_spacing(&self) -> u64 {
+        MIN_SPACING.min(self.steps.max(FIRST_PROBE_AFTER))
     }
 }
 
@@ -393,6 +414,75 @@ mod tests {
         assert_eq!(seen[40], 1, "one block after the slow start");
         let late = seen[2_500..].iter().filter(|&&b| b == 2).count();
         assert!(late > 2_300, "{late} of the last 2 500 steps on the pool");
+    }
+
+    /// Drives a chooser through `n` steps whose seconds `cost(k, blocks)` gives for step k;
+    /// returns the block count of each step.
+    fn drive_by(
+        c: &mut BlockChooser,
+        n: usize,
+        mut cost: impl FnMut(usize, usize) -> f64,
+    ) -> Vec<usize> {
+        (0..n)
+            .map(|k| {
+                let b = c.blocks();
+                c.record(b, cost(k, b));
+                b
+            })
+            .collect()
+    }
+
+    /// A choice made on steps that are not what the counts cost later is checked again soon:
+    /// the pool faster for the first 60 steps only (threads just placed beside another job),
+    /// and later one probe of the pool that the kernel made fast (16 steps while the other job
+    /// was off its core); then such a probe where the pool is only 5 % slower, within the
+    /// margin. Measured, probes included: 97, 72 and 56 slow pool steps; without the start's
+    /// short spacings and the check after a flip, 481 and 536; with a check that keeps a flip
+    /// within the margin, 2 548 of 3 000 in the third.
+    #[test]
+    fn a_choice_made_on_unrepresentative_steps_is_checked_soon() {
+        let mut c = BlockChooser::new(2, 10_000);
+        let seen = drive_by(&mut c, 2_000, |k, b| match b {
+            1 => 1e-3,
+            _ if k < 60 => 0.7e-3,
+            _ => 2e-3,
+        });
+        let slow = seen[60..].iter().filter(|&&b| b == 2).count();
+        assert!(
+            slow <= 128,
+            "{slow} steps on the pool after it became slower"
+        );
+        assert_eq!(seen[1_999], 1);
+        let mut fast = 0;
+        let seen = drive_by(&mut c, 3_000, |_, b| match b {
+            1 => 1e-3,
+            _ if fast < 16 => {
+                fast += 1;
+                0.5e-3
+            }
+            _ => 2e-3,
+        });
+        let slow = seen.iter().filter(|&&b| b == 2).count() - fast;
+        assert!(
+            slow <= 128,
+            "{slow} slow steps on the pool after a fast probe"
+        );
+        assert_eq!(seen[2_999], 1);
+        // a flip checked where the new count is slower, if within the margin, is undone
+        let mut fast = 0;
+        let seen = drive_by(&mut c, 3_000, |_, b| match b {
+            1 => 1e-3,
+            _ if fast < 16 => {
+                fast += 1;
+                0.5e-3
+            }
+            _ => 1.05e-3,
+        });
+        let slow = seen.iter().filter(|&&b| b == 2).count() - fast;
+        assert!(
+            slow <= 128,
+            "{slow} steps on a pool 5 % slower after a fast probe"
+        );
     }
 
     #[test]
