@@ -297,13 +297,7 @@ mod tests {
     /// Drives a chooser through `n` steps in which one block takes `one` and the pool `all`
     /// seconds; returns the block count of each step.
     fn drive(c: &mut BlockChooser, n: usize, one: f64, all: f64) -> Vec<usize> {
-        (0..n)
-            .map(|_| {
-                let b = c.blocks();
-                c.record(b, if b == 1 { one } else { all });
-                b
-            })
-            .collect()
+        drive_by(c, n, |_, b| if b == 1 { one } else { all })
     }
 
     /// Seconds of `seen` at these costs per step.
@@ -453,36 +447,34 @@ mod tests {
             "{slow} steps on the pool after it became slower"
         );
         assert_eq!(seen[1_999], 1);
-        let mut fast = 0;
-        let seen = drive_by(&mut c, 3_000, |_, b| match b {
-            1 => 1e-3,
-            _ if fast < 16 => {
-                fast += 1;
-                0.5e-3
-            }
-            _ => 2e-3,
-        });
-        let slow = seen.iter().filter(|&&b| b == 2).count() - fast;
+        let (seen, slow) = after_a_fast_probe(&mut c, 2e-3);
         assert!(
             slow <= 128,
             "{slow} slow steps on the pool after a fast probe"
         );
         assert_eq!(seen[2_999], 1);
         // a flip checked where the new count is slower, if within the margin, is undone
+        let (_, slow) = after_a_fast_probe(&mut c, 1.05e-3);
+        assert!(
+            slow <= 128,
+            "{slow} steps on a pool 5 % slower after a fast probe"
+        );
+    }
+
+    /// 3 000 steps of 1 ms on one block, where the pool's first 16 steps take 0.5 ms and the
+    /// rest `pool` seconds; returns the block counts and the pool's steps after the fast ones.
+    fn after_a_fast_probe(c: &mut BlockChooser, pool: f64) -> (Vec<usize>, usize) {
         let mut fast = 0;
-        let seen = drive_by(&mut c, 3_000, |_, b| match b {
+        let seen = drive_by(c, 3_000, |_, b| match b {
             1 => 1e-3,
             _ if fast < 16 => {
                 fast += 1;
                 0.5e-3
             }
-            _ => 1.05e-3,
+            _ => pool,
         });
         let slow = seen.iter().filter(|&&b| b == 2).count() - fast;
-        assert!(
-            slow <= 128,
-            "{slow} steps on a pool 5 % slower after a fast probe"
-        );
+        (seen, slow)
     }
 
     #[test]
