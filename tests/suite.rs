@@ -18,6 +18,7 @@ mod kill_resume;
 mod live;
 mod reader_mutation;
 mod record_roundtrip;
+mod restart_from;
 mod rigid_body;
 mod simd_paths;
 mod study;

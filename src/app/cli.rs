@@ -219,7 +219,8 @@ fn command(cli: Cli) -> Result<()> {
             println!("{} inputs collected into {}", r.rows.len(), out.display());
         }
         Cmd::Check { config } => {
-            let cfg = Config::from_file(&config)?;
+            // with `init.mode = "checkpoint"`: the species and box of the checkpoint
+            let cfg = crate::setup::restart::resolved(Config::from_file(&config)?)?;
             cfg.validate()?;
             print!("{}", cfg.to_toml());
         }

@@ -313,7 +313,7 @@ pub fn live_view(addr: Option<&str>) -> Result<Option<Box<dyn crate::stream::Con
 /// default.
 fn run_config(config: Option<&std::path::Path>, preset: Option<&str>) -> Result<Option<Config>> {
     let cfg = match (config, preset) {
-        (Some(p), _) => Some(Config::from_file(p)?),
+        (Some(p), _) => Some(crate::setup::restart::resolved(Config::from_file(p)?)?),
         (None, Some(name)) => Some(
             crate::study::presets::preset(name)
                 .with_context(|| format!("unknown preset {name}; see `granflow presets`"))?

@@ -238,13 +238,18 @@ pub enum InitMode {
     Lattice,
     /// Read bodies from a LAMMPS data file (atom_style sphere).
     Lammps,
+    /// The state a run or study stage saved (`init.checkpoint`): its bodies, base, velocities
+    /// and contact springs, continued as a new run (time from 0) at this configuration's angle,
+    /// contact law and outputs; the species and the box are the checkpoint's
+    /// (`crate::setup::restart`).
+    Checkpoint,
 }
 
 /// `[init]`: the starting state.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct InitConfig {
-    /// "lattice" (default) or "lammps".
+    /// "lattice" (default), "lammps" or "checkpoint".
     pub mode: InitMode,
     /// "random", "alternating_layers", "graded" or "graded_reversed".
     pub arrangement: Arrangement,
@@ -258,6 +263,12 @@ pub struct InitConfig {
     pub data_file: String,
     /// In the data file, consecutive ids of moving atoms form dumbbells (pairs). Default false.
     pub pair_bodies: bool,
+    /// For `mode = "checkpoint"`: a run or study-stage directory, or its `checkpoint/`
+    /// directory, whose saved state starts this run. Left out of the written configuration
+    /// when empty, so that every other configuration (and the base cache's key, which hashes
+    /// one) reads as before.
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub checkpoint: String,
 }
 
 impl Default for InitConfig {
@@ -270,6 +281,7 @@ impl Default for InitConfig {
             velocity_amplitude: 0.5,
             data_file: String::new(),
             pair_bodies: false,
+            checkpoint: String::new(),
         }
     }
 }
@@ -398,7 +410,8 @@ pub struct Config {
     pub species: Vec<SpeciesConfig>,
 }
 
-fn default_species() -> Vec<SpeciesConfig> {
+/// The species of the built-in default (and of a file with no `[[species]]`): 800 unit spheres.
+pub(crate) fn default_species() -> Vec<SpeciesConfig> {
     vec![SpeciesConfig {
         name: "sphere".into(),
         shape: ShapeKind::Sphere,
@@ -459,15 +472,18 @@ impl Config {
             ConfigError::Parse(msg) => ConfigError::Parse(format!("{}: {msg}", path.display())),
             other => other,
         })?;
-        // a relative data file is the config file's neighbour, wherever granflow runs from
-        let data = Path::new(&cfg.init.data_file);
-        if !cfg.init.data_file.is_empty() && data.is_relative() {
-            if let Some(dir) = path.parent() {
-                // absolute, so that the configs written from this one (a run's config.toml, a
-                // sweep's job files) name the same file wherever they are read from
-                let joined = dir.join(data);
-                let full = std::path::absolute(&joined).unwrap_or(joined);
-                cfg.init.data_file = full.display().to_string();
+        // a relative data file or checkpoint is the config file's neighbour, wherever granflow
+        // runs from
+        for file in [&mut cfg.init.data_file, &mut cfg.init.checkpoint] {
+            let given = Path::new(file.as_str());
+            if !file.is_empty() && given.is_relative() {
+                if let Some(dir) = path.parent() {
+                    // absolute, so that the configs written from this one (a run's config.toml,
+                    // a sweep's job files) name the same file wherever they are read from
+                    let joined = dir.join(given);
+                    let full = std::path::absolute(&joined).unwrap_or(joined);
+                    *file = full.display().to_string();
+                }
             }
         }
         Ok(cfg)
@@ -563,6 +579,13 @@ impl Config {
                  file's folder)",
                 i.data_file
             )));
+        }
+        if i.mode == InitMode::Checkpoint && i.checkpoint.is_empty() {
+            return Err(ConfigError::Invalid(
+                "init.checkpoint must name a run or stage directory (or its checkpoint/) when \
+                 init.mode is \"checkpoint\""
+                    .into(),
+            ));
         }
         Ok(())
     }

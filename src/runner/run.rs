@@ -21,6 +21,8 @@ pub enum RunError {
     Solver(#[from] SolverError),
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Start(#[from] crate::setup::restart::StartError),
     #[error("output directory {path}: {msg}")]
     Output { path: String, msg: String },
     /// The run directory cannot be used as asked (not empty, complete, edited): bad input.
@@ -36,6 +38,8 @@ impl RunError {
     pub fn is_bad_input(&self) -> bool {
         match self {
             RunError::Config(_) | RunError::Refused { .. } => true,
+            // the checkpoint a new run starts from is input, unreadable or not
+            RunError::Start(_) => true,
             // a checkpoint refused when read; not a failure to write one
             RunError::Checkpoint(c) => !matches!(c, CheckpointError::Io { .. }),
             RunError::Chute(c) => !matches!(c, ChuteError::Solver(_) | ChuteError::Cache { .. }),
@@ -294,13 +298,22 @@ pub fn make_solver(cfg: Option<Config>, opts: &RunOptions) -> Result<Solver, Run
         if state.step == 0 {
             // killed before its first step's outputs were complete: start again exactly as the
             // run started (the same frame 0, with its contact stresses, as an uninterrupted run)
-            let sys = chute::build_system(&cfg)?;
-            return Ok(Solver::new(cfg, sys)?);
+            return new_solver(cfg);
         }
         return Ok(Solver::from_state(cfg, state)?);
     }
     let cfg = cfg.unwrap_or_default();
     cfg.validate()?;
+    new_solver(cfg)
+}
+
+/// The solver at the start of a new run of `cfg`: a new system, or the state of the checkpoint
+/// `init.checkpoint` names, continued as the study continues a stage from the one before it.
+fn new_solver(cfg: Config) -> Result<Solver, RunError> {
+    if cfg.init.mode == crate::config::InitMode::Checkpoint {
+        let (cfg, st) = crate::setup::restart::start_state(cfg)?;
+        return Ok(Solver::continue_with(cfg, st)?);
+    }
     let sys = chute::build_system(&cfg)?;
     Ok(Solver::new(cfg, sys)?)
 }

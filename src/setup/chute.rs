@@ -113,6 +113,13 @@ pub fn build_system(cfg: &Config) -> Result<System, ChuteError> {
             let d = data.as_ref().expect("data file read");
             place_from_data(cfg, d, &mut sys)?
         }
+        InitMode::Checkpoint => {
+            return Err(ChuteError::Invalid(
+                "init.mode = \"checkpoint\": the state is the checkpoint's \
+                 (setup::restart::start_state), not a new system"
+                    .into(),
+            ))
+        }
     }
     Ok(sys)
 }

@@ -399,8 +399,11 @@ fn run_base_config(
         }
         (None, Some(c)) => {
             let p = base.join(c);
-            let cfg =
-                Config::from_file(&p).map_err(|e| field_err(path, f("config"), e.to_string()))?;
+            // a checkpoint start takes its species and box from the checkpoint
+            let cfg = Config::from_file(&p)
+                .map_err(|e| e.to_string())
+                .and_then(|c| crate::setup::restart::resolved(c).map_err(|e| e.to_string()))
+                .map_err(|e| field_err(path, f("config"), e))?;
             let stem = p
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
