@@ -161,3 +161,35 @@ fn a_checkpoint_start_names_the_field_it_refuses() {
     let e = err(from_checkpoint(&src, 95.0, 1.0));
     assert!(e.contains("chute.angle_deg"), "{e}");
 }
+
+#[test]
+fn a_sweep_of_angles_from_one_checkpoint_runs_each_from_its_state() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("source");
+    let src_cfg = source_run(dir.path(), &src);
+    std::fs::write(
+        dir.path().join("from.toml"),
+        from_checkpoint(&src, 24.0, 0.001).to_toml(),
+    )
+    .unwrap();
+    let file = dir.path().join("angles.toml");
+    std::fs::write(
+        &file,
+        "[sweep]\nname = \"angles\"\n[[run]]\nconfig = \"from.toml\"\nangle_deg = [23.0, 25.0]\n",
+    )
+    .unwrap();
+    let sweep = granflow::study::sweep::Sweep::from_file(&file).unwrap();
+    assert_eq!(sweep.jobs.len(), 2);
+    let (_, saved) = granflow::setup::checkpoint::load(&src.join("checkpoint")).unwrap();
+    for (job, angle) in sweep.jobs.iter().zip([23.0, 25.0]) {
+        let granflow::study::sweep::JobKind::Run(cfg) = &job.kind else {
+            panic!("{} is not a run", job.name);
+        };
+        assert_eq!(cfg.species, src_cfg.species, "{}", job.name);
+        assert_eq!(cfg.chute.angle_deg, angle);
+        let out = dir.path().join(&job.name);
+        let solver = run(cfg, &out);
+        assert_eq!(solver.step_count(), 10);
+        assert_eq!(solver.sys().bodies.id, saved.sys.bodies.id);
+    }
+}

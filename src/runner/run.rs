@@ -21,8 +21,9 @@ pub enum RunError {
     Solver(#[from] SolverError),
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    /// A checkpoint start refused (boxed: the largest variant otherwise).
     #[error(transparent)]
-    Start(#[from] crate::setup::restart::StartError),
+    Start(Box<crate::setup::restart::StartError>),
     #[error("output directory {path}: {msg}")]
     Output { path: String, msg: String },
     /// The run directory cannot be used as asked (not empty, complete, edited): bad input.
@@ -45,6 +46,12 @@ impl RunError {
             RunError::Chute(c) => !matches!(c, ChuteError::Solver(_) | ChuteError::Cache { .. }),
             _ => false,
         }
+    }
+}
+
+impl From<crate::setup::restart::StartError> for RunError {
+    fn from(e: crate::setup::restart::StartError) -> RunError {
+        RunError::Start(Box::new(e))
     }
 }
 
