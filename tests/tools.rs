@@ -1,6 +1,7 @@
 //! The pure-Python tools whose numbers README and `examples/` quote for runs in progress:
 //! `tools/longrun_progress.py` on a journal with known centroids, and `tools/longrun.sh`, which
-//! carries long studies between machines.
+//! carries long studies between machines; `tools/compare_profiles.py` on profiles of known
+//! averages.
 
 use std::path::Path;
 use std::process::Command;
@@ -316,4 +317,65 @@ while true; do read -t 0.1 -u 9 || true; done
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
     assert_eq!(running(), 0);
+}
+
+/// An analysis directory whose profiles.json has the depth averages `compare_profiles.py`
+/// reads: v_x of A and B (with φ 0.3 and 0.2), and every other quantity `base` ± 1 % of it.
+fn profiles(dir: &Path, angle: f64, vx: (f64, f64), base: f64, arrested: bool) {
+    std::fs::create_dir_all(dir).unwrap();
+    let q = |m: f64| format!("{{\"mean\": {m}, \"err\": {}}}", 0.01 * m.abs());
+    let sp = |vx: f64, phi: f64| {
+        format!(
+            "{{\"phi_dense\": {{\"mean\": {phi}, \"err\": 0.0}}, \"vx_dense\": {{\"mean\": {vx}, \"err\": 0.01}}}}"
+        )
+    };
+    let json = format!(
+        "{{\"angle_deg\": {angle}, \"t_first\": 500, \"t_last\": 1500, \"n_sets\": 4, \
+         \"delta\": {d}, \"gamma_dot\": {d}, \"tau_xy\": {t}, \"pressure\": {d}, \"phi\": {d}, \
+         \"mu\": {d}, \"inertial_number\": {d}, \
+         \"mid_slope\": {{\"value\": {base}, \"err\": {e}}}, \"species\": [{a}, {b}]}}",
+        d = q(base),
+        t = q(-base),
+        e = 0.01 * base,
+        a = sp(vx.0, 0.3),
+        b = sp(vx.1, 0.2),
+    );
+    std::fs::write(dir.join("profiles.json"), json).unwrap();
+    let state = if arrested {
+        "{\"arrested_at\": 700.5, \"steady\": null}"
+    } else {
+        "{\"arrested_at\": null, \"steady\": {\"steady_from\": 600, \"reached_at\": 1100}}"
+    };
+    std::fs::write(dir.join("flow_state.json"), state).unwrap();
+}
+
+/// The mixture's v_x is the φ-weighted mean of the species'; each change is in per cent and
+/// in combined standard errors; |τ_xy| is compared, not the signed σ_xy; an arrest is named.
+#[test]
+fn compare_profiles_gives_each_change_in_combined_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    profiles(&a, 24.0, (2.0, 3.0), 10.0, false);
+    profiles(&b, 25.0, (4.0, 4.0), 10.5, true);
+    let csv = dir.path().join("rows.csv");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/compare_profiles.py");
+    let out = succeed(
+        Command::new("python3")
+            .arg(&script)
+            .arg(&a)
+            .arg(&b)
+            .arg("--csv")
+            .arg(&csv),
+    );
+    // v_x: (0.3·2 + 0.2·3)/0.5 = 2.4 ± √(0.3² + 0.2²)·0.01/0.5 = 0.00721
+    assert!(out.contains("| 2.4 ± 0.0072 |"), "{out}");
+    assert!(out.contains("steady from 600 (verdict at 1100)"), "{out}");
+    assert!(out.contains("ARRESTED at 700.5"), "{out}");
+    // 10 ± 0.1 → 10.5 ± 0.105: +5 %, z = 0.5 / 0.145 = +3.4, for |τ_xy| as for P
+    assert_eq!(out.matches("+5.00 % (z +3.4)").count(), 8, "{out}");
+    // v_x 2.4 → 4.0: +66.67 %, z = 1.6 / (0.00721·√2)
+    assert!(out.contains("+66.67 % (z +156.9)"), "{out}");
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(rows.lines().count(), 3, "{rows}");
+    assert!(rows.lines().nth(2).unwrap().contains("ARRESTED"), "{rows}");
 }
