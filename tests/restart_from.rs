@@ -3,14 +3,17 @@
 
 use granflow::config::{Config, InitMode, SpeciesConfig};
 use granflow::engine::solver::Solver;
-use granflow::runner::run::{make_solver, prepare_out, run_solver, NoObserver, RunOptions};
+use granflow::runner::run::{
+    make_solver, prepare_out, run_solver, NoObserver, RunError, RunOptions, StepObserver,
+};
 use std::path::Path;
 
 /// The mixture of the other tests (150 spheres and 100 dumbbells on the default bumpy base,
 /// 6 × 6 box, 24°; not the built-in default, so that the species and the box taken from the
-/// checkpoint are not the defaults), 0.3 time units into `out`; its configuration.
+/// checkpoint are not the defaults), 5 time units into `out` (the lattice has fallen onto the
+/// base: the bodies touch and hold springs); its configuration.
 fn source_run(dir: &Path, out: &Path) -> Config {
-    let mut cfg = super::common::small_mixture(dir, 0.3);
+    let mut cfg = super::common::small_mixture(dir, 5.0);
     cfg.record.enabled = false;
     run(&cfg, out);
     cfg
@@ -94,6 +97,41 @@ fn a_run_from_a_checkpoint_starts_at_its_state_at_the_new_angle() {
     let (p30, m) = momentum_x(&mut s30);
     let (p24, _) = momentum_x(&mut s24);
     assert_eq!(p30, p24, "the same velocities at the start");
+    // the saved velocities, not new ones: the start adds only the half kick of its first
+    // forces, about g sin β dt / 2 per unit mass
+    let p_saved: f64 = saved
+        .sys
+        .bodies
+        .species
+        .iter()
+        .zip(&saved.sys.bodies.v)
+        .filter(|(sp, _)| (**sp as usize) < saved.sys.species.len() - 1)
+        .map(|(sp, v)| saved.sys.species[*sp as usize].mass * v[0])
+        .sum();
+    assert!(p_saved.abs() > 1.0, "the source flows: {p_saved}");
+    assert!(
+        (p30 - p_saved).abs() < 1e-3 * p_saved.abs(),
+        "{p30} against the saved {p_saved}"
+    );
+    // the springs are the saved ones: as many, of the same total length to 5 % (the first
+    // force evaluation projects each onto its contact's current tangent plane, as the study's
+    // stages do)
+    let springs = |h: &[[f64; 3]]| {
+        let live: Vec<f64> = h
+            .iter()
+            .filter(|s| **s != [0.0; 3])
+            .map(|s| (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt())
+            .collect();
+        (live.len(), live.iter().sum::<f64>())
+    };
+    let (n_carried, len_carried) = springs(&s30.st.history.shear);
+    let (n_saved, len_saved) = springs(&saved.history.shear);
+    assert!(n_carried > 50, "{n_carried} springs");
+    assert_eq!(n_carried, n_saved);
+    assert!(
+        (len_carried - len_saved).abs() < 0.05 * len_saved,
+        "{len_carried} against {len_saved}"
+    );
     // 10 steps: the base's reaction hardly differs yet, so the x momenta part by the extra
     // gravity impulse M g (sin 30° − sin 24°) t
     let steps = 10;
@@ -144,7 +182,10 @@ fn a_checkpoint_start_names_the_field_it_refuses() {
     let mut wider = from_checkpoint(&src, 24.0, 1.0);
     wider.chute.lx = 12.0;
     let e = err(wider);
-    assert!(e.contains("chute.lx") && e.contains("6 d"), "{e}");
+    assert!(
+        e.contains("chute.lx") && e.contains("the checkpoint's, 6 "),
+        "{e}"
+    );
 
     let e = err(from_checkpoint(&dir.path().join("nowhere"), 24.0, 1.0));
     assert!(
@@ -160,6 +201,41 @@ fn a_checkpoint_start_names_the_field_it_refuses() {
     // the new run's own fields are still checked, by name
     let e = err(from_checkpoint(&src, 95.0, 1.0));
     assert!(e.contains("chute.angle_deg"), "{e}");
+
+    let mut thicker = from_checkpoint(&src, 24.0, 1.0);
+    thicker.chute.base_thickness = 2.0;
+    let e = err(thicker);
+    assert!(e.contains("chute.base_thickness"), "{e}");
+
+    // a checkpoint named without the mode is not silently ignored
+    let mut lattice = super::common::small_mixture(dir.path(), 1.0);
+    lattice.init.checkpoint = src.display().to_string();
+    let e = lattice
+        .validate()
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        e.contains("init.checkpoint") && e.contains("init.mode"),
+        "{e}"
+    );
+
+    // through the CLI: bad input, exit code 3, the field named, no backtrace
+    let mut other = from_checkpoint(&src, 24.0, 1.0);
+    other.chute.lz = 7.0;
+    let file = dir.path().join("other.toml");
+    std::fs::write(&file, other.to_toml()).unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_granflow"))
+        .arg("check")
+        .arg(&file)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "{stderr}");
+    assert!(
+        stderr.contains("chute.lz") && !stderr.contains("backtrace"),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -192,4 +268,89 @@ fn a_sweep_of_angles_from_one_checkpoint_runs_each_from_its_state() {
         assert_eq!(solver.step_count(), 10);
         assert_eq!(solver.sys().bodies.id, saved.sys.bodies.id);
     }
+}
+
+/// An observer that fails after step `at`, as a crash would.
+struct FailAt(u64);
+
+impl StepObserver for FailAt {
+    fn after_step(&mut self, solver: &Solver) -> Result<(), RunError> {
+        if solver.step_count() == self.0 {
+            return Err(RunError::Stream("crash for the test".into()));
+        }
+        Ok(())
+    }
+}
+
+/// A checkpoint start checkpoints and resumes as any run: interrupted at step 50 (its last
+/// checkpoint at 40) and resumed, it ends with the uninterrupted run's bits; killed at its
+/// step 0 it is made again from its source, and refused once the source holds another state.
+#[test]
+fn a_checkpoint_start_resumes_to_the_uninterrupted_bits() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("source");
+    source_run(dir.path(), &src);
+    let mut cfg = from_checkpoint(&src, 26.0, 0.01);
+    cfg.run.checkpoint_every = 20;
+    let state_of = |out: &Path| {
+        let (_, st) = granflow::setup::checkpoint::load(&out.join("checkpoint")).unwrap();
+        granflow::setup::checkpoint::state_bytes(&st)
+    };
+    let whole = dir.path().join("whole");
+    run(&cfg, &whole);
+
+    let cut = dir.path().join("cut");
+    let opts = RunOptions {
+        out: cut.clone(),
+        ..Default::default()
+    };
+    prepare_out(&cut, false).unwrap();
+    let mut solver = make_solver(Some(cfg.clone()), &opts).unwrap();
+    assert!(run_solver(&mut solver, &opts, &mut FailAt(50)).is_err());
+    let resume = RunOptions {
+        out: cut.clone(),
+        resume: true,
+        ..Default::default()
+    };
+    let mut solver = make_solver(None, &resume).unwrap();
+    assert!(solver.step_count() > 0 && solver.step_count() < 100);
+    run_solver(&mut solver, &resume, &mut NoObserver).unwrap();
+    assert_eq!(state_of(&cut), state_of(&whole));
+
+    // killed right after its first checkpoint (step 0)
+    let zero = dir.path().join("zero");
+    prepare_out(&zero, false).unwrap();
+    let first = make_solver(Some(cfg.clone()), &opts).unwrap();
+    std::fs::write(zero.join("config.toml"), first.cfg().to_toml()).unwrap();
+    granflow::setup::checkpoint::save(&zero.join("checkpoint"), first.cfg(), &first.st).unwrap();
+    let at_zero = RunOptions {
+        out: zero.clone(),
+        resume: true,
+        ..Default::default()
+    };
+    let mut solver = make_solver(None, &at_zero).unwrap();
+    run_solver(&mut solver, &at_zero, &mut NoObserver).unwrap();
+    assert_eq!(state_of(&zero), state_of(&whole));
+
+    // the source went on: a run killed at its step 0 is not made again from another state
+    let zero2 = dir.path().join("zero2");
+    prepare_out(&zero2, false).unwrap();
+    std::fs::write(zero2.join("config.toml"), first.cfg().to_toml()).unwrap();
+    granflow::setup::checkpoint::save(&zero2.join("checkpoint"), first.cfg(), &first.st).unwrap();
+    let mut later = first;
+    later.step().unwrap();
+    let (src_cfg, _) = granflow::setup::checkpoint::load(&src.join("checkpoint")).unwrap();
+    granflow::setup::checkpoint::save(&src.join("checkpoint"), &src_cfg, &later.st).unwrap();
+    let e = make_solver(
+        None,
+        &RunOptions {
+            out: zero2,
+            resume: true,
+            ..Default::default()
+        },
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
+    assert!(e.contains("no longer holds the state"), "{e}");
 }

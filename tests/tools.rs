@@ -367,14 +367,14 @@ fn compare_profiles_gives_each_change_in_combined_errors() {
             .arg("--csv")
             .arg(&csv),
     );
-    // v_x: (0.3·2 + 0.2·3)/0.5 = 2.4 ± √(0.3² + 0.2²)·0.01/0.5 = 0.00721
-    assert!(out.contains("| 2.4 ± 0.0072 |"), "{out}");
+    // v_x: (0.3·2 + 0.2·3)/0.5 = 2.4 ± (0.3 + 0.2)·0.01/0.5 = 0.01
+    assert!(out.contains("| 2.4 ± 0.01 |"), "{out}");
     assert!(out.contains("steady from 600 (verdict at 1100)"), "{out}");
     assert!(out.contains("ARRESTED at 700.5"), "{out}");
     // 10 ± 0.1 → 10.5 ± 0.105: +5 %, z = 0.5 / 0.145 = +3.4, for |τ_xy| as for P
     assert_eq!(out.matches("+5.00 % (z +3.4)").count(), 8, "{out}");
-    // v_x 2.4 → 4.0: +66.67 %, z = 1.6 / (0.00721·√2)
-    assert!(out.contains("+66.67 % (z +156.9)"), "{out}");
+    // v_x 2.4 → 4.0: +66.67 %, z = 1.6 / (0.01·√2)
+    assert!(out.contains("+66.67 % (z +113.1)"), "{out}");
     let rows = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(rows.lines().count(), 3, "{rows}");
     assert!(rows.lines().nth(2).unwrap().contains("ARRESTED"), "{rows}");

@@ -11,9 +11,12 @@ one before it: the change of every quantity in units of the combined standard er
 (b - a) / sqrt(se_a^2 + se_b^2), and in per cent. A claim that a quantity "rises" from one run
 to the next needs z > 3 here; |z| < 2 is "the same within errors".
 
-v_x is the number mean of all mobile bodies in the dense region, weighted by each species'
-volume fraction there (phi_dense); |tau_xy| is the magnitude of the shear stress (profiles.json's
-sigma_xy is negative down the chute); the other columns are profiles.json's own depth averages.
+v_x is the mixture's dense-region velocity: the species' v_x weighted by their volume fractions
+there (phi_dense), i.e. a volume-weighted mean; its error is the weighted sum of the species'
+errors (an upper bound: the species move together, so their errors are correlated). |tau_xy| is
+the magnitude of profiles.json's tau_xy (negative down the chute). The other columns are
+profiles.json's own depth averages. A value profiles.json holds as null (NaN: one averaging set,
+or a species absent from the dense region) prints as nan.
 """
 import argparse
 import csv
@@ -46,26 +49,42 @@ def slope(p):
 
 
 def mixture_vx(p):
-    """The dense-region v_x of the mixture: the species' v_x weighted by their phi there (the
-    errors combined as independent, an upper bound since the species move together)."""
-    sp = p["species"]
+    """The dense-region v_x of the mixture: the species' v_x weighted by their phi there, with
+    the weighted sum of their errors (the species' errors are correlated)."""
+    sp = [s for s in p["species"] if not math.isnan(s["phi_dense"]["mean"])
+          and not math.isnan(s["vx_dense"]["mean"])]
     w = [s["phi_dense"]["mean"] for s in sp]
     tot = sum(w)
+    if not sp or tot <= 0:
+        return {"mean": float("nan"), "err": float("nan")}
     mean = sum(wi * s["vx_dense"]["mean"] for wi, s in zip(w, sp)) / tot
-    err = math.sqrt(sum((wi * s["vx_dense"]["err"]) ** 2 for wi, s in zip(w, sp))) / tot
+    err = sum(wi * s["vx_dense"]["err"] for wi, s in zip(w, sp)) / tot
     return {"mean": mean, "err": err}
+
+
+def nan_for_null(x):
+    """profiles.json writes NaN as null: read it back as NaN, everywhere."""
+    if x is None:
+        return float("nan")
+    if isinstance(x, dict):
+        return {k: nan_for_null(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [nan_for_null(v) for v in x]
+    return x
 
 
 def load(d):
     for cand in (os.path.join(d, "analysis", "profiles.json"), os.path.join(d, "profiles.json")):
         if os.path.isfile(cand):
-            prof = json.load(open(cand))
-            base = os.path.dirname(cand)
+            prof = nan_for_null(json.load(open(cand)))
             break
     else:
         sys.exit(f"compare_profiles: no profiles.json in {d} or {d}/analysis")
     state = None
-    for cand in (os.path.join(base, "flow_state.json"), os.path.join(d, "flow_state.json")):
+    # the flow guard writes it beside the analysis directory (a run's or stage's own folder)
+    here = os.path.dirname(cand)
+    for cand in (os.path.join(here, "flow_state.json"),
+                 os.path.join(os.path.dirname(here), "flow_state.json")):
         if os.path.isfile(cand):
             state = json.load(open(cand))
             break
@@ -84,7 +103,7 @@ def verdict(state):
         return f"steady from {st['steady_from']:g} (verdict at {st['reached_at']:g})"
     last = state.get("last_check")
     if last:
-        off = [s["name"] for s in last["signals"] if not s["agrees"]]
+        off = [s["name"] for s in last["signals"] if not s.get("agrees", True)]
         return f"not steady at {last['at']:g} ({', '.join(off)} disagree)"
     return "not checked yet"
 
@@ -106,7 +125,7 @@ def main():
     for d, prof, state, vals in rows:
         cells = [f"{vals[c]['mean']:.5g} ± {vals[c]['err']:.2g}" for c, _, _, _ in QUANTITIES]
         print(f"| {os.path.basename(os.path.normpath(d))} | {prof['angle_deg']:g} | "
-              f"{prof['t_first']:g}–{prof['t_last']:g} ({prof['n_sets']} sets) | "
+              f"{prof['t_first']:g}–{prof['t_last']:g} ({prof['n_sets']:g} sets) | "
               f"{verdict(state)} | " + " | ".join(cells) + " |")
     if len(rows) > 1:
         print()

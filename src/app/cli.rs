@@ -155,6 +155,7 @@ fn exit_code(e: &anyhow::Error) -> u8 {
     let bad_input = e.chain().any(|c| {
         c.is::<crate::config::ConfigError>()
             || c.is::<crate::setup::checkpoint::CheckpointError>()
+            || c.is::<crate::setup::restart::StartError>()
             || c.is::<crate::record::RecordError>()
             || c.downcast_ref::<crate::record::ExportError>()
                 .is_some_and(|x| x.is_bad_input())

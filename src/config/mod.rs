@@ -566,7 +566,9 @@ impl Config {
             100.0,
             "[0, 100] sqrt(gd)",
         )?;
-        let needs_file = i.mode == InitMode::Lammps || self.chute.base == BaseKind::Lammps;
+        // a checkpoint start has its base in the state, whatever base it was poured on
+        let needs_file = i.mode == InitMode::Lammps
+            || (self.chute.base == BaseKind::Lammps && i.mode != InitMode::Checkpoint);
         if needs_file && i.data_file.is_empty() {
             return Err(ConfigError::Invalid(
                 "init.data_file must name a LAMMPS data file when init.mode or chute.base is \"lammps\""
@@ -578,6 +580,13 @@ impl Config {
                 "init.data_file = {:?}: no such file (a relative path is taken from the config \
                  file's folder)",
                 i.data_file
+            )));
+        }
+        if i.mode != InitMode::Checkpoint && !i.checkpoint.is_empty() {
+            return Err(ConfigError::Invalid(format!(
+                "init.checkpoint = {:?} is given but init.mode is not \"checkpoint\" (set \
+                 init.mode = \"checkpoint\" to start from it)",
+                i.checkpoint
             )));
         }
         if i.mode == InitMode::Checkpoint && i.checkpoint.is_empty() {

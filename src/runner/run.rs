@@ -2,7 +2,7 @@
 //! checkpoints and a clean stop on Ctrl-C or error (a checkpoint is always written on the way out).
 
 use crate::config::{Config, ConfigError};
-use crate::engine::solver::{Solver, SolverError, StageTimers};
+use crate::engine::solver::{Solver, SolverError, SolverState, StageTimers};
 use crate::setup::checkpoint::{self, CheckpointError};
 use crate::setup::chute::{self, ChuteError};
 use std::io::Write;
@@ -305,13 +305,30 @@ pub fn make_solver(cfg: Option<Config>, opts: &RunOptions) -> Result<Solver, Run
         if state.step == 0 {
             // killed before its first step's outputs were complete: start again exactly as the
             // run started (the same frame 0, with its contact stresses, as an uninterrupted run)
-            return new_solver(cfg);
+            return restart_at_step_zero(cfg, &state);
         }
         return Ok(Solver::from_state(cfg, state)?);
     }
     let cfg = cfg.unwrap_or_default();
     cfg.validate()?;
     new_solver(cfg)
+}
+
+/// A run killed at its step 0, made again as it started. A checkpoint start is made again from
+/// its source, which must still hold the state the run saved (else the resumed run would not
+/// be the run that started).
+fn restart_at_step_zero(cfg: Config, saved: &SolverState) -> Result<Solver, RunError> {
+    let solver = new_solver(cfg)?;
+    if solver.cfg().init.mode == crate::config::InitMode::Checkpoint
+        && !crate::setup::restart::same_bodies(&solver.st, saved)
+    {
+        return Err(refused(
+            Path::new(&solver.cfg().init.checkpoint),
+            "no longer holds the state this run started from (it went on, or was replaced); \
+             start the run again in a new directory",
+        ));
+    }
+    Ok(solver)
 }
 
 /// The solver at the start of a new run of `cfg`: a new system, or the state of the checkpoint

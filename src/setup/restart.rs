@@ -4,9 +4,11 @@
 //! law, time step and outputs, with the time counted from 0.
 //!
 //! The species, the box and the base are the checkpoint's: its bodies are made of them. A
-//! configuration may leave them out; `[[species]]` other than the built-in default's must be
-//! the checkpoint's, and `chute.lx`/`chute.lz` other than their default (20) must be its box
-//! (anything else is refused, naming the field). The merged configuration is what the run writes to its
+//! configuration may leave them out; `[[species]]` other than the built-in default's, and
+//! `chute.lx`, `lz`, `base`, `base_thickness`, `base_lambda`, `base_diameter` and `base_seed`
+//! other than their defaults, must be the checkpoint's (anything else is refused, naming the
+//! field). A value equal to the default cannot be told from one left out: it is replaced by the
+//! checkpoint's. The merged configuration is what the run writes to its
 //! `config.toml` and what `granflow check` prints.
 
 use std::path::{Path, PathBuf};
@@ -49,10 +51,18 @@ pub fn resolved(cfg: Config) -> Result<Config, StartError> {
 }
 
 /// The merged configuration and the saved state, its step count reset to 0, of a checkpoint
-/// start (`init.mode = "checkpoint"`).
-pub fn start_state(cfg: Config) -> Result<(Config, SolverState), StartError> {
+/// start (`init.mode = "checkpoint"`). The neighbour list takes the new configuration's skin
+/// at its first build (which carries the springs over).
+pub fn start_state(mut cfg: Config) -> Result<(Config, SolverState), StartError> {
     if cfg.init.checkpoint.is_empty() {
         cfg.validate()?; // names init.checkpoint
+    }
+    // absolute, so that the run's config.toml names the same state wherever it is read from
+    let given = Path::new(&cfg.init.checkpoint);
+    if given.is_relative() {
+        if let Ok(full) = std::path::absolute(given) {
+            cfg.init.checkpoint = full.display().to_string();
+        }
     }
     let dir = checkpoint_dir(&cfg.init.checkpoint);
     let (saved, mut st) = checkpoint::load(&dir).map_err(|source| StartError::Checkpoint {
@@ -64,11 +74,20 @@ pub fn start_state(cfg: Config) -> Result<(Config, SolverState), StartError> {
     // file may have moved since
     merged.validate_resumed()?;
     st.step = 0;
+    st.nlist.skin = merged.neighbor.skin;
     Ok((merged, st))
 }
 
+/// Whether two states hold the same bodies in the same places with the same velocities, bit
+/// for bit: a checkpoint start resumed at its step 0 is made again from its source, which must
+/// still be the state it started from.
+pub fn same_bodies(a: &SolverState, b: &SolverState) -> bool {
+    let (x, y) = (&a.sys.bodies, &b.sys.bodies);
+    x.id == y.id && x.x == y.x && x.q == y.q && x.v == y.v && x.l == y.l
+}
+
 /// `cfg` with the species and the chute's geometry of `saved` (the configuration the state was
-/// written with); refused where `cfg` gives them otherwise.
+/// written with); refused where `cfg` gives them otherwise (a value other than its default).
 fn merge(mut cfg: Config, saved: &Config) -> Result<Config, StartError> {
     let given = cfg.species != crate::config::default_species();
     if given && cfg.species != saved.species {
@@ -80,19 +99,51 @@ fn merge(mut cfg: Config, saved: &Config) -> Result<Config, StartError> {
         ))
         .into());
     }
-    let default = ChuteConfig::default();
+    let (mine, theirs, def) = (&cfg.chute, &saved.chute, ChuteConfig::default());
     for (field, given, theirs, def) in [
-        ("chute.lx", cfg.chute.lx, saved.chute.lx, default.lx),
-        ("chute.lz", cfg.chute.lz, saved.chute.lz, default.lz),
+        ("chute.lx", mine.lx, theirs.lx, def.lx),
+        ("chute.lz", mine.lz, theirs.lz, def.lz),
+        (
+            "chute.base_thickness",
+            mine.base_thickness,
+            theirs.base_thickness,
+            def.base_thickness,
+        ),
+        (
+            "chute.base_lambda",
+            mine.base_lambda,
+            theirs.base_lambda,
+            def.base_lambda,
+        ),
+        (
+            "chute.base_diameter",
+            mine.base_diameter,
+            theirs.base_diameter,
+            def.base_diameter,
+        ),
+        (
+            "chute.base_seed",
+            mine.base_seed as f64,
+            theirs.base_seed as f64,
+            def.base_seed as f64,
+        ),
     ] {
         if given != theirs && given != def {
             return Err(crate::config::range_err(
                 field,
                 given,
-                &format!("the checkpoint's box, {theirs} d (or leave it out)"),
+                &format!("the checkpoint's, {theirs} (or leave it out)"),
             )
             .into());
         }
+    }
+    if mine.base != theirs.base && mine.base != def.base {
+        return Err(crate::config::range_err(
+            "chute.base",
+            format!("{:?}", mine.base),
+            &format!("the checkpoint's, {:?} (or leave it out)", theirs.base),
+        )
+        .into());
     }
     cfg.species = saved.species.clone();
     let (mine, theirs) = (&mut cfg.chute, &saved.chute);
@@ -103,6 +154,7 @@ fn merge(mut cfg: Config, saved: &Config) -> Result<Config, StartError> {
     mine.base_lambda = theirs.base_lambda;
     mine.base_diameter = theirs.base_diameter;
     mine.base_seed = theirs.base_seed;
+    // (the base cache is not read: the base is in the state)
     mine.base_cache = theirs.base_cache.clone();
     cfg.init.data_file = saved.init.data_file.clone();
     Ok(cfg)

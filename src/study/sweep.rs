@@ -422,6 +422,24 @@ fn apply_run_overrides(
     path: &Path,
     cfg: &mut Config,
 ) -> Result<(), SweepError> {
+    if cfg.init.mode == crate::config::InitMode::Checkpoint {
+        // the species, box and base of a checkpoint start are the checkpoint's
+        for (name, given) in [
+            ("lx", r.lx.is_some()),
+            ("lz", r.lz.is_some()),
+            ("count_scale", r.count_scale.is_some()),
+            ("base_cache", r.base_cache.is_some()),
+        ] {
+            if given {
+                return Err(field_err(
+                    path,
+                    run_field(k, name),
+                    "not with a config whose init.mode is \"checkpoint\" (its species, box \
+                     and base are the checkpoint's)",
+                ));
+            }
+        }
+    }
     if let Some(d) = r.duration {
         cfg.run.duration = d;
     }

@@ -545,7 +545,8 @@ pub fn default_out_dir(root: &Path) -> PathBuf {
 /// The base configuration: `config` (a TOML file) or the preset `preset`.
 pub fn base_config(preset: Option<&str>, config: Option<&Path>) -> Result<Config, TuneError> {
     match (preset, config) {
-        (_, Some(p)) => Ok(Config::from_file(p)?),
+        (_, Some(p)) => crate::setup::restart::resolved(Config::from_file(p)?)
+            .map_err(|e| TuneError::Invalid(e.to_string())),
         (Some(name), None) => crate::study::presets::preset(name)
             .map(|p| p.config)
             .ok_or_else(|| {
