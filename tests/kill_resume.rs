@@ -311,3 +311,115 @@ fn wall_time_checkpoints_are_written() {
         state.step
     );
 }
+
+/// A `--resume` of a run that is still going (the mistake of resuming a run one believes
+/// stopped) is refused with the holder's pid, and writes nothing: the first run's journal and
+/// recording go on alone.
+#[test]
+fn a_resume_of_a_run_still_going_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("busy");
+    let o = out.to_str().unwrap();
+    // the run of `config`, ten times longer, so that it is surely still going
+    let cfg = config(dir.path());
+    let mut c = Config::from_file(&cfg).unwrap();
+    c.run.duration = 80.0;
+    std::fs::write(&cfg, c.to_toml()).unwrap();
+    let mut child = start(&["run", "--config", cfg.to_str().unwrap(), "--out", o]);
+    wait_for_checkpoint(&out);
+    let rows = || {
+        std::fs::read_to_string(out.join("energy.csv"))
+            .map(|t| t.lines().count())
+            .unwrap_or(0)
+    };
+    let t0 = Instant::now();
+    while rows() < 4 {
+        assert!(t0.elapsed().as_secs() < 60, "no thermo rows");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let listing = || {
+        let mut v: Vec<_> = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        v.sort();
+        v
+    };
+    let before = listing();
+    let second = exe()
+        .args(["run", "--resume", o, "--threads", "1", "--quiet"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    let after = listing();
+    let still_going = child.try_wait().unwrap().is_none();
+    assert!(Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    assert_eq!(child.wait().unwrap().code(), Some(130));
+    assert!(still_going, "the run ended before the resume was tried");
+    assert_eq!(second.status.code(), Some(3), "{stderr}");
+    let pid = child.id().to_string();
+    assert!(
+        stderr.contains("another granflow process") && stderr.contains(&pid),
+        "{stderr}"
+    );
+    assert_eq!(after, before, "no new recording segment");
+    // the journal of the first alone: rows in step order, none twice
+    let steps: Vec<u64> = std::fs::read_to_string(out.join("energy.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(!steps.is_empty() && steps.windows(2).all(|w| w[0] < w[1]));
+}
+
+/// A second `granflow study` in a study directory another one is running is refused; a report
+/// of the running study is not.
+#[test]
+fn a_second_study_in_the_same_directory_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("study");
+    let o = out.to_str().unwrap();
+    let study = |extra: &[&str]| {
+        let mut c = exe();
+        c.args([
+            "study",
+            "SS4",
+            "--scale",
+            "0.3",
+            "--out",
+            o,
+            "--threads",
+            "1",
+            "--quiet",
+        ])
+        .args(extra)
+        .current_dir(dir.path());
+        c
+    };
+    let mut first = study(&[])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !out.join(".granflow.lock").exists() || !out.join("study.toml").exists() {
+        assert!(t0.elapsed().as_secs() < 60, "the study did not start");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let second = study(&[]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    let still_going = first.try_wait().unwrap().is_none();
+    let _ = first.kill();
+    let _ = first.wait();
+    assert!(
+        still_going,
+        "the first study ended before the second started"
+    );
+    assert_eq!(second.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("another granflow process"), "{stderr}");
+}

@@ -183,7 +183,13 @@ pub fn dir_is_non_empty(dir: &Path) -> std::io::Result<bool> {
     if !dir.exists() {
         return Ok(false);
     }
-    Ok(std::fs::read_dir(dir)?.next().is_some())
+    // (a lock file left by a process that ended before writing anything is not content)
+    for e in std::fs::read_dir(dir)? {
+        if e?.file_name() != super::dirlock::LOCK_FILE {
+            return Ok(true);
+        }
+    }
+    Ok(false)
 }
 
 /// Check that the output directory can be used (absent or empty; when resuming, it holds a
@@ -198,7 +204,8 @@ pub fn check_out(out: &Path, resume: bool) -> Result<(), RunError> {
                 out,
                 format!(
                     "the run is complete (step {} of {}, t = {}); there is nothing to resume \
-                     (to run longer, start a new run from a config with a longer run.duration)",
+                     (to run on from its end, start a new run from its state: init.mode = \
+                     \"checkpoint\", init.checkpoint = this directory)",
                     st.final_step,
                     st.total_steps,
                     fmt_time(st.time)
@@ -216,13 +223,15 @@ pub fn check_out(out: &Path, resume: bool) -> Result<(), RunError> {
     Ok(())
 }
 
-/// Create (or, when resuming, open) the output directory; refuses to overwrite anything.
+/// Create (or, when resuming, open) the output directory and take its lock for this process
+/// ([`super::dirlock`], given up when [`run_solver`] ends); refuses to overwrite anything, and
+/// a directory another granflow process is writing.
 pub fn prepare_out(out: &Path, resume: bool) -> Result<(), RunError> {
     check_out(out, resume)?;
-    if resume {
-        return Ok(());
+    if !resume {
+        std::fs::create_dir_all(out).map_err(|e| out_err(out, e))?;
     }
-    std::fs::create_dir_all(out).map_err(|e| out_err(out, e))
+    super::dirlock::hold(out).map_err(|msg| refused(out, msg))
 }
 
 pub use crate::support::progress::fmt_time;
@@ -350,6 +359,9 @@ pub fn run_solver(
     observer: &mut dyn StepObserver,
 ) -> Result<RunSummary, RunError> {
     let out = &opts.out;
+    // the directory's lock, if this process took it (`prepare_out`), is given up however the
+    // run ends
+    let _release = super::dirlock::ReleaseOnDrop(out);
     let cfg = solver.cfg().clone();
     write_if_changed(&out.join("config.toml"), &cfg.to_toml())?;
     let total = cfg.steps();

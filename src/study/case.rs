@@ -146,6 +146,9 @@ pub enum StudyError {
     Analysis { stage: String, msg: String },
     #[error("{path}: {msg}")]
     Io { path: String, msg: String },
+    /// Another granflow process is running this study (its directory's lock).
+    #[error("{dir}: {msg}")]
+    Busy { dir: String, msg: String },
 }
 
 impl StudyError {
@@ -163,6 +166,7 @@ impl StudyError {
             StudyError::UnknownCase(_)
             | StudyError::Range { .. }
             | StudyError::Mismatch { .. }
+            | StudyError::Busy { .. }
             | StudyError::Config(_) => true,
             StudyError::Protocol(p) => p.is_bad_input(),
             _ => false,
@@ -513,6 +517,19 @@ impl Findings {
     }
 }
 
+/// The study directory's lock for this process (`runner::dirlock`), held until it ends: a second
+/// study in the same directory is refused. A report (`--report-only`) reads a running study, so
+/// it takes none.
+fn hold_study_dir(opts: &StudyOptions) -> Result<(), StudyError> {
+    if opts.report_only {
+        return Ok(());
+    }
+    crate::runner::dirlock::hold(&opts.out).map_err(|msg| StudyError::Busy {
+        dir: opts.out.display().to_string(),
+        msg,
+    })
+}
+
 /// Claims the study directory for this study (`study.toml`), or checks that it holds this
 /// study already. A directory written with another steadiness window (an older default), or
 /// with a shorter graded run or longest run-in, is this study revised: `study.toml` takes
@@ -526,9 +543,11 @@ fn claim_study_dir(opts: &StudyOptions) -> Result<Vec<String>, StudyError> {
     if !id_path.exists() {
         crate::runner::run::check_out(out, false).map_err(|e| io_err(out, e))?;
         std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
+        hold_study_dir(opts)?;
         std::fs::write(&id_path, id.to_toml()).map_err(|e| io_err(&id_path, e))?;
         return Ok(Vec::new());
     }
+    hold_study_dir(opts)?;
     let found = std::fs::read_to_string(&id_path).map_err(|e| io_err(&id_path, e))?;
     match id.compare(&found) {
         IdentityMatch::Same => Ok(Vec::new()),
