@@ -377,8 +377,8 @@ fn a_resume_of_a_run_still_going_is_refused() {
     assert!(!steps.is_empty() && steps.windows(2).all(|w| w[0] < w[1]));
 }
 
-/// A second `granflow study` in a study directory another one is running is refused; a report
-/// of the running study is not.
+/// A second `granflow study` in a study directory another one is running is refused, and so is
+/// a `granflow run --resume` of its running stage.
 #[test]
 fn a_second_study_in_the_same_directory_is_refused() {
     let dir = tempfile::tempdir().unwrap();
@@ -391,6 +391,8 @@ fn a_second_study_in_the_same_directory_is_refused() {
             "SS4",
             "--scale",
             "0.3",
+            "--time-scale",
+            "1",
             "--out",
             o,
             "--threads",
@@ -413,6 +415,20 @@ fn a_second_study_in_the_same_directory_is_refused() {
     }
     let second = study(&[]).output().unwrap();
     let stderr = String::from_utf8_lossy(&second.stderr);
+    // and a `run --resume` of its running stage, once that stage has a checkpoint
+    let stage = out.join("homogeneous").join("01-homogeneous-mix");
+    while !stage.join("checkpoint/state.bin").exists() {
+        assert!(
+            t0.elapsed().as_secs() < 120,
+            "no checkpoint in {}",
+            stage.display()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let resumed = exe()
+        .args(["run", "--resume", stage.to_str().unwrap(), "--quiet"])
+        .output()
+        .unwrap();
     let still_going = first.try_wait().unwrap().is_none();
     let _ = first.kill();
     let _ = first.wait();
@@ -421,5 +437,8 @@ fn a_second_study_in_the_same_directory_is_refused() {
         "the first study ended before the second started"
     );
     assert_eq!(second.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("another granflow process"), "{stderr}");
+    let stderr = String::from_utf8_lossy(&resumed.stderr);
+    assert_eq!(resumed.status.code(), Some(3), "{stderr}");
     assert!(stderr.contains("another granflow process"), "{stderr}");
 }

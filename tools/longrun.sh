@@ -44,6 +44,13 @@ save)
     ;;
 restore)
     [ -f "$src/study.toml" ] || { echo "no study.toml in $src" >&2; exit 2; }
+    # never under a study that a granflow is running (its lock, src/support/dirlock.rs; a build
+    # before b0dccb8 takes none)
+    if [ -f "$dst/.granflow.lock" ] && command -v flock > /dev/null \
+        && ! flock -n "$dst/.granflow.lock" true; then
+        echo "$dst is being written by granflow (pid $(cat "$dst/.granflow.lock")): stop it first" >&2
+        exit 3
+    fi
     # a study directory that has gone further than the carry (the machine kept it, and its runs
     # went on after the save) is not rolled back, unless FORCE=1
     if [ -f "$src/MANIFEST" ] && [ "${FORCE:-0}" != 1 ]; then

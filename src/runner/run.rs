@@ -180,16 +180,7 @@ fn out_err(p: &Path, msg: impl std::fmt::Display) -> RunError {
 
 /// Whether `dir` exists and holds anything.
 pub fn dir_is_non_empty(dir: &Path) -> std::io::Result<bool> {
-    if !dir.exists() {
-        return Ok(false);
-    }
-    // (a lock file left by a process that ended before writing anything is not content)
-    for e in std::fs::read_dir(dir)? {
-        if e?.file_name() != super::dirlock::LOCK_FILE {
-            return Ok(true);
-        }
-    }
-    Ok(false)
+    crate::support::dirlock::has_content(dir)
 }
 
 /// Check that the output directory can be used (absent or empty; when resuming, it holds a
@@ -231,7 +222,7 @@ pub fn prepare_out(out: &Path, resume: bool) -> Result<(), RunError> {
     if !resume {
         std::fs::create_dir_all(out).map_err(|e| out_err(out, e))?;
     }
-    super::dirlock::hold(out).map_err(|msg| refused(out, msg))
+    crate::support::dirlock::hold(out).map_err(|msg| refused(out, msg))
 }
 
 pub use crate::support::progress::fmt_time;
@@ -361,7 +352,7 @@ pub fn run_solver(
     let out = &opts.out;
     // the directory's lock, if this process took it (`prepare_out`), is given up however the
     // run ends
-    let _release = super::dirlock::ReleaseOnDrop(out);
+    let _release = crate::support::dirlock::ReleaseOnDrop(out);
     let cfg = solver.cfg().clone();
     write_if_changed(&out.join("config.toml"), &cfg.to_toml())?;
     let total = cfg.steps();

@@ -409,6 +409,7 @@ pub fn run_study(opts: &StudyOptions, ctl: &StageControl) -> Result<StudySummary
     let opts = &with_recorded_durations(opts);
     let (cfg, changes) = case_config(opts)?;
     let claim_note = claim_study_dir(opts)?;
+    let _release = crate::support::dirlock::ReleaseOnDrop(&opts.out);
     let study = Study::new(opts, ctl, cfg);
     let report = opts.out.join("report");
     std::fs::create_dir_all(&report).map_err(|e| io_err(&report, e))?;
@@ -524,7 +525,7 @@ fn hold_study_dir(opts: &StudyOptions) -> Result<(), StudyError> {
     if opts.report_only {
         return Ok(());
     }
-    crate::runner::dirlock::hold(&opts.out).map_err(|msg| StudyError::Busy {
+    crate::support::dirlock::hold(&opts.out).map_err(|msg| StudyError::Busy {
         dir: opts.out.display().to_string(),
         msg,
     })

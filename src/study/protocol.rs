@@ -596,7 +596,15 @@ fn stage_solver(
     prev_dir: Option<&Path>,
     resume: bool,
 ) -> Result<Solver, RunError> {
+    let hold = |d: &Path| {
+        crate::support::dirlock::hold(d).map_err(|msg| RunError::Refused {
+            path: d.display().to_string(),
+            msg,
+        })
+    };
     if resume {
+        // a stage is a run directory: a `granflow run --resume` of it is refused while it runs
+        hold(sdir)?;
         let (mut c, st) =
             checkpoint::load(&sdir.join("checkpoint")).map_err(RunError::Checkpoint)?;
         // a stage the study lengthened (`super::recheck`) goes on to its new end; nothing
@@ -608,6 +616,7 @@ fn stage_solver(
         path: sdir.display().to_string(),
         msg: e.to_string(),
     })?;
+    hold(sdir)?;
     match (&stage.start, prev_dir) {
         (StageStart::Previous, Some(p)) => continue_from_previous(stage, cfg, p),
         _ => {

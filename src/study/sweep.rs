@@ -543,7 +543,7 @@ pub fn job_state(sweep_dir: &Path, job: &Job) -> JobState {
                 JobState::Complete
             } else if dir.join("checkpoint").join("state.bin").exists() {
                 JobState::Resume
-            } else if std::fs::read_dir(&dir).is_ok_and(|mut d| d.next().is_some()) {
+            } else if crate::support::dirlock::has_content(&dir).unwrap_or(false) {
                 JobState::Stale
             } else {
                 JobState::New
@@ -952,6 +952,9 @@ pub fn run_sweep(
 ) -> Result<SweepRecord, SweepError> {
     let dir = &opts.dir;
     std::fs::create_dir_all(dir).map_err(|e| out_err(dir, e))?;
+    // one sweep process per sweep directory (its jobs are child processes, each holding its own)
+    crate::support::dirlock::hold(dir).map_err(|e| out_err(dir, e))?;
+    let _release = crate::support::dirlock::ReleaseOnDrop(dir);
     write_configs(sweep, dir)?;
     let threads = opts.threads(sweep);
     let parallel = opts.parallel(sweep);

@@ -863,7 +863,9 @@ pub fn prepare_tune_out(out: &Path, s: &TuneSettings) -> Result<(), TuneError> {
             Some(_) => {}
         }
     }
-    std::fs::create_dir_all(out).map_err(|e| out_err(out, e))
+    std::fs::create_dir_all(out).map_err(|e| out_err(out, e))?;
+    // one tune process per tune directory: a second would remove the first's running trial
+    crate::support::dirlock::hold(out).map_err(|e| out_err(out, e))
 }
 
 /// Tunes the angle of `base` (see the [module documentation](self)) in `out`, calling `on_trial`
@@ -880,6 +882,7 @@ pub fn tune(
     s.validate()?;
     trial_config(base, s, 1, s.bracket.0).validate()?;
     prepare_tune_out(out, s)?;
+    let _release = crate::support::dirlock::ReleaseOnDrop(out);
     let mut trials: Vec<Trial> = Vec::new();
     let partial =
         |trials: &[Trial], stop| TuneResult::from_trials(s.value, s.tol, trials.to_vec(), stop);

@@ -473,10 +473,8 @@ fn prepare_out(out: &Path) -> Result<(), ExportError> {
         detail,
     };
     if out.exists() {
-        let empty = std::fs::read_dir(out)
-            .map_err(|e| refuse(format!("{}: {e}", out.display())))?
-            .next()
-            .is_none();
+        let empty = !crate::support::dirlock::has_content(out)
+            .map_err(|e| refuse(format!("{}: {e}", out.display())))?;
         if !empty {
             return Err(refuse(format!(
                 "{} is not empty (nothing is overwritten)",

@@ -1,4 +1,5 @@
-//! One granflow process per output directory: an advisory lock (`flock`) on `DIR/.granflow.lock`,
+//! One granflow process per output directory (a run, a study and each of its stages, a tune, a
+//! sweep): an advisory lock (`flock`) on `DIR/.granflow.lock`,
 //! taken before anything in the directory is written and held until the run ends (the OS drops
 //! it when the process ends, however it ends, so a crash never leaves a stale lock). A second
 //! process, a `--resume` of a run still going or a second study in the same directory, is
@@ -15,6 +16,20 @@ use std::sync::Mutex;
 
 /// The lock file's name in a run or study directory (ignored where a directory must be empty).
 pub const LOCK_FILE: &str = ".granflow.lock";
+
+/// Whether a directory holds anything but a lock file (a lock file left by a process that ended
+/// before writing anything is not content).
+pub fn has_content(dir: &Path) -> std::io::Result<bool> {
+    if !dir.exists() {
+        return Ok(false);
+    }
+    for e in std::fs::read_dir(dir)? {
+        if e?.file_name() != LOCK_FILE {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
 
 /// The directories this process holds, with their open lock files.
 static HELD: Mutex<Vec<(PathBuf, File)>> = Mutex::new(Vec::new());
@@ -49,7 +64,7 @@ pub fn hold(dir: &Path) -> Result<(), String> {
             let pid = pid.trim();
             Err(format!(
                 "another granflow process (pid {}) is writing this directory; wait for it to end \
-                 or stop it (SIGTERM writes its checkpoint), then run the command again",
+                 or stop it, then try again",
                 if pid.is_empty() { "unknown" } else { pid }
             ))
         }
