@@ -178,11 +178,6 @@ fn out_err(p: &Path, msg: impl std::fmt::Display) -> RunError {
     }
 }
 
-/// Whether `dir` exists and holds anything.
-pub fn dir_is_non_empty(dir: &Path) -> std::io::Result<bool> {
-    crate::support::dirlock::has_content(dir)
-}
-
 /// Check that the output directory can be used (absent or empty; when resuming, it holds a
 /// checkpoint), without creating anything.
 pub fn check_out(out: &Path, resume: bool) -> Result<(), RunError> {
@@ -205,7 +200,7 @@ pub fn check_out(out: &Path, resume: bool) -> Result<(), RunError> {
         }
         return Ok(());
     }
-    if dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
+    if crate::support::dirlock::has_content(out).map_err(|e| out_err(out, e))? {
         return Err(refused(
             out,
             "exists and is not empty; choose another --out (nothing was overwritten)",

@@ -638,7 +638,7 @@ fn rows_and_profiles(
 /// Collects `dirs` into `out` (see the [module documentation](self)). `out` must be absent or
 /// empty; it is created.
 pub fn collect(dirs: &[PathBuf], out: &Path) -> Result<CollectReport, CollectError> {
-    if crate::runner::run::dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
+    if crate::support::dirlock::has_content(out).map_err(|e| out_err(out, e))? {
         return Err(CollectError::OutExists(out.display().to_string()));
     }
     let mut warnings = Vec::new();

@@ -843,7 +843,7 @@ fn write_outputs(
 /// Checks that `out` can hold this tune: absent, empty, or holding a previous tune of the same
 /// target and value (which is then resumed). Creates it.
 pub fn prepare_tune_out(out: &Path, s: &TuneSettings) -> Result<(), TuneError> {
-    if crate::runner::run::dir_is_non_empty(out).map_err(|e| out_err(out, e))? {
+    if crate::support::dirlock::has_content(out).map_err(|e| out_err(out, e))? {
         match TuneReport::read(out) {
             None => {
                 return Err(out_err(
