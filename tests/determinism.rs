@@ -205,7 +205,14 @@ fn switching_the_block_count_at_every_step_keeps_the_bits() {
 #[test]
 fn block_plan_splits_and_cross_lists_match_the_list() {
     use granflow::engine::contact::kernel::BlockPlan;
-    let mut s = mixed_solver();
+    // the falling lattice at step 200 with a skin of 0.2 d: listed pairs along the whole sphere
+    // range (with the default 0.1 the first rows have none yet, and the cut gives block 0 no
+    // sphere)
+    let mut cfg = mixed_chute();
+    cfg.neighbor.skin = 0.2;
+    let sys = granflow::setup::chute::build_system(&cfg).unwrap();
+    let mut s = Solver::new(cfg, sys).unwrap();
+    s.set_block_chooser(BlockChooser::whole_pool(rayon::current_num_threads()));
     run(&mut s, 200);
     s.sync_bodies();
     let nl = &s.st.nlist;

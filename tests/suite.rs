@@ -16,6 +16,7 @@ mod determinism;
 mod export;
 mod kill_resume;
 mod live;
+mod neighbor_rebuild;
 mod reader_mutation;
 mod record_roundtrip;
 mod restart_from;

@@ -1,7 +1,7 @@
 //! Benchmark decks: the very states LAMMPS was timed in (`tools/lammps/data/`, built into the
 //! binary), with the peers' fixed γ_n, and a poured mixture (`ev2`), built once and cached.
 
-use crate::config::{BaseKind, Config, DampingMode, InitMode, SpeciesConfig};
+use crate::config::{BaseKind, Config, DampingMode, InitMode, RebuildRule, SpeciesConfig};
 use crate::engine::contact::kernel::TeamSeconds;
 use crate::engine::solver::{Solver, SolverState};
 use crate::runner::run::RunError;
@@ -131,7 +131,10 @@ pub fn data_dir(explicit: Option<&Path>, cache: &Path) -> Result<PathBuf, RunErr
     Ok(dir)
 }
 
-/// The configuration of a deck (the peers' contact parameters: fixed γ_n = 51.4275, skin 0.2).
+/// The configuration of a deck: the peers' contact parameters (fixed γ_n = 51.4275) and
+/// granflow's own Verlet list (`[neighbor]`'s defaults: skin 0.1 d and the flow rule; LAMMPS's
+/// deck lists with skin 0.2 and its displacement test, and `tools/peers_bench.sh` times it at
+/// 0.1 too).
 pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
     let mut cfg = Config::default();
     cfg.chute.lx = 20.0;
@@ -139,7 +142,6 @@ pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
     cfg.chute.angle_deg = 24.0;
     cfg.contact.damping = DampingMode::FixedGamma;
     cfg.contact.gamma_n = 51.4275;
-    cfg.neighbor.skin = 0.2;
     cfg.run.checkpoint_every = 0;
     match deck {
         "spheres" => {
@@ -180,11 +182,12 @@ pub fn deck_config(deck: &str, data: &Path) -> Result<Config, RunError> {
 }
 
 /// The solver of a run's checkpoint: `dir` is the run directory or its `checkpoint/`.
-/// `skin` and `sample_every` replace the run's values (a new skin: the list is rebuilt at the
-/// first step, the springs carried over, as for a deck).
+/// `list` and `sample_every` replace the run's values (a new skin or rule: the list is rebuilt
+/// at the first step, the springs carried over, as for a deck); the rule is the
+/// configuration's unless `list` names one.
 pub fn checkpoint_solver(
     dir: &Path,
-    skin: Option<f64>,
+    list: ListChoice,
     sample_every: Option<u64>,
 ) -> Result<Solver, RunError> {
     let inner = dir.join("checkpoint");
@@ -194,46 +197,75 @@ pub fn checkpoint_solver(
         dir.to_path_buf()
     };
     let (cfg, st) = checkpoint::load(&dir)?;
-    with_skin_and_sampling(cfg, st, skin, sample_every)
+    // the configuration's rule unless told otherwise, also for a state written under another
+    // one (a bench times what a run of this configuration does)
+    let list = ListChoice {
+        rebuild: list.rebuild.or(Some(cfg.neighbor.rebuild)),
+        ..list
+    };
+    with_list_and_sampling(cfg, st, list, sample_every)
 }
 
-/// The solver of a loaded state with the Verlet `skin` [d] and `sample_every` [steps] in place
-/// of its own (only the new skin is checked: the rest is the state's own configuration).
-fn with_skin_and_sampling(
+/// The Verlet list's settings a bench sets in place of the deck's or the run's own: the skin
+/// [d] and the rebuild rule (`--skin`, `--rebuild`).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ListChoice {
+    pub skin: Option<f64>,
+    pub rebuild: Option<RebuildRule>,
+}
+
+impl ListChoice {
+    fn apply(&self, cfg: &mut Config) {
+        if let Some(s) = self.skin {
+            cfg.neighbor.skin = s;
+        }
+        if let Some(r) = self.rebuild {
+            cfg.neighbor.rebuild = r;
+        }
+    }
+}
+
+/// The solver of a loaded state with the list's settings `list` and `sample_every` [steps] in
+/// place of its own (only the new skin is checked: the rest is the state's own configuration).
+fn with_list_and_sampling(
     mut cfg: Config,
     mut st: SolverState,
-    skin: Option<f64>,
+    list: ListChoice,
     sample_every: Option<u64>,
 ) -> Result<Solver, RunError> {
     if let Some(n) = sample_every {
         cfg.run.sample_every = n;
     }
-    if let Some(s) = skin {
-        cfg.neighbor.skin = s;
-        cfg.neighbor.check()?;
-        st.nlist.skin = s;
+    list.apply(&mut cfg);
+    cfg.neighbor.check()?;
+    if list.skin.is_some() {
+        st.nlist.skin = cfg.neighbor.skin;
+    }
+    let changed = list.skin.is_some() || list.rebuild.is_some_and(|r| r != st.nlist.drift().rule);
+    if let Some(r) = list.rebuild {
+        st.nlist.drift.rule = r;
     }
     let mut solver = Solver::from_state(cfg, st)?;
-    if skin.is_some() {
-        // The list of the old skin passes `from_state`'s check, so its springs are kept; it is
-        // marked for a rebuild with the new skin at the first step, which carries them over.
+    if changed {
+        // The old list passes `from_state`'s check, so its springs are kept; it is marked for a
+        // rebuild with the new skin or rule at the first step, which carries them over.
         solver.st.nlist.invalidate();
     }
     Ok(solver)
 }
 
 /// The starting solver of a deck; `ev2` is poured for 20 time units once and cached in `cache`.
-/// `skin` and `sample_every` replace the deck's values; `tile` > 1 repeats the deck's state
+/// `list` and `sample_every` replace the deck's values; `tile` > 1 repeats the deck's state
 /// `tile` × `tile` times along x and z ([`crate::setup::tile::tile`]).
 pub fn deck_solver(
     deck: &str,
     data: &Path,
     cache: &Path,
-    skin: Option<f64>,
+    list: ListChoice,
     sample_every: Option<u64>,
     tile: usize,
 ) -> Result<Solver, RunError> {
-    let s = untiled_deck_solver(deck, data, cache, skin, sample_every)?;
+    let s = untiled_deck_solver(deck, data, cache, list, sample_every)?;
     tiled(s, tile)
 }
 
@@ -254,13 +286,11 @@ fn untiled_deck_solver(
     deck: &str,
     data: &Path,
     cache: &Path,
-    skin: Option<f64>,
+    list: ListChoice,
     sample_every: Option<u64>,
 ) -> Result<Solver, RunError> {
     let mut cfg = deck_config(deck, data)?;
-    if let Some(s) = skin {
-        cfg.neighbor.skin = s;
-    }
+    list.apply(&mut cfg);
     if let Some(n) = sample_every {
         cfg.run.sample_every = n;
     }
@@ -269,7 +299,7 @@ fn untiled_deck_solver(
         let dir = cache.join("bench-ev2");
         // a cached deck of another checkpoint format or engine version is poured again
         if let Ok((c, st)) = checkpoint::load(&dir) {
-            return with_skin_and_sampling(c, st, skin, Some(cfg.run.sample_every));
+            return with_list_and_sampling(c, st, list, Some(cfg.run.sample_every));
         }
         log::info!(
             "bench: pouring the ev2 deck for 20 time units (once; cached in {})",

@@ -63,9 +63,13 @@ pub struct BenchArgs {
     /// With --record: also serve the stream live (see `granflow run --live`).
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::record::live::DEFAULT_ADDR, requires = "record")]
     pub live: Option<String>,
-    /// Verlet skin [d] (default: the peers' 0.2; with --from, the run's own).
+    /// Verlet skin [d] (default: `neighbor.skin`'s, 0.1; with --from, the run's own).
     #[arg(long)]
     pub skin: Option<f64>,
+    /// When the Verlet list is rebuilt (`neighbor.rebuild`): "flow" or "displacement"
+    /// (LAMMPS's test). Default: the deck's or the run's configuration.
+    #[arg(long, value_parser = ["flow", "displacement"])]
+    pub rebuild: Option<String>,
     /// Where the poured ev2 deck is cached.
     #[arg(long, default_value = "runs/cache")]
     pub cache: PathBuf,
@@ -404,6 +408,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         data,
         cache,
         skin,
+        rebuild,
         record,
         live,
         tile,
@@ -415,16 +420,23 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     // with --record, a frame every 100 steps
     let sample_every = record.as_ref().map(|_| 100);
     let tile = tile as usize;
+    let list = crate::app::bench::ListChoice {
+        skin,
+        rebuild: rebuild.as_deref().map(|r| match r {
+            "displacement" => crate::config::RebuildRule::Displacement,
+            _ => crate::config::RebuildRule::Flow,
+        }),
+    };
     let (deck, mut solver) = match &from {
         Some(dir) => (
             format!("from {}", dir.display()),
             crate::app::bench::tiled(
-                crate::app::bench::checkpoint_solver(dir, skin, sample_every)?,
+                crate::app::bench::checkpoint_solver(dir, list, sample_every)?,
                 tile,
             )?,
         ),
         None => {
-            let s = crate::app::bench::deck_solver(&deck, &data, &cache, skin, sample_every, tile)?;
+            let s = crate::app::bench::deck_solver(&deck, &data, &cache, list, sample_every, tile)?;
             (deck, s)
         }
     };

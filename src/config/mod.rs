@@ -330,19 +330,38 @@ impl Default for RunConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NeighborConfig {
-    /// Verlet skin [d]; the list is rebuilt when a sphere has moved more than skin/2. Default 0.2.
+    /// Verlet skin [d]: pairs closer than R_i + R_j + skin are listed. Default 0.1 (measured
+    /// with the flow rule: README, Speed).
     pub skin: f64,
     /// Re-sort bodies by cell every this many list rebuilds (0: never). Default 10.
     pub sort_every: u64,
+    /// When the list is rebuilt: `"flow"` (default) when a pair could have closed the skin,
+    /// from each sphere's displacement against the mean flow profile and its shear; or
+    /// `"displacement"`, when a sphere has moved skin/2 (LAMMPS's `neigh_modify check yes`).
+    /// Both keep the list exact; see `engine::rebuild`.
+    pub rebuild: RebuildRule,
 }
 
 impl Default for NeighborConfig {
     fn default() -> Self {
         NeighborConfig {
-            skin: 0.2,
+            skin: 0.1,
             sort_every: 10,
+            rebuild: RebuildRule::Flow,
         }
     }
+}
+
+/// `neighbor.rebuild`: the test that decides when the Verlet list is rebuilt.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RebuildRule {
+    /// 2 max_k |Δx_k − u(y_k) τ x̂| + (2 R_max + skin) max|du/dy| τ ≥ skin, with u(y) the mean
+    /// v_x profile at the build.
+    #[default]
+    Flow,
+    /// max_k |Δx_k| > skin/2.
+    Displacement,
 }
 
 impl NeighborConfig {

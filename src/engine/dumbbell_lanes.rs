@@ -511,7 +511,8 @@ unsafe fn load_lanes(
         for (l, &(bi, f0)) in items.iter().enumerate().skip(from) {
             for c in 0..2 {
                 let k = f0 + c;
-                let (f, t, p, xb) = (*sf.add(k), *st.add(k), (*a.src.add(k)).x, *a.x_build.add(k));
+                let xb = crate::engine::state::drifted(*a.x_build.add(k), *a.u_build.add(k), a.tau);
+                let (f, t, p) = (*sf.add(k), *st.add(k), (*a.src.add(k)).x);
                 for d in 0..3 {
                     b.f[c][d][l] = f[d];
                     b.t[c][d][l] = t[d];
@@ -584,6 +585,13 @@ unsafe fn load_four_avx2(
         six(sf as *const f64, &mut b.f);
         six(st as *const f64, &mut b.t);
         six(a.x_build as *const f64, &mut b.xb);
+        // the build reference advanced by the flow (`state::drifted`, the scalar operation)
+        for (q, &f) in f0.iter().enumerate() {
+            for c in 0..2 {
+                let x = &mut b.xb[c][0][l0 + q];
+                *x += *a.u_build.add(f + c) * a.tau;
+            }
+        }
         for c in 0..2 {
             let [x, y, z, _] = rows4_at(f0.map(|f| a.src.add(f + c) as *const f64));
             for (d, v) in [(0, x), (1, y), (2, z)] {
@@ -717,6 +725,8 @@ mod tests {
             .collect();
         let mut xb = xb;
         xb[2][1] = f64::NAN; // a lane done in lanes with a non-finite displacement
+                             // reference velocities of the flow rule: the lanes and the scalar step agree on them
+        let ub: Vec<f64> = (0..ns).map(|_| u(3.0)).collect();
         let run = |lanes: bool| {
             let (mut x, mut v, mut l, mut q, mut om) =
                 (x.clone(), v.clone(), l.clone(), q.clone(), omega.clone());
@@ -733,6 +743,8 @@ mod tests {
                 kin: kin.as_mut_ptr(),
                 kin_src: src.as_ptr() as *const Kin,
                 x_build: xb.as_ptr(),
+                u_build: ub.as_ptr(),
+                tau: 0.25,
             };
             let items: Vec<(usize, usize)> = (0..nb).map(|k| (k, 2 * k)).collect();
             let g = [0.4, -0.9, 0.0];

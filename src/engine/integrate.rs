@@ -17,7 +17,8 @@
 //! orientation: ω = L/I.
 
 use crate::engine::state::{
-    angular_velocity, angular_velocity_r, displacement, merge_displacements, Kin, Pos, System,
+    angular_velocity, angular_velocity_r, displacement, merge_displacements, BuildRef, Kin, Pos,
+    System,
 };
 use crate::geometry::body::Species;
 use crate::support::vec3::{self, V3};
@@ -199,6 +200,27 @@ pub(crate) struct BodyPtrs {
     /// update is in place).
     pub kin_src: *const Kin,
     pub x_build: *const V3,
+    /// Each sphere's reference velocity u of the build (`engine::rebuild`) [√(gd)].
+    pub u_build: *const f64,
+    /// Time since the build of the positions written [√(d/g)].
+    pub tau: f64,
+}
+
+impl BodyPtrs {
+    /// Sphere k's squared deviation at `x` from its build reference, as
+    /// [`crate::engine::state::BuildRef::moved2`] [d²].
+    ///
+    /// # Safety
+    /// k must be a sphere of the arrays.
+    #[inline(always)]
+    pub(crate) unsafe fn moved2(&self, k: usize, x: V3) -> f64 {
+        // SAFETY: k is in range (the caller's contract).
+        unsafe {
+            let r =
+                crate::engine::state::drifted(*self.x_build.add(k), *self.u_build.add(k), self.tau);
+            vec3::norm2(vec3::sub(x, r))
+        }
+    }
 }
 // SAFETY: every task touches only the entries of its own body and of that body's spheres
 // (disjoint ranges: the spheres of body b are first_sphere[b]..first_sphere[b] + n_b).
@@ -219,7 +241,8 @@ unsafe impl<T: Send> Send for Shared<T> {}
 /// [`System::update_spheres`] of the next one: totals from its spheres `f0..f0+n` (force + m g,
 /// torque about the centre of mass), two half kicks, the drift and rotation, then its spheres'
 /// new positions (into `dst`) and velocities, their accumulators cleared. Returns the largest
-/// squared displacement of its spheres since the last build and the first non-finite one.
+/// squared displacement of its spheres from their build reference ([`BodyPtrs::moved2`]) and the
+/// first non-finite one.
 ///
 /// `sf`, `st`: the sphere force and torque accumulators.
 ///
@@ -294,7 +317,7 @@ pub(crate) unsafe fn body_step(
                 kk.v = vec3::add(v, vec3::cross(om, arm));
             }
             kk.w = om;
-            let d2 = vec3::norm2(vec3::sub(p.x, *a.x_build.add(k)));
+            let d2 = a.moved2(k, p.x);
             moved = merge_displacements(moved, displacement(d2, k));
         }
         moved
@@ -305,7 +328,7 @@ pub(crate) unsafe fn body_step(
 /// sphere arrays and writing them only there: the body's own `x`, `v` and `omega` are left
 /// behind (equal, bit for bit, to the sphere's until then; [`crate::engine::solver`] copies them back
 /// before anything reads them). Only the angular momentum L is kept in the body arrays. Returns
-/// the sphere's squared displacement since the last build [d²] (non-finite when its state is:
+/// the sphere's squared displacement from its build reference [d²] (non-finite when its state is:
 /// [`displacement`] makes the result of it).
 ///
 /// # Safety
@@ -342,7 +365,7 @@ pub(crate) unsafe fn sphere_step(
         let kk = &mut *a.kin.add(k);
         kk.v = v;
         kk.w = om;
-        vec3::norm2(vec3::sub(x, *a.x_build.add(k)))
+        a.moved2(k, x)
     }
 }
 
@@ -354,11 +377,12 @@ pub fn fused_final_initial(
     sys: &mut System,
     dt: f64,
     gravity: V3,
-    x_build: &[V3],
+    build: BuildRef<'_>,
 ) -> (f64, Option<usize>) {
     let nb = sys.n_bodies();
     let ns = sys.n_spheres();
-    assert!(x_build.len() == ns && sys.spheres.pos.len() == ns && sys.spheres.kin.len() == ns);
+    assert!(build.x.len() == ns && build.u.len() == ns);
+    assert!(sys.spheres.pos.len() == ns && sys.spheres.kin.len() == ns);
     assert!(sys.spheres.f.len() == ns && sys.spheres.t.len() == ns);
     let species = &sys.species;
     let b = &mut sys.bodies;
@@ -376,7 +400,9 @@ pub fn fused_final_initial(
         dst: pos,
         kin: s.kin.as_mut_ptr(),
         kin_src: s.kin.as_ptr(),
-        x_build: x_build.as_ptr(),
+        x_build: build.x.as_ptr(),
+        u_build: build.u.as_ptr(),
+        tau: build.tau,
     };
     let a = &a;
     let (sf, st) = (Shared(s.f.as_mut_ptr()), Shared(s.t.as_mut_ptr()));
@@ -398,7 +424,7 @@ pub fn fused_final_initial(
                 for k in f0..f0 + n {
                     *sf.0.add(k) = [0.0; 3];
                     *st.0.add(k) = [0.0; 3];
-                    let d2 = vec3::norm2(vec3::sub((*a.src.add(k)).x, *a.x_build.add(k)));
+                    let d2 = a.moved2(k, (*a.src.add(k)).x);
                     moved = merge_displacements(moved, displacement(d2, k));
                 }
                 moved

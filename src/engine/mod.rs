@@ -9,5 +9,6 @@ mod fused;
 pub mod integrate;
 pub mod neighbor;
 pub mod params;
+pub mod rebuild;
 pub mod solver;
 pub mod state;

@@ -1,5 +1,6 @@
 //! Neighbour search over component spheres: a cell grid for the build, then a half Verlet list
-//! with skin, rebuilt when any sphere has moved more than skin/2 since the last build.
+//! with skin, rebuilt when a pair could have closed the skin since the last build
+//! (`engine::rebuild`: the flow rule, or LAMMPS's test of a sphere moved by skin/2).
 //!
 //! Periodic images in x and z are one mechanism: every pair carries the image shift of its second
 //! sphere (x_i − x_j − shift is the minimum-image separation), fixed between rebuilds. Ghost
@@ -10,7 +11,8 @@
 //! is the second partner, in increasing pair order, so forces can be gathered per sphere without
 //! locks and in a fixed order.
 
-use crate::engine::state::{Pos, SimBox, Spheres};
+use crate::engine::rebuild::BuildDrift;
+use crate::engine::state::{BuildRef, Pos, SimBox, Spheres};
 use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -34,6 +36,10 @@ pub struct NeighborList {
     pub(crate) trans_pair: Vec<u32>,
     /// Sphere positions at the last build.
     pub(crate) x_build: Vec<V3>,
+    /// The rebuild rule and the flow reference of the last build (not in the state's
+    /// serialization: checkpoints of format 3 carry it beside it; see `engine::rebuild`).
+    #[serde(skip)]
+    pub(crate) drift: BuildDrift,
     /// Verlet skin [d].
     pub skin: f64,
     /// Number of builds so far.
@@ -93,6 +99,10 @@ impl NeighborList {
     /// Check the list with [`NeighborList::is_consistent`] and mark it valid for `n` spheres if
     /// it is (a list read from a checkpoint); returns whether it is.
     pub fn validate(&mut self, n: usize) -> bool {
+        if self.drift.u.len() != self.x_build.len() {
+            // a list read without its reference (a checkpoint of format 2): the rule that built it
+            self.drift = BuildDrift::displacement(self.x_build.len());
+        }
         let ok = self.is_consistent(n);
         self.valid_for = ok.then_some(n);
         self.shift_columns = ShiftColumns::of(&self.shift_table);
@@ -114,9 +124,35 @@ impl NeighborList {
         self.pair_i.len()
     }
 
-    /// Whether a sphere has moved more than half the skin.
-    pub fn needs_rebuild(&self, d2max: f64) -> bool {
-        self.x_build.is_empty() || d2max > 0.25 * self.skin * self.skin
+    /// Whether the list must be rebuilt before the positions of step `pos_step` are used:
+    /// `e2max` is the largest squared displacement of a sphere from its build reference
+    /// ([`BuildRef::moved2`]), and the rule is [`BuildDrift::needs_rebuild`].
+    pub fn needs_rebuild(&self, e2max: f64, pos_step: u64, dt: f64) -> bool {
+        self.x_build.is_empty() || self.drift.needs_rebuild(e2max, self.skin, pos_step, dt)
+    }
+
+    /// The build reference for the positions of step `pos_step` (None before the first build).
+    pub fn build_ref(&self, pos_step: u64, dt: f64) -> Option<BuildRef<'_>> {
+        (!self.x_build.is_empty()).then(|| BuildRef {
+            x: &self.x_build,
+            u: &self.drift.u,
+            tau: self.drift.tau(pos_step, dt),
+        })
+    }
+
+    /// The rule and flow reference of the last build.
+    pub fn drift(&self) -> &BuildDrift {
+        &self.drift
+    }
+
+    /// Set the rule and flow reference (by the solver after each build, and from a
+    /// checkpoint); `drift.u` must hold one entry per sphere of the build.
+    pub fn set_drift(&mut self, drift: BuildDrift) {
+        assert!(
+            drift.u.len() == self.x_build.len(),
+            "one reference velocity per sphere"
+        );
+        self.drift = drift;
     }
 
     /// Build the list from scratch. Pairs of the same body and pairs of two frozen spheres are
@@ -171,6 +207,7 @@ impl NeighborList {
         self.trans_start = trans_start;
         self.trans_pair = trans_pair;
         self.x_build = xs;
+        self.drift = BuildDrift::displacement(n);
         self.builds += 1;
         self.valid_for = Some(n);
     }

@@ -8,7 +8,7 @@
 //! pair order), then the plate; pass C sums the spheres of each body. So 1 and N threads give the
 //! same bits.
 
-use crate::config::Config;
+use crate::config::{Config, RebuildRule};
 use crate::engine::blocks::BlockChooser;
 use crate::engine::contact::kernel::{self, Inputs, Outputs, PairStore, View};
 use crate::engine::contact::law::{plate_pair, DampingTable};
@@ -18,7 +18,8 @@ use crate::engine::integrate;
 use crate::engine::integrate::BodyPtrs;
 use crate::engine::neighbor::NeighborList;
 use crate::engine::params::{StepParams, TimeStepError};
-use crate::engine::state::{Bodies, Kin, Pos, System};
+use crate::engine::rebuild::BuildDrift;
+use crate::engine::state::{Bodies, BuildRef, Kin, Pos, Spheres, System};
 use crate::support::team::Team;
 use crate::support::vec3::{self, V3};
 use rayon::prelude::*;
@@ -168,6 +169,10 @@ impl Solver {
     /// is rebuilt and the forces at the current step are evaluated again under `cfg` (the
     /// contact springs are kept), so the first half kick already uses the new gravity.
     pub fn continue_with(cfg: Config, st: SolverState) -> Result<Solver, SolverError> {
+        let mut st = st;
+        // the new trajectory's rule (a resumed one keeps its list's); the rebuild below measures
+        // its flow reference
+        st.nlist.drift.rule = cfg.neighbor.rebuild;
         let mut s = Solver::from_state(cfg, st)?;
         s.rebuild();
         s.keep_pair_forces = true;
@@ -189,7 +194,17 @@ impl Solver {
         if !st.nlist.validate(n_spheres) || st.history.shear.len() != st.nlist.n_pairs() {
             // a damaged list cannot be trusted: rebuild it at the first step
             st.nlist = NeighborList::new(cfg.neighbor.skin);
+            st.nlist.drift.rule = cfg.neighbor.rebuild;
             st.history = ContactHistory::default();
+        }
+        if st.nlist.drift().rule != cfg.neighbor.rebuild && !st.nlist.x_build().is_empty() {
+            // a checkpoint of format 2: its list goes on under the rule that wrote it
+            log::info!(
+                "the saved state continues with neighbor.rebuild = \"{}\", the rule it was \
+                 written under (bit-identical continuation), not \"{}\"",
+                rule_name(st.nlist.drift().rule),
+                rule_name(cfg.neighbor.rebuild)
+            );
         }
         let (pos_next, kin_next) = (st.sys.spheres.pos.clone(), st.sys.spheres.kin.clone());
         Ok(Solver {
@@ -265,6 +280,12 @@ impl Solver {
         let mut new_list = NeighborList::new(old_list.skin);
         new_list.builds = old_list.builds;
         new_list.build(&st.sys.spheres, &st.sys.sim_box);
+        new_list.set_drift(build_drift(
+            old_list.drift().rule,
+            &st.sys.spheres,
+            new_list.skin,
+            st.step + 1,
+        ));
         st.history = st
             .history
             .transfer(&old_list, &old_index, &new_list, &st.sys.spheres.id);
@@ -306,10 +327,8 @@ impl Solver {
             None => {
                 integrate::initial_integrate(&mut self.st.sys, self.params.dt);
                 // an invalidated list (no build positions) is rebuilt below in any case
-                let xb = &self.st.nlist.x_build;
-                self.st
-                    .sys
-                    .update_spheres((!xb.is_empty()).then_some(&xb[..]))
+                let build = self.st.nlist.build_ref(self.st.step + 1, self.params.dt);
+                self.st.sys.update_spheres(build)
             }
         };
         let t1 = Instant::now();
@@ -321,7 +340,10 @@ impl Solver {
             });
         }
         let fused = fuse && !self.keep_pair_forces;
-        let rebuild = self.st.nlist.needs_rebuild(d2);
+        let rebuild = self
+            .st
+            .nlist
+            .needs_rebuild(d2, self.st.step + 1, self.params.dt);
         if !fused || rebuild {
             self.sync_bodies();
         }
@@ -343,11 +365,12 @@ impl Solver {
         let t4 = Instant::now();
         self.timers.contacts += (t4 - t3).as_secs_f64();
         if fuse {
+            let build = self.st.nlist.build_ref(self.st.step + 1, self.params.dt);
             self.prestep = Some(integrate::fused_final_initial(
                 &mut self.st.sys,
                 self.params.dt,
                 self.params.gravity,
-                &self.st.nlist.x_build,
+                build.expect("a step runs on a built list"),
             ));
         } else {
             integrate::final_integrate(&mut self.st.sys, self.params.dt, self.params.gravity, true);
@@ -521,7 +544,8 @@ impl Solver {
         };
         // SAFETY: both arrays hold `ns` entries and outlive the pass.
         let (pos_view, kin_view) = unsafe { (View::from_raw(pos, ns), View::from_raw(kin, ns)) };
-        let ptrs = body_ptrs(b, (pos, dst), (kin, kin_dst), st.nlist.x_build.as_ptr());
+        let build = st.nlist.build_ref(st.step + 1, self.params.dt);
+        let ptrs = body_ptrs(b, (pos, dst), (kin, kin_dst), build.expect("a built list"));
         let fin = StepFinish {
             species: &sys.species,
             body: &sp.body,
@@ -767,13 +791,13 @@ impl Solver {
 
 /// Raw pointers into the body arrays and the sphere buffers for the fused pass: positions read
 /// from `pos.0` and written to `pos.1`, velocities likewise (`kin`), displacements measured from
-/// `x_build`.
+/// the build reference `build`.
 #[inline]
 fn body_ptrs(
     b: &mut Bodies,
     pos: (*mut Pos, *mut Pos),
     kin: (*mut Kin, *mut Kin),
-    x_build: *const V3,
+    build: BuildRef<'_>,
 ) -> BodyPtrs {
     BodyPtrs {
         v: b.v.as_mut_ptr(),
@@ -785,7 +809,9 @@ fn body_ptrs(
         dst: pos.1,
         kin: kin.1,
         kin_src: kin.0,
-        x_build,
+        x_build: build.x.as_ptr(),
+        u_build: build.u.as_ptr(),
+        tau: build.tau,
     }
 }
 
@@ -878,4 +904,24 @@ pub fn sort_bodies_by_cell(sys: &mut System, skin: f64) {
     keys.sort_unstable();
     let order: Vec<usize> = keys.into_iter().map(|k| k.2).collect();
     sys.permute_bodies(&order);
+}
+
+/// The flow reference of a build from the spheres' current state under `rule`
+/// ([`BuildDrift::measure`]); `pos_step` is the step of these positions.
+fn build_drift(rule: RebuildRule, sp: &Spheres, skin: f64, pos_step: u64) -> BuildDrift {
+    let r_max = sp.pos.iter().map(|p| p.r).fold(0.0, f64::max);
+    let states = sp
+        .pos
+        .iter()
+        .zip(&sp.kin)
+        .map(|(p, k)| (p.x[1], k.v[0], k.frozen != 0));
+    BuildDrift::measure(rule, states, r_max, skin, pos_step)
+}
+
+/// The configuration's name of a rule.
+fn rule_name(rule: RebuildRule) -> &'static str {
+    match rule {
+        RebuildRule::Flow => "flow",
+        RebuildRule::Displacement => "displacement",
+    }
 }

@@ -350,8 +350,9 @@ impl System {
     /// Positions, velocities and angular velocities of every sphere from its body:
     /// x_s = x_b + R b_s, v_s = v_b + ω × (R b_s), ω_s = ω_b (frozen spheres are left alone), and
     /// the sphere force and torque accumulators cleared. Returns the largest squared displacement
-    /// since `x_build` (when given) and the first sphere with a non-finite position.
-    pub fn update_spheres(&mut self, x_build: Option<&[V3]>) -> (f64, Option<usize>) {
+    /// from the build reference (when given: [`BuildRef::moved2`]) and the first sphere with a
+    /// non-finite position.
+    pub fn update_spheres(&mut self, build: Option<BuildRef<'_>>) -> (f64, Option<usize>) {
         let species = &self.species;
         let bodies = &self.bodies;
         let sp = &mut self.spheres;
@@ -382,8 +383,8 @@ impl System {
                     }
                     k.w = bodies.omega[b];
                 }
-                match x_build {
-                    Some(xb) => displacement(vec3::norm2(vec3::sub(p.x, xb[i])), i),
+                match build {
+                    Some(b) => displacement(b.moved2(i, p.x), i),
                     None => (0.0, None),
                 }
             })
@@ -503,6 +504,31 @@ impl System {
         };
         self.bodies = nb;
         self.spheres = ns;
+    }
+}
+
+/// Where the list's build puts sphere k now: its build position advanced by the flow,
+/// x_build + u τ x̂ [d] (`engine::rebuild`). Every pass that measures displacements uses this
+/// one expression, so that they agree to the bit; with u = τ = 0 it is x_build itself.
+#[inline(always)]
+pub fn drifted(xb: V3, u: f64, tau: f64) -> V3 {
+    [xb[0] + u * tau, xb[1], xb[2]]
+}
+
+/// The list's build reference as the displacement passes read it: build positions, each
+/// sphere's reference velocity and the time since the build.
+#[derive(Clone, Copy)]
+pub struct BuildRef<'a> {
+    pub x: &'a [V3],
+    pub u: &'a [f64],
+    pub tau: f64,
+}
+
+impl BuildRef<'_> {
+    /// |x − drifted(x_build_k, u_k, τ)|² [d²].
+    #[inline(always)]
+    pub fn moved2(&self, k: usize, x: V3) -> f64 {
+        vec3::norm2(vec3::sub(x, drifted(self.x[k], self.u[k], self.tau)))
     }
 }
 

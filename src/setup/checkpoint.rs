@@ -7,10 +7,10 @@
 //! | bytes | what |
 //! |---|---|
 //! | 8 | magic `GRANFLOW` |
-//! | 4 | format version (u32 LE), [`FORMAT_VERSION`] |
+//! | 4 | format version (u32 LE), [`FORMAT_VERSION`] (version 2 is read too) |
 //! | 4 | engine bits version (u32 LE), [`crate::setup::chute::ENGINE_BITS_VERSION`] |
 //! | 8 | payload length n (u64 LE) |
-//! | n | payload: postcard encoding of the configuration's TOML text and the [`SolverState`] |
+//! | n | payload: postcard encoding of the configuration's TOML text, the [`SolverState`] and (format 3) the list's rebuild reference ([`BuildDrift`]) |
 //! | 4 | CRC-32 (u32 LE) of everything before it |
 //!
 //! A checkpoint of another format or engine version, a damaged file (any flipped bit, a
@@ -19,6 +19,7 @@
 //! while writing leaves the previous checkpoint intact.
 
 use crate::config::{Config, ConfigError};
+use crate::engine::rebuild::BuildDrift;
 use crate::engine::solver::SolverState;
 use std::io::Write;
 use std::path::Path;
@@ -26,8 +27,13 @@ use std::path::Path;
 /// Magic at the head of `state.bin`.
 const MAGIC: &[u8; 8] = b"GRANFLOW";
 
-/// Version of the layout above and of the payload's encoding.
-pub const FORMAT_VERSION: u32 = 2;
+/// Version of the layout above and of the payload's encoding. 3: the list's rebuild reference
+/// after the state. A checkpoint of format 2 is read with the displacement rule, the rule that
+/// wrote it, so that it continues bit for bit.
+pub const FORMAT_VERSION: u32 = 3;
+
+/// The format versions this granflow reads.
+const READABLE: [u32; 2] = [2, 3];
 
 /// Header bytes before the payload.
 const HEADER: usize = 24;
@@ -64,6 +70,14 @@ fn format_err(path: &Path, msg: impl Into<String>) -> CheckpointError {
 struct Payload {
     config_toml: String,
     state: SolverState,
+    drift: BuildDrift,
+}
+
+/// The payload of format 2 (no rebuild reference: the displacement rule).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct PayloadV2 {
+    config_toml: String,
+    state: SolverState,
 }
 
 /// The exact bytes of a state (postcard): for bit-identity comparisons.
@@ -76,6 +90,7 @@ pub fn encode(cfg: &Config, state: &SolverState) -> Vec<u8> {
     let payload = Payload {
         config_toml: cfg.to_toml(),
         state: state.clone(),
+        drift: state.nlist.drift().clone(),
     };
     let body = postcard::to_stdvec(&payload).expect("a state serialises");
     let mut out = Vec::with_capacity(HEADER + body.len() + 4);
@@ -94,7 +109,39 @@ pub fn encode(cfg: &Config, state: &SolverState) -> Vec<u8> {
 pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), CheckpointError> {
     let end = sealed_payload_end(path, bytes)?;
     check_versions(path, bytes)?;
-    let (p, rest): (Payload, _) = postcard::take_from_bytes(&bytes[HEADER..end])
+    let payload = &bytes[HEADER..end];
+    let p = if u32_at(bytes, 8) == 2 {
+        let p: PayloadV2 = take_all(path, payload)?;
+        let n = p.state.nlist.x_build().len();
+        Payload {
+            config_toml: p.config_toml,
+            state: p.state,
+            drift: BuildDrift::displacement(n),
+        }
+    } else {
+        take_all(path, payload)?
+    };
+    let mut state = p.state;
+    state
+        .check()
+        .map_err(|e| format_err(path, format!("inconsistent state: {e}")))?;
+    if p.drift.u.len() != state.nlist.x_build().len() {
+        return Err(format_err(
+            path,
+            "inconsistent state: the list's rebuild reference does not match its spheres",
+        ));
+    }
+    state.nlist.set_drift(p.drift);
+    let cfg = Config::from_toml(&p.config_toml)?;
+    Ok((cfg, state))
+}
+
+/// The whole of `bytes` as one postcard value.
+fn take_all<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    bytes: &[u8],
+) -> Result<T, CheckpointError> {
+    let (p, rest): (T, _) = postcard::take_from_bytes(bytes)
         .map_err(|e| format_err(path, format!("undecodable state: {e}")))?;
     if !rest.is_empty() {
         return Err(format_err(
@@ -102,11 +149,7 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), Checkp
             format!("undecodable state: {} bytes after the state", rest.len()),
         ));
     }
-    p.state
-        .check()
-        .map_err(|e| format_err(path, format!("inconsistent state: {e}")))?;
-    let cfg = Config::from_toml(&p.config_toml)?;
-    Ok((cfg, p.state))
+    Ok(p)
 }
 
 /// The u32 (LE) at byte `k` of `bytes`.
@@ -158,25 +201,25 @@ fn sealed_payload_end(path: &Path, bytes: &[u8]) -> Result<usize, CheckpointErro
 /// For a damage message: that the file may instead be of another format `version` (nothing when
 /// the header names this one).
 fn other_version_note(version: u32) -> String {
-    if version == FORMAT_VERSION {
+    if READABLE.contains(&version) {
         String::new()
     } else {
         format!(
-            " (or a checkpoint of format version {version}: this granflow reads version \
-             {FORMAT_VERSION})"
+            " (or a checkpoint of format version {version}: this granflow reads versions \
+             2 and {FORMAT_VERSION})"
         )
     }
 }
 
-/// The header's format version is [`FORMAT_VERSION`] and its engine bits version this
+/// The header's format version is one this granflow reads and its engine bits version this
 /// engine's (else the trajectory would not continue bit for bit).
 fn check_versions(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
     let version = u32_at(bytes, 8);
-    if version != FORMAT_VERSION {
+    if !READABLE.contains(&version) {
         return Err(format_err(
             path,
             format!(
-                "checkpoint format version {version}; this granflow reads version \
+                "checkpoint format version {version}; this granflow reads versions 2 and \
                  {FORMAT_VERSION} (resume it with the granflow that wrote it)"
             ),
         ));
@@ -242,7 +285,12 @@ mod tests {
     use super::*;
 
     fn sample() -> (Config, SolverState) {
+        sample_under(crate::config::RebuildRule::Flow)
+    }
+
+    fn sample_under(rule: crate::config::RebuildRule) -> (Config, SolverState) {
         let mut cfg = Config::default();
+        cfg.neighbor.rebuild = rule;
         cfg.chute.base = crate::config::BaseKind::Flat;
         cfg.chute.lx = 6.0;
         cfg.chute.lz = 6.0;
@@ -262,6 +310,67 @@ mod tests {
         let (c2, s2) = decode(Path::new("x"), &bytes).unwrap();
         assert_eq!(c2, cfg);
         assert_eq!(state_bytes(&s2), state_bytes(&st));
+        // the flow rule's reference travels beside the state
+        assert_eq!(s2.nlist.drift(), st.nlist.drift());
+        assert!(st.nlist.drift().u.iter().any(|&u| u != 0.0));
+    }
+
+    /// A checkpoint of format 2 (no rebuild reference, a configuration from before
+    /// `neighbor.rebuild`) goes on under the displacement rule that wrote it, bit for bit.
+    #[test]
+    fn a_format_2_checkpoint_continues_bit_for_bit_under_the_displacement_rule() {
+        use crate::config::RebuildRule;
+        use crate::engine::solver::Solver;
+        let (cfg, st) = sample_under(RebuildRule::Displacement);
+        let go_on = |c: Config, s: SolverState| {
+            let mut s = Solver::from_state(c, s).unwrap();
+            for _ in 0..5_000 {
+                s.step().unwrap();
+            }
+            (state_bytes(&s.st), s.st.nlist.builds)
+        };
+        let reference = go_on(cfg.clone(), st.clone());
+        // the bytes an older granflow wrote: format 2, its TOML without the field
+        let old_toml: String = cfg
+            .to_toml()
+            .lines()
+            .filter(|l| !l.starts_with("rebuild ="))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let body = postcard::to_stdvec(&PayloadV2 {
+            config_toml: old_toml,
+            state: st.clone(),
+        })
+        .unwrap();
+        let mut b = Vec::new();
+        b.extend_from_slice(MAGIC);
+        b.extend_from_slice(&2u32.to_le_bytes());
+        b.extend_from_slice(&crate::setup::chute::ENGINE_BITS_VERSION.to_le_bytes());
+        b.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        b.extend_from_slice(&body);
+        let crc = crc32fast::hash(&b);
+        b.extend_from_slice(&crc.to_le_bytes());
+        let (c2, s2) = decode(Path::new("x"), &b).unwrap();
+        assert_eq!(
+            c2.neighbor.rebuild,
+            RebuildRule::Flow,
+            "the field's default"
+        );
+        assert_eq!(s2.nlist.drift().rule, RebuildRule::Displacement);
+        // the flow rule would have rebuilt elsewhere: the test tells the rules apart
+        let mut as_flow = s2.clone();
+        as_flow.nlist.drift.rule = RebuildRule::Flow;
+        let other = go_on(c2.clone(), as_flow);
+        let resumed = go_on(c2, s2);
+        assert!(
+            reference.1 > st.nlist.builds,
+            "no rebuild in the 5 000 steps"
+        );
+        assert!(resumed == reference, "not the same bits");
+        assert!(
+            other != reference,
+            "the flow rule gave the same bits: no test"
+        );
     }
 
     #[test]

@@ -1,0 +1,104 @@
+//! The Verlet list's flow rule (`neighbor.rebuild = "flow"`, the default; `engine::rebuild`):
+//! on a flowing chute with the default bumpy base the list holds every touching pair at every
+//! step, and it is rebuilt far less often than under LAMMPS's displacement test at the same skin.
+
+use granflow::config::RebuildRule;
+use granflow::engine::solver::Solver;
+use granflow::support::vec3;
+
+/// EV2's graded run at full depth (10 × 10, default bumpy base, 2 940 bodies), as carried in
+/// `examples/longruns/EV2-full`: a dense flow down the chute, which the lattice start of a
+/// small test system does not reach in affordable time (there the layer falls and bounces, and
+/// both rules rebuild alike). Continued under `rule` (its list rebuilt at once).
+fn flowing(rule: RebuildRule) -> Solver {
+    let dir = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/longruns/EV2-full/graded/01-graded-dynamics/checkpoint/state.bin.zst"
+    );
+    let bytes = zstd::decode_all(std::fs::File::open(dir).unwrap()).unwrap();
+    let (mut cfg, st) =
+        granflow::setup::checkpoint::decode(std::path::Path::new(dir), &bytes).unwrap();
+    cfg.neighbor.rebuild = rule;
+    cfg.neighbor.skin = 0.1;
+    let mut s = Solver::continue_with(cfg, st).unwrap();
+    s.step().unwrap();
+    s
+}
+
+/// Every touching pair of the synchronised state is listed with the image that touches, and
+/// the closest unlisted pair's gap |r| − (R_i + R_j) [d] (positive when the list is exact).
+fn closest_unlisted_gap(s: &Solver) -> f64 {
+    let sp = &s.sys().spheres;
+    let bx = &s.sys().sim_box;
+    let nl = &s.st.nlist;
+    let mut closest = f64::INFINITY;
+    for i in 0..sp.pos.len() {
+        for j in i + 1..sp.pos.len() {
+            let both_frozen = sp.kin[i].frozen != 0 && sp.kin[j].frozen != 0;
+            if sp.body[i] == sp.body[j] || both_frozen {
+                continue;
+            }
+            let d = vec3::sub(sp.pos[i].x, sp.pos[j].x);
+            let r = vec3::norm(vec3::sub(d, bx.min_image_shift(d)));
+            let gap = r - (sp.pos[i].r + sp.pos[j].r);
+            match nl.find(i, j) {
+                Some(k) => {
+                    let listed = vec3::norm(vec3::sub(d, nl.shift(k)));
+                    assert!(
+                        gap >= 0.0 || (listed - r).abs() < 1e-9,
+                        "pair ({i}, {j}) touches (gap {gap:.3e}) at another image than listed"
+                    );
+                }
+                None => closest = closest.min(gap),
+            }
+        }
+    }
+    closest
+}
+
+/// The list stays exact on the flowing chute under the flow rule, fused steps and all: no
+/// touching pair is ever missing. (Were the shear term or the frozen spheres' drift left out of
+/// the bound, or a pass to measure from the plain build positions, pairs would close the skin
+/// unseen.)
+#[test]
+fn the_flow_rule_keeps_every_touching_pair_listed() {
+    let mut s = flowing(RebuildRule::Flow);
+    let builds0 = s.st.nlist.builds;
+    let mut closest = f64::INFINITY;
+    for _ in 0..60 {
+        for _ in 0..49 {
+            s.step_fused().unwrap();
+        }
+        s.step().unwrap();
+        closest = closest.min(closest_unlisted_gap(&s));
+    }
+    let builds = s.st.nlist.builds - builds0;
+    eprintln!("flow rule: {builds} builds in 3 000 steps; closest unlisted gap {closest:.4} d");
+    assert!(closest > 0.0, "an unlisted pair touched (gap {closest})");
+    assert!(
+        builds >= 2,
+        "the list was rebuilt {builds} times: no flow to test"
+    );
+}
+
+/// On the same flowing state and skin, the flow rule rebuilds at most half as often as the
+/// displacement test (its whole point; 3–5 times less on the carried full-depth states).
+#[test]
+fn the_flow_rule_rebuilds_far_less_often_than_the_displacement_test() {
+    let count = |rule| {
+        let mut s = flowing(rule);
+        let b0 = s.st.nlist.builds;
+        for _ in 0..3_000 {
+            s.step_fused().unwrap();
+        }
+        s.step().unwrap();
+        s.st.nlist.builds - b0
+    };
+    let (flow, disp) = (count(RebuildRule::Flow), count(RebuildRule::Displacement));
+    eprintln!("3 000 steps: {flow} builds (flow rule) against {disp} (displacement test)");
+    assert!(
+        disp >= 10,
+        "only {disp} displacement rebuilds: the layer hardly flows"
+    );
+    assert!(2 * flow <= disp, "{flow} flow-rule builds against {disp}");
+}
