@@ -6,21 +6,28 @@ use granflow::config::RebuildRule;
 use granflow::engine::solver::Solver;
 use granflow::support::vec3;
 
-/// EV2's graded run at full depth (10 × 10, default bumpy base, 2 940 bodies), as carried in
-/// `examples/longruns/EV2-full`: a dense flow down the chute, which the lattice start of a
-/// small test system does not reach in affordable time (there the layer falls and bounces, and
-/// both rules rebuild alike). Continued under `rule` (its list rebuilt at once).
+/// EV2's graded run at full depth (10 × 10, default bumpy base, 2 940 bodies, t = 10 911.0): a
+/// copy of the checkpoint carried in `examples/longruns/EV2-full` at 07:27 UTC on 2026-12-25
+/// (format 2), kept here so that the test does not move with the carry. A dense flow down the chute, which the
+/// lattice start of a small test system does not reach in affordable time (there the layer
+/// falls and bounces, and both rules rebuild alike). Continued under `rule` at the default skin
+/// 0.1 (its list rebuilt at once).
 fn flowing(rule: RebuildRule) -> Solver {
     let dir = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/examples/longruns/EV2-full/graded/01-graded-dynamics/checkpoint/state.bin.zst"
+        "/tests/data/ev2-graded-state.bin.zst"
     );
     let bytes = zstd::decode_all(std::fs::File::open(dir).unwrap()).unwrap();
     let (mut cfg, st) =
         granflow::setup::checkpoint::decode(std::path::Path::new(dir), &bytes).unwrap();
     cfg.neighbor.rebuild = rule;
-    cfg.neighbor.skin = 0.1;
+    cfg.neighbor.skin = 0.1; // the state's own configuration has the old default, 0.2
     let mut s = Solver::continue_with(cfg, st).unwrap();
+    assert_eq!(
+        s.st.nlist.skin, 0.1,
+        "a continued state takes the configuration's skin"
+    );
+    assert_eq!(s.st.nlist.drift().rule, rule);
     s.step().unwrap();
     s
 }
@@ -56,8 +63,8 @@ fn closest_unlisted_gap(s: &Solver) -> f64 {
     closest
 }
 
-/// The list stays exact on the flowing chute under the flow rule, fused steps and all: no
-/// touching pair is ever missing. (Were the shear term or the frozen spheres' drift left out of
+/// The list stays exact on the flowing chute under the flow rule, fused steps and all: at every
+/// 50th step (synchronised), every pair is checked, and no touching pair is missing. (Were the shear term or the frozen spheres' drift left out of
 /// the bound, or a pass to measure from the plain build positions, pairs would close the skin
 /// unseen.)
 #[test]

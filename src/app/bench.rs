@@ -297,8 +297,13 @@ fn untiled_deck_solver(
     cfg.validate()?;
     if deck == "ev2" {
         let dir = cache.join("bench-ev2");
-        // a cached deck of another checkpoint format or engine version is poured again
+        // a cached deck of another checkpoint format or engine version is poured again; a
+        // loaded one gets this bench's list (skin and rule), whatever it was poured with
         if let Ok((c, st)) = checkpoint::load(&dir) {
+            let list = ListChoice {
+                skin: Some(cfg.neighbor.skin),
+                rebuild: Some(cfg.neighbor.rebuild),
+            };
             return with_list_and_sampling(c, st, list, Some(cfg.run.sample_every));
         }
         log::info!(
@@ -312,6 +317,7 @@ fn untiled_deck_solver(
             s.step()?;
         }
         s.st.step = 0;
+        s.st.nlist.restart_step_count();
         checkpoint::save(&dir, &cfg, &s.st)?;
         return Ok(s);
     }

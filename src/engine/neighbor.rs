@@ -89,6 +89,18 @@ impl NeighborList {
     /// Forget the last build, so that the next step rebuilds (after a change of `skin`, say).
     pub fn invalidate(&mut self) {
         self.x_build.clear();
+        // no reference either; the rule stays
+        self.drift = BuildDrift {
+            rule: self.drift.rule,
+            ..Default::default()
+        };
+    }
+
+    /// After the state's step count was reset to 0 (a poured deck timed from step 0): the flow
+    /// reference's τ counts from step 0 too. It then runs behind the time since the build, which
+    /// the bound allows (`engine::rebuild`: any τ ≥ 0 used alike gives a valid bound).
+    pub fn restart_step_count(&mut self) {
+        self.drift.step = 0;
     }
 
     /// The sphere count the list is marked well formed for (see [`NeighborList::validate`]).

@@ -18,6 +18,8 @@
 //! increasing in |r_ij(0)| while G τ < 1. A pair left out of the list had |r_ij(0)| ≥
 //! R_i + R_j + s, so it cannot touch (|r_ij| < R_i + R_j) while 2 e_max + (2 R_max + s) G τ < s.
 //! The list is rebuilt before that fails. With u ≡ 0 and G = 0 this is the displacement rule.
+//! The identity for r_ij(τ) is algebraic: it holds for any τ ≥ 0 used alike in the deviations
+//! and the shear term, and the bound is tightest when τ is the time since the build.
 //!
 //! Frozen (base) spheres do not move, so their deviation is |u(y_b)| τ exactly: the largest of
 //! them is kept from the build ([`BuildDrift::frozen_speed`]), and their entries of `u` are 0, so
@@ -54,7 +56,8 @@ pub struct BuildDrift {
     pub frozen_speed: f64,
     /// 2 R_max + skin, the reach of the bound [d].
     pub reach: f64,
-    /// The step whose positions the list was built from.
+    /// The step whose positions the list was built from (τ counts from it; the bound holds for
+    /// any origin used alike in the deviations and the shear term).
     pub step: u64,
 }
 
@@ -111,6 +114,18 @@ impl BuildDrift {
             u: vec![0.0; n],
             ..Default::default()
         }
+    }
+
+    /// Whether the values can be a measured reference for a state at step `state_step`: finite,
+    /// non-negative bounds, finite u, a build no later than the next step (a checkpoint's
+    /// reference is checked with it: a NaN bound would never fire).
+    pub fn is_sound(&self, state_step: u64) -> bool {
+        let ok = |x: f64| x.is_finite() && x >= 0.0;
+        ok(self.shear_bound)
+            && ok(self.frozen_speed)
+            && ok(self.reach)
+            && self.step <= state_step.saturating_add(1)
+            && self.u.iter().all(|u| u.is_finite())
     }
 
     /// τ, the time from the build to the positions of step `pos_step` [√(d/g)] (0 under the

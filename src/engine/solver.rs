@@ -170,11 +170,14 @@ impl Solver {
     /// contact springs are kept), so the first half kick already uses the new gravity.
     pub fn continue_with(cfg: Config, st: SolverState) -> Result<Solver, SolverError> {
         let mut st = st;
-        // the new trajectory's rule (a resumed one keeps its list's); the rebuild below measures
-        // its flow reference
+        // the new trajectory's skin and rule (a resumed one keeps its list's); the rebuild below
+        // measures its flow reference
+        st.nlist.skin = cfg.neighbor.skin;
         st.nlist.drift.rule = cfg.neighbor.rebuild;
         let mut s = Solver::from_state(cfg, st)?;
-        s.rebuild();
+        s.st.nlist.drift.rule = s.cfg.neighbor.rebuild;
+        let pos_step = s.st.step;
+        s.rebuild(pos_step);
         s.keep_pair_forces = true;
         s.compute_forces(false)?;
         integrate::final_integrate(&mut s.st.sys, s.params.dt, s.params.gravity, false);
@@ -188,7 +191,7 @@ impl Solver {
         let np = st.nlist.n_pairs();
         let frozen = frozen_list(&st.sys);
         assert_species_in_table(&st.sys, &params.damping);
-        let wall_list = wall_candidates(&st.sys, cfg.neighbor.skin);
+        let wall_list = wall_candidates(&st.sys, st.nlist.skin);
         let mut st = st;
         let n_spheres = st.sys.n_spheres();
         if !st.nlist.validate(n_spheres) || st.history.shear.len() != st.nlist.n_pairs() {
@@ -198,10 +201,11 @@ impl Solver {
             st.history = ContactHistory::default();
         }
         if st.nlist.drift().rule != cfg.neighbor.rebuild && !st.nlist.x_build().is_empty() {
-            // a checkpoint of format 2: its list goes on under the rule that wrote it
+            // a state first saved in format 2 keeps the rule it was written under
             log::info!(
-                "the saved state continues with neighbor.rebuild = \"{}\", the rule it was \
-                 written under (bit-identical continuation), not \"{}\"",
+                "the saved state continues with neighbor.rebuild = \"{}\", the rule its \
+                 trajectory was made with (bit-identical continuation), not the configuration's \
+                 \"{}\"",
                 rule_name(st.nlist.drift().rule),
                 rule_name(cfg.neighbor.rebuild)
             );
@@ -260,7 +264,8 @@ impl Solver {
 
     /// Rebuild the neighbour list: wrap bodies into the box, re-sort by cell every
     /// `neighbor.sort_every` builds, and carry the contact springs over by sphere id.
-    pub fn rebuild(&mut self) {
+    /// `pos_step` is the step of the current positions (the flow reference's time origin).
+    pub fn rebuild(&mut self, pos_step: u64) {
         if let Some(team) = &self.team {
             team.rest(); // the rebuild runs on the rayon pool
         }
@@ -284,7 +289,7 @@ impl Solver {
             old_list.drift().rule,
             &st.sys.spheres,
             new_list.skin,
-            st.step + 1,
+            pos_step,
         ));
         st.history = st
             .history
@@ -296,7 +301,7 @@ impl Solver {
         self.pair_touch.resize(np, false);
         self.frozen_spheres = frozen_list(&st.sys);
         assert_species_in_table(&st.sys, &self.params.damping);
-        self.wall_list = wall_candidates(&st.sys, self.params.skin);
+        self.wall_list = wall_candidates(&st.sys, st.nlist.skin);
         self.wall_force = vec![[0.0; 3]; self.wall_list.len()];
         self.pos_next.clone_from(&st.sys.spheres.pos);
         self.kin_next.clone_from(&st.sys.spheres.kin);
@@ -350,7 +355,8 @@ impl Solver {
         let t2 = Instant::now();
         self.timers.other += (t2 - t1).as_secs_f64();
         if rebuild {
-            self.rebuild();
+            // the positions are those of the step about to be evaluated
+            self.rebuild(self.st.step + 1);
             self.check_escape(self.st.step + 1)?;
         }
         let t3 = Instant::now();
@@ -871,8 +877,9 @@ fn assert_species_in_table(sys: &System, damping: &DampingTable) {
     );
 }
 
-/// Mobile spheres whose centre is below R + skin: with no sphere moving more than skin/2 from
-/// its position at the last build before the next one, no other sphere can touch the plate.
+/// Mobile spheres whose centre is below R + skin: both rebuild rules keep every sphere's |Δy|
+/// below skin/2 from its build position (the flow rule bounds the deviation e ≥ |Δy|), so no
+/// other sphere can touch the plate before the next build.
 fn wall_candidates(sys: &System, skin: f64) -> Vec<u32> {
     let sp = &sys.spheres;
     (0..sys.n_spheres() as u32)

@@ -80,9 +80,10 @@ struct PayloadV2 {
     state: SolverState,
 }
 
-/// The exact bytes of a state (postcard): for bit-identity comparisons.
+/// The exact bytes of a state (postcard), its list's rebuild reference included: for
+/// bit-identity comparisons.
 pub fn state_bytes(state: &SolverState) -> Vec<u8> {
-    postcard::to_stdvec(state).expect("a state serialises")
+    postcard::to_stdvec(&(state, state.nlist.drift())).expect("a state serialises")
 }
 
 /// The bytes of `state.bin` for `cfg` and `state`.
@@ -125,10 +126,11 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<(Config, SolverState), Checkp
     state
         .check()
         .map_err(|e| format_err(path, format!("inconsistent state: {e}")))?;
-    if p.drift.u.len() != state.nlist.x_build().len() {
+    if p.drift.u.len() != state.nlist.x_build().len() || !p.drift.is_sound(state.step) {
         return Err(format_err(
             path,
-            "inconsistent state: the list's rebuild reference does not match its spheres",
+            "inconsistent state: the list's rebuild reference does not match its spheres or holds \
+             non-finite or negative bounds",
         ));
     }
     state.nlist.set_drift(p.drift);
@@ -313,6 +315,27 @@ mod tests {
         // the flow rule's reference travels beside the state
         assert_eq!(s2.nlist.drift(), st.nlist.drift());
         assert!(st.nlist.drift().u.iter().any(|&u| u != 0.0));
+    }
+
+    /// A rebuild reference that could never fire (a NaN or negative bound, a build after the
+    /// state's step) is refused: the list would silently stop being exact.
+    #[test]
+    fn an_unsound_rebuild_reference_is_refused() {
+        let (cfg, st) = sample();
+        let spoil: [fn(&mut crate::engine::rebuild::BuildDrift); 4] = [
+            |d| d.shear_bound = f64::NAN,
+            |d| d.frozen_speed = -1.0,
+            |d| d.u[0] = f64::INFINITY,
+            |d| d.step = u64::MAX,
+        ];
+        for f in spoil {
+            let mut bad = st.clone();
+            f(&mut bad.nlist.drift);
+            let e = decode(Path::new("x"), &encode(&cfg, &bad))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("rebuild reference"), "{e}");
+        }
     }
 
     /// A checkpoint of format 2 (no rebuild reference, a configuration from before
