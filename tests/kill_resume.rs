@@ -417,14 +417,7 @@ fn a_second_study_in_the_same_directory_is_refused() {
     let stderr = String::from_utf8_lossy(&second.stderr);
     // and a `run --resume` of its running stage, once that stage has a checkpoint
     let stage = out.join("homogeneous").join("01-homogeneous-mix");
-    while !stage.join("checkpoint/state.bin").exists() {
-        assert!(
-            t0.elapsed().as_secs() < 120,
-            "no checkpoint in {}",
-            stage.display()
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_for_checkpoint(&stage);
     let resumed = exe()
         .args(["run", "--resume", stage.to_str().unwrap(), "--quiet"])
         .output()

@@ -68,7 +68,7 @@ pub struct BenchArgs {
     pub skin: Option<f64>,
     /// When the Verlet list is rebuilt (`neighbor.rebuild`): "flow" or "displacement"
     /// (LAMMPS's test). Default: the deck's or the run's configuration.
-    #[arg(long, value_parser = ["flow", "displacement"])]
+    #[arg(long, value_parser = crate::config::RebuildRule::NAMES.map(|(n, _)| n))]
     pub rebuild: Option<String>,
     /// Where the poured ev2 deck is cached.
     #[arg(long, default_value = "runs/cache")]
@@ -422,10 +422,9 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     let tile = tile as usize;
     let list = crate::app::bench::ListChoice {
         skin,
-        rebuild: rebuild.as_deref().map(|r| match r {
-            "displacement" => crate::config::RebuildRule::Displacement,
-            _ => crate::config::RebuildRule::Flow,
-        }),
+        rebuild: rebuild
+            .as_deref()
+            .and_then(crate::config::RebuildRule::from_name),
     };
     let (deck, mut solver) = match &from {
         Some(dir) => (

@@ -364,6 +364,30 @@ pub enum RebuildRule {
     Displacement,
 }
 
+impl RebuildRule {
+    /// The rules by their names in `neighbor.rebuild`.
+    pub const NAMES: [(&'static str, RebuildRule); 2] = [
+        ("flow", RebuildRule::Flow),
+        ("displacement", RebuildRule::Displacement),
+    ];
+
+    /// The rule's name in `neighbor.rebuild`.
+    pub fn name(self) -> &'static str {
+        RebuildRule::NAMES
+            .iter()
+            .find(|(_, r)| *r == self)
+            .map_or("", |(n, _)| n)
+    }
+
+    /// The rule of a `neighbor.rebuild` name.
+    pub fn from_name(name: &str) -> Option<RebuildRule> {
+        RebuildRule::NAMES
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, r)| *r)
+    }
+}
+
 impl NeighborConfig {
     /// `[neighbor]` on its own: the skin in (0, 10] d.
     pub fn check(&self) -> Result<(), ConfigError> {

@@ -112,7 +112,8 @@ impl NeighborList {
     /// it is (a list read from a checkpoint); returns whether it is.
     pub fn validate(&mut self, n: usize) -> bool {
         if self.drift.u.len() != self.x_build.len() {
-            // a list read without its reference (a checkpoint of format 2): the rule that built it
+            // a list deserialized on its own (the reference is not part of it), or read from a
+            // checkpoint of format 2: the rule that built it
             self.drift = BuildDrift::displacement(self.x_build.len());
         }
         let ok = self.is_consistent(n);

@@ -76,11 +76,9 @@ impl BuildDrift {
         let reach = 2.0 * r_max + skin;
         if rule == RebuildRule::Displacement {
             return BuildDrift {
-                rule,
-                u: vec![0.0; n],
                 reach,
                 step,
-                ..Default::default()
+                ..BuildDrift::displacement(n)
             };
         }
         let profile = Profile::of(spheres.clone());

@@ -175,6 +175,7 @@ impl Solver {
         st.nlist.skin = cfg.neighbor.skin;
         st.nlist.drift.rule = cfg.neighbor.rebuild;
         let mut s = Solver::from_state(cfg, st)?;
+        // (again: `from_state` gives a list without its reference the displacement rule)
         s.st.nlist.drift.rule = s.cfg.neighbor.rebuild;
         let pos_step = s.st.step;
         s.rebuild(pos_step);
@@ -206,8 +207,8 @@ impl Solver {
                 "the saved state continues with neighbor.rebuild = \"{}\", the rule its \
                  trajectory was made with (bit-identical continuation), not the configuration's \
                  \"{}\"",
-                rule_name(st.nlist.drift().rule),
-                rule_name(cfg.neighbor.rebuild)
+                st.nlist.drift().rule.name(),
+                cfg.neighbor.rebuild.name()
             );
         }
         let (pos_next, kin_next) = (st.sys.spheres.pos.clone(), st.sys.spheres.kin.clone());
@@ -923,12 +924,4 @@ fn build_drift(rule: RebuildRule, sp: &Spheres, skin: f64, pos_step: u64) -> Bui
         .zip(&sp.kin)
         .map(|(p, k)| (p.x[1], k.v[0], k.frozen != 0));
     BuildDrift::measure(rule, states, r_max, skin, pos_step)
-}
-
-/// The configuration's name of a rule.
-fn rule_name(rule: RebuildRule) -> &'static str {
-    match rule {
-        RebuildRule::Flow => "flow",
-        RebuildRule::Displacement => "displacement",
-    }
 }

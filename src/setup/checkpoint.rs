@@ -94,12 +94,18 @@ pub fn encode(cfg: &Config, state: &SolverState) -> Vec<u8> {
         drift: state.nlist.drift().clone(),
     };
     let body = postcard::to_stdvec(&payload).expect("a state serialises");
+    sealed(FORMAT_VERSION, &body)
+}
+
+/// `body` behind the header of format `version` and this engine's bits version, with the
+/// checksum after it.
+fn sealed(version: u32, body: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(HEADER + body.len() + 4);
     out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&version.to_le_bytes());
     out.extend_from_slice(&crate::setup::chute::ENGINE_BITS_VERSION.to_le_bytes());
     out.extend_from_slice(&(body.len() as u64).to_le_bytes());
-    out.extend_from_slice(&body);
+    out.extend_from_slice(body);
     let crc = crc32fast::hash(&out);
     out.extend_from_slice(&crc.to_le_bytes());
     out
@@ -365,15 +371,7 @@ mod tests {
             state: st.clone(),
         })
         .unwrap();
-        let mut b = Vec::new();
-        b.extend_from_slice(MAGIC);
-        b.extend_from_slice(&2u32.to_le_bytes());
-        b.extend_from_slice(&crate::setup::chute::ENGINE_BITS_VERSION.to_le_bytes());
-        b.extend_from_slice(&(body.len() as u64).to_le_bytes());
-        b.extend_from_slice(&body);
-        let crc = crc32fast::hash(&b);
-        b.extend_from_slice(&crc.to_le_bytes());
-        let (c2, s2) = decode(Path::new("x"), &b).unwrap();
+        let (c2, s2) = decode(Path::new("x"), &sealed(2, &body)).unwrap();
         assert_eq!(
             c2.neighbor.rebuild,
             RebuildRule::Flow,
