@@ -114,10 +114,11 @@ fn a_tiled_bench_has_k_squared_times_the_deck() {
         secs(&two, "bytes_per_sphere"),
     );
     assert!(m1 > 100.0 && m2 > 100.0 && m2 < 1e5, "{m1} {m2}");
-    assert_eq!(
-        two["peak_rss_bytes"].as_f64().unwrap(),
-        m2 * two["all_spheres"].as_f64().unwrap()
-    );
+    // bytes_per_sphere is peak RSS / spheres, so the product returns the RSS to within
+    // the rounding of one division and one product (2 ulp).
+    let rss = two["peak_rss_bytes"].as_f64().unwrap();
+    let back = m2 * two["all_spheres"].as_f64().unwrap();
+    assert!((back / rss - 1.0).abs() < 1e-14, "{rss} {back}");
     let o = granflow(dir.path(), &["--tile", "17"]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
