@@ -109,3 +109,40 @@ fn the_flow_rule_rebuilds_far_less_often_than_the_displacement_test() {
     );
     assert!(2 * flow <= disp, "{flow} flow-rule builds against {disp}");
 }
+
+/// The near pairs (`engine::contact::near`): on the flowing chute the fused passes test only the
+/// listed pairs whose gap at the build the list may have closed since (about two thirds of
+/// them), under either rule, and the trajectory is the same bit for bit as with every pair
+/// tested, on one block and on two. Were a pair that can touch left out, or a flag or spring of
+/// a skipped pair lost, the bits would part within a few steps.
+#[test]
+fn the_near_pairs_keep_the_bits_and_skip_the_wide_gaps() {
+    let run = |rule, all_pairs: bool, threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                let mut s = flowing(rule);
+                s.set_all_pairs(all_pairs);
+                s.set_block_chooser(granflow::engine::blocks::BlockChooser::whole_pool(threads));
+                for _ in 0..1_500 {
+                    s.step_fused().unwrap();
+                }
+                s.step().unwrap();
+                let t = s.timers;
+                let share = t.pairs_tested as f64 / t.pairs_listed as f64;
+                (granflow::setup::checkpoint::state_bytes(&s.st), share)
+            })
+    };
+    for rule in [RebuildRule::Flow, RebuildRule::Displacement] {
+        let (all, share_all) = run(rule, true, 1);
+        assert_eq!(share_all, 1.0);
+        for threads in [1, 2] {
+            let (near, share) = run(rule, false, threads);
+            eprintln!("{rule:?}, {threads} thread(s): {share:.3} of the listed pairs tested");
+            assert!(near == all, "{rule:?}, {threads} thread(s): other bits");
+            assert!(share < 0.85, "{rule:?}: {share} of the pairs tested");
+        }
+    }
+}

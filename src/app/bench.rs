@@ -35,6 +35,9 @@ pub struct BenchResult {
     /// `all_spheres`.
     pub peak_rss_bytes: u64,
     pub bytes_per_sphere: f64,
+    /// The share of the listed pairs that the fused passes' distance tests saw: the near pairs
+    /// (`engine::contact::near`), all of them with `--all-pairs`.
+    pub pairs_tested_share: f64,
     /// `neighbor_s` over `neighbor_builds` (NaN without a build).
     pub neighbor_s_per_build: f64,
     pub neighbor_s: f64,
@@ -467,6 +470,7 @@ fn result(
         neighbor_builds: solver.st.nlist.builds - builds0,
         steps_on_one_block: tm.steps_on_one_block,
         steps_on_pool: tm.steps_on_pool,
+        pairs_tested_share: tm.pairs_tested as f64 / tm.pairs_listed as f64,
         team_pass_s: 0.0,
         block_start_s: vec![],
         block_busy_s: vec![],

@@ -86,6 +86,10 @@ pub struct BenchArgs {
     /// on one block where that was measured faster): to measure how the threads scale.
     #[arg(long)]
     pub whole_pool: bool,
+    /// Test every listed pair for contact at every step, not only the pairs whose gap the list
+    /// may have closed (the near pairs): the same trajectory, to measure what they save.
+    #[arg(long)]
+    pub all_pairs: bool,
 }
 
 /// The arguments of `granflow replay`.
@@ -413,6 +417,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         live,
         tile,
         whole_pool,
+        all_pairs,
         from,
     } = args;
     let live = live_view(live.as_deref())?;
@@ -443,6 +448,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         let pool = crate::engine::blocks::BlockChooser::whole_pool(threads);
         solver.set_block_chooser(pool);
     }
+    solver.set_all_pairs(all_pairs);
     let r = match &record {
         None => crate::app::bench::bench(&deck, &mut solver, warmup, steps, None)?,
         Some(dir) => {

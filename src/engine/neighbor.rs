@@ -144,6 +144,15 @@ impl NeighborList {
         self.x_build.is_empty() || self.drift.needs_rebuild(e2max, self.skin, pos_step, dt)
     }
 
+    /// The most a listed gap can have closed since the build ([`BuildDrift::closing_bound`];
+    /// infinite before the first build).
+    pub fn closing_bound(&self, e2max: f64, pos_step: u64, dt: f64) -> f64 {
+        if self.x_build.is_empty() {
+            return f64::INFINITY;
+        }
+        self.drift.closing_bound(e2max, pos_step, dt)
+    }
+
     /// The build reference for the positions of step `pos_step` (None before the first build).
     pub fn build_ref(&self, pos_step: u64, dt: f64) -> Option<BuildRef<'_>> {
         (!self.x_build.is_empty()).then(|| BuildRef {

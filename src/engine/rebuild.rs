@@ -142,10 +142,21 @@ impl BuildDrift {
         match self.rule {
             // LAMMPS's test, as before the flow rule (the same bits)
             RebuildRule::Displacement => e2max > 0.25 * skin * skin,
+            RebuildRule::Flow => self.closing_bound(e2max, pos_step, dt) >= skin * (1.0 - MARGIN),
+        }
+    }
+
+    /// The most any listed gap can have closed since the build, at the positions of step
+    /// `pos_step` [d]: b = 2e + (2 R_max + skin) G τ under the flow rule, 2e under the
+    /// displacement rule (`e2max` as for [`BuildDrift::needs_rebuild`]). A listed pair whose gap
+    /// at the build exceeds b does not touch (`engine::contact::near`).
+    pub fn closing_bound(&self, e2max: f64, pos_step: u64, dt: f64) -> f64 {
+        match self.rule {
+            RebuildRule::Displacement => 2.0 * e2max.sqrt(),
             RebuildRule::Flow => {
                 let tau = self.tau(pos_step, dt);
                 let e = e2max.sqrt().max(self.frozen_speed * tau);
-                2.0 * e + self.reach * self.shear_bound * tau >= skin * (1.0 - MARGIN)
+                2.0 * e + self.reach * self.shear_bound * tau
             }
         }
     }

@@ -12,6 +12,7 @@ use crate::config::{Config, RebuildRule};
 use crate::engine::blocks::BlockChooser;
 use crate::engine::contact::kernel::{self, Inputs, Outputs, PairStore, View};
 use crate::engine::contact::law::{plate_pair, DampingTable};
+use crate::engine::contact::near::NearCache;
 use crate::engine::contact::ContactHistory;
 use crate::engine::fused::{Acc, Plate, StepFinish};
 use crate::engine::integrate;
@@ -65,6 +66,12 @@ pub struct StageTimers {
     pub steps_on_one_block: u64,
     #[serde(default)]
     pub steps_on_pool: u64,
+    /// Listed pairs of the fused passes, and those their distance tests saw (the near pairs,
+    /// [`crate::engine::contact::near`]), summed over passes.
+    #[serde(default)]
+    pub pairs_listed: u64,
+    #[serde(default)]
+    pub pairs_tested: u64,
 }
 
 /// Everything the solver carries from step to step (what a checkpoint holds).
@@ -126,6 +133,12 @@ pub struct Solver {
     team: Option<Team>,
     /// The block cut of the fused pass for the current list and thread count.
     plan: Option<kernel::BlockPlan>,
+    /// The pairs the fused pass's distance test must see at the current closing bound
+    /// ([`crate::engine::contact::near`]).
+    near: NearCache,
+    /// Test every listed pair in the fused passes (for A/B measurements and the test that the
+    /// near pairs keep the bits; see [`Solver::set_all_pairs`]).
+    all_pairs: bool,
     /// How many blocks the contact pass runs on between rebuilds (all the pool's threads, or
     /// one where one has been measured faster: another job holding a core).
     chooser: BlockChooser,
@@ -217,6 +230,8 @@ impl Solver {
             kin_next,
             team: None,
             plan: None,
+            near: NearCache::default(),
+            all_pairs: false,
             chooser: BlockChooser::new(rayon::current_num_threads(), n_spheres),
             bodies_stale: false,
             cfg,
@@ -271,6 +286,7 @@ impl Solver {
             team.rest(); // the rebuild runs on the rayon pool
         }
         self.sync_bodies();
+        self.near.forget(); // the flags come again from the springs
         let st = &mut self.st;
         st.sys.wrap();
         let sort_every = self.params.sort_every;
@@ -306,6 +322,13 @@ impl Solver {
         self.wall_force = vec![[0.0; 3]; self.wall_list.len()];
         self.pos_next.clone_from(&st.sys.spheres.pos);
         self.kin_next.clone_from(&st.sys.spheres.kin);
+    }
+
+    /// Whether the fused passes test every listed pair (`true`) or only the near pairs
+    /// ([`crate::engine::contact::near`], the default). The trajectory is the same bit for bit;
+    /// only the work differs.
+    pub fn set_all_pairs(&mut self, all: bool) {
+        self.all_pairs = all;
     }
 
     /// Advance one step; afterwards the state is synchronised (positions and velocities at the
@@ -359,6 +382,14 @@ impl Solver {
             // the positions are those of the step about to be evaluated
             self.rebuild(self.st.step + 1);
             self.check_escape(self.st.step + 1)?;
+            // a new list has closed no gap yet
+            self.near.set_bound(self.st.step + 1, 0.0);
+        } else {
+            let b = self
+                .st
+                .nlist
+                .closing_bound(d2, self.st.step + 1, self.params.dt);
+            self.near.set_bound(self.st.step + 1, b);
         }
         let t3 = Instant::now();
         self.timers.neighbor += (t3 - t2).as_secs_f64();
@@ -570,10 +601,25 @@ impl Solver {
             dt: self.params.dt,
             gravity: self.params.gravity,
         };
+        let near = if self.all_pairs {
+            self.near.retire(&st.nlist, &mut st.history.live);
+            None
+        } else {
+            self.near
+                .prepare(&st.nlist, &sp.pos, &mut st.history.live, st.step)
+        };
+        self.timers.pairs_listed += st.nlist.n_pairs() as u64;
+        self.timers.pairs_tested +=
+            near.as_ref().map_or(st.nlist.n_pairs(), |n| n.list.len()) as u64;
+        let (near, live) = match near {
+            Some(np) => (Some(&np.list), &mut np.live),
+            None => (None, &mut st.history.live),
+        };
         let inp = Inputs {
             law: self.params.law,
             damping: &self.params.damping,
             nl: &st.nlist,
+            near,
             pos: pos_view,
             kin: kin_view,
             dt: self.params.dt,
@@ -584,7 +630,7 @@ impl Solver {
             f: &mut sp.f,
             t: &mut sp.t,
             shear: &mut st.history.shear,
-            live: &mut st.history.live,
+            live,
             store: None,
         };
         let team = if blocks > 1 { self.team.as_ref() } else { None };
@@ -651,10 +697,12 @@ impl Solver {
         let st = &mut self.st;
         let sp = &mut st.sys.spheres;
         st.history.sync_live();
+        self.near.retire(&st.nlist, &mut st.history.live);
         let inp = Inputs {
             law: self.params.law,
             damping: &self.params.damping,
             nl: &st.nlist,
+            near: None,
             pos: View::new(&sp.pos),
             kin: View::new(&sp.kin),
             dt: self.params.dt,

@@ -12,6 +12,11 @@
 //! pairs only: `live[k]` says whether pair k's spring may be non-zero, and a pair that stops
 //! touching has its spring cleared through it.
 //!
+//! In fused steps the distance pass may run over the near pairs only
+//! ([`crate::engine::contact::near`]: the pairs whose gap at the build the list may have closed
+//! since), from their own arrays, naming the list's pairs in the touching set; the law and the
+//! sums read the list as always. The pairs left out cannot touch, so the sums are the same.
+//!
 //! Blocked (T threads): the spheres are cut into T contiguous index blocks with about equal
 //! numbers of pairs.
 //! - Phase 1: each block evaluates the *cross* pairs whose second sphere j is in the block and
@@ -29,6 +34,7 @@
 use crate::engine::contact::gather;
 use crate::engine::contact::lanes::{self, Isa, LaneBuf, LANES};
 use crate::engine::contact::law::{l3_pair, DampingTable, LawParams};
+use crate::engine::contact::near::NearList;
 use crate::engine::contact::touch::{self, PairArrays};
 use crate::engine::neighbor::NeighborList;
 use crate::engine::state::{Kin, Pos};
@@ -119,6 +125,9 @@ pub struct Inputs<'a> {
     pub law: LawParams,
     pub damping: &'a DampingTable,
     pub nl: &'a NeighborList,
+    /// The near pairs of `nl` ([`crate::engine::contact::near`]), or None for every pair. With
+    /// them, `Outputs::live` holds the near pairs' flags and no per-pair forces are stored.
+    pub near: Option<&'a NearList>,
     pub pos: View<'a, Pos>,
     pub kin: View<'a, Kin>,
     pub dt: f64,
@@ -281,10 +290,29 @@ unsafe fn rows<F: Finish>(
         let mut hit = [0u32; BATCH];
         let isa = Isa::detect();
         let kind = touch::pass_kind();
+        // the distance pass runs over the near pairs where there are some (their own arrays,
+        // the list's indices in `hit`), else over every pair; the rest reads the list
+        let (pi, pj, pimg, map, pass_rows) = match inp.near {
+            Some(nr) => (
+                nr.pair_i.as_ptr(),
+                nr.pair_j.as_ptr(),
+                nr.image.as_ptr(),
+                nr.map.as_ptr(),
+                &nr.row_start,
+            ),
+            None => (
+                nl.pair_i.as_ptr(),
+                nl.pair_j.as_ptr(),
+                nl.image.as_ptr(),
+                std::ptr::null(),
+                &nl.row_start,
+            ),
+        };
         let pairs = PairArrays {
-            pair_i: nl.pair_i.as_ptr(),
-            pair_j: nl.pair_j.as_ptr(),
-            image: nl.image.as_ptr(),
+            pair_i: pi,
+            pair_j: pj,
+            image: pimg,
+            map,
             shift: nl.shift_table(),
             columns: nl.shift_columns(),
             pos: inp.pos.as_ptr(),
@@ -309,8 +337,9 @@ unsafe fn rows<F: Finish>(
         };
         let vector = crate::support::simd::avx2_allowed();
         let mut buf = LaneBuf::new_boxed();
-        let rs = |i: usize| *nl.row_start.get_unchecked(i) as usize;
+        let rs = |i: usize| *pass_rows.get_unchecked(i) as usize;
         let (k_lo, k_hi) = (rs(lo), rs(hi));
+        let list_hi = *nl.row_start.get_unchecked(hi) as usize;
         let mut next = lo; // the next sphere to hand to `fin`
         let mut c0 = k_lo;
         loop {
@@ -376,13 +405,22 @@ unsafe fn rows<F: Finish>(
                 h0 += m;
             }
             // every sphere whose row ended in this batch is final (no later pair names it): the
-            // rows ending by c1, found by a binary search of the row starts (a walk sphere by
-            // sphere cost about 11 instructions per sphere, callgrind)
+            // rows ending by the list's pair c1 (with near pairs: by the list's index of the
+            // next near pair; the pairs between cannot touch), found by a binary search of the
+            // row starts (a walk sphere by sphere cost about 11 instructions per sphere,
+            // callgrind)
+            let done_to = if map.is_null() {
+                c1
+            } else if c1 < k_hi {
+                *map.add(c1) as usize
+            } else {
+                list_hi
+            };
             let first = next;
             next += nl
                 .row_start
                 .get_unchecked(next + 1..=hi)
-                .partition_point(|&s| s as usize <= c1);
+                .partition_point(|&s| s as usize <= done_to);
             fin.done_range(first, next, &mut acc, p.f, p.t);
             if c1 == k_hi {
                 break;
@@ -718,7 +756,16 @@ pub fn accumulate_with<F: Finish>(
         nl.valid_for() == Some(n),
         "neighbour list not validated for {n} spheres"
     );
-    assert!(nl.row_start.len() == n + 1 && out.shear.len() == np && out.live.len() == np);
+    assert!(nl.row_start.len() == n + 1 && out.shear.len() == np);
+    match inp.near {
+        Some(nr) => {
+            // their arrays are copies of this list's (`NearPairs::new`)
+            assert!(nr.fits(nl) && out.live.len() == nr.len() && out.store.is_none());
+            assert!(nr.pair_i.len() == nr.len() && nr.pair_j.len() == nr.len());
+            assert!(nr.image.len() == nr.len() && nr.row_start.len() == n + 1);
+        }
+        None => assert!(out.live.len() == np),
+    }
     assert!(nl.trans_start.len() == n + 1 && nl.pair_i.len() == np && nl.image.len() == np);
     assert!(inp.damping.cn.len() >= inp.damping.n_species * inp.damping.n_species);
     let (touch, pf, pw, has_store) = match out.store {

@@ -6,6 +6,7 @@ pub mod history;
 pub mod kernel;
 pub mod lanes;
 pub mod law;
+pub mod near;
 mod touch;
 
 pub use history::ContactHistory;

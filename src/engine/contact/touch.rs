@@ -25,6 +25,25 @@ pub(crate) struct PairArrays<'a> {
     pub shear: *mut V3,
     /// Per-pair touch flags to write, or null.
     pub touch: *mut bool,
+    /// Null, or the list's pair index of each pair of these arrays (the near pairs,
+    /// [`crate::engine::contact::near`]): then `hit` receives those indices and the springs are
+    /// indexed by them, while `live` is the arrays' own.
+    pub map: *const u32,
+}
+
+impl PairArrays<'_> {
+    /// The list's index of pair k of these arrays.
+    #[inline(always)]
+    unsafe fn listed<const MAPPED: bool>(&self, k: usize) -> usize {
+        // SAFETY: with a map, it holds every pair of the arrays (the caller's contract).
+        unsafe {
+            if MAPPED {
+                *self.map.add(k) as usize
+            } else {
+                k
+            }
+        }
+    }
 }
 
 /// Which distance pass runs: all three decide every pair alike.
@@ -63,7 +82,7 @@ pub(crate) fn available() -> Vec<PassKind> {
 }
 
 /// Test pairs `c0..c1`: the indices of the touching ones go to `hit[..n]` in increasing order;
-/// returns n.
+/// returns n. With a `map` the indices are the list's (`map[k]`), and no touch flags are kept.
 ///
 /// # Safety
 /// The arrays must hold every pair of `c0..c1` and every sphere they name; `hit` must hold
@@ -79,19 +98,41 @@ pub(crate) unsafe fn pass(
     // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
     // operation below relies.
     unsafe {
+        if a.map.is_null() {
+            return pass_of::<false>(a, c0, c1, hit, kind);
+        }
+        assert!(
+            a.touch.is_null(),
+            "touch flags are kept by the pass over every pair"
+        );
+        pass_of::<true>(a, c0, c1, hit, kind)
+    }
+}
+
+/// [`pass`] with or without a map.
+#[inline(always)]
+unsafe fn pass_of<const MAPPED: bool>(
+    a: &PairArrays,
+    c0: usize,
+    c1: usize,
+    hit: &mut [u32],
+    kind: PassKind,
+) -> usize {
+    // SAFETY: as for `pass`.
+    unsafe {
         match kind {
             #[cfg(target_arch = "x86_64")]
-            PassKind::Avx512 => pass_avx512(a, c0, c1, hit),
+            PassKind::Avx512 => pass_avx512::<MAPPED>(a, c0, c1, hit),
             #[cfg(target_arch = "x86_64")]
-            PassKind::Avx2 => pass_avx2(a, c0, c1, hit),
-            _ => pass_scalar(a, c0, c1, hit, 0),
+            PassKind::Avx2 => pass_avx2::<MAPPED>(a, c0, c1, hit),
+            _ => pass_scalar::<MAPPED>(a, c0, c1, hit, 0),
         }
     }
 }
 
 /// The scalar pass over `c0..c1`, appending to `hit` from `nh`; returns the new count.
 #[inline(always)]
-unsafe fn pass_scalar(
+unsafe fn pass_scalar<const MAPPED: bool>(
     a: &PairArrays,
     c0: usize,
     c1: usize,
@@ -115,14 +156,14 @@ unsafe fn pass_scalar(
             let rsq = del[0] * del[0] + del[1] * del[1] + del[2] * del[2];
             let rs = pi.r + pj.r;
             let t = rsq < rs * rs; // a NaN distance does not touch
-            *hit.get_unchecked_mut(nh) = k as u32;
+            *hit.get_unchecked_mut(nh) = a.listed::<MAPPED>(k) as u32;
             nh += t as usize;
             // one rarely taken branch: the pair stopped touching
             let live = a.live.add(k);
             let was = *live;
             *live = t as u8;
             if was > t as u8 {
-                *a.shear.add(k) = [0.0; 3];
+                *a.shear.add(a.listed::<MAPPED>(k)) = [0.0; 3];
             }
             if !a.touch.is_null() {
                 *a.touch.add(k) = t;
@@ -134,7 +175,12 @@ unsafe fn pass_scalar(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,bmi2")]
-unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> usize {
+unsafe fn pass_avx512<const MAPPED: bool>(
+    a: &PairArrays,
+    c0: usize,
+    c1: usize,
+    hit: &mut [u32],
+) -> usize {
     // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
     // operation below relies.
     unsafe {
@@ -174,7 +220,11 @@ unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> 
             );
             let rs = _mm512_add_pd(g(vi, 3), g(vj, 3));
             let m = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(rsq, _mm512_mul_pd(rs, rs));
-            let ks = _mm256_add_epi32(_mm256_set1_epi32(k as i32), lane);
+            let ks = if MAPPED {
+                _mm256_loadu_si256(a.map.add(k) as *const __m256i)
+            } else {
+                _mm256_add_epi32(_mm256_set1_epi32(k as i32), lane)
+            };
             _mm256_mask_compressstoreu_epi32(hit.as_mut_ptr().add(nh) as *mut i32, m, ks);
             nh += m.count_ones() as usize;
             // live flags, one byte per pair
@@ -186,7 +236,7 @@ unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> 
             if stopped != 0 {
                 for b in 0..8 {
                     if (stopped >> (8 * b)) & 1 != 0 {
-                        *a.shear.add(k + b) = [0.0; 3];
+                        *a.shear.add(a.listed::<MAPPED>(k + b)) = [0.0; 3];
                     }
                 }
             }
@@ -195,7 +245,7 @@ unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> 
             }
             k += 8;
         }
-        pass_scalar(a, k, c1, hit, nh)
+        pass_scalar::<MAPPED>(a, k, c1, hit, nh)
     }
 }
 
@@ -206,7 +256,12 @@ unsafe fn pass_avx512(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> 
 /// The arithmetic is the scalar pass's, operation for operation.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,popcnt")]
-unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> usize {
+unsafe fn pass_avx2<const MAPPED: bool>(
+    a: &PairArrays,
+    c0: usize,
+    c1: usize,
+    hit: &mut [u32],
+) -> usize {
     // SAFETY: the caller upholds this function's `# Safety` contract, on which each unsafe
     // operation below relies.
     unsafe {
@@ -215,7 +270,7 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
         debug_assert_eq!(*a.columns, ShiftColumns::of(a.shift));
         let (tx, tz) = (&a.columns.x, &a.columns.z);
         if !a.columns.y_zero {
-            return pass_scalar(a, c0, c1, hit, 0); // see `dy` below
+            return pass_scalar::<MAPPED>(a, c0, c1, hit, 0); // see `dy` below
         }
         let base = a.pos as *const f64;
         let rows = |idx: &[u32; 4]| rows4(base, idx.map(|i| i as usize));
@@ -243,7 +298,13 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
             let m =
                 _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(rsq, _mm256_mul_pd(rs, rs))) as u32;
             let lanes = _mm_loadu_si128(PACK4[m as usize].as_ptr() as *const __m128i);
-            let ks = _mm_add_epi32(_mm_set1_epi32(k as i32), lanes);
+            let ks = if MAPPED {
+                // the map's entries of the touching lanes, packed (`lanes` holds lane numbers)
+                let mk = _mm_loadu_si128(a.map.add(k) as *const __m128i);
+                _mm_castps_si128(_mm_permutevar_ps(_mm_castsi128_ps(mk), lanes))
+            } else {
+                _mm_add_epi32(_mm_set1_epi32(k as i32), lanes)
+            };
             _mm_storeu_si128(hit.as_mut_ptr().add(nh) as *mut __m128i, ks);
             nh += m.count_ones() as usize;
             // live flags, one byte per pair: bit l of m to bit 8l
@@ -255,7 +316,7 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
             if stopped != 0 {
                 for b in 0..4 {
                     if (stopped >> (8 * b)) & 1 != 0 {
-                        *a.shear.add(k + b) = [0.0; 3];
+                        *a.shear.add(a.listed::<MAPPED>(k + b)) = [0.0; 3];
                     }
                 }
             }
@@ -264,7 +325,7 @@ unsafe fn pass_avx2(a: &PairArrays, c0: usize, c1: usize, hit: &mut [u32]) -> us
             }
             k += 4;
         }
-        pass_scalar(a, k, c1, hit, nh)
+        pass_scalar::<MAPPED>(a, k, c1, hit, nh)
     }
 }
 
@@ -315,6 +376,7 @@ mod tests {
                 live: live.as_mut_ptr(),
                 shear: shear.as_mut_ptr(),
                 touch: touch.as_mut_ptr(),
+                map: std::ptr::null(),
             };
             // batches of uneven length, so the vector pass also runs its scalar tail
             let mut c0 = 0;
@@ -341,6 +403,95 @@ mod tests {
             assert_eq!(s.1, v.1, "{kind:?}");
             assert_eq!(s.2, v.2, "{kind:?}");
             assert_eq!(s.3, v.3, "{kind:?}");
+        }
+    }
+
+    /// With a map (the near pairs' own arrays), every pass gives the list's indices of the
+    /// touching pairs, keeps the arrays' own flags and clears the list's springs: what the
+    /// scalar pass over the same arrays gives, translated through the map.
+    #[test]
+    fn mapped_passes_name_the_lists_pairs() {
+        let mut rng = Rng::new(8);
+        let n = 200;
+        let pos: Vec<Pos> = (0..n)
+            .map(|_| Pos {
+                x: [
+                    rng.range(0.0, 2.0),
+                    rng.range(0.0, 2.0),
+                    rng.range(0.0, 2.0),
+                ],
+                r: rng.range(0.4, 0.7),
+            })
+            .collect();
+        let np = 900;
+        let map: Vec<u32> = (0..np as u32).filter(|_| rng.below(5) < 3).collect();
+        let m = map.len();
+        let pair_i: Vec<u32> = (0..m).map(|_| rng.below(n) as u32).collect();
+        let pair_j: Vec<u32> = (0..m).map(|_| rng.below(n) as u32).collect();
+        let image: Vec<u8> = (0..m).map(|_| rng.below(9) as u8).collect();
+        let mut shift = [[0.0; 3]; 9];
+        for (c, s) in shift.iter_mut().enumerate() {
+            *s = [(c / 3) as f64 - 1.0, 0.0, (c % 3) as f64 - 1.0];
+        }
+        let columns = ShiftColumns::of(&shift);
+        let live0: Vec<u8> = (0..m).map(|_| rng.below(2) as u8).collect();
+        let shear0: Vec<V3> = (0..np).map(|k| [k as f64 + 1.0, 1.0, 2.0]).collect();
+        let run = |kind: PassKind, mapped: bool| {
+            let mut live = live0.clone();
+            // unmapped: the arrays' own springs, put back at the list's indices afterwards
+            let mut own: Vec<V3> = map.iter().map(|&k| shear0[k as usize]).collect();
+            let mut shear = shear0.clone();
+            let a = PairArrays {
+                pair_i: pair_i.as_ptr(),
+                pair_j: pair_j.as_ptr(),
+                image: image.as_ptr(),
+                shift: &shift,
+                columns: &columns,
+                pos: pos.as_ptr(),
+                live: live.as_mut_ptr(),
+                shear: if mapped {
+                    shear.as_mut_ptr()
+                } else {
+                    own.as_mut_ptr()
+                },
+                touch: std::ptr::null_mut(),
+                map: if mapped {
+                    map.as_ptr()
+                } else {
+                    std::ptr::null()
+                },
+            };
+            let mut hits = Vec::new();
+            let mut c0 = 0;
+            for len in [3usize, 128, 61, 9, 250, 1, 600] {
+                let c1 = (c0 + len).min(m);
+                let mut hit = vec![0u32; c1 - c0];
+                // SAFETY: the arrays hold m pairs of in-range spheres (and the map m entries
+                // below np); c1 <= m.
+                let nh = unsafe { pass(&a, c0, c1, &mut hit, kind) };
+                hits.extend_from_slice(&hit[..nh]);
+                c0 = c1;
+            }
+            if !mapped {
+                hits.iter_mut().for_each(|h| *h = map[*h as usize]);
+                for (&k, s) in map.iter().zip(&own) {
+                    shear[k as usize] = *s;
+                }
+            }
+            (hits, live, shear)
+        };
+        let want = run(PassKind::Scalar, false);
+        assert!(
+            want.0.len() > 30 && want.0.len() < m - 30,
+            "{} touching",
+            want.0.len()
+        );
+        assert!(
+            want.2.iter().zip(&shear0).any(|(a, b)| a != b),
+            "no spring cleared"
+        );
+        for kind in available() {
+            assert_eq!(run(kind, true), want, "{kind:?}");
         }
     }
 }
