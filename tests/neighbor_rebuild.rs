@@ -113,8 +113,10 @@ fn the_flow_rule_rebuilds_far_less_often_than_the_displacement_test() {
 /// The near pairs (`engine::contact::near`): on the flowing chute the fused passes test only the
 /// listed pairs whose gap at the build the list may have closed since (about two thirds of
 /// them), under either rule, and the trajectory is the same bit for bit as with every pair
-/// tested, on one block and on two. Were a pair that can touch left out, or a flag or spring of
-/// a skipped pair lost, the bits would part within a few steps.
+/// tested, on one block and on two, with synchronised steps (every pair, the list's own flags)
+/// between the fused ones. Were a pair that can touch left out, or a flag or spring of a skipped
+/// pair lost (the near pairs' flags not given back before a synchronised step), the bits would
+/// part within a few steps.
 #[test]
 fn the_near_pairs_keep_the_bits_and_skip_the_wide_gaps() {
     let run = |rule, all_pairs: bool, threads: usize| {
@@ -126,8 +128,15 @@ fn the_near_pairs_keep_the_bits_and_skip_the_wide_gaps() {
                 let mut s = flowing(rule);
                 s.set_all_pairs(all_pairs);
                 s.set_block_chooser(granflow::engine::blocks::BlockChooser::whole_pool(threads));
-                for _ in 0..1_500 {
-                    s.step_fused().unwrap();
+                // synchronised steps (the passes over every pair, with the list's own flags)
+                // now and then, as at a study's output steps, some keeping per-pair forces
+                for k in 1..=1_500 {
+                    if k % 97 == 0 {
+                        s.keep_pair_forces = k % 2 == 0;
+                        s.step().unwrap();
+                    } else {
+                        s.step_fused().unwrap();
+                    }
                 }
                 s.step().unwrap();
                 let t = s.timers;

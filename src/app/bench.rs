@@ -36,7 +36,7 @@ pub struct BenchResult {
     pub peak_rss_bytes: u64,
     pub bytes_per_sphere: f64,
     /// The share of the listed pairs that the fused passes' distance tests saw: the near pairs
-    /// (`engine::contact::near`), all of them with `--all-pairs`.
+    /// (`engine::contact::near`), all of them with `--all-pairs` (NaN without a fused pass).
     pub pairs_tested_share: f64,
     /// `neighbor_s` over `neighbor_builds` (NaN without a build).
     pub neighbor_s_per_build: f64,

@@ -270,8 +270,10 @@ unsafe fn touching(
 /// those of a loop row by row.
 ///
 /// # Safety
-/// The pointers must be valid for the list's spheres and pairs, and no other thread may touch the
-/// force slots of spheres in `lo..jmax` or the springs and stores of the pairs of rows `lo..hi`.
+/// The pointers must be valid for the list's spheres and pairs (`live`: for the near pairs' own
+/// flags where `inp.near` is set, checked by `accumulate_with`), and no other thread may touch
+/// the force slots of spheres in `lo..jmax` or the springs, flags and stores of the pairs of rows
+/// `lo..hi`.
 unsafe fn rows<F: Finish>(
     inp: &Inputs,
     p: Ptrs,

@@ -3,8 +3,9 @@
 //!
 //! A pair is listed when its gap at the build, g₀ = |r(0)| − R_i − R_j, is below the skin. Both
 //! rebuild rules bound how far any listed gap can have closed since the build
-//! ([`crate::engine::rebuild`]): by b = 2e + (2 R_max + skin) G τ under the flow rule (e the largest
-//! deviation of a sphere from the flow reference, G the profile's Lipschitz constant) and by
+//! ([`crate::engine::rebuild`]): by b = 2e + (2 R_max + skin) G τ under the flow rule (e the larger
+//! of the largest deviation of a mobile sphere from the flow reference and the base's largest
+//! |u| τ, G the profile's Lipschitz constant) and by
 //! b = 2e under the displacement test (e the largest displacement). So
 //!
 //!   gap(τ) ≥ g₀ − b(τ),
@@ -21,7 +22,8 @@
 //! in the same order: the bits are those of the pass over every pair.
 //!
 //! The levels are fixed fractions of the skin ([`LEVELS`]); when the bound passes the current
-//! level the near pairs are chosen again (once per level in a list's life: a pass over the pairs).
+//! level the near pairs are chosen again (a pass over the pairs: once per level in a list's
+//! life, and after each synchronised step, an output step, whose pass tests every pair).
 //! A pair whose spring may be non-zero (its `live` flag) is always kept, so every pair outside
 //! the near pairs has a zero spring and a clear flag.
 
@@ -32,8 +34,8 @@ use crate::engine::state::Pos;
 /// all pairs).
 pub const LEVELS: u32 = 8;
 
-/// Stored gaps are lowered by this much [d] below the f64 gap, so that rounding to `f32`
-/// (relative error 6·10⁻⁸ on gaps below a few d) never raises a gap.
+/// Stored gaps are lowered by this much [d] below the f64 gap (which is then rounded down to
+/// `f32`), far above the f64 rounding of the gap and of the bound (about 10⁻¹⁶ d).
 const GAP_MARGIN: f64 = 1e-6;
 
 /// The bound is raised by this share before a level is chosen for it (the rule's own margin,
@@ -70,14 +72,16 @@ fn lower_f32(g: f64) -> f32 {
 }
 
 /// The level for a closing bound `bound` of a list of skin `skin`: the least `skin · m /
-/// LEVELS` at or above it, or None where that is the skin itself (every pair is near).
+/// LEVELS` above the bound raised by its margin (so skin / LEVELS for a bound of 0), or None
+/// where that is the skin or more (every pair is near) or the bound is not a finite
+/// non-negative number.
 pub fn level_for(bound: f64, skin: f64) -> Option<f64> {
     if !(bound.is_finite() && bound >= 0.0 && skin > 0.0) {
         return None;
     }
     let b = bound * (1.0 + BOUND_MARGIN) + BOUND_MARGIN * skin;
-    let m = (b / skin * LEVELS as f64).floor() as u32 + 1;
-    (m < LEVELS).then(|| skin * m as f64 / LEVELS as f64)
+    let m = (b / skin * LEVELS as f64).floor() + 1.0;
+    (m < LEVELS as f64).then(|| skin * m / LEVELS as f64)
 }
 
 /// Which list a set of near pairs was chosen from (its build count, size and storage).
@@ -243,7 +247,8 @@ impl NearCache {
     }
 
     /// Give the near pairs' flags back to `live` (the flags of `nl`'s pairs) and stop using
-    /// them, before a pass over every pair. Near pairs of another list are only dropped.
+    /// them, before a pass over every pair. Near pairs of another list (one put in the state
+    /// from outside the solver, which then brings its own flags) are only dropped.
     pub fn retire(&mut self, nl: &NeighborList, live: &mut [u8]) {
         if let Some(p) = &self.pairs {
             if self.active && p.list.fits(nl) && live.len() == nl.n_pairs() {
@@ -447,6 +452,12 @@ mod tests {
         assert_eq!(level_for(0.2, skin), None);
         assert_eq!(level_for(f64::NAN, skin), None);
         assert_eq!(level_for(-1.0, skin), None);
+        assert_eq!(
+            level_for(1e300, skin),
+            None,
+            "no overflow of the level count"
+        );
+        assert_eq!(level_for(1e300, 1e-300), None);
     }
 
     #[test]

@@ -86,7 +86,9 @@ pub(crate) fn available() -> Vec<PassKind> {
 ///
 /// # Safety
 /// The arrays must hold every pair of `c0..c1` and every sphere they name; `hit` must hold
-/// `c1 − c0` entries; `kind` must be one of [`available`].
+/// `c1 − c0` entries; `kind` must be one of [`available`]. With a map: it holds an entry for
+/// every pair of `c0..c1`, each below the length of `shear`; `live` holds the arrays' own
+/// flags (indexed like the pair arrays).
 #[inline(always)]
 pub(crate) unsafe fn pass(
     a: &PairArrays,
