@@ -336,61 +336,110 @@ mod tests {
     use super::*;
     use crate::support::rng::Rng;
 
+    /// `np` random pairs of `n` random spheres in a cube of side `side`, with the chute's nine
+    /// image shifts (y = 0).
+    struct Fixture {
+        pos: Vec<Pos>,
+        pair_i: Vec<u32>,
+        pair_j: Vec<u32>,
+        image: Vec<u8>,
+        shift: [V3; 9],
+    }
+
+    fn fixture(rng: &mut Rng, n: usize, np: usize, side: f64) -> Fixture {
+        let pos = (0..n)
+            .map(|_| Pos {
+                x: [
+                    rng.range(0.0, side),
+                    rng.range(0.0, side),
+                    rng.range(0.0, side),
+                ],
+                r: rng.range(0.4, 0.7),
+            })
+            .collect();
+        let mut shift = [[0.0; 3]; 9];
+        for (c, s) in shift.iter_mut().enumerate() {
+            *s = [(c / 3) as f64 - 1.0, 0.0, (c % 3) as f64 - 1.0];
+        }
+        Fixture {
+            pos,
+            pair_i: (0..np).map(|_| rng.below(n) as u32).collect(),
+            pair_j: (0..np).map(|_| rng.below(n) as u32).collect(),
+            image: (0..np).map(|_| rng.below(9) as u8).collect(),
+            shift,
+        }
+    }
+
+    impl Fixture {
+        /// The arrays of the fixture, with these flags, springs, touch flags and map.
+        fn arrays<'a>(
+            &'a self,
+            columns: &'a ShiftColumns,
+            live: &mut [u8],
+            shear: &mut [V3],
+            touch: *mut bool,
+            map: *const u32,
+        ) -> PairArrays<'a> {
+            PairArrays {
+                pair_i: self.pair_i.as_ptr(),
+                pair_j: self.pair_j.as_ptr(),
+                image: self.image.as_ptr(),
+                shift: &self.shift,
+                columns,
+                pos: self.pos.as_ptr(),
+                live: live.as_mut_ptr(),
+                shear: shear.as_mut_ptr(),
+                touch,
+                map,
+            }
+        }
+    }
+
+    /// The hits of every pair of `a` (`np` of them), tested in batches of uneven length, so
+    /// that the vector passes also run their scalar tails.
+    ///
+    /// # Safety
+    /// `a` holds `np` pairs of in-range spheres (and, with a map, `np` entries below the
+    /// springs' length).
+    unsafe fn hits_in_batches(a: &PairArrays, np: usize, kind: PassKind) -> Vec<u32> {
+        let mut hits = Vec::new();
+        let mut c0 = 0;
+        for len in [5usize, 128, 77, 8, 300, 1, 481] {
+            let c1 = (c0 + len).min(np);
+            let mut hit = vec![0u32; c1 - c0];
+            // SAFETY: the caller's contract, and c1 <= np.
+            let nh = unsafe { pass(a, c0, c1, &mut hit, kind) };
+            hits.extend_from_slice(&hit[..nh]);
+            c0 = c1;
+        }
+        assert_eq!(c0, np, "the batches cover every pair");
+        hits
+    }
+
     /// Random pairs (some at NaN positions, some whose springs must be cleared): each vector
     /// pass this CPU has gives the scalar pass's hits, flags and springs.
     #[test]
     fn vector_and_scalar_passes_agree() {
         let mut rng = Rng::new(3);
-        let n = 300;
-        let mut pos: Vec<Pos> = (0..n)
-            .map(|_| Pos {
-                x: [
-                    rng.range(0.0, 2.5),
-                    rng.range(0.0, 2.5),
-                    rng.range(0.0, 2.5),
-                ],
-                r: rng.range(0.4, 0.7),
-            })
-            .collect();
-        pos[17].x[1] = f64::NAN;
         let np = 1000;
-        let pair_i: Vec<u32> = (0..np).map(|_| rng.below(n) as u32).collect();
-        let pair_j: Vec<u32> = (0..np).map(|_| rng.below(n) as u32).collect();
-        let image: Vec<u8> = (0..np).map(|_| rng.below(9) as u8).collect();
-        let mut shift = [[0.0; 3]; 9];
-        for (c, s) in shift.iter_mut().enumerate() {
-            *s = [(c / 3) as f64 - 1.0, 0.0, (c % 3) as f64 - 1.0];
-        }
+        let mut f = fixture(&mut rng, 300, np, 2.5);
+        f.pos[17].x[1] = f64::NAN;
+        let columns = ShiftColumns::of(&f.shift);
         let live0: Vec<u8> = (0..np).map(|_| rng.below(2) as u8).collect();
         let shear0: Vec<V3> = (0..np).map(|k| [k as f64, 1.0, 2.0]).collect();
         let run = |kind: PassKind| {
             let mut live = live0.clone();
             let mut shear = shear0.clone();
             let mut touch = vec![false; np];
-            let mut hits = Vec::new();
-            let a = PairArrays {
-                pair_i: pair_i.as_ptr(),
-                pair_j: pair_j.as_ptr(),
-                image: image.as_ptr(),
-                shift: &shift,
-                columns: &ShiftColumns::of(&shift),
-                pos: pos.as_ptr(),
-                live: live.as_mut_ptr(),
-                shear: shear.as_mut_ptr(),
-                touch: touch.as_mut_ptr(),
-                map: std::ptr::null(),
-            };
-            // batches of uneven length, so the vector pass also runs its scalar tail
-            let mut c0 = 0;
-            for len in [5usize, 128, 77, 8, 300, 1, 481] {
-                let c1 = (c0 + len).min(np);
-                let mut hit = vec![0u32; c1 - c0];
-                // SAFETY: the arrays hold np pairs of in-range spheres and c1 <= np.
-                let nh = unsafe { pass(&a, c0, c1, &mut hit, kind) };
-                hits.extend_from_slice(&hit[..nh]);
-                c0 = c1;
-            }
-            assert_eq!(c0, np);
+            let a = f.arrays(
+                &columns,
+                &mut live,
+                &mut shear,
+                touch.as_mut_ptr(),
+                std::ptr::null(),
+            );
+            // SAFETY: the fixture holds np pairs of in-range spheres.
+            let hits = unsafe { hits_in_batches(&a, np, kind) };
             (hits, live, shear, touch)
         };
         let s = run(PassKind::Scalar);
@@ -414,72 +463,32 @@ mod tests {
     #[test]
     fn mapped_passes_name_the_lists_pairs() {
         let mut rng = Rng::new(8);
-        let n = 200;
-        let pos: Vec<Pos> = (0..n)
-            .map(|_| Pos {
-                x: [
-                    rng.range(0.0, 2.0),
-                    rng.range(0.0, 2.0),
-                    rng.range(0.0, 2.0),
-                ],
-                r: rng.range(0.4, 0.7),
-            })
-            .collect();
         let np = 900;
         let map: Vec<u32> = (0..np as u32).filter(|_| rng.below(5) < 3).collect();
         let m = map.len();
-        let pair_i: Vec<u32> = (0..m).map(|_| rng.below(n) as u32).collect();
-        let pair_j: Vec<u32> = (0..m).map(|_| rng.below(n) as u32).collect();
-        let image: Vec<u8> = (0..m).map(|_| rng.below(9) as u8).collect();
-        let mut shift = [[0.0; 3]; 9];
-        for (c, s) in shift.iter_mut().enumerate() {
-            *s = [(c / 3) as f64 - 1.0, 0.0, (c % 3) as f64 - 1.0];
-        }
-        let columns = ShiftColumns::of(&shift);
+        let f = fixture(&mut rng, 200, m, 2.0);
+        let columns = ShiftColumns::of(&f.shift);
         let live0: Vec<u8> = (0..m).map(|_| rng.below(2) as u8).collect();
         let shear0: Vec<V3> = (0..np).map(|k| [k as f64 + 1.0, 1.0, 2.0]).collect();
         let run = |kind: PassKind, mapped: bool| {
             let mut live = live0.clone();
-            // unmapped: the arrays' own springs, put back at the list's indices afterwards
-            let mut own: Vec<V3> = map.iter().map(|&k| shear0[k as usize]).collect();
             let mut shear = shear0.clone();
-            let a = PairArrays {
-                pair_i: pair_i.as_ptr(),
-                pair_j: pair_j.as_ptr(),
-                image: image.as_ptr(),
-                shift: &shift,
-                columns: &columns,
-                pos: pos.as_ptr(),
-                live: live.as_mut_ptr(),
-                shear: if mapped {
-                    shear.as_mut_ptr()
-                } else {
-                    own.as_mut_ptr()
-                },
-                touch: std::ptr::null_mut(),
-                map: if mapped {
-                    map.as_ptr()
-                } else {
-                    std::ptr::null()
-                },
-            };
-            let mut hits = Vec::new();
-            let mut c0 = 0;
-            for len in [3usize, 128, 61, 9, 250, 1, 600] {
-                let c1 = (c0 + len).min(m);
-                let mut hit = vec![0u32; c1 - c0];
-                // SAFETY: the arrays hold m pairs of in-range spheres (and the map m entries
-                // below np); c1 <= m.
-                let nh = unsafe { pass(&a, c0, c1, &mut hit, kind) };
-                hits.extend_from_slice(&hit[..nh]);
-                c0 = c1;
-            }
-            if !mapped {
-                hits.iter_mut().for_each(|h| *h = map[*h as usize]);
+            let null = std::ptr::null_mut();
+            let hits = if mapped {
+                let a = f.arrays(&columns, &mut live, &mut shear, null, map.as_ptr());
+                // SAFETY: m pairs of in-range spheres, and the map's m entries below np.
+                unsafe { hits_in_batches(&a, m, kind) }
+            } else {
+                // the arrays' own springs, put back at the list's indices afterwards
+                let mut own: Vec<V3> = map.iter().map(|&k| shear0[k as usize]).collect();
+                let a = f.arrays(&columns, &mut live, &mut own, null, std::ptr::null());
+                // SAFETY: m pairs of in-range spheres.
+                let hits = unsafe { hits_in_batches(&a, m, kind) };
                 for (&k, s) in map.iter().zip(&own) {
                     shear[k as usize] = *s;
                 }
-            }
+                hits.iter().map(|&h| map[h as usize]).collect()
+            };
             (hits, live, shear)
         };
         let want = run(PassKind::Scalar, false);
