@@ -15,6 +15,7 @@ mod contact_physics;
 mod determinism;
 mod export;
 mod kill_resume;
+mod list_change;
 mod live;
 mod neighbor_rebuild;
 mod reader_mutation;

@@ -1,7 +1,8 @@
 //! Benchmark decks: the very states LAMMPS was timed in (`tools/lammps/data/`, built into the
 //! binary), with the peers' fixed γ_n, and a poured mixture (`ev2`), built once and cached.
 
-use crate::config::{BaseKind, Config, DampingMode, InitMode, RebuildRule, SpeciesConfig};
+pub use crate::config::ListChoice;
+use crate::config::{BaseKind, Config, DampingMode, InitMode, SpeciesConfig};
 use crate::engine::contact::kernel::TeamSeconds;
 use crate::engine::solver::{Solver, SolverState};
 use crate::runner::run::RunError;
@@ -209,25 +210,6 @@ pub fn checkpoint_solver(
     with_list_and_sampling(cfg, st, list, sample_every)
 }
 
-/// The Verlet list's settings a bench sets in place of the deck's or the run's own: the skin
-/// [d] and the rebuild rule (`--skin`, `--rebuild`).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct ListChoice {
-    pub skin: Option<f64>,
-    pub rebuild: Option<RebuildRule>,
-}
-
-impl ListChoice {
-    fn apply(&self, cfg: &mut Config) {
-        if let Some(s) = self.skin {
-            cfg.neighbor.skin = s;
-        }
-        if let Some(r) = self.rebuild {
-            cfg.neighbor.rebuild = r;
-        }
-    }
-}
-
 /// The solver of a loaded state with the list's settings `list` and `sample_every` [steps] in
 /// place of its own (only the new skin is checked: the rest is the state's own configuration).
 fn with_list_and_sampling(
@@ -239,7 +221,7 @@ fn with_list_and_sampling(
     if let Some(n) = sample_every {
         cfg.run.sample_every = n;
     }
-    list.apply(&mut cfg);
+    list.apply(&mut cfg.neighbor);
     cfg.neighbor.check()?;
     if list.skin.is_some() {
         st.nlist.skin = cfg.neighbor.skin;
@@ -293,7 +275,7 @@ fn untiled_deck_solver(
     sample_every: Option<u64>,
 ) -> Result<Solver, RunError> {
     let mut cfg = deck_config(deck, data)?;
-    list.apply(&mut cfg);
+    list.apply(&mut cfg.neighbor);
     if let Some(n) = sample_every {
         cfg.run.sample_every = n;
     }

@@ -31,6 +31,14 @@ pub struct RunArgs {
     /// Continue the run in this directory from its checkpoint.
     #[arg(long, conflicts_with_all = ["config", "out"])]
     pub resume: Option<PathBuf>,
+    /// Verlet skin [d] in place of `neighbor.skin`; with --resume, the list takes it from the
+    /// checkpoint's step on (the same physics, other bits; noted in DIR/neighbor_changes.csv).
+    #[arg(long)]
+    pub skin: Option<f64>,
+    /// When the Verlet list is rebuilt, in place of `neighbor.rebuild`: "flow" or
+    /// "displacement" (LAMMPS's test); with --resume, as --skin.
+    #[arg(long, value_parser = crate::config::RebuildRule::NAMES.map(|(n, _)| n))]
+    pub rebuild: Option<String>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -187,6 +195,15 @@ pub struct StudyArgs {
     /// Serve each stage live to Foxglove on ADDR, default 127.0.0.1:8765 (see `granflow run --live`).
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::record::live::DEFAULT_ADDR)]
     pub live: Option<String>,
+    /// Verlet skin [d] of the stages this command runs (default `neighbor.skin`'s); a resumed
+    /// stage takes it from its checkpoint's step on (the same physics, other bits; noted in the
+    /// stage's neighbor_changes.csv), and keeps it when resumed again without it.
+    #[arg(long)]
+    pub skin: Option<f64>,
+    /// The list's rebuild rule of the stages this command runs: "flow" or "displacement"; as
+    /// --skin.
+    #[arg(long, value_parser = crate::config::RebuildRule::NAMES.map(|(n, _)| n))]
+    pub rebuild: Option<String>,
 }
 
 /// The arguments of `granflow tune`.
@@ -241,8 +258,11 @@ pub fn run(args: RunArgs) -> Result<()> {
         quiet,
         record,
         live,
+        skin,
+        rebuild,
         ..
     } = args;
+    let list = list_choice(skin, rebuild.as_deref());
     if let Some(r) = &record {
         if r.exists() {
             bail!(
@@ -251,7 +271,12 @@ pub fn run(args: RunArgs) -> Result<()> {
             );
         }
     }
-    let cfg = run_config(config.as_deref(), preset.as_deref())?;
+    let mut cfg = run_config(config.as_deref(), preset.as_deref())?;
+    if resume.is_none() && !list.is_empty() {
+        let c = cfg.get_or_insert_with(Config::default);
+        list.apply(&mut c.neighbor);
+        c.neighbor.check()?;
+    }
     // checked before the base is poured: a typo in the address costs nothing
     let live = live_view(live.as_deref())?;
     let (out, is_resume) = match resume {
@@ -270,6 +295,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         stop_after: None,
         stop_below_ke: None,
         interrupt: Some(interrupt),
+        list,
     };
     if !is_resume && cfg.is_none() {
         eprintln!("granflow: no --config given; running the built-in default (800 unit spheres on a 10 x 10 bumpy base at 24 degrees, 5 time units)");
@@ -296,6 +322,14 @@ pub fn run(args: RunArgs) -> Result<()> {
     Ok(())
 }
 
+/// The list's settings of `--skin` and `--rebuild` (clap has checked the rule's name).
+fn list_choice(skin: Option<f64>, rebuild: Option<&str>) -> crate::config::ListChoice {
+    crate::config::ListChoice {
+        skin,
+        rebuild: rebuild.and_then(crate::config::RebuildRule::from_name),
+    }
+}
+
 /// How the study's stages are driven: progress unless `quiet`, Ctrl-C, the live view.
 fn stage_control(quiet: bool, live: Option<&str>) -> Result<crate::study::protocol::StageControl> {
     Ok(crate::study::protocol::StageControl {
@@ -305,6 +339,7 @@ fn stage_control(quiet: bool, live: Option<&str>) -> Result<crate::study::protoc
         live: live
             .map(crate::record::live::LiveOptions::bind)
             .transpose()?,
+        list: crate::config::ListChoice::default(),
     })
 }
 
@@ -425,12 +460,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     // with --record, a frame every 100 steps
     let sample_every = record.as_ref().map(|_| 100);
     let tile = tile as usize;
-    let list = crate::app::bench::ListChoice {
-        skin,
-        rebuild: rebuild
-            .as_deref()
-            .and_then(crate::config::RebuildRule::from_name),
-    };
+    let list = list_choice(skin, rebuild.as_deref());
     let (deck, mut solver) = match &from {
         Some(dir) => (
             format!("from {}", dir.display()),
@@ -560,6 +590,8 @@ pub fn study(args: StudyArgs) -> Result<()> {
         quiet,
         report_only,
         live,
+        skin,
+        rebuild,
         ..
     } = args;
     use crate::study::case::{run_study, Parts, StudyOptions};
@@ -596,7 +628,8 @@ pub fn study(args: StudyArgs) -> Result<()> {
         },
         Some(o) => bail!("--only {o}: allowed \"steady\" or \"dynamics\""),
     };
-    let ctl = stage_control(quiet, live.as_deref())?;
+    let mut ctl = stage_control(quiet, live.as_deref())?;
+    ctl.list = list_choice(skin, rebuild.as_deref());
     eprintln!(
         "granflow: study {} in {}",
         case.to_ascii_uppercase(),

@@ -388,6 +388,37 @@ impl RebuildRule {
     }
 }
 
+/// A skin or rule for the Verlet list asked for on the command line (`--skin`, `--rebuild` of
+/// `run`, `study` and `bench`). A new run takes it in place of its `[neighbor]`'s; a resumed run
+/// changes its list at once ([`crate::engine::solver::Solver::change_list`]), as LAMMPS's
+/// `neighbor` and `neigh_modify` may change between runs after `read_restart`. Both rules keep
+/// the list exact, so neither changes the physics, but either changes when the list is rebuilt,
+/// and so the order of the force sums and the bits.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ListChoice {
+    /// Verlet skin [d].
+    pub skin: Option<f64>,
+    /// The rebuild rule.
+    pub rebuild: Option<RebuildRule>,
+}
+
+impl ListChoice {
+    /// `neighbor` with this choice's skin and rule in place of its own.
+    pub fn apply(&self, neighbor: &mut NeighborConfig) {
+        if let Some(s) = self.skin {
+            neighbor.skin = s;
+        }
+        if let Some(r) = self.rebuild {
+            neighbor.rebuild = r;
+        }
+    }
+
+    /// Nothing is asked for.
+    pub fn is_empty(&self) -> bool {
+        self.skin.is_none() && self.rebuild.is_none()
+    }
+}
+
 impl NeighborConfig {
     /// `[neighbor]` on its own: the skin in (0, 10] d.
     pub fn check(&self) -> Result<(), ConfigError> {

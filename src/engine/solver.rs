@@ -8,7 +8,7 @@
 //! pair order), then the plate; pass C sums the spheres of each body. So 1 and N threads give the
 //! same bits.
 
-use crate::config::{Config, RebuildRule};
+use crate::config::{Config, ConfigError, ListChoice, RebuildRule};
 use crate::engine::blocks::BlockChooser;
 use crate::engine::contact::kernel::{self, Inputs, Outputs, PairStore, View};
 use crate::engine::contact::law::{plate_pair, DampingTable};
@@ -51,6 +51,15 @@ pub enum SolverError {
     BadState(String),
     #[error(transparent)]
     TimeStep(#[from] TimeStepError),
+}
+
+/// A change of the Verlet list's settings made by [`Solver::change_list`]: at `step`, the skin
+/// [d] and the rebuild rule (before, after).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ListChange {
+    pub step: u64,
+    pub skin: (f64, f64),
+    pub rebuild: (RebuildRule, RebuildRule),
 }
 
 /// Wall-clock seconds spent in each stage.
@@ -322,6 +331,42 @@ impl Solver {
         self.wall_force = vec![[0.0; 3]; self.wall_list.len()];
         self.pos_next.clone_from(&st.sys.spheres.pos);
         self.kin_next.clone_from(&st.sys.spheres.kin);
+    }
+
+    /// Give the Verlet list the skin and rule of `choice` (the list's own where it names none)
+    /// on a synchronised state, as a resumed run asked to does: the list is rebuilt at once at
+    /// the current positions, the springs carried over, and the configuration records the new
+    /// settings (its `[neighbor]` then names the rule the list follows, also where a state
+    /// first saved in format 2 followed another). Returns what changed, `None` where the list
+    /// has these settings already (it is then left as it is, bit for bit).
+    pub fn change_list(&mut self, choice: ListChoice) -> Result<Option<ListChange>, ConfigError> {
+        let list = &self.st.nlist;
+        let from = (list.skin, list.drift().rule);
+        let mut neighbor = self.cfg.neighbor.clone();
+        neighbor.skin = from.0;
+        neighbor.rebuild = from.1;
+        choice.apply(&mut neighbor);
+        neighbor.check()?;
+        let to = (neighbor.skin, neighbor.rebuild);
+        if to == from {
+            return Ok(None);
+        }
+        self.cfg.neighbor = neighbor;
+        self.params.skin = to.0;
+        let list = &mut self.st.nlist;
+        list.skin = to.0;
+        list.drift.rule = to.1;
+        // built now, not marked for the next step: a checkpoint of this state then holds the
+        // new list and its springs (one without build positions would be read as damaged)
+        self.rebuild(self.st.step);
+        // the forces of this state stay valid (every touching pair is in both lists), the
+        // per-pair ones are of the old list's pairs
+        self.pair_forces_valid = false;
+        Ok(Some(ListChange {
+            step: self.st.step,
+            skin: (from.0, to.0),
+            rebuild: (from.1, to.1),
+        }))
     }
 
     /// Whether the fused passes test every listed pair (`true`) or only the near pairs

@@ -1,8 +1,8 @@
 //! Driving a run: output directory, start or resume, the step loop with thermo output, periodic
 //! checkpoints and a clean stop on Ctrl-C or error (a checkpoint is always written on the way out).
 
-use crate::config::{Config, ConfigError};
-use crate::engine::solver::{Solver, SolverError, SolverState, StageTimers};
+use crate::config::{Config, ConfigError, ListChoice};
+use crate::engine::solver::{ListChange, Solver, SolverError, SolverState, StageTimers};
 use crate::setup::checkpoint::{self, CheckpointError};
 use crate::setup::chute::{self, ChuteError};
 use std::io::Write;
@@ -104,6 +104,9 @@ pub struct RunOptions {
     /// Stop (as complete) at the first thermo step where the total kinetic energy of the mobile
     /// bodies is below this [mgd] (the paper's "settle at 0° until KE ~ 1e-5").
     pub stop_below_ke: Option<f64>,
+    /// A resumed run changes its Verlet list to this skin and rule before its first step
+    /// ([`Solver::change_list`]; a new run takes them in its configuration instead).
+    pub list: ListChoice,
 }
 
 /// What a run did.
@@ -229,8 +232,21 @@ fn check_run_config(out: &Path, ck: &Config) -> Result<(), RunError> {
     let Ok(text) = std::fs::read_to_string(&path) else {
         return Ok(()); // written again from the checkpoint's config
     };
-    let run_cfg = Config::from_toml(&text)?;
+    let mut run_cfg = Config::from_toml(&text)?;
     if &run_cfg == ck {
+        return Ok(());
+    }
+    let edited_list = run_cfg.neighbor != ck.neighbor;
+    run_cfg.neighbor = ck.neighbor.clone();
+    if &run_cfg == ck {
+        // a list changed on resuming, killed between the checkpoint and config.toml, or an
+        // edited [neighbor]: the checkpoint's list goes on (config.toml is written again)
+        debug_assert!(edited_list);
+        log::warn!(
+            "{}: [neighbor] differs from checkpoint/config.toml; the run goes on with the \
+             checkpoint's (change it with `granflow run --resume DIR --skin S --rebuild RULE`)",
+            path.display()
+        );
         return Ok(());
     }
     let (a, b) = (run_cfg.to_toml(), ck.to_toml());
@@ -348,6 +364,15 @@ pub fn run_solver(
     // the directory's lock, if this process took it (`prepare_out`), is given up however the
     // run ends
     let _release = crate::support::dirlock::ReleaseOnDrop(out);
+    let ck_dir = out.join("checkpoint");
+    if opts.resume {
+        if let Some(change) = solver.change_list(opts.list)? {
+            // the checkpoint first: a kill before config.toml is written again leaves a run
+            // that resumes with the new list ([`check_run_config`] lets `[neighbor]` differ)
+            checkpoint::save(&ck_dir, solver.cfg(), &solver.st)?;
+            note_list_change(out, &change, solver.dt())?;
+        }
+    }
     let cfg = solver.cfg().clone();
     write_if_changed(&out.join("config.toml"), &cfg.to_toml())?;
     let total = cfg.steps();
@@ -359,7 +384,6 @@ pub fn run_solver(
         crate::support::progress::Progress::new(opts.progress, total, start_step, n_bodies);
     let t0 = Instant::now();
     let mut result: Result<(), RunError> = observer.start(solver);
-    let ck_dir = out.join("checkpoint");
     if result.is_ok() && !opts.resume {
         // a state to resume from, whenever the run is killed
         result = checkpoint::save(&ck_dir, &cfg, &solver.st).map_err(RunError::from);
@@ -397,6 +421,48 @@ pub fn run_solver(
         sphere_steps_per_s: steps_done as f64 * n_spheres as f64 / wall.max(1e-12),
         lines,
     })
+}
+
+/// The header line of `neighbor_changes.csv`.
+const LIST_CHANGES_HEADER: &str =
+    "# step, time [sqrt(d/g)], skin_before [d], skin_after [d], rebuild_before, rebuild_after";
+
+/// Append a change of the Verlet list (made on resuming) to `DIR/neighbor_changes.csv`, and say
+/// so in the log: the trajectory's bits differ from an unchanged continuation from this step.
+fn note_list_change(out: &Path, c: &ListChange, dt: f64) -> Result<(), RunError> {
+    let path = out.join("neighbor_changes.csv");
+    let new = !path.exists();
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .map_err(|e| out_err(&path, e))?;
+    let head = if new {
+        format!("{LIST_CHANGES_HEADER}\n")
+    } else {
+        String::new()
+    };
+    let time = c.step as f64 * dt;
+    writeln!(
+        f,
+        "{head}{},{time},{},{},{},{}",
+        c.step,
+        c.skin.0,
+        c.skin.1,
+        c.rebuild.0.name(),
+        c.rebuild.1.name()
+    )
+    .map_err(|e| out_err(&path, e))?;
+    log::info!(
+        "granflow: from step {} (t = {time}) the Verlet list has skin {} d and neighbor.rebuild = \
+         \"{}\" (were {} d, \"{}\"): the same physics, other bits (neighbor_changes.csv)",
+        c.step,
+        c.skin.1,
+        c.rebuild.1.name(),
+        c.skin.0,
+        c.rebuild.0.name()
+    );
+    Ok(())
 }
 
 /// Open `energy.csv` for appending after dropping its rows past `start_step` (see

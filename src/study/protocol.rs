@@ -303,6 +303,10 @@ pub struct StageControl {
     pub stop_after: Option<u64>,
     /// Serve every stage live to Foxglove (`--live`; one stage after the other on one address).
     pub live: Option<crate::record::live::LiveOptions>,
+    /// The Verlet list's skin and rule of every stage this invocation runs (`--skin`,
+    /// `--rebuild`): a new stage is configured with them, a resumed one changes to them
+    /// ([`RunOptions::list`]).
+    pub list: crate::config::ListChoice,
 }
 
 /// Error of the stage runner.
@@ -540,7 +544,9 @@ fn run_stage(
         source,
     };
     let resume = sdir.join("checkpoint").join("state.bin").exists();
-    let cfg = stage_config(base, stage);
+    let mut cfg = stage_config(base, stage);
+    ctl.list.apply(&mut cfg.neighbor);
+    cfg.neighbor.check().map_err(|e| err(RunError::Config(e)))?;
     let mut solver = stage_solver(stage, cfg, sdir, prev_dir, resume).map_err(err)?;
     if ctl.progress {
         log::info!(
@@ -559,6 +565,7 @@ fn run_stage(
         stop_after: ctl.stop_after,
         interrupt: ctl.interrupt.clone(),
         stop_below_ke: stage.until_ke_below,
+        list: ctl.list,
     };
     let summary = run_recorded(&mut solver, stage, sdir, &opts, ctl).map_err(err)?;
     let status = RunStatus::read(sdir).ok_or_else(|| {

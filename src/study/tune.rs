@@ -746,6 +746,7 @@ impl TrialRun {
             stop_after: None,
             stop_below_ke: None,
             interrupt: None,
+            ..Default::default()
         };
         let mut solver = run::make_solver(Some(self.cfg.clone()), &opts).map_err(rerr)?;
         run::prepare_out(dir, false).map_err(rerr)?;
