@@ -9,6 +9,7 @@
 #
 # `save` keeps what a resume and the report need and is small enough to commit: the study's
 # identity (study.toml) and, per stage, the checkpoint (zstd), the configuration, the status, the
+# changes of its Verlet list made on resuming (neighbor_changes.csv), the
 # thermo journal (energy.csv) and the flow guard's journal (flow_state.csv, with every frame's
 # kinetic energy, v_x, delta and species centroids y_G, the series the centroid fit needs). The
 # recordings (GBs) stay behind: replay can redo the analyses of the frames recorded after the
@@ -26,7 +27,7 @@ save)
         mkdir -p "$dst/$rel/checkpoint"
         [ -f "$st/checkpoint/state.bin" ] && zstd -q -19 -f "$st/checkpoint/state.bin" -o "$dst/$rel/checkpoint/state.bin.zst"
         [ -f "$st/checkpoint/config.toml" ] && cp "$st/checkpoint/config.toml" "$dst/$rel/checkpoint/"
-        for f in config.toml status.json flow_state.json; do
+        for f in config.toml status.json flow_state.json neighbor_changes.csv; do
             [ -f "$st/$f" ] && cp "$st/$f" "$dst/$rel/"
         done
         for f in energy.csv flow_state.csv; do
