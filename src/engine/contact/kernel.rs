@@ -338,7 +338,8 @@ unsafe fn rows<F: Finish>(
             damping: inp.damping,
         };
         let vector = crate::support::simd::avx2_allowed();
-        let mut buf = LaneBuf::new_boxed();
+        // this thread's lanes from its last pass (a fresh one the first time)
+        let mut buf = PASS_LANES.take().unwrap_or_else(LaneBuf::new_boxed);
         let rs = |i: usize| *pass_rows.get_unchecked(i) as usize;
         let (k_lo, k_hi) = (rs(lo), rs(hi));
         let list_hi = *nl.row_start.get_unchecked(hi) as usize;
@@ -431,8 +432,17 @@ unsafe fn rows<F: Finish>(
         }
         debug_assert!(next == hi);
         fin.end(&mut acc, p.f, p.t);
+        PASS_LANES.set(Some(buf));
         (excess, acc)
     }
+}
+
+thread_local! {
+    /// Each thread's lanes for [`rows`], kept between passes: zeroing a fresh 20 kB buffer for
+    /// every pass was 1.0 % of a step's instructions on the full-depth EV2 state (callgrind,
+    /// 2 940 bodies). Lanes a batch does not fill keep an earlier batch's finite values (at
+    /// first zeros); their results are not read.
+    static PASS_LANES: std::cell::Cell<Option<Box<LaneBuf>>> = const { std::cell::Cell::new(None) };
 }
 
 /// Phase 1 for block `lo..hi`: the cross pairs (first sphere before `lo`) of its spheres `js`
