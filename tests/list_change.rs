@@ -189,36 +189,120 @@ fn a_resumed_run_changes_its_list_and_keeps_the_change() {
     run_solver(&mut solver, &opts, &mut NoObserver).unwrap();
     std::fs::write(window.join("config.toml"), &old_toml).unwrap();
     let log = resume(&window, &[]);
-    assert!(
-        log.contains("[neighbor] differs from checkpoint/config.toml"),
-        "{log}"
-    );
+    assert!(log.contains("is the list's before its change"), "{log}");
     assert!(same_bits(&state(&window).1, &sc));
+
+    // killed after the change's row, before its checkpoint: the same command makes the same
+    // change, and its row is not repeated
+    let row_only = copy_run(&src, &dir.path().join("row-only"));
+    std::fs::copy(
+        changed.join("neighbor_changes.csv"),
+        row_only.join("neighbor_changes.csv"),
+    )
+    .unwrap();
+    resume(&row_only, &["--skin", "0.1", "--rebuild", "flow"]);
+    assert_eq!(change_rows(&row_only), change_rows(&changed));
+    assert!(same_bits(&state(&row_only).1, &sc));
+
+    // a [neighbor] edited by hand, with no change recorded, is refused as any other edit
+    let edited = copy_run(&src, &dir.path().join("edited"));
+    let toml = edited.join("config.toml");
+    let text = std::fs::read_to_string(&toml).unwrap();
+    std::fs::write(&toml, text.replace("skin = 0.2", "skin = 0.1")).unwrap();
+    let r = exe()
+        .args(["run", "--resume"])
+        .arg(&edited)
+        .output()
+        .unwrap();
+    assert_eq!(r.status.code(), Some(3));
+    let msg = String::from_utf8_lossy(&r.stderr);
+    assert!(msg.contains("differs from checkpoint/config.toml"), "{msg}");
+}
+
+/// The names of the files in `dir` and its `checkpoint/`, with their contents.
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v = Vec::new();
+    for sub in ["", "checkpoint"] {
+        for e in std::fs::read_dir(dir.join(sub)).unwrap() {
+            let e = e.unwrap();
+            if e.file_type().unwrap().is_file() && e.file_name() != ".granflow.lock" {
+                let name = format!("{sub}/{}", e.file_name().to_string_lossy());
+                v.push((name, std::fs::read(e.path()).unwrap()));
+            }
+        }
+    }
+    v.sort();
+    v
 }
 
 #[test]
-fn a_bad_skin_on_resuming_is_refused_before_anything_is_written() {
+fn a_bad_skin_is_refused_before_anything_is_written() {
     let dir = tempfile::tempdir().unwrap();
     let src = dir.path().join("src");
     interrupted_source(dir.path(), &src);
-    let before = std::fs::read(src.join("checkpoint/state.bin")).unwrap();
+    let before = files(&src);
+    // out of neighbor.skin's range, and a skin the 6 x 6 box cannot hold (L >= 3 (d + skin))
+    for (skin, names) in [
+        ("20", ["neighbor.skin", "(0, 10] d"]),
+        ("2", ["chute.lx", "skin"]),
+    ] {
+        let r = exe()
+            .args(["run", "--resume"])
+            .arg(&src)
+            .args(["--skin", skin, "--threads", "1", "--quiet"])
+            .output()
+            .unwrap();
+        assert_eq!(r.status.code(), Some(3), "bad input");
+        let msg = String::from_utf8_lossy(&r.stderr);
+        assert!(names.iter().all(|n| msg.contains(n)), "{msg}");
+        assert!(files(&src) == before, "nothing written");
+    }
+    // a study names the stage and the field, once
     let r = exe()
-        .args(["run", "--resume"])
-        .arg(&src)
-        .args(["--skin", "20", "--threads", "1", "--quiet"])
+        .current_dir(dir.path())
+        .args([
+            "study", "SS4", "--scale", "0.3", "--only", "dynamics", "--skin", "2",
+        ])
+        .args(["--out", "study", "--threads", "1", "--quiet"])
         .output()
         .unwrap();
     assert_eq!(r.status.code(), Some(3), "bad input");
     let msg = String::from_utf8_lossy(&r.stderr);
-    assert!(
-        msg.contains("neighbor.skin") && msg.contains("(0, 10] d"),
-        "{msg}"
+    assert!(msg.contains("stage graded-dynamics"), "{msg}");
+    assert_eq!(msg.matches("chute.lx").count(), 1, "{msg}");
+}
+
+#[test]
+fn a_new_run_takes_the_skin_and_rule_it_is_given() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = Config::default();
+    cfg.run.duration = 0.01;
+    cfg.record.enabled = false;
+    cfg.chute.base_cache = common::test_cache(dir.path());
+    let path = common::write_config(dir.path(), &cfg);
+    let out = dir.path().join("new");
+    let r = exe()
+        .args(["run", "--config"])
+        .arg(&path)
+        .args(["--skin", "0.15", "--rebuild", "displacement", "--out"])
+        .arg(&out)
+        .args(["--threads", "1", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let (c, s) = state(&out);
+    assert_eq!(
+        (c.neighbor.skin, c.neighbor.rebuild),
+        (0.15, RebuildRule::Displacement)
     );
     assert_eq!(
-        std::fs::read(src.join("checkpoint/state.bin")).unwrap(),
-        before
+        (s.nlist.skin, s.nlist.drift().rule),
+        (0.15, RebuildRule::Displacement)
     );
-    assert!(change_rows(&src).is_empty());
+    assert!(
+        change_rows(&out).is_empty(),
+        "a new run has no change to note"
+    );
 }
 
 /// A tiny SS4 study, its graded run only (60 000 steps).

@@ -272,10 +272,11 @@ pub fn run(args: RunArgs) -> Result<()> {
         }
     }
     let mut cfg = run_config(config.as_deref(), preset.as_deref())?;
+    let builtin = cfg.is_none();
     if resume.is_none() && !list.is_empty() {
         let c = cfg.get_or_insert_with(Config::default);
         list.apply(&mut c.neighbor);
-        c.neighbor.check()?;
+        c.validate()?;
     }
     // checked before the base is poured: a typo in the address costs nothing
     let live = live_view(live.as_deref())?;
@@ -297,7 +298,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         interrupt: Some(interrupt),
         list,
     };
-    if !is_resume && cfg.is_none() {
+    if !is_resume && builtin {
         eprintln!("granflow: no --config given; running the built-in default (800 unit spheres on a 10 x 10 bumpy base at 24 degrees, 5 time units)");
     }
     let mut solver = run::make_solver(cfg, &opts)?;

@@ -116,10 +116,13 @@ impl SolverState {
 /// The time stepper.
 pub struct Solver {
     /// The run's configuration, read by the layers above (the run driver, the recorder) through
-    /// [`Solver::cfg`] and never changed after the solver is built; the step itself reads only
-    /// `params`.
+    /// [`Solver::cfg`] and changed after the solver is built only by [`Solver::change_list`]
+    /// (its `[neighbor]`); the step itself reads only `params`.
     cfg: Config,
     pub st: SolverState,
+    /// A change of the list made by [`Solver::change_list`] that the run driver has not yet
+    /// recorded (`neighbor_changes.csv`, a checkpoint); it takes it.
+    pub list_change: Option<ListChange>,
     /// The step's parameters, built and checked once in [`Solver::from_state`].
     params: StepParams,
     pub timers: StageTimers,
@@ -245,6 +248,7 @@ impl Solver {
             bodies_stale: false,
             cfg,
             st,
+            list_change: None,
             params,
             timers: StageTimers::default(),
             pair_force: vec![[0.0; 3]; np],
@@ -337,9 +341,12 @@ impl Solver {
     /// on a synchronised state, as a resumed run asked to does: the list is rebuilt at once at
     /// the current positions, the springs carried over, and the configuration records the new
     /// settings (its `[neighbor]` then names the rule the list follows, also where a state
-    /// first saved in format 2 followed another). Returns what changed, `None` where the list
-    /// has these settings already (it is then left as it is, bit for bit).
+    /// first saved in format 2 followed another). Returns what changed, also kept in
+    /// [`Solver::list_change`] for the run driver, or `None` where the list has these settings
+    /// already (it is then left as it is, bit for bit). Only `[neighbor]` is checked here: the
+    /// caller checks the whole configuration with the new skin (the box must hold it).
     pub fn change_list(&mut self, choice: ListChoice) -> Result<Option<ListChange>, ConfigError> {
+        debug_assert!(self.is_synced(), "the list changes between steps");
         let list = &self.st.nlist;
         let from = (list.skin, list.drift().rule);
         let mut neighbor = self.cfg.neighbor.clone();
@@ -362,11 +369,13 @@ impl Solver {
         // the forces of this state stay valid (every touching pair is in both lists), the
         // per-pair ones are of the old list's pairs
         self.pair_forces_valid = false;
-        Ok(Some(ListChange {
+        let change = ListChange {
             step: self.st.step,
             skin: (from.0, to.0),
             rebuild: (from.1, to.1),
-        }))
+        };
+        self.list_change = Some(change);
+        Ok(Some(change))
     }
 
     /// Whether the fused passes test every listed pair (`true`) or only the near pairs

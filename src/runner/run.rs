@@ -105,7 +105,8 @@ pub struct RunOptions {
     /// bodies is below this [mgd] (the paper's "settle at 0° until KE ~ 1e-5").
     pub stop_below_ke: Option<f64>,
     /// A resumed run changes its Verlet list to this skin and rule before its first step
-    /// ([`Solver::change_list`]; a new run takes them in its configuration instead).
+    /// ([`make_solver`], [`Solver::change_list`]; a new run takes them in its configuration
+    /// instead).
     pub list: ListChoice,
 }
 
@@ -226,25 +227,27 @@ pub fn prepare_out(out: &Path, resume: bool) -> Result<(), RunError> {
 pub use crate::support::progress::fmt_time;
 
 /// The run's own `config.toml` must be the configuration of its checkpoint: an edited copy in
-/// either place is refused, with the first differing line.
+/// either place is refused, with the first differing line. The one exception is a list changed
+/// on resuming, killed before config.toml was written again: its skin and rule may be the old
+/// ones where the last row of `neighbor_changes.csv` made the checkpoint's.
 fn check_run_config(out: &Path, ck: &Config) -> Result<(), RunError> {
     let path = out.join("config.toml");
     let Ok(text) = std::fs::read_to_string(&path) else {
         return Ok(()); // written again from the checkpoint's config
     };
-    let mut run_cfg = Config::from_toml(&text)?;
+    let run_cfg = Config::from_toml(&text)?;
     if &run_cfg == ck {
         return Ok(());
     }
-    let edited_list = run_cfg.neighbor != ck.neighbor;
-    run_cfg.neighbor = ck.neighbor.clone();
-    if &run_cfg == ck {
-        // a list changed on resuming, killed between the checkpoint and config.toml, or an
-        // edited [neighbor]: the checkpoint's list goes on (config.toml is written again)
-        debug_assert!(edited_list);
+    let mut same_but_list = run_cfg.clone();
+    same_but_list.neighbor.skin = ck.neighbor.skin;
+    same_but_list.neighbor.rebuild = ck.neighbor.rebuild;
+    if &same_but_list == ck && last_list_change_is(out, ck) {
+        // the list was changed on resuming (`neighbor_changes.csv`) and the run killed before
+        // config.toml was written again: it goes on with the checkpoint's list
         log::warn!(
-            "{}: [neighbor] differs from checkpoint/config.toml; the run goes on with the \
-             checkpoint's (change it with `granflow run --resume DIR --skin S --rebuild RULE`)",
+            "{}: [neighbor] is the list's before its change in neighbor_changes.csv; the run \
+             goes on with the changed list",
             path.display()
         );
         return Ok(());
@@ -315,14 +318,49 @@ pub fn make_solver(cfg: Option<Config>, opts: &RunOptions) -> Result<Solver, Run
         check_run_config(&opts.out, &cfg)?;
         if state.step == 0 {
             // killed before its first step's outputs were complete: start again exactly as the
-            // run started (the same frame 0, with its contact stresses, as an uninterrupted run)
-            return restart_at_step_zero(cfg, &state);
+            // run started (the same frame 0, with its contact stresses, as an uninterrupted run),
+            // with the list asked for
+            let mut c = cfg;
+            let from = (c.neighbor.skin, c.neighbor.rebuild);
+            opts.list.apply(&mut c.neighbor);
+            c.validate_resumed()?;
+            let to = (c.neighbor.skin, c.neighbor.rebuild);
+            let mut solver = restart_at_step_zero(c, &state)?;
+            if to != from {
+                solver.list_change = Some(ListChange {
+                    step: 0,
+                    skin: (from.0, to.0),
+                    rebuild: (from.1, to.1),
+                });
+            }
+            return Ok(solver);
         }
-        return Ok(Solver::from_state(cfg, state)?);
+        return resumed_with_list(cfg, state, opts.list);
     }
     let cfg = cfg.unwrap_or_default();
     cfg.validate()?;
     new_solver(cfg)
+}
+
+/// The solver continuing exactly from a saved state, with the Verlet list of `list` where it
+/// asks for other settings than the state's ([`Solver::change_list`], recorded by
+/// [`run_solver`]). The whole configuration is checked with the new skin first (the box must
+/// hold it), so a bad one is refused before anything is written.
+pub fn resumed_with_list(
+    cfg: Config,
+    st: SolverState,
+    list: ListChoice,
+) -> Result<Solver, RunError> {
+    if !list.is_empty() {
+        let mut c = cfg.clone();
+        c.neighbor.skin = st.nlist.skin;
+        c.neighbor.rebuild = st.nlist.drift().rule;
+        list.apply(&mut c.neighbor);
+        c.validate_resumed()?;
+    }
+    let mut solver = Solver::from_state(cfg, st)?;
+    solver.change_list(list)?;
+    Ok(solver)
 }
 
 /// A run killed at its step 0, made again as it started. A checkpoint start is made again from
@@ -365,13 +403,12 @@ pub fn run_solver(
     // run ends
     let _release = crate::support::dirlock::ReleaseOnDrop(out);
     let ck_dir = out.join("checkpoint");
-    if opts.resume {
-        if let Some(change) = solver.change_list(opts.list)? {
-            // the checkpoint first: a kill before config.toml is written again leaves a run
-            // that resumes with the new list ([`check_run_config`] lets `[neighbor]` differ)
-            checkpoint::save(&ck_dir, solver.cfg(), &solver.st)?;
-            note_list_change(out, &change, solver.dt())?;
-        }
+    if let Some(change) = solver.list_change.take() {
+        // the row first, then the checkpoint, then config.toml: a kill between the row and the
+        // checkpoint makes the same change again (its row is not repeated), one after the
+        // checkpoint leaves a config.toml that [`check_run_config`] lets differ by this change
+        note_list_change(out, &change, solver.dt())?;
+        checkpoint::save(&ck_dir, solver.cfg(), &solver.st)?;
     }
     let cfg = solver.cfg().clone();
     write_if_changed(&out.join("config.toml"), &cfg.to_toml())?;
@@ -423,6 +460,18 @@ pub fn run_solver(
     })
 }
 
+/// Whether the last row of `DIR/neighbor_changes.csv` changed the list to `ck`'s skin and rule.
+fn last_list_change_is(out: &Path, ck: &Config) -> bool {
+    let text = std::fs::read_to_string(out.join("neighbor_changes.csv")).unwrap_or_default();
+    let Some(row) = text.lines().rfind(|l| !l.starts_with('#')) else {
+        return false;
+    };
+    let f: Vec<&str> = row.split(',').collect();
+    f.len() == 6
+        && f[3].parse::<f64>().ok() == Some(ck.neighbor.skin)
+        && f[5] == ck.neighbor.rebuild.name()
+}
+
 /// The header line of `neighbor_changes.csv`.
 const LIST_CHANGES_HEADER: &str =
     "# step, time [sqrt(d/g)], skin_before [d], skin_after [d], rebuild_before, rebuild_after";
@@ -431,28 +480,30 @@ const LIST_CHANGES_HEADER: &str =
 /// so in the log: the trajectory's bits differ from an unchanged continuation from this step.
 fn note_list_change(out: &Path, c: &ListChange, dt: f64) -> Result<(), RunError> {
     let path = out.join("neighbor_changes.csv");
-    let new = !path.exists();
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&path)
-        .map_err(|e| out_err(&path, e))?;
-    let head = if new {
-        format!("{LIST_CHANGES_HEADER}\n")
-    } else {
-        String::new()
-    };
     let time = c.step as f64 * dt;
-    writeln!(
-        f,
-        "{head}{},{time},{},{},{},{}",
+    let row = format!(
+        "{},{time},{},{},{},{}",
         c.step,
         c.skin.0,
         c.skin.1,
         c.rebuild.0.name(),
         c.rebuild.1.name()
-    )
-    .map_err(|e| out_err(&path, e))?;
+    );
+    let text = std::fs::read_to_string(&path).unwrap_or_default();
+    if text.lines().last() == Some(row.as_str()) {
+        return Ok(()); // written before a kill that came before the change's checkpoint
+    }
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .map_err(|e| out_err(&path, e))?;
+    let head = if text.is_empty() {
+        format!("{LIST_CHANGES_HEADER}\n")
+    } else {
+        String::new()
+    };
+    writeln!(f, "{head}{row}").map_err(|e| out_err(&path, e))?;
     log::info!(
         "granflow: from step {} (t = {time}) the Verlet list has skin {} d and neighbor.rebuild = \
          \"{}\" (were {} d, \"{}\"): the same physics, other bits (neighbor_changes.csv)",

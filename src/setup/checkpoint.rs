@@ -250,14 +250,17 @@ fn check_versions(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
 /// Write `state` and `cfg` into `dir` (created if needed).
 pub fn save(dir: &Path, cfg: &Config, state: &SolverState) -> Result<(), CheckpointError> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let cpath = dir.join("config.toml");
+    let text = cfg.to_toml();
+    if std::fs::read_to_string(&cpath).is_ok_and(|t| t != text) {
+        // another configuration than the last checkpoint's (a list changed on resuming, a
+        // lengthened stage): its old copy goes first, so that a kill between the two files
+        // leaves none (which `load` accepts), never one that differs from state.bin
+        std::fs::remove_file(&cpath).map_err(io(&cpath))?;
+    }
     let spath = dir.join("state.bin");
     write_synced(&dir.join("state.bin.tmp"), &spath, &encode(cfg, state))?;
-    let cpath = dir.join("config.toml");
-    write_synced(
-        &dir.join("config.toml.tmp"),
-        &cpath,
-        cfg.to_toml().as_bytes(),
-    )?;
+    write_synced(&dir.join("config.toml.tmp"), &cpath, text.as_bytes())?;
     Ok(())
 }
 

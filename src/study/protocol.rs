@@ -312,12 +312,10 @@ pub struct StageControl {
 /// Error of the stage runner.
 #[derive(Debug, thiserror::Error)]
 pub enum ProtocolError {
-    #[error("stage {stage}: {source}")]
-    Run {
-        stage: String,
-        #[source]
-        source: RunError,
-    },
+    /// The cause is in the message, not a `source` (the CLI prints the chain of sources after
+    /// the message: it would print the cause twice).
+    #[error("stage {stage}: {error}")]
+    Run { stage: String, error: RunError },
     #[error(
         "stage {stage} was interrupted at t = {time:.3}; run the same command again to resume"
     )]
@@ -327,7 +325,7 @@ pub enum ProtocolError {
 impl ProtocolError {
     /// Whether the error is the user's input (see [`RunError::is_bad_input`]).
     pub fn is_bad_input(&self) -> bool {
-        matches!(self, ProtocolError::Run { source, .. } if source.is_bad_input())
+        matches!(self, ProtocolError::Run { error, .. } if error.is_bad_input())
     }
 }
 
@@ -495,7 +493,7 @@ pub fn run_stages(
                 super::recheck::apply(stage, &sdir, status, stage_config(base, stage).steps())
                     .map_err(|e| ProtocolError::Run {
                         stage: stage.name.clone(),
-                        source: RunError::Output {
+                        error: RunError::Output {
                             path: sdir.display().to_string(),
                             msg: e.to_string(),
                         },
@@ -539,15 +537,19 @@ fn run_stage(
     prev_dir: Option<&Path>,
     ctl: &StageControl,
 ) -> Result<StageOutcome, ProtocolError> {
-    let err = |source: RunError| ProtocolError::Run {
+    let err = |error: RunError| ProtocolError::Run {
         stage: stage.name.clone(),
-        source,
+        error,
     };
     let resume = sdir.join("checkpoint").join("state.bin").exists();
     let mut cfg = stage_config(base, stage);
-    ctl.list.apply(&mut cfg.neighbor);
-    cfg.neighbor.check().map_err(|e| err(RunError::Config(e)))?;
-    let mut solver = stage_solver(stage, cfg, sdir, prev_dir, resume).map_err(err)?;
+    if !ctl.list.is_empty() {
+        // a new stage's list (the box must hold its skin); a resumed one changes to it
+        ctl.list.apply(&mut cfg.neighbor);
+        cfg.validate_resumed()
+            .map_err(|e| err(RunError::Config(e)))?;
+    }
+    let mut solver = stage_solver(stage, cfg, sdir, prev_dir, resume, ctl.list).map_err(err)?;
     if ctl.progress {
         log::info!(
             "granflow: stage {}/{} {}: {}{}",
@@ -565,7 +567,7 @@ fn run_stage(
         stop_after: ctl.stop_after,
         interrupt: ctl.interrupt.clone(),
         stop_below_ke: stage.until_ke_below,
-        list: ctl.list,
+        ..Default::default()
     };
     let summary = run_recorded(&mut solver, stage, sdir, &opts, ctl).map_err(err)?;
     let status = RunStatus::read(sdir).ok_or_else(|| {
@@ -602,6 +604,7 @@ fn stage_solver(
     sdir: &Path,
     prev_dir: Option<&Path>,
     resume: bool,
+    list: crate::config::ListChoice,
 ) -> Result<Solver, RunError> {
     let hold = |d: &Path| {
         crate::support::dirlock::hold(d).map_err(|msg| RunError::Refused {
@@ -617,7 +620,7 @@ fn stage_solver(
         // a stage the study lengthened (`super::recheck`) goes on to its new end; nothing
         // else of the checkpoint's configuration changes
         c.run.duration = c.run.duration.max(cfg.run.duration);
-        return Solver::from_state(c, st).map_err(RunError::from);
+        return run::resumed_with_list(c, st, list);
     }
     std::fs::create_dir_all(sdir).map_err(|e| RunError::Output {
         path: sdir.display().to_string(),

@@ -440,8 +440,8 @@ unsafe fn rows<F: Finish>(
 thread_local! {
     /// Each thread's lanes for [`rows`], kept between passes: zeroing a fresh 20 kB buffer for
     /// every pass was 1.0 % of a step's instructions on the full-depth EV2 state (callgrind,
-    /// 2 940 bodies). Lanes a batch does not fill keep an earlier batch's finite values (at
-    /// first zeros); their results are not read.
+    /// 2 940 bodies). Lanes a batch does not fill keep an earlier batch's values (at first
+    /// zeros), whose results are never read.
     static PASS_LANES: std::cell::Cell<Option<Box<LaneBuf>>> = const { std::cell::Cell::new(None) };
 }
 
