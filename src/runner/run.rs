@@ -351,12 +351,17 @@ pub fn resumed_with_list(
     st: SolverState,
     list: ListChoice,
 ) -> Result<Solver, RunError> {
+    let mut cfg = cfg;
     if !list.is_empty() {
         let mut c = cfg.clone();
         c.neighbor.skin = st.nlist.skin;
         c.neighbor.rebuild = st.nlist.drift().rule;
         list.apply(&mut c.neighbor);
         c.validate_resumed()?;
+        if list.rebuild.is_some_and(|r| r != st.nlist.drift().rule) {
+            // the state's own rule until the change (no note that the state keeps it)
+            cfg.neighbor.rebuild = st.nlist.drift().rule;
+        }
     }
     let mut solver = Solver::from_state(cfg, st)?;
     solver.change_list(list)?;
