@@ -10,7 +10,7 @@ use granflow::config::{Config, ListChoice, RebuildRule};
 use granflow::engine::solver::SolverState;
 use granflow::runner::run::{make_solver, prepare_out, run_solver, NoObserver, RunOptions};
 use granflow::study::case::{run_study, Parts, StudyOptions};
-use granflow::study::protocol::{ProtocolTimes, StageControl};
+use granflow::study::protocol::StageControl;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -305,24 +305,9 @@ fn a_new_run_takes_the_skin_and_rule_it_is_given() {
     );
 }
 
-/// A tiny SS4 study, its graded run only (60 000 steps).
+/// The tiny SS4 study of `tests/study.rs`, its graded run only (60 000 steps).
 fn graded_only(out: &Path) -> StudyOptions {
-    let mut o = StudyOptions::new("SS4", out);
-    o.scale = 0.3;
-    o.time_scale = Some(1.0);
-    o.base_cache = Some(common::test_cache(out.parent().unwrap()));
-    o.times = ProtocolTimes {
-        mix: 1.0,
-        settle_max: 1.0,
-        settle_ke: 1e-5,
-        initial: 0.5,
-        steady_run_in: 2.0,
-        steady_run_in_min: 1.0,
-        steady_window: 0.5,
-        steady_average: 4.0,
-        dynamics: 6.0,
-    };
-    o.sample_every = 200;
+    let mut o = crate::study::tiny(out);
     o.parts = Parts {
         steady: false,
         dynamics: true,

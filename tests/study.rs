@@ -223,7 +223,7 @@ fn both_starts_in_the_report(sa: &granflow::study::summary::StudySummary, rep: &
 const DYNAMICS_UNTIL_STEADY: f64 = 20.0;
 
 /// A tiny SS4 study into `out`, with its base cache beside it (`out`/../base-cache).
-fn tiny(out: &Path) -> StudyOptions {
+pub(crate) fn tiny(out: &Path) -> StudyOptions {
     let mut o = StudyOptions::new("SS4", out);
     o.scale = 0.3;
     o.time_scale = Some(1.0);
