@@ -7,6 +7,7 @@
 use crate::common;
 
 use granflow::config::{Config, ListChoice, RebuildRule};
+use granflow::engine::blocks::BlockChooser;
 use granflow::engine::solver::SolverState;
 use granflow::runner::run::{make_solver, prepare_out, run_solver, NoObserver, RunOptions};
 use granflow::study::case::{run_study, Parts, StudyOptions};
@@ -152,6 +153,30 @@ fn a_resumed_run_changes_its_list_and_keeps_the_change() {
     assert!(!same_bits(&sp, &sc));
     let shift = largest_shift(&sp, &sc);
     assert!(shift > 0.0 && shift < 1e-9, "largest shift {shift:e} d");
+
+    // the change on a pool of three threads, the contact pass alternating between one block
+    // and three at every step (by its size the chooser would keep one), gives the same bits
+    let three = copy_run(&src, &dir.path().join("three"));
+    let opts = RunOptions {
+        out: three.clone(),
+        resume: true,
+        list: ListChoice {
+            skin: Some(0.1),
+            rebuild: Some(RebuildRule::Flow),
+        },
+        ..Default::default()
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(3)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut solver = make_solver(None, &opts).unwrap();
+        solver.set_block_chooser(BlockChooser::alternating(3));
+        run_solver(&mut solver, &opts, &mut NoObserver).unwrap();
+    });
+    assert_eq!(change_rows(&three), change_rows(&changed));
+    assert!(same_bits(&state(&three).1, &sc));
 
     // a plain resume keeps the new list, and asking for the list it has is no change: an
     // interruption after the change resumes to the uninterrupted change's bits
