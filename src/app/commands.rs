@@ -301,8 +301,15 @@ pub fn run(args: RunArgs) -> Result<()> {
     if !is_resume && builtin {
         eprintln!("granflow: no --config given; running the built-in default (800 unit spheres on a 10 x 10 bumpy base at 24 degrees, 5 time units)");
     }
+    if is_resume {
+        // the lock before any work: a resume of a run still going is refused at once, not
+        // after its state is made again (a run killed at step 0 pours its base again)
+        run::prepare_out(&out, true)?;
+    }
     let mut solver = run::make_solver(cfg, &opts)?;
-    run::prepare_out(&out, is_resume)?;
+    if !is_resume {
+        run::prepare_out(&out, false)?;
+    }
     announce(&solver, &out, record.as_deref());
     let mut consumers = crate::runner::publish::run_consumers_recording_to(
         solver.cfg(),
